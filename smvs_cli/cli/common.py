@@ -1,0 +1,97 @@
+"""Shared CLI plumbing: one stderr console, errors that exit with code 2, JSON output."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+import typer
+from rich.console import Console
+
+err_console = Console(stderr=True)
+
+EXIT_USAGE = 2
+
+
+class UsageError(ValueError):
+    """Bad input from the user: reported as one line on stderr, exit code 2."""
+
+
+def fail(message: str, code: int = EXIT_USAGE) -> NoReturn:
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=code)
+
+
+@contextmanager
+def user_errors() -> Iterator[None]:
+    """Turn ValueError (ConfigError, UsageError, ...) and OSError into a one-line error."""
+    try:
+        yield
+    except (typer.Exit, typer.Abort):
+        raise
+    except (ValueError, OSError) as exc:
+        fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        return _jsonable(x.item())
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def to_json(obj: Any) -> str:
+    return json.dumps(_jsonable(obj), indent=2)
+
+
+def write_json(obj: Any, dest: str | Path) -> None:
+    """Write JSON to a file, or to stdout when ``dest`` is ``-``."""
+    text = to_json(obj)
+    if str(dest) == "-":
+        sys.stdout.write(text + "\n")
+        sys.stdout.flush()
+    else:
+        Path(dest).write_text(text + "\n")
+
+
+def progress_bar(enabled: bool) -> Any:
+    """A rich progress bar on stderr, or None when disabled / not a terminal."""
+    if not enabled or not err_console.is_terminal:
+        return None
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn("[progress.description]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=True,
+    )
+
+
+def with_progress(
+    enabled: bool, description: str, total: int
+) -> tuple[Any, Callable[[int, int], None] | None]:
+    prog = progress_bar(enabled)
+    if prog is None:
+        return None, None
+    task = prog.add_task(description, total=total)
+
+    def update(done: int, tot: int) -> None:
+        prog.update(task, completed=done, total=tot)
+
+    return prog, update

@@ -1,0 +1,41 @@
+"""The ``smvs`` command."""
+
+from __future__ import annotations
+
+import typer
+
+from .. import __version__
+from . import robot
+from .bench import bench_cmd
+from .simulate import simulate_cmd
+
+app = typer.Typer(
+    name="smvs",
+    help="Sliding-mode visual servoing experiment runner for the KUKA KR6 R900 sixx: "
+    "simulate the paper's tasks, run in real time over KUKA RSI, log rosbags, analyze.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.command("simulate")(simulate_cmd)
+app.command("bench")(bench_cmd)
+app.add_typer(robot.app, name="robot")
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"smvs {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version."
+    ),
+) -> None:
+    """Sliding-mode visual servoing experiment runner."""
+
+
+def main() -> None:
+    app()

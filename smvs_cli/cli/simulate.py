@@ -1,0 +1,154 @@
+"""``smvs simulate``: the paper's simulated positioning and tracking tasks."""
+
+from __future__ import annotations
+
+import dataclasses
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ..config import CONTROLLERS, JACOBIANS, ErrorsConfig, TaskConfig, load_task, replace_task
+from ..core.uncertainty import ERROR_KEYS
+from .common import user_errors, with_progress, write_json
+
+Controller = Enum("Controller", {c.replace("-", "_"): c for c in CONTROLLERS}, type=str)  # type: ignore[misc]
+Jacobian = Enum("Jacobian", {j: j for j in JACOBIANS}, type=str)  # type: ignore[misc]
+
+
+class Task(str, Enum):
+    positioning = "positioning"
+    tracking = "tracking"
+
+
+def parse_errors(items: list[str] | None, base: ErrorsConfig) -> ErrorsConfig:
+    """``KEY=VALUE`` items -> ErrorsConfig (keys of SPEC section 6)."""
+    values = dataclasses.asdict(base)
+    for item in items or []:
+        key, sep, val = item.partition("=")
+        key = key.strip()
+        if not sep:
+            raise ValueError(f"--error {item!r}: expected KEY=VALUE, e.g. ce=0.2")
+        if key not in ERROR_KEYS:
+            raise ValueError(
+                f"--error {item!r}: unknown error key {key!r} (one of {', '.join(ERROR_KEYS)})"
+            )
+        try:
+            values[key] = float(val)
+        except ValueError:
+            raise ValueError(f"--error {item!r}: value {val!r} is not a number") from None
+    return ErrorsConfig(**values)
+
+
+def build_task(
+    task: str,
+    config: Path | None = None,
+    controller: str | None = None,
+    jacobian: str | None = None,
+    ts: float | None = None,
+    duration: float | None = None,
+    gain: float | None = None,
+    errors: list[str] | None = None,
+) -> TaskConfig:
+    """The task config with the command-line overrides applied and validated."""
+    cfg = load_task(config if config is not None else task)
+    if cfg.task != task:
+        raise ValueError(f"{config}: the config is for task {cfg.task!r}, not {task!r}")
+    changes: dict[str, object] = {}
+    if controller is not None:
+        changes["controller"] = controller
+    if jacobian is not None:
+        changes["jacobian"] = jacobian
+    if ts is not None:
+        if not ts > 0:
+            raise ValueError(f"--ts: sampling time must be > 0 s, got {ts}")
+        changes["ts_s"] = ts
+    if duration is not None:
+        if not duration > 0:
+            raise ValueError(f"--duration: must be > 0 s, got {duration}")
+        changes["duration_s"] = duration
+    if gain is not None:
+        if not gain > 0:
+            raise ValueError(f"--gain: switching gain must be > 0, got {gain}")
+        changes["u_plus"] = {**cfg.u_plus, (jacobian or cfg.jacobian): gain}
+    changes["errors"] = parse_errors(errors, cfg.errors)
+    return replace_task(cfg, **changes)
+
+
+def simulate_cmd(
+    task: Annotated[Task, typer.Argument(help="positioning (Sec 9) or tracking (Sec 10).")],
+    config: Annotated[
+        Path | None, typer.Option(help="Task YAML (default: the shipped config of TASK).")
+    ] = None,
+    controller: Annotated[
+        Controller | None, typer.Option(help="Control law (default from the config).")
+    ] = None,
+    jacobian: Annotated[
+        Jacobian | None, typer.Option(help="Jacobian map M (default from the config).")
+    ] = None,
+    ts: Annotated[float | None, typer.Option(help="Sampling time Ts in seconds.")] = None,
+    duration: Annotated[float | None, typer.Option(help="Simulated time in seconds.")] = None,
+    gain: Annotated[
+        float | None, typer.Option(help="Switching gain u+ (default: per Jacobian map).")
+    ] = None,
+    error: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--error",
+            help="Modeling error KEY=VALUE, repeatable: ce, te, mde, mre, dhe, qe, je "
+            "(SPEC section 6), e.g. --error ce=0.2 --error qe=0.175.",
+        ),
+    ] = None,
+    summary_json: Annotated[
+        str | None, typer.Option(help="Write the summary as JSON to FILE, or - for stdout.")
+    ] = None,
+    log: Annotated[
+        Path | None, typer.Option(help="Write the whole run as a ROS 2 bag (MCAP) to FILE.")
+    ] = None,
+) -> None:
+    """Simulate a task offline at a fixed step and print a summary of the run.
+
+    Example: smvs simulate tracking --controller smc-jerk --error ce=0.2 --summary-json -
+    """
+    from ..sim import simulate
+
+    with user_errors():
+        cfg = build_task(
+            task.value,
+            config,
+            controller.value if controller else None,
+            jacobian.value if jacobian else None,
+            ts,
+            duration,
+            gain,
+            error,
+        )
+        n = round(cfg.duration_s / cfg.ts_s)
+        prog, update = with_progress(summary_json != "-", f"{cfg.task} {cfg.controller}", n)
+        if prog is not None:
+            with prog:
+                result = simulate([cfg], progress=update)
+        else:
+            result = simulate([cfg])
+        summary = result.metrics[0]
+        if log is not None:
+            from ..bag.sim_log import write_sim_bag  # type: ignore[import-not-found]
+
+            write_sim_bag(log, result, 0)
+    if summary_json is not None:
+        write_json(summary, summary_json)
+    if summary_json != "-":
+        print_summary(summary)
+
+
+def print_summary(summary: dict[str, object]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    tab = Table(title="simulation summary", show_header=False)
+    tab.add_column("key")
+    tab.add_column("value", justify="right")
+    for k, v in summary.items():
+        tab.add_row(k, f"{v:.6g}" if isinstance(v, float) else str(v))
+    Console().print(tab)

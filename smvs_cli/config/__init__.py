@@ -1,0 +1,384 @@
+"""YAML configuration -> frozen dataclasses, with errors that name the file and the key.
+
+Unknown keys are rejected: a misspelled gain must never fall back to a default silently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from importlib import resources
+from pathlib import Path
+from typing import Any, TypeVar, get_args, get_origin, get_type_hints
+
+import yaml
+
+__all__ = [
+    "CameraConfig",
+    "ConfigError",
+    "DHConfig",
+    "ErrorsConfig",
+    "GainsConfig",
+    "JacobianParams",
+    "LimitsConfig",
+    "RobotConfig",
+    "TargetConfig",
+    "TaskConfig",
+    "TrajectoryConfig",
+    "config_dir",
+    "from_mapping",
+    "load_camera",
+    "load_robot",
+    "load_target",
+    "load_task",
+    "load_yaml",
+    "resolve_config_path",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration file or value is wrong; the message names file, key and value."""
+
+
+# ----------------------------------------------------------------------------- schema
+
+
+@dataclasses.dataclass(frozen=True)
+class DHConfig:
+    d_m: tuple[float, ...]
+    a_m: tuple[float, ...]
+    alpha_rad: tuple[float, ...]
+    offset_rad: tuple[float, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class LimitsConfig:
+    q_min_deg: tuple[float, ...]
+    q_max_deg: tuple[float, ...]
+    qd_max_deg_s: tuple[float, ...]
+    qdd_max_deg_s2: tuple[float, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotConfig:
+    name: str
+    dh: DHConfig
+    base_height_m: float
+    limits: LimitsConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    name: str
+    fx_px: float
+    fy_px: float
+    u0_px: float
+    v0_px: float
+    width_px: int
+    height_px: int
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    cMe: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class TargetConfig:
+    name: str
+    points_m: tuple[tuple[float, ...], ...]
+    dot_diameter_m: float = 0.02
+    screen_size_m: tuple[float, ...] = (0.3, 0.3)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryConfig:
+    """Target motion. ``kind``: static | ellipse | circle."""
+
+    kind: str = "static"
+    # static: either the object pose F_M_O, or the desired camera pose F_M_C* (then
+    # F_M_O = F_M_C* cstar_M_o). Compact notation.
+    pose: tuple[float, ...] | None = None
+    desired_camera_pose: tuple[float, ...] | None = None
+    # circle (Sec 11): radius, trapezoidal angular speed profile.
+    radius_m: float = 0.085
+    omega_rad_s: float = 0.1
+    alpha_rad_s2: float = 1.0
+    # circle: the object pose at t = 0 (compact notation); the circle lies in its xy plane.
+    start_pose: tuple[float, ...] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class GainsConfig:
+    ka: float
+    kj2: float
+    kj1: float | None = None
+
+    @property
+    def kj1_value(self) -> float:
+        return 3.0 * math.sqrt(self.kj2) if self.kj1 is None else self.kj1
+
+
+@dataclasses.dataclass(frozen=True)
+class JacobianParams:
+    dls_lambda: float = 1e-3
+    adjsat_epsilon: float = 1e12
+    svd_tol: float = 1e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class ErrorsConfig:
+    """Modeling errors of Sec 10.3 (SPEC section 6). All zero: the ideal case."""
+
+    ce: float = 0.0
+    te: float = 0.0
+    mde: float = 0.0
+    mre: float = 0.0
+    dhe: float = 0.0
+    qe: float = 0.0
+    je: float = 0.0
+
+    def nonzero(self) -> dict[str, float]:
+        return {k: v for k, v in dataclasses.asdict(self).items() if v != 0.0}
+
+
+CONTROLLERS = ("smc-acc", "smc-jerk", "smc-vel", "cont-vel", "cont-acc")
+JACOBIANS = ("pinv", "transpose", "dls", "adjsat", "svd")
+TASKS = ("positioning", "tracking")
+TRAJECTORIES = ("static", "ellipse", "circle")
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+    task: str
+    robot: str
+    camera: str
+    target: str
+    ts_s: float
+    duration_s: float
+    q0_rad: tuple[float, ...]
+    cstar_M_o: tuple[float, ...]
+    trajectory: TrajectoryConfig
+    gains: GainsConfig
+    u_plus: dict[str, float]
+    controller: str = "smc-acc"
+    jacobian: str = "pinv"
+    jacobian_params: JacobianParams = dataclasses.field(default_factory=JacobianParams)
+    refine_q0: bool = False
+    initial_state: str = "rest"
+    errors: ErrorsConfig = dataclasses.field(default_factory=ErrorsConfig)
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def config_dir() -> Path:
+    """The shipped ``configs/`` folder: inside the wheel, or the repository's in a checkout."""
+    pkg = resources.files("smvs_cli")
+    shipped = Path(str(pkg)) / "_configs"
+    if shipped.is_dir():
+        return shipped
+    repo = Path(str(pkg)).parent / "configs"
+    if repo.is_dir():
+        return repo
+    raise ConfigError("cannot find the shipped configs/ folder (broken install?)")
+
+
+def resolve_config_path(name_or_path: str | Path, kind: str) -> Path:
+    """A path to a YAML file, or the name of a shipped one under ``configs/<kind>/``."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.is_file():
+            raise ConfigError(f"{p}: no such config file")
+        return p
+    shipped = config_dir() / kind / f"{name_or_path}.yaml"
+    if not shipped.is_file():
+        avail = sorted(f.stem for f in (config_dir() / kind).glob("*.yaml"))
+        raise ConfigError(
+            f"unknown {kind} config {str(name_or_path)!r} (shipped: {', '.join(avail)})"
+        )
+    return shipped
+
+
+def load_yaml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}".replace("\n", " ")) from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+T = TypeVar("T")
+
+
+def _convert(tp: Any, value: Any, where: str) -> Any:
+    origin = get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if value is None:
+            if type(None) in get_args(tp):
+                return None
+            raise ConfigError(f"{where}: must not be null")
+        return _convert(args[0], value, where)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+        return from_mapping(typing.cast(type, tp), value, where)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(float(value)):
+            raise ConfigError(f"{where}: must be finite, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        inner = get_args(tp)[0]
+        return tuple(_convert(inner, v, f"{where}[{i}]") for i, v in enumerate(value))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+        kt, vt = get_args(tp)
+        return {_convert(kt, k, where): _convert(vt, v, f"{where}.{k}") for k, v in value.items()}
+    raise ConfigError(f"{where}: unsupported type {tp!r}")  # pragma: no cover
+
+
+def from_mapping(cls: type[T], data: dict[str, Any], where: str) -> T:
+    """Build the frozen dataclass ``cls`` from ``data``; ``where`` prefixes error messages."""
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown key {unknown[0]!r} (expected one of: {', '.join(fields)})"
+        )
+    kwargs = {}
+    for name, f in fields.items():
+        key = f"{where}.{name}" if where and not where.endswith(":") else f"{where} {name}"
+        if name in data:
+            kwargs[name] = _convert(hints[name], data[name], key.strip())
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"{key.strip()}: missing required key")
+    return cls(**kwargs)
+
+
+def _check_len(where: str, values: tuple[float, ...], n: int) -> None:
+    if len(values) != n:
+        raise ConfigError(f"{where}: expected {n} values, got {len(values)}")
+
+
+def load_robot(name_or_path: str | Path = "kr6r900sixx") -> RobotConfig:
+    path = resolve_config_path(name_or_path, "robot")
+    cfg = from_mapping(RobotConfig, load_yaml(path), f"{path}:")
+    for fld in dataclasses.fields(DHConfig):
+        _check_len(f"{path}: dh.{fld.name}", getattr(cfg.dh, fld.name), 6)
+    for fld in dataclasses.fields(LimitsConfig):
+        _check_len(f"{path}: limits.{fld.name}", getattr(cfg.limits, fld.name), 6)
+    return cfg
+
+
+def load_camera(name_or_path: str | Path = "sim") -> CameraConfig:
+    path = resolve_config_path(name_or_path, "camera")
+    cfg = from_mapping(CameraConfig, load_yaml(path), f"{path}:")
+    _check_len(f"{path}: cMe", cfg.cMe, 6)
+    for key in ("fx_px", "fy_px"):
+        if getattr(cfg, key) <= 0:
+            raise ConfigError(f"{path}: {key} must be > 0, got {getattr(cfg, key)}")
+    return cfg
+
+
+def load_target(name_or_path: str | Path = "sim_square") -> TargetConfig:
+    path = resolve_config_path(name_or_path, "target")
+    cfg = from_mapping(TargetConfig, load_yaml(path), f"{path}:")
+    for i, p in enumerate(cfg.points_m):
+        _check_len(f"{path}: points_m[{i}]", p, 3)
+    return cfg
+
+
+def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
+    """Check the values of a task config (names, signs, lengths)."""
+    if cfg.task not in TASKS:
+        raise ConfigError(f"{where} task: unknown task {cfg.task!r} (one of {', '.join(TASKS)})")
+    if cfg.controller not in CONTROLLERS:
+        raise ConfigError(
+            f"{where} controller: unknown controller {cfg.controller!r} "
+            f"(one of {', '.join(CONTROLLERS)})"
+        )
+    if cfg.jacobian not in JACOBIANS:
+        raise ConfigError(
+            f"{where} jacobian: unknown Jacobian map {cfg.jacobian!r} "
+            f"(one of {', '.join(JACOBIANS)})"
+        )
+    if cfg.trajectory.kind not in TRAJECTORIES:
+        raise ConfigError(
+            f"{where} trajectory.kind: unknown trajectory {cfg.trajectory.kind!r} "
+            f"(one of {', '.join(TRAJECTORIES)})"
+        )
+    if not cfg.ts_s > 0:
+        raise ConfigError(f"{where} ts_s: sampling time must be > 0 s, got {cfg.ts_s}")
+    if not cfg.duration_s > 0:
+        raise ConfigError(f"{where} duration_s: must be > 0 s, got {cfg.duration_s}")
+    if cfg.duration_s / cfg.ts_s > 5e7:
+        raise ConfigError(
+            f"{where} duration_s/ts_s: more than 5e7 steps ({cfg.duration_s / cfg.ts_s:.3g})"
+        )
+    for key in ("ka", "kj2"):
+        if not getattr(cfg.gains, key) > 0:
+            raise ConfigError(f"{where} gains.{key}: must be > 0, got {getattr(cfg.gains, key)}")
+    if cfg.gains.kj1 is not None and not cfg.gains.kj1 > 0:
+        raise ConfigError(f"{where} gains.kj1: must be > 0, got {cfg.gains.kj1}")
+    for k, v in cfg.u_plus.items():
+        if k not in JACOBIANS:
+            raise ConfigError(f"{where} u_plus: unknown Jacobian map {k!r}")
+        if not v > 0:
+            raise ConfigError(f"{where} u_plus.{k}: switching gain must be > 0, got {v}")
+    if cfg.initial_state not in ("rest", "sliding"):
+        raise ConfigError(
+            f"{where} initial_state: must be 'rest' or 'sliding', got {cfg.initial_state!r}"
+        )
+    _check_len(f"{where} q0_rad", cfg.q0_rad, 6)
+    _check_len(f"{where} cstar_M_o", cfg.cstar_M_o, 6)
+    for key in ("ce", "te", "dhe", "je"):
+        val = getattr(cfg.errors, key)
+        if not -1.0 < val < 10.0:
+            raise ConfigError(f"{where} errors.{key}: relative error out of range, got {val}")
+    tr = cfg.trajectory
+    if tr.kind == "static" and (tr.pose is None) == (tr.desired_camera_pose is None):
+        raise ConfigError(
+            f"{where} trajectory: a static target needs exactly one of 'pose' or "
+            "'desired_camera_pose'"
+        )
+    for key in ("pose", "desired_camera_pose", "start_pose"):
+        val = getattr(tr, key)
+        if val is not None:
+            _check_len(f"{where} trajectory.{key}", val, 6)
+    return cfg
+
+
+def load_task(name_or_path: str | Path) -> TaskConfig:
+    """Load a task config by shipped name (``tracking``) or path, and validate it."""
+    path = resolve_config_path(name_or_path, "tasks")
+    cfg = from_mapping(TaskConfig, load_yaml(path), f"{path}:")
+    return validate_task(cfg, f"{path}:")
+
+
+def replace_task(cfg: TaskConfig, **changes: Any) -> TaskConfig:
+    """A copy of ``cfg`` with ``changes``, validated again."""
+    return validate_task(dataclasses.replace(cfg, **changes), "option")

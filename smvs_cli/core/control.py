@@ -1,0 +1,141 @@
+"""Control laws of SPEC section 4 and the Jacobian maps M of J_s. Batched over leading axes.
+
+=========  ==================  ============================================================
+name       commanded signal    law
+=========  ==================  ============================================================
+smc-vel    joint velocity      (27)/(28): qd_c = -M sign(e) u+
+smc-acc    joint acceleration  (33)/(34): qdd_c = -Ka^-1 M sign(e + Ka ed) u+
+smc-jerk   joint jerk          (39)/(40): qddd_c = -Kj2^-1 M sign(e + Kj1 ed + Kj2 edd) u+
+cont-vel   joint velocity      (43): qd_c = -M (Ka^-1 e + de/dt)
+cont-acc   joint acceleration  (46): qdd_c = -M (Kj2^-1 e + Kj2^-1 Kj1 ed + Jd qd + d(ed)/dt)
+=========  ==================  ============================================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .spatial import Array
+
+__all__ = [
+    "LAWS",
+    "Gains",
+    "Law",
+    "adjugate",
+    "continuous_command",
+    "jacobian_map",
+    "sliding_variable",
+    "smc_command",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class Law:
+    name: str
+    order: int  # 1: velocity, 2: acceleration, 3: jerk (the commanded signal)
+    sliding: bool  # discontinuous (SMC) or continuous
+    surface_order: int  # order of the error dynamics phi: 0 (e), 1 (e + Ka ed), 2
+    equivalent: str  # the law it is compared with
+
+
+LAWS: dict[str, Law] = {
+    "smc-vel": Law("smc-vel", 1, True, 0, "cont-vel"),
+    "smc-acc": Law("smc-acc", 2, True, 1, "cont-vel"),
+    "smc-jerk": Law("smc-jerk", 3, True, 2, "cont-acc"),
+    "cont-vel": Law("cont-vel", 1, False, 1, "smc-acc"),
+    "cont-acc": Law("cont-acc", 2, False, 2, "smc-jerk"),
+}
+
+COMMAND_KIND = {1: "velocity", 2: "acceleration", 3: "jerk"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Gains:
+    ka: float
+    kj1: float
+    kj2: float
+
+
+def adjugate(A: Array) -> Array:
+    """adj(A) for square matrices (..., n, n), through the SVD (well defined when singular)."""
+    U, S, Vt = np.linalg.svd(A)
+    n = S.shape[-1]
+    # prod_{j != i} s_j, without dividing by s_i
+    prods = np.empty_like(S)
+    for i in range(n):
+        prods[..., i] = np.prod(np.delete(S, i, axis=-1), axis=-1)
+    sign = np.linalg.det(U) * np.linalg.det(Vt)
+    V = np.swapaxes(Vt, -1, -2)
+    return sign[..., None, None] * (V * prods[..., None, :]) @ np.swapaxes(U, -1, -2)
+
+
+def jacobian_map(
+    J: Array,
+    kind: str,
+    dls_lambda: float = 1e-3,
+    adjsat_epsilon: float = 1e12,
+    svd_tol: float = 1e-6,
+) -> Array:
+    """The matrix M that replaces J_s^+ in the laws, shape (..., 6, 6).
+
+    ``pinv``: Moore-Penrose; ``transpose``: J^T; ``dls``: (48) J^T (J J^T + lambda^2 I)^-1;
+    ``adjsat``: (49) J^T adj(J J^T) sat(det(J J^T)^-1, epsilon); ``svd``: truncated-SVD
+    pseudoinverse, singular values below ``svd_tol`` times the largest set to zero.
+    """
+    Jt = np.swapaxes(J, -1, -2)
+    if kind == "transpose":
+        return Jt
+    if kind == "pinv":
+        return np.linalg.pinv(J)
+    if kind == "svd":
+        return np.linalg.pinv(J, rcond=svd_tol)
+    JJt = J @ Jt
+    if kind == "dls":
+        n = J.shape[-2]
+        return Jt @ np.linalg.inv(JJt + dls_lambda**2 * np.eye(n))
+    if kind == "adjsat":
+        det = np.linalg.det(JJt)
+        with np.errstate(divide="ignore"):
+            inv_det = np.where(det != 0.0, 1.0 / det, np.inf)
+        sat = np.clip(inv_det, -adjsat_epsilon, adjsat_epsilon)
+        return Jt @ adjugate(JJt) * sat[..., None, None]
+    raise ValueError(f"unknown Jacobian map {kind!r}")
+
+
+def sliding_variable(surface_order: int, e: Array, ed: Array, edd: Array, g: Gains) -> Array:
+    """phi: e (23), e + Ka ed (29), or e + Kj1 ed + Kj2 edd (35)."""
+    if surface_order == 0:
+        return e
+    if surface_order == 1:
+        return e + g.ka * ed
+    return e + g.kj1 * ed + g.kj2 * edd
+
+
+def smc_command(M: Array, phi: Array, u_plus: Array | float, k: Array | float) -> Array:
+    """-k^-1 M sign(phi) u+ (k = 1, Ka or Kj2)."""
+    scale = np.asarray(u_plus) / np.asarray(k)
+    return -(M @ np.sign(phi)[..., None])[..., 0] * np.asarray(scale)[..., None]
+
+
+def continuous_command(
+    law: str,
+    M: Array,
+    e: Array,
+    ed: Array,
+    g: Gains,
+    de_dt: Array,
+    jdot_qd: Array | None = None,
+) -> Array:
+    """(43) for ``cont-vel`` (``de_dt``: de/dt at frozen q); (46) for ``cont-acc``
+    (``de_dt``: d(ed)/dt at frozen q and qd, ``jdot_qd``: J-dot qd)."""
+    if law == "cont-vel":
+        rhs = e / g.ka + de_dt
+    elif law == "cont-acc":
+        if jdot_qd is None:
+            raise ValueError("cont-acc needs jdot_qd")
+        rhs = e / g.kj2 + (g.kj1 / g.kj2) * ed + jdot_qd + de_dt
+    else:
+        raise ValueError(f"not a continuous law: {law!r}")
+    return -(M @ rhs[..., None])[..., 0]

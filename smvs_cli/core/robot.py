@@ -1,0 +1,137 @@
+"""KR6 R900 sixx kinematics: DH chain, forward kinematics, flange Jacobian, limits.
+
+All functions broadcast over leading axes of ``q`` (shape (..., 6)); the DH parameters of a
+:class:`RobotModel` may carry a leading batch axis too (one model per scenario).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .spatial import Array, trans
+
+__all__ = ["RobotModel", "fk", "fk_chain", "flange_jacobian", "joint_to_dh_theta"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RobotModel:
+    """Standard-DH serial chain. A_i = Rz(q_i + offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i).
+
+    Attributes
+    ----------
+    d_m, a_m, alpha_rad : ndarray, shape (..., 6)
+    offset_rad : ndarray, shape (6,)
+    T_F_0 : ndarray, shape (4, 4)
+        Pose of DH frame 0 in the robot base frame F.
+    q_min_rad, q_max_rad, qd_max_rad_s, qdd_max_rad_s2 : ndarray, shape (6,)
+    """
+
+    name: str
+    d_m: Array
+    a_m: Array
+    alpha_rad: Array
+    offset_rad: Array
+    T_F_0: Array
+    q_min_rad: Array
+    q_max_rad: Array
+    qd_max_rad_s: Array
+    qdd_max_rad_s2: Array
+
+    @classmethod
+    def from_config(cls, cfg: object) -> RobotModel:
+        """From a :class:`smvs_cli.config.RobotConfig`."""
+        dh = cfg.dh  # type: ignore[attr-defined]
+        lim = cfg.limits  # type: ignore[attr-defined]
+        return cls(
+            name=cfg.name,  # type: ignore[attr-defined]
+            d_m=np.array(dh.d_m, dtype=float),
+            a_m=np.array(dh.a_m, dtype=float),
+            alpha_rad=np.array(dh.alpha_rad, dtype=float),
+            offset_rad=np.array(dh.offset_rad, dtype=float),
+            T_F_0=trans(0.0, 0.0, cfg.base_height_m),  # type: ignore[attr-defined]
+            q_min_rad=np.deg2rad(lim.q_min_deg),
+            q_max_rad=np.deg2rad(lim.q_max_deg),
+            qd_max_rad_s=np.deg2rad(lim.qd_max_deg_s),
+            qdd_max_rad_s2=np.deg2rad(lim.qdd_max_deg_s2),
+        )
+
+    def replace(self, **changes: ArrayLike) -> RobotModel:
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+    @property
+    def link_constants(self) -> Array:
+        """C_i = Tz(d_i) Tx(a_i) Rx(alpha_i), shape (..., 6, 4, 4); A_i = Rz(theta_i) C_i."""
+        d, a, al = np.broadcast_arrays(self.d_m, self.a_m, self.alpha_rad)
+        C = np.zeros((*d.shape, 4, 4))
+        ca, sa = np.cos(al), np.sin(al)
+        C[..., 0, 0] = 1.0
+        C[..., 0, 3] = a
+        C[..., 1, 1] = ca
+        C[..., 1, 2] = -sa
+        C[..., 2, 1] = sa
+        C[..., 2, 2] = ca
+        C[..., 2, 3] = d
+        C[..., 3, 3] = 1.0
+        return C
+
+
+def joint_to_dh_theta(model: RobotModel, q: ArrayLike) -> Array:
+    return np.asarray(q, dtype=float) + model.offset_rad
+
+
+def _link_transforms(C: Array, theta: Array) -> Array:
+    """A_i = Rz(theta_i) C_i for theta (..., 6) and C (..., 6, 4, 4) -> (..., 6, 4, 4)."""
+    c = np.cos(theta)[..., None]
+    s = np.sin(theta)[..., None]
+    shape = np.broadcast_shapes(C.shape[:-2], theta.shape)
+    A = np.empty((*shape, 4, 4))
+    C0 = C[..., 0, :]
+    C1 = C[..., 1, :]
+    A[..., 0, :] = c * C0 - s * C1
+    A[..., 1, :] = s * C0 + c * C1
+    A[..., 2, :] = C[..., 2, :]
+    A[..., 3, :] = C[..., 3, :]
+    return A
+
+
+def fk_chain(model: RobotModel, q: ArrayLike, C: Array | None = None) -> Array:
+    """Poses in F of DH frames 0..6, shape (..., 7, 4, 4). ``C``: cached link constants."""
+    theta = joint_to_dh_theta(model, q)
+    A = _link_transforms(model.link_constants if C is None else C, theta)
+    frames = np.empty((*A.shape[:-3], 7, 4, 4))
+    T = np.broadcast_to(model.T_F_0, (*A.shape[:-3], 4, 4))
+    frames[..., 0, :, :] = T
+    for i in range(6):
+        T = T @ A[..., i, :, :]
+        frames[..., i + 1, :, :] = T
+    return frames
+
+
+def fk(model: RobotModel, q: ArrayLike, C: Array | None = None) -> Array:
+    """Flange pose F_M_E (DH frame 6 in F), shape (..., 4, 4)."""
+    theta = joint_to_dh_theta(model, q)
+    A = _link_transforms(model.link_constants if C is None else C, theta)
+    # pairwise products: fewer sequential matmuls than a left-to-right chain
+    P = A[..., 0::2, :, :] @ A[..., 1::2, :, :]
+    return model.T_F_0 @ (P[..., 0, :, :] @ P[..., 1, :, :] @ P[..., 2, :, :])
+
+
+def flange_jacobian(frames: Array) -> Array:
+    """Geometric Jacobian eJe (..., 6, 6) of the flange twist (v, w), expressed in the flange.
+
+    ``frames``: the output of :func:`fk_chain`. Joint i turns about z of DH frame i-1.
+    """
+    z = frames[..., :6, :3, 2]  # (..., 6, 3)
+    p = frames[..., :6, :3, 3]
+    pe = frames[..., 6, :3, 3]
+    jv = np.cross(z, pe[..., None, :] - p)  # (..., 6, 3)
+    J_F = np.concatenate([jv, z], axis=-1)  # (..., 6 joints, 6)
+    J_F = np.swapaxes(J_F, -1, -2)  # (..., 6, 6 joints)
+    Rt = np.swapaxes(frames[..., 6, :3, :3], -1, -2)
+    out = np.empty_like(J_F)
+    out[..., :3, :] = Rt @ J_F[..., :3, :]
+    out[..., 3:, :] = Rt @ J_F[..., 3:, :]
+    return out

@@ -1,0 +1,76 @@
+"""Modeling errors of Sec 10.3, (59)-(65) (SPEC section 6).
+
+The controller believes a wrong model (``mde``, ``mre``, ``dhe``, ``qe``, ``je``, ``te``);
+the plant stays true except for ``ce``, which changes what the plant executes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .robot import RobotModel
+from .spatial import Array, compact_to_matrix, matrix_to_compact
+
+__all__ = [
+    "DH_PATTERN_A",
+    "DH_PATTERN_D",
+    "ERROR_KEYS",
+    "JE_PATTERN",
+    "SIGMA",
+    "executed",
+    "perturb_cMe",
+    "perturb_dh",
+    "perturb_jacobian",
+    "perturb_q",
+    "perturb_rate",
+]
+
+ERROR_KEYS = ("ce", "te", "mde", "mre", "dhe", "qe", "je")
+
+SIGMA = np.array([-1.0, 1.0, -1.0, -1.0, -1.0, 1.0])
+DH_PATTERN_D = np.array([-1.0, -1.0, 1.0, -1.0, 1.0, 1.0])
+DH_PATTERN_A = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
+JE_PATTERN = np.array(
+    [
+        [-1, -1, -1, 1, 1, -1],
+        [-1, 1, 1, -1, 1, 1],
+        [1, -1, -1, 1, -1, -1],
+        [-1, 1, 1, -1, 1, 1],
+        [1, 1, -1, 1, 1, -1],
+        [1, 1, -1, 1, 1, 1],
+    ],
+    dtype=float,
+)
+
+
+def executed(commanded: Array, ce: Array | float) -> Array:
+    """(59)/(60): what the low-level controller executes, commanded + ce sigma o |commanded|."""
+    return commanded + np.asarray(ce)[..., None] * SIGMA * np.abs(commanded)
+
+
+def perturb_rate(rate: Array, te: Array | float) -> Array:
+    """(61): the target-motion estimate ds/dt + te sigma o |ds/dt|."""
+    return rate + np.asarray(te)[..., None] * SIGMA * np.abs(rate)
+
+
+def perturb_cMe(cMe: Array, mde: float, mre: float) -> Array:
+    """(62): cMe + [mde [1 -1 1], mre [1 -1 -1]] in compact notation."""
+    delta = np.array([mde, -mde, mde, mre, -mre, -mre])
+    return compact_to_matrix(matrix_to_compact(cMe) + delta)
+
+
+def perturb_dh(model: RobotModel, dhe: float) -> RobotModel:
+    """(63): d and a scaled by (1 + dhe pattern)."""
+    return model.replace(
+        d_m=model.d_m * (1.0 + dhe * DH_PATTERN_D), a_m=model.a_m * (1.0 + dhe * DH_PATTERN_A)
+    )
+
+
+def perturb_q(q: Array, qe: Array | float) -> Array:
+    """(64): the controller's q = true q + qe sigma."""
+    return q + np.asarray(qe)[..., None] * SIGMA
+
+
+def perturb_jacobian(J: Array, je: Array | float) -> Array:
+    """(65): J_s + je P o |J_s|."""
+    return J + np.asarray(je)[..., None, None] * JE_PATTERN * np.abs(J)

@@ -1,0 +1,64 @@
+"""Simulator benchmark: single-scenario steps/s and batch scenario-steps/s, side by side."""
+
+from __future__ import annotations
+
+import dataclasses
+import statistics
+
+from ..config import ErrorsConfig, TaskConfig, load_task, replace_task
+from .simulator import simulate
+
+__all__ = ["ERROR_CASES", "bench_simulator", "error_case_batch"]
+
+# Fig 10/11 cases (SPEC section 6)
+ERROR_CASES: dict[str, dict[str, float]] = {
+    "a": {},
+    "b": {"ce": 0.2},
+    "c": {"te": 0.4},
+    "d": {"mde": 0.05, "mre": 0.35},
+    "e": {"dhe": 0.2},
+    "f": {"qe": 0.175},
+}
+ALL_ERRORS = {"ce": 0.2, "te": 0.2, "mde": 0.02, "mre": 0.2, "dhe": 0.1, "qe": 0.1}
+
+
+def error_case_batch(base: TaskConfig, order: str = "acc") -> list[TaskConfig]:
+    """The 18 scenarios of Fig 10 (acc) or Fig 11 (jerk): 6 cases x {SMC J+, SMC J^T, cont}."""
+    smc, cont = ("smc-acc", "cont-vel") if order == "acc" else ("smc-jerk", "cont-acc")
+    out = []
+    for errs in ERROR_CASES.values():
+        e = ErrorsConfig(**errs)
+        for ctl, jac in ((smc, "pinv"), (smc, "transpose"), (cont, "pinv")):
+            out.append(replace_task(base, controller=ctl, jacobian=jac, errors=e))
+    return out
+
+
+def bench_simulator(
+    duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int = 3
+) -> dict[str, object]:
+    """Median over ``repeats`` of: one tracking run (smc-acc, pinv) and the 18-scenario batch,
+    run alternately so that both see the same machine load."""
+    base = replace_task(load_task("tracking"), duration_s=duration_s, ts_s=ts_s)
+    single_cfg = dataclasses.replace(base, controller="smc-acc", jacobian="pinv")
+    batch = error_case_batch(base)
+    single, multi = [], []
+    for _ in range(repeats):
+        r = simulate([single_cfg])
+        single.append(r.steps / r.wall_s)
+        rb = simulate(batch)
+        multi.append(rb.steps * len(batch) / rb.wall_s)
+    s_med = statistics.median(single)
+    m_med = statistics.median(multi)
+    return {
+        "task": "tracking",
+        "ts": ts_s,
+        "duration": duration_s,
+        "steps": round(duration_s / ts_s),
+        "repeats": repeats,
+        "single_steps_per_s_median": s_med,
+        "single_steps_per_s_runs": single,
+        "batch_scenarios": len(batch),
+        "batch_scenario_steps_per_s_median": m_med,
+        "batch_scenario_steps_per_s_runs": multi,
+        "batch_over_single_ratio": m_med / s_med,
+    }
