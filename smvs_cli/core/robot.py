@@ -13,7 +13,15 @@ from numpy.typing import ArrayLike
 
 from .spatial import Array, trans
 
-__all__ = ["RobotModel", "fk", "fk_chain", "flange_jacobian", "joint_to_dh_theta"]
+__all__ = [
+    "RobotModel",
+    "chain_flange",
+    "chain_frames",
+    "fk",
+    "fk_chain",
+    "flange_jacobian",
+    "joint_to_dh_theta",
+]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -97,12 +105,13 @@ def _link_transforms(C: Array, theta: Array) -> Array:
     return A
 
 
-def fk_chain(model: RobotModel, q: ArrayLike, C: Array | None = None) -> Array:
-    """Poses in F of DH frames 0..6, shape (..., 7, 4, 4). ``C``: cached link constants."""
-    theta = joint_to_dh_theta(model, q)
-    A = _link_transforms(model.link_constants if C is None else C, theta)
-    frames = np.empty((*A.shape[:-3], 7, 4, 4))
-    T = np.broadcast_to(model.T_F_0, (*A.shape[:-3], 4, 4))
+def chain_frames(C: Array, T_F_0: Array, offset: Array, q: ArrayLike) -> Array:
+    """Poses in F of DH frames 0..6, shape (..., 7, 4, 4), from link constants C
+    (..., 6, 4, 4), base pose T_F_0 (..., 4, 4) and joint offsets (..., 6); all broadcast."""
+    A = _link_transforms(C, np.asarray(q, dtype=float) + offset)
+    lead = np.broadcast_shapes(A.shape[:-3], np.shape(T_F_0)[:-2])
+    frames = np.empty((*lead, 7, 4, 4))
+    T = np.broadcast_to(T_F_0, (*lead, 4, 4))
     frames[..., 0, :, :] = T
     for i in range(6):
         T = T @ A[..., i, :, :]
@@ -110,13 +119,21 @@ def fk_chain(model: RobotModel, q: ArrayLike, C: Array | None = None) -> Array:
     return frames
 
 
-def fk(model: RobotModel, q: ArrayLike, C: Array | None = None) -> Array:
-    """Flange pose F_M_E (DH frame 6 in F), shape (..., 4, 4)."""
-    theta = joint_to_dh_theta(model, q)
-    A = _link_transforms(model.link_constants if C is None else C, theta)
-    # pairwise products: fewer sequential matmuls than a left-to-right chain
+def chain_flange(C: Array, T_F_0: Array, offset: Array, q: ArrayLike) -> Array:
+    """The last frame of :func:`chain_frames` only, by pairwise products (fewer matmuls)."""
+    A = _link_transforms(C, np.asarray(q, dtype=float) + offset)
     P = A[..., 0::2, :, :] @ A[..., 1::2, :, :]
-    return model.T_F_0 @ (P[..., 0, :, :] @ P[..., 1, :, :] @ P[..., 2, :, :])
+    return (T_F_0 @ P[..., 0, :, :]) @ (P[..., 1, :, :] @ P[..., 2, :, :])
+
+
+def fk_chain(model: RobotModel, q: ArrayLike) -> Array:
+    """Poses in F of DH frames 0..6, shape (..., 7, 4, 4)."""
+    return chain_frames(model.link_constants, model.T_F_0, model.offset_rad, q)
+
+
+def fk(model: RobotModel, q: ArrayLike) -> Array:
+    """Flange pose F_M_E (DH frame 6 in F), shape (..., 4, 4)."""
+    return chain_flange(model.link_constants, model.T_F_0, model.offset_rad, q)
 
 
 def flange_jacobian(frames: Array) -> Array:

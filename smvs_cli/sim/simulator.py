@@ -20,9 +20,9 @@ import numpy as np
 from ..config import TaskConfig
 from ..core.control import COMMAND_KIND, jacobian_map
 from ..core.features import interaction_matrix
-from ..core.robot import fk, fk_chain, flange_jacobian
+from ..core.robot import chain_flange, chain_frames, fk, fk_chain, flange_jacobian
 from ..core.spatial import Array, inv_se3, thetau_from_rotation, twist_transform
-from ..core.uncertainty import SIGMA, perturb_jacobian
+from ..core.uncertainty import executed, perturb_jacobian, perturb_q, perturb_rate
 from .scenario import Scenario, build_scenario, desired_camera_pose
 
 __all__ = ["SimResult", "simulate"]
@@ -83,18 +83,13 @@ class _Kinematics:
 
     def features(self, q: Array, Tstar_inv: Array) -> Array:
         """q (B, P, 6), Tstar_inv (B, P, 4, 4) -> s (B, P, 6)."""
-        theta = q + self.offset[:, None, :]
-        c = np.cos(theta)[..., None]
-        s = np.sin(theta)[..., None]
-        C = self.C[:, None]
-        A = np.empty((*theta.shape, 4, 4))
-        A[..., 0, :] = c * C[..., 0, :] - s * C[..., 1, :]
-        A[..., 1, :] = s * C[..., 0, :] + c * C[..., 1, :]
-        A[..., 2:, :] = C[..., 2:, :]
-        P = A[..., 0::2, :, :] @ A[..., 1::2, :, :]
-        T = (self.T_F_0[:, None] @ P[..., 0, :, :]) @ (P[..., 1, :, :] @ P[..., 2, :, :])
+        T = chain_flange(self.C[:, None], self.T_F_0[:, None], self.offset[:, None], q)
         X = Tstar_inv @ (T @ self.eMc[:, None])
         return np.concatenate([X[..., :3, 3], thetau_from_rotation(X[..., :3, :3])], axis=-1)
+
+    def chain(self, q: Array) -> Array:
+        """DH frames (B, 7, 4, 4) at q (B, 6)."""
+        return chain_frames(self.C, self.T_F_0, self.offset, q)
 
 
 def _refine_q0(sc: Scenario, q0: Array, iters: int = 20) -> Array:
@@ -114,16 +109,201 @@ def _refine_q0(sc: Scenario, q0: Array, iters: int = 20) -> Array:
     return q
 
 
+@dataclasses.dataclass
+class _Batch:
+    """Per-scenario constants of a batch, as arrays with a leading axis B."""
+
+    scs: list[Scenario]
+    ts: float
+    h: float
+    order: np.ndarray
+    law: np.ndarray  # 0 SMC, 1 cont-vel, 2 cont-acc
+    c1: Array
+    c2: Array
+    smc_scale: Array
+    ka: Array
+    kj1: Array
+    kj2: Array
+    ce: Array
+    te: Array
+    qe: Array
+    je: Array
+    mapk: np.ndarray
+    lam: Array
+    eps: Array
+    tol: Array
+    true_kin: _Kinematics
+    model_kin: _Kinematics
+    cVe_model: Array
+
+    @classmethod
+    def build(cls, scs: list[Scenario], ts: float) -> _Batch:
+        f = lambda vals: np.asarray(vals, dtype=float)  # noqa: E731
+        order = np.array([sc.law.order for sc in scs], dtype=np.int64)
+        surf = np.array([sc.law.surface_order for sc in scs])
+        ka = f([sc.gains.ka for sc in scs])
+        kj1 = f([sc.gains.kj1 for sc in scs])
+        kj2 = f([sc.gains.kj2 for sc in scs])
+        k_smc = np.where(order == 1, 1.0, np.where(order == 2, ka, kj2))
+        err = [sc.cfg.errors for sc in scs]
+        jp = [sc.cfg.jacobian_params for sc in scs]
+        law = [0 if sc.law.sliding else (1 if sc.law.name == "cont-vel" else 2) for sc in scs]
+        return cls(
+            scs=scs,
+            ts=ts,
+            h=FD_STEP_S,
+            order=order,
+            law=np.array(law, dtype=np.int64),
+            c1=np.where(surf == 1, ka, np.where(surf == 2, kj1, 0.0)),
+            c2=np.where(surf == 2, kj2, 0.0),
+            smc_scale=f([sc.u_plus for sc in scs]) / k_smc,
+            ka=ka,
+            kj1=kj1,
+            kj2=kj2,
+            ce=f([x.ce for x in err]),
+            te=f([x.te for x in err]),
+            qe=f([x.qe for x in err]),
+            je=f([x.je for x in err]),
+            mapk=np.array([MAP_CODES[sc.cfg.jacobian] for sc in scs], dtype=np.int64),
+            lam=f([p.dls_lambda for p in jp]),
+            eps=f([p.adjsat_epsilon for p in jp]),
+            tol=f([p.svd_tol for p in jp]),
+            true_kin=_Kinematics(
+                [sc.true_robot for sc in scs], _stack([inv_se3(sc.cMe_true) for sc in scs])
+            ),
+            model_kin=_Kinematics(
+                [sc.model_robot for sc in scs], _stack([inv_se3(sc.cMe_model) for sc in scs])
+            ),
+            cVe_model=_stack([twist_transform(sc.cMe_model) for sc in scs]),
+        )
+
+    def target_block(self, k0: int, k1: int) -> Array:
+        """Inverse desired camera poses at t_k + {0, +h, -h}, k0 <= k < k1: (B, K, 3, 4, 4)."""
+        t = np.arange(k0, k1)[:, None] * self.ts + np.array([0.0, self.h, -self.h])
+        return _stack([desired_camera_pose(sc, t)[1] for sc in self.scs])
+
+
+MAP_CODES = {"pinv": 0, "transpose": 1, "dls": 2, "adjsat": 3, "svd": 4}
+REC_KEYS = ("q", "qd", "qdd", "e", "ed", "edd", "phi", "u")
+
+
+def _measure(bt: _Batch, q: Array, qd: Array, qdd: Array, Ti: Array) -> tuple[Array, ...]:
+    """e, ed, edd (exact, along the state polynomial) and, for the continuous laws, de/dt at
+    frozen q and d(ed)/dt at frozen q and qd; all (B, 6). ``Ti``: (B, 3, 4, 4)."""
+    h = bt.h
+    dq1 = qd * h
+    dq2 = 0.5 * qdd * h * h
+    # points: 0 centre, 1/2 the state polynomial at t +- h, 3/4 (q, t +- h),
+    # 5/6 (q +- qd h, t +- h), 7/8 (q +- qd h, t)
+    qp = np.stack(
+        [q, q + dq1 + dq2, q - dq1 + dq2, q, q, q + dq1, q - dq1, q + dq1, q - dq1], axis=1
+    )
+    s = bt.true_kin.features(qp, Ti[:, [0, 1, 2, 1, 2, 1, 2, 0, 0]])
+    e = s[:, 0]
+    ed = (s[:, 1] - s[:, 2]) / (2 * h)
+    edd = (s[:, 1] - 2 * e + s[:, 2]) / (h * h)
+    dsdt = (s[:, 3] - s[:, 4]) / (2 * h)
+    c2 = s[:, 3] - 2 * e + s[:, 4]
+    a2 = s[:, 5] - 2 * e + s[:, 6]
+    b2 = s[:, 7] - 2 * e + s[:, 8]
+    return e, ed, edd, dsdt, 0.5 * (a2 - b2 + c2) / (h * h)
+
+
+def _model_jacobian(bt: _Batch, qm: Array, Ti0: Array) -> tuple[Array, Array]:
+    """J_s of the controller's model at qm (B, 6), and the model's s."""
+    frames = bt.model_kin.chain(qm)
+    X = Ti0 @ (frames[:, 6] @ bt.model_kin.eMc)
+    s_m = np.concatenate([X[:, :3, 3], thetau_from_rotation(X[:, :3, :3])], axis=-1)
+    J = interaction_matrix(s_m, X) @ (bt.cVe_model @ flange_jacobian(frames))
+    if bt.je.any():
+        J = perturb_jacobian(J, bt.je)
+    return J, s_m
+
+
+def _model_jdot_qd(bt: _Batch, qm: Array, qd: Array, Ti: Array, s_m: Array) -> Array:
+    """J-dot qd of the controller's model: 0.5 (A'' + B'' - C'') at (qm, t)."""
+    dq = qd * bt.h
+    qp = np.stack([qm + dq, qm - dq, qm + dq, qm - dq, qm, qm], axis=1)
+    s = bt.model_kin.features(qp, Ti[:, [1, 2, 0, 0, 1, 2]])
+    num = (s[:, 0] + s[:, 1]) + (s[:, 2] + s[:, 3]) - (s[:, 4] + s[:, 5]) - 2 * s_m
+    return 0.5 * num / (bt.h * bt.h)
+
+
+def _numpy_chunk(
+    bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
+) -> None:
+    """Reference implementation of one block of steps, from ``smvs_cli.core``."""
+    q, qd, qdd = state
+    col = lambda a: a[:, None]  # noqa: E731
+    sliding = col(bt.law == 0)
+    is_cvel, is_cacc = col(bt.law == 1), col(bt.law == 2)
+    ts = bt.ts
+    for j in range(n):
+        Ti = Tblk[:, j]
+        e, ed, edd, dsdt, ff_acc = _measure(bt, q, qd, qdd, Ti)
+        phi = e + col(bt.c1) * ed + col(bt.c2) * edd
+        qm = perturb_q(q, bt.qe)
+        J, s_m = _model_jacobian(bt, qm, Ti[:, 0])
+        M = np.empty_like(J)
+        for code in np.unique(bt.mapk):
+            idx = np.flatnonzero(bt.mapk == code)
+            kind = next(k for k, v in MAP_CODES.items() if v == code)
+            i0 = idx[0]
+            M[idx] = jacobian_map(J[idx], kind, bt.lam[i0], bt.eps[i0], bt.tol[i0])
+        v = sliding * np.sign(phi) * col(bt.smc_scale)
+        v = np.where(is_cvel, e / col(bt.ka) + perturb_rate(dsdt, bt.te), v)
+        if is_cacc.any():
+            jd = _model_jdot_qd(bt, qm, qd, Ti, s_m)
+            ff = perturb_rate(ff_acc, bt.te)
+            rhs = e / col(bt.kj2) + col(bt.kj1 / bt.kj2) * ed + jd + ff
+            v = np.where(is_cacc, rhs, v)
+        u = -(M @ v[..., None])[..., 0]
+        for key, val in zip(REC_KEYS, (q, qd, qdd, e, ed, edd, phi, u), strict=True):
+            buf[key][:, j] = val
+        if j == last:
+            break
+        x = executed(u, bt.ce)
+        o = col(bt.order)
+        a = np.where(o == 2, x, qdd)
+        jk = np.where(o == 3, x, 0.0)
+        q_new = np.where(o == 1, q + ts * x, q + ts * qd + 0.5 * ts * ts * a + ts**3 / 6 * jk)
+        qd_new = np.where(o == 1, x, qd + ts * a + 0.5 * ts * ts * jk)
+        qdd = np.where(o == 1, (x - qd) / ts, a + ts * jk)
+        q, qd = q_new, qd_new
+    state[:] = [q, qd, qdd]
+
+
+def _numba_chunk(
+    bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
+) -> None:
+    from .kernel import run_chunk
+
+    tk, mk = bt.true_kin, bt.model_kin
+    run_chunk(
+        n, last, bt.ts, bt.h,
+        tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model,
+        np.ascontiguousarray(Tblk),
+        bt.order, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2,
+        bt.ce, bt.te, bt.qe, bt.je, bt.mapk, bt.lam, bt.eps, bt.tol,
+        state[0], state[1], state[2],
+        *(buf[k] for k in REC_KEYS),
+    )  # fmt: skip
+
+
 def simulate(
     configs: Sequence[TaskConfig | Scenario],
     progress: Callable[[int, int], None] | None = None,
     max_records: int = 20000,
+    backend: str = "numba",
 ) -> SimResult:
     """Run all scenarios as one batch. All must share ``ts_s`` and ``duration_s``.
 
     ``progress(done_steps, total_steps)`` is called once per block of steps.
     ``max_records`` bounds the recorded samples per scenario (metrics use every step).
+    ``backend``: ``numba`` (compiled step loop) or ``numpy`` (the reference, from core).
     """
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"unknown simulator backend {backend!r} (numba or numpy)")
     scs = [c if isinstance(c, Scenario) else build_scenario(c) for c in configs]
     if not scs:
         raise ValueError("no scenario to simulate")
@@ -134,51 +314,8 @@ def simulate(
             raise ValueError("a batch needs one sampling time and duration for all scenarios")
     n_steps = round(dur / ts)
     B = len(scs)
-    h = FD_STEP_S
-
-    # ---------------------------------------------------------------- per-scenario constants
-    col = lambda vals: np.asarray(vals, dtype=float)[:, None]  # noqa: E731
-    order = np.array([sc.law.order for sc in scs])
-    sliding = col([sc.law.sliding for sc in scs]) > 0
-    surf = np.array([sc.law.surface_order for sc in scs])
-    ka = col([sc.gains.ka for sc in scs])
-    kj1 = col([sc.gains.kj1 for sc in scs])
-    kj2 = col([sc.gains.kj2 for sc in scs])
-    c1 = np.where(surf[:, None] == 1, ka, np.where(surf[:, None] == 2, kj1, 0.0))
-    c2 = np.where(surf[:, None] == 2, kj2, 0.0)
-    k_smc = np.where(order[:, None] == 1, 1.0, np.where(order[:, None] == 2, ka, kj2))
-    u_plus = col([sc.u_plus for sc in scs])
-    smc_scale = u_plus / k_smc
-    is_cvel = col([sc.law.name == "cont-vel" for sc in scs]) > 0
-    is_cacc = col([sc.law.name == "cont-acc" for sc in scs]) > 0
-    err = [sc.cfg.errors for sc in scs]
-    ce = col([x.ce for x in err])
-    te = col([x.te for x in err])
-    qe_off = col([x.qe for x in err]) * SIGMA
-    je = np.array([x.je for x in err])
-    any_ce, any_te, any_je = bool(ce.any()), bool(te.any()), bool(je.any())
-    need_dsdt = bool(is_cvel.any())
-    need_acc_ff = bool(is_cacc.any())
-
-    true_kin = _Kinematics(
-        [sc.true_robot for sc in scs], _stack([inv_se3(sc.cMe_true) for sc in scs])
-    )
-    model_kin = _Kinematics(
-        [sc.model_robot for sc in scs], _stack([inv_se3(sc.cMe_model) for sc in scs])
-    )
-    cVe_model = _stack([twist_transform(sc.cMe_model) for sc in scs])
-    model_robots = [sc.model_robot for sc in scs]
-    same_model = all(r is model_robots[0] for r in model_robots)
-    groups: dict[str, list[int]] = {}
-    for i, sc in enumerate(scs):
-        groups.setdefault(sc.cfg.jacobian, []).append(i)
-    jp = [sc.cfg.jacobian_params for sc in scs]
-
-    # Point layout for the true kinematics: 0 centre, 1/2 the +-h state polynomial,
-    # 3/4 (q +- qd h, t +- h), 5/6 (q +- qd h, t), 7/8 (q, t +- h).
-    n_true = 9 if need_acc_ff else (5 if need_dsdt else 3)
-    t_off = np.array([0.0, h, -h, h, -h, 0.0, 0.0, h, -h])
-    t_idx = np.array([0, 1, 2, 1, 2, 0, 0, 1, 2])
+    bt = _Batch.build(scs, ts)
+    chunk_fn = _numba_chunk if backend == "numba" else _numpy_chunk
 
     # ---------------------------------------------------------------- initial state
     q = _stack([np.asarray(sc.cfg.q0_rad, dtype=float) for sc in scs])
@@ -187,75 +324,10 @@ def simulate(
             q[i] = _refine_q0(sc, q[i])
     qd = np.zeros((B, 6))
     qdd = np.zeros((B, 6))
-
-    def target_block(k0: int, k1: int) -> Array:
-        """Inverse desired camera poses at t_k + {0, +h, -h}: (B, K, 3, 4, 4)."""
-        t = np.arange(k0, k1 + 1)[:, None] * ts + t_off[None, :3]
-        return _stack([desired_camera_pose(sc, t)[1] for sc in scs])
-
-    def model_jacobian(qm: Array, Ti0: Array) -> Array:
-        if same_model:
-            frames = fk_chain(model_robots[0], qm, C=model_kin.C[0])
-        else:
-            frames = _stack([fk_chain(r, qm[i]) for i, r in enumerate(model_robots)])
-        X = Ti0 @ (frames[:, 6] @ model_kin.eMc)
-        s_m = np.concatenate([X[:, :3, 3], thetau_from_rotation(X[:, :3, :3])], axis=-1)
-        J = interaction_matrix(s_m, X) @ (cVe_model @ flange_jacobian(frames))
-        if any_je:
-            J = perturb_jacobian(J, je)
-        return J
-
-    def jac_map(J: Array) -> Array:
-        if len(groups) == 1:
-            ((kind, _),) = groups.items()
-            p = jp[0]
-            return jacobian_map(J, kind, p.dls_lambda, p.adjsat_epsilon, p.svd_tol)
-        M = np.empty_like(J)
-        for kind, idx in groups.items():
-            p = jp[idx[0]]
-            M[idx] = jacobian_map(J[idx], kind, p.dls_lambda, p.adjsat_epsilon, p.svd_tol)
-        return M
-
-    def measure(q: Array, qd: Array, qdd: Array, Ti: Array) -> tuple[Array, ...]:
-        """e, ed, edd, de/dt (frozen q), d(ed)/dt (frozen q, qd), all (B, 6).  Ti (B,3,4,4)."""
-        dq1 = qd * h
-        dq2 = 0.5 * qdd * h * h
-        pts = [q, q + dq1 + dq2, q - dq1 + dq2]
-        if n_true > 3:
-            pts += [q + dq1, q - dq1, q + dq1, q - dq1, q, q][-(n_true - 3) :]
-        idx = t_idx[:n_true] if n_true != 5 else np.array([0, 1, 2, 1, 2])
-        qp = np.stack(pts, axis=1)
-        s = true_kin.features(qp, Ti[:, idx])
-        e = s[:, 0]
-        ed = (s[:, 1] - s[:, 2]) / (2 * h)
-        edd = (s[:, 1] - 2 * e + s[:, 2]) / (h * h)
-        dsdt = ff_acc = jdqd_true = None
-        if n_true == 5:
-            dsdt = (s[:, 3] - s[:, 4]) / (2 * h)
-        elif n_true == 9:
-            dsdt = (s[:, 7] - s[:, 8]) / (2 * h)
-            a2 = (s[:, 3] - 2 * e + s[:, 4]) / (h * h)
-            b2 = (s[:, 5] - 2 * e + s[:, 6]) / (h * h)
-            c2_ = (s[:, 7] - 2 * e + s[:, 8]) / (h * h)
-            ff_acc = 0.5 * (a2 - b2 + c2_)
-            jdqd_true = 0.5 * (a2 + b2 - c2_)
-        return e, ed, edd, dsdt, ff_acc, jdqd_true  # type: ignore[return-value]
-
-    def model_jdot_qd(qm: Array, qd: Array, Ti: Array, s0: Array) -> Array:
-        """J-dot qd of the controller's model: 0.5 (A'' + B'' - C'') at (qm, t)."""
-        dq = qd * h
-        qp = np.stack([qm + dq, qm - dq, qm + dq, qm - dq, qm, qm], axis=1)
-        s = model_kin.features(qp, Ti[:, [1, 2, 0, 0, 1, 2]])
-        sm0 = model_kin.features(qm[:, None], Ti[:, :1])[:, 0] if s0 is None else s0
-        a2 = s[:, 0] - 2 * sm0 + s[:, 1]
-        b2 = s[:, 2] - 2 * sm0 + s[:, 3]
-        c2_ = s[:, 4] - 2 * sm0 + s[:, 5]
-        return 0.5 * (a2 + b2 - c2_) / (h * h)
-
-    # On the sliding surface at t = 0 where asked (SPEC section 5), using the true Jacobian.
-    Ti0 = target_block(0, 0)[:, 0]
-    # at rest: ed0 = de/dt and edd0 = the drift term (static target: both zero)
-    e0, ed0, edd0, *_ = measure(q, qd, qdd, Ti0)
+    # On the sliding surface at t = 0 where asked (SPEC section 5), with the true Jacobian.
+    Ti0 = bt.target_block(0, 1)[:, 0]
+    # at rest, ed0 = de/dt and edd0 = the drift term (both zero for a static target)
+    e0, ed0, edd0, *_ = _measure(bt, q, qd, qdd, Ti0)
     for i, sc in enumerate(scs):
         if sc.cfg.initial_state != "sliding" or sc.law.surface_order == 0:
             continue
@@ -270,26 +342,26 @@ def simulate(
             # qd(0) = 0 and edd(0) = -(e + Kj1 ed)/Kj2, with edd = J qdd + drift
             edd_goal = -(e0[i] + sc.gains.kj1 * ed0[i]) / sc.gains.kj2
             qdd[i] = Jp @ (edd_goal - edd0[i])
+    state = [q, qd, qdd]
 
     # ---------------------------------------------------------------- records and metrics
     stride = max(1, -(-(n_steps + 1) // max_records))
     n_rec = (n_steps // stride) + 1
-    rec = {k: np.zeros((B, n_rec, 6)) for k in ("q", "qd", "qdd", "e", "ed", "edd", "phi", "u")}
+    rec = {k: np.zeros((B, n_rec, 6)) for k in REC_KEYS}
+    buf = {k: np.zeros((B, CHUNK, 6)) for k in REC_KEYS}
     e_norm_max = np.zeros(B)
     e_t_max = np.zeros(B)
     e_r_max = np.zeros(B)
     qd_abs_max = np.zeros(B)
     qd_ratio_max = np.zeros(B)
     qd_lim = _stack([sc.true_robot.qd_max_rad_s for sc in scs])
-    thr = 2.0 * ts * u_plus[:, 0]
+    u_plus = np.array([sc.u_plus for sc in scs])
+    thr = 2.0 * ts * u_plus
     reach_k = np.full(B, -1)
     phi_sm_max = np.zeros(B)
 
-    buf = {k: np.zeros((B, CHUNK + 1, 6)) for k in rec}
-
     def flush(k0: int, n: int) -> None:
         """Metrics and decimated records from buffer rows [0, n) = steps k0 .. k0+n-1."""
-        nonlocal phi_sm_max
         e = buf["e"][:, :n]
         en = np.sqrt(np.einsum("bki,bki->bk", e, e))
         np.maximum(e_norm_max, en.max(axis=1), out=e_norm_max)
@@ -308,70 +380,20 @@ def simulate(
                     phi_sm_max[b] = max(phi_sm_max[b], pa[b, hit[0] :].max())
             else:
                 phi_sm_max[b] = max(phi_sm_max[b], pa[b].max())
-        first = (-k0) % stride
-        sel = np.arange(first, n, stride)
+        sel = np.arange((-k0) % stride, n, stride)
         if sel.size:
             dst = (k0 + sel) // stride
-            for key in rec:
+            for key in REC_KEYS:
                 rec[key][:, dst] = buf[key][:, sel]
 
     # ---------------------------------------------------------------- the loop
+    if backend == "numba":
+        _numba_chunk(bt, bt.target_block(0, 1), 1, 0, [x.copy() for x in state], buf)  # compile
     wall0 = time.perf_counter()
-    m1 = (order == 1)[:, None]
-    m2 = (order == 2)[:, None]
-    m3 = (order == 3)[:, None]
-    all1, all2, all3 = bool(m1.all()), bool(m2.all()), bool(m3.all())
-    ts2, ts3 = 0.5 * ts * ts, ts**3 / 6.0
     k = 0
     while k <= n_steps:
         k1 = min(k + CHUNK, n_steps + 1)
-        Tblk = target_block(k, k1 - 1)
-        for j in range(k1 - k):
-            Ti = Tblk[:, j]
-            e, ed, edd, dsdt, ff_acc, _ = measure(q, qd, qdd, Ti)
-            phi = e + c1 * ed + c2 * edd
-            qm = q + qe_off
-            M = jac_map(model_jacobian(qm, Ti[:, 0]))
-            v = sliding * np.sign(phi) * smc_scale
-            if need_dsdt:
-                rate = perturb_rate(dsdt, te) if any_te else dsdt
-                v = np.where(is_cvel, e / ka + rate, v)
-            if need_acc_ff:
-                rate = perturb_rate(ff_acc, te) if any_te else ff_acc
-                jd = model_jdot_qd(qm, qd, Ti, None)
-                v = np.where(is_cacc, e / kj2 + (kj1 / kj2) * ed + jd + rate, v)
-            u = -(M @ v[..., None])[..., 0]
-            row = j
-            buf["q"][:, row] = q
-            buf["qd"][:, row] = qd
-            buf["qdd"][:, row] = qdd
-            buf["e"][:, row] = e
-            buf["ed"][:, row] = ed
-            buf["edd"][:, row] = edd
-            buf["phi"][:, row] = phi
-            buf["u"][:, row] = u
-            if k + j == n_steps:
-                break
-            x = u + ce * SIGMA * np.abs(u) if any_ce else u
-            if all2:
-                q = q + ts * qd + ts2 * x
-                qd = qd + ts * x
-                qdd = x
-            elif all3:
-                q = q + ts * qd + ts2 * qdd + ts3 * x
-                qd = qd + ts * qdd + ts2 * x
-                qdd = qdd + ts * x
-            elif all1:
-                qdd = (x - qd) / ts
-                qd = x
-                q = q + ts * x
-            else:
-                a = np.where(m2, x, qdd)
-                jk = np.where(m3, x, 0.0)
-                q_new = np.where(m1, q + ts * x, q + ts * qd + ts2 * a + ts3 * jk)
-                qd_new = np.where(m1, x, qd + ts * a + ts2 * jk)
-                qdd = np.where(m1, (x - qd) / ts, a + ts * jk)
-                q, qd = q_new, qd_new
+        chunk_fn(bt, bt.target_block(k, k1), k1 - k, n_steps - k, state, buf)
         flush(k, k1 - k)
         k = k1
         if progress is not None:
@@ -427,13 +449,10 @@ def simulate(
             "path_deviation_max_m": path_deviation(p),
             "wall_s": wall,
             "steps_per_s": n_steps / wall if wall > 0 else None,
+            "backend": backend,
         }
         result.metrics.append(m)
     return result
-
-
-def perturb_rate(rate: Array, te: Array) -> Array:
-    return rate + te * SIGMA * np.abs(rate)
 
 
 def path_deviation(p: Array) -> float:
