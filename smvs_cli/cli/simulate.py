@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
@@ -133,7 +134,7 @@ def simulate_cmd(
             result = simulate([cfg])
         summary = result.metrics[0]
         if log is not None:
-            from ..bag.sim_log import write_sim_bag  # type: ignore[import-not-found]
+            from ..bag.sim_log import write_sim_bag
 
             write_sim_bag(log, result, 0)
     if summary_json is not None:
@@ -142,7 +143,7 @@ def simulate_cmd(
         print_summary(summary)
 
 
-def print_summary(summary: dict[str, object]) -> None:
+def print_summary(summary: Mapping[str, object]) -> None:
     from rich.console import Console
     from rich.table import Table
 

@@ -6,10 +6,12 @@ Compact notation (SPEC section 2): ``[x y z alpha gamma theta]`` means
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-Array = NDArray[np.float64]
+Array = NDArray[Any]
 
 __all__ = [
     "compact_to_matrix",
@@ -144,7 +146,7 @@ def thetau_from_rotation(R: ArrayLike) -> Array:
             Rk, th = flat_R[k], flat_th[k]
             B = 0.5 * (Rk + Rk.T) - np.cos(th) * np.eye(3)  # = (1 - cos theta) u u^T
             i = int(np.argmax(np.diag(B)))
-            u = B[:, i] / np.sqrt(B[i, i])
+            u = B[:, i] / np.sqrt(B[i, i] * (1.0 - np.cos(th)))
             if np.dot(u, flat_v[k]) < 0:  # sign from the antisymmetric part, sin(theta) u
                 u = -u
             flat_out[k] = th * u
@@ -165,9 +167,14 @@ def thetau_to_rotation(tu: ArrayLike) -> Array:
 
 
 def l_thetau(tu: ArrayLike) -> Array:
-    """L_thetau (..., 3, 3): d(theta u)/dt = L_thetau omega, omega in the moving frame.
+    """L_thetau (..., 3, 3): d(theta u)/dt = L_thetau omega for theta-u of R with
+    dR/dt = R [omega]x (omega expressed in the moving frame, here the camera frame C).
 
-    L = I - (theta/2)[u]x + (1 - sinc(theta)/sinc^2(theta/2)) [u]x^2  (Chaumette & Hutchinson).
+    L = I + (theta/2)[u]x + (1 - sinc(theta)/sinc^2(theta/2)) [u]x^2, the inverse right
+    Jacobian of SO(3). SPEC section 3 prints the Chaumette & Hutchinson form with
+    -(theta/2)[u]x, which holds for the opposite convention (omega applied on the left, or
+    theta-u of the inverse rotation); the sign here is the one that matches numerical
+    derivatives of s for a camera twist in C (tests/test_spatial.py).
     """
     tu = np.asarray(tu, dtype=float)
     theta = np.sqrt(np.einsum("...i,...i->...", tu, tu))
@@ -178,7 +185,7 @@ def l_thetau(tu: ArrayLike) -> Array:
     sinc_half = np.sin(th / 2) / (th / 2)
     coef = np.where(small, 1.0 / 12.0 + theta**2 / 720.0, (1.0 - sinc / sinc_half**2) / th**2)
     K = skew(tu)
-    return np.eye(3) - 0.5 * K + coef[..., None, None] * (K @ K)
+    return np.eye(3) + 0.5 * K + coef[..., None, None] * (K @ K)
 
 
 def twist_transform(aMb: ArrayLike) -> Array:

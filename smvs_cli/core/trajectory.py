@@ -71,12 +71,12 @@ class CircleTrajectory(Trajectory):
     alpha_rad_s2: float = 1.0
 
     def angle(self, t: ArrayLike) -> Array:
-        t = np.maximum(np.asarray(t, dtype=float), 0.0)
+        tt: Array = np.maximum(np.asarray(t, dtype=float), 0.0)
         t_acc = self.omega_rad_s / self.alpha_rad_s2
         return np.where(
-            t < t_acc,
-            0.5 * self.alpha_rad_s2 * t**2,
-            0.5 * self.alpha_rad_s2 * t_acc**2 + self.omega_rad_s * (t - t_acc),
+            tt < t_acc,
+            0.5 * self.alpha_rad_s2 * tt**2,
+            0.5 * self.alpha_rad_s2 * t_acc**2 + self.omega_rad_s * (tt - t_acc),
         )
 
     def pose(self, t: ArrayLike) -> Array:

@@ -106,7 +106,7 @@ def _thetau(R, out):
         u0 = 0.5 * (R[0, best] + R[best, 0]) - (ct if best == 0 else 0.0)
         u1 = 0.5 * (R[1, best] + R[best, 1]) - (ct if best == 1 else 0.0)
         u2 = 0.5 * (R[2, best] + R[best, 2]) - (ct if best == 2 else 0.0)
-        n = math.sqrt(bval)
+        n = math.sqrt(bval * (1.0 - ct))
         u0 /= n
         u1 /= n
         u2 /= n
@@ -160,7 +160,7 @@ def _l_thetau(tu, L):
             kk = 0.0
             for m in range(3):
                 kk += K[i, m] * K[m, j]
-            L[i, j] = (1.0 if i == j else 0.0) - 0.5 * K[i, j] + coef * kk
+            L[i, j] = (1.0 if i == j else 0.0) + 0.5 * K[i, j] + coef * kk
 
 
 @njit(cache=True)

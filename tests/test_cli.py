@@ -1,0 +1,117 @@
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from smvs_cli.cli.main import app
+
+runner = CliRunner()
+
+
+def run(*args):
+    return runner.invoke(app, list(args))
+
+
+def test_robot_fk_prints_compact_pose():
+    res = run("robot", "fk", "--", "0", "0.17", "-1.22", "0", "-0.52", "-1.57")
+    assert res.exit_code == 0, res.output
+    pose = [float(x) for x in res.stdout.split()]
+    np.testing.assert_allclose(pose, [0.6521, 0, 0.6322, np.pi, 0.0008, 1.57], atol=1e-3)
+
+
+def test_robot_fk_json_and_degrees():
+    q_deg = np.rad2deg([0, -0.82, 0.79, -0.35, -1.57, -2.09])
+    res = run("robot", "fk", "--deg", "--json", "--", *map(str, q_deg))
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    np.testing.assert_allclose(
+        out["F_M_E"], [0.752, 0.0274, 0.5616, -2.7915, -0.0274, 2.1003], atol=1e-3
+    )
+
+
+def test_robot_info_lists_dh_and_limits():
+    res = run("robot", "info")
+    assert res.exit_code == 0
+    assert "-0.420" in res.stdout and "1.417" in res.stdout and "615" in res.stdout
+    info = json.loads(run("robot", "info", "--json").stdout)
+    assert info["limits"]["qd_max_deg_s"][5] == 615.0
+
+
+def test_simulate_summary_json_on_stdout_only():
+    res = run(
+        "simulate", "tracking", "--duration", "0.5", "--controller", "smc-jerk",
+        "--error", "ce=0.2", "--error", "qe=0.1", "--summary-json", "-",
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)  # nothing but the JSON
+    for key in (
+        "task", "controller", "jacobian", "ts", "duration", "steps", "e_norm_max",
+        "e_norm_final", "e_t_max_m", "e_r_max_rad", "chattering_band", "reaching_time_s",
+        "phi_abs_max_sm", "qd_abs_max", "path_deviation_max_m", "wall_s", "steps_per_s",
+    ):  # fmt: skip
+        assert key in summary
+    assert summary["controller"] == "smc-jerk" and summary["steps"] == 500
+    assert summary["errors"] == "ce=0.2,qe=0.1"
+    assert summary["chattering_band"] == pytest.approx(0.001 * 0.5)
+
+
+def test_simulate_continuous_law_has_null_sliding_metrics(tmp_path):
+    out = tmp_path / "s.json"
+    res = run("simulate", "tracking", "--duration", "0.2", "--controller", "cont-vel",
+              "--ts", "0.002", "--summary-json", str(out))  # fmt: skip
+    assert res.exit_code == 0, res.output
+    s = json.loads(out.read_text())
+    assert s["chattering_band"] is None and s["reaching_time_s"] is None
+    assert s["ts"] == 0.002 and s["steps"] == 100
+
+
+def test_simulate_gain_option_sets_u_plus():
+    res = run("simulate", "tracking", "--duration", "0.1", "--jacobian", "transpose",
+              "--gain", "3", "--summary-json", "-")  # fmt: skip
+    assert json.loads(res.stdout)["u_plus"] == 3.0
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--controller", "smc-foo"], "smc-foo"),
+        (["--error", "xe=0.1"], "xe"),
+        (["--error", "ce"], "KEY=VALUE"),
+        (["--error", "ce=abc"], "abc"),
+        (["--ts", "-0.001"], "--ts"),
+        (["--duration", "0"], "--duration"),
+        (["--gain", "-1"], "--gain"),
+    ],
+)
+def test_simulate_bad_input_exits_2_with_a_message(args, needle):
+    res = run("simulate", "tracking", *args)
+    assert res.exit_code == 2
+    assert needle in res.output
+
+
+def test_misspelled_config_key_is_named(tmp_path):
+    from smvs_cli.config import config_dir
+
+    text = (config_dir() / "tasks" / "tracking.yaml").read_text().replace("ka:", "kaa:")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    res = run("simulate", "tracking", "--config", str(bad))
+    assert res.exit_code == 2
+    assert "kaa" in res.output and "bad.yaml" in res.output
+
+
+def test_config_for_the_wrong_task_is_rejected(tmp_path):
+    from smvs_cli.config import config_dir
+
+    res = run("simulate", "tracking", "--config", str(config_dir() / "tasks" / "positioning.yaml"))
+    assert res.exit_code == 2 and "positioning" in res.output
+
+
+def test_fk_needs_six_angles():
+    res = run("robot", "fk", "0", "1")
+    assert res.exit_code == 2 and "6 joint angles" in res.output
+
+
+def test_version():
+    assert run("--version").stdout.startswith("smvs ")
