@@ -64,3 +64,18 @@ def test_kj1_defaults_to_damping_1_5():
     g = load_task("tracking").gains
     assert g.kj1 is None
     assert g.kj1_value == pytest.approx(3 * 0.4**0.5)
+
+
+def test_installed_package_finds_its_configs_outside_the_repo(tmp_path):
+    """In a subprocess started elsewhere (as after `pip install .`), configs still load."""
+    import subprocess
+    import sys
+
+    code = (
+        "from smvs_cli.config import config_dir, load_task; "
+        "print(config_dir()); print(load_task('tracking').task)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split()[-1] == "tracking"

@@ -1,14 +1,20 @@
 import numpy as np
 import pytest
+import yaml
 
 from smvs_cli.core.robot import fk, fk_chain, flange_jacobian
 from smvs_cli.core.spatial import inv_se3, matrix_to_compact, thetau_from_rotation
 
+
+def _checks():
+    from smvs_cli.config import data_dir
+
+    entries = yaml.safe_load((data_dir() / "reference" / "check_poses.yaml").read_text())
+    return [(c["q_rad"], c["F_M_E"]) for c in entries]
+
+
 # SPEC section 2 check poses (q rounded to 0.01 rad as printed in the paper)
-CHECKS = [
-    ([0, -0.82, 0.79, -0.35, -1.57, -2.09], [0.752, 0.0274, 0.5616, -2.7915, -0.0274, 2.1003]),
-    ([0, 0.17, -1.22, 0, -0.52, -1.57], [0.6521, 0.0, 0.6322, np.pi, 0.0008, 1.5700]),
-]
+CHECKS = _checks()
 
 
 @pytest.mark.parametrize(("q", "expected"), CHECKS)

@@ -28,6 +28,7 @@ __all__ = [
     "TaskConfig",
     "TrajectoryConfig",
     "config_dir",
+    "data_dir",
     "from_mapping",
     "load_camera",
     "load_robot",
@@ -171,16 +172,23 @@ class TaskConfig:
 # ----------------------------------------------------------------------------- loading
 
 
+def _shipped_dir(name: str) -> Path:
+    """``name``/ inside the wheel (``smvs_cli/_name``) or beside the package in a checkout."""
+    pkg = Path(str(resources.files("smvs_cli")))
+    for candidate in (pkg / f"_{name}", pkg.parent / name):
+        if candidate.is_dir():
+            return candidate
+    raise ConfigError(f"cannot find the shipped {name}/ folder (broken install?)")
+
+
 def config_dir() -> Path:
     """The shipped ``configs/`` folder: inside the wheel, or the repository's in a checkout."""
-    pkg = resources.files("smvs_cli")
-    shipped = Path(str(pkg)) / "_configs"
-    if shipped.is_dir():
-        return shipped
-    repo = Path(str(pkg)).parent / "configs"
-    if repo.is_dir():
-        return repo
-    raise ConfigError("cannot find the shipped configs/ folder (broken install?)")
+    return _shipped_dir("configs")
+
+
+def data_dir() -> Path:
+    """The shipped ``data/`` folder (reference values)."""
+    return _shipped_dir("data")
 
 
 def resolve_config_path(name_or_path: str | Path, kind: str) -> Path:
