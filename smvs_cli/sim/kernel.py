@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # codes shared with simulator.py
 MAP_PINV, MAP_TRANSPOSE, MAP_DLS, MAP_ADJSAT, MAP_SVD = 0, 1, 2, 3, 4
@@ -268,6 +268,210 @@ def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
 
 
 @njit(cache=True)
+def _run_scenario(
+    b,
+    n,
+    last,
+    ts,
+    h,
+    Ct,
+    T0t,
+    off,
+    eMct,
+    Cm,
+    T0m,
+    eMcm,
+    cVem,
+    Tinv,
+    order,
+    law,
+    c1,
+    c2,
+    smc_scale,
+    ka,
+    kj1,
+    kj2,
+    ce,
+    te,
+    qe,
+    je,
+    mapk,
+    lam,
+    eps,
+    tol,
+    q,
+    qd,
+    qdd,
+    out_q,
+    out_qd,
+    out_qdd,
+    out_e,
+    out_ed,
+    out_edd,
+    out_phi,
+    out_u,
+):
+    """Advance scenario b by ``n`` steps; see :func:`run_chunk`."""
+    w4a = np.empty((4, 4))
+    w4b = np.empty((4, 4))
+    w4c = np.empty((4, 4))
+    w4d = np.empty((4, 4))
+    frames = np.empty((7, 4, 4))
+    eJe = np.empty((6, 6))
+    Ls = np.zeros((6, 6))
+    J = np.empty((6, 6))
+    tmp6 = np.empty((6, 6))
+    M = np.empty((6, 6))
+    U = np.empty((6, 6))
+    V = np.empty((6, 6))
+    S = np.empty(6)
+    w = np.empty(6)
+    qp = np.empty(6)
+    s0 = np.empty(6)
+    sp = np.empty(6)
+    sm = np.empty(6)
+    sa = np.empty(6)
+    sb = np.empty(6)
+    e = np.empty(6)
+    ed = np.empty(6)
+    edd = np.empty(6)
+    phi = np.empty(6)
+    v = np.empty(6)
+    u = np.empty(6)
+    dsdt = np.empty(6)
+    ffa = np.empty(6)
+    jd = np.empty(6)
+    qm = np.empty(6)
+    smod = np.empty(6)
+    Lt = np.empty((3, 3))
+    h2 = h * h
+    Ctb, T0tb, offb, eMctb = Ct[b], T0t[b], off[b], eMct[b]
+    Cmb, T0mb, eMcmb = Cm[b], T0m[b], eMcm[b]
+    for j in range(n):
+        T0i = Tinv[b, j, 0]
+        Tpi = Tinv[b, j, 1]
+        Tmi = Tinv[b, j, 2]
+        # ---- measurement: exact e, ed, edd along the state polynomial
+        _s_at(Ctb, T0tb, offb, eMctb, q[b], T0i, s0, w4a, w4b, w4c, w4d)
+        for i in range(6):
+            qp[i] = q[b, i] + qd[b, i] * h + 0.5 * qdd[b, i] * h2
+        _s_at(Ctb, T0tb, offb, eMctb, qp, Tpi, sp, w4a, w4b, w4c, w4d)
+        for i in range(6):
+            qp[i] = q[b, i] - qd[b, i] * h + 0.5 * qdd[b, i] * h2
+        _s_at(Ctb, T0tb, offb, eMctb, qp, Tmi, sm, w4a, w4b, w4c, w4d)
+        for i in range(6):
+            e[i] = s0[i]
+            ed[i] = (sp[i] - sm[i]) / (2.0 * h)
+            edd[i] = (sp[i] - 2.0 * s0[i] + sm[i]) / h2
+            phi[i] = e[i] + c1[b] * ed[i] + c2[b] * edd[i]
+        lw = law[b]
+        if lw != LAW_SMC:
+            # target motion at frozen q: C+- = s(q, t +- h)
+            _s_at(Ctb, T0tb, offb, eMctb, q[b], Tpi, sp, w4a, w4b, w4c, w4d)
+            _s_at(Ctb, T0tb, offb, eMctb, q[b], Tmi, sm, w4a, w4b, w4c, w4d)
+            for i in range(6):
+                dsdt[i] = (sp[i] - sm[i]) / (2.0 * h)
+                ffa[i] = sp[i] - 2.0 * s0[i] + sm[i]  # h^2 C''
+        if lw == LAW_CACC:
+            # d(ed)/dt at frozen q, qd = 0.5 (A'' - B'' + C'')
+            for i in range(6):
+                qp[i] = q[b, i] + qd[b, i] * h
+            _s_at(Ctb, T0tb, offb, eMctb, qp, Tpi, sa, w4a, w4b, w4c, w4d)
+            _s_at(Ctb, T0tb, offb, eMctb, qp, T0i, sb, w4a, w4b, w4c, w4d)
+            for i in range(6):
+                ffa[i] += sa[i] - sb[i]
+            for i in range(6):
+                qp[i] = q[b, i] - qd[b, i] * h
+            _s_at(Ctb, T0tb, offb, eMctb, qp, Tmi, sa, w4a, w4b, w4c, w4d)
+            _s_at(Ctb, T0tb, offb, eMctb, qp, T0i, sb, w4a, w4b, w4c, w4d)
+            for i in range(6):
+                ffa[i] = 0.5 * (ffa[i] + sa[i] - sb[i]) / h2
+        # ---- the controller's model: J_s = L_s cVe eJe at q + qe sigma
+        for i in range(6):
+            qm[i] = q[b, i] + qe[b] * _SIGMA[i]
+        _frames(Cmb, T0mb, offb, qm, frames, w4a)
+        _flange_jacobian(frames, eJe)
+        _features(frames[6], eMcmb, T0i, smod, w4d, w4b)
+        for r in range(3):
+            for c in range(3):
+                Ls[r, c] = w4d[r, c]
+        _l_thetau(smod[3:], Lt)
+        for r in range(3):
+            for c in range(3):
+                Ls[3 + r, 3 + c] = Lt[r, c]
+        _mm6(cVem[b], eJe, tmp6)
+        _mm6(Ls, tmp6, J)
+        if je[b] != 0.0:
+            for r in range(6):
+                for c in range(6):
+                    J[r, c] += je[b] * _JE_P[r, c] * abs(J[r, c])
+        _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w)
+        # ---- the law
+        if lw == LAW_SMC:
+            for i in range(6):
+                sg = 1.0 if phi[i] > 0 else (-1.0 if phi[i] < 0 else 0.0)
+                v[i] = sg * smc_scale[b]
+        elif lw == LAW_CVEL:
+            for i in range(6):
+                v[i] = e[i] / ka[b] + dsdt[i] + te[b] * _SIGMA[i] * abs(dsdt[i])
+        else:
+            # J-dot qd of the model: 0.5 (A'' + B'' - C'') with the model kinematics
+            for i in range(6):
+                jd[i] = 0.0
+            for sgn in (1.0, -1.0):
+                for i in range(6):
+                    qp[i] = qm[i] + sgn * qd[b, i] * h
+                _s_at(Cmb, T0mb, offb, eMcmb, qp, Tpi if sgn > 0 else Tmi, sa,
+                      w4a, w4b, w4c, w4d)  # fmt: skip
+                _s_at(Cmb, T0mb, offb, eMcmb, qp, T0i, sb, w4a, w4b, w4c, w4d)
+                _s_at(Cmb, T0mb, offb, eMcmb, qm, Tpi if sgn > 0 else Tmi, sp,
+                      w4a, w4b, w4c, w4d)  # fmt: skip
+                for i in range(6):
+                    jd[i] += sa[i] + sb[i] - sp[i]
+            for i in range(6):
+                jd[i] = 0.5 * (jd[i] - 2.0 * smod[i]) / h2
+                v[i] = (
+                    e[i] / kj2[b]
+                    + (kj1[b] / kj2[b]) * ed[i]
+                    + jd[i]
+                    + ffa[i]
+                    + te[b] * _SIGMA[i] * abs(ffa[i])
+                )
+        for i in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += M[i, k] * v[k]
+            u[i] = -acc
+        for i in range(6):
+            out_q[b, j, i] = q[b, i]
+            out_qd[b, j, i] = qd[b, i]
+            out_qdd[b, j, i] = qdd[b, i]
+            out_e[b, j, i] = e[i]
+            out_ed[b, j, i] = ed[i]
+            out_edd[b, j, i] = edd[i]
+            out_phi[b, j, i] = phi[i]
+            out_u[b, j, i] = u[i]
+        if j == last:
+            break
+        # ---- the plant: executed = commanded + ce sigma |commanded|, held over Ts
+        o = order[b]
+        for i in range(6):
+            x = u[i] + ce[b] * _SIGMA[i] * abs(u[i])
+            if o == 1:
+                qdd[b, i] = (x - qd[b, i]) / ts
+                qd[b, i] = x
+                q[b, i] += ts * x
+            elif o == 2:
+                q[b, i] += ts * qd[b, i] + 0.5 * ts * ts * x
+                qd[b, i] += ts * x
+                qdd[b, i] = x
+            else:
+                q[b, i] += ts * qd[b, i] + 0.5 * ts * ts * qdd[b, i] + ts**3 / 6.0 * x
+                qd[b, i] += ts * qdd[b, i] + 0.5 * ts * ts * x
+                qdd[b, i] += ts * x
+
+
+@njit(cache=True, parallel=True)
 def run_chunk(
     n,
     last,
@@ -311,164 +515,143 @@ def run_chunk(
     out_u,
 ):
     """Advance all B scenarios by ``n`` steps (the last sample, index ``last``, is measured
-    but not integrated). Tinv: (B, n, 3, 4, 4) inverse desired camera poses at t, t+h, t-h.
-    State q, qd, qdd (B, 6) is updated in place; out_* (B, n, 6) receive the samples."""
-    B = q.shape[0]
-    w4a = np.empty((4, 4))
-    w4b = np.empty((4, 4))
-    w4c = np.empty((4, 4))
-    w4d = np.empty((4, 4))
-    frames = np.empty((7, 4, 4))
-    eJe = np.empty((6, 6))
-    Ls = np.zeros((6, 6))
-    J = np.empty((6, 6))
-    tmp6 = np.empty((6, 6))
-    M = np.empty((6, 6))
-    U = np.empty((6, 6))
-    V = np.empty((6, 6))
-    S = np.empty(6)
-    w = np.empty(6)
-    qp = np.empty(6)
-    s0 = np.empty(6)
-    sp = np.empty(6)
-    sm = np.empty(6)
-    sa = np.empty(6)
-    sb = np.empty(6)
-    e = np.empty(6)
-    ed = np.empty(6)
-    edd = np.empty(6)
-    phi = np.empty(6)
-    v = np.empty(6)
-    u = np.empty(6)
-    dsdt = np.empty(6)
-    ffa = np.empty(6)
-    jd = np.empty(6)
-    qm = np.empty(6)
-    smod = np.empty(6)
-    Lt = np.empty((3, 3))
-    h2 = h * h
-    for b in range(B):
-        Ctb, T0tb, offb, eMctb = Ct[b], T0t[b], off[b], eMct[b]
-        Cmb, T0mb, eMcmb = Cm[b], T0m[b], eMcm[b]
-        for j in range(n):
-            T0i = Tinv[b, j, 0]
-            Tpi = Tinv[b, j, 1]
-            Tmi = Tinv[b, j, 2]
-            # ---- measurement: exact e, ed, edd along the state polynomial
-            _s_at(Ctb, T0tb, offb, eMctb, q[b], T0i, s0, w4a, w4b, w4c, w4d)
-            for i in range(6):
-                qp[i] = q[b, i] + qd[b, i] * h + 0.5 * qdd[b, i] * h2
-            _s_at(Ctb, T0tb, offb, eMctb, qp, Tpi, sp, w4a, w4b, w4c, w4d)
-            for i in range(6):
-                qp[i] = q[b, i] - qd[b, i] * h + 0.5 * qdd[b, i] * h2
-            _s_at(Ctb, T0tb, offb, eMctb, qp, Tmi, sm, w4a, w4b, w4c, w4d)
-            for i in range(6):
-                e[i] = s0[i]
-                ed[i] = (sp[i] - sm[i]) / (2.0 * h)
-                edd[i] = (sp[i] - 2.0 * s0[i] + sm[i]) / h2
-                phi[i] = e[i] + c1[b] * ed[i] + c2[b] * edd[i]
-            lw = law[b]
-            if lw != LAW_SMC:
-                # target motion at frozen q: C+- = s(q, t +- h)
-                _s_at(Ctb, T0tb, offb, eMctb, q[b], Tpi, sp, w4a, w4b, w4c, w4d)
-                _s_at(Ctb, T0tb, offb, eMctb, q[b], Tmi, sm, w4a, w4b, w4c, w4d)
-                for i in range(6):
-                    dsdt[i] = (sp[i] - sm[i]) / (2.0 * h)
-                    ffa[i] = sp[i] - 2.0 * s0[i] + sm[i]  # h^2 C''
-            if lw == LAW_CACC:
-                # d(ed)/dt at frozen q, qd = 0.5 (A'' - B'' + C'')
-                for i in range(6):
-                    qp[i] = q[b, i] + qd[b, i] * h
-                _s_at(Ctb, T0tb, offb, eMctb, qp, Tpi, sa, w4a, w4b, w4c, w4d)
-                _s_at(Ctb, T0tb, offb, eMctb, qp, T0i, sb, w4a, w4b, w4c, w4d)
-                for i in range(6):
-                    ffa[i] += sa[i] - sb[i]
-                for i in range(6):
-                    qp[i] = q[b, i] - qd[b, i] * h
-                _s_at(Ctb, T0tb, offb, eMctb, qp, Tmi, sa, w4a, w4b, w4c, w4d)
-                _s_at(Ctb, T0tb, offb, eMctb, qp, T0i, sb, w4a, w4b, w4c, w4d)
-                for i in range(6):
-                    ffa[i] = 0.5 * (ffa[i] + sa[i] - sb[i]) / h2
-            # ---- the controller's model: J_s = L_s cVe eJe at q + qe sigma
-            for i in range(6):
-                qm[i] = q[b, i] + qe[b] * _SIGMA[i]
-            _frames(Cmb, T0mb, offb, qm, frames, w4a)
-            _flange_jacobian(frames, eJe)
-            _features(frames[6], eMcmb, T0i, smod, w4d, w4b)
-            for r in range(3):
-                for c in range(3):
-                    Ls[r, c] = w4d[r, c]
-            _l_thetau(smod[3:], Lt)
-            for r in range(3):
-                for c in range(3):
-                    Ls[3 + r, 3 + c] = Lt[r, c]
-            _mm6(cVem[b], eJe, tmp6)
-            _mm6(Ls, tmp6, J)
-            if je[b] != 0.0:
-                for r in range(6):
-                    for c in range(6):
-                        J[r, c] += je[b] * _JE_P[r, c] * abs(J[r, c])
-            _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w)
-            # ---- the law
-            if lw == LAW_SMC:
-                for i in range(6):
-                    sg = 1.0 if phi[i] > 0 else (-1.0 if phi[i] < 0 else 0.0)
-                    v[i] = sg * smc_scale[b]
-            elif lw == LAW_CVEL:
-                for i in range(6):
-                    v[i] = e[i] / ka[b] + dsdt[i] + te[b] * _SIGMA[i] * abs(dsdt[i])
-            else:
-                # J-dot qd of the model: 0.5 (A'' + B'' - C'') with the model kinematics
-                for i in range(6):
-                    jd[i] = 0.0
-                for sgn in (1.0, -1.0):
-                    for i in range(6):
-                        qp[i] = qm[i] + sgn * qd[b, i] * h
-                    _s_at(Cmb, T0mb, offb, eMcmb, qp, Tpi if sgn > 0 else Tmi, sa,
-                          w4a, w4b, w4c, w4d)  # fmt: skip
-                    _s_at(Cmb, T0mb, offb, eMcmb, qp, T0i, sb, w4a, w4b, w4c, w4d)
-                    _s_at(Cmb, T0mb, offb, eMcmb, qm, Tpi if sgn > 0 else Tmi, sp,
-                          w4a, w4b, w4c, w4d)  # fmt: skip
-                    for i in range(6):
-                        jd[i] += sa[i] + sb[i] - sp[i]
-                for i in range(6):
-                    jd[i] = 0.5 * (jd[i] - 2.0 * smod[i]) / h2
-                    v[i] = (
-                        e[i] / kj2[b]
-                        + (kj1[b] / kj2[b]) * ed[i]
-                        + jd[i]
-                        + ffa[i]
-                        + te[b] * _SIGMA[i] * abs(ffa[i])
-                    )
-            for i in range(6):
-                acc = 0.0
-                for k in range(6):
-                    acc += M[i, k] * v[k]
-                u[i] = -acc
-            for i in range(6):
-                out_q[b, j, i] = q[b, i]
-                out_qd[b, j, i] = qd[b, i]
-                out_qdd[b, j, i] = qdd[b, i]
-                out_e[b, j, i] = e[i]
-                out_ed[b, j, i] = ed[i]
-                out_edd[b, j, i] = edd[i]
-                out_phi[b, j, i] = phi[i]
-                out_u[b, j, i] = u[i]
-            if j == last:
-                break
-            # ---- the plant: executed = commanded + ce sigma |commanded|, held over Ts
-            o = order[b]
-            for i in range(6):
-                x = u[i] + ce[b] * _SIGMA[i] * abs(u[i])
-                if o == 1:
-                    qdd[b, i] = (x - qd[b, i]) / ts
-                    qd[b, i] = x
-                    q[b, i] += ts * x
-                elif o == 2:
-                    q[b, i] += ts * qd[b, i] + 0.5 * ts * ts * x
-                    qd[b, i] += ts * x
-                    qdd[b, i] = x
-                else:
-                    q[b, i] += ts * qd[b, i] + 0.5 * ts * ts * qdd[b, i] + ts**3 / 6.0 * x
-                    qd[b, i] += ts * qdd[b, i] + 0.5 * ts * ts * x
-                    qdd[b, i] += ts * x
+    but not integrated), scenarios in parallel threads. Tinv: (B, n, 3, 4, 4) inverse desired
+    camera poses at t, t+h, t-h. State q, qd, qdd (B, 6) is updated in place; out_* (B, n, 6)
+    receive the samples."""
+    for b in prange(q.shape[0]):
+        _run_scenario(
+            b,
+            n,
+            last,
+            ts,
+            h,
+            Ct,
+            T0t,
+            off,
+            eMct,
+            Cm,
+            T0m,
+            eMcm,
+            cVem,
+            Tinv,
+            order,
+            law,
+            c1,
+            c2,
+            smc_scale,
+            ka,
+            kj1,
+            kj2,
+            ce,
+            te,
+            qe,
+            je,
+            mapk,
+            lam,
+            eps,
+            tol,
+            q,
+            qd,
+            qdd,
+            out_q,
+            out_qd,
+            out_qdd,
+            out_e,
+            out_ed,
+            out_edd,
+            out_phi,
+            out_u,
+        )
+
+
+@njit(cache=True)
+def run_chunk_serial(
+    n,
+    last,
+    ts,
+    h,
+    Ct,
+    T0t,
+    off,
+    eMct,
+    Cm,
+    T0m,
+    eMcm,
+    cVem,
+    Tinv,
+    order,
+    law,
+    c1,
+    c2,
+    smc_scale,
+    ka,
+    kj1,
+    kj2,
+    ce,
+    te,
+    qe,
+    je,
+    mapk,
+    lam,
+    eps,
+    tol,
+    q,
+    qd,
+    qdd,
+    out_q,
+    out_qd,
+    out_qdd,
+    out_e,
+    out_ed,
+    out_edd,
+    out_phi,
+    out_u,
+):
+    """Advance all B scenarios by ``n`` steps (the last sample, index ``last``, is measured
+    but not integrated), one scenario after another. Tinv: (B, n, 3, 4, 4) inverse desired
+    camera poses at t, t+h, t-h. State q, qd, qdd (B, 6) is updated in place; out_* (B, n, 6)
+    receive the samples."""
+    for b in range(q.shape[0]):
+        _run_scenario(
+            b,
+            n,
+            last,
+            ts,
+            h,
+            Ct,
+            T0t,
+            off,
+            eMct,
+            Cm,
+            T0m,
+            eMcm,
+            cVem,
+            Tinv,
+            order,
+            law,
+            c1,
+            c2,
+            smc_scale,
+            ka,
+            kj1,
+            kj2,
+            ce,
+            te,
+            qe,
+            je,
+            mapk,
+            lam,
+            eps,
+            tol,
+            q,
+            qd,
+            qdd,
+            out_q,
+            out_qd,
+            out_qdd,
+            out_e,
+            out_ed,
+            out_edd,
+            out_phi,
+            out_u,
+        )

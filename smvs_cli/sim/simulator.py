@@ -276,10 +276,12 @@ def _numpy_chunk(
 def _numba_chunk(
     bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
 ) -> None:
-    from .kernel import run_chunk
+    from .kernel import run_chunk, run_chunk_serial
 
     tk, mk = bt.true_kin, bt.model_kin
-    run_chunk(
+    # threads pay off from two scenarios on; one scenario avoids their start-up per block
+    fn = run_chunk if len(bt.scs) > 1 else run_chunk_serial
+    fn(
         n, last, bt.ts, bt.h,
         tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model,
         np.ascontiguousarray(Tblk),
@@ -387,8 +389,8 @@ def simulate(
                 rec[key][:, dst] = buf[key][:, sel]
 
     # ---------------------------------------------------------------- the loop
-    if backend == "numba":
-        _numba_chunk(bt, bt.target_block(0, 1), 1, 0, [x.copy() for x in state], buf)  # compile
+    if backend == "numba":  # compile (or load from the cache) before the clock starts
+        _numba_chunk(bt, bt.target_block(0, 1), 1, 0, [x.copy() for x in state], buf)
     wall0 = time.perf_counter()
     k = 0
     while k <= n_steps:
