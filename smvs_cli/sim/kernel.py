@@ -17,40 +17,21 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ..core.uncertainty import JE_PATTERN, SIGMA
+
 # codes shared with simulator.py
 MAP_PINV, MAP_TRANSPOSE, MAP_DLS, MAP_ADJSAT, MAP_SVD = 0, 1, 2, 3, 4
 LAW_SMC, LAW_CVEL, LAW_CACC = 0, 1, 2
 
-_SIGMA = np.array([-1.0, 1.0, -1.0, -1.0, -1.0, 1.0])
-_JE_P = np.array(
-    [
-        [-1, -1, -1, 1, 1, -1],
-        [-1, 1, 1, -1, 1, 1],
-        [1, -1, -1, 1, -1, -1],
-        [-1, 1, 1, -1, 1, 1],
-        [1, 1, -1, 1, 1, -1],
-        [1, 1, -1, 1, 1, 1],
-    ],
-    dtype=np.float64,
-)
-
-
-@njit(cache=True, fastmath=False)
-def _mm4(A, B, out):
-    for i in range(4):
-        for j in range(4):
-            s = 0.0
-            for k in range(4):
-                s += A[i, k] * B[k, j]
-            out[i, j] = s
-
 
 @njit(cache=True)
-def _mm6(A, B, out):
-    for i in range(6):
-        for j in range(6):
+def _mm(A, B, out):
+    """out = A B for square matrices of one size (4x4 transforms, 6x6 Jacobians)."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
             s = 0.0
-            for k in range(6):
+            for k in range(n):
                 s += A[i, k] * B[k, j]
             out[i, j] = s
 
@@ -73,7 +54,7 @@ def _flange(C, T0, off, q, out, A, tmp):
     out[:, :] = T0
     for i in range(6):
         _link(C[i], q[i] + off[i], A)
-        _mm4(out, A, tmp)
+        _mm(out, A, tmp)
         out[:, :] = tmp
 
 
@@ -82,7 +63,7 @@ def _frames(C, T0, off, q, frames, A):
     frames[0, :, :] = T0
     for i in range(6):
         _link(C[i], q[i] + off[i], A)
-        _mm4(frames[i], A, frames[i + 1])
+        _mm(frames[i], A, frames[i + 1])
 
 
 @njit(cache=True)
@@ -125,8 +106,8 @@ def _thetau(R, out):
 @njit(cache=True)
 def _features(T_F_E, eMc, Tinv, s, X, tmp):
     """s of the camera pose T_F_E eMc against the desired pose (given as its inverse)."""
-    _mm4(T_F_E, eMc, tmp)
-    _mm4(Tinv, tmp, X)
+    _mm(T_F_E, eMc, tmp)
+    _mm(Tinv, tmp, X)
     s[0] = X[0, 3]
     s[1] = X[1, 3]
     s[2] = X[2, 3]
@@ -268,50 +249,14 @@ def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
 
 
 @njit(cache=True)
-def _run_scenario(
-    b,
-    n,
-    last,
-    ts,
-    h,
-    Ct,
-    T0t,
-    off,
-    eMct,
-    Cm,
-    T0m,
-    eMcm,
-    cVem,
-    Tinv,
-    order,
-    law,
-    c1,
-    c2,
-    smc_scale,
-    ka,
-    kj1,
-    kj2,
-    ce,
-    te,
-    qe,
-    je,
-    mapk,
-    lam,
-    eps,
-    tol,
-    q,
-    qd,
-    qdd,
-    out_q,
-    out_qd,
-    out_qdd,
-    out_e,
-    out_ed,
-    out_edd,
-    out_phi,
-    out_u,
-):
+def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
     """Advance scenario b by ``n`` steps; see :func:`run_chunk`."""
+    Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem = kin
+    order, law, c1, c2, smc_scale, ka, kj1, kj2 = laws
+    ce, te, qe, je = errs
+    mapk, lam, eps, tol = maps
+    q, qd, qdd = state
+    out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u = out
     w4a = np.empty((4, 4))
     w4b = np.empty((4, 4))
     w4c = np.empty((4, 4))
@@ -388,7 +333,7 @@ def _run_scenario(
                 ffa[i] = 0.5 * (ffa[i] + sa[i] - sb[i]) / h2
         # ---- the controller's model: J_s = L_s cVe eJe at q + qe sigma
         for i in range(6):
-            qm[i] = q[b, i] + qe[b] * _SIGMA[i]
+            qm[i] = q[b, i] + qe[b] * SIGMA[i]
         _frames(Cmb, T0mb, offb, qm, frames, w4a)
         _flange_jacobian(frames, eJe)
         _features(frames[6], eMcmb, T0i, smod, w4d, w4b)
@@ -399,12 +344,12 @@ def _run_scenario(
         for r in range(3):
             for c in range(3):
                 Ls[3 + r, 3 + c] = Lt[r, c]
-        _mm6(cVem[b], eJe, tmp6)
-        _mm6(Ls, tmp6, J)
+        _mm(cVem[b], eJe, tmp6)
+        _mm(Ls, tmp6, J)
         if je[b] != 0.0:
             for r in range(6):
                 for c in range(6):
-                    J[r, c] += je[b] * _JE_P[r, c] * abs(J[r, c])
+                    J[r, c] += je[b] * JE_PATTERN[r, c] * abs(J[r, c])
         _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w)
         # ---- the law
         if lw == LAW_SMC:
@@ -413,7 +358,7 @@ def _run_scenario(
                 v[i] = sg * smc_scale[b]
         elif lw == LAW_CVEL:
             for i in range(6):
-                v[i] = e[i] / ka[b] + dsdt[i] + te[b] * _SIGMA[i] * abs(dsdt[i])
+                v[i] = e[i] / ka[b] + dsdt[i] + te[b] * SIGMA[i] * abs(dsdt[i])
         else:
             # J-dot qd of the model: 0.5 (A'' + B'' - C'') with the model kinematics
             for i in range(6):
@@ -435,7 +380,7 @@ def _run_scenario(
                     + (kj1[b] / kj2[b]) * ed[i]
                     + jd[i]
                     + ffa[i]
-                    + te[b] * _SIGMA[i] * abs(ffa[i])
+                    + te[b] * SIGMA[i] * abs(ffa[i])
                 )
         for i in range(6):
             acc = 0.0
@@ -456,7 +401,7 @@ def _run_scenario(
         # ---- the plant: executed = commanded + ce sigma |commanded|, held over Ts
         o = order[b]
         for i in range(6):
-            x = u[i] + ce[b] * _SIGMA[i] * abs(u[i])
+            x = u[i] + ce[b] * SIGMA[i] * abs(u[i])
             if o == 1:
                 qdd[b, i] = (x - qd[b, i]) / ts
                 qd[b, i] = x
@@ -472,186 +417,16 @@ def _run_scenario(
 
 
 @njit(cache=True, parallel=True)
-def run_chunk(
-    n,
-    last,
-    ts,
-    h,
-    Ct,
-    T0t,
-    off,
-    eMct,
-    Cm,
-    T0m,
-    eMcm,
-    cVem,
-    Tinv,
-    order,
-    law,
-    c1,
-    c2,
-    smc_scale,
-    ka,
-    kj1,
-    kj2,
-    ce,
-    te,
-    qe,
-    je,
-    mapk,
-    lam,
-    eps,
-    tol,
-    q,
-    qd,
-    qdd,
-    out_q,
-    out_qd,
-    out_qdd,
-    out_e,
-    out_ed,
-    out_edd,
-    out_phi,
-    out_u,
-):
+def run_chunk(n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
     """Advance all B scenarios by ``n`` steps (the last sample, index ``last``, is measured
-    but not integrated), scenarios in parallel threads. Tinv: (B, n, 3, 4, 4) inverse desired
-    camera poses at t, t+h, t-h. State q, qd, qdd (B, 6) is updated in place; out_* (B, n, 6)
-    receive the samples."""
-    for b in prange(q.shape[0]):
-        _run_scenario(
-            b,
-            n,
-            last,
-            ts,
-            h,
-            Ct,
-            T0t,
-            off,
-            eMct,
-            Cm,
-            T0m,
-            eMcm,
-            cVem,
-            Tinv,
-            order,
-            law,
-            c1,
-            c2,
-            smc_scale,
-            ka,
-            kj1,
-            kj2,
-            ce,
-            te,
-            qe,
-            je,
-            mapk,
-            lam,
-            eps,
-            tol,
-            q,
-            qd,
-            qdd,
-            out_q,
-            out_qd,
-            out_qdd,
-            out_e,
-            out_ed,
-            out_edd,
-            out_phi,
-            out_u,
-        )
+    but not integrated), scenarios in parallel threads.
 
-
-@njit(cache=True)
-def run_chunk_serial(
-    n,
-    last,
-    ts,
-    h,
-    Ct,
-    T0t,
-    off,
-    eMct,
-    Cm,
-    T0m,
-    eMcm,
-    cVem,
-    Tinv,
-    order,
-    law,
-    c1,
-    c2,
-    smc_scale,
-    ka,
-    kj1,
-    kj2,
-    ce,
-    te,
-    qe,
-    je,
-    mapk,
-    lam,
-    eps,
-    tol,
-    q,
-    qd,
-    qdd,
-    out_q,
-    out_qd,
-    out_qdd,
-    out_e,
-    out_ed,
-    out_edd,
-    out_phi,
-    out_u,
-):
-    """Advance all B scenarios by ``n`` steps (the last sample, index ``last``, is measured
-    but not integrated), one scenario after another. Tinv: (B, n, 3, 4, 4) inverse desired
-    camera poses at t, t+h, t-h. State q, qd, qdd (B, 6) is updated in place; out_* (B, n, 6)
-    receive the samples."""
-    for b in range(q.shape[0]):
-        _run_scenario(
-            b,
-            n,
-            last,
-            ts,
-            h,
-            Ct,
-            T0t,
-            off,
-            eMct,
-            Cm,
-            T0m,
-            eMcm,
-            cVem,
-            Tinv,
-            order,
-            law,
-            c1,
-            c2,
-            smc_scale,
-            ka,
-            kj1,
-            kj2,
-            ce,
-            te,
-            qe,
-            je,
-            mapk,
-            lam,
-            eps,
-            tol,
-            q,
-            qd,
-            qdd,
-            out_q,
-            out_qd,
-            out_qdd,
-            out_e,
-            out_ed,
-            out_edd,
-            out_phi,
-            out_u,
-        )
+    kin: (Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem), link constants, base poses, joint offsets
+    and flange-to-camera poses of the true (t) and model (m) robots, and the model's cVe;
+    Tinv: (B, n, 3, 4, 4) inverse desired camera poses at t, t + h, t - h;
+    laws: (order, law code, c1, c2, smc_scale, ka, kj1, kj2); errs: (ce, te, qe, je);
+    maps: (map code, dls lambda, adjsat epsilon, svd tol); state: (q, qd, qdd), (B, 6),
+    updated in place; out: the 8 recorded signals, (B, n, 6) each.
+    """
+    for b in prange(state[0].shape[0]):
+        _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out)

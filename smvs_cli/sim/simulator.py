@@ -276,20 +276,27 @@ def _numpy_chunk(
 def _numba_chunk(
     bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
 ) -> None:
-    from .kernel import run_chunk, run_chunk_serial
+    import numba
+
+    from .kernel import run_chunk
 
     tk, mk = bt.true_kin, bt.model_kin
-    # threads pay off from two scenarios on; one scenario avoids their start-up per block
-    fn = run_chunk if len(bt.scs) > 1 else run_chunk_serial
-    fn(
-        n, last, bt.ts, bt.h,
-        tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model,
-        np.ascontiguousarray(Tblk),
-        bt.order, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2,
-        bt.ce, bt.te, bt.qe, bt.je, bt.mapk, bt.lam, bt.eps, bt.tol,
-        state[0], state[1], state[2],
-        *(buf[k] for k in REC_KEYS),
-    )  # fmt: skip
+    # one thread per scenario at most: a lone scenario runs fastest on one thread
+    threads = numba.get_num_threads()
+    numba.set_num_threads(min(len(bt.scs), numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
+    try:
+        run_chunk(
+            n, last, bt.ts, bt.h,
+            (tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model),
+            np.ascontiguousarray(Tblk),
+            (bt.order, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2),
+            (bt.ce, bt.te, bt.qe, bt.je),
+            (bt.mapk, bt.lam, bt.eps, bt.tol),
+            tuple(state),
+            tuple(buf[k] for k in REC_KEYS),
+        )  # fmt: skip
+    finally:
+        numba.set_num_threads(threads)
 
 
 def simulate(
