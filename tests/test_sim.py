@@ -87,18 +87,29 @@ def test_sliding_mode_matches_its_continuous_equivalent_positioning(positioning)
 
 @pytest.mark.parametrize("order", ["acc", "jerk"])
 def test_robust_to_each_modeling_error(order):
-    """Fig 10/11: SMC J+ stays below 1 mm in every case; the continuous law grows >= 10x."""
+    """Fig 10/11: SMC J+ stays below 1 mm in every case; the continuous law grows >= 10x;
+    SMC J^T has a larger error than SMC J+."""
     res = simulate(error_case_batch(load_task("tracking"), order))
+    ideal = res.metrics[0]["e_norm_max"]
     for i, case in enumerate(ERROR_CASES):
-        smc, _smc_t, cont = res.metrics[3 * i : 3 * i + 3]
-        # Case (b), ce = 20 % on the commanded acceleration/jerk, sits at the edge of the
-        # sliding condition (22): the disturbance scales with u+ itself, sliding is partly
-        # lost near t = 7 s and the peak error varies chaotically with tiny changes (Ts
-        # +-0.5 % gives 0.86..1.23 mm for smc-acc). ce = 0.25 loses sliding altogether.
-        bound = 1.5e-3 if case == "b" else 1e-3  # m-rad norm
-        assert smc["e_norm_max"] < bound, case
+        smc, smc_t, cont = res.metrics[3 * i : 3 * i + 3]
+        assert smc["e_norm_max"] < 1e-3, case  # m-rad norm
+        assert smc["e_norm_max"] < 1.5 * ideal, case  # "approximately remains the same"
+        assert smc_t["e_norm_max"] > smc["e_norm_max"], case
         if case != "a":
             assert cont["e_norm_max"] >= 10 * smc["e_norm_max"], case
+
+
+def test_ce_at_the_command_level_is_the_harsher_reading():
+    """ce on the commanded acceleration itself (SPEC section 6's reading) scales the
+    disturbance with u+: the sliding condition (22) then holds only marginally. At the robot's
+    velocity level (59) the SMC is as in the ideal case."""
+    base = replace_task(load_task("tracking"), errors=ErrorsConfig(ce=0.2))
+    res = simulate([base, replace_task(base, ce_level="command")])
+    robot, command = res.metrics
+    assert robot["e_norm_max"] < 1.5 * 2.1e-4  # m-rad: the ideal case's 0.21 mm
+    assert command["e_norm_max"] > 3 * robot["e_norm_max"]  # measured 1.23 mm
+    assert command["phi_abs_max_sm"] > 5 * command["chattering_band"]  # sliding partly lost
 
 
 def test_all_errors_smc_improves_with_faster_sampling_continuous_does_not():
@@ -123,6 +134,8 @@ def test_numba_kernel_matches_numpy_reference():
             ("cont-vel", "dls", {"qe": 0.1, "te": 0.2}),
             ("cont-acc", "adjsat", {"mde": 0.02, "mre": 0.1, "ce": 0.2, "te": 0.2}),
             ("cont-vel", "svd", {"je": 0.3}),
+            ("smc-acc", "pinv", {"ce": 0.2}),
+            ("smc-jerk", "pinv", {"ce": 0.2}),
         ]
     ]
     a = simulate(cfgs, backend="numba")

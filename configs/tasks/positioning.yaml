@@ -32,3 +32,8 @@ jacobian_params:
   svd_tol: 1.0e-6
 initial_state: sliding
 errors: {}
+# Where the low-level error ce acts: robot = on the joint velocity (59) the robot executes for
+# smc-acc/cont-vel/smc-vel, on the joint acceleration (60) for smc-jerk/cont-acc (an SMC
+# command is integrated to that level first, Sec 3.3); command = on each law's own commanded
+# signal, SPEC section 6's reading.
+ce_level: robot

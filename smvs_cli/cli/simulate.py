@@ -10,12 +10,23 @@ from typing import Annotated
 
 import typer
 
-from ..config import CONTROLLERS, JACOBIANS, ErrorsConfig, TaskConfig, load_task, replace_task
+from ..config import (
+    CE_LEVELS,
+    CONTROLLERS,
+    JACOBIANS,
+    ErrorsConfig,
+    TaskConfig,
+    load_task,
+    replace_task,
+)
 from ..core.uncertainty import ERROR_KEYS
 from .common import user_errors, with_progress, write_json
 
 Controller = Enum("Controller", {c.replace("-", "_"): c for c in CONTROLLERS}, type=str)  # type: ignore[misc]
 Jacobian = Enum("Jacobian", {j: j for j in JACOBIANS}, type=str)  # type: ignore[misc]
+
+
+CeLevel = Enum("CeLevel", {c: c for c in CE_LEVELS}, type=str)  # type: ignore[misc]
 
 
 class Task(str, Enum):
@@ -51,6 +62,7 @@ def build_task(
     duration: float | None = None,
     gain: float | None = None,
     errors: list[str] | None = None,
+    ce_level: str | None = None,
 ) -> TaskConfig:
     """The task config with the command-line overrides applied and validated."""
     cfg = load_task(config if config is not None else task)
@@ -74,6 +86,8 @@ def build_task(
             raise ValueError(f"--gain: switching gain must be > 0, got {gain}")
         changes["u_plus"] = {**cfg.u_plus, (jacobian or cfg.jacobian): gain}
     changes["errors"] = parse_errors(errors, cfg.errors)
+    if ce_level is not None:
+        changes["ce_level"] = ce_level
     return replace_task(cfg, **changes)
 
 
@@ -101,6 +115,14 @@ def simulate_cmd(
             "(SPEC section 6), e.g. --error ce=0.2 --error qe=0.175.",
         ),
     ] = None,
+    ce_level: Annotated[
+        CeLevel | None,
+        typer.Option(
+            help="Where the low-level error ce acts: robot (the joint velocity or acceleration "
+            "the robot executes, (59)/(60); default) or command (the law's own commanded "
+            "signal)."
+        ),
+    ] = None,
     summary_json: Annotated[
         str | None, typer.Option(help="Write the summary as JSON to FILE, or - for stdout.")
     ] = None,
@@ -124,6 +146,7 @@ def simulate_cmd(
             duration,
             gain,
             error,
+            ce_level.value if ce_level else None,
         )
         n = round(cfg.duration_s / cfg.ts_s)
         prog, update = with_progress(summary_json != "-", f"{cfg.task} {cfg.controller}", n)

@@ -146,6 +146,7 @@ CONTROLLERS = ("smc-acc", "smc-jerk", "smc-vel", "cont-vel", "cont-acc")
 JACOBIANS = ("pinv", "transpose", "dls", "adjsat", "svd")
 TASKS = ("positioning", "tracking")
 TRAJECTORIES = ("static", "ellipse", "circle")
+CE_LEVELS = ("robot", "command")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,6 +168,10 @@ class TaskConfig:
     refine_q0: bool = False
     initial_state: str = "rest"
     errors: ErrorsConfig = dataclasses.field(default_factory=ErrorsConfig)
+    # Where the low-level error ce acts: "robot" (default) on the signal the robot executes,
+    # joint velocity (59) for smc-acc/cont-vel/smc-vel, joint acceleration (60) for
+    # smc-jerk/cont-acc; "command": on each law's own commanded signal (SPEC section 6).
+    ce_level: str = "robot"
 
 
 # ----------------------------------------------------------------------------- loading
@@ -357,6 +362,10 @@ def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
             raise ConfigError(f"{where} u_plus: unknown Jacobian map {k!r}")
         if not v > 0:
             raise ConfigError(f"{where} u_plus.{k}: switching gain must be > 0, got {v}")
+    if cfg.ce_level not in CE_LEVELS:
+        raise ConfigError(
+            f"{where} ce_level: must be one of {', '.join(CE_LEVELS)}, got {cfg.ce_level!r}"
+        )
     if cfg.initial_state not in ("rest", "sliding"):
         raise ConfigError(
             f"{where} initial_state: must be 'rest' or 'sliding', got {cfg.initial_state!r}"

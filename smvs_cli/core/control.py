@@ -26,6 +26,7 @@ __all__ = [
     "adjugate",
     "continuous_command",
     "jacobian_map",
+    "robot_level",
     "sliding_variable",
     "smc_command",
 ]
@@ -49,6 +50,19 @@ LAWS: dict[str, Law] = {
 }
 
 COMMAND_KIND = {1: "velocity", 2: "acceleration", 3: "jerk"}
+
+
+def robot_level(law: Law, ce_level: str) -> int:
+    """Order of the signal the robot's low-level controller executes (and where ``ce`` acts).
+
+    ``command``: the law's own commanded signal. ``robot``: the signal of its velocity- or
+    acceleration-controlled robot, (59) or (60): velocity for smc-vel, smc-acc and cont-vel,
+    acceleration for smc-jerk and cont-acc. A lower level than the law's order means the
+    commanded signal is integrated once before the robot (Sec 3.3).
+    """
+    if ce_level == "command":
+        return law.order
+    return max(1, law.surface_order)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -17,6 +17,7 @@ __all__ = [
     "ERROR_KEYS",
     "JE_PATTERN",
     "SIGMA",
+    "commanded_for",
     "executed",
     "perturb_cMe",
     "perturb_dh",
@@ -46,6 +47,12 @@ JE_PATTERN = np.array(
 def executed(commanded: Array, ce: Array | float) -> Array:
     """(59)/(60): what the low-level controller executes, commanded + ce sigma o |commanded|."""
     return commanded + np.asarray(ce)[..., None] * SIGMA * np.abs(commanded)
+
+
+def commanded_for(executed_value: Array, ce: Array | float) -> Array:
+    """The inverse of :func:`executed`: the command whose execution is ``executed_value``."""
+    g = np.asarray(ce)[..., None] * SIGMA
+    return executed_value / np.where(executed_value >= 0.0, 1.0 + g, 1.0 - g)
 
 
 def perturb_rate(rate: Array, te: Array | float) -> Array:

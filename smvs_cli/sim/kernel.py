@@ -252,10 +252,10 @@ def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
 def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
     """Advance scenario b by ``n`` steps; see :func:`run_chunk`."""
     Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem = kin
-    order, law, c1, c2, smc_scale, ka, kj1, kj2 = laws
+    order, level, law, c1, c2, smc_scale, ka, kj1, kj2 = laws
     ce, te, qe, je = errs
     mapk, lam, eps, tol = maps
-    q, qd, qdd = state
+    q, qd, qdd, xc = state
     out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u = out
     w4a = np.empty((4, 4))
     w4b = np.empty((4, 4))
@@ -398,10 +398,28 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
             out_u[b, j, i] = u[i]
         if j == last:
             break
-        # ---- the plant: executed = commanded + ce sigma |commanded|, held over Ts
+        # ---- the plant: the command held over Ts; the robot executes its level's signal
+        # with the error, executed = commanded + ce sigma |commanded|
         o = order[b]
+        lv = level[b]
         for i in range(6):
-            x = u[i] + ce[b] * SIGMA[i] * abs(u[i])
+            g = ce[b] * SIGMA[i]
+            if lv < o:  # integrate the command to the robot's level first (Sec 3.3)
+                a0 = xc[b, i]
+                a1 = a0 + ts * u[i]
+                xc[b, i] = a1
+                v0 = a0 + g * abs(a0)
+                v1 = a1 + g * abs(a1)
+                if lv == 1:
+                    q[b, i] += ts * 0.5 * (v0 + v1)
+                    qdd[b, i] = (v1 - v0) / ts
+                    qd[b, i] = v1
+                else:
+                    q[b, i] += ts * qd[b, i] + ts * ts * (v0 / 3.0 + v1 / 6.0)
+                    qd[b, i] += ts * 0.5 * (v0 + v1)
+                    qdd[b, i] = v1
+                continue
+            x = u[i] + g * abs(u[i])
             if o == 1:
                 qdd[b, i] = (x - qd[b, i]) / ts
                 qd[b, i] = x
@@ -424,8 +442,9 @@ def run_chunk(n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
     kin: (Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem), link constants, base poses, joint offsets
     and flange-to-camera poses of the true (t) and model (m) robots, and the model's cVe;
     Tinv: (B, n, 3, 4, 4) inverse desired camera poses at t, t + h, t - h;
-    laws: (order, law code, c1, c2, smc_scale, ka, kj1, kj2); errs: (ce, te, qe, je);
-    maps: (map code, dls lambda, adjsat epsilon, svd tol); state: (q, qd, qdd), (B, 6),
+    laws: (order, robot level, law code, c1, c2, smc_scale, ka, kj1, kj2);
+    errs: (ce, te, qe, je);
+    maps: (map code, dls lambda, adjsat epsilon, svd tol); state: (q, qd, qdd, xc), (B, 6),
     updated in place; out: the 8 recorded signals, (B, n, 6) each.
     """
     for b in prange(state[0].shape[0]):

@@ -18,11 +18,17 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ..config import TaskConfig
-from ..core.control import COMMAND_KIND, jacobian_map
+from ..core.control import COMMAND_KIND, jacobian_map, robot_level
 from ..core.features import interaction_matrix
 from ..core.robot import chain_flange, chain_frames, fk, fk_chain, flange_jacobian
 from ..core.spatial import Array, inv_se3, thetau_from_rotation, twist_transform
-from ..core.uncertainty import executed, perturb_jacobian, perturb_q, perturb_rate
+from ..core.uncertainty import (
+    commanded_for,
+    executed,
+    perturb_jacobian,
+    perturb_q,
+    perturb_rate,
+)
 from .scenario import Scenario, build_scenario, desired_camera_pose
 
 __all__ = ["SimResult", "simulate"]
@@ -117,6 +123,7 @@ class _Batch:
     ts: float
     h: float
     order: np.ndarray
+    level: np.ndarray  # order of the signal the robot executes (where ce acts)
     law: np.ndarray  # 0 SMC, 1 cont-vel, 2 cont-acc
     c1: Array
     c2: Array
@@ -153,6 +160,7 @@ class _Batch:
             ts=ts,
             h=FD_STEP_S,
             order=order,
+            level=np.array([robot_level(sc.law, sc.cfg.ce_level) for sc in scs], dtype=np.int64),
             law=np.array(law, dtype=np.int64),
             c1=np.where(surf == 1, ka, np.where(surf == 2, kj1, 0.0)),
             c2=np.where(surf == 2, kj2, 0.0),
@@ -233,11 +241,10 @@ def _numpy_chunk(
     bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
 ) -> None:
     """Reference implementation of one block of steps, from ``smvs_cli.core``."""
-    q, qd, qdd = state
+    q, qd, qdd, xc = state
     col = lambda a: a[:, None]  # noqa: E731
     sliding = col(bt.law == 0)
     is_cvel, is_cacc = col(bt.law == 1), col(bt.law == 2)
-    ts = bt.ts
     for j in range(n):
         Ti = Tblk[:, j]
         e, ed, edd, dsdt, ff_acc = _measure(bt, q, qd, qdd, Ti)
@@ -262,15 +269,39 @@ def _numpy_chunk(
             buf[key][:, j] = val
         if j == last:
             break
-        x = executed(u, bt.ce)
-        o = col(bt.order)
-        a = np.where(o == 2, x, qdd)
-        jk = np.where(o == 3, x, 0.0)
-        q_new = np.where(o == 1, q + ts * x, q + ts * qd + 0.5 * ts * ts * a + ts**3 / 6 * jk)
-        qd_new = np.where(o == 1, x, qd + ts * a + 0.5 * ts * ts * jk)
-        qdd = np.where(o == 1, (x - qd) / ts, a + ts * jk)
-        q, qd = q_new, qd_new
-    state[:] = [q, qd, qdd]
+        q, qd, qdd, xc = _plant_step(bt, q, qd, qdd, xc, u)
+    state[:] = [q, qd, qdd, xc]
+
+
+def _plant_step(
+    bt: _Batch, q: Array, qd: Array, qdd: Array, xc: Array, u: Array
+) -> tuple[Array, Array, Array, Array]:
+    """Hold the command u over Ts and integrate exactly; ce acts at the robot's level.
+
+    Where the robot's level is below the law's order, the command is first integrated to
+    ``xc`` (the commanded velocity or acceleration) and the robot executes that with the
+    error; the executed signal is taken linear over the step."""
+    ts = bt.ts
+    o = bt.order[:, None]
+    integ = (bt.level < bt.order)[:, None]
+    x = executed(u, bt.ce)
+    a = np.where(o == 2, x, qdd)
+    jk = np.where(o == 3, x, 0.0)
+    q_new = np.where(o == 1, q + ts * x, q + ts * qd + 0.5 * ts * ts * a + ts**3 / 6 * jk)
+    qd_new = np.where(o == 1, x, qd + ts * a + 0.5 * ts * ts * jk)
+    qdd_new = np.where(o == 1, (x - qd) / ts, a + ts * jk)
+    if integ.any():
+        xc_new = xc + ts * u
+        v0, v1 = executed(xc, bt.ce), executed(xc_new, bt.ce)
+        vel = (bt.level == 1)[:, None]
+        q_i = np.where(vel, q + 0.5 * ts * (v0 + v1), q + ts * qd + ts * ts * (v0 / 3 + v1 / 6))
+        qd_i = np.where(vel, v1, qd + 0.5 * ts * (v0 + v1))
+        qdd_i = np.where(vel, (v1 - v0) / ts, v1)
+        q_new = np.where(integ, q_i, q_new)
+        qd_new = np.where(integ, qd_i, qd_new)
+        qdd_new = np.where(integ, qdd_i, qdd_new)
+        xc = np.where(integ, xc_new, xc)
+    return q_new, qd_new, qdd_new, xc
 
 
 def _numba_chunk(
@@ -289,7 +320,7 @@ def _numba_chunk(
             n, last, bt.ts, bt.h,
             (tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model),
             np.ascontiguousarray(Tblk),
-            (bt.order, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2),
+            (bt.order, bt.level, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2),
             (bt.ce, bt.te, bt.qe, bt.je),
             (bt.mapk, bt.lam, bt.eps, bt.tol),
             tuple(state),
@@ -351,7 +382,10 @@ def simulate(
             # qd(0) = 0 and edd(0) = -(e + Kj1 ed)/Kj2, with edd = J qdd + drift
             edd_goal = -(e0[i] + sc.gains.kj1 * ed0[i]) / sc.gains.kj2
             qdd[i] = Jp @ (edd_goal - edd0[i])
-    state = [q, qd, qdd]
+    # the robot's commanded velocity or acceleration where a law's command is integrated first
+    xc = np.where((bt.level == 1)[:, None], qd, qdd)
+    xc = commanded_for(xc, bt.ce)
+    state = [q, qd, qdd, xc]
 
     # ---------------------------------------------------------------- records and metrics
     stride = max(1, -(-(n_steps + 1) // max_records))
