@@ -1,0 +1,345 @@
+"""KUKA RSI Ethernet XML codec: bytes in, values out (pure: no sockets, no clocks).
+
+The controller sends ``<Rob>`` every cycle (SPEC section 8)::
+
+    <Rob Type="KUKA"><RIst X=".." Y=".." Z=".." A=".." B=".." C=".."/>
+    <AIPos A1=".." .. A6=".."/><Delay D="0"/><IPOC>123456</IPOC></Rob>
+
+and expects within the cycle::
+
+    <Sen Type="ImFree"><Stop>0</Stop><AK A1="0.000000" .. A6="0.000000"/><IPOC>123456</IPOC></Sen>
+
+Units: the wire carries mm and degrees; :class:`RobFrame` carries metres and radians. Cartesian
+A, B, C are KUKA's ZYX Euler angles (R = Rz(A) Ry(B) Rx(C)).
+
+Safety of the parser: a datagram over the size cap is rejected before it is looked at; any
+``<!`` construct (DOCTYPE, ENTITY, comment, CDATA) is rejected before the XML parser sees it, so
+no DTD is ever processed and no entity is ever expanded (expat then knows only the five
+predefined entities and numeric character references). Every failure raises
+:class:`RsiProtocolError`, a ``ValueError``, with a message that says what is wrong.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from collections.abc import Mapping, Sequence
+from types import MappingProxyType
+from typing import Any
+from xml.etree import ElementTree as ET
+
+__all__ = [
+    "AXES",
+    "CART",
+    "DEFAULT_MAX_BYTES",
+    "RobFrame",
+    "RsiProtocolError",
+    "SenFrame",
+    "build_rob",
+    "build_sen",
+    "parse_rob",
+    "parse_sen",
+]
+
+DEFAULT_MAX_BYTES = 2048
+AXES = ("A1", "A2", "A3", "A4", "A5", "A6")
+CART = ("X", "Y", "Z", "A", "B", "C")
+EXT = ("E1", "E2", "E3", "E4", "E5", "E6")
+MAX_IPOC = 2**63 - 1
+
+_DEG = math.pi / 180.0
+_NUMBER = re.compile(r"\s*[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d{1,3})?\s*\Z")
+_INTEGER = re.compile(r"\s*\+?\d{1,19}\s*\Z")
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}\Z")
+
+
+class RsiProtocolError(ValueError):
+    """A datagram is not a valid RSI message; the message says what is wrong."""
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class RobFrame:
+    """One parsed ``<Rob>`` datagram.
+
+    Attributes
+    ----------
+    ipoc : int
+        The controller's interpolation cycle stamp, to be echoed.
+    type : str or None
+        The Type (or TYPE, any case) attribute of ``<Rob>``.
+    rist, rsol : tuple of 6 float or None
+        Actual / set Cartesian pose (x, y, z in m; A, B, C in rad, KUKA ZYX Euler).
+    aipos_rad, aspos_rad : tuple of 6 float or None
+        Actual / set axis angles A1..A6 (rad).
+    eipos, espos : mapping or None
+        External axes E1..E6 present in the datagram, raw controller units (deg or mm: the
+        codec cannot know which), keyed by name.
+    delay : int or None
+        ``<Delay D=..>``: the controller's count of late/lost replies.
+    extra : mapping
+        Any other element: tag -> (attributes, text), raw strings.
+    """
+
+    ipoc: int
+    type: str | None = None
+    rist: tuple[float, ...] | None = None
+    rsol: tuple[float, ...] | None = None
+    aipos_rad: tuple[float, ...] | None = None
+    aspos_rad: tuple[float, ...] | None = None
+    eipos: Mapping[str, float] | None = None
+    espos: Mapping[str, float] | None = None
+    delay: int | None = None
+    extra: Mapping[str, tuple[Mapping[str, str], str]] = dataclasses.field(
+        default_factory=lambda: MappingProxyType({})
+    )
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class SenFrame:
+    """One parsed ``<Sen>`` reply: ``ak_deg`` is the axis correction A1..A6 in degrees."""
+
+    type: str | None
+    stop: bool
+    ak_deg: tuple[float, ...]
+    ipoc: int
+
+
+# ----------------------------------------------------------------------------- parsing
+
+
+def _check_bytes(data: Any, max_bytes: int) -> None:
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise RsiProtocolError(f"datagram must be bytes, got {type(data).__name__}")
+    n = len(data)
+    if n == 0:
+        raise RsiProtocolError("empty datagram")
+    if n > max_bytes:
+        raise RsiProtocolError(f"datagram of {n} bytes exceeds the cap of {max_bytes} bytes")
+    if b"<!" in data:
+        raise RsiProtocolError("DOCTYPE, ENTITY, comment or CDATA ('<!') is not allowed")
+
+
+def _xml_root(data: bytes | bytearray | memoryview, max_bytes: int, root_tag: str) -> ET.Element:
+    _check_bytes(data, max_bytes)
+    parser = ET.XMLParser()
+    try:
+        parser.feed(bytes(data))
+        root = parser.close()
+    except ET.ParseError as exc:
+        raise RsiProtocolError(f"not well-formed XML: {exc}") from None
+    except (ValueError, LookupError) as exc:  # e.g. an unknown encoding declaration
+        raise RsiProtocolError(f"cannot decode the datagram: {exc}") from None
+    if root.tag != root_tag:
+        raise RsiProtocolError(f"root element is <{root.tag}>, expected <{root_tag}>")
+    return root
+
+
+def _attr(attrib: Mapping[str, str], name: str, tag: str) -> str:
+    value = attrib.get(name)
+    if value is None:
+        for k, v in attrib.items():  # lenient about the case of attribute names
+            if k.lower() == name.lower():
+                return v
+        raise RsiProtocolError(f"<{tag}> lacks attribute {name}")
+    return value
+
+
+def _number(text: str | None, what: str) -> float:
+    if text is None or not _NUMBER.match(text):
+        raise RsiProtocolError(f"{what}: {text!r} is not a number")
+    value = float(text)
+    if not math.isfinite(value):
+        raise RsiProtocolError(f"{what}: {text!r} is out of range")
+    return value
+
+
+def _integer(text: str | None, what: str) -> int:
+    if text is None or not _INTEGER.match(text):
+        raise RsiProtocolError(f"{what}: {text!r} is not a non-negative integer")
+    value = int(text)
+    if value > MAX_IPOC:
+        raise RsiProtocolError(f"{what}: {text!r} is out of range")
+    return value
+
+
+def _type_attr(attrib: Mapping[str, str]) -> str | None:
+    for k, v in attrib.items():
+        if k.lower() == "type":
+            return v
+    return None
+
+
+def _axes(el: ET.Element, names: Sequence[str], scale: Sequence[float]) -> tuple[float, ...]:
+    return tuple(
+        _number(_attr(el.attrib, n, el.tag), f"<{el.tag} {n}>") * s
+        for n, s in zip(names, scale, strict=True)
+    )
+
+
+_AXIS_SCALE = (_DEG,) * 6
+_CART_SCALE = (1e-3, 1e-3, 1e-3, _DEG, _DEG, _DEG)
+
+
+def _ext(el: ET.Element) -> Mapping[str, float]:
+    out: dict[str, float] = {}
+    for k, v in el.attrib.items():
+        name = k.upper()
+        if name in EXT:
+            out[name] = _number(v, f"<{el.tag} {k}>")
+    if not out:
+        raise RsiProtocolError(f"<{el.tag}> has none of the attributes E1..E6")
+    return MappingProxyType(out)
+
+
+def parse_rob(data: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MAX_BYTES) -> RobFrame:
+    """Parse a controller datagram ``<Rob>``; raise :class:`RsiProtocolError` if malformed.
+
+    Elements may come in any order; IPOC is required; each known element at most once.
+    """
+    root = _xml_root(data, max_bytes, "Rob")
+    fields: dict[str, Any] = {"type": _type_attr(root.attrib)}
+    extra: dict[str, tuple[Mapping[str, str], str]] = {}
+    seen: set[str] = set()
+    ipoc: int | None = None
+    for el in root:
+        tag = el.tag
+        if tag in seen:
+            raise RsiProtocolError(f"element <{tag}> appears more than once")
+        seen.add(tag)
+        if tag == "IPOC":
+            ipoc = _integer(el.text, "<IPOC>")
+        elif tag == "AIPos":
+            fields["aipos_rad"] = _axes(el, AXES, _AXIS_SCALE)
+        elif tag == "ASPos":
+            fields["aspos_rad"] = _axes(el, AXES, _AXIS_SCALE)
+        elif tag == "RIst":
+            fields["rist"] = _axes(el, CART, _CART_SCALE)
+        elif tag == "RSol":
+            fields["rsol"] = _axes(el, CART, _CART_SCALE)
+        elif tag == "EIPos":
+            fields["eipos"] = _ext(el)
+        elif tag == "ESPos":
+            fields["espos"] = _ext(el)
+        elif tag == "Delay":
+            fields["delay"] = _integer(_attr(el.attrib, "D", tag), "<Delay D>")
+        else:
+            extra[tag] = (MappingProxyType(dict(el.attrib)), (el.text or "").strip())
+    if ipoc is None:
+        raise RsiProtocolError("<Rob> has no <IPOC>")
+    return RobFrame(ipoc=ipoc, extra=MappingProxyType(extra), **fields)
+
+
+def parse_sen(data: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MAX_BYTES) -> SenFrame:
+    """Parse a sensor reply ``<Sen>`` (the emulator's side); AK and IPOC are required."""
+    root = _xml_root(data, max_bytes, "Sen")
+    ak: tuple[float, ...] | None = None
+    ipoc: int | None = None
+    stop = False
+    seen: set[str] = set()
+    for el in root:
+        if el.tag in seen:
+            raise RsiProtocolError(f"element <{el.tag}> appears more than once")
+        seen.add(el.tag)
+        if el.tag == "AK":
+            ak = _axes(el, AXES, (1.0,) * 6)
+        elif el.tag == "IPOC":
+            ipoc = _integer(el.text, "<IPOC>")
+        elif el.tag == "Stop":
+            text = (el.text or "").strip()
+            if text not in ("0", "1"):
+                raise RsiProtocolError(f"<Stop>: {text!r} is not 0 or 1")
+            stop = text == "1"
+    if ak is None:
+        raise RsiProtocolError("<Sen> has no <AK>")
+    if ipoc is None:
+        raise RsiProtocolError("<Sen> has no <IPOC>")
+    return SenFrame(type=_type_attr(root.attrib), stop=stop, ak_deg=ak, ipoc=ipoc)
+
+
+# ----------------------------------------------------------------------------- building
+
+
+def _check_name(name: str, what: str) -> None:
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise RsiProtocolError(f"{what} {name!r}: must be a plain name (letters, digits, _)")
+
+
+def _check_ipoc(ipoc: int) -> None:
+    if isinstance(ipoc, bool) or not isinstance(ipoc, int) or not 0 <= ipoc <= MAX_IPOC:
+        raise RsiProtocolError(f"IPOC {ipoc!r}: must be an integer in 0..2^63-1")
+
+
+def _fixed(values: Sequence[float], n: int, decimals: int, what: str) -> list[str]:
+    if len(values) != n:
+        raise RsiProtocolError(f"{what}: expected {n} values, got {len(values)}")
+    out = []
+    for v in values:
+        x = float(v)
+        if not math.isfinite(x):
+            raise RsiProtocolError(f"{what}: value {v!r} is not finite")
+        # round first so that tiny negatives print as 0.000000, never -0.000000
+        out.append(f"{round(x, decimals) + 0.0:.{decimals}f}")
+    return out
+
+
+def build_sen(
+    sentype: str, ipoc: int, ak_deg: Sequence[float], stop: bool = False, with_stop: bool = True
+) -> bytes:
+    """The reply ``<Sen Type=..><Stop>0</Stop><AK A1=".." .. A6=".."/><IPOC>..</IPOC></Sen>``.
+
+    ``ak_deg``: the total axis correction A1..A6 in degrees (``RSI_ON(#ABSOLUTE)``), written with
+    6 decimals. ``with_stop=False`` leaves ``<Stop>`` out (a RECEIVE list without it).
+    """
+    _check_name(sentype, "SENTYPE")
+    _check_ipoc(ipoc)
+    a = _fixed(ak_deg, 6, 6, "AK")
+    stop_xml = f"<Stop>{1 if stop else 0}</Stop>" if with_stop else ""
+    return (
+        f'<Sen Type="{sentype}">{stop_xml}<AK A1="{a[0]}" A2="{a[1]}" A3="{a[2]}" '
+        f'A4="{a[3]}" A5="{a[4]}" A6="{a[5]}"/><IPOC>{ipoc}</IPOC></Sen>'
+    ).encode("ascii")
+
+
+def build_rob(
+    ipoc: int,
+    *,
+    send: Sequence[str] = ("RIst", "RSol", "AIPos", "ASPos", "Delay"),
+    rist_mm_deg: Sequence[float] | None = None,
+    rsol_mm_deg: Sequence[float] | None = None,
+    aipos_deg: Sequence[float] | None = None,
+    aspos_deg: Sequence[float] | None = None,
+    delay: int = 0,
+    type_: str = "KUKA",
+) -> bytes:
+    """A controller datagram ``<Rob>``, elements in the order of the SEND list, IPOC last.
+
+    Values are in wire units (mm, deg), 4 decimals as the controller writes them. Elements of
+    ``send`` without a value (EIPos, ESPos here) are left out.
+    """
+    _check_name(type_, "Rob Type")
+    _check_ipoc(ipoc)
+    parts = [f'<Rob Type="{type_}">']
+    for name in send:
+        if name in ("RIst", "RSol"):
+            vals = rist_mm_deg if name == "RIst" else rsol_mm_deg
+            if vals is None:
+                continue
+            s = _fixed(vals, 6, 4, name)
+            parts.append(
+                f'<{name} X="{s[0]}" Y="{s[1]}" Z="{s[2]}" A="{s[3]}" B="{s[4]}" C="{s[5]}"/>'
+            )
+        elif name in ("AIPos", "ASPos"):
+            vals = aipos_deg if name == "AIPos" else aspos_deg
+            if vals is None:
+                continue
+            s = _fixed(vals, 6, 4, name)
+            parts.append(
+                f'<{name} A1="{s[0]}" A2="{s[1]}" A3="{s[2]}" A4="{s[3]}" A5="{s[4]}" A6="{s[5]}"/>'
+            )
+        elif name == "Delay":
+            if isinstance(delay, bool) or not isinstance(delay, int) or delay < 0:
+                raise RsiProtocolError(f"Delay {delay!r}: must be a non-negative integer")
+            parts.append(f'<Delay D="{delay}"/>')
+    parts.append(f"<IPOC>{ipoc}</IPOC></Rob>")
+    return "".join(parts).encode("ascii")

@@ -1,0 +1,175 @@
+"""Golden and property tests of the RSI XML codec (SPEC section 8)."""
+
+import math
+
+import pytest
+
+from smvs_cli.rsi.codec import (
+    RsiProtocolError,
+    build_rob,
+    build_sen,
+    parse_rob,
+    parse_sen,
+)
+
+DEG = math.pi / 180
+
+# SPEC section 8's example, with numbers filled in
+ROB_SPEC = (
+    b'<Rob Type="KUKA"><RIst X="445.5000" Y="-12.2500" Z="890.0000" A="180.0000" B="-0.5000" '
+    b'C="90.0000"/><AIPos A1="0.0000" A2="-90.0000" A3="90.0000" A4="0.0000" A5="45.0000" '
+    b'A6="-10.5000"/><Delay D="0"/><IPOC>123456</IPOC></Rob>'
+)
+SEN_SPEC = (
+    b'<Sen Type="ImFree"><Stop>0</Stop><AK A1="0.000000" A2="0.000000" A3="0.000000" '
+    b'A4="0.000000" A5="0.000000" A6="0.000000"/><IPOC>123456</IPOC></Sen>'
+)
+
+
+def _check_spec_frame(f):
+    assert f.ipoc == 123456
+    assert f.delay == 0
+    expected_q = [0.0, -90.0, 90.0, 0.0, 45.0, -10.5]
+    for got, exp in zip(f.aipos_rad, expected_q, strict=True):
+        assert got == pytest.approx(exp * DEG, abs=1e-12)  # rad
+    x, y, z, a, b, c = f.rist
+    assert (x, y, z) == pytest.approx((0.4455, -0.01225, 0.890), abs=1e-12)  # m
+    assert (a, b, c) == pytest.approx((math.pi, -0.5 * DEG, 0.5 * math.pi), abs=1e-12)  # rad
+
+
+def test_parse_spec_example():
+    f = parse_rob(ROB_SPEC)
+    _check_spec_frame(f)
+    assert f.type == "KUKA"
+    assert f.aspos_rad is None
+    assert f.rsol is None
+    assert dict(f.extra) == {}
+
+
+def test_parse_other_order_type_upper_and_extra_elements():
+    data = (
+        b'<Rob TYPE="KUKA"><IPOC>123456</IPOC><Delay D="0"/><Digout o1="0" o2="1"/>'
+        b'<AIPos A6="-10.5" A5="45" A4="0" A3="90" A2="-90" A1="0"/><Tech C11="1.5">x</Tech>'
+        b'<RIst C="90.0" B="-0.5" A="180.0" Z="890" Y="-12.25" X="445.5"/>'
+        b'<EIPos E1="100.0" E2="0.5"/></Rob>'
+    )
+    f = parse_rob(data)
+    _check_spec_frame(f)
+    assert f.type == "KUKA"
+    assert f.extra["Digout"][0] == {"o1": "0", "o2": "1"}
+    assert f.extra["Tech"] == ({"C11": "1.5"}, "x")
+    assert dict(f.eipos) == {"E1": 100.0, "E2": 0.5}  # raw controller units
+
+
+def test_parse_with_xml_declaration_whitespace_and_aspos_rsol():
+    data = (
+        b'<?xml version="1.0"?>\n<Rob type="KUKA">\n  <RSol X="1" Y="2" Z="3" A="0" B="0" C="0"/>'
+        b'\n  <ASPos A1="1" A2="2" A3="3" A4="4" A5="5" A6="6"/>\n  <IPOC> 42 </IPOC>\n</Rob>'
+    )
+    f = parse_rob(data)
+    assert f.ipoc == 42
+    assert f.rsol[:3] == pytest.approx((0.001, 0.002, 0.003), abs=1e-15)  # m
+    assert f.aspos_rad == pytest.approx(tuple(i * DEG for i in range(1, 7)), abs=1e-15)  # rad
+    assert f.aipos_rad is None and f.delay is None
+
+
+def test_build_sen_byte_for_byte():
+    assert build_sen("ImFree", 123456, [0.0] * 6) == SEN_SPEC
+
+
+def test_build_sen_values_stop_and_rounding():
+    got = build_sen("ImFree", 7, [1.0, -2.5, 1e-7, -1e-7, 123.4567894, -0.0000005], stop=True)
+    assert got == (
+        b'<Sen Type="ImFree"><Stop>1</Stop><AK A1="1.000000" A2="-2.500000" A3="0.000000" '
+        b'A4="0.000000" A5="123.456789" A6="0.000000"/><IPOC>7</IPOC></Sen>'
+    )
+    assert build_sen("X", 1, [0] * 6, with_stop=False) == (
+        b'<Sen Type="X"><AK A1="0.000000" A2="0.000000" A3="0.000000" A4="0.000000" '
+        b'A5="0.000000" A6="0.000000"/><IPOC>1</IPOC></Sen>'
+    )
+
+
+def test_sen_and_rob_round_trip():
+    ak = [0.123456, -1.5, 2.0, 0.0, 10.0, -359.999999]
+    s = parse_sen(build_sen("ImFree", 99, ak, stop=True))
+    assert s.type == "ImFree" and s.stop and s.ipoc == 99
+    assert s.ak_deg == pytest.approx(ak, abs=5e-7)  # deg (6 decimals on the wire)
+    rob = build_rob(
+        5,
+        rist_mm_deg=[1, 2, 3, 4, 5, 6],
+        rsol_mm_deg=[1, 2, 3, 4, 5, 6],
+        aipos_deg=[10, 20, 30, 40, 50, 60],
+        aspos_deg=[11, 21, 31, 41, 51, 61],
+        delay=3,
+    )
+    assert rob.startswith(b'<Rob Type="KUKA"><RIst X="1.0000"')
+    assert rob.index(b"<RSol") < rob.index(b"<AIPos") < rob.index(b"<ASPos") < rob.index(b"<Delay")
+    assert rob.endswith(b'<Delay D="3"/><IPOC>5</IPOC></Rob>')
+    f = parse_rob(rob)
+    assert f.aipos_rad == pytest.approx([v * DEG for v in (10, 20, 30, 40, 50, 60)], abs=1e-12)
+    assert f.delay == 3 and f.ipoc == 5
+
+
+BAD = [
+    (b"", "empty"),
+    (b"<Rob><IPOC>1</IPOC>", "not well-formed"),
+    (b"<Sen><IPOC>1</IPOC></Sen>", "expected <Rob>"),
+    (b'<Rob><Delay D="0"/></Rob>', "no <IPOC>"),
+    (b"<Rob><IPOC>-1</IPOC></Rob>", "not a non-negative integer"),
+    (b"<Rob><IPOC>1.5</IPOC></Rob>", "not a non-negative integer"),
+    (b"<Rob><IPOC>99999999999999999999</IPOC></Rob>", "not a non-negative integer"),
+    (b"<Rob><IPOC>1</IPOC><IPOC>2</IPOC></Rob>", "more than once"),
+    (b'<Rob><AIPos A1="0" A2="0" A3="0" A4="0" A5="0"/><IPOC>1</IPOC></Rob>', "lacks attribute"),
+    (b'<Rob><AIPos A1="nan" A2="0" A3="0" A4="0" A5="0" A6="0"/><IPOC>1</IPOC></Rob>', "number"),
+    (b'<Rob><AIPos A1="1e999" A2="0" A3="0" A4="0" A5="0" A6="0"/><IPOC>1</IPOC></Rob>', "range"),
+    (b'<Rob><Delay D="x"/><IPOC>1</IPOC></Rob>', "Delay"),
+    (b'<Rob><EIPos Q="1"/><IPOC>1</IPOC></Rob>', "E1..E6"),
+    (b'<!DOCTYPE r [<!ENTITY a "b">]><Rob><IPOC>1</IPOC></Rob>', "DOCTYPE"),
+    (b"<Rob><!-- c --><IPOC>1</IPOC></Rob>", "DOCTYPE"),
+    (b"<Rob><IPOC>&a;</IPOC></Rob>", "not well-formed"),
+    (b"<Rob>\xff\xfe<IPOC>1</IPOC></Rob>", "not well-formed"),
+    (b'<?xml version="1.0" encoding="bogus"?><Rob><IPOC>1</IPOC></Rob>', "decode"),
+]
+
+
+@pytest.mark.parametrize(("data", "message"), BAD)
+def test_malformed_rob_raises_one_error_type_with_a_message(data, message):
+    with pytest.raises(RsiProtocolError, match=message):
+        parse_rob(data)
+
+
+def test_billion_laughs_is_rejected_before_parsing():
+    lol = b'<!DOCTYPE l [<!ENTITY a0 "aaaaaaaaaa">' + b"".join(
+        b'<!ENTITY a%d "%s">' % (i, b"&a%d;" % (i - 1) * 10) for i in range(1, 5)
+    )
+    with pytest.raises(RsiProtocolError, match="DOCTYPE"):
+        parse_rob(lol + b"]><Rob><IPOC>&a4;</IPOC></Rob>")
+
+
+def test_size_cap_rejects_before_parsing():
+    big = b"<Rob>" + b" " * 3000 + b"<IPOC>1</IPOC></Rob>"
+    with pytest.raises(RsiProtocolError, match="exceeds the cap of 2048 bytes"):
+        parse_rob(big)
+    assert parse_rob(big, max_bytes=4096).ipoc == 1
+    with pytest.raises(RsiProtocolError, match="must be bytes"):
+        parse_rob("<Rob><IPOC>1</IPOC></Rob>")  # type: ignore[arg-type]
+
+
+def test_parse_sen_errors():
+    with pytest.raises(RsiProtocolError, match="no <AK>"):
+        parse_sen(b"<Sen><IPOC>1</IPOC></Sen>")
+    with pytest.raises(RsiProtocolError, match="no <IPOC>"):
+        parse_sen(b'<Sen><AK A1="0" A2="0" A3="0" A4="0" A5="0" A6="0"/></Sen>')
+    with pytest.raises(RsiProtocolError, match="not 0 or 1"):
+        parse_sen(b'<Sen><Stop>2</Stop><AK A1="0" A2="0" A3="0" A4="0" A5="0" A6="0"/></Sen>')
+
+
+def test_build_rejects_bad_values():
+    with pytest.raises(RsiProtocolError, match="not finite"):
+        build_sen("ImFree", 1, [0, 0, 0, 0, 0, float("nan")])
+    with pytest.raises(RsiProtocolError, match="expected 6"):
+        build_sen("ImFree", 1, [0] * 5)
+    with pytest.raises(RsiProtocolError, match="plain name"):
+        build_sen('Im"Free', 1, [0] * 6)
+    with pytest.raises(RsiProtocolError, match="IPOC"):
+        build_sen("ImFree", -1, [0] * 6)
