@@ -104,6 +104,9 @@ class Emulator:
         Start position (default: ``cfg.emulator.q0_rad``).
     record : bool
         Keep the per-cycle applied correction (``trace_ak_deg``) and actual joints.
+    echo_ok : bool
+        Benchmark baseline only: a reply equal to the datagram sent (a bare UDP echo) counts as
+        an accepted reply with the correction unchanged.
     """
 
     def __init__(
@@ -116,6 +119,7 @@ class Emulator:
         sock: socket.socket | None = None,
         q0_rad: Any = None,
         record: bool = False,
+        echo_ok: bool = False,
     ) -> None:
         if not (math.isfinite(duration_s) and duration_s > 0):
             raise ValueError(f"duration must be > 0 s, got {duration_s}")
@@ -132,9 +136,11 @@ class Emulator:
         self._sock = sock
         self._own_sock = sock is None
         self.record = record
+        self.echo_ok = echo_ok
         self.trace_ak_deg: list[list[float]] = []
         self.trace_q_deg: list[list[float]] = []
         self.result: dict[str, Any] | None = None
+        self.rtt_s = np.zeros(0)  # round-trip times of the accepted replies (s)
         self.error: BaseException | None = None
         self._exit = threading.Event()
         self._thread: threading.Thread | None = None
@@ -325,6 +331,11 @@ class Emulator:
                         t_rx = perf()
                         if addr[1] != dest[1]:
                             continue
+                        if self.echo_ok and reply == data:
+                            if accepted is None:
+                                accepted = tuple(ak.tolist())
+                                rtts.append(t_rx - t_sent)
+                            continue
                         try:
                             sen = parse_sen(reply, pro.max_datagram_bytes)
                         except RsiProtocolError:
@@ -381,6 +392,7 @@ class Emulator:
         finally:
             if sys.getswitchinterval() == cfg.server.switch_interval_s:
                 sys.setswitchinterval(old_switch)
+            self.rtt_s = np.asarray(rtts)
         return {
             **counts,
             "max_consecutive_lost": max_consecutive,

@@ -9,8 +9,9 @@ CPython.)
 Each cycle (:meth:`RsiServer.process`, which does no IO and is what the fuzz tests drive):
 
 1. datagrams from any address but the locked peer are dropped and counted; malformed ones are
-   counted and not answered; an IPOC not newer than the last one (duplicate, reordered) is
-   counted and not answered, so no cycle is ever integrated twice;
+   counted and not answered; an IPOC not newer than the last one answered (duplicate,
+   reordered; within a window of a few Timeouts) is counted and not answered, so no cycle is
+   ever integrated twice;
 2. the first valid datagram records the start position (AIPos) and locks onto its sender;
 3. the latest command is integrated once (:class:`~smvs_cli.rsi.motion.CorrectionIntegrator`)
    into the absolute correction AK, within the robot model's limits; a command older than
@@ -123,6 +124,10 @@ class RsiServer:
         self._with_stop = "Stop" in pro.receive
         self._max_bytes = pro.max_datagram_bytes
         self._stale_s = srv.stale_multiple * srv.control_period_s
+        # IPOC counts ms; a datagram up to this much older than the last one answered is a
+        # duplicate or reordered one (not answered, never integrated twice). Anything else is a
+        # new cycle, so that one corrupted IPOC cannot lock the real ones out.
+        self._ipoc_window = 4 * pro.timeout_cycles * round(pro.cycle_s * 1000)
         margin = np.deg2rad(srv.limit_margin_deg)
         self._q_lo = robot.q_min_rad + margin
         self._q_hi = robot.q_max_rad - margin
@@ -239,7 +244,10 @@ class RsiServer:
             self._peer = addr
             self._q_start = q
             self._integ = self._make_integrator(np.asarray(q))
-        elif self._last_ipoc is not None and frame.ipoc <= self._last_ipoc:
+        elif (
+            self._last_ipoc is not None
+            and self._last_ipoc - self._ipoc_window < frame.ipoc <= self._last_ipoc
+        ):
             c["out_of_order"] += 1
             return None
         self._last_ipoc = frame.ipoc

@@ -1,0 +1,189 @@
+"""``smvs hil``: KUKA RSI hardware-in-the-loop: emulator, connection check, controller files."""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from .common import user_errors, write_json
+
+app = typer.Typer(
+    help="KUKA RSI (Ethernet): KR C4 emulator, connection check, controller-side files.",
+    no_args_is_help=True,
+)
+
+ConfigOpt = Annotated[
+    str, typer.Option("--config", help="RSI config: shipped name (configs/rsi) or YAML path.")
+]
+SummaryOpt = Annotated[
+    str | None, typer.Option("--summary-json", help="Write the summary as JSON to FILE or -.")
+]
+
+
+class Motion(str, Enum):
+    none = "none"
+    sine = "sine"
+
+
+class Bench(str, Enum):
+    latency = "latency"
+    fuzz = "fuzz"
+
+
+def _load(config: str) -> tuple[Any, Any]:
+    from ..config import load_robot
+    from ..core.robot import RobotModel
+    from ..rsi.config import load_rsi
+
+    return load_rsi(config), RobotModel.from_config(load_robot())
+
+
+def _pct(d: dict[str, Any]) -> str:
+    if not d.get("n"):
+        return "no samples"
+    return f"p50 {d['p50']:.3f}  p99 {d['p99']:.3f}  p99.9 {d['p999']:.3f}  max {d['max']:.3f} ms"
+
+
+def _emit(summary: dict[str, Any], dest: str | None, lines: list[str]) -> None:
+    if dest is not None:
+        write_json(summary, dest)
+    if dest != "-":
+        for line in lines:
+            typer.echo(line)
+
+
+@app.command("emulate")
+def emulate_cmd(
+    server: Annotated[str, typer.Option(help="The RSI server's HOST:PORT.")],
+    config: ConfigOpt = "default",
+    duration: Annotated[float, typer.Option(help="Run length (s).")] = 10.0,
+    drop: Annotated[float, typer.Option(help="Probability to drop a datagram.")] = 0.0,
+    delay_ms: Annotated[float, typer.Option(help="Delay of a delayed datagram (ms).")] = 0.0,
+    delay_prob: Annotated[float, typer.Option(help="Probability to delay a datagram.")] = 0.0,
+    duplicate: Annotated[float, typer.Option(help="Probability to send a datagram twice.")] = 0.0,
+    reorder: Annotated[float, typer.Option(help="Probability to swap with the next one.")] = 0.0,
+    corrupt: Annotated[float, typer.Option(help="Probability to corrupt a datagram.")] = 0.0,
+    summary_json: SummaryOpt = None,
+) -> None:
+    """Emulate a KR C4 talking RSI to SERVER: strict 4 ms clock, Timeout, HOLDON, AXISCORR."""
+    with user_errors():
+        from ..rsi.config import parse_host_port
+        from ..rsi.emulator import Emulator, Faults
+
+        addr = parse_host_port(server, "--server")
+        faults = Faults(
+            drop=drop,
+            delay=delay_prob,
+            delay_ms=delay_ms,
+            duplicate=duplicate,
+            reorder=reorder,
+            corrupt=corrupt,
+        )
+        cfg, robot = _load(config)
+        res = Emulator(cfg, robot, addr, duration_s=duration, faults=faults).run()
+    _emit(
+        res,
+        summary_json,
+        [
+            f"cycles {res['cycles']}  replies {res['replies']}  lost {res['lost']} "
+            f"(late {res['late']}, malformed {res['malformed']}, wrong type "
+            f"{res['wrong_type']})  max consecutive lost {res['max_consecutive_lost']}",
+            f"round trip: {_pct(res['rtt_ms'])}",
+            f"stopped: {res['stopped']}" + (f" ({res['stop_reason']})" if res["stopped"] else ""),
+            "q final (deg): " + " ".join(f"{v:.4f}" for v in res["q_final_deg"]),
+        ],
+    )
+
+
+@app.command("check")
+def check_cmd(
+    bind: Annotated[
+        str | None, typer.Option(help="HOST:PORT to listen on (default: from the config).")
+    ] = None,
+    config: ConfigOpt = "default",
+    duration: Annotated[
+        float, typer.Option(help="Seconds to run after the first datagram.")
+    ] = 10.0,
+    motion: Annotated[
+        Motion, typer.Option(help="none: zero correction; sine: small sine on A6.")
+    ] = (Motion.none),
+    summary_json: SummaryOpt = None,
+) -> None:
+    """Answer the controller (or `smvs hil emulate`) and report latency, jitter, Delay, loss."""
+    with user_errors():
+        from ..rsi.check import run_check
+        from ..rsi.config import parse_host_port
+
+        cfg, robot = _load(config)
+        addr = (
+            parse_host_port(bind, "--bind")
+            if bind is not None
+            else (cfg.network.bind_host, cfg.network.bind_port)
+        )
+        res = run_check(cfg, robot, addr, duration, motion.value)
+    _emit(
+        res,
+        summary_json,
+        [
+            f"listening on {res['bind']}: cycles {res['cycles']}  dropped {res['dropped']}  "
+            f"malformed {res['malformed']}  out of order {res['out_of_order']}  "
+            f"Delay max {res['delay_max']}",
+            f"reply latency: {_pct(res['latency_ms'])}",
+            f"inter-arrival: {_pct(res['interarrival_ms'])}",
+            f"realtime: {res['realtime']}; stop sent: {res['stop_sent']}",
+        ],
+    )
+
+
+@app.command("krc-files")
+def krc_files_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Directory to write the files into.")],
+    config: ConfigOpt = "default",
+) -> None:
+    """Write the KR C4 files (KRL program, RSI ethernet XML, RSI object parameters)."""
+    with user_errors():
+        from ..rsi.config import load_rsi
+        from ..rsi.krc_files import write_krc_files
+
+        paths = write_krc_files(load_rsi(config), out, config_name=config)
+    for p in paths:
+        typer.echo(str(p))
+
+
+@app.command("bench")
+def bench_cmd(
+    what: Annotated[Bench, typer.Argument(help="latency: server vs bare echo; fuzz: datagrams.")],
+    config: ConfigOpt = "default",
+    duration: Annotated[float, typer.Option(help="latency: total seconds (both sides).")] = 20.0,
+    count: Annotated[int, typer.Option(help="fuzz: number of datagrams.")] = 100_000,
+    summary_json: SummaryOpt = None,
+) -> None:
+    """Benchmarks: reply latency vs a bare UDP echo, side by side; or the fuzz run."""
+    with user_errors():
+        from ..rsi.bench import bench_fuzz, bench_latency
+
+        cfg, robot = _load(config)
+        if what is Bench.latency:
+            res = bench_latency(cfg, robot, duration)
+            lines = [
+                f"bare echo   reply latency: {_pct(res['echo_reply_latency_ms'])}",
+                f"RSI server  reply latency: {_pct(res['server_reply_latency_ms'])}",
+                f"bare echo   round trip:    {_pct(res['echo_emulator']['rtt_ms'])}  "
+                f"lost {res['echo_emulator']['lost']}/{res['echo_emulator']['cycles']}",
+                f"RSI server  round trip:    {_pct(res['server_emulator']['rtt_ms'])}  "
+                f"lost {res['server_emulator']['lost']}/{res['server_emulator']['cycles']}",
+            ]
+        else:
+            res = bench_fuzz(cfg, robot, count)
+            lines = [
+                f"fed {res['fed']} datagrams in {res['seconds']:.1f} s: replies {res['replies']},"
+                f" malformed {res['malformed']}, dropped {res['dropped']}, out of order "
+                f"{res['out_of_order']}; exceptions {res['exceptions']}, invalid replies "
+                f"{res['invalid_replies']}; accounted {res['accounted']}; ok {res['ok']}"
+            ]
+    _emit(res, summary_json, lines)
+    if what is Bench.fuzz and not res["ok"]:
+        raise typer.Exit(code=1)

@@ -1,0 +1,78 @@
+"""``smvs hil check``: the RSI server alone, zero correction or a small sine on A6.
+
+What an operator runs first on a new controller or network: it answers the controller for a
+set time and reports the reply latency, the inter-arrival jitter, the controller's Delay and
+the losses. With ``motion="sine"`` the control side (this thread, every control period)
+commands a velocity such that A6 follows ``amp (1 - cos(2 pi t / period))``: it starts and
+ends at rest, stays within ``2 amp`` of the start, and is bounded by the server's limits
+anyway. At the end the server brings the joints to rest and sends ``<Stop>1</Stop>``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ..core.robot import RobotModel
+from .config import RsiConfig
+from .server import RsiServer
+
+__all__ = ["MOTIONS", "run_check"]
+
+MOTIONS = ("none", "sine")
+
+
+def run_check(
+    cfg: RsiConfig,
+    robot: RobotModel,
+    bind: tuple[str, int],
+    duration_s: float,
+    motion: str = "none",
+    amplitude_deg: float = 1.0,
+    period_s: float = 4.0,
+    on_tick: Callable[[float, dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run the server for ``duration_s`` (s) after the first datagram or at most that long
+    waiting for one; return its summary."""
+    if motion not in MOTIONS:
+        raise ValueError(f"unknown motion {motion!r} (one of {', '.join(MOTIONS)})")
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"duration must be > 0 s, got {duration_s}")
+    if not 0 < amplitude_deg <= 5.0:
+        raise ValueError(f"sine amplitude must be in (0, 5] deg, got {amplitude_deg}")
+    period = cfg.server.control_period_s
+    server = RsiServer(cfg, robot, bind=bind).start()
+    host, port = server.address
+    try:
+        t_start = time.monotonic()
+        t_motion: float | None = None
+        next_tick = t_start
+        while True:
+            now = time.monotonic()
+            st = server.latest_state()
+            if t_motion is None and st.cycle > 0:
+                t_motion = now
+            ref = t_motion if t_motion is not None else t_start
+            if now - ref >= duration_s:
+                break
+            if motion == "sine" and t_motion is not None:
+                w = 2 * math.pi / period_s
+                v = np.zeros(6)
+                # velocity for the middle of the coming control period
+                v[5] = math.radians(amplitude_deg) * w * math.sin(w * (now - t_motion + period / 2))
+                server.set_command("vel", v, stamp=now)
+            if on_tick is not None:
+                on_tick(now - ref, server.counts)
+            next_tick += period
+            time.sleep(max(0.0, next_tick - time.monotonic()))
+    finally:
+        server.close()
+    out = server.summary()
+    out["motion"] = motion
+    out["duration_s"] = duration_s
+    out["bind"] = f"{host}:{port}"
+    return out
