@@ -84,16 +84,22 @@ class CorrectionIntegrator:
 
     # ------------------------------------------------------------------ helpers
 
-    def _brake_speed(self, d: np.ndarray) -> np.ndarray:
-        """Largest speed towards a limit at distance ``d`` >= 0 that can still stop in time."""
+    def _brake_speed(self, d: np.ndarray, v_toward: np.ndarray) -> np.ndarray:
+        """Largest next speed towards a limit at distance ``d`` from which the correction can
+        still stop in time with ``a_brake``, given the current speed ``v_toward`` towards it:
+        (v0 + v1) dt / 2 + v1^2 / (2 a_brake) <= d (trapezoidal steps)."""
         ab, dt = self.a_brake, self.dt
-        d = np.maximum(d, 0.0)
-        return ab * (np.sqrt(0.25 * dt * dt + 2.0 * d / ab) - 0.5 * dt)
+        d_rest = np.maximum(d - 0.5 * dt * v_toward, 0.0)
+        return ab * (np.sqrt(0.25 * dt * dt + 2.0 * d_rest / ab) - 0.5 * dt)
 
     def _finish(self, v_new: np.ndarray, a_new: np.ndarray, jerk_mode: bool) -> np.ndarray:
         p, v, a, dt = self.p, self.v, self.a, self.dt
         v_lim = np.clip(v_new, -self.v_max, self.v_max)
-        v_lim = np.clip(v_lim, -self._brake_speed(p - self.lo), self._brake_speed(self.hi - p))
+        v_lim = np.clip(
+            v_lim, -self._brake_speed(p - self.lo, -v), self._brake_speed(self.hi - p, v)
+        )
+        # never more than the acceleration limit, whatever asked for it
+        v_lim = np.clip(v_lim, v - self.a_max * dt, v + self.a_max * dt)
         limited = v_lim != v_new
         if np.any(limited):
             a_new = np.where(limited, (v_lim - v) / dt, a_new)
@@ -134,20 +140,30 @@ class CorrectionIntegrator:
         raise ValueError(f"unknown command kind {kind!r} (one of {', '.join(KINDS)})")
 
     def stop_step(self) -> np.ndarray:
-        """One cycle of the safe stop: decelerate with bounded jerk to rest, then hold."""
+        """One cycle of the safe stop: decelerate with bounded jerk to rest, then hold.
+
+        Per axis, with speed u = |v| and deceleration d (acceleration against the motion), the
+        next deceleration is the largest one, within one jerk step of the current and at most
+        ``a_stop``, from which ramping the deceleration back to zero at the jerk limit still
+        ends at zero speed: u - (d0 + d1) dt / 2 - d1^2 / (2 j) - d1 dt / 2 >= 0. So the speed
+        falls monotonically (once the deceleration has built up) and the acceleration reaches
+        zero together with the velocity.
+        """
         dt, v, a, j = self.dt, self.v, self.a, self.j_max
         if not (np.any(v) or np.any(a)):
             return self.p
-        # Deceleration such that the acceleration can ramp back to 0 (at the jerk limit) by the
-        # time the velocity reaches 0.
-        a_des = -np.sign(v) * np.minimum(self.a_stop, np.sqrt(2.0 * j * np.abs(v)))
-        a_new = np.clip(a_des, a - j * dt, a + j * dt)
-        v_new = v + 0.5 * (a + a_new) * dt
-        crossed = (np.sign(v_new) != np.sign(v)) & (v != 0.0)
-        settle = np.abs(v_new) < 1e-9
-        rest = crossed | settle
-        v_new = np.where(rest, 0.0, v_new)
-        a_new = np.where(rest & (np.abs(a_new) <= j * dt), 0.0, a_new)
+        s = np.sign(v)
+        u = np.abs(v)
+        d0 = -a * s
+        room = np.maximum(u - 0.5 * dt * d0, 0.0)
+        d_star = j * (np.sqrt(dt * dt + 2.0 * room / j) - dt)
+        lower = d0 - j * dt
+        upper = np.maximum(np.minimum(d0 + j * dt, self.a_stop), lower)
+        d1 = np.clip(d_star, lower, upper)
+        u1 = u - 0.5 * dt * (d0 + d1)
+        done = (u1 <= 1e-12) | (s == 0)
+        v_new = np.where(done, 0.0, s * u1)
+        a_new = np.where(done, 0.0, -s * d1)
         return self._finish(v_new, a_new, jerk_mode=False)
 
     @property

@@ -336,7 +336,7 @@ class RsiServer:
             except TimeoutError:
                 continue
             except OSError:
-                if self._exit.is_set():
+                if self._exit.is_set() or sock.fileno() < 0:
                     break
                 c["send_errors"] += 1
                 time.sleep(0.001)
