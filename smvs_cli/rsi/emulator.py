@@ -12,7 +12,8 @@ Strict like the real thing (SPEC section 8):
 - on a loss, HOLDON=1 holds the last correction, HOLDON=0 resets it to zero (a jump; the
   emulator does it because the real controller does);
 - AXISCORR: the correction of each axis is clamped to [LowerLim, UpperLim] (krc.axiscorr_*);
-  AXISCORRMON: a correction beyond ``axiscorrmon_max_deg`` stops RSI;
+  AXISCORRMON: a requested correction beyond ``axiscorrmon_max_deg`` stops RSI (and is not
+  applied);
 - ``<Stop>1</Stop>`` in an accepted reply stops RSI;
 - the correction drives a servo model: the set point ASPos = q0 + AK, the actual AIPos follows
   it with a first-order lag ``servo_lag_s``, so AIPos differs from ASPos as on a real robot.
@@ -357,8 +358,9 @@ class Emulator:
                 if accepted is not None:
                     counts["replies"] += 1
                     consecutive = 0
-                    ak_new = np.clip(np.asarray(accepted), lower, upper)
-                    over = np.abs(ak_new) > mon
+                    requested = np.asarray(accepted)
+                    ak_new = np.clip(requested, lower, upper)
+                    over = np.abs(requested) > mon
                     if np.any(over):
                         stopped = True
                         axis = int(np.argmax(over)) + 1

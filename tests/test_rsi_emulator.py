@@ -1,0 +1,189 @@
+"""The KR C4 emulator's strictness (SPEC section 8), against a scripted responder on 127.0.0.1."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from rsi_helpers import rsi_config, rsi_threads_alive, udp_socket
+
+from smvs_cli.rsi.codec import RsiProtocolError, build_sen, parse_rob
+from smvs_cli.rsi.emulator import Emulator, Faults, kuka_abc_deg, rist_mm_deg
+
+
+class Responder:
+    """Answers ``<Rob>`` by a script: ``reply(n, ipoc) -> bytes | None`` (n = datagram count)."""
+
+    def __init__(self, reply, delay_s=0.0):
+        self.sock = udp_socket()
+        self.sock.settimeout(0.05)
+        self.reply = reply
+        self.delay_s = delay_s
+        self.n = 0
+        self.rob = []
+        self._exit = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self):
+        while not self._exit.is_set():
+            try:
+                data, addr = self.sock.recvfrom(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                break
+            try:
+                frame = parse_rob(data)
+            except RsiProtocolError:
+                continue
+            self.rob.append(frame)
+            out = self.reply(self.n, frame.ipoc)
+            self.n += 1
+            if out is not None:
+                if self.delay_s:
+                    time.sleep(self.delay_s)
+                self.sock.sendto(out, addr)
+
+    def close(self):
+        self._exit.set()
+        self._t.join(2.0)
+        self.sock.close()
+
+
+def run_against(cfg, robot, reply, duration_s=2.0, delay_s=0.0, faults=None):
+    resp = Responder(reply, delay_s)
+    emu = Emulator(cfg, robot, resp.sock.getsockname(), duration_s, faults=faults, record=True)
+    try:
+        emu.start()
+        res = emu.join(timeout=duration_s + 10.0)
+    finally:
+        emu.stop()
+        resp.close()
+    assert rsi_threads_alive() == []
+    return emu, res, resp
+
+
+def ramp(n_answered, sentype="ImFree", step_deg=0.01):
+    """Replies with AK.A6 growing by ``step_deg`` per cycle for ``n_answered`` cycles, then
+    silence."""
+
+    def reply(n, ipoc):
+        if n >= n_answered:
+            return None
+        return build_sen(sentype, ipoc, [0, 0, 0, 0, 0, step_deg * (n + 1)])
+
+    return reply
+
+
+def test_timeout_stop_after_consecutive_losses_with_holdon_1(robot):
+    cfg = rsi_config(protocol={"timeout_cycles": 30, "holdon": 1})
+    emu, res, resp = run_against(cfg, robot, ramp(50))
+    assert res["stopped"] and res["stop_reason"].startswith("timeout")
+    assert res["replies"] == 50 and res["lost"] == 30 and res["cycles"] == 80
+    assert res["max_consecutive_lost"] == 30
+    ak6 = np.array(emu.trace_ak_deg)[:, 5]
+    # HOLDON=1: the last correction is held through the losses, no jump
+    assert ak6[49] == pytest.approx(0.50, abs=1e-9)  # deg
+    np.testing.assert_allclose(ak6[50:], 0.50, atol=1e-9)  # deg
+    assert res["max_step_deg"] == pytest.approx(0.01, abs=1e-9)  # deg
+    # Delay counts the consecutive losses, as the controller reports it
+    delays = [f.delay for f in resp.rob]
+    assert delays[:51] == [0] * 51 and delays[51:] == list(range(1, 30))
+    # the servo lags: the actual position trails the set point while AK grows
+    assert res["q_setpoint_final_deg"][5] - res["q0_deg"][5] == pytest.approx(0.5, abs=1e-6)
+
+
+def test_holdon_0_resets_the_correction_on_a_loss(robot):
+    cfg = rsi_config(protocol={"timeout_cycles": 10, "holdon": 0})
+    emu, res, _ = run_against(cfg, robot, ramp(40, step_deg=0.02))
+    assert res["stopped"] and res["max_consecutive_lost"] == 10
+    ak6 = np.array(emu.trace_ak_deg)[:, 5]
+    assert ak6[39] == pytest.approx(0.80, abs=1e-9)  # deg
+    np.testing.assert_allclose(ak6[40:], 0.0, atol=1e-12)  # deg: reset to zero
+    assert res["max_step_deg"] == pytest.approx(0.80, abs=1e-9)  # deg: the jump SPEC warns of
+
+
+def test_late_and_wrong_type_replies_count_as_lost(robot):
+    cfg = rsi_config(protocol={"timeout_cycles": 15})
+    _, res, _ = run_against(cfg, robot, ramp(1000), delay_s=0.0065)  # later than one cycle
+    assert res["stopped"] and res["replies"] == 0 and res["lost"] == 15
+    assert res["late"] >= 5  # they do arrive, but after the next cycle began
+    _, res, _ = run_against(cfg, robot, ramp(1000, sentype="Other"))
+    assert res["stopped"] and res["replies"] == 0 and res["wrong_type"] >= 14
+
+
+def test_malformed_replies_count_as_lost(robot):
+    cfg = rsi_config(protocol={"timeout_cycles": 12})
+    _, res, _ = run_against(cfg, robot, lambda n, ipoc: b"<Sen Type='ImFree'><AK A1='0'/></Sen>")
+    assert res["stopped"] and res["replies"] == 0 and res["malformed"] == 12
+
+
+def test_axiscorrmon_stops_rsi(robot):
+    cfg = rsi_config()
+    big = cfg.krc.axiscorrmon_max_deg[2] + 1.0
+
+    def reply(n, ipoc):
+        return build_sen("ImFree", ipoc, [0, 0, big if n >= 5 else 0, 0, 0, 0])
+
+    _, res, _ = run_against(cfg, robot, reply)
+    assert res["stopped"] and "AXISCORRMON" in res["stop_reason"] and "A3" in res["stop_reason"]
+    assert res["cycles"] == 6
+    assert res["ak_final_deg"] == [0.0] * 6  # the offending correction was never applied
+
+
+def test_axiscorr_clamps_and_stop_flag_stops(robot):
+    cfg = rsi_config()
+    up = cfg.krc.axiscorr_upper_deg[0]
+    mon = cfg.krc.axiscorrmon_max_deg[0]
+    assert up < mon
+
+    def reply(n, ipoc):
+        return build_sen("ImFree", ipoc, [mon - 0.1, 0, 0, 0, 0, 0], stop=n >= 20)
+
+    emu, res, _ = run_against(cfg, robot, reply)
+    assert res["stopped"] and "Stop" in res["stop_reason"] and res["cycles"] == 21
+    assert np.array(emu.trace_ak_deg)[:, 0].max() == pytest.approx(up, abs=1e-12)  # deg
+
+
+def test_fault_injection_counts(robot):
+    cfg = rsi_config()
+    faults = Faults(drop=0.1, duplicate=0.1, corrupt=0.1)
+    _, res, resp = run_against(cfg, robot, ramp(10_000, step_deg=0.0), 1.0, faults=faults)
+    assert res["cycles"] == 250 and not res["stopped"]
+    assert 5 < res["dropped_tx"] < 50 and 5 < res["duplicated_tx"] < 50
+    assert 5 < res["corrupted_tx"] < 50
+    # the responder parsed exactly the uncorrupted datagrams sent
+    assert res["sent"] == res["cycles"] - res["dropped_tx"] + res["duplicated_tx"]
+    assert res["duplicate_replies"] > 0  # a second copy answered: counted, not applied twice
+    assert res["lost"] >= res["dropped_tx"] + res["corrupted_tx"] - res["duplicated_tx"]
+    assert len(resp.rob) <= res["sent"] - res["corrupted_tx"] + res["duplicated_tx"]
+
+
+def test_rist_is_fk_with_kuka_zyx_angles(robot):
+    from smvs_cli.core.robot import fk
+
+    q = np.array([0.3, -1.2, 1.9, 0.4, -0.8, 2.0])  # rad
+    x, y, z, a, b, c = rist_mm_deg(robot, q)
+    T = fk(robot, q)
+    np.testing.assert_allclose([x, y, z], T[:3, 3] * 1e3, atol=1e-9)  # mm
+    A, B, C = np.deg2rad([a, b, c])
+
+    def rz(t):
+        return np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
+
+    def ry(t):
+        return np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+
+    def rx(t):
+        return np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
+
+    np.testing.assert_allclose(rz(A) @ ry(B) @ rx(C), T[:3, :3], atol=1e-12)
+    np.testing.assert_allclose(kuka_abc_deg(np.eye(3)), 0.0, atol=1e-12)  # deg
+
+
+def test_fault_probabilities_are_checked():
+    with pytest.raises(ValueError, match="drop"):
+        Faults(drop=1.5)
+    with pytest.raises(ValueError, match="delay_ms"):
+        Faults(delay=0.1, delay_ms=-1.0)
