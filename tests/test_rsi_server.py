@@ -127,14 +127,14 @@ def test_velocity_command_is_integrated_once_with_bounded_acceleration():
 
 def test_step_bound_and_limits_hold_for_a_wild_command(rng):
     integ = _integ(max_step=[0.01] * 6, lo_rad=[-0.05] * 6, hi_rad=[0.05] * 6)
-    prev = integ.p.copy()
+    prev = np.array(integ.p)
     for k in range(2000):
         kind = ("acc", "jerk", "vel")[k % 3]
-        integ.step(kind, rng.normal(0, 1e4, 6))
-        assert np.all(np.abs(integ.p - prev) <= 0.01 + 1e-15)  # rad
-        assert np.all(np.abs(integ.p) <= 0.05 + 1e-15)  # rad
+        p = np.array(integ.step(kind, rng.normal(0, 1e4, 6)))
+        assert np.all(np.abs(p - prev) <= 0.01 + 1e-15)  # rad
+        assert np.all(np.abs(p) <= 0.05 + 1e-15)  # rad
         assert np.all(np.abs(integ.v) <= 10.0 + 1e-12)  # rad/s
-        prev = integ.p.copy()
+        prev = p
 
 
 def test_safe_stop_from_full_speed_is_monotonic_and_bounded():

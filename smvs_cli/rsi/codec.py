@@ -171,10 +171,19 @@ def _type_attr(attrib: Mapping[str, str]) -> str | None:
 
 
 def _axes(el: ET.Element, names: Sequence[str], scale: Sequence[float]) -> tuple[float, ...]:
-    return tuple(
-        _number(_attr(el.attrib, n, el.tag), f"<{el.tag} {n}>") * s
-        for n, s in zip(names, scale, strict=True)
-    )
+    attrib = el.attrib
+    out = []
+    for n, s in zip(names, scale, strict=True):
+        text = attrib.get(n)
+        if text is None:
+            text = _attr(attrib, n, el.tag)
+        if not _NUMBER.match(text):
+            raise RsiProtocolError(f"<{el.tag} {n}>: {text!r} is not a number")
+        x = float(text)
+        if not math.isfinite(x):
+            raise RsiProtocolError(f"<{el.tag} {n}>: {text!r} is out of range")
+        out.append(x * s)
+    return tuple(out)
 
 
 _AXIS_SCALE = (_DEG,) * 6
@@ -283,6 +292,9 @@ def _fixed(values: Sequence[float], n: int, decimals: int, what: str) -> list[st
     return out
 
 
+_AK_FMT = '<AK A1="%.6f" A2="%.6f" A3="%.6f" A4="%.6f" A5="%.6f" A6="%.6f"/>'
+
+
 def build_sen(
     sentype: str, ipoc: int, ak_deg: Sequence[float], stop: bool = False, with_stop: bool = True
 ) -> bytes:
@@ -293,12 +305,16 @@ def build_sen(
     """
     _check_name(sentype, "SENTYPE")
     _check_ipoc(ipoc)
-    a = _fixed(ak_deg, 6, 6, "AK")
-    stop_xml = f"<Stop>{1 if stop else 0}</Stop>" if with_stop else ""
-    return (
-        f'<Sen Type="{sentype}">{stop_xml}<AK A1="{a[0]}" A2="{a[1]}" A3="{a[2]}" '
-        f'A4="{a[3]}" A5="{a[4]}" A6="{a[5]}"/><IPOC>{ipoc}</IPOC></Sen>'
-    ).encode("ascii")
+    if len(ak_deg) != 6:
+        raise RsiProtocolError(f"AK: expected 6 values, got {len(ak_deg)}")
+    vals = tuple(map(float, ak_deg))
+    if not all(map(math.isfinite, vals)):
+        raise RsiProtocolError(f"AK: values {ak_deg!r}: not finite")
+    stop_xml = ("<Stop>1</Stop>" if stop else "<Stop>0</Stop>") if with_stop else ""
+    ak = _AK_FMT % vals
+    if '"-0.000000"' in ak:  # a tiny negative prints as 0.000000, never -0.000000
+        ak = ak.replace('"-0.000000"', '"0.000000"')
+    return f'<Sen Type="{sentype}">{stop_xml}{ak}<IPOC>{ipoc}</IPOC></Sen>'.encode("ascii")
 
 
 def build_rob(

@@ -13,9 +13,15 @@ velocity ``v`` and acceleration ``a``. Whatever the command, every step
 
 :meth:`stop_step` brings the joints to rest with bounded deceleration and bounded jerk (a safe
 stop), then holds them. Neither ever makes ``p`` jump.
+
+Written per axis in plain Python floats, not numpy: on six numbers a numpy ufunc costs more
+in call overhead than the arithmetic, and this runs inside the 4 ms reply deadline.
 """
 
 from __future__ import annotations
+
+import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -25,11 +31,15 @@ __all__ = ["KINDS", "CorrectionIntegrator"]
 KINDS = ("acc", "jerk", "vel")
 
 
-def _vec(x: ArrayLike, name: str) -> np.ndarray:
+def _vec(x: ArrayLike, name: str) -> list[float]:
     v = np.array(x, dtype=float).reshape(-1)
-    if v.shape != (6,):
-        raise ValueError(f"{name}: expected 6 values, got shape {np.shape(x)}")
-    return v
+    if v.shape != (6,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{name}: expected 6 finite values, got {x!r}")
+    return [float(e) for e in v]
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
 
 
 class CorrectionIntegrator:
@@ -49,6 +59,11 @@ class CorrectionIntegrator:
         Deceleration of the safe stop (rad/s^2), <= a_max.
     max_step : array_like, shape (6,)
         Largest change of ``p`` in one cycle (rad).
+
+    Attributes
+    ----------
+    p, v, a : list of 6 float
+        Correction (rad), its velocity (rad/s) and acceleration (rad/s^2).
     """
 
     def __init__(
@@ -65,81 +80,90 @@ class CorrectionIntegrator:
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
         self.dt = float(dt_s)
-        self.lo = np.minimum(_vec(lo_rad, "lo_rad"), 0.0)
-        self.hi = np.maximum(_vec(hi_rad, "hi_rad"), 0.0)
+        self.lo = [min(x, 0.0) for x in _vec(lo_rad, "lo_rad")]
+        self.hi = [max(x, 0.0) for x in _vec(hi_rad, "hi_rad")]
         self.v_max = _vec(v_max, "v_max")
         self.a_max = _vec(a_max, "a_max")
         self.j_max = _vec(j_max, "j_max")
-        self.a_stop = np.minimum(_vec(a_stop, "a_stop"), self.a_max)
+        self.a_stop = [min(s, m) for s, m in zip(_vec(a_stop, "a_stop"), self.a_max, strict=True)]
         self.max_step = _vec(max_step, "max_step")
         for name in ("v_max", "a_max", "j_max", "a_stop", "max_step"):
-            if not np.all(getattr(self, name) > 0):
+            if not all(x > 0 for x in getattr(self, name)):
                 raise ValueError(f"{name} must be > 0")
-        # The envelope brakes with half the acceleration limit: following it never needs more
-        # than a_max, even with the discretisation.
-        self.a_brake = 0.5 * self.a_max
-        self.p = np.zeros(6)
-        self.v = np.zeros(6)
-        self.a = np.zeros(6)
+        # The envelope brakes with half the acceleration limit, leaving headroom for the
+        # discretisation and for whatever the command does meanwhile.
+        self.a_brake = [0.5 * x for x in self.a_max]
+        self.p = [0.0] * 6
+        self.v = [0.0] * 6
+        self.a = [0.0] * 6
 
-    # ------------------------------------------------------------------ helpers
+    # ------------------------------------------------------------------ one axis
 
-    def _brake_speed(self, d: np.ndarray, v_toward: np.ndarray) -> np.ndarray:
-        """Largest next speed towards a limit at distance ``d`` from which the correction can
-        still stop in time with ``a_brake``, given the current speed ``v_toward`` towards it:
+    def _brake_speed(self, i: int, d: float, v_toward: float) -> float:
+        """Largest next speed towards a limit at distance ``d`` from which axis ``i`` can still
+        stop in time with ``a_brake``, given its current speed ``v_toward`` towards it:
         (v0 + v1) dt / 2 + v1^2 / (2 a_brake) <= d (trapezoidal steps)."""
-        ab, dt = self.a_brake, self.dt
-        d_rest = np.maximum(d - 0.5 * dt * v_toward, 0.0)
-        return ab * (np.sqrt(0.25 * dt * dt + 2.0 * d_rest / ab) - 0.5 * dt)
+        ab, dt = self.a_brake[i], self.dt
+        d_rest = d - 0.5 * dt * v_toward
+        if d_rest <= 0.0:
+            return 0.0
+        return ab * (math.sqrt(0.25 * dt * dt + 2.0 * d_rest / ab) - 0.5 * dt)
 
-    def _finish(self, v_new: np.ndarray, a_new: np.ndarray, jerk_mode: bool) -> np.ndarray:
-        p, v, a, dt = self.p, self.v, self.a, self.dt
-        v_lim = np.clip(v_new, -self.v_max, self.v_max)
-        v_lim = np.clip(
-            v_lim, -self._brake_speed(p - self.lo, -v), self._brake_speed(self.hi - p, v)
+    def _finish(self, i: int, v_new: float, a_new: float, jerk_mode: bool) -> None:
+        p, v, a, dt = self.p[i], self.v[i], self.a[i], self.dt
+        vm, am = self.v_max[i], self.a_max[i]
+        v_lim = _clamp(v_new, -vm, vm)
+        v_lim = _clamp(
+            v_lim,
+            -self._brake_speed(i, p - self.lo[i], -v),
+            self._brake_speed(i, self.hi[i] - p, v),
         )
         # never more than the acceleration limit, whatever asked for it
-        v_lim = np.clip(v_lim, v - self.a_max * dt, v + self.a_max * dt)
-        limited = v_lim != v_new
-        if np.any(limited):
-            a_new = np.where(limited, (v_lim - v) / dt, a_new)
+        v_lim = _clamp(v_lim, v - am * dt, v + am * dt)
+        if v_lim != v_new:
+            a_new = (v_lim - v) / dt
             jerk_mode = False
         if jerk_mode:
             # exact for a piecewise-linear acceleration (cubic position)
             dp = 0.5 * dt * (v + v_lim) - (dt * dt / 12.0) * (a_new - a)
         else:
             dp = 0.5 * dt * (v + v_lim)
-        p_new = np.clip(p + np.clip(dp, -self.max_step, self.max_step), self.lo, self.hi)
-        clamped = np.abs((p_new - p) - dp) > 1e-15
-        if np.any(clamped):  # a bound took over: the velocity is what the position did
-            v_lim = np.where(clamped, (p_new - p) / dt, v_lim)
-            a_new = np.where(clamped, (v_lim - v) / dt, a_new)
-        self.p, self.v, self.a = p_new, v_lim, np.clip(a_new, -self.a_max, self.a_max)
-        return self.p
+        ms = self.max_step[i]
+        p_new = _clamp(p + _clamp(dp, -ms, ms), self.lo[i], self.hi[i])
+        if abs((p_new - p) - dp) > 1e-15:  # a bound took over: velocity = what p did
+            v_lim = (p_new - p) / dt
+            a_new = (v_lim - v) / dt
+        self.p[i] = p_new
+        self.v[i] = v_lim
+        self.a[i] = _clamp(a_new, -am, am)
 
     # ------------------------------------------------------------------ steps
 
-    def step(self, kind: str, value: ArrayLike) -> np.ndarray:
+    def step(self, kind: str, value: Sequence[float]) -> list[float]:
         """One cycle under a command: ``acc`` (rad/s^2), ``jerk`` (rad/s^3) or ``vel`` (rad/s).
 
-        Returns the new correction ``p`` (rad), shape (6,).
+        Returns the new correction ``p`` (rad), 6 values (the integrator's own list).
         """
-        u = np.asarray(value, dtype=float)
-        dt, v, a = self.dt, self.v, self.a
-        if kind == "acc":
-            a_new = np.clip(u, -self.a_max, self.a_max)
-            return self._finish(v + a_new * dt, a_new, jerk_mode=False)
-        if kind == "jerk":
-            j = np.clip(u, -self.j_max, self.j_max)
-            a_new = np.clip(a + j * dt, -self.a_max, self.a_max)
-            return self._finish(v + 0.5 * (a + a_new) * dt, a_new, jerk_mode=True)
-        if kind == "vel":
-            dv = self.a_max * dt
-            v_new = np.clip(u, v - dv, v + dv)
-            return self._finish(v_new, (v_new - v) / dt, jerk_mode=False)
-        raise ValueError(f"unknown command kind {kind!r} (one of {', '.join(KINDS)})")
+        if kind not in KINDS:
+            raise ValueError(f"unknown command kind {kind!r} (one of {', '.join(KINDS)})")
+        dt = self.dt
+        for i in range(6):
+            u = float(value[i])
+            v, a, am = self.v[i], self.a[i], self.a_max[i]
+            if kind == "acc":
+                a_new = _clamp(u, -am, am)
+                self._finish(i, v + a_new * dt, a_new, False)
+            elif kind == "jerk":
+                jm = self.j_max[i]
+                a_new = _clamp(a + _clamp(u, -jm, jm) * dt, -am, am)
+                self._finish(i, v + 0.5 * (a + a_new) * dt, a_new, True)
+            else:
+                dv = am * dt
+                v_new = _clamp(u, v - dv, v + dv)
+                self._finish(i, v_new, (v_new - v) / dt, False)
+        return self.p
 
-    def stop_step(self) -> np.ndarray:
+    def stop_step(self) -> list[float]:
         """One cycle of the safe stop: decelerate with bounded jerk to rest, then hold.
 
         Per axis, with speed u = |v| and deceleration d (acceleration against the motion), the
@@ -149,23 +173,31 @@ class CorrectionIntegrator:
         falls monotonically (once the deceleration has built up) and the acceleration reaches
         zero together with the velocity.
         """
-        dt, v, a, j = self.dt, self.v, self.a, self.j_max
-        if not (np.any(v) or np.any(a)):
-            return self.p
-        s = np.sign(v)
-        u = np.abs(v)
-        d0 = -a * s
-        room = np.maximum(u - 0.5 * dt * d0, 0.0)
-        d_star = j * (np.sqrt(dt * dt + 2.0 * room / j) - dt)
-        lower = d0 - j * dt
-        upper = np.maximum(np.minimum(d0 + j * dt, self.a_stop), lower)
-        d1 = np.clip(d_star, lower, upper)
-        u1 = u - 0.5 * dt * (d0 + d1)
-        done = (u1 <= 1e-12) | (s == 0)
-        v_new = np.where(done, 0.0, s * u1)
-        a_new = np.where(done, 0.0, -s * d1)
-        return self._finish(v_new, a_new, jerk_mode=False)
+        dt = self.dt
+        for i in range(6):
+            v, a = self.v[i], self.a[i]
+            if v == 0.0 and a == 0.0:
+                continue
+            if v == 0.0:
+                v_new = a_new = 0.0
+            else:
+                j = self.j_max[i]
+                s = 1.0 if v > 0 else -1.0
+                u = abs(v)
+                d0 = -a * s
+                room = max(u - 0.5 * dt * d0, 0.0)
+                d_star = j * (math.sqrt(dt * dt + 2.0 * room / j) - dt)
+                lower = d0 - j * dt
+                upper = max(min(d0 + j * dt, self.a_stop[i]), lower)
+                d1 = _clamp(d_star, lower, upper)
+                u1 = u - 0.5 * dt * (d0 + d1)
+                if u1 <= 1e-12:
+                    v_new = a_new = 0.0
+                else:
+                    v_new, a_new = s * u1, -s * d1
+            self._finish(i, v_new, a_new, False)
+        return self.p
 
     @property
     def at_rest(self) -> bool:
-        return not (np.any(self.v) or np.any(self.a))
+        return not (any(self.v) or any(self.a))

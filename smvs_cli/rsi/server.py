@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import os
 import socket
 import sys
@@ -77,6 +78,7 @@ class RsiState:
 
 
 _ZERO6 = (0.0,) * 6
+_R2D = 180.0 / math.pi
 
 
 def enable_realtime(priority: int) -> str:
@@ -278,11 +280,11 @@ class RsiServer:
             mode = "command"
         send_stop = self._send_stop
         reply = build_sen(
-            self._sentype, frame.ipoc, np.rad2deg(p).tolist(), send_stop, self._with_stop
+            self._sentype, frame.ipoc, [x * _R2D for x in p], send_stop, self._with_stop
         )
         if send_stop:
             self._final_sent = True
-        ak = tuple(p.tolist())
+        ak = tuple(p)
         if self.record:
             self.trace.append((frame.ipoc, ak))
         self._state = RsiState(
@@ -291,7 +293,7 @@ class RsiServer:
             q,
             self._q_start,
             ak,
-            tuple(integ.v.tolist()),
+            tuple(integ.v),
             mode,
             self._latched,
             now,
