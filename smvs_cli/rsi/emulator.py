@@ -35,6 +35,7 @@ import heapq
 import math
 import select
 import socket
+import struct
 import sys
 import threading
 import time
@@ -50,6 +51,10 @@ from .server import enable_realtime
 from .stats import percentiles_ms
 
 __all__ = ["Emulator", "Faults", "kuka_abc_deg", "rist_mm_deg"]
+
+# Linux: SO_TIMESTAMPNS = SCM_TIMESTAMPNS = 35 (asm-generic/socket.h); Python does not export it
+_SO_TIMESTAMPNS = 35 if sys.platform == "linux" else -1
+_ANC_SPACE = socket.CMSG_SPACE(16) if hasattr(socket, "CMSG_SPACE") else 0
 
 
 def kuka_abc_deg(R: np.ndarray) -> np.ndarray:
@@ -205,6 +210,13 @@ class Emulator:
         rng = np.random.default_rng(emu.seed)
         fl = self.faults
         sock.setblocking(False)
+        kernel_stamps = False
+        if _SO_TIMESTAMPNS > 0:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                kernel_stamps = True
+            except OSError:
+                pass
         dest = self.server
         realtime = enable_realtime(cfg.server.sched_fifo_priority)
         old_switch = sys.getswitchinterval()
@@ -315,22 +327,19 @@ class Emulator:
                         counts["sent"] += 1
                     wait_until = min(t_next, pending[0][0]) if pending else t_next
                     remaining = wait_until - now
+                    final = False
                     if remaining <= 0:
-                        if wait_until >= t_next:
-                            break
+                        if wait_until < t_next:
+                            continue
+                        # the deadline: judge what is queued by its kernel arrival time
+                        final = True
+                    elif not select.select([sock], [], [], remaining)[0]:
                         continue
-                    ready, _, _ = select.select([sock], [], [], remaining)
-                    if not ready:
-                        continue
-                    while True:
-                        try:
-                            reply, addr = sock.recvfrom(pro.max_datagram_bytes + 1)
-                        except (BlockingIOError, InterruptedError):
-                            break
-                        except OSError:  # e.g. ICMP port unreachable: nobody listens
-                            break
-                        t_rx = perf()
+                    for reply, addr, t_rx in self._drain(sock, pro.max_datagram_bytes + 1, perf):
                         if addr[1] != dest[1]:
+                            continue
+                        if t_rx > t_next:
+                            counts["late"] += 1  # arrived after this cycle ended
                             continue
                         if self.echo_ok and reply == data:
                             if accepted is None:
@@ -354,6 +363,8 @@ class Emulator:
                             accepted = sen.ak_deg
                             stop_flag = sen.stop
                             rtts.append(t_rx - t_sent)
+                    if final:
+                        break
                 # end of cycle k: accept or count the loss
                 if accepted is not None:
                     counts["replies"] += 1
@@ -412,8 +423,33 @@ class Emulator:
             "timeout_cycles": pro.timeout_cycles,
             "sentype": pro.sentype,
             "realtime": realtime,
+            "kernel_rx_stamps": kernel_stamps,
             "faults": dataclasses.asdict(self.faults),
         }
+
+    @staticmethod
+    def _drain(sock: socket.socket, bufsize: int, perf: Any) -> list[tuple[bytes, Any, float]]:
+        """Everything queued on ``sock`` now: (data, sender, arrival time on ``perf``'s clock).
+
+        The arrival time is the kernel's receive stamp (SO_TIMESTAMPNS) where Linux gives one,
+        so a reply that arrived in time is not counted late because this process woke late.
+        """
+        out = []
+        while True:
+            try:
+                data, anc, _flags, addr = sock.recvmsg(bufsize, _ANC_SPACE)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ICMP port unreachable: nobody listens
+                break
+            t_rx = perf()
+            for level, kind, cdata in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= 16:
+                    sec, nsec = struct.unpack("qq", cdata[:16])
+                    # map CLOCK_REALTIME to perf_counter with a fresh offset (no drift)
+                    t_rx = sec + nsec * 1e-9 - (time.time() - perf())
+            out.append((data, addr, t_rx))
+        return out
 
     @staticmethod
     def _send(sock: socket.socket, data: bytes, dest: tuple[str, int]) -> int:
