@@ -147,6 +147,7 @@ class Emulator:
         self.trace_q_deg: list[list[float]] = []
         self.result: dict[str, Any] | None = None
         self.rtt_s = np.zeros(0)  # round-trip times of the accepted replies (s)
+        self.send_delay_s = np.zeros(0)  # per cycle: when <Rob> went out after its deadline
         self.error: BaseException | None = None
         self._exit = threading.Event()
         self._thread: threading.Thread | None = None
@@ -254,6 +255,7 @@ class Emulator:
         stopped = False
         stop_reason: str | None = None
         rtts: list[float] = []
+        send_delays: list[float] = []  # own clock quality: send time - deadline
         max_step = 0.0
         max_vel = 0.0
         max_acc = 0.0
@@ -263,29 +265,36 @@ class Emulator:
         perf = time.perf_counter
         t0 = perf() + 0.002
         k = 0
+
+        def prepare(k: int, ak_applied: np.ndarray, delay: int) -> bytes:
+            """Servo step to cycle ``k`` under the correction ``ak_applied``, and its <Rob>."""
+            nonlocal q_sp, q_act
+            q_sp = q0 + ak_applied
+            q_act = q_act + alpha * (q_sp - q_act)
+            return build_rob(
+                emu.ipoc_start + k * ipoc_step,
+                send=pro.send,
+                rist_mm_deg=rist_mm_deg(self.robot, np.deg2rad(q_act)),
+                rsol_mm_deg=rist_mm_deg(self.robot, np.deg2rad(q_sp)),
+                aipos_deg=q_act.tolist(),
+                aspos_deg=q_sp.tolist(),
+                delay=delay,
+            )
+
+        # The next cycle's datagram is built as soon as its inputs are known (when this
+        # cycle's reply is accepted), so that it leaves right at its deadline.
+        prepared: bytes | None = None
         try:
             while k < self.n_cycles and not self._exit.is_set():
                 t_k = t0 + k * dt
+                ipoc = emu.ipoc_start + k * ipoc_step
+                data = prepared if prepared is not None else prepare(k, ak, consecutive)
+                prepared = None
                 now = perf()
                 if now < t_k:
                     time.sleep(t_k - now)
                 elif now - t_k > dt:
                     counts["overruns"] += 1
-                ipoc = emu.ipoc_start + k * ipoc_step
-                # servo: set point from the correction applied at this cycle
-                q_sp = q0 + ak
-                q_act = q_act + alpha * (q_sp - q_act)
-                rist = rist_mm_deg(self.robot, np.deg2rad(q_act))
-                rsol = rist_mm_deg(self.robot, np.deg2rad(q_sp))
-                data = build_rob(
-                    ipoc,
-                    send=pro.send,
-                    rist_mm_deg=rist,
-                    rsol_mm_deg=rsol,
-                    aipos_deg=q_act.tolist(),
-                    aspos_deg=q_sp.tolist(),
-                    delay=consecutive,
-                )
                 counts["cycles"] += 1
                 # faults, then transmit
                 send_now: list[bytes] = []
@@ -312,6 +321,7 @@ class Emulator:
                     counts["send_errors"] += self._send(sock, d, dest)
                     counts["sent"] += 1
                 t_sent = perf()
+                send_delays.append(t_sent - t_k)
                 if held is not None:  # last cycle's datagram, now behind this one
                     counts["send_errors"] += self._send(sock, held, dest)
                     counts["sent"] += 1
@@ -319,7 +329,8 @@ class Emulator:
                 # receive until the next cycle starts
                 t_next = t0 + (k + 1) * dt
                 accepted: tuple[float, ...] | None = None
-                stop_flag = False
+                ak_accepted = ak
+                stop_by_reply: str | None = None
                 while True:
                     now = perf()
                     while pending and pending[0][0] <= now:
@@ -345,6 +356,8 @@ class Emulator:
                             if accepted is None:
                                 accepted = tuple(ak.tolist())
                                 rtts.append(t_rx - t_sent)
+                                if k + 1 < self.n_cycles:
+                                    prepared = prepare(k + 1, ak_accepted, 0)
                             continue
                         try:
                             sen = parse_sen(reply, pro.max_datagram_bytes)
@@ -361,24 +374,29 @@ class Emulator:
                             counts["duplicate_replies"] += 1
                         else:
                             accepted = sen.ak_deg
-                            stop_flag = sen.stop
                             rtts.append(t_rx - t_sent)
+                            requested = np.asarray(accepted)
+                            ak_accepted = np.clip(requested, lower, upper)
+                            over = np.abs(requested) > mon
+                            if np.any(over):
+                                axis = int(np.argmax(over)) + 1
+                                stop_by_reply = (
+                                    f"AXISCORRMON: correction of A{axis} beyond its maximum"
+                                )
+                            elif sen.stop:
+                                stop_by_reply = "Stop requested by the sensor (<Stop>1</Stop>)"
+                            elif k + 1 < self.n_cycles:
+                                prepared = prepare(k + 1, ak_accepted, 0)
                     if final:
                         break
                 # end of cycle k: accept or count the loss
                 if accepted is not None:
                     counts["replies"] += 1
                     consecutive = 0
-                    requested = np.asarray(accepted)
-                    ak_new = np.clip(requested, lower, upper)
-                    over = np.abs(requested) > mon
-                    if np.any(over):
+                    ak_new = ak_accepted
+                    if stop_by_reply is not None:
                         stopped = True
-                        axis = int(np.argmax(over)) + 1
-                        stop_reason = f"AXISCORRMON: correction of A{axis} beyond its maximum"
-                    if stop_flag:
-                        stopped = True
-                        stop_reason = stop_reason or "Stop requested by the sensor (<Stop>1</Stop>)"
+                        stop_reason = stop_by_reply
                 else:
                     counts["lost"] += 1
                     consecutive += 1
@@ -406,12 +424,14 @@ class Emulator:
             if sys.getswitchinterval() == cfg.server.switch_interval_s:
                 sys.setswitchinterval(old_switch)
             self.rtt_s = np.asarray(rtts)
+            self.send_delay_s = np.asarray(send_delays)
         return {
             **counts,
             "max_consecutive_lost": max_consecutive,
             "stopped": stopped,
             "stop_reason": stop_reason,
             "rtt_ms": percentiles_ms(np.asarray(rtts)),
+            "send_delay_ms": percentiles_ms(np.asarray(send_delays)),
             "q_final_deg": q_act.tolist(),
             "q_setpoint_final_deg": q_sp.tolist(),
             "ak_final_deg": ak.tolist(),
