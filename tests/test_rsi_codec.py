@@ -173,3 +173,27 @@ def test_build_rejects_bad_values():
         build_sen('Im"Free', 1, [0] * 6)
     with pytest.raises(RsiProtocolError, match="IPOC"):
         build_sen("ImFree", -1, [0] * 6)
+
+
+def test_fast_path_and_xml_parser_agree(rng):
+    from smvs_cli.rsi.codec import _parse_rob_fast, _parse_rob_xml
+
+    assert _parse_rob_fast(ROB_SPEC) is not None  # the controller's shape takes the fast path
+    assert _parse_rob_fast(b'<?xml version="1.0"?>' + ROB_SPEC) is None  # others do not
+    names = ["RIst", "RSol", "AIPos", "ASPos", "Delay"]
+    for i in range(300):
+        order = list(rng.permutation(names)[: rng.integers(0, 6)])
+        vals = rng.normal(0, 10.0 ** rng.integers(-3, 4), (4, 6))
+        data = build_rob(
+            int(rng.integers(0, 2**62)),
+            send=order,
+            rist_mm_deg=vals[0],
+            rsol_mm_deg=vals[1],
+            aipos_deg=vals[2],
+            aspos_deg=vals[3],
+            delay=int(rng.integers(0, 1000)),
+            type_="KUKA" if i % 2 else "K_1",
+        )
+        fast = _parse_rob_fast(data)
+        assert fast is not None
+        assert fast == _parse_rob_xml(data, 2048)

@@ -201,11 +201,75 @@ def _ext(el: ET.Element) -> Mapping[str, float]:
     return MappingProxyType(out)
 
 
+# Fast path: the exact shape the controller writes (Type first, known elements with their
+# attributes in order, IPOC last, ASCII numbers), matched by one regular expression per
+# element over the whole datagram. Anything else (other order, spacing, extra elements, an
+# XML declaration, errors) goes to the XML parser, which gives the same values where both
+# apply (tested) and says what is wrong where the datagram is malformed.
+_N = rb'"([+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d{1,3})?)"'
+_FAST_ROOT = re.compile(
+    rb'<Rob (?:Type|TYPE)="([A-Za-z0-9_]{0,64})">(.*)<IPOC>(\d{1,19})</IPOC></Rob>', re.S
+)
+_FAST_EL = re.compile(
+    rb"<(RIst|RSol) X=%s Y=%s Z=%s A=%s B=%s C=%s ?/>" % ((_N,) * 6)
+    + rb"|<(AIPos|ASPos) A1=%s A2=%s A3=%s A4=%s A5=%s A6=%s ?/>" % ((_N,) * 6)
+    + rb'|<Delay D="(\d{1,19})" ?/>'
+)
+_FAST_FIELD = {b"RIst": "rist", b"RSol": "rsol", b"AIPos": "aipos_rad", b"ASPos": "aspos_rad"}
+
+
+def _parse_rob_fast(data: bytes) -> RobFrame | None:
+    m = _FAST_ROOT.fullmatch(data)
+    if m is None:
+        return None
+    ipoc = int(m.group(3))
+    body = m.group(2)
+    fields: dict[str, Any] = {}
+    pos, end = 0, len(body)
+    match = _FAST_EL.match
+    while pos < end:
+        e = match(body, pos)
+        if e is None:
+            return None
+        g = e.groups()
+        if g[0] is not None:
+            name, vals, scale = g[0], g[1:7], _CART_SCALE
+        elif g[7] is not None:
+            name, vals, scale = g[7], g[8:14], _AXIS_SCALE
+        else:
+            if "delay" in fields:
+                return None
+            fields["delay"] = int(g[14])
+            if fields["delay"] > MAX_IPOC:
+                return None
+            pos = e.end()
+            continue
+        key = _FAST_FIELD[name]
+        if key in fields:
+            return None
+        out = tuple(float(v) * s for v, s in zip(vals, scale, strict=True))
+        if not all(map(math.isfinite, out)):
+            return None
+        fields[key] = out
+        pos = e.end()
+    if ipoc > MAX_IPOC:
+        return None
+    return RobFrame(ipoc=ipoc, type=m.group(1).decode("ascii"), **fields)
+
+
 def parse_rob(data: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MAX_BYTES) -> RobFrame:
     """Parse a controller datagram ``<Rob>``; raise :class:`RsiProtocolError` if malformed.
 
     Elements may come in any order; IPOC is required; each known element at most once.
     """
+    _check_bytes(data, max_bytes)
+    fast = _parse_rob_fast(bytes(data))
+    if fast is not None:
+        return fast
+    return _parse_rob_xml(data, max_bytes)
+
+
+def _parse_rob_xml(data: bytes | bytearray | memoryview, max_bytes: int) -> RobFrame:
     root = _xml_root(data, max_bytes, "Rob")
     fields: dict[str, Any] = {"type": _type_attr(root.attrib)}
     extra: dict[str, tuple[Mapping[str, str], str]] = {}
