@@ -152,6 +152,8 @@ class RsiServer:
         self._send_stop = False
         self._final_sent = False
         self._t_prev_recv: float | None = None
+        self._ahead: tuple[Any, ...] | None = None
+        self._pending: tuple[Any, ...] = (None, None, "waiting", 0.0)
         # statistics
         cap = srv.stats_capacity
         self.latency = Ring(cap)
@@ -225,7 +227,55 @@ class RsiServer:
     # ------------------------------------------------------------------ one cycle (no IO)
 
     def process(self, data: bytes, addr: Any, now: float) -> bytes | None:
-        """Handle one datagram from ``addr`` at ``now`` (monotonic s); return the reply or None."""
+        """Handle one datagram from ``addr`` at ``now`` (monotonic s); return the reply or None.
+
+        The RSI thread does the same in two halves, :meth:`_cycle` before the reply is sent
+        and :meth:`_after_reply` after it.
+        """
+        reply = self._cycle(data, addr, now)
+        if reply is not None:
+            self._after_reply()
+        return reply
+
+    def _after_reply(self) -> None:
+        """Bookkeeping off the reply's critical path: publish the state, integrate ahead."""
+        ipoc, q, mode, now = self._pending
+        integ = self._integ
+        ak = tuple(integ.p)
+        if self.record:
+            self.trace.append((ipoc, ak))
+        self._state = RsiState(
+            self.counts["cycles"],
+            ipoc,
+            q,
+            self._q_start,
+            ak,
+            tuple(integ.v),
+            mode,
+            self._latched,
+            now,
+        )
+        self._prepare_ahead()
+
+    def _prepare_ahead(self) -> None:
+        """Integrate the next cycle now, on a copy, for the inputs as they are; the next
+        datagram commits it if nothing changed meanwhile (same command object, same stop
+        state), else integrates afresh. Only a datagram that arrives advances the state."""
+        self._ahead = None
+        cmd, latched = self._command, self._latched
+        if latched is None and (self._stop_request is not None or cmd is None):
+            return  # a stop is about to latch, or idle: cheap, done on arrival
+        integ = self._integ
+        saved = (integ.p[:], integ.v[:], integ.a[:])
+        if latched is not None:
+            integ.stop_step()
+        else:
+            assert cmd is not None
+            integ.step(cmd.kind, cmd.value)
+        self._ahead = (cmd, latched, integ.p, integ.v, integ.a)
+        integ.p, integ.v, integ.a = saved
+
+    def _cycle(self, data: bytes, addr: Any, now: float) -> bytes | None:
         c = self.counts
         c["datagrams"] += 1
         if self._peer is not None and addr != self._peer:
@@ -267,7 +317,15 @@ class RsiServer:
             elif cmd is not None and now - cmd.stamp > self._stale_s:
                 self._latched = f"stale command (older than {self._stale_s * 1e3:.0f} ms)"
         integ = self._integ
-        if self._latched is not None or cmd is None:
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] is cmd and ahead[1] == self._latched:
+            integ.p, integ.v, integ.a = ahead[2], ahead[3], ahead[4]
+            p = integ.p
+            if self._latched is None:
+                mode = "command"
+            else:
+                mode = "stopped" if integ.at_rest else "stopping"
+        elif self._latched is not None or cmd is None:
             p = integ.stop_step()
             if self._latched is None:
                 mode = "idle"
@@ -284,20 +342,7 @@ class RsiServer:
         )
         if send_stop:
             self._final_sent = True
-        ak = tuple(p)
-        if self.record:
-            self.trace.append((frame.ipoc, ak))
-        self._state = RsiState(
-            c["cycles"],
-            frame.ipoc,
-            q,
-            self._q_start,
-            ak,
-            tuple(integ.v),
-            mode,
-            self._latched,
-            now,
-        )
+        self._pending = (frame.ipoc, q, mode, now)
         return reply
 
     # ------------------------------------------------------------------ thread
@@ -344,15 +389,17 @@ class RsiServer:
                 time.sleep(0.001)
                 continue
             t_recv = perf()
-            reply = self.process(data, addr, mono())
+            reply = self._cycle(data, addr, mono())
             if reply is None:
                 continue
             try:
                 sock.sendto(reply, addr)
             except OSError:
                 c["send_errors"] += 1
+                self._after_reply()
                 continue
             t_send = perf()
+            self._after_reply()
             c["replies"] += 1
             lat.append(t_send - t_recv)
             if self._t_prev_recv is not None:
