@@ -33,6 +33,8 @@ def test_duplicate_and_old_ipoc_are_not_integrated_twice(robot):
     s.process(rob(100), PEER, 0.0)
     s.process(rob(104), PEER, 0.0)
     ak = s.latest_state().ak_rad
+    # the next cycle is integrated ahead on a copy: the state itself has not moved
+    assert tuple(s._integ.p) == ak and s._ahead is not None
     assert s.process(rob(104), PEER, 0.0) is None  # duplicate
     assert s.process(rob(100), PEER, 0.0) is None  # reordered, older
     assert s.latest_state().ak_rad == ak

@@ -92,7 +92,7 @@ def bench_latency(
     old = sys.getswitchinterval()
     sys.setswitchinterval(cfg.server.switch_interval_s)
     block_s = duration_s / (2 * blocks)
-    lat = {"echo": [], "server": []}
+    lat: dict[str, list[np.ndarray]] = {"echo": [], "server": []}
     emu_res: dict[str, list[tuple[dict[str, Any], np.ndarray]]] = {"echo": [], "server": []}
     realtime = enable_realtime(0)
     try:

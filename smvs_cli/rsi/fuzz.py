@@ -71,10 +71,10 @@ def valid_rob(ipoc: int, rng: np.random.Generator, q0_deg: np.ndarray) -> bytes:
     return build_rob(
         ipoc,
         send=order,
-        rist_mm_deg=pose,
-        rsol_mm_deg=pose,
-        aipos_deg=q,
-        aspos_deg=q,
+        rist_mm_deg=pose.tolist(),
+        rsol_mm_deg=pose.tolist(),
+        aipos_deg=q.tolist(),
+        aspos_deg=q.tolist(),
         delay=int(rng.integers(0, 3)),
     )
 
