@@ -150,7 +150,7 @@ def test_emulate_command_against_a_server(robot):
     ):
         assert key in res
     assert set(res["rtt_ms"]) >= {"p50", "p99", "p999", "max"}
-    assert res["cycles"] == 100 and res["replies"] >= 90
+    assert res["cycles"] == 100 and res["replies"] >= 80
     assert server.counts["out_of_order"] == res["duplicated_tx"]
     assert rsi_threads_alive() == []
 

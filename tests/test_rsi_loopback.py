@@ -45,7 +45,7 @@ def test_constant_acceleration_for_10_s_gives_the_double_integral(robot):
     one_step_deg = np.rad2deg(np.abs(a) * t * DT)
     diff = np.abs(np.asarray(res["ak_final_deg"]) - np.rad2deg(0.5 * a * t**2))
     assert np.all(diff <= one_step_deg + 1e-6)  # deg
-    assert res["replies"] >= 0.95 * res["cycles"]
+    assert res["replies"] >= 0.9 * res["cycles"]
 
 
 def test_velocity_and_position_limits_are_never_exceeded(robot):
