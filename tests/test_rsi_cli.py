@@ -196,3 +196,17 @@ def test_check_command_against_the_emulator(robot, tmp_path):
     assert np.all(ak[:5] == 0.0) and 0.0 < abs(ak[5]) <= 2.0  # deg
     assert res_emu["stopped"] and "Stop" in res_emu["stop_reason"]
     assert rsi_threads_alive() == []
+
+
+def test_bench_commands_run(robot):
+    r = runner.invoke(app, ["hil", "bench", "fuzz", "--count", "400", "--summary-json", "-"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output)
+    assert res["ok"] and res["fed"] == 400 and res["accounted"] == 400
+    from smvs_cli.rsi.bench import bench_latency
+
+    res = bench_latency(rsi_config(), robot, duration_s=0.8, blocks=1)
+    for side in ("echo", "server"):
+        assert res[f"{side}_reply_latency_ms"]["n"] > 0
+        assert res[f"{side}_emulator"]["cycles"] == 100
+    assert rsi_threads_alive() == []

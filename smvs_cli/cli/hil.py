@@ -172,9 +172,11 @@ def bench_cmd(
                 f"bare echo   reply latency: {_pct(res['echo_reply_latency_ms'])}",
                 f"RSI server  reply latency: {_pct(res['server_reply_latency_ms'])}",
                 f"bare echo   round trip:    {_pct(res['echo_emulator']['rtt_ms'])}  "
-                f"lost {res['echo_emulator']['lost']}/{res['echo_emulator']['cycles']}",
+                f"lost {res['echo_emulator']['lost']}/{res['echo_emulator']['cycles']}  "
+                f"(emulator sent up to {res['echo_emulator']['send_delay_max_ms']:.1f} ms late)",
                 f"RSI server  round trip:    {_pct(res['server_emulator']['rtt_ms'])}  "
-                f"lost {res['server_emulator']['lost']}/{res['server_emulator']['cycles']}",
+                f"lost {res['server_emulator']['lost']}/{res['server_emulator']['cycles']}  "
+                f"(emulator sent up to {res['server_emulator']['send_delay_max_ms']:.1f} ms late)",
             ]
         else:
             res = bench_fuzz(cfg, robot, count)

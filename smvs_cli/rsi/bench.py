@@ -78,6 +78,9 @@ def _emu_totals(results: list[tuple[dict[str, Any], np.ndarray]]) -> dict[str, A
         "lost": sum(r["lost"] for r, _ in results),
         "late": sum(r["late"] for r, _ in results),
         "max_consecutive_lost": max(r["max_consecutive_lost"] for r, _ in results),
+        # the emulator's own clock: how late its <Rob> went out (a stalled machine shows here)
+        "overruns": sum(r["overruns"] for r, _ in results),
+        "send_delay_max_ms": max(r["send_delay_ms"]["max"] or 0.0 for r, _ in results),
         "rtt_ms": percentiles_ms(np.concatenate([rtt for _, rtt in results])),
     }
 
