@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from .common import user_errors, write_json
+from .common import user_errors, with_progress, write_json
 
 app = typer.Typer(
     help="KUKA RSI (Ethernet): KR C4 emulator, connection check, controller-side files.",
@@ -123,7 +123,17 @@ def check_cmd(
             if bind is not None
             else (cfg.network.bind_host, cfg.network.bind_port)
         )
-        res = run_check(cfg, robot, addr, duration, motion.value)
+        prog, update = with_progress(True, "RSI check", max(1, round(duration)))
+
+        def tick(t_s: float, counts: dict[str, int]) -> None:
+            if update is not None:
+                update(min(round(t_s), round(duration)), max(1, round(duration)))
+
+        if prog is None:
+            res = run_check(cfg, robot, addr, duration, motion.value)
+        else:
+            with prog:
+                res = run_check(cfg, robot, addr, duration, motion.value, on_tick=tick)
     _emit(
         res,
         summary_json,
