@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from .. import __version__
-from . import robot
+from . import robot, vision
 from .bench import bench_cmd
 from .simulate import simulate_cmd
 
@@ -20,6 +20,7 @@ app = typer.Typer(
 app.command("simulate")(simulate_cmd)
 app.command("bench")(bench_cmd)
 app.add_typer(robot.app, name="robot")
+app.add_typer(vision.app, name="vision")
 
 
 def _version(value: bool) -> None:

@@ -1,0 +1,133 @@
+"""``smvs vision``: synthetic camera, dot detection and pose, and the vision benchmark."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .common import to_json, user_errors, with_progress
+
+app = typer.Typer(help="Synthetic camera, dot tracking and pose estimation (OpenCV).")
+
+CameraOpt = Annotated[
+    str,
+    typer.Option(
+        "--camera",
+        help="Camera: shipped name, camera YAML, or OpenCV calibration file (YAML/XML).",
+    ),
+]
+TargetOpt = Annotated[str, typer.Option("--target", help="Target: shipped name or YAML path.")]
+
+
+@app.command("render")
+def render_cmd(
+    target_pose: Annotated[
+        tuple[float, float, float, float, float, float],
+        typer.Option(
+            "--target-pose",
+            help="Target pose in the camera frame, compact notation X Y Z A B C (m, rad).",
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output image (.png, ...).")],
+    camera: CameraOpt = "webcam",
+    target: TargetOpt = "screen_square",
+    noise: Annotated[float, typer.Option(help="Pixel noise sigma, grey levels.")] = 0.0,
+    seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
+    blur: Annotated[float, typer.Option(help="Gaussian blur sigma, px.")] = 0.0,
+    gain: Annotated[float, typer.Option(help="Brightness gain (I' = gain I + offset).")] = 1.0,
+    offset: Annotated[float, typer.Option(help="Brightness offset, grey levels.")] = 0.0,
+) -> None:
+    """Render what the camera sees of the target at a pose; write an 8-bit grayscale image.
+
+    Negative values need no `--`: `--target-pose 0 0 0.5 -0.2 0 0` works.
+    """
+    from ..vision.api import render_to_file
+    from ..vision.render import RenderOptions
+
+    with user_errors():
+        opts = RenderOptions(noise_sigma=noise, blur_sigma_px=blur, gain=gain, offset=offset)
+        path = render_to_file(target_pose, out, camera, target, opts, seed)
+    typer.echo(str(path))
+
+
+@app.command("detect")
+def detect_cmd(
+    sources: Annotated[
+        list[str],
+        typer.Argument(
+            help="Image files, folders of images, video files, or webcam:N.", show_default=False
+        ),
+    ],
+    camera: CameraOpt = "webcam",
+    target: TargetOpt = "screen_square",
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON (a list of frames).")] = False,
+    max_frames: Annotated[
+        int | None, typer.Option(help="At most this many frames per source (webcam: 30).")
+    ] = None,
+    max_reproj: Annotated[
+        float, typer.Option(help="Reprojection error above which a pose is a loss, px.")
+    ] = 0.5,
+) -> None:
+    """Per frame: the dots (u, v) px, the target pose in the camera frame (compact notation),
+    the reprojection error px, and the status ok / lost. Folders and videos are tracked."""
+    from ..vision.api import detect_sources
+
+    rows = []
+    with user_errors():
+        for row in detect_sources(sources, camera, target, max_frames, max_reproj):
+            if as_json:
+                rows.append(row)
+            else:
+                typer.echo(_format_row(row))
+    if as_json:
+        typer.echo(to_json(rows))
+
+
+def _format_row(row: dict[str, object]) -> str:
+    head = f"{row['source']}[{row['frame']}] {row['status']}"
+    if row["status"] != "ok":
+        return f"{head}  ({row['reason']})"
+    dots = " ".join(f"({u:.2f},{v:.2f})" for u, v in row["dots_px"])  # type: ignore[attr-defined]
+    pose = " ".join(f"{p:.5f}" for p in row["pose"])  # type: ignore[attr-defined]
+    return f"{head}  dots {dots}  pose {pose}  reproj {row['reproj_px']:.3f} px"
+
+
+@app.command("bench")
+def bench_cmd(
+    frames: Annotated[int, typer.Option(help="Rendered frames (Sec 11 circle, 100 ms).")] = 100,
+    repeats: Annotated[int, typer.Option(help="Timed passes over the frames.")] = 5,
+    camera: CameraOpt = "webcam",
+    target: TargetOpt = "screen_square",
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Frames per second and per-frame time (median, p99) of detection, tracking and pose."""
+    from ..config import load_target
+    from ..vision.bench import run_vision_bench
+    from ..vision.camera import load_intrinsics
+
+    with user_errors():
+        cam, tgt = load_intrinsics(camera), load_target(target)
+        prog, update = with_progress(progress and not as_json, "vision bench", 2 * repeats)
+        if prog is not None:
+            with prog:
+                result = run_vision_bench(cam, tgt, frames, repeats, progress=update)
+        else:
+            result = run_vision_bench(cam, tgt, frames, repeats)
+    if as_json:
+        typer.echo(to_json(result))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"vision bench, {result['frame']} frames, {frames} x {repeats}")
+    for col in ("stage", "median ms", "p99 ms", "fps", "n"):
+        table.add_column(col, justify="right" if col != "stage" else "left")
+    for name, st in result["stages"].items():
+        table.add_row(
+            name, f"{st['median_ms']:.3f}", f"{st['p99_ms']:.3f}", f"{st['fps']:.0f}", str(st["n"])
+        )
+    Console().print(table)
+    typer.echo(f"full searches after the first frame: {result['full_searches_after_first_frame']}")

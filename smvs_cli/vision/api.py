@@ -1,0 +1,91 @@
+"""What the ``smvs vision`` commands call: render a frame to a file, detect in files/streams."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import load_target
+from ..core.spatial import compact_to_matrix
+from .camera import load_intrinsics
+from .render import RenderOptions, SyntheticCamera
+from .sources import IMAGE_SUFFIXES, open_source
+from .tracking import TargetTracker
+
+__all__ = ["detect_sources", "render_to_file"]
+
+
+def render_to_file(
+    target_pose: Sequence[float],
+    out: str | Path,
+    camera: str | Path = "webcam",
+    target: str | Path = "screen_square",
+    options: RenderOptions | None = None,
+    seed: int | None = None,
+) -> Path:
+    """Render the target at ``target_pose`` (compact notation, target in camera frame, m/rad)
+    and write it as an 8-bit grayscale image (format from the suffix of ``out``)."""
+    import cv2
+
+    if len(target_pose) != 6:
+        raise ValueError(
+            f"--target-pose needs 6 values (x y z alpha gamma theta), got {len(target_pose)}"
+        )
+    cam = load_intrinsics(camera)
+    tgt = load_target(target)
+    img = SyntheticCamera(cam, tgt, options, seed).render(
+        compact_to_matrix(np.asarray(target_pose))
+    )
+    out = Path(out)
+    if out.suffix.lower() not in IMAGE_SUFFIXES:
+        raise ValueError(
+            f"{out}: unknown image format {out.suffix!r} (use {', '.join(IMAGE_SUFFIXES)})"
+        )
+    if not out.parent.is_dir():
+        raise OSError(f"{out.parent}: no such folder")
+    try:
+        ok = cv2.imwrite(str(out), img)
+    except cv2.error as exc:
+        raise OSError(
+            f"{out}: cannot write the image ({str(exc).strip().splitlines()[-1]})"
+        ) from None
+    if not ok:
+        raise OSError(f"{out}: cannot write the image")
+    return out
+
+
+def detect_sources(
+    sources: Sequence[str | Path],
+    camera: str | Path = "webcam",
+    target: str | Path = "screen_square",
+    max_frames: int | None = None,
+    max_reproj_px: float = 0.5,
+) -> Iterator[dict[str, Any]]:
+    """Per frame of each source: the dots, the pose, the reprojection error, ``ok``/``lost``.
+
+    A source is an image file (one frame, detected afresh), a folder of images or a video file
+    (tracked frame to frame) or ``webcam:N`` (tracked; ``max_frames`` frames, default 30).
+    All sources are opened (and so checked) before the first frame is processed.
+    """
+    cam = load_intrinsics(camera)
+    tgt = load_target(target)
+    opened = []
+    try:
+        for s in sources:
+            opened.append(open_source(s, cam))
+        for s, src in zip(sources, opened, strict=True):
+            tracker = TargetTracker(cam, tgt, max_reproj_px=max_reproj_px)
+            limit = max_frames
+            if limit is None and str(s).startswith("webcam:"):
+                limit = 30
+            for n, frame in enumerate(src):
+                if limit is not None and n >= limit:
+                    break
+                res = tracker.process(frame.image)
+                yield {"source": str(s), "frame": frame.index, "t_s": frame.t_s, **res.to_dict()}
+    finally:
+        for src in opened:
+            src.close()

@@ -1,0 +1,125 @@
+"""Vision benchmark: per-frame time of detection, tracking and pose on rendered frames.
+
+Frames: the Sec 11 camera (``webcam`` config, 640x480) looking at the screen target moving on the
+Sec 11 circle (radius 0.085 m, trapezoidal angular speed up to 0.1 rad/s at 1 rad/s^2) 0.5 m in
+front, pixel noise sigma 2 grey levels, one frame per 100 ms. Timed stages:
+
+- ``full_detection``: the dot search over the whole frame (the tracker reset before each frame);
+- ``tracking_detection``: the dots in their tracking windows;
+- ``pose``: pose estimation from the tracked dots, warm-started;
+- ``tracking_total``: ``TargetTracker.process`` in tracking mode: dots + pose + checks;
+- ``full_total``: ``TargetTracker.process`` on a first detection (full search + cold pose).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ..config import CameraConfig, TargetConfig
+from ..core.trajectory import CircleTrajectory
+from .render import RenderOptions, SyntheticCamera
+from .tracking import TargetTracker
+
+__all__ = ["BENCH_START_POSE", "bench_frames", "run_vision_bench"]
+
+# target pose in the camera frame at t = 0 (compact, m / rad): 0.5 m ahead, placed so that the
+# first 10 s of the circle stay in the 640x480 image
+BENCH_START_POSE = (0.02, -0.035, 0.5, 0.0, 0.0, 0.0)
+
+
+def bench_frames(
+    camera: CameraConfig, target: TargetConfig, n_frames: int, seed: int = 0
+) -> list[np.ndarray]:
+    """Rendered frames of the target on the Sec 11 circle, 100 ms apart, noise sigma 2."""
+    traj = CircleTrajectory(start_pose=BENCH_START_POSE)
+    cam = SyntheticCamera(camera, target, RenderOptions(noise_sigma=2.0), seed=seed)
+    times = np.arange(n_frames) * 0.1
+    return [cam.render(traj.pose(t)) for t in times]
+
+
+def _stats(samples_s: list[float]) -> dict[str, float]:
+    a = np.asarray(samples_s) * 1e3
+    return {
+        "median_ms": float(np.median(a)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "mean_ms": float(a.mean()),
+        "fps": float(1e3 / a.mean()),
+        "n": int(a.size),
+    }
+
+
+def run_vision_bench(
+    camera: CameraConfig,
+    target: TargetConfig,
+    n_frames: int = 100,
+    repeats: int = 5,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Time the stages over ``n_frames`` rendered frames, ``repeats`` passes each."""
+    if n_frames < 2 or repeats < 1:
+        raise ValueError("the bench needs >= 2 frames and >= 1 repeat")
+    frames = bench_frames(camera, target, n_frames, seed)
+    clock = time.perf_counter
+    out: dict[str, list[float]] = {
+        k: []
+        for k in ("full_detection", "full_total", "tracking_detection", "pose", "tracking_total")
+    }
+    total_steps = 2 * repeats
+    step = 0
+    searches_before = 0
+    tr = TargetTracker(camera, target)
+    for _ in range(repeats):
+        for f in frames:  # cold: full search every frame
+            tr.reset()
+            t0 = clock()
+            det = tr.dots.update(f)
+            out["full_detection"].append(clock() - t0)
+            if not det.ok:
+                raise RuntimeError(f"bench frame not detected: {det.reason}")
+            tr.reset()
+            t0 = clock()
+            res = tr.process(f)
+            out["full_total"].append(clock() - t0)
+            if not res.ok:
+                raise RuntimeError(f"bench frame lost: {res.reason}")
+        step += 1
+        if progress:
+            progress(step, total_steps)
+        tr.reset()
+        res = tr.process(frames[0])
+        prev = res.cMo
+        for f in frames[1:]:  # warm: tracking
+            t0 = clock()
+            det = tr.dots.update(f)
+            t1 = clock()
+            if not det.ok or det.points is None:
+                raise RuntimeError(f"bench tracking lost: {det.reason}")
+            pose = tr.pose.estimate(det.points, previous=prev)
+            t2 = clock()
+            prev = pose.cMo
+            out["tracking_detection"].append(t1 - t0)
+            out["pose"].append(t2 - t1)
+        tr.reset()
+        tr.process(frames[0])
+        searches_before = tr.full_searches
+        for f in frames[1:]:
+            t0 = clock()
+            res = tr.process(f)
+            out["tracking_total"].append(clock() - t0)
+            if not res.ok:
+                raise RuntimeError(f"bench tracking lost: {res.reason}")
+        step += 1
+        if progress:
+            progress(step, total_steps)
+    return {
+        "frame": f"{camera.width_px}x{camera.height_px}",
+        "frames": n_frames,
+        "repeats": repeats,
+        "full_searches_after_first_frame": tr.full_searches - searches_before,
+        "stages": {k: _stats(v) for k, v in out.items()},
+    }

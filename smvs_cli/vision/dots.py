@@ -1,0 +1,350 @@
+"""Dot tracker: finds the target's dark dots, tracks them, keeps their order, reports loss.
+
+Per dot, in a window (``measure_dot``):
+
+- levels: background B = mean of the window's border pixels, dot level D = minimum of the
+  3x3-box-filtered window; a contrast B - D below ``min_contrast`` is no dot;
+- segmentation at the mid level (B + D) / 2, 8-connected components; exactly one component of
+  at least ``min_area_px`` must be in the window and it must not touch the window's border (or
+  the image's: a dot cut by the image edge is rejected, never measured);
+- shape: area in [``min_area_px``, ``max_area_px``]; the ellipse of the component's second
+  moments (semi-axes a >= b) must have b / a >= ``min_axis_ratio`` and fill it to within
+  ``fill_tolerance``;
+- sub-pixel centroid: intensity weights w = B - I on the component dilated by
+  ``mask_dilate_px`` (so the anti-aliased, blurred rim counts in full; no clipping of w, so the
+  noise of the rim stays zero-mean), and an area estimate sum(w) / (B - D_interior) px^2.
+
+Frame to frame (``DotTracker.update``): each dot is looked for only in a window around its
+constant-velocity prediction (half size: dot semi-major axis + dilation + ``search_margin_px``);
+a full-frame search happens only on the first frame and after a loss (``full_searches`` counts
+them). The frame is lost when any dot fails, two dots are found in one window, or a dot's area
+changes by more than ``max_area_change`` from one frame to the next (a partial occlusion).
+
+Full-frame search: Otsu threshold of the frame, connected components prefiltered by area and
+box, then each candidate measured as above in a window around it; exactly ``n_dots`` good dots
+must be found (more is ambiguous, fewer is a loss).
+
+Order convention on a first detection: the dots are put in cyclic order around their centroid
+(ascending atan2(dv, du), image v pointing down) and matched to the target points as they
+appear when the target faces the camera upright (target pose in the camera frame with
+R = I: target x to the right in the image, target y down). So for the shipped squares, p1
+(-, -) is the upper-left dot, p2 (+, -) upper-right, p3 (+, +) lower-right, p4 (-, +)
+lower-left. This is unambiguous while the target's roll about the optical axis is within
++-(45 deg - ``order_margin_rad``); beyond that the first detection is reported lost
+("ambiguous order"). With a pose guess (``order_guess``: the target points' expected image
+positions) the same cyclic matching is done against the guess instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..core.spatial import Array
+
+__all__ = ["Dot", "DotDetection", "DotParams", "DotTracker", "measure_dot", "order_dots"]
+
+Image = NDArray[np.uint8]
+
+
+@dataclasses.dataclass(frozen=True)
+class DotParams:
+    n_dots: int = 4
+    min_area_px: float = 12.0  # px^2
+    max_area_px: float = 40000.0  # px^2
+    min_contrast: float = 25.0  # grey levels
+    min_axis_ratio: float = 0.3  # b / a of the moment ellipse (a tilt up to ~72 deg)
+    fill_tolerance: float = 0.2  # |area / (pi a b) - 1|
+    max_area_change: float = 0.25  # relative, between consecutive frames
+    max_area_spread: float = 4.0  # largest / smallest dot area on a first detection
+    search_margin_px: int = 20  # px, the motion allowed between frames beyond prediction
+    mask_dilate_px: int = 4  # px
+    max_candidates: int = 64
+    order_margin_rad: float = 0.1745  # rad (10 deg)
+
+
+@dataclasses.dataclass(frozen=True)
+class Dot:
+    """One measured dot: centroid (u, v) px, area px^2, moment-ellipse semi-axes px, levels."""
+
+    u: float
+    v: float
+    area_px: float
+    a_px: float
+    b_px: float
+    background: float
+    level: float
+
+
+@dataclasses.dataclass(frozen=True)
+class DotDetection:
+    """``points`` (n, 2) px in target order when ``ok``; otherwise None and a ``reason``."""
+
+    ok: bool
+    points: Array | None
+    dots: tuple[Dot, ...]
+    reason: str
+    full_search: bool
+
+
+def measure_dot(
+    frame: Image, r0: int, r1: int, c0: int, c1: int, p: DotParams
+) -> tuple[Dot | None, str]:
+    """Measure the one dot expected in ``frame[r0:r1, c0:c1]`` (clipped to the image)."""
+    import cv2
+
+    h, w = frame.shape
+    r0, r1, c0, c1 = max(r0, 0), min(r1, h), max(c0, 0), min(c1, w)
+    if r1 - r0 < 5 or c1 - c0 < 5:
+        return None, "window outside the image"
+    crop = frame[r0:r1, c0:c1]
+    border = np.concatenate([crop[0], crop[-1], crop[1:-1, 0], crop[1:-1, -1]])
+    B = float(border.mean())
+    D = float(cv2.blur(crop, (3, 3)).min())
+    contrast = B - D
+    if contrast < p.min_contrast:
+        return None, "no contrast"
+    thr = 0.5 * (B + D)
+    binary = (crop < thr).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    comps = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= p.min_area_px]
+    if not comps:
+        return None, "no dot"
+    if len(comps) > 1:
+        return None, f"ambiguous: {len(comps)} blobs in one window"
+    i = comps[0]
+    x, y, bw, bh, area = (int(v) for v in stats[i])
+    ch, cw = crop.shape
+    if x == 0 or y == 0 or x + bw == cw or y + bh == ch:
+        at_image = (
+            (x == 0 and c0 == 0)
+            or (y == 0 and r0 == 0)
+            or (x + bw == cw and c1 == w)
+            or (y + bh == ch and r1 == h)
+        )
+        return None, "dot cut by the image edge" if at_image else "dot at the window edge"
+    if not p.min_area_px <= area <= p.max_area_px:
+        return None, f"dot area {area} px^2 out of range"
+    m = (labels[y : y + bh, x : x + bw] == i).astype(np.uint8)
+    mo = cv2.moments(m, binaryImage=True)
+    sxx, syy, sxy = mo["mu20"] / mo["m00"], mo["mu02"] / mo["m00"], mo["mu11"] / mo["m00"]
+    half_tr, dis = 0.5 * (sxx + syy), np.hypot(0.5 * (sxx - syy), sxy)
+    a = 2.0 * np.sqrt(max(half_tr + dis, 1e-12))
+    b = 2.0 * np.sqrt(max(half_tr - dis, 0.0))
+    if b / a < p.min_axis_ratio:
+        return None, f"dot too elongated (b/a = {b / a:.2f})"
+    fill = area / (np.pi * a * b) if b > 0 else np.inf
+    if abs(fill - 1.0) > p.fill_tolerance:
+        return None, f"blob is not an ellipse (fill {fill:.2f})"
+    # intensity-weighted centroid on the dilated component, background-subtracted
+    d = p.mask_dilate_px
+    ya, yb = max(y - d, 0), min(y + bh + d, ch)
+    xa, xb = max(x - d, 0), min(x + bw + d, cw)
+    comp = (labels[ya:yb, xa:xb] == i).astype(np.uint8)
+    mask = cv2.dilate(comp, _disc_kernel(d))
+    sub = crop[ya:yb, xa:xb].astype(np.float32)
+    wimg = np.float32(B) - sub
+    wimg[mask == 0] = 0.0
+    mw = cv2.moments(wimg)
+    total = mw["m00"]
+    if total <= 0:
+        return None, "no dot"
+    u = mw["m10"] / total + xa + c0
+    v = mw["m01"] / total + ya + r0
+    inner = cv2.erode(comp, _box3()).astype(bool)
+    level = float(sub[inner].mean()) if inner.any() else D
+    depth = B - level
+    if depth < p.min_contrast:
+        return None, "no contrast"
+    return Dot(u, v, total / depth, a, b, B, level), ""
+
+
+@functools.lru_cache(maxsize=8)
+def _disc_kernel(radius: int) -> NDArray[np.uint8]:
+    import cv2
+
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
+@functools.lru_cache(maxsize=1)
+def _box3() -> NDArray[np.uint8]:
+    return np.ones((3, 3), np.uint8)
+
+
+def _cyclic(points: Array) -> tuple[Array, Array]:
+    """Indices sorting ``points`` (n, 2) by ascending atan2(dv, du) around their centroid, and
+    those angles."""
+    c = points.mean(axis=0)
+    ang = np.arctan2(points[:, 1] - c[1], points[:, 0] - c[0])
+    idx = np.argsort(ang)
+    return idx, ang[idx]
+
+
+def order_dots(
+    points: Array, reference: Array, margin_rad: float
+) -> tuple[NDArray[np.intp] | None, str]:
+    """Permutation ``perm`` with ``points[perm]`` in the order of ``reference`` (n, 2), both in
+    image coordinates, by matching their cyclic orders. None if ambiguous."""
+    n = len(points)
+    ip, ia = _cyclic(points)
+    rp, ra = _cyclic(reference)
+    best: list[tuple[float, int]] = []
+    for shift in range(n):
+        diff = np.angle(np.exp(1j * (ia[(np.arange(n) + shift) % n] - ra)))
+        # remove the common roll, keep the worst residual: robust to perspective skew
+        roll = float(np.angle(np.mean(np.exp(1j * diff))))
+        best.append((float(np.abs(roll)), shift))
+    best.sort()
+    roll, shift = best[0]
+    half_sector = np.pi / n
+    if roll > half_sector - margin_rad:
+        return None, f"ambiguous order (roll {np.degrees(roll):.0f} deg from the convention)"
+    perm = np.empty(n, dtype=np.intp)
+    perm[rp] = ip[(np.arange(n) + shift) % n]
+    return perm, ""
+
+
+class DotTracker:
+    """Tracks the target's dots frame to frame. ``reference_xy`` (n, 2): the target points' x, y
+    (m), which fix the order convention (the target facing the camera upright)."""
+
+    def __init__(self, reference_xy: Array, params: DotParams | None = None) -> None:
+        self.params = params or DotParams()
+        self.reference_xy = np.asarray(reference_xy, dtype=float).reshape(-1, 2)
+        if self.reference_xy.shape[0] != self.params.n_dots:
+            raise ValueError(
+                f"the target has {self.reference_xy.shape[0]} points, "
+                f"the tracker expects {self.params.n_dots}"
+            )
+        self.full_searches = 0
+        self.frames = 0
+        self._dots: tuple[Dot, ...] | None = None
+        self._prev: Array | None = None
+        self._prev2: Array | None = None
+
+    @property
+    def tracking(self) -> bool:
+        return self._dots is not None
+
+    def reset(self) -> None:
+        self._dots = None
+        self._prev = None
+        self._prev2 = None
+
+    def _lost(self, reason: str, full: bool, dots: tuple[Dot, ...] = ()) -> DotDetection:
+        self.reset()
+        return DotDetection(False, None, dots, reason, full)
+
+    def update(self, frame: Image, order_guess: Array | None = None) -> DotDetection:
+        """Dots in ``frame`` (uint8, 2-D). ``order_guess`` (n, 2) px: where the target points are
+        expected, used for the order on a first detection instead of the convention."""
+        frame = _as_gray(frame)
+        self.frames += 1
+        if self._dots is None or self._prev is None:
+            return self._full_search(frame, order_guess)
+        return self._track(frame)
+
+    def _track(self, frame: Image) -> DotDetection:
+        p = self.params
+        assert self._dots is not None and self._prev is not None
+        pred = self._prev if self._prev2 is None else 2.0 * self._prev - self._prev2
+        found: list[Dot] = []
+        for k, (dot, (pu, pv)) in enumerate(zip(self._dots, pred, strict=True)):
+            hs = int(np.ceil(dot.a_px + p.mask_dilate_px + p.search_margin_px))
+            cu, cv_ = round(float(pu)), round(float(pv))
+            d, why = measure_dot(frame, cv_ - hs, cv_ + hs + 1, cu - hs, cu + hs + 1, p)
+            if d is None:
+                return self._lost(f"dot {k + 1}: {why}", False, tuple(found))
+            if abs(d.area_px / dot.area_px - 1.0) > p.max_area_change:
+                return self._lost(
+                    f"dot {k + 1}: area changed {dot.area_px:.0f} -> {d.area_px:.0f} px^2",
+                    False,
+                    tuple(found),
+                )
+            found.append(d)
+        pts = np.array([[d.u, d.v] for d in found])
+        if _has_duplicates(pts, found):
+            return self._lost("two windows hold the same dot", False, tuple(found))
+        self._prev2, self._prev = self._prev, pts
+        self._dots = tuple(found)
+        return DotDetection(True, pts, self._dots, "", False)
+
+    def _full_search(self, frame: Image, order_guess: Array | None) -> DotDetection:
+        import cv2
+
+        p = self.params
+        self.full_searches += 1
+        lo, hi = int(frame.min()), int(frame.max())
+        if hi - lo < p.min_contrast:
+            return self._lost(f"no contrast in the frame (grey {lo}..{hi})", True)
+        _, binary = cv2.threshold(frame, 0, 1, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+        n, _, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        h, w = frame.shape
+        cands = []
+        for i in range(1, n):
+            x, y, bw, bh, area = (int(v) for v in stats[i])
+            if not p.min_area_px <= area <= p.max_area_px:
+                continue
+            if x == 0 or y == 0 or x + bw == w or y + bh == h:
+                continue
+            if min(bw, bh) < p.min_axis_ratio * 0.5 * max(bw, bh):
+                continue
+            if not 0.3 <= area / (bw * bh) <= 1.0:
+                continue
+            cands.append((x, y, bw, bh))
+        if len(cands) > p.max_candidates:
+            return self._lost(f"{len(cands)} dark blobs: too many to be the target", True)
+        found: list[Dot] = []
+        m = p.search_margin_px // 2 + p.mask_dilate_px + 2
+        for x, y, bw, bh in cands:
+            d, _ = measure_dot(frame, y - m, y + bh + m, x - m, x + bw + m, p)
+            if d is not None:
+                found.append(d)
+        if len(found) != p.n_dots:
+            return self._lost(f"found {len(found)} dots, expected {p.n_dots}", True, tuple(found))
+        pts = np.array([[d.u, d.v] for d in found])
+        if _has_duplicates(pts, found):
+            return self._lost("the same dot found twice", True, tuple(found))
+        areas = np.array([d.area_px for d in found])
+        if areas.max() > p.max_area_spread * areas.min():
+            return self._lost(
+                f"dot areas {areas.min():.0f}..{areas.max():.0f} px^2 too different", True
+            )
+        if order_guess is None:
+            ref = self.reference_xy  # the target upright, facing the camera: u ~ x, v ~ y
+        else:
+            ref = np.asarray(order_guess, dtype=float).reshape(-1, 2)
+        perm, why = order_dots(pts, ref, p.order_margin_rad)
+        if perm is None:
+            return self._lost(why, True, tuple(found))
+        pts = pts[perm]
+        self._dots = tuple(found[i] for i in perm)
+        self._prev, self._prev2 = pts, None
+        return DotDetection(True, pts, self._dots, "", True)
+
+
+def _has_duplicates(pts: Array, dots: list[Dot]) -> bool:
+    """Two measured centroids closer than a dot's size: the same physical dot."""
+    for i in range(len(pts)):
+        for j in range(i + 1, len(pts)):
+            if np.hypot(*(pts[i] - pts[j])) < max(dots[i].b_px, dots[j].b_px):
+                return True
+    return False
+
+
+def _as_gray(frame: NDArray[np.generic]) -> Image:
+    import cv2
+
+    a = np.asarray(frame)
+    if a.ndim == 3 and a.shape[2] in (3, 4):
+        a = cv2.cvtColor(a, cv2.COLOR_BGR2GRAY if a.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    elif a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if a.ndim != 2:
+        raise ValueError(f"expected a 2-D grayscale frame, got shape {a.shape}")
+    if a.dtype != np.uint8:
+        raise ValueError(f"expected an 8-bit frame, got dtype {a.dtype}")
+    return np.ascontiguousarray(a)

@@ -1,0 +1,233 @@
+"""Target pose in the camera frame from the four dot centroids.
+
+Method, per frame:
+
+1. Initial pose: warm start from the previous pose when there is one (Levenberg-Marquardt,
+   ``cv2.solvePnPRefineLM``); otherwise, or when the warm start does not converge below the
+   reprojection threshold, OpenCV's planar-square solver ``SOLVEPNP_IPPE_SQUARE`` (generic
+   ``SOLVEPNP_IPPE`` for a planar target that is not a centred square; ``SOLVEPNP_SQPNP`` for a
+   non-planar one). Of IPPE's two solutions the one with the lower reprojection error is taken,
+   each refined by LM.
+2. Ellipse-centre correction: the centroid of a dot's image is the centre of the projected
+   ellipse, not the projection of the disc's centre (they differ by up to ~0.1 px at 0.4 m and
+   30 degrees of tilt, enough to cost a few mrad of tilt). With the current pose, each measured
+   centroid is moved by (projected disc centre - projected ellipse centre), computed exactly from
+   the projected conic, and the pose is refined again by LM (two passes).
+3. Reprojection error: RMS over the points, px, of the (corrected) centroids; above
+   ``max_reproj_px`` the pose is a loss.
+
+The correction uses the linear pinhole model (the distortion changes it only to second order of a
+difference that is itself ~0.1 px).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..config import CameraConfig, TargetConfig
+from ..core.spatial import Array, homogeneous, matrix_to_compact
+from .camera import camera_matrix, dist_coeffs
+
+__all__ = ["PoseEstimator", "PoseResult", "projected_discs"]
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseResult:
+    """``cMo``: target pose in the camera frame (4x4, m); ``reproj_px``: RMS reprojection error
+    (px); ``ok``: below the threshold and in front of the camera."""
+
+    cMo: Array
+    reproj_px: float
+    ok: bool
+    reason: str = ""
+
+    @property
+    def compact(self) -> Array:
+        return matrix_to_compact(self.cMo)
+
+
+def projected_discs(
+    cMo: Array, centers_o: Array, radius_m: float, K: Array
+) -> tuple[Array, Array, Array]:
+    """Image of discs of ``radius_m`` lying in the target's z = 0 plane (pinhole, no distortion).
+
+    With H = K [r1 r2 (R c + t)] the homography from the disc plane (centred on the disc) to
+    the image, the dual conic of the image ellipse is H diag(1, 1, -1/r^2) H^T; its centre is
+    the pole of the line at infinity, (H diag(1, 1, -1/r^2) h3) with h3 = H's third row, and its
+    area pi |det H| / (r |h31^2 + h32^2 - h33^2 / r^2|^(3/2)).
+
+    Returns
+    -------
+    ellipse_centers : ndarray, shape (n, 2)
+        Centres of the projected ellipses, px (what an area centroid measures).
+    center_projections : ndarray, shape (n, 2)
+        Projections of the disc centres, px (what PnP models).
+    areas : ndarray, shape (n,)
+        Ellipse areas, px^2. nan (in all three) where the image of the disc is not an ellipse
+        (the disc is not wholly in front of the camera).
+    """
+    R, t = cMo[:3, :3], cMo[:3, 3]
+    centers_o = np.asarray(centers_o, dtype=float).reshape(-1, 3)
+    Pc = centers_o @ R.T + t  # (n, 3) disc centres in the camera frame
+    n = Pc.shape[0]
+    H = np.empty((n, 3, 3))
+    H[:, :, 0] = K @ R[:, 0]
+    H[:, :, 1] = K @ R[:, 1]
+    H[:, :, 2] = Pc @ K.T
+    h3 = H[:, 2, :]
+    d = np.array([1.0, 1.0, -1.0 / radius_m**2])
+    ch = np.einsum("nij,nj->ni", H, h3 * d)  # homogeneous ellipse centres
+    c22 = np.einsum("ni,ni->n", h3 * d, h3)
+    valid = (c22 < 0) & (Pc[:, 2] > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ec = ch[:, :2] / ch[:, 2:3]
+        cp = (Pc @ K.T)[:, :2] / Pc[:, 2:3]
+        areas = np.pi * np.abs(np.linalg.det(H)) / (radius_m * np.abs(c22) ** 1.5)
+    ec[~valid] = np.nan
+    cp[~valid] = np.nan
+    areas[~valid] = np.nan
+    return ec, cp, areas
+
+
+def _square_order(points: Array) -> list[int] | None:
+    """Indices that put a centred, axis-aligned z = 0 square into IPPE_SQUARE's order
+    ([-l/2, l/2], [l/2, l/2], [l/2, -l/2], [-l/2, -l/2]), or None if it is not one."""
+    if points.shape != (4, 3) or np.any(np.abs(points[:, 2]) > 1e-12):
+        return None
+    half = np.abs(points[0, 0])
+    if half <= 0 or not np.allclose(np.abs(points[:, :2]), half, atol=1e-9 * max(half, 1.0)):
+        return None
+    want = [(-1, 1), (1, 1), (1, -1), (-1, -1)]
+    signs = [(int(np.sign(p[0])), int(np.sign(p[1]))) for p in points]
+    if sorted(signs) != sorted(want):
+        return None
+    return [signs.index(w) for w in want]
+
+
+class PoseEstimator:
+    """Pose of the target (its ``points_m``) from their image points, with warm start."""
+
+    def __init__(
+        self,
+        camera: CameraConfig,
+        target: TargetConfig,
+        max_reproj_px: float = 0.5,
+        correct_ellipse_bias: bool = True,
+    ) -> None:
+        import cv2
+
+        self._cv2 = cv2
+        self.K = camera_matrix(camera)
+        self.dist = dist_coeffs(camera)
+        self.points = np.asarray(target.points_m, dtype=float).reshape(-1, 3)
+        if self.points.shape[0] < 4:
+            raise ValueError(f"pose estimation needs >= 4 target points, got {len(self.points)}")
+        self.radius_m = 0.5 * target.dot_diameter_m
+        self.max_reproj_px = max_reproj_px
+        self.correct_ellipse_bias = correct_ellipse_bias and self.radius_m > 0
+        self._planar = bool(np.all(np.abs(self.points[:, 2]) < 1e-12))
+        self._square = _square_order(self.points)
+        self._crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-12)
+
+    # ------------------------------------------------------------------ helpers
+
+    def project(self, cMo: Array, points_o: Array | None = None) -> Array:
+        """Image points (n, 2), px, of the target points (or ``points_o``) at pose cMo."""
+        cv2 = self._cv2
+        pts = self.points if points_o is None else points_o
+        rvec, _ = cv2.Rodrigues(cMo[:3, :3])
+        uv, _ = cv2.projectPoints(pts, rvec, cMo[:3, 3].copy(), self.K, self.dist)
+        return uv.reshape(-1, 2)
+
+    def _rms(self, cMo: Array, uv: Array) -> float:
+        return float(np.sqrt(np.mean(np.sum((self.project(cMo) - uv) ** 2, axis=1))))
+
+    def _refine(self, rvec: Array, tvec: Array, uv: Array) -> Array:
+        cv2 = self._cv2
+        rvec, tvec = cv2.solvePnPRefineLM(
+            self.points, uv, self.K, self.dist, rvec.copy(), tvec.copy(), self._crit
+        )
+        R, _ = cv2.Rodrigues(rvec)
+        return homogeneous(R, tvec.ravel())
+
+    @staticmethod
+    def _vecs(cMo: Array) -> tuple[Array, Array]:
+        import cv2
+
+        rvec, _ = cv2.Rodrigues(cMo[:3, :3])
+        return rvec.reshape(3, 1), cMo[:3, 3].reshape(3, 1).copy()
+
+    def _initial(self, uv: Array) -> list[Array]:
+        cv2 = self._cv2
+        if self._planar:
+            if self._square is not None:
+                idx = self._square
+                _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+                    self.points[idx], uv[idx], self.K, self.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
+                )
+            else:
+                _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+                    self.points, uv, self.K, self.dist, flags=cv2.SOLVEPNP_IPPE
+                )
+        else:
+            _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+                self.points, uv, self.K, self.dist, flags=cv2.SOLVEPNP_SQPNP
+            )
+        return [self._refine(r, t, uv) for r, t in zip(rvecs, tvecs, strict=True)]
+
+    def _ellipse_offsets(self, cMo: Array) -> Array | None:
+        """Projected ellipse centre minus projected disc centre, (n, 2) px; None if invalid."""
+        ec, cp, _ = projected_discs(cMo, self.points, self.radius_m, self.K)
+        delta = ec - cp
+        return delta if np.all(np.isfinite(delta)) else None
+
+    # ------------------------------------------------------------------ estimate
+
+    def estimate(self, uv: ArrayLike, previous: Array | None = None) -> PoseResult:
+        """Pose from image points ``uv`` (n, 2) px, in the order of the target points.
+
+        ``previous``: the last pose (4x4), used as the warm start.
+        """
+        uv = np.ascontiguousarray(np.asarray(uv, dtype=float).reshape(-1, 2))
+        if uv.shape[0] != self.points.shape[0]:
+            raise ValueError(f"expected {self.points.shape[0]} image points, got {uv.shape[0]}")
+        if not np.all(np.isfinite(uv)):
+            return PoseResult(np.eye(4), float("inf"), False, "non-finite image points")
+        cMo: Array | None = None
+        passes = 2
+        uv_c = uv
+        if previous is not None:
+            prev = np.asarray(previous, dtype=float)
+            if self.correct_ellipse_bias:  # the previous frame's correction: one pass saved
+                delta = self._ellipse_offsets(prev)
+                if delta is not None:
+                    uv_c = uv - delta
+                    passes = 1
+            cand = self._refine(*self._vecs(prev), uv_c)
+            if cand[2, 3] > 0 and self._rms(cand, uv_c) <= self.max_reproj_px:
+                cMo = cand
+            else:
+                uv_c, passes = uv, 2
+        if cMo is None:
+            sols = [s for s in self._initial(uv) if s[2, 3] > 0]
+            if not sols:
+                return PoseResult(np.eye(4), float("inf"), False, "no solution in front")
+            cMo = min(sols, key=lambda s: self._rms(s, uv))
+        if self.correct_ellipse_bias:
+            for _ in range(passes):
+                delta = self._ellipse_offsets(cMo)
+                if delta is None:
+                    break
+                uv_c = uv - delta
+                cMo = self._refine(*self._vecs(cMo), uv_c)
+        err = self._rms(cMo, uv_c)
+        if cMo[2, 3] <= 0:
+            return PoseResult(cMo, err, False, "target behind the camera")
+        if not err <= self.max_reproj_px:
+            return PoseResult(
+                cMo, err, False, f"reprojection error {err:.3f} px > {self.max_reproj_px} px"
+            )
+        return PoseResult(cMo, err, True)

@@ -1,0 +1,301 @@
+"""Camera sources behind one interface: synthetic, webcam, video file, folder / list of images.
+
+Every source is a ``FrameSource``: ``read()`` returns the next ``Frame`` (8-bit grayscale image,
+time stamp s, index, name) or None at the end; it is iterable and a context manager
+(``close()`` releases the device). ``camera`` is the source's intrinsics (``CameraConfig``).
+The real-time runner takes any of them; the synthetic one is driven by the poses at the time of
+the frame (``set_time`` / its pose callables), so the runner can close the loop through it.
+
+Errors (a camera index that does not open, a resolution the camera will not give, an unreadable
+file) raise ``OSError`` or ``ValueError`` with a one-line message naming the source.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..config import CameraConfig, TargetConfig
+from ..core.spatial import Array, inv_se3
+from .render import RenderOptions, SyntheticCamera
+
+__all__ = [
+    "IMAGE_SUFFIXES",
+    "VIDEO_SUFFIXES",
+    "Frame",
+    "FrameSource",
+    "ImageFilesSource",
+    "SyntheticSource",
+    "VideoFileSource",
+    "WebcamSource",
+    "open_source",
+    "read_image",
+]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
+VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov", ".mpg", ".mpeg", ".webm", ".m4v")
+
+Image = NDArray[np.uint8]
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    image: Image
+    t_s: float
+    index: int
+    name: str = ""
+
+
+def _gray(img: NDArray[Any]) -> Image:
+    import cv2
+
+    if img.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        img = cv2.cvtColor(img, code)
+    if img.dtype != np.uint8:
+        if img.dtype == np.uint16:
+            img = (img >> 8).astype(np.uint8)
+        else:
+            raise ValueError(f"unsupported image dtype {img.dtype}")
+    return np.ascontiguousarray(img)
+
+
+def read_image(path: str | Path) -> Image:
+    """An image file as 8-bit grayscale; ``OSError`` with the path if it cannot be read."""
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise OSError(f"{path}: no such image file")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise OSError(f"{path}: cannot read the image (not an image, or a format OpenCV lacks)")
+    return _gray(img)
+
+
+class FrameSource:
+    """Base: iterate frames; a context manager that closes the source."""
+
+    camera: CameraConfig
+    name: str = "source"
+
+    def read(self) -> Frame | None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the device or file (the default source has nothing to release)."""
+
+    def __iter__(self) -> Iterator[Frame]:
+        while True:
+            f = self.read()
+            if f is None:
+                return
+            yield f
+
+    def __enter__(self) -> FrameSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _check_size(self, img: Image, what: str) -> Image:
+        h, w = img.shape[:2]
+        if (w, h) != (self.camera.width_px, self.camera.height_px):
+            raise ValueError(
+                f"{what}: frame is {w}x{h} px, the camera config says "
+                f"{self.camera.width_px}x{self.camera.height_px}"
+            )
+        return img
+
+
+class SyntheticSource(FrameSource):
+    """Renders the target as seen from the camera at the frame's time.
+
+    ``camera_pose(t)`` -> F_M_C and ``target_pose(t)`` -> F_M_O (4x4, any common frame F, e.g.
+    a ``Trajectory.pose``); the rendered target pose is cMo = F_M_C^-1 F_M_O. Frames are taken
+    every ``dt_s`` from ``t0_s`` (or at the time given to ``set_time``); ``n_frames`` bounds the
+    stream (None: endless). Deterministic for ``seed``.
+    """
+
+    def __init__(
+        self,
+        camera: CameraConfig,
+        target: TargetConfig,
+        camera_pose: Callable[[float], Array],
+        target_pose: Callable[[float], Array],
+        dt_s: float = 0.1,
+        t0_s: float = 0.0,
+        n_frames: int | None = None,
+        options: RenderOptions | None = None,
+        seed: int | None = None,
+    ) -> None:
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        self.camera = camera
+        self.name = "synthetic"
+        self.renderer = SyntheticCamera(camera, target, options, seed)
+        self.camera_pose = camera_pose
+        self.target_pose = target_pose
+        self.dt_s = dt_s
+        self.t_s = t0_s
+        self.n_frames = n_frames
+        self.index = 0
+
+    def set_time(self, t_s: float) -> None:
+        """The time of the next frame (the runner's clock)."""
+        self.t_s = t_s
+
+    def cMo(self, t_s: float) -> Array:
+        """The true target pose in the camera frame at ``t_s``."""
+        return inv_se3(np.asarray(self.camera_pose(t_s))) @ np.asarray(self.target_pose(t_s))
+
+    def read(self) -> Frame | None:
+        if self.n_frames is not None and self.index >= self.n_frames:
+            return None
+        t = self.t_s
+        img = self.renderer.render(self.cMo(t))
+        f = Frame(img, t, self.index, f"synthetic t={t:.3f}s")
+        self.index += 1
+        self.t_s = t + self.dt_s
+        return f
+
+
+class _CaptureSource(FrameSource):
+    def __init__(self, cap: Any, camera: CameraConfig, name: str) -> None:
+        self._cap = cap
+        self.camera = camera
+        self.name = name
+        self.index = 0
+        self._t0 = time.monotonic()
+
+    def _grab(self) -> Image | None:
+        ok, img = self._cap.read()
+        if not ok or img is None:
+            return None
+        return _gray(img)
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+
+class WebcamSource(_CaptureSource):
+    """``cv2.VideoCapture(index)``, resolution set to the camera config's and checked."""
+
+    def __init__(self, index: int, camera: CameraConfig, backend: int | None = None) -> None:
+        import cv2
+
+        cap = cv2.VideoCapture(index) if backend is None else cv2.VideoCapture(index, backend)
+        if not cap.isOpened():
+            cap.release()
+            raise OSError(f"camera index {index} does not open (no such device, or busy)")
+        super().__init__(cap, camera, f"webcam {index}")
+        cap.set(cv2.CAP_PROP_FRAME_WIDTH, camera.width_px)
+        cap.set(cv2.CAP_PROP_FRAME_HEIGHT, camera.height_px)
+        img = self._grab()
+        if img is None:
+            self.close()
+            raise OSError(f"camera index {index} opens but delivers no frame")
+        try:
+            self._check_size(img, self.name)
+        except ValueError:
+            self.close()
+            raise
+        self._first: Image | None = img
+
+    def read(self) -> Frame | None:
+        if self._cap is None:
+            return None
+        img, self._first = (self._first, None) if self._first is not None else (self._grab(), None)
+        if img is None:
+            return None
+        f = Frame(self._check_size(img, self.name), time.monotonic() - self._t0, self.index)
+        self.index += 1
+        return f
+
+
+class VideoFileSource(_CaptureSource):
+    """A video file, frame by frame; time stamps from the file's frame rate when it has one."""
+
+    def __init__(self, path: str | Path, camera: CameraConfig) -> None:
+        import cv2
+
+        path = Path(path)
+        if not path.is_file():
+            raise OSError(f"{path}: no such video file")
+        cap = cv2.VideoCapture(str(path))
+        if not cap.isOpened():
+            cap.release()
+            raise OSError(f"{path}: cannot open the video")
+        super().__init__(cap, camera, str(path))
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        self._dt = 1.0 / fps if fps and fps > 0 else 0.0
+
+    def read(self) -> Frame | None:
+        if self._cap is None:
+            return None
+        img = self._grab()
+        if img is None:
+            return None
+        f = Frame(self._check_size(img, self.name), self.index * self._dt, self.index, self.name)
+        self.index += 1
+        return f
+
+
+class ImageFilesSource(FrameSource):
+    """A sequence of image files (a folder's images in name order, or a given list).
+    Time stamps are index * ``dt_s``."""
+
+    def __init__(self, paths: Sequence[str | Path], camera: CameraConfig, dt_s: float = 0.1):
+        self.paths = [Path(p) for p in paths]
+        self.camera = camera
+        self.name = "images"
+        self.dt_s = dt_s
+        self.index = 0
+
+    @classmethod
+    def folder(cls, path: str | Path, camera: CameraConfig, dt_s: float = 0.1) -> ImageFilesSource:
+        path = Path(path)
+        if not path.is_dir():
+            raise OSError(f"{path}: no such folder")
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise OSError(f"{path}: no image files ({', '.join(IMAGE_SUFFIXES)})")
+        src = cls(files, camera, dt_s)
+        src.name = str(path)
+        return src
+
+    def read(self) -> Frame | None:
+        if self.index >= len(self.paths):
+            return None
+        p = self.paths[self.index]
+        img = self._check_size(read_image(p), str(p))
+        f = Frame(img, self.index * self.dt_s, self.index, str(p))
+        self.index += 1
+        return f
+
+
+def open_source(spec: str | Path, camera: CameraConfig) -> FrameSource:
+    """``webcam:N`` (or a bare integer), a folder of images, a video file or one image file."""
+    s = str(spec)
+    if s.startswith("webcam:") or s.isdigit():
+        num = s.split(":", 1)[1] if s.startswith("webcam:") else s
+        try:
+            index = int(num)
+        except ValueError:
+            raise ValueError(f"{s}: camera index must be an integer") from None
+        return WebcamSource(index, camera)
+    p = Path(spec)
+    if p.is_dir():
+        return ImageFilesSource.folder(p, camera)
+    if p.suffix.lower() in VIDEO_SUFFIXES:
+        return VideoFileSource(p, camera)
+    return ImageFilesSource([p], camera)

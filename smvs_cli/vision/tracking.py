@@ -1,0 +1,131 @@
+"""The vision pipeline of one frame: dots -> order -> pose -> consistency checks.
+
+``TargetTracker.process(frame)`` returns a ``FrameResult`` with status ``ok`` or ``lost``. A frame
+is lost (never a wrong pose) when the dot tracker fails (see ``dots``), when the pose's
+reprojection error exceeds ``max_reproj_px``, or when a dot's measured area differs from the
+area the estimated pose predicts for it by more than ``area_tolerance`` (a partly hidden dot
+keeps its ellipse-like shape but not its area).
+
+After a loss the next frame does a full search; if the last good pose is at most
+``reacquire_frames`` frames old, it orders the dots (its projection is the order guess), so a
+short occlusion does not fall back to the roll convention.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..config import CameraConfig, TargetConfig
+from ..core.spatial import Array, matrix_to_compact
+from .dots import DotParams, DotTracker
+from .pose import PoseEstimator, projected_discs
+
+__all__ = ["FrameResult", "TargetTracker"]
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameResult:
+    """One frame's measurement. ``cMo``: target pose in the camera frame (4x4, m), None if lost;
+    ``points_px`` (n, 2) in target order, None if the dots were not found."""
+
+    status: str
+    points_px: Array | None
+    cMo: Array | None
+    reproj_px: float
+    reason: str
+    full_search: bool
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def pose_compact(self) -> Array | None:
+        return None if self.cMo is None else matrix_to_compact(self.cMo)
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "status": self.status,
+            "dots_px": None if self.points_px is None else self.points_px.tolist(),
+            "pose": None if self.cMo is None else matrix_to_compact(self.cMo).tolist(),
+            "reproj_px": None if not np.isfinite(self.reproj_px) else self.reproj_px,
+            "reason": self.reason,
+            "full_search": self.full_search,
+        }
+
+
+class TargetTracker:
+    """Dot tracker + pose estimator for one camera and target."""
+
+    def __init__(
+        self,
+        camera: CameraConfig,
+        target: TargetConfig,
+        dot_params: DotParams | None = None,
+        max_reproj_px: float = 0.5,  # px
+        area_tolerance: float = 0.25,  # relative
+        reacquire_frames: int = 10,
+    ) -> None:
+        self.camera = camera
+        self.target = target
+        pts = np.asarray(target.points_m, dtype=float).reshape(-1, 3)
+        params = dot_params or DotParams(n_dots=pts.shape[0])
+        self.dots = DotTracker(pts[:, :2], params)
+        self.pose = PoseEstimator(camera, target, max_reproj_px=max_reproj_px)
+        self.area_tolerance = area_tolerance
+        self.reacquire_frames = reacquire_frames
+        self._last_good: Array | None = None
+        self._since_good = 0
+        self._warm: Array | None = None
+
+    @property
+    def full_searches(self) -> int:
+        return self.dots.full_searches
+
+    def reset(self) -> None:
+        self.dots.reset()
+        self._last_good = None
+        self._warm = None
+
+    def process(self, frame: NDArray[np.generic], pose_guess: Array | None = None) -> FrameResult:
+        """Measure one frame. ``pose_guess``: an expected cMo (4x4) that orders the dots on a
+        full search (otherwise the last good pose if recent, otherwise the convention)."""
+        guess_uv = None
+        if not self.dots.tracking:
+            guess = pose_guess
+            recent = self._since_good <= self.reacquire_frames
+            if guess is None and self._last_good is not None and recent:
+                guess = self._last_good
+            if guess is not None:
+                guess_uv = self.pose.project(np.asarray(guess, dtype=float))
+        det = self.dots.update(np.asarray(frame), order_guess=guess_uv)
+        if not det.ok or det.points is None:
+            return self._lost(None, float("inf"), det.reason, det.full_search)
+        res = self.pose.estimate(det.points, previous=self._warm)
+        if not res.ok:
+            self.dots.reset()
+            return self._lost(det.points, res.reproj_px, res.reason, det.full_search)
+        _, _, pred = projected_discs(res.cMo, self.pose.points, self.pose.radius_m, self.pose.K)
+        meas = np.array([d.area_px for d in det.dots])
+        rel = np.abs(meas / pred - 1.0)
+        if not np.all(rel <= self.area_tolerance):
+            k = int(np.nanargmax(np.where(np.isfinite(rel), rel, np.inf)))
+            self.dots.reset()
+            return self._lost(
+                det.points,
+                res.reproj_px,
+                f"dot {k + 1}: area {meas[k]:.0f} px^2, the pose predicts {pred[k]:.0f}",
+                det.full_search,
+            )
+        self._warm = res.cMo
+        self._last_good = res.cMo
+        self._since_good = 0
+        return FrameResult("ok", det.points, res.cMo, res.reproj_px, "", det.full_search)
+
+    def _lost(self, pts: Array | None, err: float, reason: str, full: bool) -> FrameResult:
+        self._warm = None
+        self._since_good += 1
+        return FrameResult("lost", pts, None, err, reason, full)
