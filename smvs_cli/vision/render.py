@@ -96,7 +96,11 @@ class SyntheticCamera:
 
         pts = np.stack([u, v], axis=-1).reshape(-1, 1, 2).astype(np.float64)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-        und = cv2.undistortPointsIter(pts, self.K, self.dist, None, None, crit).reshape(-1, 2)
+        if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
+            und = cv2.undistortPointsIter(pts, self.K, self.dist, None, None, crit)
+        else:  # OpenCV 5 folds the criteria into undistortPoints
+            und = cv2.undistortPoints(pts, self.K, self.dist, None, None, criteria=crit)
+        und = und.reshape(-1, 2)
         return und[:, 0], und[:, 1]
 
     @staticmethod

@@ -66,6 +66,22 @@ def _gray(img: NDArray[Any]) -> Image:
     return np.ascontiguousarray(img)
 
 
+class _QuietOpenCV:
+    """Silence OpenCV's own stderr warnings (V4L2, FFMPEG) while a device or file opens: the
+    caller reports the failure as one line."""
+
+    def __enter__(self) -> None:
+        import cv2
+
+        self._lvl = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+    def __exit__(self, *exc: object) -> None:
+        import cv2
+
+        cv2.utils.logging.setLogLevel(self._lvl)
+
+
 def read_image(path: str | Path) -> Image:
     """An image file as 8-bit grayscale; ``OSError`` with the path if it cannot be read."""
     import cv2
@@ -193,7 +209,8 @@ class WebcamSource(_CaptureSource):
     def __init__(self, index: int, camera: CameraConfig, backend: int | None = None) -> None:
         import cv2
 
-        cap = cv2.VideoCapture(index) if backend is None else cv2.VideoCapture(index, backend)
+        with _QuietOpenCV():
+            cap = cv2.VideoCapture(index) if backend is None else cv2.VideoCapture(index, backend)
         if not cap.isOpened():
             cap.release()
             raise OSError(f"camera index {index} does not open (no such device, or busy)")
@@ -231,7 +248,8 @@ class VideoFileSource(_CaptureSource):
         path = Path(path)
         if not path.is_file():
             raise OSError(f"{path}: no such video file")
-        cap = cv2.VideoCapture(str(path))
+        with _QuietOpenCV():
+            cap = cv2.VideoCapture(str(path))
         if not cap.isOpened():
             cap.release()
             raise OSError(f"{path}: cannot open the video")

@@ -1,0 +1,83 @@
+"""Pose estimation: exact points, warm start, reprojection loss, and the accuracy on rendered
+frames of the Sec 11 camera and target (the issue's 1 mm / 2 mrad bound)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from vision_helpers import pose_errors, random_pose
+
+from smvs_cli.core.spatial import compact_to_matrix
+from smvs_cli.vision.pose import PoseEstimator, _square_order
+from smvs_cli.vision.render import RenderOptions, SyntheticCamera
+from smvs_cli.vision.tracking import TargetTracker
+
+
+def test_ippe_square_order_of_the_shipped_targets(tgt) -> None:
+    pts = np.asarray(tgt.points_m)
+    order = _square_order(pts)
+    assert order is not None
+    h = 0.085
+    np.testing.assert_allclose(pts[order], [[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
+    assert _square_order(pts * [1.0, 2.0, 1.0]) is None  # a rectangle: generic IPPE
+
+
+def test_exact_points_give_the_exact_pose(cam, tgt) -> None:
+    est = PoseEstimator(cam, tgt, correct_ellipse_bias=False)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        T = random_pose(rng, tilt_deg=40.0, roll_deg=170.0)
+        res = est.estimate(est.project(T))
+        assert res.ok
+        dt, dr = pose_errors(res.cMo, T)
+        assert dt < 1e-9 and dr < 1e-9  # m, rad
+        assert res.reproj_px < 1e-6  # px
+
+
+def test_warm_start_and_fallback(cam, tgt) -> None:
+    est = PoseEstimator(cam, tgt)
+    T = compact_to_matrix([0.01, 0.02, 0.5, 0.2, -0.1, 0.05])
+    # ellipse-centre image points, as a detector measures them
+    from smvs_cli.vision.pose import projected_discs
+
+    ec, _, _ = projected_discs(T, est.points, est.radius_m, est.K)
+    cold = est.estimate(ec)
+    warm = est.estimate(ec, previous=compact_to_matrix([0.012, 0.018, 0.51, 0.21, -0.1, 0.04]))
+    bad_guess = est.estimate(ec, previous=compact_to_matrix([0.3, -0.2, 2.0, 2.5, 1.0, 3.0]))
+    for r in (cold, warm, bad_guess):
+        assert r.ok
+        dt, dr = pose_errors(r.cMo, T)
+        assert dt < 1e-7 and dr < 1e-6  # m, rad: the bias correction inverts the ellipse shift
+    # without the correction the same points give a biased pose
+    raw = PoseEstimator(cam, tgt, correct_ellipse_bias=False).estimate(ec)
+    assert pose_errors(raw.cMo, T)[1] > 5e-5  # rad
+
+
+def test_a_displaced_point_is_a_loss(cam, tgt) -> None:
+    est = PoseEstimator(cam, tgt, max_reproj_px=0.5)
+    T = compact_to_matrix([0.0, 0.0, 0.5, 0.1, 0.1, 0.0])
+    uv = est.project(T)
+    uv[2] += [3.0, -2.0]  # px
+    res = est.estimate(uv)
+    assert not res.ok and "reprojection" in res.reason
+    assert res.reproj_px > 0.5
+    with pytest.raises(ValueError):
+        est.estimate(uv[:3])
+    assert not est.estimate(np.full((4, 2), np.nan)).ok
+
+
+def test_accuracy_on_rendered_frames(cam, tgt) -> None:
+    """Seeded poses: 0.4-0.7 m, tilt up to 30 deg, roll +-30 deg, noise sigma 2 grey levels.
+    Every pose within 1 mm and 2 mrad (the distribution is in smvs_cli/vision/README.md)."""
+    rng = np.random.default_rng(20181)
+    camera = SyntheticCamera(cam, tgt, RenderOptions(noise_sigma=2.0), seed=11)
+    errs = []
+    for _ in range(40):
+        T = random_pose(rng)
+        tracker = TargetTracker(cam, tgt)
+        res = tracker.process(camera.render(T))
+        assert res.ok, res.reason
+        errs.append(pose_errors(res.cMo, T))
+    e = np.array(errs)
+    assert e[:, 0].max() < 1e-3  # m
+    assert e[:, 1].max() < 2e-3  # rad
