@@ -68,7 +68,8 @@ class DotParams:
 
 @dataclasses.dataclass(frozen=True)
 class Dot:
-    """One measured dot: centroid (u, v) px, area px^2, moment-ellipse semi-axes px, levels."""
+    """One measured dot: centroid (u, v) px, area px^2, moment-ellipse semi-axes px, grey
+    levels, and the covariance (sxx, syy, sxy) px^2 of the thresholded blob."""
 
     u: float
     v: float
@@ -77,6 +78,7 @@ class Dot:
     b_px: float
     background: float
     level: float
+    cov_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,7 +161,7 @@ def measure_dot(
     depth = B - level
     if depth < p.min_contrast:
         return None, "no contrast"
-    return Dot(u, v, total / depth, a, b, B, level), ""
+    return Dot(u, v, total / depth, a, b, B, level, (sxx, syy, sxy)), ""
 
 
 @functools.lru_cache(maxsize=8)

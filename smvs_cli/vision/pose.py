@@ -31,7 +31,7 @@ from ..config import CameraConfig, TargetConfig
 from ..core.spatial import Array, homogeneous, matrix_to_compact
 from .camera import camera_matrix, dist_coeffs
 
-__all__ = ["PoseEstimator", "PoseResult", "projected_discs"]
+__all__ = ["PoseEstimator", "PoseResult", "projected_disc_shapes", "projected_discs"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +90,32 @@ def projected_discs(
     cp[~valid] = np.nan
     areas[~valid] = np.nan
     return ec, cp, areas
+
+
+def projected_disc_shapes(cMo: Array, centers_o: Array, radius_m: float, K: Array) -> Array:
+    """Covariance matrices (n, 2, 2), px^2, of the uniform ellipses that are the images of the
+    discs (a quarter of each ellipse's shape matrix S, {x : (x - x0)^T S^-1 (x - x0) <= 1}).
+
+    From the dual conic C* = H diag(1, 1, -1/r^2) H^T scaled to C*_33 = -1:
+    x0 = -C*_{1:2, 3} and S = C*_{1:2, 1:2} + x0 x0^T. nan where not an ellipse.
+    """
+    R, t = cMo[:3, :3], cMo[:3, 3]
+    centers_o = np.asarray(centers_o, dtype=float).reshape(-1, 3)
+    Pc = centers_o @ R.T + t
+    n = Pc.shape[0]
+    H = np.empty((n, 3, 3))
+    H[:, :, 0] = K @ R[:, 0]
+    H[:, :, 1] = K @ R[:, 1]
+    H[:, :, 2] = Pc @ K.T
+    Cs = np.einsum("nij,j,nkj->nik", H, np.array([1.0, 1.0, -1.0 / radius_m**2]), H)
+    c33 = Cs[:, 2, 2]
+    valid = (c33 < 0) & (Pc[:, 2] > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Cn = Cs / (-c33)[:, None, None]
+    x0 = -Cn[:, :2, 2]
+    S = Cn[:, :2, :2] + np.einsum("ni,nj->nij", x0, x0)
+    S[~valid] = np.nan
+    return 0.25 * S
 
 
 def _square_order(points: Array) -> list[int] | None:

@@ -75,8 +75,10 @@ class SyntheticCamera:
         self.rng = np.random.default_rng(seed)
         u, v = np.meshgrid(np.arange(self.width, dtype=float), np.arange(self.height, dtype=float))
         mx, my = self._normalize(u.ravel(), v.ravel())
-        self._mx = mx.reshape(self.height, self.width)
-        self._my = my.reshape(self.height, self.width)
+        # float32 for the whole-frame pass (pixel-centre classification only); edge pixels are
+        # supersampled in float64
+        self._mx = mx.reshape(self.height, self.width).astype(np.float32)
+        self._my = my.reshape(self.height, self.width).astype(np.float32)
         self._points = np.asarray(target.points_m, dtype=float).reshape(-1, 3)
         if np.any(np.abs(self._points[:, 2]) > 1e-12):
             raise ValueError("the synthetic camera renders planar targets (points with z = 0)")
@@ -106,13 +108,15 @@ class SyntheticCamera:
     @staticmethod
     def _plane(Hinv: Array, mx: Array, my: Array) -> tuple[Array, Array, Array]:
         """Target-plane (x, y) hit by the rays (mx, my, 1), and a mask of hits in front."""
-        qx = Hinv[0, 0] * mx + Hinv[0, 1] * my + Hinv[0, 2]
-        qy = Hinv[1, 0] * mx + Hinv[1, 1] * my + Hinv[1, 2]
-        qz = Hinv[2, 0] * mx + Hinv[2, 1] * my + Hinv[2, 2]  # = 1 / depth of the hit
+        H = Hinv.astype(mx.dtype)
+        qz = H[2, 0] * mx + H[2, 1] * my + H[2, 2]  # = 1 / depth of the hit
         front = qz > 1e-12
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = np.where(front, 1.0 / np.where(front, qz, 1.0), 0.0)
-        return qx * inv, qy * inv, front
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            inv = 1.0 / qz
+            inv[~front] = 0.0
+            qx = (H[0, 0] * mx + H[0, 1] * my + H[0, 2]) * inv
+            qy = (H[1, 0] * mx + H[1, 1] * my + H[1, 2]) * inv
+        return qx, qy, front
 
     def _coverage(
         self,
@@ -218,7 +222,7 @@ class SyntheticCamera:
             img = opt.gain * img + opt.offset
         if opt.noise_sigma > 0:
             gen = self.rng if rng is None else rng
-            img = img + gen.normal(0.0, opt.noise_sigma, img.shape)
+            img = img + opt.noise_sigma * gen.standard_normal(img.shape, dtype=np.float32)
         return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 

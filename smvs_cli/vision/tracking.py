@@ -2,9 +2,12 @@
 
 ``TargetTracker.process(frame)`` returns a ``FrameResult`` with status ``ok`` or ``lost``. A frame
 is lost (never a wrong pose) when the dot tracker fails (see ``dots``), when the pose's
-reprojection error exceeds ``max_reproj_px``, or when a dot's measured area differs from the
-area the estimated pose predicts for it by more than ``area_tolerance`` (a partly hidden dot
-keeps its ellipse-like shape but not its area).
+reprojection error exceeds ``max_reproj_px``, or when a dot's image disagrees with the ellipse
+the estimated pose predicts for it: its area by more than ``area_tolerance`` (relative), or the
+covariance of its thresholded blob by more than ``shape_tolerance`` (relative Frobenius norm).
+A partly hidden dot keeps an ellipse-like shape, but not the predicted area and covariance.
+(On clean rendered frames both stay below 0.035, with blur up to 1.5 px; an occluder that
+hides less than ~5 % of a dot can pass the checks.)
 
 After a loss the next frame does a full search; if the last good pose is at most
 ``reacquire_frames`` frames old, it orders the dots (its projection is the order guess), so a
@@ -20,8 +23,8 @@ from numpy.typing import NDArray
 
 from ..config import CameraConfig, TargetConfig
 from ..core.spatial import Array, matrix_to_compact
-from .dots import DotParams, DotTracker
-from .pose import PoseEstimator, projected_discs
+from .dots import Dot, DotParams, DotTracker
+from .pose import PoseEstimator, projected_disc_shapes, projected_discs
 
 __all__ = ["FrameResult", "TargetTracker"]
 
@@ -66,7 +69,8 @@ class TargetTracker:
         target: TargetConfig,
         dot_params: DotParams | None = None,
         max_reproj_px: float = 0.5,  # px
-        area_tolerance: float = 0.25,  # relative
+        area_tolerance: float = 0.1,  # relative
+        shape_tolerance: float = 0.08,  # relative
         reacquire_frames: int = 10,
     ) -> None:
         self.camera = camera
@@ -76,6 +80,7 @@ class TargetTracker:
         self.dots = DotTracker(pts[:, :2], params)
         self.pose = PoseEstimator(camera, target, max_reproj_px=max_reproj_px)
         self.area_tolerance = area_tolerance
+        self.shape_tolerance = shape_tolerance
         self.reacquire_frames = reacquire_frames
         self._last_good: Array | None = None
         self._since_good = 0
@@ -108,22 +113,33 @@ class TargetTracker:
         if not res.ok:
             self.dots.reset()
             return self._lost(det.points, res.reproj_px, res.reason, det.full_search)
-        _, _, pred = projected_discs(res.cMo, self.pose.points, self.pose.radius_m, self.pose.K)
-        meas = np.array([d.area_px for d in det.dots])
-        rel = np.abs(meas / pred - 1.0)
-        if not np.all(rel <= self.area_tolerance):
-            k = int(np.nanargmax(np.where(np.isfinite(rel), rel, np.inf)))
+        why = self._check_shapes(res.cMo, det.dots)
+        if why:
             self.dots.reset()
-            return self._lost(
-                det.points,
-                res.reproj_px,
-                f"dot {k + 1}: area {meas[k]:.0f} px^2, the pose predicts {pred[k]:.0f}",
-                det.full_search,
-            )
+            return self._lost(det.points, res.reproj_px, why, det.full_search)
         self._warm = res.cMo
         self._last_good = res.cMo
         self._since_good = 0
         return FrameResult("ok", det.points, res.cMo, res.reproj_px, "", det.full_search)
+
+    def _check_shapes(self, cMo: Array, dots: tuple[Dot, ...]) -> str:
+        """'' if every dot's area and covariance match the pose's prediction, else why not."""
+        est = self.pose
+        _, _, pred = projected_discs(cMo, est.points, est.radius_m, est.K)
+        meas = np.array([d.area_px for d in dots])
+        rel = np.abs(meas / pred - 1.0)
+        bad = ~(rel <= self.area_tolerance)
+        if bad.any():
+            k = int(np.argmax(bad))
+            return f"dot {k + 1}: area {meas[k]:.0f} px^2, the pose predicts {pred[k]:.0f}"
+        S = projected_disc_shapes(cMo, est.points, est.radius_m, est.K)
+        C = np.array([[[d.cov_px2[0], d.cov_px2[2]], [d.cov_px2[2], d.cov_px2[1]]] for d in dots])
+        dev = np.linalg.norm(C - S, axis=(1, 2)) / np.linalg.norm(S, axis=(1, 2))
+        bad = ~(dev <= self.shape_tolerance)
+        if bad.any():
+            k = int(np.argmax(bad))
+            return f"dot {k + 1}: shape differs from the pose's ellipse by {dev[k]:.0%}"
+        return ""
 
     def _lost(self, pts: Array | None, err: float, reason: str, full: bool) -> FrameResult:
         self._warm = None
