@@ -63,8 +63,10 @@ def load_opencv_calibration(path: str | Path, name: str | None = None) -> Camera
         raise ConfigError(f"{path}: no such calibration file")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
-        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "parse error"
+    except (cv2.error, SystemError) as exc:  # OpenCV's parser errors surface as either
+        cause = exc.__cause__ if isinstance(exc, SystemError) and exc.__cause__ else exc
+        lines = [ln.strip() for ln in str(cause).splitlines() if ln.strip()]
+        msg = lines[-1] if lines else "parse error"
         raise ConfigError(f"{path}: not a readable OpenCV calibration file ({msg})") from None
     try:
         if not fs.isOpened():
@@ -115,6 +117,8 @@ def load_opencv_calibration(path: str | Path, name: str | None = None) -> Camera
 def load_intrinsics(name_or_path: str | Path = "webcam") -> CameraConfig:
     """A shipped camera name, one of our camera YAML files, or an OpenCV calibration file."""
     p = Path(name_or_path)
+    if p.suffix.lower() in (".xml", ".yml", ".yaml") and not p.is_file():
+        raise ConfigError(f"{p}: no such camera or calibration file")
     if p.is_file() and _is_opencv_file(p):
         cfg = load_opencv_calibration(p)
     else:
