@@ -81,3 +81,14 @@ def test_accuracy_on_rendered_frames(cam, tgt) -> None:
     e = np.array(errs)
     assert e[:, 0].max() < 1e-3  # m
     assert e[:, 1].max() < 2e-3  # rad
+
+
+def test_accuracy_study_reports_the_distribution(cam, tgt) -> None:
+    from smvs_cli.vision.accuracy import accuracy_study, main
+
+    out = accuracy_study(cam, tgt, n_poses=6, seed=1)
+    assert out["lost_in_view"] == 0
+    assert out["translation_mm"]["max"] < 1.0  # mm
+    assert out["rotation_mrad"]["max"] < 2.0  # mrad
+    assert sum(b["n"] for b in out["by_depth"].values()) == 6
+    assert main(["--poses", "2", "--seed", "3"]) == 0
