@@ -92,7 +92,7 @@ def run_vision_bench(
             progress(step, total_steps)
         tr.reset()
         res = tr.process(frames[0])
-        prev = res.cMo
+        prev = tr.pose.estimate(res.points_px) if res.points_px is not None else None
         for f in frames[1:]:  # warm: tracking
             t0 = clock()
             det = tr.dots.update(f)
@@ -101,7 +101,7 @@ def run_vision_bench(
                 raise RuntimeError(f"bench tracking lost: {det.reason}")
             pose = tr.pose.estimate(det.points, previous=prev)
             t2 = clock()
-            prev = pose.cMo
+            prev = pose
             out["tracking_detection"].append(t1 - t0)
             out["pose"].append(t2 - t1)
         tr.reset()

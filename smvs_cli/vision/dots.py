@@ -4,13 +4,14 @@ Per dot, in a window (``measure_dot``):
 
 - levels: background B = mean of the window's border pixels, dot level D = minimum of the
   3x3-box-filtered window; a contrast B - D below ``min_contrast`` is no dot;
-- segmentation at the mid level (B + D) / 2, 8-connected components; exactly one component of
-  at least ``min_area_px`` must be in the window and it must not touch the window's border (or
-  the image's: a dot cut by the image edge is rejected, never measured);
-- shape: area in [``min_area_px``, ``max_area_px``]; the ellipse of the component's second
+- segmentation at the mid level (B + D) / 2, blobs = outer contours (8-connected) with their
+  pixels; exactly one blob of at least ``min_area_px`` must be in the window and it must not
+  touch the window's border (or the image's: a dot cut by the image edge is rejected, never
+  measured);
+- shape: area in [``min_area_px``, ``max_area_px``]; the ellipse of the blob's second
   moments (semi-axes a >= b) must have b / a >= ``min_axis_ratio`` and fill it to within
   ``fill_tolerance``;
-- sub-pixel centroid: intensity weights w = B - I on the component dilated by
+- sub-pixel centroid: intensity weights w = B - I on the blob dilated by
   ``mask_dilate_px`` (so the anti-aliased, blurred rim counts in full; no clipping of w, so the
   noise of the rim stays zero-mean), and an area estimate sum(w) / (B - D_interior) px^2.
 
@@ -110,15 +111,25 @@ def measure_dot(
     if contrast < p.min_contrast:
         return None, "no contrast"
     thr = 0.5 * (B + D)
-    binary = (crop < thr).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
-    comps = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= p.min_area_px]
-    if not comps:
+    _, binary = cv2.threshold(crop, thr, 1, cv2.THRESH_BINARY_INV)  # 1 where darker than thr
+    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    blobs = []
+    for cnt in contours:
+        x, y, bw, bh = cv2.boundingRect(cnt)
+        if bw * bh >= p.min_area_px:  # smaller boxes hold fewer pixels: specks
+            blobs.append((cnt, x, y, bw, bh))
+    if len(blobs) > 1:  # count pixels only when it decides
+        counts = []
+        for cnt, x, y, bw, bh in blobs:
+            m = np.zeros((bh, bw), np.uint8)
+            cv2.drawContours(m, [cnt], -1, 1, thickness=-1, offset=(-x, -y))
+            counts.append(cv2.countNonZero(m & binary[y : y + bh, x : x + bw]))
+        blobs = [b_ for b_, n in zip(blobs, counts, strict=True) if n >= p.min_area_px]
+    if not blobs:
         return None, "no dot"
-    if len(comps) > 1:
-        return None, f"ambiguous: {len(comps)} blobs in one window"
-    i = comps[0]
-    x, y, bw, bh, area = (int(v) for v in stats[i])
+    if len(blobs) > 1:
+        return None, f"ambiguous: {len(blobs)} blobs in one window"
+    cnt, x, y, bw, bh = blobs[0]
     ch, cw = crop.shape
     if x == 0 or y == 0 or x + bw == cw or y + bh == ch:
         at_image = (
@@ -128,24 +139,26 @@ def measure_dot(
             or (y + bh == ch and r1 == h)
         )
         return None, "dot cut by the image edge" if at_image else "dot at the window edge"
+    d = p.mask_dilate_px
+    ya, yb = max(y - d, 0), min(y + bh + d, ch)
+    xa, xb = max(x - d, 0), min(x + bw + d, cw)
+    comp = np.zeros((yb - ya, xb - xa), np.uint8)
+    cv2.drawContours(comp, [cnt], -1, 1, thickness=-1, offset=(-xa, -ya))
+    comp &= binary[ya:yb, xa:xb]  # the blob's own pixels (holes stay holes)
+    mo = cv2.moments(comp, binaryImage=True)
+    area = mo["m00"]
     if not p.min_area_px <= area <= p.max_area_px:
-        return None, f"dot area {area} px^2 out of range"
-    m = (labels[y : y + bh, x : x + bw] == i).astype(np.uint8)
-    mo = cv2.moments(m, binaryImage=True)
-    sxx, syy, sxy = mo["mu20"] / mo["m00"], mo["mu02"] / mo["m00"], mo["mu11"] / mo["m00"]
-    half_tr, dis = 0.5 * (sxx + syy), np.hypot(0.5 * (sxx - syy), sxy)
-    a = 2.0 * np.sqrt(max(half_tr + dis, 1e-12))
-    b = 2.0 * np.sqrt(max(half_tr - dis, 0.0))
+        return None, f"dot area {area:.0f} px^2 out of range"
+    sxx, syy, sxy = mo["mu20"] / area, mo["mu02"] / area, mo["mu11"] / area
+    half_tr, dis = 0.5 * (sxx + syy), float(np.hypot(0.5 * (sxx - syy), sxy))
+    a = 2.0 * float(np.sqrt(max(half_tr + dis, 1e-12)))
+    b = 2.0 * float(np.sqrt(max(half_tr - dis, 0.0)))
     if b / a < p.min_axis_ratio:
         return None, f"dot too elongated (b/a = {b / a:.2f})"
     fill = area / (np.pi * a * b) if b > 0 else np.inf
     if abs(fill - 1.0) > p.fill_tolerance:
         return None, f"blob is not an ellipse (fill {fill:.2f})"
-    # intensity-weighted centroid on the dilated component, background-subtracted
-    d = p.mask_dilate_px
-    ya, yb = max(y - d, 0), min(y + bh + d, ch)
-    xa, xb = max(x - d, 0), min(x + bw + d, cw)
-    comp = (labels[ya:yb, xa:xb] == i).astype(np.uint8)
+    # intensity-weighted centroid on the dilated blob, background-subtracted
     mask = cv2.dilate(comp, _disc_kernel(d))
     sub = crop[ya:yb, xa:xb].astype(np.float32)
     wimg = np.float32(B) - sub
@@ -156,8 +169,8 @@ def measure_dot(
         return None, "no dot"
     u = mw["m10"] / total + xa + c0
     v = mw["m01"] / total + ya + r0
-    inner = cv2.erode(comp, _box3()).astype(bool)
-    level = float(sub[inner].mean()) if inner.any() else D
+    inner = cv2.erode(comp, _box3())
+    level = cv2.mean(sub, mask=inner)[0] if cv2.countNonZero(inner) else D
     depth = B - level
     if depth < p.min_contrast:
         return None, "no contrast"

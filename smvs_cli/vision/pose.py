@@ -31,7 +31,14 @@ from ..config import CameraConfig, TargetConfig
 from ..core.spatial import Array, homogeneous, matrix_to_compact
 from .camera import camera_matrix, dist_coeffs
 
-__all__ = ["PoseEstimator", "PoseResult", "projected_disc_shapes", "projected_discs"]
+__all__ = [
+    "DiscImages",
+    "PoseEstimator",
+    "PoseResult",
+    "disc_images",
+    "projected_disc_shapes",
+    "projected_discs",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,31 +50,43 @@ class PoseResult:
     reproj_px: float
     ok: bool
     reason: str = ""
+    discs: DiscImages | None = None  # the dots' images predicted at cMo
 
     @property
     def compact(self) -> Array:
         return matrix_to_compact(self.cMo)
 
 
-def projected_discs(
-    cMo: Array, centers_o: Array, radius_m: float, K: Array
-) -> tuple[Array, Array, Array]:
-    """Image of discs of ``radius_m`` lying in the target's z = 0 plane (pinhole, no distortion).
+@dataclasses.dataclass(frozen=True)
+class DiscImages:
+    """Images of the target's discs at a pose (pinhole, no distortion), all in px.
 
-    With H = K [r1 r2 (R c + t)] the homography from the disc plane (centred on the disc) to
-    the image, the dual conic of the image ellipse is H diag(1, 1, -1/r^2) H^T; its centre is
-    the pole of the line at infinity, (H diag(1, 1, -1/r^2) h3) with h3 = H's third row, and its
-    area pi |det H| / (r |h31^2 + h32^2 - h33^2 / r^2|^(3/2)).
+    ``centers`` (n, 2): centres of the projected ellipses (what an area centroid measures);
+    ``projections`` (n, 2): projections of the disc centres (what PnP models); ``areas`` (n,)
+    px^2; ``cov`` (n, 2, 2) px^2: covariance of each uniform ellipse. nan where the image of a
+    disc is not an ellipse (the disc is not wholly in front of the camera).
+    """
 
-    Returns
-    -------
-    ellipse_centers : ndarray, shape (n, 2)
-        Centres of the projected ellipses, px (what an area centroid measures).
-    center_projections : ndarray, shape (n, 2)
-        Projections of the disc centres, px (what PnP models).
-    areas : ndarray, shape (n,)
-        Ellipse areas, px^2. nan (in all three) where the image of the disc is not an ellipse
-        (the disc is not wholly in front of the camera).
+    centers: Array
+    projections: Array
+    areas: Array
+    cov: Array
+
+    @property
+    def offsets(self) -> Array | None:
+        """centers - projections (n, 2) px, or None if some disc is not imaged as an ellipse."""
+        d = self.centers - self.projections
+        return d if np.all(np.isfinite(d)) else None
+
+
+def disc_images(cMo: Array, centers_o: Array, radius_m: float, K: Array) -> DiscImages:
+    """The exact images of discs of ``radius_m`` centred at ``centers_o`` in the z = 0 plane.
+
+    With H = K [r1 r2 (R c + t)] the homography from the disc's plane (centred on the disc) to
+    the image, the image ellipse's dual conic is C* = H diag(1, 1, -1/r^2) H^T. Scaled to
+    C*_33 = -1, its centre is x0 = -C*_{1:2,3} (the pole of the line at infinity) and its shape
+    matrix S = C*_{1:2,1:2} + x0 x0^T ({x : (x - x0)^T S^-1 (x - x0) <= 1}); the area is
+    pi sqrt(det S) and the covariance of the uniform ellipse S / 4.
     """
     R, t = cMo[:3, :3], cMo[:3, 3]
     centers_o = np.asarray(centers_o, dtype=float).reshape(-1, 3)
@@ -77,45 +96,36 @@ def projected_discs(
     H[:, :, 0] = K @ R[:, 0]
     H[:, :, 1] = K @ R[:, 1]
     H[:, :, 2] = Pc @ K.T
-    h3 = H[:, 2, :]
-    d = np.array([1.0, 1.0, -1.0 / radius_m**2])
-    ch = np.einsum("nij,nj->ni", H, h3 * d)  # homogeneous ellipse centres
-    c22 = np.einsum("ni,ni->n", h3 * d, h3)
-    valid = (c22 < 0) & (Pc[:, 2] > 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ec = ch[:, :2] / ch[:, 2:3]
-        cp = (Pc @ K.T)[:, :2] / Pc[:, 2:3]
-        areas = np.pi * np.abs(np.linalg.det(H)) / (radius_m * np.abs(c22) ** 1.5)
-    ec[~valid] = np.nan
-    cp[~valid] = np.nan
-    areas[~valid] = np.nan
-    return ec, cp, areas
-
-
-def projected_disc_shapes(cMo: Array, centers_o: Array, radius_m: float, K: Array) -> Array:
-    """Covariance matrices (n, 2, 2), px^2, of the uniform ellipses that are the images of the
-    discs (a quarter of each ellipse's shape matrix S, {x : (x - x0)^T S^-1 (x - x0) <= 1}).
-
-    From the dual conic C* = H diag(1, 1, -1/r^2) H^T scaled to C*_33 = -1:
-    x0 = -C*_{1:2, 3} and S = C*_{1:2, 1:2} + x0 x0^T. nan where not an ellipse.
-    """
-    R, t = cMo[:3, :3], cMo[:3, 3]
-    centers_o = np.asarray(centers_o, dtype=float).reshape(-1, 3)
-    Pc = centers_o @ R.T + t
-    n = Pc.shape[0]
-    H = np.empty((n, 3, 3))
-    H[:, :, 0] = K @ R[:, 0]
-    H[:, :, 1] = K @ R[:, 1]
-    H[:, :, 2] = Pc @ K.T
-    Cs = np.einsum("nij,j,nkj->nik", H, np.array([1.0, 1.0, -1.0 / radius_m**2]), H)
+    Hd = H * np.array([1.0, 1.0, -1.0 / radius_m**2])
+    Cs = Hd @ np.swapaxes(H, 1, 2)
     c33 = Cs[:, 2, 2]
     valid = (c33 < 0) & (Pc[:, 2] > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        Cn = Cs / (-c33)[:, None, None]
-    x0 = -Cn[:, :2, 2]
-    S = Cn[:, :2, :2] + np.einsum("ni,nj->nij", x0, x0)
+        Cn = Cs / -c33[:, None, None]
+        x0 = -Cn[:, :2, 2]
+        S = Cn[:, :2, :2] + x0[:, :, None] * x0[:, None, :]
+        det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+        areas = np.pi * np.sqrt(det)
+        cp = H[:, :2, 2] / H[:, 2:3, 2]
+    x0[~valid] = np.nan
+    cp[~valid] = np.nan
+    areas[~valid] = np.nan
     S[~valid] = np.nan
-    return 0.25 * S
+    return DiscImages(x0, cp, areas, 0.25 * S)
+
+
+def projected_discs(
+    cMo: Array, centers_o: Array, radius_m: float, K: Array
+) -> tuple[Array, Array, Array]:
+    """(ellipse centres (n, 2) px, disc-centre projections (n, 2) px, areas (n,) px^2): see
+    ``disc_images``."""
+    d = disc_images(cMo, centers_o, radius_m, K)
+    return d.centers, d.projections, d.areas
+
+
+def projected_disc_shapes(cMo: Array, centers_o: Array, radius_m: float, K: Array) -> Array:
+    """Covariance matrices (n, 2, 2) px^2 of the images of the discs: see ``disc_images``."""
+    return disc_images(cMo, centers_o, radius_m, K).cov
 
 
 def _square_order(points: Array) -> list[int] | None:
@@ -204,56 +214,72 @@ class PoseEstimator:
             )
         return [self._refine(r, t, uv) for r, t in zip(rvecs, tvecs, strict=True)]
 
-    def _ellipse_offsets(self, cMo: Array) -> Array | None:
-        """Projected ellipse centre minus projected disc centre, (n, 2) px; None if invalid."""
-        ec, cp, _ = projected_discs(cMo, self.points, self.radius_m, self.K)
-        delta = ec - cp
-        return delta if np.all(np.isfinite(delta)) else None
+    def discs(self, cMo: Array) -> DiscImages:
+        """The dots' images predicted at pose cMo."""
+        return disc_images(cMo, self.points, self.radius_m, self.K)
 
     # ------------------------------------------------------------------ estimate
 
-    def estimate(self, uv: ArrayLike, previous: Array | None = None) -> PoseResult:
+    def estimate(self, uv: ArrayLike, previous: Array | PoseResult | None = None) -> PoseResult:
         """Pose from image points ``uv`` (n, 2) px, in the order of the target points.
 
-        ``previous``: the last pose (4x4), used as the warm start.
+        ``previous``: the last pose (4x4) or the last ``PoseResult`` (whose ellipse-centre
+        offsets are then reused), the warm start.
         """
         uv = np.ascontiguousarray(np.asarray(uv, dtype=float).reshape(-1, 2))
         if uv.shape[0] != self.points.shape[0]:
             raise ValueError(f"expected {self.points.shape[0]} image points, got {uv.shape[0]}")
         if not np.all(np.isfinite(uv)):
             return PoseResult(np.eye(4), float("inf"), False, "non-finite image points")
+        correct = self.correct_ellipse_bias
+        prev_pose: Array | None = None
+        prev_delta: Array | None = None
+        if isinstance(previous, PoseResult):
+            prev_pose = previous.cMo
+            prev_delta = previous.discs.offsets if previous.discs is not None else None
+        elif previous is not None:
+            prev_pose = np.asarray(previous, dtype=float)
         cMo: Array | None = None
-        passes = 2
+        discs: DiscImages | None = None
         uv_c = uv
-        if previous is not None:
-            prev = np.asarray(previous, dtype=float)
-            if self.correct_ellipse_bias:  # the previous frame's correction: one pass saved
-                delta = self._ellipse_offsets(prev)
-                if delta is not None:
-                    uv_c = uv - delta
-                    passes = 1
-            cand = self._refine(*self._vecs(prev), uv_c)
+        if prev_pose is not None:
+            if correct and prev_delta is None:
+                prev_delta = self.discs(prev_pose).offsets
+            if correct and prev_delta is not None:
+                uv_c = uv - prev_delta
+            cand = self._refine(*self._vecs(prev_pose), uv_c)
             if cand[2, 3] > 0 and self._rms(cand, uv_c) <= self.max_reproj_px:
                 cMo = cand
+                if correct:
+                    discs = self.discs(cMo)
+                    new = discs.offsets
+                    if new is not None and (
+                        prev_delta is None or np.abs(new - prev_delta).max() > 1e-3  # px
+                    ):
+                        uv_c = uv - new
+                        cMo = self._refine(*self._vecs(cMo), uv_c)
+                        discs = None
             else:
-                uv_c, passes = uv, 2
+                uv_c = uv
         if cMo is None:
             sols = [s for s in self._initial(uv) if s[2, 3] > 0]
             if not sols:
                 return PoseResult(np.eye(4), float("inf"), False, "no solution in front")
             cMo = min(sols, key=lambda s: self._rms(s, uv))
-        if self.correct_ellipse_bias:
-            for _ in range(passes):
-                delta = self._ellipse_offsets(cMo)
-                if delta is None:
-                    break
-                uv_c = uv - delta
-                cMo = self._refine(*self._vecs(cMo), uv_c)
+            if correct:
+                for _ in range(2):
+                    delta = self.discs(cMo).offsets
+                    if delta is None:
+                        break
+                    uv_c = uv - delta
+                    cMo = self._refine(*self._vecs(cMo), uv_c)
+        if discs is None:
+            discs = self.discs(cMo)
         err = self._rms(cMo, uv_c)
         if cMo[2, 3] <= 0:
-            return PoseResult(cMo, err, False, "target behind the camera")
+            return PoseResult(cMo, err, False, "target behind the camera", discs)
         if not err <= self.max_reproj_px:
             return PoseResult(
-                cMo, err, False, f"reprojection error {err:.3f} px > {self.max_reproj_px} px"
+                cMo, err, False, f"reprojection error {err:.3f} px > {self.max_reproj_px} px", discs
             )
-        return PoseResult(cMo, err, True)
+        return PoseResult(cMo, err, True, "", discs)

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from ..config import CameraConfig, TargetConfig
 from ..core.spatial import Array, matrix_to_compact
 from .dots import Dot, DotParams, DotTracker
-from .pose import PoseEstimator, projected_disc_shapes, projected_discs
+from .pose import PoseEstimator, PoseResult
 
 __all__ = ["FrameResult", "TargetTracker"]
 
@@ -84,7 +84,7 @@ class TargetTracker:
         self.reacquire_frames = reacquire_frames
         self._last_good: Array | None = None
         self._since_good = 0
-        self._warm: Array | None = None
+        self._warm: PoseResult | None = None
 
     @property
     def full_searches(self) -> int:
@@ -113,28 +113,28 @@ class TargetTracker:
         if not res.ok:
             self.dots.reset()
             return self._lost(det.points, res.reproj_px, res.reason, det.full_search)
-        why = self._check_shapes(res.cMo, det.dots)
+        why = self._check_shapes(res, det.dots)
         if why:
             self.dots.reset()
             return self._lost(det.points, res.reproj_px, why, det.full_search)
-        self._warm = res.cMo
+        self._warm = res
         self._last_good = res.cMo
         self._since_good = 0
         return FrameResult("ok", det.points, res.cMo, res.reproj_px, "", det.full_search)
 
-    def _check_shapes(self, cMo: Array, dots: tuple[Dot, ...]) -> str:
+    def _check_shapes(self, res: PoseResult, dots: tuple[Dot, ...]) -> str:
         """'' if every dot's area and covariance match the pose's prediction, else why not."""
-        est = self.pose
-        _, _, pred = projected_discs(cMo, est.points, est.radius_m, est.K)
+        discs = res.discs if res.discs is not None else self.pose.discs(res.cMo)
+        pred = discs.areas
         meas = np.array([d.area_px for d in dots])
         rel = np.abs(meas / pred - 1.0)
         bad = ~(rel <= self.area_tolerance)
         if bad.any():
             k = int(np.argmax(bad))
             return f"dot {k + 1}: area {meas[k]:.0f} px^2, the pose predicts {pred[k]:.0f}"
-        S = projected_disc_shapes(cMo, est.points, est.radius_m, est.K)
+        S = discs.cov
         C = np.array([[[d.cov_px2[0], d.cov_px2[2]], [d.cov_px2[2], d.cov_px2[1]]] for d in dots])
-        dev = np.linalg.norm(C - S, axis=(1, 2)) / np.linalg.norm(S, axis=(1, 2))
+        dev = np.sqrt(((C - S) ** 2).sum(axis=(1, 2)) / (S**2).sum(axis=(1, 2)))
         bad = ~(dev <= self.shape_tolerance)
         if bad.any():
             k = int(np.argmax(bad))
