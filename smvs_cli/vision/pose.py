@@ -16,8 +16,8 @@ Method, per frame:
 3. Reprojection error: RMS over the points, px, of the (corrected) centroids; above
    ``max_reproj_px`` the pose is a loss.
 
-The correction uses the linear pinhole model (the distortion changes it only to second order of a
-difference that is itself ~0.1 px).
+Without distortion the dots' images are computed exactly from the projected conics; with
+distortion, from the polygon of each disc's projected rim (``disc_images_distorted``).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ __all__ = [
     "PoseEstimator",
     "PoseResult",
     "disc_images",
+    "disc_images_distorted",
     "projected_disc_shapes",
     "projected_discs",
 ]
@@ -114,6 +115,59 @@ def disc_images(cMo: Array, centers_o: Array, radius_m: float, K: Array) -> Disc
     return DiscImages(x0, cp, areas, 0.25 * S)
 
 
+def disc_images_distorted(
+    cMo: Array, centers_o: Array, radius_m: float, K: Array, dist: Array, n_vertices: int = 180
+) -> DiscImages:
+    """The images of the discs through a camera with OpenCV distortion ``dist``.
+
+    Each disc's rim (``n_vertices`` points) is projected with ``cv2.projectPoints``; the image
+    blob is the polygon they bound, and its centre, area and covariance are the polygon's exact
+    area moments (Green's theorem). (Uniform angular sampling: the centre error is below 1e-3 px
+    for the shipped targets; with zero distortion this agrees with ``disc_images``.)
+    """
+    import cv2
+
+    R, t = cMo[:3, :3], cMo[:3, 3]
+    centers_o = np.asarray(centers_o, dtype=float).reshape(-1, 3)
+    n = centers_o.shape[0]
+    ang = np.linspace(0.0, 2 * np.pi, n_vertices, endpoint=False)
+    rim = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=-1) * radius_m
+    pts = (centers_o[:, None, :] + rim[None, :, :]).reshape(-1, 3)
+    depth = (pts @ R.T + t)[:, 2].reshape(n, n_vertices)
+    rvec, _ = cv2.Rodrigues(R)
+    tvec = t.reshape(3, 1).copy()
+    allp = np.vstack([pts, centers_o])
+    uv, _ = cv2.projectPoints(allp, rvec, tvec, K, dist)
+    uv = uv.reshape(-1, 2)
+    poly = uv[: n * n_vertices].reshape(n, n_vertices, 2)
+    cp = uv[n * n_vertices :].copy()
+    x, y = poly[..., 0], poly[..., 1]
+    # moments about the first vertex, for precision
+    ox, oy = x[:, :1], y[:, :1]
+    x, y = x - ox, y - oy
+    x1, y1 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+    cr = x * y1 - x1 * y
+    A = cr.sum(axis=1) / 2.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cx = ((x + x1) * cr).sum(axis=1) / (6.0 * A)
+        cy = ((y + y1) * cr).sum(axis=1) / (6.0 * A)
+        ixx = ((x * x + x * x1 + x1 * x1) * cr).sum(axis=1) / (12.0 * A)
+        iyy = ((y * y + y * y1 + y1 * y1) * cr).sum(axis=1) / (12.0 * A)
+        ixy = ((x * y1 + 2 * x * y + 2 * x1 * y1 + x1 * y) * cr).sum(axis=1) / (24.0 * A)
+    cov = np.empty((n, 2, 2))
+    cov[:, 0, 0] = ixx - cx**2
+    cov[:, 1, 1] = iyy - cy**2
+    cov[:, 0, 1] = cov[:, 1, 0] = ixy - cx * cy
+    centers = np.stack([cx + ox[:, 0], cy + oy[:, 0]], axis=-1)
+    areas = np.abs(A)
+    valid = np.all(depth > 0, axis=1) & (areas > 0)
+    centers[~valid] = np.nan
+    cp[~valid] = np.nan
+    areas[~valid] = np.nan
+    cov[~valid] = np.nan
+    return DiscImages(centers, cp, areas, cov)
+
+
 def projected_discs(
     cMo: Array, centers_o: Array, radius_m: float, K: Array
 ) -> tuple[Array, Array, Array]:
@@ -164,6 +218,7 @@ class PoseEstimator:
         self.radius_m = 0.5 * target.dot_diameter_m
         self.max_reproj_px = max_reproj_px
         self.correct_ellipse_bias = correct_ellipse_bias and self.radius_m > 0
+        self._distorted = bool(np.any(self.dist != 0.0))
         self._planar = bool(np.all(np.abs(self.points[:, 2]) < 1e-12))
         self._square = _square_order(self.points)
         self._crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-12)
@@ -215,7 +270,9 @@ class PoseEstimator:
         return [self._refine(r, t, uv) for r, t in zip(rvecs, tvecs, strict=True)]
 
     def discs(self, cMo: Array) -> DiscImages:
-        """The dots' images predicted at pose cMo."""
+        """The dots' images predicted at pose cMo (exact conics, or polygons with distortion)."""
+        if self._distorted:
+            return disc_images_distorted(cMo, self.points, self.radius_m, self.K, self.dist)
         return disc_images(cMo, self.points, self.radius_m, self.K)
 
     # ------------------------------------------------------------------ estimate

@@ -92,3 +92,26 @@ def test_accuracy_study_reports_the_distribution(cam, tgt) -> None:
     assert out["rotation_mrad"]["max"] < 2.0  # mrad
     assert sum(b["n"] for b in out["by_depth"].values()) == 6
     assert main(["--poses", "2", "--seed", "3"]) == 0
+
+
+def test_accuracy_with_lens_distortion(cam, tgt) -> None:
+    """With OpenCV distortion the dots' images are predicted through the distortion too."""
+    import dataclasses
+
+    from smvs_cli.vision.pose import disc_images, disc_images_distorted
+
+    dcam = dataclasses.replace(cam, distortion=(-0.25, 0.08, 0.001, -0.0005, 0.0))
+    rng = np.random.default_rng(7)
+    camera = SyntheticCamera(dcam, tgt, RenderOptions(noise_sigma=2.0), seed=12)
+    for _ in range(12):
+        T = random_pose(rng, z_range=(0.45, 0.7))
+        res = TargetTracker(dcam, tgt).process(camera.render(T))
+        assert res.ok, res.reason
+        dt, dr = pose_errors(res.cMo, T)
+        assert dt < 1e-3 and dr < 2e-3  # m, rad
+    # the polygon model equals the exact conic one without distortion
+    K, pts = PoseEstimator(cam, tgt).K, np.asarray(tgt.points_m)
+    a = disc_images(T, pts, 0.0125, K)
+    b = disc_images_distorted(T, pts, 0.0125, K, np.zeros(5))
+    np.testing.assert_allclose(a.centers, b.centers, atol=1e-3)  # px
+    np.testing.assert_allclose(a.areas, b.areas, rtol=1e-3)  # px^2
