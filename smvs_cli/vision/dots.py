@@ -11,6 +11,10 @@ Per dot, in a window (``measure_dot``):
 - shape: area in [``min_area_px``, ``max_area_px``]; the ellipse of the blob's second
   moments (semi-axes a >= b) must have b / a >= ``min_axis_ratio`` and fill it to within
   ``fill_tolerance``;
+- local background: the ring ``mask_dilate_px`` .. ``mask_dilate_px + ring_px`` around the blob
+  must be uniform (at most 2 % of its pixels off its median by more than ``ring_tolerance`` of
+  the contrast, or 4.5 sigma of the pixel noise measured on the window border if larger: an
+  occluder, shadow or edge beside the dot is a loss); B := its median;
 - sub-pixel centroid: intensity weights w = B - I on the blob dilated by
   ``mask_dilate_px`` (so the anti-aliased, blurred rim counts in full; no clipping of w, so the
   noise of the rim stays zero-mean), and an area estimate sum(w) / (B - D_interior) px^2.
@@ -63,6 +67,8 @@ class DotParams:
     max_area_spread: float = 4.0  # largest / smallest dot area on a first detection
     search_margin_px: int = 20  # px, the motion allowed between frames beyond prediction
     mask_dilate_px: int = 4  # px
+    ring_px: int = 3  # px, width of the background ring outside the weight mask
+    ring_tolerance: float = 0.1  # of the dot contrast: ring pixels beyond it are "not uniform"
     max_candidates: int = 64
     order_margin_rad: float = 0.1745  # rad (10 deg)
 
@@ -140,8 +146,9 @@ def measure_dot(
         )
         return None, "dot cut by the image edge" if at_image else "dot at the window edge"
     d = p.mask_dilate_px
-    ya, yb = max(y - d, 0), min(y + bh + d, ch)
-    xa, xb = max(x - d, 0), min(x + bw + d, cw)
+    e = d + p.ring_px  # the ROI reaches the outer edge of the background ring
+    ya, yb = max(y - e, 0), min(y + bh + e, ch)
+    xa, xb = max(x - e, 0), min(x + bw + e, cw)
     comp = np.zeros((yb - ya, xb - xa), np.uint8)
     cv2.drawContours(comp, [cnt], -1, 1, thickness=-1, offset=(-xa, -ya))
     comp &= binary[ya:yb, xa:xb]  # the blob's own pixels (holes stay holes)
@@ -158,9 +165,21 @@ def measure_dot(
     fill = area / (np.pi * a * b) if b > 0 else np.inf
     if abs(fill - 1.0) > p.fill_tolerance:
         return None, f"blob is not an ellipse (fill {fill:.2f})"
-    # intensity-weighted centroid on the dilated blob, background-subtracted
+    # local background: the ring from d to d + ring_px around the blob must be uniform (an
+    # occluder, shadow or edge beside the dot would bias the weights), its median is B
     mask = cv2.dilate(comp, _disc_kernel(d))
+    ring = cv2.dilate(comp, _disc_kernel(e)) > mask
     sub = crop[ya:yb, xa:xb].astype(np.float32)
+    vals = sub[ring]
+    if vals.size < 8:
+        return None, "no background around the dot"
+    B = float(np.median(vals))
+    # pixel noise from the window border: median |difference of neighbours| = 0.954 sigma
+    sigma = float(np.median(np.abs(np.diff(border.astype(np.float32))))) / 0.954
+    off = np.abs(vals - B) > max(p.ring_tolerance * (B - D), 4.5 * sigma)
+    if off.mean() > 0.02:
+        return None, "background around the dot is not uniform"
+    # intensity-weighted centroid on the dilated blob, background-subtracted
     wimg = np.float32(B) - sub
     wimg[mask == 0] = 0.0
     mw = cv2.moments(wimg)

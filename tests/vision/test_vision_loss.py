@@ -72,7 +72,13 @@ def test_dot_leaving_the_image(cam, tgt, camera, mode) -> None:
 @pytest.mark.parametrize("mode", ["full", "tracking"])
 @pytest.mark.parametrize(
     "occluder",
-    ["whole dot, grey", "left half, screen-light", "left half, black, larger", "a quarter, grey"],
+    [
+        "whole dot, grey",
+        "left half, screen-light",
+        "left half, black, larger",
+        "a quarter, grey",
+        "beside the dot, grey",
+    ],
 )
 def test_occluded_dot(cam, tgt, camera, mode, occluder) -> None:
     T = compact_to_matrix(BASE)

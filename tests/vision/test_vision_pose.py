@@ -83,6 +83,18 @@ def test_accuracy_on_rendered_frames(cam, tgt) -> None:
     assert e[:, 1].max() < 2e-3  # rad
 
 
+def test_low_contrast_and_strong_noise_stay_accurate(cam, tgt) -> None:
+    """Half the exposure and noise sigma 4: the background-ring check adapts to the noise."""
+    rng = np.random.default_rng(8)
+    camera = SyntheticCamera(cam, tgt, RenderOptions(noise_sigma=4.0, gain=0.5), seed=13)
+    for _ in range(10):
+        T = random_pose(rng, z_range=(0.45, 0.6))
+        res = TargetTracker(cam, tgt).process(camera.render(T))
+        assert res.ok, res.reason
+        dt, dr = pose_errors(res.cMo, T)
+        assert dt < 1e-3 and dr < 2e-3  # m, rad
+
+
 def test_accuracy_study_reports_the_distribution(cam, tgt) -> None:
     from smvs_cli.vision.accuracy import accuracy_study, main
 
