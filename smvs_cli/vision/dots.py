@@ -14,7 +14,7 @@ Per dot, in a window (``measure_dot``):
 - local background: the ring ``mask_dilate_px`` .. ``mask_dilate_px + ring_px`` around the blob
   must be uniform (at most 2 % of its pixels off its median by more than ``ring_tolerance`` of
   the contrast, or 4.5 sigma of the pixel noise measured on the window border if larger: an
-  occluder, shadow or edge beside the dot is a loss); B := its median;
+  occluder, shadow or edge beside the dot is a loss); B := its mean;
 - sub-pixel centroid: intensity weights w = B - I on the blob dilated by
   ``mask_dilate_px`` (so the anti-aliased, blurred rim counts in full; no clipping of w, so the
   noise of the rim stays zero-mean), and an area estimate sum(w) / (B - D_interior) px^2.
@@ -168,17 +168,21 @@ def measure_dot(
     # local background: the ring from d to d + ring_px around the blob must be uniform (an
     # occluder, shadow or edge beside the dot would bias the weights), its median is B
     mask = cv2.dilate(comp, _disc_kernel(d))
-    ring = cv2.dilate(comp, _disc_kernel(e)) > mask
-    sub = crop[ya:yb, xa:xb].astype(np.float32)
-    vals = sub[ring]
-    if vals.size < 8:
+    ring = cv2.subtract(cv2.dilate(mask, _disc_kernel(p.ring_px)), mask)
+    n_ring = cv2.countNonZero(ring)
+    if n_ring < 8:
         return None, "no background around the dot"
-    B = float(np.median(vals))
-    # pixel noise from the window border: median |difference of neighbours| = 0.954 sigma
-    sigma = float(np.median(np.abs(np.diff(border.astype(np.float32))))) / 0.954
-    off = np.abs(vals - B) > max(p.ring_tolerance * (B - D), 4.5 * sigma)
-    if off.mean() > 0.02:
-        return None, "background around the dot is not uniform"
+    sub = crop[ya:yb, xa:xb].astype(np.float32)
+    B = cv2.mean(sub, mask=ring)[0]
+    tol = p.ring_tolerance * (B - D)
+    n_off = n_ring - _count_within(sub, ring, B, tol)
+    if n_off > 0.02 * n_ring:  # beyond the contrast share: is it just pixel noise?
+        # pixel noise from the window border: median |difference of neighbours| = 0.954 sigma
+        sigma = float(np.median(np.abs(np.diff(border.astype(np.float32))))) / 0.954
+        if 4.5 * sigma > tol:
+            n_off = n_ring - _count_within(sub, ring, B, 4.5 * sigma)
+        if n_off > 0.02 * n_ring:
+            return None, "background around the dot is not uniform"
     # intensity-weighted centroid on the dilated blob, background-subtracted
     wimg = np.float32(B) - sub
     wimg[mask == 0] = 0.0
@@ -201,6 +205,14 @@ def _disc_kernel(radius: int) -> NDArray[np.uint8]:
     import cv2
 
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
+def _count_within(img: NDArray[np.float32], mask: NDArray[np.uint8], c: float, tol: float) -> int:
+    """Pixels of ``img`` under ``mask`` within [c - tol, c + tol]."""
+    import cv2
+
+    inside = cv2.inRange(img, c - tol, c + tol)
+    return int(cv2.countNonZero(cv2.bitwise_and(inside, inside, mask=mask)))
 
 
 @functools.lru_cache(maxsize=1)
