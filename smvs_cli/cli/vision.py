@@ -123,11 +123,16 @@ def bench_cmd(
     from rich.table import Table
 
     table = Table(title=f"vision bench, {result['frame']} frames, {frames} x {repeats}")
-    for col in ("stage", "median ms", "p99 ms", "fps", "n"):
+    for col in ("stage", "median ms", "best-pass median ms", "p99 ms", "fps", "n"):
         table.add_column(col, justify="right" if col != "stage" else "left")
     for name, st in result["stages"].items():
         table.add_row(
-            name, f"{st['median_ms']:.3f}", f"{st['p99_ms']:.3f}", f"{st['fps']:.0f}", str(st["n"])
+            name,
+            f"{st['median_ms']:.3f}",
+            f"{st['best_pass_median_ms']:.3f}",
+            f"{st['p99_ms']:.3f}",
+            f"{st['fps']:.0f}",
+            str(st["n"]),
         )
     Console().print(table)
     typer.echo(f"full searches after the first frame: {result['full_searches_after_first_frame']}")

@@ -9,6 +9,9 @@ front, pixel noise sigma 2 grey levels, one frame per 100 ms. Timed stages:
 - ``pose``: pose estimation from the tracked dots, warm-started;
 - ``tracking_total``: ``TargetTracker.process`` in tracking mode: dots + pose + checks;
 - ``full_total``: ``TargetTracker.process`` on a first detection (full search + cold pose).
+
+Per stage: median, p99, mean, fps (1 / mean) over all samples, and the median of the best pass
+(the machine is shared; other processes inflate some passes).
 """
 
 from __future__ import annotations
@@ -41,10 +44,13 @@ def bench_frames(
     return [cam.render(traj.pose(t)) for t in times]
 
 
-def _stats(samples_s: list[float]) -> dict[str, float]:
+def _stats(samples_s: list[float], repeats: int) -> dict[str, float]:
     a = np.asarray(samples_s) * 1e3
+    passes = np.array_split(a, repeats)  # the samples of each pass, in order
     return {
         "median_ms": float(np.median(a)),
+        # the least-disturbed pass: a shared machine's load inflates the others
+        "best_pass_median_ms": float(min(np.median(p) for p in passes if p.size)),
         "p99_ms": float(np.percentile(a, 99)),
         "mean_ms": float(a.mean()),
         "fps": float(1e3 / a.mean()),
@@ -121,5 +127,5 @@ def run_vision_bench(
         "frames": n_frames,
         "repeats": repeats,
         "full_searches_after_first_frame": tr.full_searches - searches_before,
-        "stages": {k: _stats(v) for k, v in out.items()},
+        "stages": {k: _stats(v, repeats) for k, v in out.items()},
     }
