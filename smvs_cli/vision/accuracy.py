@@ -1,6 +1,7 @@
 """Pose accuracy on rendered frames: the distribution of translation and rotation errors.
 
     python -m smvs_cli.vision.accuracy [--poses N] [--seed S] [--noise SIGMA] [--no-correction]
+        [--gain G] [--offset O] [--blur SIGMA_PX] [--background LEVEL] [--distortion K1 K2 P1 P2 K3]
 
 Poses of the target in the camera frame: depth uniform in 0.4..0.7 m, a tilt uniform in 0..30 deg
 about a random axis in the target plane, a roll uniform in +-30 deg about the target normal, a
@@ -11,6 +12,7 @@ and measured by a fresh ``TargetTracker`` (a first detection: full search, cold 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from typing import Any
@@ -71,15 +73,19 @@ def accuracy_study(
     noise_sigma: float = 2.0,
     seed: int = 0,
     correct_ellipse_bias: bool = True,
+    options: RenderOptions | None = None,
 ) -> dict[str, Any]:
     """Errors of the estimated pose against the rendered one over ``n_poses`` seeded poses.
 
-    Returns translation errors in mm and rotation errors (angle of R_est^T R_true) in mrad:
-    median, p95 and max, overall and per 0.1 m depth bin, and the numbers of lost frames: with
-    a dot cut by the image border (a correct loss) and with the target wholly in view.
+    ``options`` (default: noise ``noise_sigma`` only) sets the rendering degradations (its own
+    noise_sigma then counts). Returns translation errors in mm and rotation errors (angle of
+    R_est^T R_true) in mrad: median, p95 and max, overall and per 0.1 m depth bin, and the
+    numbers of lost frames: with a dot cut by the image border (a correct loss) and with the
+    target wholly in view.
     """
     rng = np.random.default_rng(seed)
-    cam = SyntheticCamera(camera, target, RenderOptions(noise_sigma=noise_sigma), seed=seed + 1)
+    opts = options or RenderOptions(noise_sigma=noise_sigma)
+    cam = SyntheticCamera(camera, target, opts, seed=seed + 1)
     rows = []
     lost = out_of_view = 0
     for _ in range(n_poses):
@@ -109,7 +115,8 @@ def accuracy_study(
         "poses": n_poses,
         "lost_in_view": lost,
         "lost_out_of_view": out_of_view,
-        "noise_sigma": noise_sigma,
+        "render": dataclasses.asdict(opts),
+        "distortion": list(camera.distortion),
         "seed": seed,
         "ellipse_correction": correct_ellipse_bias,
         "translation_mm": _dist(a[:, 1]),
@@ -126,14 +133,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--camera", default="webcam")
     ap.add_argument("--target", default="screen_square")
     ap.add_argument("--no-correction", action="store_true", help="no ellipse-centre correction")
+    ap.add_argument("--gain", type=float, default=1.0)
+    ap.add_argument("--offset", type=float, default=0.0)
+    ap.add_argument("--blur", type=float, default=0.0, help="Gaussian blur sigma, px")
+    ap.add_argument("--background", type=float, default=70.0, help="grey level off the screen")
+    ap.add_argument("--distortion", type=float, nargs=5, default=None, metavar="D")
     args = ap.parse_args(argv)
+    camera = load_intrinsics(args.camera)
+    if args.distortion is not None:
+        camera = dataclasses.replace(camera, distortion=tuple(args.distortion))
+    opts = RenderOptions(
+        noise_sigma=args.noise,
+        gain=args.gain,
+        offset=args.offset,
+        blur_sigma_px=args.blur,
+        background_level=args.background,
+    )
     out = accuracy_study(
-        load_intrinsics(args.camera),
+        camera,
         load_target(args.target),
         args.poses,
         args.noise,
         args.seed,
         not args.no_correction,
+        opts,
     )
     sys.stdout.write(json.dumps(out, indent=2) + "\n")
     return 0

@@ -2,8 +2,8 @@
 
 Per dot, in a window (``measure_dot``):
 
-- levels: background B = mean of the window's border pixels, dot level D = minimum of the
-  3x3-box-filtered window; a contrast B - D below ``min_contrast`` is no dot;
+- levels: background = mean of the window's border pixels, dot level D = minimum of the
+  3x3-box-filtered window; a contrast below ``min_contrast`` is no dot;
 - segmentation at the mid level (B + D) / 2, blobs = outer contours (8-connected) with their
   pixels; exactly one blob of at least ``min_area_px`` must be in the window and it must not
   touch the window's border (or the image's: a dot cut by the image edge is rejected, never
@@ -12,7 +12,7 @@ Per dot, in a window (``measure_dot``):
   moments (semi-axes a >= b) must have b / a >= ``min_axis_ratio`` and fill it to within
   ``fill_tolerance``;
 - local background: the ring ``mask_dilate_px`` .. ``mask_dilate_px + ring_px`` around the blob
-  must be uniform (at most 2 % of its pixels off its median by more than ``ring_tolerance`` of
+  must be uniform (at most 2 % of its pixels off its mean by more than ``ring_tolerance`` of
   the contrast, or 4.5 sigma of the pixel noise measured on the window border if larger: an
   occluder, shadow or edge beside the dot is a loss); B := its mean;
 - sub-pixel centroid: intensity weights w = B - I on the blob dilated by
@@ -240,7 +240,7 @@ def order_dots(
     best: list[tuple[float, int]] = []
     for shift in range(n):
         diff = np.angle(np.exp(1j * (ia[(np.arange(n) + shift) % n] - ra)))
-        # remove the common roll, keep the worst residual: robust to perspective skew
+        # the common roll of this assignment (the circular mean of the angle differences)
         roll = float(np.angle(np.mean(np.exp(1j * diff))))
         best.append((float(np.abs(roll)), shift))
     best.sort()
