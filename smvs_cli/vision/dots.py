@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -129,7 +130,7 @@ def measure_dot(
         for cnt, x, y, bw, bh in blobs:
             m = np.zeros((bh, bw), np.uint8)
             cv2.drawContours(m, [cnt], -1, 1, thickness=-1, offset=(-x, -y))
-            counts.append(cv2.countNonZero(m & binary[y : y + bh, x : x + bw]))
+            counts.append(cv2.countNonZero(cv2.bitwise_and(m, binary[y : y + bh, x : x + bw])))
         blobs = [b_ for b_, n in zip(blobs, counts, strict=True) if n >= p.min_area_px]
     if not blobs:
         return None, "no dot"
@@ -201,13 +202,15 @@ def measure_dot(
 
 
 @functools.lru_cache(maxsize=8)
-def _disc_kernel(radius: int) -> NDArray[np.uint8]:
+def _disc_kernel(radius: int) -> NDArray[Any]:
     import cv2
 
-    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return np.asarray(
+        cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1)), np.uint8
+    )
 
 
-def _count_within(img: NDArray[np.float32], mask: NDArray[np.uint8], c: float, tol: float) -> int:
+def _count_within(img: NDArray[Any], mask: NDArray[Any], c: float, tol: float) -> int:
     """Pixels of ``img`` under ``mask`` within [c - tol, c + tol]."""
     import cv2
 
