@@ -70,8 +70,12 @@ def detect_cmd(
         float, typer.Option(help="Reprojection error above which a pose is a loss, px.")
     ] = 0.5,
 ) -> None:
-    """Per frame: the dots (u, v) px, the target pose in the camera frame (compact notation),
-    the reprojection error px, and the status ok / lost. Folders and videos are tracked."""
+    """Detect the target: per frame the dots, the pose, the reprojection error, ok / lost.
+
+    Per frame: the dots (u, v) px in target order, the target pose in the camera frame (compact
+    notation, m / rad), the RMS reprojection error px, and the status ok or lost (with the
+    reason). Each image file is a first detection; a folder or a video is tracked frame to frame.
+    """
     from ..vision.api import detect_sources
 
     rows = []
