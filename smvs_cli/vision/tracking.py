@@ -31,8 +31,9 @@ __all__ = ["FrameResult", "TargetTracker"]
 
 @dataclasses.dataclass(frozen=True)
 class FrameResult:
-    """One frame's measurement. ``cMo``: target pose in the camera frame (4x4, m), None if lost;
-    ``points_px`` (n, 2) in target order, None if the dots were not found."""
+    """One frame's measurement (immutable: its arrays are read-only). ``cMo``: target pose in the
+    camera frame (4x4, m), None if lost; ``points_px`` (n, 2) in target order, None if the dots
+    were not found."""
 
     status: str
     points_px: Array | None
@@ -120,7 +121,7 @@ class TargetTracker:
         self._warm = res
         self._last_good = res.cMo
         self._since_good = 0
-        return FrameResult("ok", det.points, res.cMo, res.reproj_px, "", det.full_search)
+        return FrameResult("ok", _ro(det.points), _ro(res.cMo), res.reproj_px, "", det.full_search)
 
     def _check_shapes(self, res: PoseResult, dots: tuple[Dot, ...]) -> str:
         """'' if every dot's area and covariance match the pose's prediction, else why not."""
@@ -144,4 +145,11 @@ class TargetTracker:
     def _lost(self, pts: Array | None, err: float, reason: str, full: bool) -> FrameResult:
         self._warm = None
         self._since_good += 1
-        return FrameResult("lost", pts, None, err, reason, full)
+        return FrameResult("lost", None if pts is None else _ro(pts), None, err, reason, full)
+
+
+def _ro(a: Array) -> Array:
+    """A read-only copy: results are handed to other threads as they are."""
+    out = np.array(a, dtype=float, copy=True)
+    out.setflags(write=False)
+    return out

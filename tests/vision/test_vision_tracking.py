@@ -98,3 +98,16 @@ def test_synthetic_source_is_deterministic_and_timed(cam, tgt) -> None:
     s = mk()
     s.set_time(5.0)
     assert s.read().t_s == 5.0
+
+
+def test_results_are_immutable(cam, tgt) -> None:
+    from smvs_cli.vision.render import render_target
+
+    res = TargetTracker(cam, tgt).process(
+        render_target(cam, tgt, compact_to_matrix([0, 0, 0.5, 0, 0, 0]))
+    )
+    assert res.ok
+    with pytest.raises(ValueError):
+        res.cMo[0, 3] = 1.0
+    with pytest.raises(ValueError):
+        res.points_px[0, 0] = 1.0
