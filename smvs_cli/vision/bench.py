@@ -86,13 +86,13 @@ def run_vision_bench(
             det = tr.dots.update(f)
             out["full_detection"].append(clock() - t0)
             if not det.ok:
-                raise RuntimeError(f"bench frame not detected: {det.reason}")
+                raise ValueError(f"bench frame not detected: {det.reason}")
             tr.reset()
             t0 = clock()
             res = tr.process(f)
             out["full_total"].append(clock() - t0)
             if not res.ok:
-                raise RuntimeError(f"bench frame lost: {res.reason}")
+                raise ValueError(f"bench frame lost: {res.reason}")
         step += 1
         if progress:
             progress(step, total_steps)
@@ -104,7 +104,7 @@ def run_vision_bench(
             det = tr.dots.update(f)
             t1 = clock()
             if not det.ok or det.points is None:
-                raise RuntimeError(f"bench tracking lost: {det.reason}")
+                raise ValueError(f"bench tracking lost: {det.reason}")
             pose = tr.pose.estimate(det.points, previous=prev)
             t2 = clock()
             prev = pose
@@ -118,7 +118,7 @@ def run_vision_bench(
             res = tr.process(f)
             out["tracking_total"].append(clock() - t0)
             if not res.ok:
-                raise RuntimeError(f"bench tracking lost: {res.reason}")
+                raise ValueError(f"bench tracking lost: {res.reason}")
         step += 1
         if progress:
             progress(step, total_steps)
