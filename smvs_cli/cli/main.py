@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from .. import __version__
-from . import hil, robot
+from . import hil, robot, vision
 from .bench import bench_cmd
 from .simulate import simulate_cmd
 
@@ -21,6 +21,7 @@ app.command("simulate")(simulate_cmd)
 app.command("bench")(bench_cmd)
 app.add_typer(robot.app, name="robot")
 app.add_typer(hil.app, name="hil")
+app.add_typer(vision.app, name="vision")
 
 
 def _version(value: bool) -> None:
