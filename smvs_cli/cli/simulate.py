@@ -133,7 +133,7 @@ def simulate_cmd(
             result = simulate([cfg])
         summary = result.metrics[0]
         if log is not None:
-            from ..bag.sim_log import write_sim_bag  # type: ignore[import-not-found]
+            from ..bag.sim_log import write_sim_bag
 
             write_sim_bag(log, result, 0)
     if summary_json is not None:

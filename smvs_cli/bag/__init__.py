@@ -1,0 +1,1 @@
+"""ROS 2 bags (MCAP): the writer thread, the topic schema, readers, recovery."""

@@ -1,0 +1,352 @@
+"""Read smvs bags back: arrays for analysis, ``bag info``, and recovery of a killed run's file.
+
+Reading goes through ``rosbags.highlevel.AnyReader``, which builds its types from the message
+definitions the bag carries. Recovery goes through the ``mcap`` library's non-seeking stream
+reader, which reads records in file order and so needs no summary or index.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.spatial import Array
+from .schema import TOPICS, rotation_from_quaternion
+
+__all__ = ["BagData", "bag_info", "read_bag", "recover_bag"]
+
+REQUIRED_TOPICS = ("/smvs/run", "/joint_states", "/servo/state")
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclasses.dataclass
+class BagData:
+    """One run, as arrays sampled at the logged instants.
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (N,)
+    q_rad, qd_rad_s, qdd_rad_s2, s, e, ed, edd, phi, command, command_integral : (N, 6)
+    camera_p_m, target_p_m : (N, 3) positions in F; camera_R, target_R : (N, 3, 3)
+    points_u_px, points_v_px : (N, P) marker image coordinates (empty if not logged)
+    run : the /smvs/run record (version, command line, label, config, summary)
+    """
+
+    path: Path
+    run: dict[str, Any]
+    t_s: Array
+    q_rad: Array
+    qd_rad_s: Array
+    qdd_rad_s2: Array
+    s: Array
+    e: Array
+    ed: Array
+    edd: Array
+    phi: Array
+    command: Array
+    command_integral: Array
+    camera_p_m: Array
+    camera_R: Array
+    target_p_m: Array
+    target_R: Array
+    points_u_px: Array
+    points_v_px: Array
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return dict(self.run.get("config", {}))
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        return dict(self.run.get("summary", {}))
+
+    @property
+    def controller(self) -> str:
+        return str(self.config.get("law", {}).get("name", "?"))
+
+    @property
+    def jacobian(self) -> str:
+        return str(self.config.get("task", {}).get("jacobian", "?"))
+
+    @property
+    def task(self) -> str:
+        return str(self.config.get("task", {}).get("task", "?"))
+
+    @property
+    def order(self) -> int:
+        return int(self.config.get("law", {}).get("order", 2))
+
+    @property
+    def sliding(self) -> bool:
+        return bool(self.config.get("law", {}).get("sliding", False))
+
+    @property
+    def ts_s(self) -> float:
+        return float(self.config.get("task", {}).get("ts_s", float("nan")))
+
+    @property
+    def u_plus(self) -> float:
+        return float(self.config.get("u_plus", 0.0))
+
+    @property
+    def errors(self) -> dict[str, float]:
+        errs = self.config.get("task", {}).get("errors", {})
+        return {k: float(v) for k, v in errs.items() if v}
+
+    @property
+    def label(self) -> str:
+        return str(self.run.get("label") or self.path.stem)
+
+
+def _open_error(path: Path, exc: BaseException) -> ValueError:
+    hint = ""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+            f.seek(max(0, path.stat().st_size - 8))
+            tail = f.read(8)
+    except OSError:
+        head = tail = b""
+    if head != MCAP_MAGIC:
+        return ValueError(f"{path}: not an MCAP bag (no MCAP magic at the start)")
+    if tail != MCAP_MAGIC:
+        hint = f"; it looks truncated (killed run?): try `smvs bag recover {path}`"
+    return ValueError(f"{path}: cannot read the bag: {exc}{hint}")
+
+
+def _check_file(path: Path) -> None:
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a directory, expected an .mcap file")
+    if path.suffix != ".mcap":
+        raise ValueError(f"{path}: expected an .mcap file")
+
+
+class _Reader:
+    """AnyReader on one file, its errors turned into ValueError that name the file."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        _check_file(self.path)
+
+    def __enter__(self) -> Any:
+        from rosbags.highlevel import AnyReader
+
+        self._r = AnyReader([self.path])
+        try:
+            self._r.open()
+        except Exception as exc:
+            raise _open_error(self.path, exc) from None
+        return self._r
+
+    def __exit__(self, *exc: object) -> None:
+        self._r.close()
+
+
+def _run_record(reader: Any, path: Path) -> dict[str, Any]:
+    conns = [c for c in reader.connections if c.topic == "/smvs/run"]
+    for conn, _, raw in reader.messages(connections=conns):
+        m = reader.deserialize(raw, conn.msgtype)
+        try:
+            config = json.loads(m.config_json or "{}")
+            summary = json.loads(m.summary_json or "{}")
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: /smvs/run carries invalid JSON: {exc}") from None
+        return {
+            "software_version": m.software_version,
+            "command_line": m.command_line,
+            "label": m.label,
+            "config": config,
+            "summary": summary,
+        }
+    return {}
+
+
+def read_bag(path: str | Path) -> BagData:
+    """Read an smvs bag into arrays. Raises ValueError (naming the file) on anything that is
+    not a readable smvs bag."""
+    path = Path(path)
+    with _Reader(path) as r:
+        topics = {c.topic for c in r.connections}
+        missing = [t for t in REQUIRED_TOPICS if t not in topics]
+        if missing:
+            raise ValueError(
+                f"{path}: not an smvs run log: missing topic {missing[0]} "
+                f"(has: {', '.join(sorted(topics)) or 'none'})"
+            )
+        run = _run_record(r, path)
+        js_t: list[int] = []
+        js: list[tuple[Array, Array]] = []
+        sv: dict[str, list[Array]] = {
+            k: [] for k in ("s", "e", "ed", "edd", "phi", "command", "command_integral", "qdd")
+        }
+        sv_t: list[int] = []
+        poses: dict[str, list[tuple[float, ...]]] = {"/camera/pose": [], "/target/pose": []}
+        pu: list[Array] = []
+        pv: list[Array] = []
+        wanted = [c for c in r.connections if c.topic in TOPICS and c.topic != "/smvs/run"]
+        for conn, t_ns, raw in r.messages(connections=wanted):
+            m = r.deserialize(raw, conn.msgtype)
+            topic = conn.topic
+            if topic == "/joint_states":
+                js_t.append(t_ns)
+                js.append((m.position, m.velocity))
+            elif topic == "/servo/state":
+                sv_t.append(t_ns)
+                for k, lst in sv.items():
+                    lst.append(getattr(m, k))
+            elif topic in poses:
+                p, o = m.pose.position, m.pose.orientation
+                poses[topic].append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
+            elif topic == "/camera/points":
+                pu.append(m.u)
+                pv.append(m.v)
+    if not sv_t:
+        raise ValueError(f"{path}: no /servo/state messages")
+    n = len(sv_t)
+    if len(js_t) != n:
+        raise ValueError(f"{path}: {len(js_t)} /joint_states but {n} /servo/state messages")
+    q = np.array([a for a, _ in js], dtype=float).reshape(n, 6)
+    qd = np.array([b for _, b in js], dtype=float).reshape(n, 6)
+    arr = {k: np.array(v, dtype=float).reshape(n, 6) for k, v in sv.items()}
+
+    def pose_arrays(topic: str) -> tuple[Array, Array]:
+        vals = np.array(poses[topic], dtype=float).reshape(-1, 7)
+        if len(vals) not in (0, n):
+            raise ValueError(f"{path}: {len(vals)} {topic} messages but {n} /servo/state")
+        return vals[:, :3], rotation_from_quaternion(vals[:, 3:]) if len(vals) else np.zeros(
+            (0, 3, 3)
+        )
+
+    cam_p, cam_R = pose_arrays("/camera/pose")
+    tgt_p, tgt_R = pose_arrays("/target/pose")
+    u = np.array(pu, dtype=float) if pu else np.zeros((0, 0))
+    v = np.array(pv, dtype=float) if pv else np.zeros((0, 0))
+    return BagData(
+        path=path,
+        run=run,
+        t_s=np.array(sv_t, dtype=np.int64) * 1e-9,
+        q_rad=q,
+        qd_rad_s=qd,
+        qdd_rad_s2=arr["qdd"],
+        s=arr["s"],
+        e=arr["e"],
+        ed=arr["ed"],
+        edd=arr["edd"],
+        phi=arr["phi"],
+        command=arr["command"],
+        command_integral=arr["command_integral"],
+        camera_p_m=cam_p,
+        camera_R=cam_R,
+        target_p_m=tgt_p,
+        target_R=tgt_R,
+        points_u_px=u,
+        points_v_px=v,
+    )
+
+
+def bag_info(path: str | Path) -> dict[str, Any]:
+    """Topics, types, counts, time span and the recorded configuration of a bag."""
+    path = Path(path)
+    with _Reader(path) as r:
+        topics = [
+            {"topic": name, "type": info.msgtype, "count": int(info.msgcount)}
+            for name, info in sorted(r.topics.items())
+        ]
+        count = int(r.message_count)
+        start = int(r.start_time) if count else 0
+        end = int(r.end_time) - 1 if count else 0  # rosbags' end_time is last + 1 ns
+        run = _run_record(r, path)
+    return {
+        "path": str(path),
+        "size_bytes": path.stat().st_size,
+        "messages": count,
+        "start_s": start * 1e-9,
+        "end_s": end * 1e-9,
+        "duration_s": (end - start) * 1e-9 if count else 0.0,
+        "topics": topics,
+        "run": run,
+    }
+
+
+def recover_bag(path: str | Path, out: str | Path | None = None) -> dict[str, Any]:
+    """Rewrite the readable part of ``path`` (e.g. from a killed run: no summary, maybe a
+    truncated last chunk) as a complete, indexed MCAP file ``out``.
+
+    ``out`` defaults to ``<stem>.recovered.mcap`` next to the input; the input is never
+    modified. The new file is written beside ``out`` and renamed into place when complete.
+    """
+    from mcap.records import Channel, Header, Message, Schema
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import CompressionType, Writer
+
+    src = Path(path)
+    _check_file(src)
+    with open(src, "rb") as f:
+        if f.read(8) != MCAP_MAGIC:
+            raise ValueError(f"{src}: not an MCAP bag (no MCAP magic at the start)")
+    dst = Path(out) if out is not None else src.with_name(f"{src.stem}.recovered.mcap")
+    if dst.resolve() == src.resolve():
+        raise ValueError(f"{dst}: the output must differ from the input")
+
+    profile = ""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[Message] = []
+    stop_reason = "complete"
+    with open(src, "rb") as f:
+        reader = StreamReader(f, validate_crcs=True)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Header):
+                    profile = rec.profile
+                elif isinstance(rec, Schema):
+                    schemas.setdefault(rec.id, rec)
+                elif isinstance(rec, Channel):
+                    channels.setdefault(rec.id, rec)
+                elif isinstance(rec, Message):
+                    messages.append(rec)
+        except Exception as exc:  # truncated or corrupt tail: keep what came before
+            stop_reason = f"stopped at a damaged record ({type(exc).__name__})"
+    if profile != "ros2":
+        raise ValueError(f"{src}: not a ROS 2 bag (MCAP profile {profile!r}, expected 'ros2')")
+
+    tmp = dst.with_name(dst.name + ".part")
+    counts: Counter[str] = Counter()
+    with open(tmp, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile=profile, library="smvs bag recover")
+        sid = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
+        cid = {}
+        for old, c in channels.items():
+            if c.schema_id and c.schema_id not in sid:
+                continue  # a channel whose schema was lost cannot be decoded
+            cid[old] = w.register_channel(
+                c.topic, c.message_encoding, sid.get(c.schema_id, 0), dict(c.metadata)
+            )
+        dropped = 0
+        for m in messages:
+            if m.channel_id not in cid:
+                dropped += 1
+                continue
+            w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+            counts[channels[m.channel_id].topic] += 1
+        w.finish()
+    os.replace(tmp, dst)
+    times = [m.log_time for m in messages]
+    return {
+        "input": str(src),
+        "output": str(dst),
+        "messages": sum(counts.values()),
+        "dropped": dropped,
+        "topics": dict(sorted(counts.items())),
+        "end_s": max(times) * 1e-9 if times else None,
+        "input_status": stop_reason,
+    }

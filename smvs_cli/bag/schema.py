@@ -1,0 +1,234 @@
+"""Topics and message types of an smvs bag; the typestore that serializes them.
+
+Standard ROS 2 types where they fit (``sensor_msgs/msg/JointState``,
+``geometry_msgs/msg/PoseStamped``); the project's own types are defined once, in the ``.msg``
+files next to this module (package ``smvs_msgs``), and registered from that text.
+"""
+
+from __future__ import annotations
+
+import functools
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+from ..core.spatial import Array
+
+__all__ = [
+    "FRAME_F",
+    "JOINT_NAMES",
+    "PROJECT_TYPES",
+    "TOPICS",
+    "example_message",
+    "msgdef",
+    "pose_stamped",
+    "stamp",
+    "typestore",
+]
+
+JOINT_NAMES = ("a1", "a2", "a3", "a4", "a5", "a6")
+FRAME_F = "F"  # robot base frame of the paper (SPEC section 2)
+PROJECT_TYPES = ("ServoState", "ImagePoints", "RunInfo")
+
+# topic -> message type
+TOPICS: dict[str, str] = {
+    "/smvs/run": "smvs_msgs/msg/RunInfo",
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/servo/state": "smvs_msgs/msg/ServoState",
+    "/camera/pose": "geometry_msgs/msg/PoseStamped",
+    "/target/pose": "geometry_msgs/msg/PoseStamped",
+    "/camera/points": "smvs_msgs/msg/ImagePoints",
+}
+
+
+def msg_text(name: str) -> str:
+    """The ``.msg`` text of a project type shipped with the package."""
+    return (resources.files("smvs_cli.bag") / "msg" / f"{name}.msg").read_text()
+
+
+@functools.cache
+def typestore() -> Any:
+    """ROS 2 Humble typestore with the project's types registered (built once per process)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types: dict[str, Any] = {}
+    for name in PROJECT_TYPES:
+        types.update(get_types_from_msg(msg_text(name), f"smvs_msgs/msg/{name}"))
+    store.register(types)
+    return store
+
+
+def msgdef(msgtype: str) -> str:
+    """The full ``ros2msg`` definition of ``msgtype`` with its dependencies, as a bag carries it."""
+    text, _ = typestore().generate_msgdef(msgtype, ros_version=2)
+    return str(text)
+
+
+def stamp(t_ns: int) -> Any:
+    T = typestore().types["builtin_interfaces/msg/Time"]
+    return T(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+
+
+def header(t_ns: int, frame_id: str = "") -> Any:
+    return typestore().types["std_msgs/msg/Header"](stamp=stamp(t_ns), frame_id=frame_id)
+
+
+def quaternion_from_rotation(R: Array) -> Array:
+    """Unit quaternions (x, y, z, w) of rotation matrices R (..., 3, 3), w >= 0."""
+    R = np.asarray(R, dtype=float)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = m00 + m11 + m22
+    cand = np.stack(
+        [
+            np.stack(
+                [
+                    R[..., 2, 1] - R[..., 1, 2],
+                    R[..., 0, 2] - R[..., 2, 0],
+                    R[..., 1, 0] - R[..., 0, 1],
+                    1.0 + tr,
+                ],
+                axis=-1,
+            ),
+            np.stack(
+                [
+                    1.0 + m00 - m11 - m22,
+                    R[..., 0, 1] + R[..., 1, 0],
+                    R[..., 0, 2] + R[..., 2, 0],
+                    R[..., 2, 1] - R[..., 1, 2],
+                ],
+                axis=-1,
+            ),
+            np.stack(
+                [
+                    R[..., 0, 1] + R[..., 1, 0],
+                    1.0 - m00 + m11 - m22,
+                    R[..., 1, 2] + R[..., 2, 1],
+                    R[..., 0, 2] - R[..., 2, 0],
+                ],
+                axis=-1,
+            ),
+            np.stack(
+                [
+                    R[..., 0, 2] + R[..., 2, 0],
+                    R[..., 1, 2] + R[..., 2, 1],
+                    1.0 - m00 - m11 + m22,
+                    R[..., 1, 0] - R[..., 0, 1],
+                ],
+                axis=-1,
+            ),
+        ],
+        axis=-2,
+    )  # (..., 4 candidates, 4)
+    pick = np.argmax(np.stack([tr, m00, m11, m22], axis=-1), axis=-1)
+    q = np.take_along_axis(cand, pick[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0.0, -q, q)
+
+
+def rotation_from_quaternion(q: Array) -> Array:
+    """Rotation matrices (..., 3, 3) of quaternions (x, y, z, w)."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def pose_stamped(t_ns: int, p: Array, quat: Array, frame_id: str = FRAME_F) -> Any:
+    """``geometry_msgs/msg/PoseStamped`` from a position (m) and a quaternion (x, y, z, w)."""
+    ts = typestore().types
+    P, Pt, Q = (
+        ts["geometry_msgs/msg/Pose"],
+        ts["geometry_msgs/msg/Point"],
+        ts["geometry_msgs/msg/Quaternion"],
+    )
+    return ts["geometry_msgs/msg/PoseStamped"](
+        header=header(t_ns, frame_id),
+        pose=P(
+            position=Pt(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+            orientation=Q(x=float(quat[0]), y=float(quat[1]), z=float(quat[2]), w=float(quat[3])),
+        ),
+    )
+
+
+def joint_state(t_ns: int, q: Array, qd: Array) -> Any:
+    return typestore().types["sensor_msgs/msg/JointState"](
+        header=header(t_ns),
+        name=list(JOINT_NAMES),
+        position=np.asarray(q, dtype=np.float64),
+        velocity=np.asarray(qd, dtype=np.float64),
+        effort=np.zeros(0, dtype=np.float64),
+    )
+
+
+def servo_state(t_ns: int, **fields: Any) -> Any:
+    """``smvs_msgs/msg/ServoState``; 6-vectors as float64 arrays."""
+    T = typestore().types["smvs_msgs/msg/ServoState"]
+    vec = {k: np.asarray(v, dtype=np.float64) for k, v in fields.items() if not _scalar(v)}
+    rest = {k: v for k, v in fields.items() if _scalar(v)}
+    return T(header=header(t_ns), **vec, **rest)
+
+
+def _scalar(v: Any) -> bool:
+    return isinstance(v, str | float | int)
+
+
+def image_points(t_ns: int, u: Array, v: Array) -> Any:
+    return typestore().types["smvs_msgs/msg/ImagePoints"](
+        header=header(t_ns, "camera"),
+        u=np.asarray(u, dtype=np.float64),
+        v=np.asarray(v, dtype=np.float64),
+    )
+
+
+def run_info(
+    t_ns: int, version: str, command_line: str, label: str, config_json: str, summary_json: str
+) -> Any:
+    return typestore().types["smvs_msgs/msg/RunInfo"](
+        header=header(t_ns),
+        software_version=version,
+        command_line=command_line,
+        label=label,
+        config_json=config_json,
+        summary_json=summary_json,
+    )
+
+
+def example_message(msgtype: str) -> Any:
+    """A valid message of each known type, serialized once before a loop to warm up rosbags'
+    generated code."""
+    z = np.zeros(6)
+    if msgtype == "sensor_msgs/msg/JointState":
+        return joint_state(0, z, z)
+    if msgtype == "geometry_msgs/msg/PoseStamped":
+        return pose_stamped(0, z[:3], np.array([0.0, 0.0, 0.0, 1.0]))
+    if msgtype == "smvs_msgs/msg/ImagePoints":
+        return image_points(0, z[:4], z[:4])
+    if msgtype == "smvs_msgs/msg/RunInfo":
+        return run_info(0, "", "", "", "{}", "{}")
+    if msgtype == "smvs_msgs/msg/ServoState":
+        return servo_state(
+            0,
+            controller="",
+            jacobian="",
+            command_kind="",
+            s=z,
+            s_ref=z,
+            e=z,
+            ed=z,
+            edd=z,
+            phi=z,
+            command=z,
+            command_integral=z,
+            qdd=z,
+            u_plus=0.0,
+        )
+    raise ValueError(f"no example message for type {msgtype!r}")

@@ -1,0 +1,110 @@
+"""The writer thread: a SIGKILLed run is recoverable up to about a second before the kill;
+errors never lose what was accepted before them."""
+
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from smvs_cli.bag import schema
+from smvs_cli.bag.reader import read_bag, recover_bag
+from smvs_cli.bag.writer import BagWriteError, BagWriter
+
+CHILD = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    from smvs_cli.bag import schema
+    from smvs_cli.bag.writer import BagWriter
+
+    w = BagWriter(sys.argv[1], flush_interval_s=1.0)
+    ch = w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    z = np.zeros(6)
+    t_start = time.monotonic()
+    said = False
+    while True:  # about 1 kHz, stamped with wall-clock time, until killed
+        t = time.time_ns()
+        w.put(ch, t, schema.joint_state(t, z, z))
+        if not said and time.monotonic() - t_start > 0.3:
+            print("logging", flush=True)
+            said = True
+        time.sleep(0.001)
+    """
+)
+
+LOSS_BOUND_S = 1.5  # flush interval (1 s) + margin for scheduling on a loaded 2-core machine
+
+
+def _stamps(path: Path) -> list[int]:
+    with AnyReader([path]) as r:
+        return [t for _, t, _ in r.messages()]
+
+
+def test_sigkill_during_logging_loses_at_most_about_a_second(tmp_path: Path) -> None:
+    bag = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(bag)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "logging"
+        time.sleep(2.7)
+        t_kill_ns = time.time_ns()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    # the killed file has no summary: readers refuse it, with a hint to recover
+    with pytest.raises(ValueError, match="recover"):
+        read_bag(bag)
+    info = recover_bag(bag)
+    stamps = np.array(_stamps(Path(info["output"])))
+    assert info["messages"] == len(stamps) > 0
+    assert np.all(np.diff(stamps) > 0)
+    # nothing older than the bound is missing: the last recovered message is recent, and the
+    # recovered ones are a gap-free prefix (about 1 kHz: no gap above 0.1 s)
+    assert stamps[-1] >= t_kill_ns - LOSS_BOUND_S * 1e9
+    assert np.diff(stamps).max() < 0.1e9  # ns
+
+
+def test_a_message_that_does_not_serialize_stops_the_writer_cleanly(tmp_path: Path) -> None:
+    bag = tmp_path / "bad.mcap"
+    w = BagWriter(bag)
+    ch = w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    for k in range(50):
+        w.put(ch, k * 1000, schema.joint_state(k * 1000, np.zeros(6), np.zeros(6)))
+    w.put(ch, 10**6, "not a message")
+    with pytest.raises(BagWriteError, match="bag writer failed"):
+        w.close()
+    # the file was finished cleanly with the 50 good messages
+    assert len(_stamps(bag)) == 50
+
+
+def test_producer_exception_still_finishes_the_file(tmp_path: Path) -> None:
+    bag = tmp_path / "interrupted.mcap"
+    with pytest.raises(RuntimeError, match="producer"), BagWriter(bag) as w:
+        ch = w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        for k in range(10):
+            w.put(ch, k, schema.joint_state(k, np.zeros(6), np.zeros(6)))
+        raise RuntimeError("producer failed")
+    assert len(_stamps(bag)) == 10
+
+
+def test_unknown_type_is_refused_at_registration(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "x.mcap") as w, pytest.raises(ValueError, match="/nope"):
+        w.add_topic("/nope", "smvs_msgs/msg/Nope")
+
+
+def test_recover_refuses_a_file_that_is_not_a_bag(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"this is not an mcap file at all")
+    with pytest.raises(ValueError, match="not an MCAP bag"):
+        recover_bag(junk)
