@@ -169,9 +169,13 @@ def _run_record(reader: Any, path: Path) -> dict[str, Any]:
     return {}
 
 
-def read_bag(path: str | Path) -> BagData:
+POSE_TOPICS = ("/camera/pose", "/target/pose", "/camera/points")
+
+
+def read_bag(path: str | Path, poses: bool = True) -> BagData:
     """Read an smvs bag into arrays. Raises ValueError (naming the file) on anything that is
-    not a readable smvs bag."""
+    not a readable smvs bag. ``poses=False`` skips the pose and image-point topics (faster;
+    their arrays are then empty)."""
     path = Path(path)
     with _Reader(path) as r:
         topics = {c.topic for c in r.connections}
@@ -191,7 +195,8 @@ def read_bag(path: str | Path) -> BagData:
         poses: dict[str, list[tuple[float, ...]]] = {"/camera/pose": [], "/target/pose": []}
         pu: list[Array] = []
         pv: list[Array] = []
-        wanted = [c for c in r.connections if c.topic in TOPICS and c.topic != "/smvs/run"]
+        skip = {"/smvs/run", *(() if poses else POSE_TOPICS)}
+        wanted = [c for c in r.connections if c.topic in TOPICS and c.topic not in skip]
         for conn, t_ns, raw in r.messages(connections=wanted):
             m = r.deserialize(raw, conn.msgtype)
             topic = conn.topic

@@ -5,8 +5,10 @@ from __future__ import annotations
 import typer
 
 from .. import __version__
-from . import robot
+from . import bag, robot
+from .analyze import analyze_cmd
 from .bench import bench_cmd
+from .reproduce import reproduce_cmd
 from .simulate import simulate_cmd
 
 app = typer.Typer(
@@ -20,6 +22,9 @@ app = typer.Typer(
 app.command("simulate")(simulate_cmd)
 app.command("bench")(bench_cmd)
 app.add_typer(robot.app, name="robot")
+app.add_typer(bag.app, name="bag")
+app.command("analyze")(analyze_cmd)
+app.command("reproduce")(reproduce_cmd)
 
 
 def _version(value: bool) -> None:

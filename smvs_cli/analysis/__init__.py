@@ -1,0 +1,1 @@
+"""Offline analysis of logged runs: metrics (pure), figures (matplotlib, lazy), reproduce."""

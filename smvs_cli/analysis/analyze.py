@@ -1,0 +1,140 @@
+"""``smvs analyze``: metrics and figures from bags alone (no re-simulation)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from ..bag.reader import BagData, read_bag
+from . import figures as fg
+from .metrics import diff_norm, norm, run_metrics
+
+__all__ = ["FORMATS", "analyze", "bag_metrics", "comparison_panels", "reference_for"]
+
+FORMATS = ("png", "pdf", "svg")
+
+
+def bag_metrics(b: BagData) -> dict[str, Any]:
+    cam = b.camera_p_m if len(b.camera_p_m) else None
+    m = run_metrics(b.t_s, b.e, b.phi, b.qd_rad_s, cam, b.config, b.summary)
+    return {"bag": str(b.path), "label": b.label, **m}
+
+
+def reference_for(b: BagData, bags: Sequence[BagData]) -> BagData | None:
+    """The run an SMC run ``b`` is compared with: its continuous equivalent (same task, Ts and
+    errors) if logged, else that law with other settings, else another run of the same task
+    and law order; None when there is nothing comparable."""
+    same_task = [x for x in bags if x is not b and x.task == b.task]
+    want = b.config.get("law", {}).get("equivalent")
+    cands = [x for x in same_task if x.controller == want]
+    for x in cands:
+        if x.errors == b.errors and x.ts_s == b.ts_s:
+            return x
+    if cands:
+        return cands[0]
+    same_order = [x for x in same_task if x.order == b.order]
+    return same_order[0] if same_order else None
+
+
+def comparison_panels(bags: Sequence[BagData]) -> list[fg.Panel]:
+    """||e|| of every run (log scale), and ||qd - qd_ref|| or ||qdd - qdd_ref|| of each SMC
+    run against its reference (log scale). Labelled from each bag's recorded configuration."""
+    tasks = len({b.task for b in bags}) > 1
+    ts = len({b.ts_s for b in bags}) > 1
+
+    def label(b: BagData) -> str:
+        return (f"{b.task}: " if tasks else "") + fg.run_label(b, ts=ts)
+
+    def style(b: BagData) -> dict[str, Any]:
+        return {"linestyle": fg.style_of(b)["linestyle"]}
+
+    e_panel = fg.Panel(
+        "norm of the tracking error",
+        r"$\|e\|$ (m, rad)",
+        [fg.Curve(b.t_s, norm(b.e), label(b), style(b)) for b in bags],
+        logy=True,
+    )
+    diffs: list[fg.Curve] = []
+    units = set()
+    for b in bags:
+        ref = reference_for(b, bags) if b.sliding else None
+        if ref is None:
+            continue
+        attr, name, unit = fg.compared_quantity(b)
+        t, d = diff_norm(b.t_s, getattr(b, attr), ref.t_s, getattr(ref, attr))
+        units.add((name, unit))
+        diffs.append(fg.Curve(t, d, f"{label(b)} vs {fg.run_label(ref)}", style(b)))
+    panels = [e_panel]
+    if diffs:
+        ylabel = " or ".join(rf"$\|\Delta {n[1:-1]}\|$ ({u})" for n, u in sorted(units))
+        panels.append(
+            fg.Panel("norm of the difference from the reference run", ylabel, diffs, logy=True)
+        )
+    return panels
+
+
+def analyze(
+    paths: Sequence[str | Path],
+    out_dir: str | Path | None = None,
+    fmt: str = "png",
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Read the bags, compute their metrics, and (when ``out_dir`` is given) write per-run
+    figures ``<stem>-run.<fmt>``, ``<stem>-paths.<fmt>`` and, for several bags,
+    ``comparison.<fmt>``. Returns ``{"metrics": [...], "figures": [...]}``."""
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown figure format {fmt!r} (one of {', '.join(FORMATS)})")
+    if not paths:
+        raise ValueError("no bag given")
+    bags = []
+    for i, p in enumerate(paths):
+        bags.append(read_bag(p))
+        if progress:
+            progress(i + 1, len(paths) + (len(paths) + 1 if out_dir else 0))
+    metrics = [bag_metrics(b) for b in bags]
+    written: list[str] = []
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        stems = _unique_stems(bags)
+        for i, (b, stem) in enumerate(zip(bags, stems, strict=True)):
+            title = f"{b.task} task, {fg.run_label(b)} ({b.path.name})"
+            written.append(
+                str(
+                    fg.columns_figure(
+                        [b], ["e_t", "e_r", "cmd_int", "phi"], out / f"{stem}-run.{fmt}", title
+                    )
+                )
+            )
+            if len(b.camera_p_m) and b.points_u_px.size:
+                written.append(str(fg.paths_figure(b, out / f"{stem}-paths.{fmt}", title)))
+            if progress:
+                progress(len(paths) + i + 1, 2 * len(paths) + 1)
+        if len(bags) > 1:
+            written.append(
+                str(
+                    fg.panel_figure(
+                        comparison_panels(bags),
+                        out / f"comparison.{fmt}",
+                        ncols=2,
+                        title="comparison of "
+                        + ", ".join(sorted({b.task for b in bags}))
+                        + " runs",
+                    )
+                )
+            )
+        if progress:
+            progress(2 * len(paths) + 1, 2 * len(paths) + 1)
+    return {"metrics": metrics, "figures": written}
+
+
+def _unique_stems(bags: Sequence[BagData]) -> list[str]:
+    seen: dict[str, int] = {}
+    out = []
+    for b in bags:
+        s = b.path.stem
+        n = seen.get(s, 0)
+        seen[s] = n + 1
+        out.append(s if n == 0 else f"{s}-{n}")
+    return out

@@ -1,0 +1,274 @@
+"""The paper's figures from logged runs. matplotlib is imported inside the functions (Agg).
+
+Every function takes :class:`~smvs_cli.bag.reader.BagData` runs (or curves computed from them)
+and writes one figure file; the format follows the file suffix (png, pdf, svg).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .metrics import norm
+
+__all__ = [
+    "Curve",
+    "Panel",
+    "columns_figure",
+    "panel_figure",
+    "paths_figure",
+    "run_label",
+    "style_of",
+]
+
+JAC_TEX = {
+    "pinv": r"$J_s^{+}$",
+    "transpose": r"$J_s^{T}$",
+    "dls": "DLS",
+    "adjsat": "adj-sat",
+    "svd": "t-SVD",
+}
+ORDER_QTY = {1: ("q", "rad"), 2: (r"$\dot{q}$", "rad/s"), 3: (r"$\ddot{q}$", r"rad/s$^2$")}
+PHI_NAME = {0: r"$\phi$", 1: r"$\phi_a$", 2: r"$\phi_j$"}
+PHI_SUB = {0: "", 1: "a,", 2: "j,"}
+E_T = [r"$e_{T,x}$", r"$e_{T,y}$", r"$e_{T,z}$"]
+E_R = [r"$e_{R,x}$", r"$e_{R,y}$", r"$e_{R,z}$"]
+JOINTS = ["A1", "A2", "A3", "A4", "A5", "A6"]
+DPI = 130
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update(
+        {
+            "font.size": 9,
+            "axes.titlesize": 9.5,
+            "legend.fontsize": 7.5,
+            "axes.grid": True,
+            "grid.alpha": 0.3,
+        }
+    )
+    return plt
+
+
+def run_label(b: Any, errors: bool = True, ts: bool = False) -> str:
+    """'smc-acc J_s^+', 'cont-vel', plus the modeling errors and Ts when asked."""
+    parts = [b.controller]
+    if b.sliding or b.jacobian != "pinv":
+        parts.append(JAC_TEX.get(b.jacobian, b.jacobian))
+    if errors and b.errors:
+        parts.append(", ".join(f"{k}={v:g}" for k, v in b.errors.items()))
+    if ts:
+        parts.append(f"Ts = {b.ts_s * 1e3:g} ms")
+    return " ".join(parts)
+
+
+def style_of(b: Any) -> dict[str, Any]:
+    """The paper's line styles: continuous solid blue, J^+ dashed magenta, J^T dotted red."""
+    if not b.sliding:
+        return {"color": "tab:blue", "linestyle": "-"}
+    if b.jacobian == "transpose":
+        return {"color": "tab:red", "linestyle": ":"}
+    return {"color": "m", "linestyle": "--"}
+
+
+@dataclass
+class Curve:
+    t: Any
+    y: Any
+    label: str
+    style: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Panel:
+    title: str
+    ylabel: str
+    curves: list[Curve]
+    logy: bool = False
+    xlabel: str = "t (s)"
+
+
+def _save(fig: Any, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def panel_figure(
+    panels: Sequence[Panel], path: str | Path, ncols: int = 2, title: str = ""
+) -> Path:
+    """A grid of time plots, one legend per panel."""
+    plt = _plt()
+    nrows = -(-len(panels) // ncols)
+    fig, axes = plt.subplots(
+        nrows,
+        ncols,
+        figsize=(4.6 * ncols, 3.0 * nrows + 0.5),
+        squeeze=False,
+        layout="constrained",
+    )
+    for ax, p in zip(axes.flat, panels, strict=False):
+        for c in p.curves:
+            ax.plot(c.t, c.y, label=c.label, **{"linewidth": 1.0, **c.style})
+        if p.logy:
+            ax.set_yscale("log", nonpositive="mask")
+        ax.set_title(p.title)
+        ax.set_xlabel(p.xlabel)
+        ax.set_ylabel(p.ylabel)
+        n_lab = sum(1 for c in p.curves if c.label)
+        if n_lab:
+            ax.legend(loc="best", ncol=2 if n_lab > 4 else 1, framealpha=0.75)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.set_visible(False)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, Path(path))
+
+
+def _component_panel(b: Any, kind: str) -> Panel:
+    t = b.t_s
+    tag = run_label(b, errors=True)
+    if kind == "e_t":
+        curves = [Curve(t, b.e[:, i], E_T[i]) for i in range(3)]
+        return Panel(f"translation error $e_T$: {tag}", "$e_T$ (m)", curves)
+    if kind == "e_r":
+        curves = [Curve(t, b.e[:, 3 + i], E_R[i]) for i in range(3)]
+        return Panel(f"rotation error $e_R$ (θu): {tag}", "$e_R$ (rad)", curves)
+    if kind == "e":
+        curves = [Curve(t, b.e[:, i], (E_T + E_R)[i]) for i in range(6)]
+        return Panel(f"error e: {tag}", "e (m, rad)", curves)
+    if kind == "cmd_int":
+        name, unit = ORDER_QTY[b.order]
+        curves = [Curve(t, b.command_integral[:, i], JOINTS[i]) for i in range(6)]
+        return Panel(f"joint {_qty_word(b.order)} {name}: {tag}", f"{name} ({unit})", curves)
+    if kind == "phi":
+        surf = int(b.config.get("law", {}).get("surface_order", 1))
+        name = PHI_NAME.get(surf, r"$\phi$")
+        sub = PHI_SUB.get(surf, "")
+        curves = [Curve(t, b.phi[:, i], rf"$\phi_{{{sub}{i + 1}}}$") for i in range(6)]
+        if b.sliding and np.isfinite(b.ts_s):
+            band = b.ts_s * b.u_plus
+            for sgn in (1, -1):
+                curves.append(
+                    Curve(
+                        t[[0, -1]],
+                        [sgn * band] * 2,
+                        "±Ts u+" if sgn > 0 else "",
+                        {"color": "k", "linestyle": "--", "linewidth": 0.8},
+                    )
+                )
+        return Panel(f"constraint function {name}: {tag}", f"{name} (m, rad)", curves)
+    if kind == "command":
+        name, unit = {
+            1: ("$\\dot q_c$", "rad/s"),
+            2: ("$\\ddot q_c$", "rad/s$^2$"),
+            3: ("$\\dddot q_c$", "rad/s$^3$"),
+        }[b.order]
+        curves = [Curve(t, b.command[:, i], JOINTS[i]) for i in range(6)]
+        return Panel(f"commanded signal {name}: {tag}", f"{name} ({unit})", curves)
+    raise ValueError(f"unknown panel kind {kind!r}")
+
+
+def _qty_word(order: int) -> str:
+    return {1: "positions", 2: "speeds", 3: "accelerations"}[order]
+
+
+def columns_figure(
+    bags: Sequence[Any], rows: Sequence[str], path: str | Path, title: str = ""
+) -> Path:
+    """One column per run, one row per quantity (e_t, e_r, e, cmd_int, phi, command);
+    a single run with four rows is laid out 2 x 2 as in the paper."""
+    panels = []
+    if len(bags) == 1:
+        panels = [_component_panel(bags[0], k) for k in rows]
+        return panel_figure(panels, path, ncols=2 if len(rows) > 1 else 1, title=title)
+    for k in rows:
+        panels.extend(_component_panel(b, k) for b in bags)
+    return panel_figure(panels, path, ncols=len(bags), title=title)
+
+
+def _frame(ax: Any, p: Any, R: Any, name: str, scale: float = 0.05) -> None:
+    for i, col in enumerate(("r", "g", "b")):
+        d = R[:, i] * scale
+        ax.plot(
+            [p[0], p[0] + d[0]], [p[1], p[1] + d[1]], [p[2], p[2] + d[2]], color=col, linewidth=1.2
+        )
+    ax.text(p[0], p[1], p[2], f" {name}", fontsize=8)
+
+
+def paths_figure(b: Any, path: str | Path, title: str = "") -> Path:
+    """Image-plane marker paths (left) and the 3D camera and target paths in F (right)."""
+    plt = _plt()
+    fig = plt.figure(figsize=(10, 4.4), layout="constrained")
+    ax1 = fig.add_subplot(1, 2, 1)
+    cam = b.config.get("camera", {})
+    W, H = cam.get("width_px", 640), cam.get("height_px", 480)
+    if b.points_u_px.size:
+        u, v = b.points_u_px, b.points_v_px
+        for j in range(u.shape[1]):
+            ax1.plot(
+                u[:, j], v[:, j], "m-", linewidth=1.0, label="marker paths" if j == 0 else None
+            )
+        ax1.plot(u[0], v[0], "ko", markersize=5, label="initial")
+        ax1.plot(u[-1], v[-1], "x", color="tab:green", markersize=8, mew=2, label="final")
+    ax1.set_xlim(0, W)
+    ax1.set_ylim(H, 0)
+    ax1.set_aspect("equal")
+    ax1.set_xlabel("u (px)")
+    ax1.set_ylabel("v (px)")
+    ax1.set_title(f"image plane ({W} x {H} px): {run_label(b)}")
+    ax1.legend(loc="best")
+
+    ax2 = fig.add_subplot(1, 2, 2, projection="3d")
+    pc, pt = b.camera_p_m, b.target_p_m
+    ax2.plot(pc[:, 0], pc[:, 1], pc[:, 2], "m-", linewidth=1.5, label="camera C")
+    ax2.plot(*np.stack([pc[0], pc[-1]]).T, "k:", linewidth=1.0, label="straight segment")
+    moving = len(pt) > 1 and float(np.ptp(pt, axis=0).max()) > 1e-6
+    if moving:
+        ax2.plot(pt[:, 0], pt[:, 1], pt[:, 2], "m--", linewidth=1.2, label="object O")
+        _frame(ax2, pt[0], b.target_R[0], "O_i")
+        _frame(ax2, pt[-1], b.target_R[-1], "O_f")
+        _frame(ax2, pc[0], b.camera_R[0], "C_i")
+        _frame(ax2, pc[-1], b.camera_R[-1], "C_f")
+    else:
+        _frame(ax2, pt[0], b.target_R[0], "O")
+        _frame(ax2, pc[0], b.camera_R[0], "C")
+        _frame(ax2, pc[-1], b.camera_R[-1], "C* (end)")
+    pts = np.concatenate([pc, pt])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 0.05) * 1.1
+    ax2.set_xlim(mid[0] - half, mid[0] + half)
+    ax2.set_ylim(mid[1] - half, mid[1] + half)
+    ax2.set_zlim(mid[2] - half, mid[2] + half)
+    ax2.set_xlabel("x (m)")
+    ax2.set_ylabel("y (m)")
+    ax2.set_zlabel("z (m)")
+    ax2.set_title("3D paths in frame F")
+    ax2.legend(loc="upper left")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, Path(path))
+
+
+def compared_quantity(b: Any) -> tuple[str, str, str]:
+    """The joint quantity an SMC run is compared on: qd (acc) or qdd (jerk)."""
+    if b.order >= 3:
+        return "qdd_rad_s2", r"$\ddot{q}$", r"rad/s$^2$"
+    return "qd_rad_s", r"$\dot{q}$", "rad/s"
+
+
+def error_norm_curve(b: Any, **label_kw: Any) -> Curve:
+    return Curve(b.t_s, norm(b.e), run_label(b, **label_kw), style_of(b))

@@ -1,0 +1,638 @@
+"""``smvs reproduce``: every simulated experiment of the paper (Fig 2-12), logged to bags, the
+figures and the claims C1-C7 of SPEC section 9, all computed back from the bags.
+
+Scenarios that share a sampling time and duration run as one batch (one ``simulate()`` call);
+the batches run in up to two worker processes, each logging its runs to ``DIR/bags/``. The
+figures and claims are then made from the bags alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..bag.reader import BagData, read_bag
+from . import figures as fg
+from .metrics import diff_norm, norm, path_deviation, reaching_index
+
+__all__ = ["CLAIM_IDS", "FIGURES", "Experiment", "reproduce", "select_figures"]
+
+SAMPLE_INTERVAL_S = 0.02  # logged sample interval (metrics of the simulator use every step)
+CASES = ("a", "b", "c", "d", "e", "f")
+CASE_TEXT = {
+    "a": "(a) ideal",
+    "b": "(b) ce = 0.2",
+    "c": "(c) te = 0.4",
+    "d": "(d) mde = 0.05 m, mre = 0.35 rad",
+    "e": "(e) dhe = 0.2",
+    "f": "(f) qe = 0.175 rad",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """One simulated run: task, law, Jacobian map, error case, sampling time."""
+
+    task: str  # positioning | tracking
+    controller: str
+    jacobian: str = "pinv"
+    case: str = "a"  # a-f (Fig 10/11) or "all" (Fig 12)
+    ts_s: float = 1e-3
+
+    @property
+    def key(self) -> str:
+        t = "pos" if self.task == "positioning" else "trk"
+        ts = f"ts{self.ts_s * 1e3:g}ms".replace(".", "p")
+        return f"{t}-{self.controller}-{self.jacobian}-{self.case}-{ts}"
+
+    @property
+    def group(self) -> tuple[str, float]:
+        return (self.task, self.ts_s)
+
+
+def _X(task: str, ctl: str, jac: str = "pinv", case: str = "a", ts: float = 1e-3) -> Experiment:
+    return Experiment(task, ctl, jac, case, ts)
+
+
+def _smc_pair(task: str, ctl: str, case: str = "a", ts: float = 1e-3) -> list[Experiment]:
+    return [_X(task, ctl, "pinv", case, ts), _X(task, ctl, "transpose", case, ts)]
+
+
+def _cases(order: str) -> list[Experiment]:
+    smc, cont = ("smc-acc", "cont-vel") if order == "acc" else ("smc-jerk", "cont-acc")
+    out = []
+    for c in CASES:
+        out += [*_smc_pair("tracking", smc, c), _X("tracking", cont, case=c)]
+    return out
+
+
+FIGURES: dict[str, tuple[str, list[Experiment]]] = {
+    "fig02": (
+        "Positioning: image-plane marker paths and 3D camera path (smc-acc, J+)",
+        [_X("positioning", "smc-acc")],
+    ),
+    "fig03": (
+        "Positioning, smc-acc with J+ and J^T: e_T, e_R, joint speeds qd, phi_a",
+        _smc_pair("positioning", "smc-acc"),
+    ),
+    "fig04": (
+        "Positioning, smc-jerk with J+ and J^T: e_T, e_R, joint accelerations qdd, phi_j",
+        _smc_pair("positioning", "smc-jerk"),
+    ),
+    "fig05": (
+        "Positioning, SMC vs continuous equivalent: ||qd_sm - qd_cont||, ||e_sm - e_cont|| "
+        "(acc), ||qdd_sm - qdd_cont||, ||e_sm - e_cont|| (jerk), log scale",
+        [
+            *_smc_pair("positioning", "smc-acc"),
+            _X("positioning", "cont-vel"),
+            *_smc_pair("positioning", "smc-jerk"),
+            _X("positioning", "cont-acc"),
+        ],
+    ),
+    "fig06": (
+        "Tracking: image plane and 3D object and camera paths (smc-acc, J+)",
+        [_X("tracking", "smc-acc")],
+    ),
+    "fig07": (
+        "Tracking, smc-acc with J+ and J^T: joint speeds qd, error e, phi_a",
+        _smc_pair("tracking", "smc-acc"),
+    ),
+    "fig08": (
+        "Tracking, smc-jerk with J+ and J^T: joint accelerations qdd, error e, phi_j",
+        _smc_pair("tracking", "smc-jerk"),
+    ),
+    "fig09": (
+        "Tracking, SMC vs continuous equivalent: ||qd_sm - qd_cont|| (acc), "
+        "||qdd_sm - qdd_cont|| (jerk), log scale",
+        [
+            *_smc_pair("tracking", "smc-acc"),
+            _X("tracking", "cont-vel"),
+            *_smc_pair("tracking", "smc-jerk"),
+            _X("tracking", "cont-acc"),
+        ],
+    ),
+    "fig10": (
+        "Tracking, modeling error cases (a)-(f): ||e|| of smc-acc (J+, J^T) and cont-vel, log",
+        _cases("acc"),
+    ),
+    "fig11": (
+        "Tracking, modeling error cases (a)-(f): ||e|| of smc-jerk (J+, J^T) and cont-acc, log",
+        _cases("jerk"),
+    ),
+    "fig12": (
+        "Tracking, all errors combined: ||e|| of smc-jerk (J+, J^T) and cont-acc at "
+        "Ts = 1 ms and 0.1 ms, log scale",
+        [
+            *_smc_pair("tracking", "smc-jerk", "all"),
+            _X("tracking", "cont-acc", case="all"),
+            *_smc_pair("tracking", "smc-jerk", "all", 1e-4),
+            _X("tracking", "cont-acc", case="all", ts=1e-4),
+        ],
+    ),
+}
+
+CLAIMS: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "C1": ("PBVS camera path is a straight line in 3D from C to C*", "Fig 2", ("fig02",)),
+    "C2": (
+        "SMC and its continuous equivalent give nearly the same qd (acc) / qdd (jerk) in "
+        "sliding mode",
+        "Fig 5, 9",
+        ("fig05", "fig09"),
+    ),
+    "C3": (
+        "in positioning, the deviation of the SMC's e from its continuous equivalent's e is "
+        "about 10x larger with J^T than with J^+",
+        "Sec 9.2, Fig 5 (2)",
+        ("fig05",),
+    ),
+    "C4": (
+        "tracking error always below 0.7 mm for SMC (ideal case)",
+        "Sec 10.2",
+        ("fig07", "fig08"),
+    ),
+    "C5": (
+        "chattering band about Ts u+ (41), larger with J^T",
+        "Sec 4.5, 10.2",
+        ("fig07", "fig08"),
+    ),
+    "C6": (
+        "under each modeling error (b)-(f), SMC J^+ error stays about as in (a); the "
+        "continuous law's grows by orders of magnitude; SMC J^T in between",
+        "Fig 10, 11",
+        ("fig10", "fig11"),
+    ),
+    "C7": (
+        "all errors combined: Ts 1 ms -> 0.1 ms cuts the SMC error about 10x; the continuous "
+        "error stays",
+        "Fig 12",
+        ("fig12",),
+    ),
+}
+CLAIM_IDS = tuple(CLAIMS)
+
+
+def select_figures(only: str | Sequence[str] | None) -> list[str]:
+    """Figure ids from ``--only`` (comma-separated, ``fig05`` or ``5``); all when None."""
+    if only is None:
+        return list(FIGURES)
+    items = only.split(",") if isinstance(only, str) else list(only)
+    out: list[str] = []
+    for raw in items:
+        s = raw.strip().lower()
+        if not s:
+            continue
+        fid = s if s.startswith("fig") else f"fig{int(s):02d}" if s.isdigit() else s
+        if fid not in FIGURES:
+            raise ValueError(
+                f"--only: unknown figure id {raw.strip()!r} (one of {', '.join(FIGURES)})"
+            )
+        if fid not in out:
+            out.append(fid)
+    if not out:
+        raise ValueError("--only: no figure id given")
+    return out
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def _config(x: Experiment) -> Any:
+    from ..config import ErrorsConfig, load_task, replace_task
+    from ..sim.bench import ALL_ERRORS, ERROR_CASES
+
+    errs = ALL_ERRORS if x.case == "all" else ERROR_CASES[x.case]
+    return replace_task(
+        load_task(x.task),
+        controller=x.controller,
+        jacobian=x.jacobian,
+        ts_s=x.ts_s,
+        errors=ErrorsConfig(**errs),
+    )
+
+
+def _run_batch(exps: Sequence[Experiment], bag_dir: str, command_line: str) -> dict[str, Any]:
+    """Worker: simulate one batch (same Ts and duration), log every run to a bag."""
+    from ..bag.sim_log import write_sim_bag
+    from ..sim import simulate
+
+    cfgs = [_config(x) for x in exps]
+    dur = cfgs[0].duration_s
+    max_records = round(dur / SAMPLE_INTERVAL_S) + 1
+    t0 = time.perf_counter()
+    result = simulate(cfgs, max_records=max_records)
+    t_sim = time.perf_counter() - t0
+    paths = {}
+    for i, x in enumerate(exps):
+        p = Path(bag_dir) / f"{x.key}.mcap"
+        write_sim_bag(p, result, i, command_line=command_line)
+        paths[x.key] = str(p)
+    return {
+        "keys": [x.key for x in exps],
+        "paths": paths,
+        "sim_wall_s": t_sim,
+        "log_wall_s": time.perf_counter() - t0 - t_sim,
+        "steps": result.steps,
+        "scenarios": len(exps),
+    }
+
+
+def _batches(exps: Sequence[Experiment]) -> list[list[Experiment]]:
+    """Group by (task, Ts); split the 1 ms tracking set by law order so that two workers share
+    the load; longest first."""
+    groups: dict[tuple[str, float, str], list[Experiment]] = {}
+    for x in exps:
+        sub = ""
+        if x.task == "tracking" and x.ts_s == 1e-3 and len(exps) > 12:
+            sub = "jerk" if x.controller in ("smc-jerk", "cont-acc") else "acc"
+        groups.setdefault((x.task, x.ts_s, sub), []).append(x)
+
+    def cost(g: list[Experiment]) -> float:
+        steps = _config(g[0]).duration_s / g[0].ts_s
+        return steps * (1.0 + 0.3 * len(g))  # per-step overhead plus per-scenario work
+
+    return sorted(groups.values(), key=cost, reverse=True)
+
+
+def reproduce(
+    out_dir: str | Path = "reproduce",
+    only: str | Sequence[str] | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+    workers: int | None = None,
+    command_line: str = "smvs reproduce",
+) -> dict[str, Any]:
+    """Run the experiments of the selected figures, log them, write figures and claims.
+
+    ``progress(done, total, what)`` counts experiments (scenarios). Returns a report with the
+    figure paths, the claims and the wall times.
+    """
+    t_start = time.perf_counter()
+    fig_ids = select_figures(only)
+    out = Path(out_dir)
+    bag_dir = out / "bags"
+    bag_dir.mkdir(parents=True, exist_ok=True)
+    exps: dict[str, Experiment] = {}
+    for fid in fig_ids:
+        for x in FIGURES[fid][1]:
+            exps.setdefault(x.key, x)
+    batches = _batches(list(exps.values()))
+    total = len(exps)
+    done = 0
+    if progress:
+        progress(0, total, "simulating")
+    n_workers = workers or min(2, len(batches), os.cpu_count() or 1)
+    runs: list[dict[str, Any]] = []
+    if n_workers <= 1:
+        for b in batches:
+            runs.append(_run_batch(b, str(bag_dir), command_line))
+            done += len(b)
+            if progress:
+                progress(done, total, "simulating")
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+        with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
+            futs = [pool.submit(_run_batch, b, str(bag_dir), command_line) for b in batches]
+            for fut in as_completed(futs):
+                r = fut.result()
+                runs.append(r)
+                done += r["scenarios"]
+                if progress:
+                    progress(done, total, "simulating")
+    t_runs = time.perf_counter() - t_start
+
+    paths = {k: v for r in runs for k, v in r["paths"].items()}
+    need_poses = {x.key for fid in ("fig02", "fig06") if fid in fig_ids for x in FIGURES[fid][1]}
+    bags = {k: read_bag(p, poses=k in need_poses) for k, p in paths.items()}
+    figs = {}
+    for i, fid in enumerate(fig_ids):
+        figs[fid] = str(make_figure(fid, bags, out / f"{fid}.png"))
+        if progress:
+            progress(i + 1, len(fig_ids), "figures")
+    claims = evaluate_claims(bags, fig_ids)
+    wall = time.perf_counter() - t_start
+    report = {
+        "figures": figs,
+        "claims": claims,
+        "bags": sorted(paths.values()),
+        "batches": [
+            {k: r[k] for k in ("scenarios", "steps", "sim_wall_s", "log_wall_s")} for r in runs
+        ],
+        "runs_wall_s": t_runs,
+        "wall_s": wall,
+    }
+    (out / "claims.json").write_text(json.dumps(claims, indent=2) + "\n")
+    (out / "claims.md").write_text(claims_markdown(claims, wall))
+    return report
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def _get(bags: dict[str, BagData], x: Experiment) -> BagData:
+    return bags[x.key]
+
+
+def make_figure(fid: str, bags: dict[str, BagData], path: Path) -> Path:
+    desc, exps = FIGURES[fid]
+    B = [_get(bags, x) for x in exps]
+    title = f"{fid.replace('fig', 'Fig ')}: {desc}"
+    if fid in ("fig02", "fig06"):
+        return fg.paths_figure(B[0], path, title)
+    if fid in ("fig03", "fig04"):
+        return fg.columns_figure(B, ["e_t", "e_r", "cmd_int", "phi"], path, title)
+    if fid in ("fig07", "fig08"):
+        return fg.columns_figure(B, ["cmd_int", "e", "phi"], path, title)
+    if fid == "fig05":
+        panels = []
+        for smc, cont in ((B[0:2], B[2]), (B[3:5], B[5])):
+            attr, name, unit = fg.compared_quantity(smc[0])
+            sym = name[1:-1]
+            panels.append(
+                _diff_panel(
+                    f"{smc[0].controller} vs {cont.controller}: {name}",
+                    smc,
+                    cont,
+                    attr,
+                    rf"$\|{sym}_{{sm}} - {sym}_{{cont}}\|$ ({unit})",
+                )
+            )
+            panels.append(
+                _diff_panel(
+                    f"{smc[0].controller} vs {cont.controller}: e",
+                    smc,
+                    cont,
+                    "e",
+                    r"$\|e_{sm} - e_{cont}\|$ (m, rad)",
+                )
+            )
+        return fg.panel_figure(panels, path, ncols=2, title=title)
+    if fid == "fig09":
+        panels = []
+        for smc, cont in ((B[0:2], B[2]), (B[3:5], B[5])):
+            attr, name, unit = fg.compared_quantity(smc[0])
+            sym = name[1:-1]
+            panels.append(
+                _diff_panel(
+                    f"{smc[0].controller} vs {cont.controller}: {name}",
+                    smc,
+                    cont,
+                    attr,
+                    rf"$\|{sym}_{{sm}} - {sym}_{{cont}}\|$ ({unit})",
+                )
+            )
+        return fg.panel_figure(panels, path, ncols=2, title=title)
+    if fid in ("fig10", "fig11"):
+        panels = []
+        for i, c in enumerate(CASES):
+            trio = B[3 * i : 3 * i + 3]
+            panels.append(
+                fg.Panel(
+                    CASE_TEXT[c],
+                    r"$\|e\|$ (m, rad)",
+                    [fg.error_norm_curve(b, errors=False) for b in (trio[2], trio[0], trio[1])],
+                    logy=True,
+                )
+            )
+        return fg.panel_figure(panels, path, ncols=3, title=title)
+    if fid == "fig12":
+        panels = []
+        for trio, ts in ((B[0:3], "1 ms"), (B[3:6], "0.1 ms")):
+            panels.append(
+                fg.Panel(
+                    f"all errors combined, Ts = {ts}",
+                    r"$\|e\|$ (m, rad)",
+                    [fg.error_norm_curve(b, errors=False) for b in (trio[2], trio[0], trio[1])],
+                    logy=True,
+                )
+            )
+        return fg.panel_figure(panels, path, ncols=2, title=title)
+    raise ValueError(f"unknown figure id {fid!r}")  # pragma: no cover - validated before
+
+
+def _diff_panel(
+    title: str, smc: Sequence[BagData], cont: BagData, attr: str, ylabel: str
+) -> fg.Panel:
+    curves = []
+    for b in smc:
+        t, d = diff_norm(b.t_s, getattr(b, attr), cont.t_s, getattr(cont, attr))
+        curves.append(fg.Curve(t, d, f"{fg.run_label(b)} vs {cont.controller}", fg.style_of(b)))
+    return fg.Panel(title, ylabel, curves, logy=True)
+
+
+# ----------------------------------------------------------------------------- claims
+
+
+def _exp(task: str, ctl: str, jac: str = "pinv", case: str = "a", ts: float = 1e-3) -> str:
+    return Experiment(task, ctl, jac, case, ts).key
+
+
+def _summary(b: BagData, key: str) -> float:
+    """A per-step metric from the simulator's summary recorded in the bag."""
+    v = b.summary.get(key)
+    if v is None:
+        raise ValueError(f"{b.path}: the recorded summary has no {key!r}")
+    return float(v)
+
+
+def _sliding_ratio(smc: BagData, cont: BagData) -> float:
+    """max over the sliding phase of ||x_smc - x_cont|| / max ||x_cont||, x = qd or qdd."""
+    attr, _, _ = fg.compared_quantity(smc)
+    k0 = reaching_index(smc.phi, smc.ts_s, smc.u_plus) or 0
+    _, d = diff_norm(smc.t_s, getattr(smc, attr), cont.t_s, getattr(cont, attr))
+    return float(d[k0:].max() / norm(getattr(cont, attr)).max())
+
+
+def _e_dev(smc: BagData, cont: BagData) -> float:
+    return float(diff_norm(smc.t_s, smc.e, cont.t_s, cont.e)[1].max())
+
+
+def _claim(cid: str, measured: dict[str, Any], threshold: str, ok: bool) -> dict[str, Any]:
+    text, paper, _ = CLAIMS[cid]
+    return {
+        "id": cid,
+        "claim": text,
+        "paper": paper,
+        "measured": measured,
+        "threshold": threshold,
+        "pass": bool(ok),
+    }
+
+
+def evaluate_claims(bags: dict[str, BagData], fig_ids: Sequence[str]) -> list[dict[str, Any]]:
+    """Claims C1-C7 whose experiments were run, from the bags. Numbers in SI units
+    (m, rad, rad/s); ||e|| mixes m and rad as the paper does."""
+    have = set(fig_ids)
+    out: list[dict[str, Any]] = []
+
+    def B(*a: Any, **k: Any) -> BagData:
+        return bags[_exp(*a, **k)]
+
+    def ready(cid: str) -> bool:
+        return all(f in have for f in CLAIMS[cid][2])
+
+    if ready("C1"):
+        b = B("positioning", "smc-acc")
+        dev = path_deviation(b.camera_p_m)
+        out.append(
+            _claim(
+                "C1",
+                {
+                    "path_deviation_max_m": dev,
+                    "run": "positioning smc-acc pinv",
+                    "sample_interval_s": _interval(b),
+                },
+                "camera path deviation from the straight segment C -> C* < 1 mm (1e-3 m)",
+                dev < 1e-3,
+            )
+        )
+    if ready("C2"):
+        m: dict[str, Any] = {}
+        for task in ("positioning", "tracking"):
+            for smc, cont in (("smc-acc", "cont-vel"), ("smc-jerk", "cont-acc")):
+                for jac in ("pinv", "transpose"):
+                    r = _sliding_ratio(B(task, smc, jac), B(task, cont))
+                    m[f"{task} {smc} {jac} vs {cont}"] = r
+        pinv = [v for k, v in m.items() if " pinv " in k]
+        out.append(
+            _claim(
+                "C2",
+                {"ratio_max_diff_over_max_cont": m},
+                "with J^+, both orders, both tasks: max over the sliding phase of "
+                "||qd_smc - qd_cont|| (qdd for jerk) <= 5 % of max ||qd_cont|| (ratio <= 0.05); "
+                "J^T ratios reported only",
+                max(pinv) <= 0.05,
+            )
+        )
+    if ready("C3"):
+        m = {}
+        ok = True
+        for smc, cont in (("smc-acc", "cont-vel"), ("smc-jerk", "cont-acc")):
+            dp = _e_dev(B("positioning", smc, "pinv"), B("positioning", cont))
+            dt = _e_dev(B("positioning", smc, "transpose"), B("positioning", cont))
+            m[f"{smc} pinv: max ||e_smc - e_cont||"] = dp
+            m[f"{smc} transpose: max ||e_smc - e_cont||"] = dt
+            m[f"{smc} ratio transpose/pinv"] = dt / dp
+            ok = ok and dt / dp >= 3.0
+        out.append(
+            _claim(
+                "C3",
+                m,
+                "ratio (J^T over J^+) of max over time ||e_smc - e_cont|| >= 3, both orders",
+                ok,
+            )
+        )
+    if ready("C4"):
+        m = {
+            f"{c} pinv e_norm_max": _summary(B("tracking", c), "e_norm_max")
+            for c in ("smc-acc", "smc-jerk")
+        }
+        out.append(
+            _claim(
+                "C4",
+                m,
+                "tracking, ideal case, J^+: max ||e|| < 0.7 mm (7e-4), every step",
+                max(m.values()) < 7e-4,
+            )
+        )
+    if ready("C5"):
+        m = {}
+        ok = True
+        for c in ("smc-acc", "smc-jerk"):
+            bp, bt = B("tracking", c, "pinv"), B("tracking", c, "transpose")
+            pp = _summary(bp, "phi_abs_max_sm")
+            pt = _summary(bt, "phi_abs_max_sm")
+            lim = 1.5 * bp.ts_s * bp.u_plus
+            m[f"{c} pinv phi_abs_max_sm"] = pp
+            m[f"{c} pinv 1.5 Ts u+"] = lim
+            m[f"{c} transpose phi_abs_max_sm"] = pt
+            ok = ok and pp <= lim and pt > pp
+        out.append(
+            _claim(
+                "C5",
+                m,
+                "tracking, sliding phase, every step: max |phi_i| <= 1.5 Ts u+ with J^+ "
+                "(Ts = 1 ms, u+ = 0.5: 7.5e-4), and the J^T band larger than the J^+ band",
+                ok,
+            )
+        )
+    if ready("C6"):
+        m = {}
+        ok = True
+        for smc, cont in (("smc-acc", "cont-vel"), ("smc-jerk", "cont-acc")):
+            for c in CASES[1:]:
+                es = _summary(B("tracking", smc, "pinv", c), "e_norm_max")
+                et = _summary(B("tracking", smc, "transpose", c), "e_norm_max")
+                ec = _summary(B("tracking", cont, "pinv", c), "e_norm_max")
+                m[f"({c}) {smc} pinv"] = es
+                m[f"({c}) {smc} transpose"] = et
+                m[f"({c}) {cont}"] = ec
+                m[f"({c}) {cont} / {smc} pinv"] = ec / es
+                ok = ok and es < 1e-3 and ec >= 10.0 * es
+        out.append(
+            _claim(
+                "C6",
+                m,
+                "every case (b)-(f), both orders: SMC J^+ max ||e|| < 1 mm (1e-3) and "
+                "the continuous law's >= 10 x it (J^T reported only)",
+                ok,
+            )
+        )
+    if ready("C7"):
+        m = {}
+        for c in ("smc-jerk", "cont-acc"):
+            for jac in ("pinv", "transpose") if c == "smc-jerk" else ("pinv",):
+                e1 = _summary(B("tracking", c, jac, "all", 1e-3), "e_norm_max")
+                e01 = _summary(B("tracking", c, jac, "all", 1e-4), "e_norm_max")
+                m[f"{c} {jac} Ts=1ms"] = e1
+                m[f"{c} {jac} Ts=0.1ms"] = e01
+                m[f"{c} {jac} ratio 1ms/0.1ms"] = e1 / e01
+        rs = m["smc-jerk pinv ratio 1ms/0.1ms"]
+        rc = m["cont-acc pinv ratio 1ms/0.1ms"]
+        out.append(
+            _claim(
+                "C7",
+                m,
+                "max ||e||, all errors combined: smc-jerk J^+ falls >= 5x from Ts = 1 ms "
+                "to 0.1 ms, while cont-acc changes < 2x (ratio in (0.5, 2))",
+                rs >= 5.0 and 0.5 < rc < 2.0,
+            )
+        )
+    return out
+
+
+def _interval(b: BagData) -> float:
+    return float(np.median(np.diff(b.t_s))) if len(b.t_s) > 1 else float("nan")
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    if isinstance(v, dict):
+        return "<br>".join(f"{k}: {_fmt(x)}" for k, x in v.items())
+    return str(v)
+
+
+def claims_markdown(claims: Sequence[dict[str, Any]], wall_s: float | None = None) -> str:
+    lines = [
+        "# Claims of the paper, measured from the bags of `smvs reproduce`",
+        "",
+        "| id | claim | paper | measured | threshold | pass |",
+        "|---|---|---|---|---|---|",
+    ]
+    for c in claims:
+        lines.append(
+            f"| {c['id']} | {c['claim']} | {c['paper']} | {_fmt(c['measured'])} | "
+            f"{c['threshold']} | {'yes' if c['pass'] else '**no**'} |"
+        )
+    if wall_s is not None:
+        lines += ["", f"Wall time of the run that wrote this file: {wall_s:.1f} s."]
+    return "\n".join(lines) + "\n"
