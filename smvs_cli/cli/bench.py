@@ -10,17 +10,25 @@ from .common import user_errors, write_json
 
 
 def bench_cmd(
-    what: Annotated[str, typer.Argument(help="What to benchmark: sim.")] = "sim",
+    what: Annotated[str, typer.Argument(help="What to benchmark: sim or bag.")] = "sim",
     duration: Annotated[float, typer.Option(help="Simulated seconds per run.")] = 10.0,
     ts: Annotated[float, typer.Option(help="Sampling time (s).")] = 1e-3,
     repeats: Annotated[int, typer.Option(help="Runs of each; medians are reported.")] = 3,
     summary_json: Annotated[str | None, typer.Option(help="JSON to FILE or - (stdout).")] = None,
+    messages: Annotated[int, typer.Option(help="bag: messages to enqueue.")] = 20000,
+    rate: Annotated[
+        float | None, typer.Option(help="bag: pace the producer at this rate (Hz).")
+    ] = None,
 ) -> None:
-    """Measure the simulator: single-scenario steps/s and 18-scenario batch scenario-steps/s,
-    run alternately (side by side), medians over --repeats."""
+    """sim: single-scenario steps/s and 18-scenario batch scenario-steps/s,
+    run alternately (side by side), medians over --repeats. bag: the bag writer's enqueue
+    cost per message (median, p99) and its sustained messages/s."""
+    if what == "bag":
+        bench_bag_cmd(messages, rate, summary_json)
+        return
     with user_errors():
         if what != "sim":
-            raise ValueError(f"unknown benchmark {what!r} (available: sim)")
+            raise ValueError(f"unknown benchmark {what!r} (available: sim, bag)")
         if repeats < 1:
             raise ValueError(f"--repeats must be >= 1, got {repeats}")
         from ..sim.bench import bench_simulator
@@ -34,4 +42,21 @@ def bench_cmd(
             f"{repeats}); batch of {res['batch_scenarios']}: "
             f"{res['batch_scenario_steps_per_s_median']:.0f} scenario-steps/s; "
             f"ratio {res['batch_over_single_ratio']:.1f}"
+        )
+
+
+def bench_bag_cmd(messages: int, rate: float | None, summary_json: str | None) -> None:
+    """Bag writer: enqueue cost per message (median, p99) and sustained messages/s."""
+    with user_errors():
+        from ..bag.bench import bench_bag
+
+        res = bench_bag(messages, rate)
+    if summary_json is not None:
+        write_json(res, summary_json)
+    if summary_json != "-":
+        typer.echo(
+            f"bag writer, {res['messages']} ServoState messages: enqueue median "
+            f"{res['enqueue_us_median']:.2f} us, p99 {res['enqueue_us_p99']:.2f} us "
+            f"(build median {res['build_us_median']:.1f} us); writer sustained "
+            f"{res['writer_sustained_msgs_per_s']:.0f} msg/s"
         )

@@ -1,0 +1,81 @@
+"""Bag writer benchmark: the producer's enqueue cost and the writer thread's throughput."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import schema
+from .writer import BagWriter
+
+__all__ = ["bench_bag"]
+
+
+def bench_bag(messages: int = 20000, rate_hz: float | None = None) -> dict[str, Any]:
+    """Enqueue ``messages`` ServoState messages (the largest type) and time them.
+
+    The producer builds each message and enqueues it; ``put`` (the enqueue alone) is timed per
+    call. ``rate_hz`` paces the producer (as a real-time loop would); None: as fast as it can,
+    which measures the writer's sustained rate (messages written / time until the file is
+    closed).
+    """
+    if messages < 1:
+        raise ValueError(f"messages must be >= 1, got {messages}")
+    z = np.zeros(6)
+    put_ns = np.empty(messages, dtype=np.int64)
+    build_ns = np.empty(messages, dtype=np.int64)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "bench.mcap"
+        w = BagWriter(path)
+        ch = w.add_topic("/servo/state", "smvs_msgs/msg/ServoState")
+        period = 1.0 / rate_hz if rate_hz else 0.0
+        t_start = time.perf_counter()
+        for k in range(messages):
+            if period:
+                while time.perf_counter() < t_start + k * period:
+                    pass
+            t0 = time.perf_counter_ns()
+            msg = schema.servo_state(
+                k * 1000,
+                controller="smc-acc",
+                jacobian="pinv",
+                command_kind="acceleration",
+                s=z + k,
+                s_ref=z,
+                e=z + k,
+                ed=z,
+                edd=z,
+                phi=z,
+                command=z,
+                command_integral=z,
+                qdd=z,
+                u_plus=0.5,
+            )
+            t1 = time.perf_counter_ns()
+            w.put(ch, k * 1000, msg)
+            t2 = time.perf_counter_ns()
+            build_ns[k] = t1 - t0
+            put_ns[k] = t2 - t1
+        t_enqueued = time.perf_counter()
+        w.close()
+        t_closed = time.perf_counter()
+        size = path.stat().st_size
+    return {
+        "messages": messages,
+        "message_type": "smvs_msgs/msg/ServoState",
+        "rate_hz": rate_hz,
+        "enqueue_us_median": float(np.median(put_ns)) / 1e3,
+        "enqueue_us_p99": float(np.percentile(put_ns, 99)) / 1e3,
+        "enqueue_us_max": float(put_ns.max()) / 1e3,
+        "build_us_median": float(np.median(build_ns)) / 1e3,
+        "build_us_p99": float(np.percentile(build_ns, 99)) / 1e3,
+        "producer_s": t_enqueued - t_start,
+        "writer_sustained_msgs_per_s": messages / (t_closed - t_start),
+        "writer_busy_msgs_per_s": w.messages_written / w.busy_s if w.busy_s > 0 else None,
+        "flushes": w.flushes,
+        "file_bytes": size,
+    }
