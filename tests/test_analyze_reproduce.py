@@ -1,0 +1,52 @@
+"""``smvs reproduce --only``: a cheap subset end to end (simulate, log, figures, claims)."""
+
+import json
+from pathlib import Path
+
+import pytest
+from rosbags.highlevel import AnyReader
+from typer.testing import CliRunner
+
+from smvs_cli.analysis.reproduce import CLAIMS, FIGURES, select_figures
+from smvs_cli.cli.main import app
+
+runner = CliRunner()
+
+
+def test_select_figures_accepts_ids_and_numbers() -> None:
+    assert select_figures(None) == [f"fig{i:02d}" for i in range(2, 13)]
+    assert select_figures("7, fig08,fig07") == ["fig07", "fig08"]
+    with pytest.raises(ValueError, match="unknown figure id 'fig13'"):
+        select_figures("fig13")
+
+
+def test_every_claim_names_figures_that_exist() -> None:
+    assert list(CLAIMS) == [f"C{i}" for i in range(1, 8)]
+    for _, _, figs in CLAIMS.values():
+        assert set(figs) <= set(FIGURES)
+
+
+def test_reproduce_tracking_subset(tmp_path: Path) -> None:
+    """Fig 7 and 8 (4 tracking runs, 10 s at 1 ms, one batch): figures, bags, C4 and C5."""
+    out = tmp_path / "rep"
+    res = runner.invoke(
+        app, ["reproduce", "--out", str(out), "--only", "fig07,fig08", "--summary-json", "-"]
+    )
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    assert sorted(p.name for p in out.glob("fig*.png")) == ["fig07.png", "fig08.png"]
+    assert all((out / f).stat().st_size > 50_000 for f in ("fig07.png", "fig08.png"))
+    bags = sorted((out / "bags").glob("*.mcap"))
+    assert len(bags) == 4
+    with AnyReader([bags[0]]) as r:
+        assert {c.topic for c in r.connections} >= {"/servo/state", "/smvs/run"}
+    claims = json.loads((out / "claims.json").read_text())
+    assert claims == rep["claims"]
+    assert [c["id"] for c in claims] == ["C4", "C5"]
+    for c in claims:
+        assert set(c) == {"id", "claim", "paper", "measured", "threshold", "pass"}
+        assert c["pass"] is True
+    c4 = claims[0]["measured"]
+    assert max(c4.values()) < 7e-4  # m, rad: the paper's 0.7 mm
+    md = (out / "claims.md").read_text()
+    assert "| C4 |" in md and "| C5 |" in md
