@@ -125,6 +125,9 @@ def panel_figure(
             ax.plot(c.t, c.y, label=c.label, **{"linewidth": 1.0, **c.style})
         if p.logy:
             ax.set_yscale("log", nonpositive="mask")
+            bottom = _log_bottom(p.curves)
+            if bottom is not None:
+                ax.set_ylim(bottom=bottom)
         ax.set_title(p.title)
         ax.set_xlabel(p.xlabel)
         ax.set_ylabel(p.ylabel)
@@ -134,8 +137,28 @@ def panel_figure(
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(_wrap(title, 60 * ncols))
     return _save(fig, Path(path))
+
+
+def _wrap(text: str, width: int) -> str:
+    import textwrap
+
+    return "\n".join(textwrap.wrap(text, width=max(width, 40)))
+
+
+def _log_bottom(curves: Sequence[Curve]) -> float | None:
+    """A lower limit for a log axis that ignores the first 2 % of the time span, where an
+    error that starts at exactly zero (tracking: e(0) = 0 to 1e-15) would stretch the axis."""
+    lows = []
+    for c in curves:
+        t, y = np.asarray(c.t, dtype=float), np.asarray(c.y, dtype=float)
+        if len(t) < 2:
+            continue
+        keep = (t >= t[0] + 0.02 * (t[-1] - t[0])) & (y > 0) & np.isfinite(y)
+        if keep.any():
+            lows.append(float(y[keep].min()))
+    return 0.5 * min(lows) if lows else None
 
 
 def _component_panel(b: Any, kind: str) -> Panel:
@@ -235,8 +258,9 @@ def paths_figure(b: Any, path: str | Path, title: str = "") -> Path:
     ax2 = fig.add_subplot(1, 2, 2, projection="3d")
     pc, pt = b.camera_p_m, b.target_p_m
     ax2.plot(pc[:, 0], pc[:, 1], pc[:, 2], "m-", linewidth=1.5, label="camera C")
-    ax2.plot(*np.stack([pc[0], pc[-1]]).T, "k:", linewidth=1.0, label="straight segment")
     moving = len(pt) > 1 and float(np.ptp(pt, axis=0).max()) > 1e-6
+    if not moving:
+        ax2.plot(*np.stack([pc[0], pc[-1]]).T, "k:", linewidth=1.0, label="straight segment")
     if moving:
         ax2.plot(pt[:, 0], pt[:, 1], pt[:, 2], "m--", linewidth=1.2, label="object O")
         _frame(ax2, pt[0], b.target_R[0], "O_i")
@@ -259,7 +283,7 @@ def paths_figure(b: Any, path: str | Path, title: str = "") -> Path:
     ax2.set_title("3D paths in frame F")
     ax2.legend(loc="upper left")
     if title:
-        fig.suptitle(title)
+        fig.suptitle(_wrap(title, 120))
     return _save(fig, Path(path))
 
 
