@@ -218,8 +218,13 @@ def _config(x: Experiment) -> Any:
     )
 
 
-def _run_batch(exps: Sequence[Experiment], bag_dir: str, command_line: str) -> dict[str, Any]:
-    """Worker: simulate one batch (same Ts and duration), log every run to a bag."""
+def _run_batch(
+    exps: Sequence[Experiment],
+    bag_dir: str,
+    command_line: str,
+    sim_progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Simulate one batch (same Ts and duration), log every run to a bag."""
     from ..bag.sim_log import write_sim_bag
     from ..sim import simulate
 
@@ -227,7 +232,7 @@ def _run_batch(exps: Sequence[Experiment], bag_dir: str, command_line: str) -> d
     dur = cfgs[0].duration_s
     max_records = round(dur / SAMPLE_INTERVAL_S) + 1
     t0 = time.perf_counter()
-    result = simulate(cfgs, max_records=max_records)
+    result = simulate(cfgs, max_records=max_records, progress=sim_progress)
     t_sim = time.perf_counter() - t0
     paths = {}
     for i, x in enumerate(exps):
@@ -244,13 +249,13 @@ def _run_batch(exps: Sequence[Experiment], bag_dir: str, command_line: str) -> d
     }
 
 
-def _batches(exps: Sequence[Experiment]) -> list[list[Experiment]]:
-    """Group by (task, Ts); split the 1 ms tracking set by law order so that two workers share
-    the load; longest first."""
+def _batches(exps: Sequence[Experiment], split: bool = False) -> list[list[Experiment]]:
+    """Group by (task, Ts), longest first; with ``split``, the 1 ms tracking set is cut by law
+    order so that two worker processes share the load."""
     groups: dict[tuple[str, float, str], list[Experiment]] = {}
     for x in exps:
         sub = ""
-        if x.task == "tracking" and x.ts_s == 1e-3 and len(exps) > 12:
+        if split and x.task == "tracking" and x.ts_s == 1e-3 and len(exps) > 12:
             sub = "jerk" if x.controller in ("smc-jerk", "cont-acc") else "acc"
         groups.setdefault((x.task, x.ts_s, sub), []).append(x)
 
@@ -272,6 +277,10 @@ def reproduce(
 
     ``progress(done, total, what)`` counts experiments (scenarios). Returns a report with the
     figure paths, the claims and the wall times.
+
+    ``workers``: processes for the batches. The default, 1, is the fastest with the compiled
+    simulator, which already spreads a batch's scenarios over the cores (measured on 2 cores:
+    35 s for everything, against 54-66 s with 2 processes that oversubscribe them).
     """
     t_start = time.perf_counter()
     fig_ids = select_figures(only)
@@ -282,16 +291,22 @@ def reproduce(
     for fid in fig_ids:
         for x in FIGURES[fid][1]:
             exps.setdefault(x.key, x)
-    batches = _batches(list(exps.values()))
+    n_workers = max(1, min(workers or 1, os.cpu_count() or 1))
+    batches = _batches(list(exps.values()), split=n_workers > 1)
+    n_workers = min(n_workers, len(batches))
     total = len(exps)
     done = 0
     if progress:
         progress(0, total, "simulating")
-    n_workers = workers or min(2, len(batches), os.cpu_count() or 1)
     runs: list[dict[str, Any]] = []
     if n_workers <= 1:
         for b in batches:
-            runs.append(_run_batch(b, str(bag_dir), command_line))
+
+            def step(k: int, n: int, b: list[Experiment] = b, d0: int = done) -> None:
+                if progress:
+                    progress(d0 + round(len(b) * k / max(n, 1)), total, "simulating")
+
+            runs.append(_run_batch(b, str(bag_dir), command_line, step))
             done += len(b)
             if progress:
                 progress(done, total, "simulating")

@@ -1,13 +1,16 @@
 """Read smvs bags back: arrays for analysis, ``bag info``, and recovery of a killed run's file.
 
-Reading goes through ``rosbags.highlevel.AnyReader``, which builds its types from the message
-definitions the bag carries. Recovery goes through the ``mcap`` library's non-seeking stream
+``bag info`` reads through ``rosbags.highlevel.AnyReader``; ``read_bag`` through the ``mcap``
+library's indexed reader with a typestore built from the definitions the bag carries (cached
+per set of definitions, which makes reading the ~50 bags of ``smvs reproduce`` several times
+faster). Recovery goes through the ``mcap`` library's non-seeking stream
 reader, which reads records in file order and so needs no summary or index.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 from collections import Counter
@@ -150,6 +153,85 @@ class _Reader:
         self._r.close()
 
 
+@dataclasses.dataclass(frozen=True)
+class _Conn:
+    id: int
+    topic: str
+    msgtype: str
+
+
+@functools.lru_cache(maxsize=32)
+def _store_for(defs: tuple[tuple[str, str], ...]) -> Any:
+    """A typestore built from a bag's own ``ros2msg`` definitions (cached: the many bags of a
+    reproduce run carry the same ones, and parsing plus code generation is the slow part)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.EMPTY)
+    types: dict[str, Any] = {}
+    for name, text in defs:
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
+
+
+class _FastReader:
+    """The mcap library's indexed reader, decoding with the bag's own message definitions;
+    the same interface as the AnyReader parts used here (connections, messages, deserialize)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        _check_file(self.path)
+
+    def __enter__(self) -> _FastReader:
+        from mcap.reader import make_reader
+
+        self._f = open(self.path, "rb")
+        try:
+            if self._f.read(8) != MCAP_MAGIC:
+                raise ValueError("no MCAP magic")
+            self._f.seek(0)
+            self._r = make_reader(self._f)
+            header = self._r.get_header()
+            summary = self._r.get_summary()
+            if summary is None:
+                raise ValueError("no summary section")
+            if header.profile != "ros2":
+                raise ValueError(f"MCAP profile {header.profile!r}, expected 'ros2'")
+            defs = tuple(
+                sorted(
+                    (sc.name, sc.data.decode())
+                    for sc in summary.schemas.values()
+                    if sc.encoding == "ros2msg"
+                )
+            )
+            self._store = _store_for(defs)
+            self.connections = [
+                _Conn(c.id, c.topic, summary.schemas[c.schema_id].name)
+                for c in summary.channels.values()
+                if c.schema_id in summary.schemas and c.message_encoding == "cdr"
+            ]
+        except Exception as exc:
+            self._f.close()
+            raise _open_error(self.path, exc) from None
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._f.close()
+
+    def messages(self, connections: list[_Conn]) -> Any:
+        by_id = {c.id: c for c in connections}
+        if not by_id:
+            return
+        topics = sorted({c.topic for c in connections})
+        for _, channel, message in self._r.iter_messages(topics=topics, log_time_order=True):
+            conn = by_id.get(channel.id)
+            if conn is not None:
+                yield conn, message.log_time, message.data
+
+    def deserialize(self, raw: bytes, msgtype: str) -> Any:
+        return self._store.deserialize_cdr(raw, msgtype)
+
+
 def _run_record(reader: Any, path: Path) -> dict[str, Any]:
     conns = [c for c in reader.connections if c.topic == "/smvs/run"]
     for conn, _, raw in reader.messages(connections=conns):
@@ -177,7 +259,7 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
     not a readable smvs bag. ``poses=False`` skips the pose and image-point topics (faster;
     their arrays are then empty)."""
     path = Path(path)
-    with _Reader(path) as r:
+    with _FastReader(path) as r:
         topics = {c.topic for c in r.connections}
         missing = [t for t in REQUIRED_TOPICS if t not in topics]
         if missing:
