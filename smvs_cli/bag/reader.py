@@ -274,7 +274,7 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
             k: [] for k in ("s", "e", "ed", "edd", "phi", "command", "command_integral", "qdd")
         }
         sv_t: list[int] = []
-        poses: dict[str, list[tuple[float, ...]]] = {"/camera/pose": [], "/target/pose": []}
+        pose_vals: dict[str, list[tuple[float, ...]]] = {"/camera/pose": [], "/target/pose": []}
         pu: list[Array] = []
         pv: list[Array] = []
         skip = {"/smvs/run", *(() if poses else POSE_TOPICS)}
@@ -289,9 +289,9 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
                 sv_t.append(t_ns)
                 for k, lst in sv.items():
                     lst.append(getattr(m, k))
-            elif topic in poses:
+            elif topic in pose_vals:
                 p, o = m.pose.position, m.pose.orientation
-                poses[topic].append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
+                pose_vals[topic].append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
             elif topic == "/camera/points":
                 pu.append(m.u)
                 pv.append(m.v)
@@ -305,12 +305,12 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
     arr = {k: np.array(v, dtype=float).reshape(n, 6) for k, v in sv.items()}
 
     def pose_arrays(topic: str) -> tuple[Array, Array]:
-        vals = np.array(poses[topic], dtype=float).reshape(-1, 7)
+        vals = np.array(pose_vals[topic], dtype=np.float64).reshape(-1, 7)
         if len(vals) not in (0, n):
             raise ValueError(f"{path}: {len(vals)} {topic} messages but {n} /servo/state")
-        return vals[:, :3], rotation_from_quaternion(vals[:, 3:]) if len(vals) else np.zeros(
-            (0, 3, 3)
-        )
+        if not len(vals):
+            return np.zeros((0, 3)), np.zeros((0, 3, 3))
+        return vals[:, :3], rotation_from_quaternion(vals[:, 3:])
 
     cam_p, cam_R = pose_arrays("/camera/pose")
     tgt_p, tgt_R = pose_arrays("/target/pose")

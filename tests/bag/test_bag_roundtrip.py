@@ -87,3 +87,11 @@ def test_quaternion_round_trip(rng: np.random.Generator) -> None:
     q = quaternion_from_rotation(R)
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(rotation_from_quaternion(q), R, atol=1e-12)
+
+
+def test_read_bag_without_poses_skips_those_topics(short_bag: Path) -> None:
+    b = read_bag(short_bag, poses=False)
+    assert b.camera_p_m.shape == (0, 3)
+    assert b.camera_R.shape == (0, 3, 3)
+    assert b.points_u_px.size == 0
+    assert b.e.shape == (301, 6)
