@@ -648,6 +648,8 @@ def claims_markdown(claims: Sequence[dict[str, Any]], wall_s: float | None = Non
             f"| {c['id']} | {c['claim']} | {c['paper']} | {_fmt(c['measured'])} | "
             f"{c['threshold']} | {'yes' if c['pass'] else '**no**'} |"
         )
+    failed = [c["id"] for c in claims if not c["pass"]]
+    lines += ["", f"Failing: {', '.join(failed)}." if failed else "Every claim passes."]
     if wall_s is not None:
         lines += ["", f"Wall time of the run that wrote this file: {wall_s:.1f} s."]
     return "\n".join(lines) + "\n"
