@@ -37,14 +37,46 @@ def reference_for(b: BagData, bags: Sequence[BagData]) -> BagData | None:
     return same_order[0] if same_order else None
 
 
+def _errors_text(b: BagData) -> str:
+    return ",".join(f"{k}={v:g}" for k, v in b.errors.items()) or "no errors"
+
+
+def common_settings(bags: Sequence[BagData]) -> str:
+    """What all runs share (task, errors, Ts), for a figure title."""
+    parts = []
+    for name, get in (
+        ("task", lambda b: b.task),
+        ("errors", _errors_text),
+        ("Ts", lambda b: f"{b.ts_s * 1e3:g} ms"),
+    ):
+        vals = {get(b) for b in bags}
+        if len(vals) == 1:
+            parts.append(f"{name} {vals.pop()}")
+    return ", ".join(parts)
+
+
+def distinct_labeler(bags: Sequence[BagData]) -> Callable[[BagData], str]:
+    """Legend labels from each bag's recorded configuration: the law and Jacobian map, plus
+    only those of task, errors and Ts that differ between the runs (the rest goes in the
+    title, see :func:`common_settings`)."""
+    vary_task = len({b.task for b in bags}) > 1
+    vary_err = len({_errors_text(b) for b in bags}) > 1
+    vary_ts = len({b.ts_s for b in bags}) > 1
+
+    def label(b: BagData) -> str:
+        parts = [f"{b.task}:"] if vary_task else []
+        parts.append(fg.run_label(b, errors=False, ts=vary_ts))
+        if vary_err:
+            parts.append(_errors_text(b))
+        return " ".join(parts)
+
+    return label
+
+
 def comparison_panels(bags: Sequence[BagData]) -> list[fg.Panel]:
     """||e|| of every run (log scale), and ||qd - qd_ref|| or ||qdd - qdd_ref|| of each SMC
     run against its reference (log scale). Labelled from each bag's recorded configuration."""
-    tasks = len({b.task for b in bags}) > 1
-    ts = len({b.ts_s for b in bags}) > 1
-
-    def label(b: BagData) -> str:
-        return (f"{b.task}: " if tasks else "") + fg.run_label(b, ts=ts)
+    label = distinct_labeler(bags)
 
     def style(b: BagData) -> dict[str, Any]:
         return {"linestyle": fg.style_of(b)["linestyle"]}
@@ -64,7 +96,7 @@ def comparison_panels(bags: Sequence[BagData]) -> list[fg.Panel]:
         attr, name, unit = fg.compared_quantity(b)
         t, d = diff_norm(b.t_s, getattr(b, attr), ref.t_s, getattr(ref, attr))
         units.add((name, unit))
-        diffs.append(fg.Curve(t, d, f"{label(b)} vs {fg.run_label(ref)}", style(b)))
+        diffs.append(fg.Curve(t, d, f"{label(b)} vs {label(ref)}", style(b)))
     panels = [e_panel]
     if diffs:
         ylabel = " or ".join(rf"$\|\Delta {n[1:-1]}\|$ ({u})" for n, u in sorted(units))
@@ -118,9 +150,7 @@ def analyze(
                         comparison_panels(bags),
                         out / f"comparison.{fmt}",
                         ncols=2,
-                        title="comparison of "
-                        + ", ".join(sorted({b.task for b in bags}))
-                        + " runs",
+                        title="comparison of the runs: " + (common_settings(bags) or "mixed"),
                     )
                 )
             )

@@ -163,7 +163,7 @@ def _log_bottom(curves: Sequence[Curve]) -> float | None:
 
 def _component_panel(b: Any, kind: str) -> Panel:
     t = b.t_s
-    tag = run_label(b, errors=True)
+    tag = run_label(b, errors=False)
     if kind == "e_t":
         curves = [Curve(t, b.e[:, i], E_T[i]) for i in range(3)]
         return Panel(f"translation error $e_T$: {tag}", "$e_T$ (m)", curves)
@@ -252,7 +252,7 @@ def paths_figure(b: Any, path: str | Path, title: str = "") -> Path:
     ax1.set_aspect("equal")
     ax1.set_xlabel("u (px)")
     ax1.set_ylabel("v (px)")
-    ax1.set_title(f"image plane ({W} x {H} px): {run_label(b)}")
+    ax1.set_title(f"image plane ({W} x {H} px): {run_label(b, errors=False)}")
     ax1.legend(loc="best")
 
     ax2 = fig.add_subplot(1, 2, 2, projection="3d")
@@ -283,7 +283,7 @@ def paths_figure(b: Any, path: str | Path, title: str = "") -> Path:
     ax2.set_title("3D paths in frame F")
     ax2.legend(loc="upper left")
     if title:
-        fig.suptitle(_wrap(title, 120))
+        fig.suptitle(_wrap(title, 100))
     return _save(fig, Path(path))
 
 
