@@ -3,11 +3,19 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 from typer.testing import CliRunner
 
-from smvs_cli.analysis.reproduce import CLAIMS, FIGURES, select_figures
+from smvs_cli.analysis.reproduce import (
+    CLAIMS,
+    FIGURES,
+    Experiment,
+    evaluate_claims,
+    select_figures,
+)
+from smvs_cli.bag.reader import BagData
 from smvs_cli.cli.main import app
 
 runner = CliRunner()
@@ -50,3 +58,42 @@ def test_reproduce_tracking_subset(tmp_path: Path) -> None:
     assert max(c4.values()) < 7e-4  # m, rad: the paper's 0.7 mm
     md = (out / "claims.md").read_text()
     assert "| C4 |" in md and "| C5 |" in md
+
+
+def _fake_bag(summary: dict[str, float]) -> BagData:
+    z = np.zeros((3, 6))
+    return BagData(
+        path=Path("fake.mcap"),
+        run={"config": {}, "summary": summary},
+        t_s=np.arange(3.0),
+        q_rad=z,
+        qd_rad_s=z,
+        qdd_rad_s2=z,
+        s=z,
+        e=z,
+        ed=z,
+        edd=z,
+        phi=z,
+        command=z,
+        command_integral=z,
+        camera_p_m=np.zeros((0, 3)),
+        camera_R=np.zeros((0, 3, 3)),
+        target_p_m=np.zeros((0, 3)),
+        target_R=np.zeros((0, 3, 3)),
+        points_u_px=np.zeros((0, 0)),
+        points_v_px=np.zeros((0, 0)),
+    )
+
+
+@pytest.mark.parametrize(("acc_m", "jerk_m", "ok"), [(2e-4, 1e-4, True), (2e-4, 8e-4, False)])
+def test_claim_c4_pass_follows_the_numbers(acc_m: float, jerk_m: float, ok: bool) -> None:
+    phi = {"phi_abs_max_sm": 1e-4}
+    bags = {
+        Experiment("tracking", "smc-acc").key: _fake_bag({"e_norm_max": acc_m, **phi}),
+        Experiment("tracking", "smc-jerk").key: _fake_bag({"e_norm_max": jerk_m, **phi}),
+    }
+    for c in ("smc-acc", "smc-jerk"):
+        bags[Experiment("tracking", c, "transpose").key] = _fake_bag(phi)
+    (c4,) = [c for c in evaluate_claims(bags, ["fig07", "fig08"]) if c["id"] == "C4"]
+    assert c4["pass"] is ok
+    assert c4["measured"]["smc-jerk pinv e_norm_max"] == jerk_m
