@@ -13,6 +13,8 @@ from .metrics import diff_norm, norm, run_metrics
 __all__ = ["FORMATS", "analyze", "bag_metrics", "comparison_panels", "reference_for"]
 
 FORMATS = ("png", "pdf", "svg")
+# per-run figure: as Fig 3, 4, 7, 8, 14, 16 (e_T, e_R, qd or qdd, the command, phi) and ||e||
+RUN_PANELS = ("e_t", "e_r", "cmd_int", "command", "phi", "e_norm")
 
 
 def bag_metrics(b: BagData) -> dict[str, Any]:
@@ -133,11 +135,7 @@ def analyze(
         for i, (b, stem) in enumerate(zip(bags, stems, strict=True)):
             title = f"{b.task} task, {fg.run_label(b)} ({b.path.name})"
             written.append(
-                str(
-                    fg.columns_figure(
-                        [b], ["e_t", "e_r", "cmd_int", "phi"], out / f"{stem}-run.{fmt}", title
-                    )
-                )
+                str(fg.columns_figure([b], RUN_PANELS, out / f"{stem}-run.{fmt}", title))
             )
             if len(b.camera_p_m) and b.points_u_px.size:
                 written.append(str(fg.paths_figure(b, out / f"{stem}-paths.{fmt}", title)))

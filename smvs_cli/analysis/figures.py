@@ -173,6 +173,13 @@ def _component_panel(b: Any, kind: str) -> Panel:
     if kind == "e":
         curves = [Curve(t, b.e[:, i], (E_T + E_R)[i]) for i in range(6)]
         return Panel(f"error e: {tag}", "e (m, rad)", curves)
+    if kind == "e_norm":
+        return Panel(
+            f"norm of the error: {tag}",
+            r"$\|e\|$ (m, rad)",
+            [Curve(t, norm(b.e), tag, style_of(b))],
+            logy=True,
+        )
     if kind == "cmd_int":
         name, unit = ORDER_QTY[b.order]
         curves = [Curve(t, b.command_integral[:, i], JOINTS[i]) for i in range(6)]
@@ -212,8 +219,8 @@ def _qty_word(order: int) -> str:
 def columns_figure(
     bags: Sequence[Any], rows: Sequence[str], path: str | Path, title: str = ""
 ) -> Path:
-    """One column per run, one row per quantity (e_t, e_r, e, cmd_int, phi, command);
-    a single run with four rows is laid out 2 x 2 as in the paper."""
+    """One column per run, one row per quantity (e_t, e_r, e, e_norm, cmd_int, command, phi);
+    a single run is laid out two panels a row, as in the paper."""
     panels = []
     if len(bags) == 1:
         panels = [_component_panel(bags[0], k) for k in rows]
