@@ -19,15 +19,17 @@ def bench_bag(messages: int = 20000, rate_hz: float | None = None) -> dict[str, 
     """Enqueue ``messages`` ServoState messages (the largest type) and time them.
 
     The producer builds each message and enqueues it; ``put`` (the enqueue alone) is timed per
-    call. ``rate_hz`` paces the producer (as a real-time loop would); None: as fast as it can,
-    which measures the writer's sustained rate (messages written / time until the file is
-    closed).
+    call. Then the same count of JointState messages goes through ``put_deferred`` (built on
+    the writer thread), timed per call too. ``rate_hz`` paces the producer (as a real-time
+    loop would); None: as fast as it can, which measures the writer's sustained rate
+    (messages written / time until the file is closed).
     """
     if messages < 1:
         raise ValueError(f"messages must be >= 1, got {messages}")
     z = np.zeros(6)
     put_ns = np.empty(messages, dtype=np.int64)
     build_ns = np.empty(messages, dtype=np.int64)
+    deferred_ns = np.empty(messages, dtype=np.int64)
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "bench.mcap"
         w = BagWriter(path)
@@ -64,6 +66,18 @@ def bench_bag(messages: int = 20000, rate_hz: float | None = None) -> dict[str, 
         w.close()
         t_closed = time.perf_counter()
         size = path.stat().st_size
+        # the same messages, built on the writer thread (put_deferred): enqueue cost only
+        w2 = BagWriter(Path(d) / "deferred.mcap")
+        ch2 = w2.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        t_start2 = time.perf_counter()
+        for k in range(messages):
+            if period:
+                while time.perf_counter() < t_start2 + k * period:
+                    pass
+            t0 = time.perf_counter_ns()
+            w2.put_deferred(ch2, k * 1000, schema.joint_state, k * 1000, z, z)
+            deferred_ns[k] = time.perf_counter_ns() - t0
+        w2.close()
     return {
         "messages": messages,
         "message_type": "smvs_msgs/msg/ServoState",
@@ -73,6 +87,8 @@ def bench_bag(messages: int = 20000, rate_hz: float | None = None) -> dict[str, 
         "enqueue_us_max": float(put_ns.max()) / 1e3,
         "build_us_median": float(np.median(build_ns)) / 1e3,
         "build_us_p99": float(np.percentile(build_ns, 99)) / 1e3,
+        "deferred_enqueue_us_median": float(np.median(deferred_ns)) / 1e3,
+        "deferred_enqueue_us_p99": float(np.percentile(deferred_ns, 99)) / 1e3,
         "producer_s": t_enqueued - t_start,
         "writer_sustained_msgs_per_s": messages / (t_closed - t_start),
         "writer_busy_msgs_per_s": w.messages_written / w.busy_s if w.busy_s > 0 else None,

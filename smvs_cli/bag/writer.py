@@ -1,11 +1,12 @@
 """The bag writer: one thread that owns the MCAP file, fed by a queue.
 
 The producer (the simulator's logger now, the real-time threads later) only enqueues
-``(channel, t_ns, message)``; the writer thread serializes each message to CDR with rosbags'
-typestore, adds it to the MCAP writer, and calls the writer's public ``flush()`` about once a
-second, which closes the chunk in progress and writes it out. A process killed with SIGKILL
-therefore loses at most about a second of messages; ``smvs bag recover`` rebuilds the index of
-such a file.
+``(channel, t_ns, message)``, or with :meth:`BagWriter.put_deferred` a function and its
+arguments that build the message on the writer thread. The writer thread serializes each
+message to CDR with rosbags' typestore, adds it to the MCAP writer, and calls the writer's
+public ``flush()`` about once a second, which closes the chunk in progress and writes it
+out. A process killed with SIGKILL therefore loses at most about a second of messages;
+``smvs bag recover`` rebuilds the index of such a file.
 
 An error on the writer thread (a message that does not serialize, a full disk) stops the
 writer, which still finishes the file cleanly (summary and index) with everything accepted so
@@ -18,6 +19,7 @@ import contextlib
 import queue
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -105,6 +107,13 @@ class BagWriter:
             self._check()
         self._queue.put((channel, t_ns, message))
 
+    def put_deferred(self, channel: int, t_ns: int, build: Callable[..., Any], *args: Any) -> None:
+        """Enqueue ``build(*args)``, called on the writer thread: the producer pays only for
+        the enqueue (for real-time threads; pass immutable arguments or copies)."""
+        if self._error is not None or self._closed:
+            self._check()
+        self._queue.put((channel, t_ns, build, args))
+
     def backlog(self) -> int:
         """Messages waiting in the queue (approximate)."""
         return self._queue.qsize()
@@ -179,7 +188,11 @@ class BagWriter:
                             box.append(exc)
                         done.set()
                     else:
-                        cid, t_ns, msg = item
+                        if len(item) == 4:
+                            cid, t_ns, build, args = item
+                            msg = build(*args)
+                        else:
+                            cid, t_ns, msg = item
                         data = serialize(msg, types[cid])
                         seq[cid] += 1
                         add(cid, int(t_ns), bytes(data), int(t_ns), seq[cid])

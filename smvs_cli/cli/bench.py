@@ -57,6 +57,8 @@ def bench_bag_cmd(messages: int, rate: float | None, summary_json: str | None) -
         typer.echo(
             f"bag writer, {res['messages']} ServoState messages: enqueue median "
             f"{res['enqueue_us_median']:.2f} us, p99 {res['enqueue_us_p99']:.2f} us "
-            f"(build median {res['build_us_median']:.1f} us); writer sustained "
+            f"(build median {res['build_us_median']:.1f} us; put_deferred median "
+            f"{res['deferred_enqueue_us_median']:.2f} us, p99 "
+            f"{res['deferred_enqueue_us_p99']:.2f} us); writer sustained "
             f"{res['writer_sustained_msgs_per_s']:.0f} msg/s"
         )

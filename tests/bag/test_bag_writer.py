@@ -108,3 +108,25 @@ def test_recover_refuses_a_file_that_is_not_a_bag(tmp_path: Path) -> None:
     junk.write_bytes(b"this is not an mcap file at all")
     with pytest.raises(ValueError, match="not an MCAP bag"):
         recover_bag(junk)
+
+
+def test_put_deferred_builds_on_the_writer_thread(tmp_path: Path) -> None:
+    bag = tmp_path / "deferred.mcap"
+    with BagWriter(bag) as w:
+        ch = w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        for k in range(20):
+            w.put_deferred(ch, k * 10, schema.joint_state, k * 10, np.full(6, k), np.zeros(6))
+    with AnyReader([bag]) as r:
+        got = [r.deserialize(raw, c.msgtype).position[0] for c, _, raw in r.messages()]
+    assert got == list(range(20))
+
+
+def test_a_failing_deferred_build_stops_the_writer_cleanly(tmp_path: Path) -> None:
+    bag = tmp_path / "bad-deferred.mcap"
+    w = BagWriter(bag)
+    ch = w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    w.put_deferred(ch, 1, schema.joint_state, 1, np.zeros(6), np.zeros(6))
+    w.put_deferred(ch, 2, schema.joint_state)  # missing arguments: TypeError on the thread
+    with pytest.raises(BagWriteError, match="bag writer failed"):
+        w.close()
+    assert len(_stamps(bag)) == 1
