@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
 from smvs_cli.bag import schema
@@ -66,13 +67,16 @@ def test_sigkill_during_logging_loses_at_most_about_a_second(tmp_path: Path) -> 
     with pytest.raises(ValueError, match="recover"):
         read_bag(bag)
     info = recover_bag(bag)
-    stamps = np.array(_stamps(Path(info["output"])))
+    out = Path(info["output"])
+    stamps = np.array(_stamps(out))
     assert info["messages"] == len(stamps) > 0
     assert np.all(np.diff(stamps) > 0)
-    # nothing older than the bound is missing: the last recovered message is recent, and the
-    # recovered ones are a gap-free prefix (about 1 kHz: no gap above 0.1 s)
+    # nothing older than the bound is missing: the recovered messages are a gap-free prefix
+    # of what was enqueued (sequence numbers 1..K), and the last one is recent
+    with open(out, "rb") as f:
+        seqs = [m.sequence for _, _, m in make_reader(f).iter_messages()]
+    assert seqs == list(range(1, len(seqs) + 1))
     assert stamps[-1] >= t_kill_ns - LOSS_BOUND_S * 1e9
-    assert np.diff(stamps).max() < 0.1e9  # ns
 
 
 def test_a_message_that_does_not_serialize_stops_the_writer_cleanly(tmp_path: Path) -> None:
