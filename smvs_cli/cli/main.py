@@ -5,8 +5,10 @@ from __future__ import annotations
 import typer
 
 from .. import __version__
-from . import hil, robot, vision
+from . import bag, hil, robot, vision
+from .analyze import analyze_cmd
 from .bench import bench_cmd
+from .reproduce import reproduce_cmd
 from .simulate import simulate_cmd
 
 app = typer.Typer(
@@ -22,6 +24,9 @@ app.command("bench")(bench_cmd)
 app.add_typer(robot.app, name="robot")
 app.add_typer(hil.app, name="hil")
 app.add_typer(vision.app, name="vision")
+app.add_typer(bag.app, name="bag")
+app.command("analyze")(analyze_cmd)
+app.command("reproduce")(reproduce_cmd)
 
 
 def _version(value: bool) -> None:
