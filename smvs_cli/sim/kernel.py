@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..core.uncertainty import JE_PATTERN, SIGMA
 
@@ -434,10 +434,10 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
                 qdd[b, i] += ts * x
 
 
-@njit(cache=True, parallel=True)
-def run_chunk(n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
-    """Advance all B scenarios by ``n`` steps (the last sample, index ``last``, is measured
-    but not integrated), scenarios in parallel threads.
+@njit(cache=True, nogil=True)
+def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
+    """Advance scenarios b0 <= b < b1 by ``n`` steps (the last sample, index ``last``, is
+    measured but not integrated). Runs without the GIL, so that threads can share a batch.
 
     kin: (Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem), link constants, base poses, joint offsets
     and flange-to-camera poses of the true (t) and model (m) robots, and the model's cVe;
@@ -447,5 +447,5 @@ def run_chunk(n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
     maps: (map code, dls lambda, adjsat epsilon, svd tol); state: (q, qd, qdd, xc), (B, 6),
     updated in place; out: the 8 recorded signals, (B, n, 6) each.
     """
-    for b in prange(state[0].shape[0]):
+    for b in range(b0, b1):
         _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out)

@@ -12,8 +12,11 @@ polynomial q(tau) = q + qd tau + qdd tau^2 / 2 at t + tau (no lag, no sampling n
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -304,19 +307,22 @@ def _plant_step(
     return q_new, qd_new, qdd_new, xc
 
 
-def _numba_chunk(
-    bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
-) -> None:
-    import numba
+class _NumbaRunner:
+    """Calls the compiled step loop, the batch split over threads (the loop drops the GIL)."""
 
-    from .kernel import run_chunk
+    def __init__(self, n_scenarios: int) -> None:
+        self.workers = max(1, min(n_scenarios, os.cpu_count() or 1))
+        bounds = np.linspace(0, n_scenarios, self.workers + 1).round().astype(int)
+        self.ranges = [(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
+        self.pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
 
-    tk, mk = bt.true_kin, bt.model_kin
-    # one thread per scenario at most: a lone scenario runs fastest on one thread
-    threads = numba.get_num_threads()
-    numba.set_num_threads(min(len(bt.scs), numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
-    try:
-        run_chunk(
+    def __call__(
+        self, bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
+    ) -> None:
+        from .kernel import run_chunk
+
+        tk, mk = bt.true_kin, bt.model_kin
+        args = (
             n, last, bt.ts, bt.h,
             (tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model),
             np.ascontiguousarray(Tblk),
@@ -326,8 +332,15 @@ def _numba_chunk(
             tuple(state),
             tuple(buf[k] for k in REC_KEYS),
         )  # fmt: skip
-    finally:
-        numba.set_num_threads(threads)
+        if self.pool is None:
+            run_chunk(0, len(bt.scs), *args)
+            return
+        for fut in [self.pool.submit(run_chunk, b0, b1, *args) for b0, b1 in self.ranges]:
+            fut.result()
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown()
 
 
 def simulate(
@@ -355,7 +368,7 @@ def simulate(
     n_steps = round(dur / ts)
     B = len(scs)
     bt = _Batch.build(scs, ts)
-    chunk_fn = _numba_chunk if backend == "numba" else _numpy_chunk
+    chunk_fn = _NumbaRunner(B) if backend == "numba" else _numpy_chunk
 
     # ---------------------------------------------------------------- initial state
     q = _stack([np.asarray(sc.cfg.q0_rad, dtype=float) for sc in scs])
@@ -430,17 +443,21 @@ def simulate(
                 rec[key][:, dst] = buf[key][:, sel]
 
     # ---------------------------------------------------------------- the loop
-    if backend == "numba":  # compile (or load from the cache) before the clock starts
-        _numba_chunk(bt, bt.target_block(0, 1), 1, 0, [x.copy() for x in state], buf)
+    # compile (or load from the cache) before the clock starts
+    chunk_fn(bt, bt.target_block(0, 1), 1, 0, [x.copy() for x in state], buf)
     wall0 = time.perf_counter()
     k = 0
-    while k <= n_steps:
-        k1 = min(k + CHUNK, n_steps + 1)
-        chunk_fn(bt, bt.target_block(k, k1), k1 - k, n_steps - k, state, buf)
-        flush(k, k1 - k)
-        k = k1
-        if progress is not None:
-            progress(min(k, n_steps), n_steps)
+    try:
+        while k <= n_steps:
+            k1 = min(k + CHUNK, n_steps + 1)
+            chunk_fn(bt, bt.target_block(k, k1), k1 - k, n_steps - k, state, buf)
+            flush(k, k1 - k)
+            k = k1
+            if progress is not None:
+                progress(min(k, n_steps), n_steps)
+    finally:
+        if isinstance(chunk_fn, _NumbaRunner):
+            chunk_fn.close()
     wall = time.perf_counter() - wall0
 
     t_rec = np.arange(n_rec) * stride * ts
