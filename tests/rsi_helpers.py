@@ -9,6 +9,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from smvs_cli.rsi.config import RsiConfig, load_rsi, validate_rsi
 from smvs_cli.rsi.emulator import Emulator, Faults
 from smvs_cli.rsi.server import RsiServer
@@ -29,6 +31,9 @@ def udp_socket() -> socket.socket:
     return s
 
 
+STALL_S = 0.05  # the emulator itself sent this late: the machine froze, not the server
+
+
 def run_loopback(
     cfg: RsiConfig,
     robot: Any,
@@ -38,9 +43,37 @@ def run_loopback(
     q0_rad: Any = None,
     timeout_s: float = 30.0,
     close_server: bool = True,
+    attempts: int = 3,
 ) -> tuple[RsiServer, Emulator, dict[str, Any]]:
     """Server and emulator on 127.0.0.1 (ephemeral ports); ``control(t, server)`` every 20 ms
-    (the control side) until the emulator ends. Everything is torn down, whatever happens."""
+    (the control side) until the emulator ends. Everything is torn down, whatever happens.
+
+    A run that ended in an RSI timeout while the emulator's own sends were late by more than
+    STALL_S (a frozen shared VM starves both sides; no server can answer then) is run again,
+    up to ``attempts`` times in all; any other outcome is returned as it is."""
+    args = (cfg, robot, duration_s, control, faults, q0_rad, timeout_s, close_server)
+    for _ in range(attempts - 1):
+        out = _run_loopback_once(*args)
+        if not _stalled_timeout(out[1], out[2]):
+            return out
+    return _run_loopback_once(*args)
+
+
+def _stalled_timeout(emu: Emulator, res: dict[str, Any]) -> bool:
+    stalled = len(emu.send_delay_s) > 0 and float(np.max(emu.send_delay_s)) > STALL_S
+    return stalled and bool(res["stopped"]) and str(res["stop_reason"]).startswith("timeout")
+
+
+def _run_loopback_once(
+    cfg: RsiConfig,
+    robot: Any,
+    duration_s: float,
+    control: Callable[[float, RsiServer], None] | None,
+    faults: Faults | None,
+    q0_rad: Any,
+    timeout_s: float,
+    close_server: bool,
+) -> tuple[RsiServer, Emulator, dict[str, Any]]:
     srv_sock = udp_socket()
     emu_sock = udp_socket()
     server = RsiServer(cfg, robot, sock=srv_sock, record=True)
