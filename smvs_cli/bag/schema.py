@@ -163,8 +163,8 @@ def joint_state(t_ns: int, q: Array, qd: Array) -> Any:
     return typestore().types["sensor_msgs/msg/JointState"](
         header=header(t_ns),
         name=list(JOINT_NAMES),
-        position=np.asarray(q, dtype=np.float64),
-        velocity=np.asarray(qd, dtype=np.float64),
+        position=np.ascontiguousarray(q, dtype=np.float64),
+        velocity=np.ascontiguousarray(qd, dtype=np.float64),
         effort=np.zeros(0, dtype=np.float64),
     )
 
@@ -172,7 +172,9 @@ def joint_state(t_ns: int, q: Array, qd: Array) -> Any:
 def servo_state(t_ns: int, **fields: Any) -> Any:
     """``smvs_msgs/msg/ServoState``; 6-vectors as float64 arrays."""
     T = typestore().types["smvs_msgs/msg/ServoState"]
-    vec = {k: np.asarray(v, dtype=np.float64) for k, v in fields.items() if not _scalar(v)}
+    vec = {
+        k: np.ascontiguousarray(v, dtype=np.float64) for k, v in fields.items() if not _scalar(v)
+    }
     rest = {k: v for k, v in fields.items() if _scalar(v)}
     return T(header=header(t_ns), **vec, **rest)
 
@@ -184,8 +186,8 @@ def _scalar(v: Any) -> bool:
 def image_points(t_ns: int, u: Array, v: Array) -> Any:
     return typestore().types["smvs_msgs/msg/ImagePoints"](
         header=header(t_ns, "camera"),
-        u=np.asarray(u, dtype=np.float64),
-        v=np.asarray(v, dtype=np.float64),
+        u=np.ascontiguousarray(u, dtype=np.float64),
+        v=np.ascontiguousarray(v, dtype=np.float64),
     )
 
 

@@ -9,6 +9,7 @@ from . import bag, hil, robot, vision
 from .analyze import analyze_cmd
 from .bench import bench_cmd
 from .reproduce import reproduce_cmd
+from .run import run_cmd
 from .simulate import simulate_cmd
 
 app = typer.Typer(
@@ -27,6 +28,7 @@ app.add_typer(vision.app, name="vision")
 app.add_typer(bag.app, name="bag")
 app.command("analyze")(analyze_cmd)
 app.command("reproduce")(reproduce_cmd)
+app.command("run")(run_cmd)
 
 
 def _version(value: bool) -> None:

@@ -1,0 +1,16 @@
+# Real-time positioning (Sec 11.1, 11.2), run against the KR C4 emulator (HIL) or the robot.
+task: positioning
+camera: webcam
+target: screen_square
+rsi: default
+period_s: 0.1            # control and vision period Ts (Sec 11.1 ii)
+duration_s: 20.0
+controller: smc-acc      # smc-acc or cont-vel (its continuous equivalent)
+ka: 10.0
+u_plus: 0.1
+iir_pole: 0.4            # first-order IIR on the pose before differentiation (Sec 11.1 vii)
+je: 0.0                  # signed Jacobian error (65), 0.3 in Sec 11.3
+cstar_M_o: [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
+# HIL: the screen is placed so that the first measurement gives s(0) as printed (SPEC 7).
+s0: [0.111, 0.006, 0.045, -0.049, -0.012, 0.014]
+circle: null

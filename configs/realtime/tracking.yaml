@@ -1,0 +1,20 @@
+# Real-time tracking (Sec 11.1 ix, 11.2): the object on the screen follows a circle of radius
+# 0.085 m, its angular speed a trapezoid from 0 to 0.1 rad/s at 1 rad/s^2; s_ref keeps it on
+# the optical axis at 0.5 m.
+task: tracking
+camera: webcam
+target: screen_square
+rsi: default
+period_s: 0.1
+duration_s: 30.0
+controller: smc-acc
+ka: 10.0
+u_plus: 0.1
+iir_pole: 0.4
+je: 0.0
+cstar_M_o: [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
+s0: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+circle:
+  radius_m: 0.085
+  omega_rad_s: 0.1
+  alpha_rad_s2: 1.0

@@ -1,0 +1,75 @@
+"""``smvs run``: the real-time runner (Sec 11) against the KR C4 emulator or the robot."""
+
+from __future__ import annotations
+
+import dataclasses
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .common import fail, user_errors, write_json
+
+
+class RunTask(str, Enum):
+    positioning = "positioning"
+    tracking = "tracking"
+
+
+class Backend(str, Enum):
+    sim = "sim"
+    rsi = "rsi"
+
+
+class RunLaw(str, Enum):
+    smc_acc = "smc-acc"
+    cont_vel = "cont-vel"
+
+
+def run_cmd(
+    task: Annotated[RunTask, typer.Argument(help="positioning (Sec 11.2) or tracking.")],
+    config: Annotated[
+        Path | None, typer.Option(help="Real-time task YAML (default: configs/realtime/TASK).")
+    ] = None,
+    backend: Annotated[
+        Backend,
+        typer.Option(
+            help="sim: start the project's KR C4 emulator on 127.0.0.1 (own process, own 4 ms "
+            "clock); rsi: wait for the controller at the RSI config's bind address."
+        ),
+    ] = Backend.sim,
+    controller: Annotated[RunLaw | None, typer.Option(help="smc-acc or cont-vel.")] = None,
+    duration: Annotated[float | None, typer.Option(help="Run time in seconds.")] = None,
+    je: Annotated[float | None, typer.Option(help="Signed Jacobian error (65), e.g. 0.3.")] = None,
+    log: Annotated[Path | None, typer.Option(help="Write the run as a ROS 2 bag (MCAP).")] = None,
+    summary_json: Annotated[
+        str | None, typer.Option(help="Write the summary as JSON to FILE, or - for stdout.")
+    ] = None,
+) -> None:
+    """Run the task in real time: RSI server (4 ms), vision and control threads (Ts = 0.1 s).
+
+    The RSI server enforces the joint limits and brings the joints to rest with bounded
+    deceleration when the command goes stale, the target is lost or the run ends.
+    """
+    from ..runtime.runner import load_realtime, run_realtime
+
+    with user_errors():
+        cfg = load_realtime(config if config is not None else task.value)
+        changes: dict[str, object] = {}
+        if controller is not None:
+            changes["controller"] = controller.value
+        if je is not None:
+            changes["je"] = je
+        cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
+        try:
+            summary = run_realtime(cfg, backend.value, duration, log)
+        except RuntimeError as exc:  # the joints were brought to rest before this is raised
+            fail(f"run aborted: {exc}", code=1)
+    if summary_json is not None:
+        write_json(summary, summary_json)
+    if summary_json != "-":
+        keys = ("control_steps", "vision_lost", "e_norm_initial", "e_norm_final",
+                "e_t_final_max_m", "e_r_final_max_rad", "stop_reason")  # fmt: skip
+        for k in keys:
+            typer.echo(f"{k}: {summary.get(k)}")

@@ -1,0 +1,68 @@
+"""The real-time runner against the KR C4 emulator (its own process) over 127.0.0.1."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from smvs_cli.cli.main import app
+from smvs_cli.config import load_robot
+from smvs_cli.core.robot import RobotModel
+from smvs_cli.rsi.config import load_rsi
+from smvs_cli.runtime.runner import load_realtime, run_realtime
+
+
+def test_positioning_in_real_time_converges_and_logs(tmp_path):
+    bag = tmp_path / "run.mcap"
+    s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0, log=bag)
+    assert s["vision_lost"] == 0 and s["control_steps"] >= 25  # Ts = 0.1 s
+    # e decays as exp(-t / Ka), Ka = 10 s: after about 3 s to about 0.74 of its start
+    ratio = s["e_norm_final"] / s["e_norm_initial"]
+    assert 0.6 < ratio < 0.9
+    emu = s["emulator"]
+    assert emu["stop_reason"].startswith("Stop requested by the sensor")  # our end of run
+    assert emu["max_consecutive_lost"] < 10  # cycles: never near the Timeout of 100
+    robot = RobotModel.from_config(load_robot())
+    v_lim = np.rad2deg(robot.qd_max_rad_s * load_rsi("default").server.vel_scale)
+    assert emu["max_vel_deg_s"] <= v_lim.max() * 1.001  # deg/s: the server's velocity bound
+
+    from rosbags.highlevel import AnyReader
+
+    counts: dict[str, int] = {}
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            reader.deserialize(raw, conn.msgtype)
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+    assert counts["/smvs/run"] == 1
+    assert counts["/servo/state"] == counts["/camera/pose"] == counts["/joint_states"] >= 25
+
+
+def test_a_lost_target_brings_the_robot_to_a_safe_stop():
+    # the printed s(0) shifted so far that the screen is out of view at the start
+    cfg = dataclasses.replace(load_realtime("positioning"), s0=(0.4, 0.0, 0.0, 0.0, 0.0, 0.0))
+    s = run_realtime(cfg, "sim", duration_s=3.0)
+    assert s["stop_reason"].startswith("target lost")
+    assert s["control_steps"] == 0 or s["vision_lost"] > 0
+    assert s["emulator"]["max_consecutive_lost"] < 10
+
+
+def test_run_bad_config_key_exits_2(tmp_path):
+    from smvs_cli.config import config_dir
+
+    text = (config_dir() / "realtime" / "positioning.yaml").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("u_plus:", "u_pluss:"))
+    res = CliRunner().invoke(app, ["run", "positioning", "--config", str(bad)])
+    assert res.exit_code == 2 and "u_pluss" in res.output
+
+
+@pytest.mark.parametrize("key", ["ka: 10.0", "period_s: 0.1"])
+def test_run_rejects_non_positive_values(tmp_path, key):
+    from smvs_cli.config import ConfigError, config_dir
+
+    text = (config_dir() / "realtime" / "positioning.yaml").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace(key, key.split(":")[0] + ": -1.0"))
+    with pytest.raises(ConfigError, match=key.split(":")[0]):
+        load_realtime(bad)
