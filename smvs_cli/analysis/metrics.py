@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core.metrics import path_deviation
 from ..core.spatial import Array
 
 __all__ = [
@@ -76,18 +77,6 @@ def reaching_index(phi: Array, ts_s: float, u_plus: float) -> int | None:
     inside = np.abs(np.asarray(phi)).max(axis=1) <= 2.0 * ts_s * u_plus
     hit = np.flatnonzero(inside)
     return int(hit[0]) if hit.size else None
-
-
-def path_deviation(p: Array) -> float:
-    """Largest distance (m) of the points p (N, 3) from the segment p[0] -> p[-1]."""
-    p = np.asarray(p, dtype=float)
-    a, b = p[0], p[-1]
-    ab = b - a
-    L2 = float(ab @ ab)
-    if L2 == 0.0:
-        return float(np.linalg.norm(p - a, axis=1).max())
-    lam = np.clip((p - a) @ ab / L2, 0.0, 1.0)
-    return float(np.linalg.norm(p - (a + lam[:, None] * ab), axis=1).max())
 
 
 def run_metrics(

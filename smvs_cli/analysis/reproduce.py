@@ -366,44 +366,20 @@ def make_figure(fid: str, bags: dict[str, BagData], path: Path) -> Path:
         return fg.columns_figure(B, ["e_t", "e_r", "cmd_int", "phi"], path, title)
     if fid in ("fig07", "fig08"):
         return fg.columns_figure(B, ["cmd_int", "e", "phi"], path, title)
-    if fid == "fig05":
+    if fid in ("fig05", "fig09"):
         panels = []
         for smc, cont in ((B[0:2], B[2]), (B[3:5], B[5])):
-            attr, name, unit = fg.compared_quantity(smc[0])
-            sym = name[1:-1]
-            panels.append(
-                _diff_panel(
-                    f"{smc[0].controller} vs {cont.controller}: {name}",
-                    smc,
-                    cont,
-                    attr,
-                    rf"$\|{sym}_{{sm}} - {sym}_{{cont}}\|$ ({unit})",
+            panels.append(_joint_diff_panel(smc, cont))
+            if fid == "fig05":  # positioning also compares the errors
+                panels.append(
+                    _diff_panel(
+                        f"{smc[0].controller} vs {cont.controller}: e",
+                        smc,
+                        cont,
+                        "e",
+                        r"$\|e_{sm} - e_{cont}\|$ (m, rad)",
+                    )
                 )
-            )
-            panels.append(
-                _diff_panel(
-                    f"{smc[0].controller} vs {cont.controller}: e",
-                    smc,
-                    cont,
-                    "e",
-                    r"$\|e_{sm} - e_{cont}\|$ (m, rad)",
-                )
-            )
-        return fg.panel_figure(panels, path, ncols=2, title=title)
-    if fid == "fig09":
-        panels = []
-        for smc, cont in ((B[0:2], B[2]), (B[3:5], B[5])):
-            attr, name, unit = fg.compared_quantity(smc[0])
-            sym = name[1:-1]
-            panels.append(
-                _diff_panel(
-                    f"{smc[0].controller} vs {cont.controller}: {name}",
-                    smc,
-                    cont,
-                    attr,
-                    rf"$\|{sym}_{{sm}} - {sym}_{{cont}}\|$ ({unit})",
-                )
-            )
         return fg.panel_figure(panels, path, ncols=2, title=title)
     if fid in ("fig10", "fig11"):
         panels = []
@@ -431,6 +407,19 @@ def make_figure(fid: str, bags: dict[str, BagData], path: Path) -> Path:
             )
         return fg.panel_figure(panels, path, ncols=2, title=title)
     raise ValueError(f"unknown figure id {fid!r}")  # pragma: no cover - validated before
+
+
+def _joint_diff_panel(smc: Sequence[BagData], cont: BagData) -> fg.Panel:
+    """||qd_sm - qd_cont|| (or qdd for the jerk pair) of each SMC run against ``cont``."""
+    attr, name, unit = fg.compared_quantity(smc[0])
+    sym = name[1:-1]
+    return _diff_panel(
+        f"{smc[0].controller} vs {cont.controller}: {name}",
+        smc,
+        cont,
+        attr,
+        rf"$\|{sym}_{{sm}} - {sym}_{{cont}}\|$ ({unit})",
+    )
 
 
 def _diff_panel(

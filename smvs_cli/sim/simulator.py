@@ -23,6 +23,7 @@ import numpy as np
 from ..config import TaskConfig
 from ..core.control import COMMAND_KIND, jacobian_map, robot_level
 from ..core.features import interaction_matrix
+from ..core.metrics import path_deviation
 from ..core.robot import chain_flange, chain_frames, fk, fk_chain, flange_jacobian
 from ..core.spatial import Array, inv_se3, thetau_from_rotation, twist_transform
 from ..core.uncertainty import (
@@ -513,14 +514,3 @@ def simulate(
         }
         result.metrics.append(m)
     return result
-
-
-def path_deviation(p: Array) -> float:
-    """Largest distance of the points p (N, 3) from the segment p[0] -> p[-1] (m)."""
-    a, b = p[0], p[-1]
-    ab = b - a
-    L2 = float(ab @ ab)
-    if L2 == 0.0:
-        return float(np.linalg.norm(p - a, axis=1).max())
-    lam = np.clip((p - a) @ ab / L2, 0.0, 1.0)
-    return float(np.linalg.norm(p - (a + lam[:, None] * ab), axis=1).max())
