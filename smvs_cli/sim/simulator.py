@@ -89,7 +89,6 @@ class _Kinematics:
         self.offset = _stack([r.offset_rad for r in robots])  # type: ignore[attr-defined]
         self.T_F_0 = _stack([r.T_F_0 for r in robots])  # type: ignore[attr-defined]
         self.eMc = eMc  # (B, 4, 4)
-        self.robots = robots
 
     def features(self, q: Array, Tstar_inv: Array) -> Array:
         """q (B, P, 6), Tstar_inv (B, P, 4, 4) -> s (B, P, 6)."""
@@ -444,8 +443,8 @@ def simulate(
                 rec[key][:, dst] = buf[key][:, sel]
 
     # ---------------------------------------------------------------- the loop
-    # compile (or load from the cache) before the clock starts
-    chunk_fn(bt, bt.target_block(0, 1), 1, 0, [x.copy() for x in state], buf)
+    if isinstance(chunk_fn, _NumbaRunner):  # compile (or load the cache) before the clock
+        chunk_fn(bt, bt.target_block(0, 1), 1, 0, [x.copy() for x in state], buf)
     wall0 = time.perf_counter()
     k = 0
     try:
