@@ -20,6 +20,7 @@ def test_positioning_in_real_time_converges_and_logs(tmp_path):
     # e decays as exp(-t / Ka), Ka = 10 s: after about 3 s to about 0.74 of its start
     ratio = s["e_norm_final"] / s["e_norm_initial"]
     assert 0.6 < ratio < 0.9
+    assert s["e_t_max_m"] == pytest.approx(0.111, abs=0.005)  # m: |s_x(0)| of Sec 11.1 viii
     emu = s["emulator"]
     assert emu["stop_reason"].startswith("Stop requested by the sensor")  # our end of run
     assert emu["max_consecutive_lost"] < 100  # cycles: RSI never timed out

@@ -414,6 +414,8 @@ def _finish(
             e_norm_max=max(r[1] for r in rows),
             e_t_final_max_m=float(np.abs(e_last[:3]).max()),
             e_r_final_max_rad=float(np.abs(e_last[3:]).max()),
+            e_t_max_m=max(float(np.abs(r[2][:3]).max()) for r in rows),
+            e_r_max_rad=max(float(np.abs(r[2][3:]).max()) for r in rows),
         )
     return out
 
