@@ -50,3 +50,13 @@ def test_error_patterns(robot):
     np.testing.assert_allclose(c, [0.05, -0.05, 0.05, 0.35, -0.35, -0.35], atol=1e-12)
     J = np.ones((6, 6)) * -2.0
     np.testing.assert_allclose(perturb_jacobian(J, 0.3), J + 0.3 * JE_PATTERN * 2.0)
+
+
+def test_circle_direction_mirrors_the_path_about_the_start_tangent():
+    start = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    t = np.linspace(0.0, 5.0, 11)
+    ccw = CircleTrajectory(start, 0.085, 0.1, 1.0, 1.0).pose(t)[:, :3, 3]
+    cw = CircleTrajectory(start, 0.085, 0.1, 1.0, -1.0).pose(t)[:, :3, 3]
+    np.testing.assert_allclose(cw[:, 0], ccw[:, 0], atol=1e-15)  # m
+    np.testing.assert_allclose(cw[:, 1], -ccw[:, 1], atol=1e-15)  # m
+    assert ccw[-1, 1] > 0 > cw[-1, 1]

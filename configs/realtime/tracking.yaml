@@ -18,3 +18,6 @@ circle:
   radius_m: 0.085
   omega_rad_s: 0.1
   alpha_rad_s2: 1.0
+  # The paper does not say which way the circle turns. From its q(0) (A1 at 153 deg), +1
+  # drives A1 into its limit (165 deg with the server's 5 deg margin) after about 14 s.
+  direction: -1.0

@@ -69,6 +69,8 @@ class CircleTrajectory(Trajectory):
     radius_m: float = 0.085
     omega_rad_s: float = 0.1
     alpha_rad_s2: float = 1.0
+    # +1: counter-clockwise about the start pose's z axis, -1: clockwise
+    direction: float = 1.0
 
     def angle(self, t: ArrayLike) -> Array:
         tt: Array = np.maximum(np.asarray(t, dtype=float), 0.0)
@@ -83,7 +85,11 @@ class CircleTrajectory(Trajectory):
         T0 = compact_to_matrix(np.asarray(self.start_pose, dtype=float))
         phi = self.angle(t)
         local = np.stack(
-            [self.radius_m * (np.cos(phi) - 1.0), self.radius_m * np.sin(phi), np.zeros_like(phi)],
+            [
+                self.radius_m * (np.cos(phi) - 1.0),
+                self.direction * self.radius_m * np.sin(phi),
+                np.zeros_like(phi),
+            ],
             axis=-1,
         )
         p = T0[:3, 3] + local @ T0[:3, :3].T

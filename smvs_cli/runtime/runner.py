@@ -66,6 +66,7 @@ class CircleConfig:
     radius_m: float = 0.085
     omega_rad_s: float = 0.1
     alpha_rad_s2: float = 1.0
+    direction: float = 1.0  # +1 counter-clockwise, -1 clockwise about the screen's normal
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,7 +171,7 @@ def _target_trajectory(cfg: RealtimeConfig, F_M_C0: Array) -> Trajectory:
     if cfg.circle is None:
         return StaticTrajectory(start)
     c = cfg.circle
-    return CircleTrajectory(start, c.radius_m, c.omega_rad_s, c.alpha_rad_s2)
+    return CircleTrajectory(start, c.radius_m, c.omega_rad_s, c.alpha_rad_s2, c.direction)
 
 
 def _free_udp_port() -> socket.socket:
