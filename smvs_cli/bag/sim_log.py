@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import __version__
 from ..core.control import COMMAND_KIND
+from ..core.plain import to_plain
 from ..core.spatial import Array, inv_se3
 from . import schema
 from .writer import BagWriter
@@ -58,18 +59,7 @@ def scenario_config(result: Any, index: int) -> dict[str, Any]:
 
 
 def _json(obj: Any) -> str:
-    def default(x: Any) -> Any:
-        if isinstance(x, np.ndarray):
-            return x.tolist()
-        if isinstance(x, np.generic):
-            return x.item()
-        raise TypeError(f"not JSON serializable: {type(x).__name__}")
-
-    return json.dumps(obj, default=default, allow_nan=False)
-
-
-def _finite(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
+    return json.dumps(to_plain(obj), allow_nan=False)
 
 
 def write_sim_bag(
@@ -111,7 +101,7 @@ def write_sim_bag(
                 cmdline,
                 sc.label,
                 _json(scenario_config(result, index)),
-                _json(_finite(result.metrics[index])),
+                _json(result.metrics[index]),
             ),
         )
         for k in range(len(t_ns)):

@@ -10,11 +10,7 @@ from typing import Annotated
 import typer
 
 from .common import fail, user_errors, write_json
-
-
-class RunTask(str, Enum):
-    positioning = "positioning"
-    tracking = "tracking"
+from .simulate import Task
 
 
 class Backend(str, Enum):
@@ -28,7 +24,7 @@ class RunLaw(str, Enum):
 
 
 def run_cmd(
-    task: Annotated[RunTask, typer.Argument(help="positioning (Sec 11.2) or tracking.")],
+    task: Annotated[Task, typer.Argument(help="positioning (Sec 11.2) or tracking.")],
     config: Annotated[
         Path | None, typer.Option(help="Real-time task YAML (default: configs/realtime/TASK).")
     ] = None,

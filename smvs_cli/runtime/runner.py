@@ -50,8 +50,16 @@ from ..core.control import LAWS as CONTROL_LAWS
 from ..core.control import Gains, jacobian_map, sliding_variable, smc_command
 from ..core.features import interaction_matrix, pbvs_features
 from ..core.filters import FeatureFilter
+from ..core.plain import to_plain
 from ..core.robot import RobotModel, fk, fk_chain, flange_jacobian
-from ..core.spatial import Array, compact_to_matrix, inv_se3, thetau_to_rotation, twist_transform
+from ..core.spatial import (
+    Array,
+    compact_to_matrix,
+    inv_se3,
+    matrix_to_compact,
+    thetau_to_rotation,
+    twist_transform,
+)
 from ..core.trajectory import CircleTrajectory, StaticTrajectory, Trajectory
 from ..core.uncertainty import perturb_jacobian
 
@@ -165,8 +173,6 @@ def _target_trajectory(cfg: RealtimeConfig, F_M_C0: Array) -> Trajectory:
     c_M_cstar0[:3, :3] = thetau_to_rotation(s0[3:])
     c_M_cstar0[:3, 3] = s0[:3]
     F_M_O0 = F_M_C0 @ c_M_cstar0 @ compact_to_matrix(np.asarray(cfg.cstar_M_o))
-    from ..core.spatial import matrix_to_compact
-
     start = tuple(float(x) for x in matrix_to_compact(F_M_O0))
     if cfg.circle is None:
         return StaticTrajectory(start)
@@ -253,7 +259,7 @@ def run_realtime(
                 topic: writer.add_topic(topic, msgtype) for topic, msgtype in schema.TOPICS.items()
             }
         latest: list[Measurement | None] = [None]  # one reference, swapped by the vision thread
-        stats: dict[str, Any] = {"lost": 0, "e_norm": [], "commands": 0}
+        stats: dict[str, Any] = {"lost": 0, "e_norm": []}
         t0 = time.monotonic() + 0.05
 
         def vision_step(k: int, t: float) -> None:
@@ -306,7 +312,6 @@ def run_realtime(
                 u = -(M @ (m.e / cfg.ka + de_dt))
                 server.set_command("vel", u)
                 kind = "velocity"
-            stats["commands"] += 1
             stats["e_norm"].append((t, float(np.linalg.norm(m.e)), m.e.copy()))
             if writer is not None:  # one record per control step, with the measurement it used
                 t_ns = int(t * 1e9)
@@ -379,14 +384,14 @@ def run_realtime(
             }  # fmt: skip
             writer.put(ch["/smvs/run"], 0, schema.run_info(
                 0, __version__, shlex.join(sys.argv), label,
-                json.dumps(_plain(run_cfg)), json.dumps(_plain(summary)),
+                json.dumps(to_plain(run_cfg)), json.dumps(to_plain(summary)),
             ))  # fmt: skip
             writer.close()
         tmp.cleanup()
     for th in threads:
         if th.error is not None:
             raise RuntimeError(f"{th.name} thread failed: {th.error!r}") from th.error
-    return _plain(summary)
+    return to_plain(summary)
 
 
 def _pose_msg(schema: Any, t_ns: int, T: Array) -> Any:
@@ -419,15 +424,3 @@ def _finish(
             e_r_max_rad=max(float(np.abs(r[2][3:]).max()) for r in rows),
         )
     return out
-
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
