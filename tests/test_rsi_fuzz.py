@@ -98,18 +98,22 @@ def _server(robot):
 
 
 def _check_one(server, data, now):
-    before = sum(server.counts[k] for k in ("cycles", "malformed", "out_of_order", "dropped"))
+    kinds = ("cycles", "malformed", "out_of_order", "ahead", "dropped")
+    before = sum(server.counts[k] for k in kinds)
     last_ak = server.latest_state().ak_rad
+    last_ipoc = server.latest_state().ipoc
     reply = server.process(data, PEER, now)
-    after = sum(server.counts[k] for k in ("cycles", "malformed", "out_of_order", "dropped"))
+    after = sum(server.counts[k] for k in kinds)
     assert after == before + 1  # counted exactly once
     if reply is None:
         return
     sen = parse_sen(reply)  # a valid <Sen>, or this raises
     assert sen.type == CFG.protocol.sentype
-    assert sen.ipoc == parse_rob(data).ipoc
+    assert sen.ipoc == parse_rob(data).ipoc and sen.ipoc > last_ipoc
+    cycles = (sen.ipoc - last_ipoc) / 4  # IPOC advance in 4 ms cycles
     step = np.abs(np.deg2rad(sen.ak_deg) - np.asarray(last_ak))
-    assert np.all(step <= np.deg2rad(CFG.server.max_step_deg) + 1e-8)  # rad (+ wire rounding)
+    # rad, per cycle advanced (+ wire rounding)
+    assert np.all(step <= np.deg2rad(CFG.server.max_step_deg) * cycles + 1e-8)
     assert np.all(np.abs(sen.ak_deg) <= np.asarray(CFG.server.max_correction_deg) + 1e-6)  # deg
 
 

@@ -17,35 +17,38 @@ def rob(ipoc, q_deg=Q0_DEG, delay=0):
 
 
 def test_locks_onto_the_first_peer_and_records_the_start(robot):
-    s = RsiServer(rsi_config(), robot)
+    s = RsiServer(rsi_config(), robot, controller="10.0.0.2")
     assert s.latest_state().mode == "waiting"
     reply = s.process(rob(100), PEER, 0.0)
     assert parse_sen(reply).ipoc == 100 and parse_sen(reply).ak_deg == (0.0,) * 6
     np.testing.assert_allclose(s.latest_state().q_start_rad, np.deg2rad(Q0_DEG), atol=1e-9)
     assert s.process(rob(104), ("10.0.0.3", 49152), 0.0) is None  # another controller
+    assert s.process(rob(104), ("10.0.0.2", 49153), 0.0) is None  # the locked one's port only
     assert s.process(rob(104, delay=3), PEER, 0.0) is not None
-    assert s.counts["dropped"] == 1 and s.counts["cycles"] == 2 and s.delay_max == 3
+    assert s.counts["dropped"] == 2 and s.counts["cycles"] == 2 and s.delay_max == 3
 
 
 def test_duplicate_and_old_ipoc_are_not_integrated_twice(robot):
-    s = RsiServer(rsi_config(), robot)
+    s = RsiServer(rsi_config(), robot, controller="any")
     s.set_command("vel", [0.1] * 6, stamp=0.0)
     s.process(rob(100), PEER, 0.0)
     s.process(rob(104), PEER, 0.0)
     ak = s.latest_state().ak_rad
     # the next cycle is integrated ahead on a copy: the state itself has not moved
-    assert tuple(s._integ.p) == ak and s._ahead is not None
+    assert tuple(s._integ.p) == ak and s._precomputed is not None
     assert s.process(rob(104), PEER, 0.0) is None  # duplicate
     assert s.process(rob(100), PEER, 0.0) is None  # reordered, older
     assert s.latest_state().ak_rad == ak
     assert s.counts["out_of_order"] == 2 and s.counts["cycles"] == 2
-    # a far-away IPOC (a controller restart, a corrupted stamp) does not lock real ones out
-    assert s.process(rob(10_000_000), PEER, 0.0) is not None
+    # a far-away IPOC (a corrupted or forged stamp) is not answered and does not lock the
+    # real ones out
+    assert s.process(rob(10_000_000), PEER, 0.0) is None
     assert s.process(rob(108), PEER, 0.0) is not None
+    assert s.counts["ahead"] == 1
 
 
 def test_first_datagram_without_axes_is_refused(robot):
-    s = RsiServer(rsi_config(), robot)
+    s = RsiServer(rsi_config(), robot, controller="any")
     assert s.process(b"<Rob><IPOC>5</IPOC></Rob>", PEER, 0.0) is None
     assert s.counts["malformed"] == 1 and "start position" in s.last_error
     assert s.process(rob(9), PEER, 0.0) is not None
@@ -53,7 +56,7 @@ def test_first_datagram_without_axes_is_refused(robot):
 
 def test_stale_command_latches_a_stop_until_cleared(robot):
     cfg = rsi_config()
-    s = RsiServer(cfg, robot)
+    s = RsiServer(cfg, robot, controller="any")
     stale_s = cfg.server.stale_multiple * cfg.server.control_period_s  # 0.25 s
     s.set_command("vel", [0, 0, 0, 0, 0, 0.2], stamp=0.0)
     now, ipoc = 0.0, 0
@@ -78,7 +81,7 @@ def test_stale_command_latches_a_stop_until_cleared(robot):
 
 
 def test_request_stop_and_set_command_validation(robot):
-    s = RsiServer(rsi_config(), robot)
+    s = RsiServer(rsi_config(), robot, controller="any")
     with pytest.raises(ValueError, match="unknown command kind"):
         s.set_command("pos", [0] * 6)
     with pytest.raises(ValueError, match="6 finite"):

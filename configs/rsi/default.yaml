@@ -5,6 +5,10 @@ network:
   # RSI subnet (the same as krc.pc_ip) only when a real controller is connected.
   bind_host: 127.0.0.1
   bind_port: 49152
+  # The only sender the server answers (and locks onto, with its port): the controller's RSI
+  # address. 127.0.0.1 here for the emulator; at the cell the same as krc.controller_ip.
+  # "any" is accepted only with a loopback bind_host.
+  controller_host: 127.0.0.1
 protocol:
   sentype: ImFree          # <Sen Type="..."> and SENTYPE of the ethernet config XML
   cycle_s: 0.004           # RSI_ON(..., #IPO_FAST): 4 ms
@@ -31,6 +35,10 @@ server:
   switch_interval_s: 0.0002  # sys.setswitchinterval while the server runs (DESIGN.md)
   sched_fifo_priority: 80  # SCHED_FIFO priority of the RSI thread; 0 = do not try
   stats_capacity: 1048576  # ring buffer length of the latency statistics (cycles)
+  # IPOC rules (hil/README.md, "Which datagram is a cycle"):
+  ipoc_slack_cycles: 2     # how far an IPOC may run ahead of the wall clock and be answered
+  max_advance_cycles: 5    # largest integration step (a gap of lost datagrams is one step)
+  resync_cycles: 3         # ahead datagrams on one consistent clock before resynchronising
 emulator:
   # Start position (rad): SPEC section 7's q(0) of the real experiment.
   q0_rad: [2.67, -1.80, 2.14, 0.79, -1.44, -0.97]

@@ -28,6 +28,9 @@ KNOWN_RECEIVE = ("Stop", "AK")
 class NetworkConfig:
     bind_host: str = "127.0.0.1"
     bind_port: int = 49152
+    # The only sender the server answers: the controller's IPv4 address, or "any" (emulator
+    # and tests on loopback only). Once locked, also its port.
+    controller_host: str = "127.0.0.1"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +59,9 @@ class ServerConfig:
     switch_interval_s: float = 2e-4
     sched_fifo_priority: int = 80
     stats_capacity: int = 1 << 20
+    ipoc_slack_cycles: int = 2
+    max_advance_cycles: int = 5
+    resync_cycles: int = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +107,7 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
     net, pro, srv, emu, krc = cfg.network, cfg.protocol, cfg.server, cfg.emulator, cfg.krc
     if not 0 <= net.bind_port <= 65535:
         raise ConfigError(f"{where} network.bind_port: not a UDP port: {net.bind_port}")
+    _check_controller_host(where, net)
     if not pro.sentype or not pro.sentype.isidentifier():
         raise ConfigError(f"{where} protocol.sentype: must be a plain name, got {pro.sentype!r}")
     if not 0.001 <= pro.cycle_s <= 0.1:
@@ -145,6 +152,17 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
         raise ConfigError(f"{where} server.sched_fifo_priority: expected 0..99")
     if srv.stats_capacity < 16:
         raise ConfigError(f"{where} server.stats_capacity: must be >= 16")
+    if not 1 <= srv.max_advance_cycles <= pro.timeout_cycles:
+        raise ConfigError(
+            f"{where} server.max_advance_cycles: expected 1..protocol.timeout_cycles "
+            f"({pro.timeout_cycles}), got {srv.max_advance_cycles}"
+        )
+    if not 1 <= srv.ipoc_slack_cycles <= 25:
+        raise ConfigError(
+            f"{where} server.ipoc_slack_cycles: expected 1..25, got {srv.ipoc_slack_cycles}"
+        )
+    if not 2 <= srv.resync_cycles <= 50:
+        raise ConfigError(f"{where} server.resync_cycles: expected 2..50, got {srv.resync_cycles}")
     _six(f"{where} emulator.q0_rad", emu.q0_rad)
     if emu.servo_lag_s < 0:
         raise ConfigError(f"{where} emulator.servo_lag_s: must be >= 0")
@@ -174,6 +192,28 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
                 f"AXISCORR/AXISCORRMON limits of A{i + 1}"
             )
     return cfg
+
+
+def _check_controller_host(where: str, net: NetworkConfig) -> None:
+    host = net.controller_host
+    if host == "any":
+        try:
+            loopback = ipaddress.ip_address(net.bind_host).is_loopback
+        except ValueError:
+            loopback = False
+        if not loopback:
+            raise ConfigError(
+                f"{where} network.controller_host: 'any' is allowed only with a loopback "
+                f"bind_host (emulator, tests); with bind_host {net.bind_host!r} name the "
+                "controller's address"
+            )
+        return
+    try:
+        ipaddress.IPv4Address(host)
+    except ValueError:
+        raise ConfigError(
+            f"{where} network.controller_host: not an IPv4 address or 'any': {host!r}"
+        ) from None
 
 
 def load_rsi(name_or_path: str | Path = "default") -> RsiConfig:

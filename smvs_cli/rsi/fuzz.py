@@ -4,8 +4,9 @@
 them (bit flips, truncation, injected tokens such as ``<!DOCTYPE`` or ``nan``, duplicated or
 swapped pieces, oversized padding, random bytes, foreign senders). :func:`fuzz_server` feeds
 them to :meth:`RsiServer.process` and checks that nothing escapes: no exception, every reply a
-valid ``<Sen>`` with the right Type and the datagram's IPOC, the correction within its cap and
-never changing by more than the step bound, and every datagram accounted for.
+valid ``<Sen>`` with the right Type and the datagram's IPOC, reply IPOCs strictly increasing,
+the correction within its cap and never changing by more than the step bound and the velocity
+limit over the IPOC advance since the previous reply, and every datagram accounted for.
 """
 
 from __future__ import annotations
@@ -149,7 +150,10 @@ def fuzz_server(
     server = RsiServer(cfg, robot)
     rng = np.random.default_rng(seed)
     cap = np.deg2rad(cfg.server.max_correction_deg) + 1e-12
-    step = np.deg2rad(cfg.server.max_step_deg) + 1e-6 * np.pi / 180  # + wire rounding
+    step = np.deg2rad(cfg.server.max_step_deg)  # rad per configured cycle
+    v_max = robot.qd_max_rad_s * cfg.server.vel_scale
+    rounding = 1e-6 * np.pi / 180  # rad: the wire's 6 decimals of a degree
+    cycle_ms = round(cfg.protocol.cycle_s * 1000)
     a_max = robot.qdd_max_rad_s2
     out: dict[str, Any] = {
         "fed": 0,
@@ -160,6 +164,7 @@ def fuzz_server(
         "max_step_deg": 0.0,
     }
     last_ak: np.ndarray | None = None
+    last_ipoc = -1
     now = time.monotonic()
     t0 = time.perf_counter()
     for data, addr in datagrams:
@@ -188,15 +193,23 @@ def fuzz_server(
                 problem = f"reply Type {sen.type!r}"
             elif sen.ipoc != rob.ipoc:
                 problem = f"reply IPOC {sen.ipoc} for datagram IPOC {rob.ipoc}"
+            elif sen.ipoc <= last_ipoc:
+                problem = f"reply IPOC {sen.ipoc} not after the previous reply's {last_ipoc}"
             elif np.any(np.abs(ak) > cap):
                 problem = f"correction {sen.ak_deg} beyond the cap"
-            elif last_ak is not None and np.any(np.abs(ak - last_ak) > step):
-                problem = f"correction step {np.rad2deg(np.abs(ak - last_ak)).max()} deg"
-            if last_ak is not None:
-                out["max_step_deg"] = max(
-                    out["max_step_deg"], float(np.rad2deg(np.abs(ak - last_ak)).max())
-                )
+            elif last_ak is not None:
+                adv_ms = sen.ipoc - last_ipoc
+                d = np.abs(ak - last_ak)
+                if np.any(d > step * adv_ms / cycle_ms + rounding):
+                    problem = f"correction step {np.rad2deg(d).max()} deg in {adv_ms} ms"
+                elif np.any(d > v_max * adv_ms * 1e-3 + rounding):
+                    problem = (
+                        f"correction faster than v_max: {np.rad2deg(d).max()} deg in {adv_ms} ms"
+                    )
+                per_cycle = float(np.rad2deg(d).max()) * cycle_ms / adv_ms
+                out["max_step_deg"] = max(out["max_step_deg"], per_cycle)
             last_ak = ak
+            last_ipoc = sen.ipoc
         except RsiProtocolError as exc:
             problem = f"invalid reply: {exc}"
         if problem is not None:
@@ -205,6 +218,6 @@ def fuzz_server(
     out["seconds"] = time.perf_counter() - t0
     c = server.counts
     out.update({k: v for k, v in c.items() if k != "replies"})
-    out["accounted"] = c["cycles"] + c["malformed"] + c["dropped"] + c["out_of_order"]
+    out["accounted"] = c["cycles"] + c["malformed"] + c["dropped"] + c["out_of_order"] + c["ahead"]
     out["last_error"] = server.last_error
     return out

@@ -1,6 +1,7 @@
 """The RSI server's per-cycle integration of the control command into the axis correction.
 
-Pure numpy, no IO and no clock: one :meth:`CorrectionIntegrator.step` per RSI cycle of ``dt_s``.
+Pure numpy, no IO and no clock: one :meth:`CorrectionIntegrator.step` per answered RSI cycle,
+over the time the controller's IPOC advanced (``dt``; by default the configured cycle ``dt_s``).
 The state is the correction ``p`` (rad, from the start position: ``RSI_ON(#ABSOLUTE)``), its
 velocity ``v`` and acceleration ``a``. Whatever the command, every step
 
@@ -9,7 +10,8 @@ velocity ``v`` and acceleration ``a``. Whatever the command, every step
 - clamps the velocity to ``v_max``,
 - keeps the velocity inside a braking envelope, so that the correction can always come to rest
   inside ``[lo, hi]`` with deceleration ``a_brake`` (a position limit is never hit at speed),
-- bounds the change of ``p`` per cycle by ``max_step`` and clamps ``p`` into ``[lo, hi]``.
+- bounds the change of ``p`` by ``max_step`` per configured cycle (scaled by ``dt / dt_s``) and
+  clamps ``p`` into ``[lo, hi]``.
 
 :meth:`stop_step` brings the joints to rest with bounded deceleration and bounded jerk (a safe
 stop), then holds them. Neither ever makes ``p`` jump.
@@ -99,24 +101,24 @@ class CorrectionIntegrator:
 
     # ------------------------------------------------------------------ one axis
 
-    def _brake_speed(self, i: int, d: float, v_toward: float) -> float:
+    def _brake_speed(self, i: int, d: float, v_toward: float, dt: float) -> float:
         """Largest next speed towards a limit at distance ``d`` from which axis ``i`` can still
         stop in time with ``a_brake``, given its current speed ``v_toward`` towards it:
         (v0 + v1) dt / 2 + v1^2 / (2 a_brake) <= d (trapezoidal steps)."""
-        ab, dt = self.a_brake[i], self.dt
+        ab = self.a_brake[i]
         d_rest = d - 0.5 * dt * v_toward
         if d_rest <= 0.0:
             return 0.0
         return ab * (math.sqrt(0.25 * dt * dt + 2.0 * d_rest / ab) - 0.5 * dt)
 
-    def _finish(self, i: int, v_new: float, a_new: float, jerk_mode: bool) -> None:
-        p, v, a, dt = self.p[i], self.v[i], self.a[i], self.dt
+    def _finish(self, i: int, v_new: float, a_new: float, jerk_mode: bool, dt: float) -> None:
+        p, v, a = self.p[i], self.v[i], self.a[i]
         vm, am = self.v_max[i], self.a_max[i]
         v_lim = _clamp(v_new, -vm, vm)
         v_lim = _clamp(
             v_lim,
-            -self._brake_speed(i, p - self.lo[i], -v),
-            self._brake_speed(i, self.hi[i] - p, v),
+            -self._brake_speed(i, p - self.lo[i], -v, dt),
+            self._brake_speed(i, self.hi[i] - p, v, dt),
         )
         # never more than the acceleration limit, whatever asked for it
         v_lim = _clamp(v_lim, v - am * dt, v + am * dt)
@@ -128,7 +130,7 @@ class CorrectionIntegrator:
             dp = 0.5 * dt * (v + v_lim) - (dt * dt / 12.0) * (a_new - a)
         else:
             dp = 0.5 * dt * (v + v_lim)
-        ms = self.max_step[i]
+        ms = self.max_step[i] * dt / self.dt
         p_new = _clamp(p + _clamp(dp, -ms, ms), self.lo[i], self.hi[i])
         if abs((p_new - p) - dp) > 1e-15:  # a bound took over: velocity = what p did
             v_lim = (p_new - p) / dt
@@ -139,32 +141,36 @@ class CorrectionIntegrator:
 
     # ------------------------------------------------------------------ steps
 
-    def step(self, kind: str, value: Sequence[float]) -> list[float]:
-        """One cycle under a command: ``acc`` (rad/s^2), ``jerk`` (rad/s^3) or ``vel`` (rad/s).
+    def step(self, kind: str, value: Sequence[float], dt: float | None = None) -> list[float]:
+        """One cycle under a command: ``acc`` (rad/s^2), ``jerk`` (rad/s^3) or ``vel`` (rad/s),
+        over ``dt`` seconds (default: the configured cycle; 0 leaves the state unchanged).
 
         Returns the new correction ``p`` (rad), 6 values (the integrator's own list).
         """
         if kind not in KINDS:
             raise ValueError(f"unknown command kind {kind!r} (one of {', '.join(KINDS)})")
-        dt = self.dt
+        dt = self.dt if dt is None else dt
+        if not dt > 0:
+            return self.p
         for i in range(6):
             u = float(value[i])
             v, a, am = self.v[i], self.a[i], self.a_max[i]
             if kind == "acc":
                 a_new = _clamp(u, -am, am)
-                self._finish(i, v + a_new * dt, a_new, False)
+                self._finish(i, v + a_new * dt, a_new, False, dt)
             elif kind == "jerk":
                 jm = self.j_max[i]
                 a_new = _clamp(a + _clamp(u, -jm, jm) * dt, -am, am)
-                self._finish(i, v + 0.5 * (a + a_new) * dt, a_new, True)
+                self._finish(i, v + 0.5 * (a + a_new) * dt, a_new, True, dt)
             else:
                 dv = am * dt
                 v_new = _clamp(u, v - dv, v + dv)
-                self._finish(i, v_new, (v_new - v) / dt, False)
+                self._finish(i, v_new, (v_new - v) / dt, False, dt)
         return self.p
 
-    def stop_step(self) -> list[float]:
-        """One cycle of the safe stop: decelerate with bounded jerk to rest, then hold.
+    def stop_step(self, dt: float | None = None) -> list[float]:
+        """One cycle (``dt`` s, default the configured one) of the safe stop: decelerate with
+        bounded jerk to rest, then hold.
 
         Per axis, with speed u = |v| and deceleration d (acceleration against the motion), the
         next deceleration is the largest one, within one jerk step of the current and at most
@@ -173,7 +179,9 @@ class CorrectionIntegrator:
         falls monotonically (once the deceleration has built up) and the acceleration reaches
         zero together with the velocity.
         """
-        dt = self.dt
+        dt = self.dt if dt is None else dt
+        if not dt > 0:
+            return self.p
         for i in range(6):
             v, a = self.v[i], self.a[i]
             if v == 0.0 and a == 0.0:
@@ -195,8 +203,18 @@ class CorrectionIntegrator:
                     v_new = a_new = 0.0
                 else:
                     v_new, a_new = s * u1, -s * d1
-            self._finish(i, v_new, a_new, False)
+            self._finish(i, v_new, a_new, False, dt)
         return self.p
+
+    def at_bound(self, tol: float = 1e-7) -> int | None:
+        """The first axis (0-based) whose correction sits on ``lo`` or ``hi`` (within ``tol``
+        rad), or None. A start on (or beyond) a bound counts: that axis is on it from the
+        beginning."""
+        for i in range(6):
+            p = self.p[i]
+            if p >= self.hi[i] - tol or p <= self.lo[i] + tol:
+                return i
+        return None
 
     @property
     def at_rest(self) -> bool:

@@ -6,18 +6,45 @@ cycle the RSI thread reads that reference once, and publishes an immutable :clas
 the same way for :meth:`RsiServer.latest_state`. (A single reference assignment is atomic in
 CPython.)
 
-Each cycle (:meth:`RsiServer.process`, which does no IO and is what the fuzz tests drive):
+Each datagram (:meth:`RsiServer.process`, which does no IO and is what the fuzz and property
+tests drive) goes through these rules, in this order:
 
-1. datagrams from any address but the locked peer are dropped and counted; malformed ones are
-   counted and not answered; an IPOC not newer than the last one answered (duplicate,
-   reordered; within a window of a few Timeouts) is counted and not answered, so no cycle is
-   ever integrated twice;
-2. the first valid datagram records the start position (AIPos) and locks onto its sender;
-3. the latest command is integrated once (:class:`~smvs_cli.rsi.motion.CorrectionIntegrator`)
-   into the absolute correction AK, within the robot model's limits; a command older than
-   ``stale_multiple * control_period_s``, or a stop request, latches a safe stop (bounded
-   deceleration and jerk, never a jump) until :meth:`RsiServer.clear_stop`;
-4. the reply ``<Sen>`` echoes the IPOC.
+1. **Who.** Only the configured controller address (``network.controller_host``; ``any`` only
+   on loopback) may command; the first valid datagram from it locks its port too. Anything
+   else is counted (``dropped``), never answered, and cannot take the lock. Malformed datagrams
+   are counted and not answered.
+2. **Which datagram is a cycle** (IPOC in ms). Let ``adv`` = IPOC - last answered IPOC and
+   ``lead`` = IPOC - our monotonic clock (ms): for the real controller ``lead`` is its clock
+   offset less the datagram's delay, constant but for drift. The server keeps an estimate of
+   the undelayed lead (from the first datagram on, following drift by at most 1 ms per s).
+
+   - ``adv <= 0``: stale, duplicate or replayed: counted (``out_of_order``), not answered, not
+     integrated.
+   - ``adv > 0`` and ``lead`` at most ``ipoc_slack_cycles`` above the estimate: a new cycle,
+     answered and integrated over ``min(adv, max_advance_cycles)``. So the accepted IPOC never
+     runs ahead of the wall clock by more than the slack, whatever arrives: in T seconds of
+     wall time AK moves by at most ``v_max * (T + slack + max advance)``, and a datagram with a
+     forged future IPOC can lock the real controller out for at most the slack (2 cycles).
+     A gap in the controller's IPOCs (lost datagrams) is one bounded step, never a jump.
+   - ``lead`` further ahead: counted (``ahead``), not answered, not integrated; the last IPOC
+     stays, so the real controller is answered again at its next datagram.
+     **Resynchronisation:** when ``resync_cycles`` consecutive ahead datagrams agree on their
+     lead (within half a cycle: a clock that keeps pace with ours, not one that runs fast), no
+     cycle was answered for ``resync_cycles`` cycles, and no
+     datagram near the current timeline (stale by less than the controller's Timeout) came
+     meanwhile, the newest is answered as a new cycle (its step no longer than the wall time
+     since the last answer) and its lead becomes the estimate (a first datagram that came
+     late, a clock step). A forger cannot do this while the real
+     controller is sending. An IPOC from a new RSI session (it restarts low) is stale for
+     ever: the run then ends on controller silence, by design.
+3. The first datagram records the start position (AIPos) and is answered with AK = 0.
+4. **Integration.** The latest command is integrated over that step
+   (:class:`~smvs_cli.rsi.motion.CorrectionIntegrator`) into the absolute correction AK,
+   within the robot model's limits. A command older than ``stale_multiple * control_period_s``,
+   a stop request, or an axis reaching its limit margin or correction cap latches a safe stop
+   (bounded deceleration and jerk, never a jump) until :meth:`RsiServer.clear_stop`; the
+   state's ``stop_kind`` says which (``stale``, ``requested``, ``joint_limit``).
+5. The reply ``<Sen>`` echoes the IPOC.
 
 On :meth:`RsiServer.close` the joints are first brought to rest, then (``stop_on_shutdown``) one
 reply carries ``<Stop>1</Stop>``.
@@ -29,6 +56,7 @@ import dataclasses
 import logging
 import math
 import os
+import select
 import socket
 import sys
 import threading
@@ -64,6 +92,8 @@ class RsiState:
     """What the RSI thread publishes after each cycle (angles in rad).
 
     ``mode``: waiting (no controller yet) | idle (no command) | command | stopping | stopped.
+    ``stop_kind``: why a safe stop latched: requested | stale | joint_limit (None: none).
+    ``stamp``: monotonic time of the last answered cycle (s).
     """
 
     cycle: int
@@ -75,9 +105,11 @@ class RsiState:
     mode: str
     stop_reason: str | None
     stamp: float
+    stop_kind: str | None = None
 
 
 _ZERO6 = (0.0,) * 6
+_DRIFT = 1e-3  # largest drift of the controller's clock against ours that is followed (s/s)
 _R2D = 180.0 / math.pi
 
 
@@ -118,18 +150,23 @@ class RsiServer:
         sock: socket.socket | None = None,
         bind: tuple[str, int] | None = None,
         record: bool = False,
+        controller: str | None = None,
     ) -> None:
         self.cfg = cfg
         srv, pro = cfg.server, cfg.protocol
         self._dt = pro.cycle_s
+        self._cycle_ms = round(pro.cycle_s * 1000)
         self._sentype = pro.sentype
         self._with_stop = "Stop" in pro.receive
         self._max_bytes = pro.max_datagram_bytes
         self._stale_s = srv.stale_multiple * srv.control_period_s
-        # IPOC counts ms; a datagram up to this much older than the last one answered is a
-        # duplicate or reordered one (not answered, never integrated twice). Anything else is a
-        # new cycle, so that one corrupted IPOC cannot lock the real ones out.
-        self._ipoc_window = 4 * pro.timeout_cycles * round(pro.cycle_s * 1000)
+        host = cfg.network.controller_host if controller is None else controller
+        self._controller_host: str | None = None if host == "any" else host
+        # IPOC rules (module docstring): slack, step bound, resync length, near-stale horizon
+        self._slack_ms = float(srv.ipoc_slack_cycles * self._cycle_ms)
+        self._max_adv_ms = srv.max_advance_cycles * self._cycle_ms
+        self._resync_n = srv.resync_cycles
+        self._near_ms = pro.timeout_cycles * self._cycle_ms
         margin = np.deg2rad(srv.limit_margin_deg)
         self._q_lo = robot.q_min_rad + margin
         self._q_hi = robot.q_max_rad - margin
@@ -142,22 +179,30 @@ class RsiServer:
         self._bind = bind or (cfg.network.bind_host, cfg.network.bind_port)
         # hand-over slots: one reference each, swapped, never locked
         self._command: Command | None = None
-        self._stop_request: str | None = None
+        self._stop_request: tuple[str, str] | None = None  # (kind, reason)
         self._state = RsiState(0, None, None, None, _ZERO6, _ZERO6, "waiting", None, 0.0)
         # RSI-thread-only state
         self._peer: Any = None
         self._q_start: tuple[float, ...] | None = None
         self._last_ipoc: int | None = None
-        self._latched: str | None = None
+        self._lead = 0.0  # ms: estimate of IPOC - monotonic ms for an undelayed datagram
+        self._t_lead = 0.0
+        self._t_answer = 0.0
+        # resync candidate: first IPOC, its lead (ms), datagrams on that lead so far
+        self._cand: tuple[int, float, int] | None = None
+        self._prev_peer: tuple[int, float] | None = None  # last parsed datagram of the peer
+        self._latched: tuple[str, str] | None = None  # (kind, reason)
         self._send_stop = False
         self._final_sent = False
         self._t_prev_recv: float | None = None
-        self._ahead: tuple[Any, ...] | None = None
+        self._precomputed: tuple[Any, ...] | None = None
         self._pending: tuple[Any, ...] = (None, None, "waiting", 0.0)
         # statistics
         cap = srv.stats_capacity
         self.latency = Ring(cap)
         self.interarrival = Ring(cap)
+        self.peer_gap = Ring(cap)  # wall time between consecutive datagrams of the peer (s)
+        self.peer_advance = Ring(cap)  # their IPOC advance (ms)
         self.counts = {
             "datagrams": 0,
             "cycles": 0,
@@ -165,6 +210,8 @@ class RsiServer:
             "dropped": 0,
             "malformed": 0,
             "out_of_order": 0,
+            "ahead": 0,
+            "resyncs": 0,
             "send_errors": 0,
         }
         self.delay_max = 0
@@ -172,6 +219,7 @@ class RsiServer:
         self.realtime = "not started"
         self.record = record
         self.trace: list[tuple[int, tuple[float, ...]]] = []  # (IPOC, AK sent in rad)
+        self.trace_t: list[float] = []  # monotonic time of each of those replies (s)
         self._thread: threading.Thread | None = None
         self._exit = threading.Event()
         self._old_switch: float | None = None
@@ -180,6 +228,13 @@ class RsiServer:
     def _make_integrator(self, q_start: np.ndarray) -> CorrectionIntegrator:
         lo = np.maximum(self._q_lo - q_start, -self._max_corr)
         hi = np.minimum(self._q_hi - q_start, self._max_corr)
+        # what each bound is, for the stop reason when an axis reaches it
+        margin_lo = self._q_lo - q_start >= -self._max_corr
+        margin_hi = self._q_hi - q_start <= self._max_corr
+        self._bound_names = [
+            tuple("limit margin" if m else "correction cap" for m in (margin_lo[i], margin_hi[i]))
+            for i in range(6)
+        ]
         srv = self.cfg.server
         return CorrectionIntegrator(
             self._dt,
@@ -204,9 +259,9 @@ class RsiServer:
         t = time.monotonic() if stamp is None else float(stamp)
         self._command = Command(kind, tuple(v.tolist()), t)
 
-    def request_stop(self, reason: str = "stop requested") -> None:
+    def request_stop(self, reason: str = "stop requested", kind: str = "requested") -> None:
         """Bring the joints to rest (safe stop), latched until :meth:`clear_stop`."""
-        self._stop_request = reason
+        self._stop_request = (kind, reason)
 
     def clear_stop(self) -> None:
         """Allow motion again after a safe stop (the next fresh command moves the joints)."""
@@ -244,6 +299,8 @@ class RsiServer:
         ak = tuple(integ.p)
         if self.record:
             self.trace.append((ipoc, ak))
+            self.trace_t.append(now)
+        latched = self._latched
         self._state = RsiState(
             self.counts["cycles"],
             ipoc,
@@ -252,16 +309,18 @@ class RsiServer:
             ak,
             tuple(integ.v),
             mode,
-            self._latched,
+            None if latched is None else latched[1],
             now,
+            None if latched is None else latched[0],
         )
-        self._prepare_ahead()
+        self._precompute()
 
-    def _prepare_ahead(self) -> None:
-        """Integrate the next cycle now, on a copy, for the inputs as they are; the next
-        datagram commits it if nothing changed meanwhile (same command object, same stop
-        state), else integrates afresh. Only a datagram that arrives advances the state."""
-        self._ahead = None
+    def _precompute(self) -> None:
+        """Integrate the next cycle now, on a copy, for the inputs as they are and a one-cycle
+        IPOC advance; the next datagram commits it if nothing changed meanwhile (same command
+        object, same stop state, one cycle), else integrates afresh. Only a datagram that
+        arrives advances the state."""
+        self._precomputed = None
         cmd, latched = self._command, self._latched
         if latched is None and (self._stop_request is not None or cmd is None):
             return  # a stop is about to latch, or idle: cheap, done on arrival
@@ -272,13 +331,57 @@ class RsiServer:
         else:
             assert cmd is not None
             integ.step(cmd.kind, cmd.value)
-        self._ahead = (cmd, latched, integ.p, integ.v, integ.a)
+        self._precomputed = (cmd, latched, integ.p, integ.v, integ.a)
         integ.p, integ.v, integ.a = saved
+
+    def _admit(self, ipoc: int, now: float) -> float | None:
+        """The IPOC rules (module docstring, 2): the integration step (s) of a new cycle, or
+        None when the datagram is not to be answered."""
+        c = self.counts
+        last = self._last_ipoc
+        assert last is not None
+        adv = ipoc - last
+        if adv <= 0:
+            c["out_of_order"] += 1
+            if adv > -self._near_ms:
+                self._cand = None  # the current timeline is alive: no resync
+            return None
+        lead = ipoc - now * 1e3  # ms: the controller's clock minus ours, less the delay
+        if lead <= self._lead + self._slack_ms:
+            # follow the clock offset, at most _DRIFT ms per s either way (clock drift)
+            room = _DRIFT * max(now - self._t_lead, 0.0) * 1e3
+            self._lead += max(-room, min(room, lead - self._lead))
+            self._t_lead = now
+            self._last_ipoc = ipoc
+            self._cand = None
+            return min(adv, self._max_adv_ms) * 1e-3
+        cand = self._cand
+        if cand is not None and abs(lead - cand[1]) <= 0.5 * self._cycle_ms:
+            cand = (cand[0], cand[1], cand[2] + 1)
+        else:
+            cand = (ipoc, lead, 1)
+        silent_s = now - self._t_answer
+        if cand[2] < self._resync_n or silent_s < self._resync_n * self._dt:
+            c["ahead"] += 1
+            self._cand = cand
+            return None
+        c["resyncs"] += 1
+        self._cand = None
+        self._last_ipoc = ipoc
+        self._lead, self._t_lead = lead, now
+        # the step never exceeds the wall time since the last answer: a resync cannot make up
+        # for the silence before it
+        return min(adv * 1e-3, self._max_adv_ms * 1e-3, silent_s)
 
     def _cycle(self, data: bytes, addr: Any, now: float) -> bytes | None:
         c = self.counts
         c["datagrams"] += 1
-        if self._peer is not None and addr != self._peer:
+        peer = self._peer
+        if peer is not None:
+            if addr != peer:
+                c["dropped"] += 1
+                return None
+        elif self._controller_host is not None and addr[0] != self._controller_host:
             c["dropped"] += 1
             return None
         try:
@@ -288,7 +391,8 @@ class RsiServer:
             self.last_error = str(exc)
             return None
         q = frame.aipos_rad if frame.aipos_rad is not None else frame.aspos_rad
-        if self._peer is None:
+        ipoc = frame.ipoc
+        if peer is None:
             if q is None:
                 c["malformed"] += 1
                 self.last_error = "first datagram has no AIPos: cannot record the start position"
@@ -296,13 +400,21 @@ class RsiServer:
             self._peer = addr
             self._q_start = q
             self._integ = self._make_integrator(np.asarray(q))
-        elif (
-            self._last_ipoc is not None
-            and self._last_ipoc - self._ipoc_window < frame.ipoc <= self._last_ipoc
-        ):
-            c["out_of_order"] += 1
-            return None
-        self._last_ipoc = frame.ipoc
+            self._last_ipoc = ipoc
+            self._lead, self._t_lead = ipoc - now * 1e3, now
+            self._prev_peer = (ipoc, now)
+            dt = 0.0
+        else:
+            prev = self._prev_peer
+            if prev is not None:
+                self.peer_gap.append(now - prev[1])
+                self.peer_advance.append(ipoc - prev[0])
+            self._prev_peer = (ipoc, now)
+            step = self._admit(ipoc, now)
+            if step is None:
+                return None
+            dt = step
+        self._t_answer = now
         c["cycles"] += 1
         if frame.delay is not None and frame.delay > self.delay_max:
             self.delay_max = frame.delay
@@ -310,40 +422,53 @@ class RsiServer:
             q = self._state.q_rad
 
         cmd = self._command
-        stop_req = self._stop_request
         if self._latched is None:
+            stop_req = self._stop_request
             if stop_req is not None:
                 self._latched = stop_req
             elif cmd is not None and now - cmd.stamp > self._stale_s:
-                self._latched = f"stale command (older than {self._stale_s * 1e3:.0f} ms)"
+                self._latched = (
+                    "stale",
+                    f"stale command (older than {self._stale_s * 1e3:.0f} ms)",
+                )
+        latched = self._latched
         integ = self._integ
-        ahead, self._ahead = self._ahead, None
-        if ahead is not None and ahead[0] is cmd and ahead[1] == self._latched:
-            integ.p, integ.v, integ.a = ahead[2], ahead[3], ahead[4]
+        pre, self._precomputed = self._precomputed, None
+        if pre is not None and pre[0] is cmd and pre[1] == latched and dt == self._dt:
+            integ.p, integ.v, integ.a = pre[2], pre[3], pre[4]
             p = integ.p
-            if self._latched is None:
-                mode = "command"
-            else:
-                mode = "stopped" if integ.at_rest else "stopping"
-        elif self._latched is not None or cmd is None:
-            p = integ.stop_step()
-            if self._latched is None:
-                mode = "idle"
-            elif integ.at_rest:
-                mode = "stopped"
-            else:
-                mode = "stopping"
+        elif latched is not None or cmd is None:
+            p = integ.stop_step(dt)
         else:
-            p = integ.step(cmd.kind, cmd.value)
-            mode = "command"
+            p = integ.step(cmd.kind, cmd.value, dt)
+        if latched is None:
+            if cmd is None:
+                mode = "idle"
+            else:
+                mode = "command"
+                axis = integ.at_bound()
+                if axis is not None:
+                    self._latched = ("joint_limit", self._limit_reason(axis))
+        else:
+            mode = "stopped" if integ.at_rest else "stopping"
         send_stop = self._send_stop
-        reply = build_sen(
-            self._sentype, frame.ipoc, [x * _R2D for x in p], send_stop, self._with_stop
-        )
+        reply = build_sen(self._sentype, ipoc, [x * _R2D for x in p], send_stop, self._with_stop)
         if send_stop:
             self._final_sent = True
-        self._pending = (frame.ipoc, q, mode, now)
+        self._pending = (ipoc, q, mode, now)
         return reply
+
+    def _limit_reason(self, axis: int) -> str:
+        integ = self._integ
+        upper = integ.p[axis] >= integ.hi[axis] - 1e-7
+        what = self._bound_names[axis][1 if upper else 0]
+        srv = self.cfg.server
+        detail = (
+            f"within {srv.limit_margin_deg:g} deg of its {'upper' if upper else 'lower'} limit"
+            if what == "limit margin"
+            else f"at its correction cap of {srv.max_correction_deg[axis]:g} deg"
+        )
+        return f"joint limit: A{axis + 1} {detail}"
 
     # ------------------------------------------------------------------ thread
 
@@ -361,13 +486,29 @@ class RsiServer:
                     exc.errno, f"cannot bind {self._bind[0]}:{self._bind[1]}: {exc.strerror}"
                 ) from None
             self._sock = s
-        self._sock.settimeout(0.05)
+        self._sock.setblocking(False)  # waits in select(); the drain reads without waiting
         self._old_switch = sys.getswitchinterval()
         self._set_switch = self.cfg.server.switch_interval_s
         sys.setswitchinterval(self._set_switch)
         self._thread = threading.Thread(target=self._run, name="rsi-server", daemon=True)
         self._thread.start()
         return self
+
+    def _send(self, sock: socket.socket, reply: bytes, addr: Any, t_recv: float) -> None:
+        c = self.counts
+        try:
+            sock.sendto(reply, addr)
+        except OSError:
+            c["send_errors"] += 1
+            self._after_reply()
+            return
+        t_send = time.perf_counter()
+        self._after_reply()
+        c["replies"] += 1
+        self.latency.append(t_send - t_recv)
+        if self._t_prev_recv is not None:
+            self.interarrival.append(t_recv - self._t_prev_recv)
+        self._t_prev_recv = t_recv
 
     def _run(self) -> None:
         self.realtime = enable_realtime(self.cfg.server.sched_fifo_priority)
@@ -376,13 +517,16 @@ class RsiServer:
         bufsize = self._max_bytes + 1  # a longer datagram shows as oversized, not truncated
         perf = time.perf_counter
         mono = time.monotonic
-        lat, inter, c = self.latency, self.interarrival, self.counts
+        c = self.counts
+        wait = select.select
         while not self._exit.is_set():
             try:
+                if not wait((sock,), (), (), 0.05)[0]:
+                    continue
                 data, addr = sock.recvfrom(bufsize)
-            except TimeoutError:
+            except (BlockingIOError, InterruptedError):
                 continue
-            except OSError:
+            except (OSError, ValueError):  # ValueError: select on a closed socket
                 if self._exit.is_set() or sock.fileno() < 0:
                     break
                 c["send_errors"] += 1
@@ -392,19 +536,7 @@ class RsiServer:
             reply = self._cycle(data, addr, mono())
             if reply is None:
                 continue
-            try:
-                sock.sendto(reply, addr)
-            except OSError:
-                c["send_errors"] += 1
-                self._after_reply()
-                continue
-            t_send = perf()
-            self._after_reply()
-            c["replies"] += 1
-            lat.append(t_send - t_recv)
-            if self._t_prev_recv is not None:
-                inter.append(t_recv - self._t_prev_recv)
-            self._t_prev_recv = t_recv
+            self._send(sock, reply, addr, t_recv)
             if self._final_sent:
                 break
 
@@ -444,6 +576,30 @@ class RsiServer:
 
     # ------------------------------------------------------------------ statistics
 
+    def controller_cycle(self) -> dict[str, Any]:
+        """The controller's cycle as seen from here: median wall time between its datagrams
+        and median IPOC advance per datagram, beside the configured cycle; ``mismatch`` says
+        in words when either differs (a stand-in or a controller set up for another cycle: the
+        server then integrates no faster than the wall clock and loses replies)."""
+        out: dict[str, Any] = {"configured_ms": self._cycle_ms, "wall_ms": None, "ipoc_ms": None}
+        out["mismatch"] = None
+        if len(self.peer_gap) < 20:
+            return out
+        wall = float(np.median(self.peer_gap.values()) * 1e3)
+        adv = float(np.median(self.peer_advance.values()))
+        out["wall_ms"], out["ipoc_ms"] = wall, adv
+        problems = []
+        if abs(wall - self._cycle_ms) > 0.25 * self._cycle_ms:
+            problems.append(f"the controller sends every {wall:.1f} ms")
+        if adv != self._cycle_ms:
+            problems.append(f"its IPOC advances {adv:g} ms per datagram")
+        if problems:
+            out["mismatch"] = (
+                f"{' and '.join(problems)}, but protocol.cycle_s is {self._cycle_ms} ms: "
+                "set the RSI config's cycle to the controller's"
+            )
+        return out
+
     def summary(self) -> dict[str, Any]:
         st = self._state
         return {
@@ -455,6 +611,9 @@ class RsiServer:
             "last_error": self.last_error,
             "mode": st.mode,
             "stop_reason": st.stop_reason,
+            "stop_kind": st.stop_kind,
+            "controller": "any" if self._controller_host is None else self._controller_host,
+            "controller_cycle": self.controller_cycle(),
             "ak_final_deg": np.rad2deg(st.ak_rad).tolist(),
             "q_start_deg": None if st.q_start_rad is None else np.rad2deg(st.q_start_rad).tolist(),
             "realtime": self.realtime,
