@@ -97,6 +97,12 @@ def test_krc_files_refuse_holdon_0():
         (["hil", "emulate", "--server", "127.0.0.1:9", "--corrupt", "-0.1"], "corrupt"),
         (["hil", "check", "--bind", "nohost:1"], "--bind"),
         (["hil", "check", "--bind", "127.0.0.1:0", "--duration", "-1"], "duration"),
+        (["hil", "check", "--bind", "192.168.1.25:49152"], "can never reach a server bound"),
+        (["hil", "check", "--controller", "kr-c4"], "not an IPv4 address or 'any'"),
+        (
+            ["hil", "check", "--bind", "192.168.1.25:49152", "--controller", "any"],
+            "'any' is allowed only with a loopback bind_host",
+        ),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args, message):

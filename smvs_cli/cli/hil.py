@@ -103,6 +103,13 @@ def check_cmd(
     bind: Annotated[
         str | None, typer.Option(help="HOST:PORT to listen on (default: from the config).")
     ] = None,
+    controller: Annotated[
+        str | None,
+        typer.Option(
+            help="The only sender to answer: the controller's IPv4 address, or 'any' "
+            "(loopback only). Default: network.controller_host of the config."
+        ),
+    ] = None,
     config: ConfigOpt = "default",
     duration: Annotated[
         float, typer.Option(help="Seconds to run after the first datagram.")
@@ -114,15 +121,20 @@ def check_cmd(
 ) -> None:
     """Answer the controller (or `smvs hil emulate`) and report latency, jitter, Delay, loss."""
     with user_errors():
+        import dataclasses
+
         from ..rsi.check import run_check
-        from ..rsi.config import parse_host_port
+        from ..rsi.config import parse_host_port, validate_rsi
 
         cfg, robot = _load(config)
-        addr = (
-            parse_host_port(bind, "--bind")
-            if bind is not None
-            else (cfg.network.bind_host, cfg.network.bind_port)
-        )
+        net = cfg.network
+        if bind is not None:
+            host, port = parse_host_port(bind, "--bind")
+            net = dataclasses.replace(net, bind_host=host, bind_port=port)
+        if controller is not None:
+            net = dataclasses.replace(net, controller_host=controller)
+        cfg = validate_rsi(dataclasses.replace(cfg, network=net), "--bind/--controller:")
+        addr = (net.bind_host, net.bind_port)
         prog, update = with_progress(True, "RSI check", max(1, round(duration)))
 
         def tick(t_s: float, counts: dict[str, int]) -> None:
@@ -138,12 +150,17 @@ def check_cmd(
         res,
         summary_json,
         [
-            f"listening on {res['bind']}: cycles {res['cycles']}  dropped {res['dropped']}  "
-            f"malformed {res['malformed']}  out of order {res['out_of_order']}  "
-            f"Delay max {res['delay_max']}",
+            f"listening on {res['bind']} for {res['controller']}: cycles {res['cycles']}  "
+            f"foreign {res['dropped']}  malformed {res['malformed']}  stale "
+            f"{res['out_of_order']}  ahead {res['ahead']}  Delay max {res['delay_max']}",
             f"reply latency: {_pct(res['latency_ms'])}",
             f"inter-arrival: {_pct(res['interarrival_ms'])}",
             f"realtime: {res['realtime']}; stop sent: {res['stop_sent']}",
+            *(
+                [f"warning: {res['controller_cycle']['mismatch']}"]
+                if res["controller_cycle"]["mismatch"]
+                else []
+            ),
         ],
     )
 

@@ -209,11 +209,20 @@ def _check_controller_host(where: str, net: NetworkConfig) -> None:
             )
         return
     try:
-        ipaddress.IPv4Address(host)
+        ctrl = ipaddress.IPv4Address(host)
     except ValueError:
         raise ConfigError(
             f"{where} network.controller_host: not an IPv4 address or 'any': {host!r}"
         ) from None
+    try:
+        bind = ipaddress.ip_address(net.bind_host)
+    except ValueError:
+        return
+    if ctrl.is_loopback != bind.is_loopback and not bind.is_unspecified:
+        raise ConfigError(
+            f"{where} network.controller_host: {host} can never reach a server bound to "
+            f"{net.bind_host}; at the cell set both (controller_host = krc.controller_ip)"
+        )
 
 
 def load_rsi(name_or_path: str | Path = "default") -> RsiConfig:
