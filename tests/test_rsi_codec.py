@@ -160,8 +160,68 @@ def test_parse_sen_errors():
         parse_sen(b"<Sen><IPOC>1</IPOC></Sen>")
     with pytest.raises(RsiProtocolError, match="no <IPOC>"):
         parse_sen(b'<Sen><AK A1="0" A2="0" A3="0" A4="0" A5="0" A6="0"/></Sen>')
-    with pytest.raises(RsiProtocolError, match="not 0 or 1"):
-        parse_sen(b'<Sen><Stop>2</Stop><AK A1="0" A2="0" A3="0" A4="0" A5="0" A6="0"/></Sen>')
+    for bad in (b"2", b"yes", b"", b"t", b"-1", b"1.0"):
+        with pytest.raises(RsiProtocolError, match=f"<Stop>: {bad.decode()!r} is not a boolean"):
+            parse_sen(b"<Sen><Stop>%s</Stop>%s<IPOC>1</IPOC></Sen>" % (bad, AK0))
+
+
+AK0 = b'<AK A1="0" A2="0" A3="0" A4="0" A5="0" A6="0"/>'
+
+
+@pytest.mark.parametrize(
+    ("text", "stop"),
+    [
+        (b"0", False),
+        (b"1", True),
+        (b"true", True),
+        (b"false", False),
+        (b"TRUE", True),
+        (b"False", False),
+        (b" 1 ", True),
+        (b"\n\ttrue\n", True),
+    ],
+)
+def test_parse_sen_reads_stop_as_a_kuka_bool(text, stop):
+    sen = parse_sen(b'<Sen Type="ImFree"><Stop>%s</Stop>%s<IPOC>7</IPOC></Sen>' % (text, AK0))
+    assert sen.stop is stop and sen.ipoc == 7
+
+
+# The RSI manual's own example writes the Delay element with an empty value.
+ROB_EMPTY_DELAY = ROB_SPEC.replace(b'<Delay D="0"/>', b'<Delay D=""/>')
+
+
+def test_empty_delay_reads_as_no_delay_value_on_both_paths():
+    from smvs_cli.rsi.codec import _parse_rob_fast, _parse_rob_xml
+
+    f = parse_rob(ROB_EMPTY_DELAY)
+    assert f.delay is None and f.ipoc == 123456
+    assert f.aipos_rad[1] == pytest.approx(-90.0 * DEG, abs=1e-12)  # rad
+    fast = _parse_rob_fast(ROB_EMPTY_DELAY)
+    assert fast is not None  # the controller's shape still takes the fast path
+    assert fast == _parse_rob_xml(ROB_EMPTY_DELAY, 2048) == f
+    # whitespace only, or another layout (XML path): the same reading
+    spaced = ROB_SPEC.replace(b'<Delay D="0"/>', b'<Delay D=" " />')
+    assert parse_rob(spaced).delay is None
+    # a duplicate empty Delay is still a duplicate, a non-number still an error naming it
+    with pytest.raises(RsiProtocolError, match="more than once"):
+        parse_rob(ROB_EMPTY_DELAY.replace(b"<IPOC>", b'<Delay D=""/><IPOC>'))
+    with pytest.raises(RsiProtocolError, match="<Delay D>: '-1'"):
+        parse_rob(ROB_SPEC.replace(b'D="0"', b'D="-1"'))
+
+
+def test_external_axes_are_written_and_read_raw():
+    e = [100.0, -2.5, 0.0, 0.0, 1234.5678, 0.0]  # controller units (deg or mm)
+    rob = build_rob(
+        9, send=["AIPos", "EIPos", "ESPos", "Delay"], aipos_deg=[0] * 6, eipos=e, espos=e[::-1]
+    )
+    assert b'<EIPos E1="100.0000" E2="-2.5000" E3="0.0000" E4="0.0000" E5="1234.5678" ' in rob
+    f = parse_rob(rob)
+    assert dict(f.eipos) == dict(zip(("E1", "E2", "E3", "E4", "E5", "E6"), e, strict=True))
+    assert list(f.espos.values()) == e[::-1]
+    with pytest.raises(RsiProtocolError, match="EIPos: expected 6 values, got 5"):
+        build_rob(1, send=["EIPos"], eipos=[0.0] * 5)
+    with pytest.raises(RsiProtocolError, match="SEND element 'Tech': unknown"):
+        build_rob(1, send=["Tech"])
 
 
 def test_build_rejects_bad_values():
@@ -180,10 +240,10 @@ def test_fast_path_and_xml_parser_agree(rng):
 
     assert _parse_rob_fast(ROB_SPEC) is not None  # the controller's shape takes the fast path
     assert _parse_rob_fast(b'<?xml version="1.0"?>' + ROB_SPEC) is None  # others do not
-    names = ["RIst", "RSol", "AIPos", "ASPos", "Delay"]
+    names = ["RIst", "RSol", "AIPos", "ASPos", "EIPos", "ESPos", "Delay"]
     for i in range(300):
-        order = list(rng.permutation(names)[: rng.integers(0, 6)])
-        vals = rng.normal(0, 10.0 ** rng.integers(-3, 4), (4, 6))
+        order = list(rng.permutation(names)[: rng.integers(0, 8)])
+        vals = rng.normal(0, 10.0 ** rng.integers(-3, 4), (6, 6))
         data = build_rob(
             int(rng.integers(0, 2**62)),
             send=order,
@@ -191,6 +251,8 @@ def test_fast_path_and_xml_parser_agree(rng):
             rsol_mm_deg=vals[1],
             aipos_deg=vals[2],
             aspos_deg=vals[3],
+            eipos=vals[4],
+            espos=vals[5],
             delay=int(rng.integers(0, 1000)),
             type_="KUKA" if i % 2 else "K_1",
         )

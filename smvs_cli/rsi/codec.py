@@ -47,6 +47,7 @@ AXES = ("A1", "A2", "A3", "A4", "A5", "A6")
 CART = ("X", "Y", "Z", "A", "B", "C")
 EXT = ("E1", "E2", "E3", "E4", "E5", "E6")
 MAX_IPOC = 2**63 - 1
+SEND = ("RIst", "RSol", "AIPos", "ASPos", "EIPos", "ESPos", "Delay")  # what build_rob can write
 
 _DEG = math.pi / 180.0
 _NUMBER = re.compile(r"\s*[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d{1,3})?\s*\Z")
@@ -213,9 +214,11 @@ _FAST_ROOT = re.compile(
 _FAST_EL = re.compile(
     rb"<(RIst|RSol) X=%s Y=%s Z=%s A=%s B=%s C=%s ?/>" % ((_N,) * 6)
     + rb"|<(AIPos|ASPos) A1=%s A2=%s A3=%s A4=%s A5=%s A6=%s ?/>" % ((_N,) * 6)
-    + rb'|<Delay D="(\d{1,19})" ?/>'
+    + rb"|<(EIPos|ESPos) E1=%s E2=%s E3=%s E4=%s E5=%s E6=%s ?/>" % ((_N,) * 6)
+    + rb'|<Delay D="(\d{0,19})" ?/>'
 )
 _FAST_FIELD = {b"RIst": "rist", b"RSol": "rsol", b"AIPos": "aipos_rad", b"ASPos": "aspos_rad"}
+_FAST_EXT = {b"EIPos": "eipos", b"ESPos": "espos"}
 
 
 def _parse_rob_fast(data: bytes) -> RobFrame | None:
@@ -236,11 +239,21 @@ def _parse_rob_fast(data: bytes) -> RobFrame | None:
             name, vals, scale = g[0], g[1:7], _CART_SCALE
         elif g[7] is not None:
             name, vals, scale = g[7], g[8:14], _AXIS_SCALE
+        elif g[14] is not None:
+            key = _FAST_EXT[g[14]]
+            if key in fields:
+                return None
+            ext = tuple(map(float, g[15:21]))
+            if not all(map(math.isfinite, ext)):
+                return None
+            fields[key] = MappingProxyType(dict(zip(EXT, ext, strict=True)))
+            pos = e.end()
+            continue
         else:
             if "delay" in fields:
                 return None
-            fields["delay"] = int(g[14])
-            if fields["delay"] > MAX_IPOC:
+            fields["delay"] = int(g[21]) if g[21] else None  # D="": no value (docstring)
+            if fields["delay"] is not None and fields["delay"] > MAX_IPOC:
                 return None
             pos = e.end()
             continue
@@ -261,6 +274,11 @@ def parse_rob(data: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MAX
     """Parse a controller datagram ``<Rob>``; raise :class:`RsiProtocolError` if malformed.
 
     Elements may come in any order; IPOC is required; each known element at most once.
+
+    ``<Delay D=""/>`` (an empty value, as in the RSI manual's own example) reads as "no delay
+    value": ``delay`` is None, the same as a datagram without ``<Delay>``; the controller's
+    late-reply count is then simply unknown for that cycle (never invented as 0). Any other
+    non-integer D is an error.
     """
     _check_bytes(data, max_bytes)
     fast = _parse_rob_fast(bytes(data))
@@ -295,7 +313,8 @@ def _parse_rob_xml(data: bytes | bytearray | memoryview, max_bytes: int) -> RobF
         elif tag == "ESPos":
             fields["espos"] = _ext(el)
         elif tag == "Delay":
-            fields["delay"] = _integer(_attr(el.attrib, "D", tag), "<Delay D>")
+            d = _attr(el.attrib, "D", tag)
+            fields["delay"] = None if not d.strip() else _integer(d, "<Delay D>")
         else:
             extra[tag] = (MappingProxyType(dict(el.attrib)), (el.text or "").strip())
     if ipoc is None:
@@ -303,8 +322,15 @@ def _parse_rob_xml(data: bytes | bytearray | memoryview, max_bytes: int) -> RobF
     return RobFrame(ipoc=ipoc, extra=MappingProxyType(extra), **fields)
 
 
+_STOP_VALUES = {"0": False, "1": True, "false": False, "true": True}
+
+
 def parse_sen(data: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MAX_BYTES) -> SenFrame:
-    """Parse a sensor reply ``<Sen>`` (the emulator's side); AK and IPOC are required."""
+    """Parse a sensor reply ``<Sen>`` (the emulator's side); AK and IPOC are required.
+
+    ``<Stop>`` is a BOOL of the RECEIVE list: ``0``/``1`` or ``true``/``false`` in any case,
+    surrounding whitespace ignored; anything else is an error naming the value.
+    """
     root = _xml_root(data, max_bytes, "Sen")
     ak: tuple[float, ...] | None = None
     ipoc: int | None = None
@@ -320,9 +346,12 @@ def parse_sen(data: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MAX
             ipoc = _integer(el.text, "<IPOC>")
         elif el.tag == "Stop":
             text = (el.text or "").strip()
-            if text not in ("0", "1"):
-                raise RsiProtocolError(f"<Stop>: {text!r} is not 0 or 1")
-            stop = text == "1"
+            flag = _STOP_VALUES.get(text.lower())
+            if flag is None:
+                raise RsiProtocolError(
+                    f"<Stop>: {text!r} is not a boolean (0, 1, true or false, any case)"
+                )
+            stop = flag
     if ak is None:
         raise RsiProtocolError("<Sen> has no <AK>")
     if ipoc is None:
@@ -389,13 +418,16 @@ def build_rob(
     rsol_mm_deg: Sequence[float] | None = None,
     aipos_deg: Sequence[float] | None = None,
     aspos_deg: Sequence[float] | None = None,
+    eipos: Sequence[float] | None = None,
+    espos: Sequence[float] | None = None,
     delay: int = 0,
     type_: str = "KUKA",
 ) -> bytes:
     """A controller datagram ``<Rob>``, elements in the order of the SEND list, IPOC last.
 
-    Values are in wire units (mm, deg), 4 decimals as the controller writes them. Elements of
-    ``send`` without a value (EIPos, ESPos here) are left out.
+    Values are in wire units (mm, deg; the external axes E1..E6 of ``eipos`` / ``espos`` in
+    the controller's units, deg or mm per axis), 4 decimals as the controller writes them.
+    Elements of ``send`` given no value are left out.
     """
     _check_name(type_, "Rob Type")
     _check_ipoc(ipoc)
@@ -417,9 +449,19 @@ def build_rob(
             parts.append(
                 f'<{name} A1="{s[0]}" A2="{s[1]}" A3="{s[2]}" A4="{s[3]}" A5="{s[4]}" A6="{s[5]}"/>'
             )
+        elif name in ("EIPos", "ESPos"):
+            vals = eipos if name == "EIPos" else espos
+            if vals is None:
+                continue
+            s = _fixed(vals, 6, 4, name)
+            parts.append(
+                f'<{name} E1="{s[0]}" E2="{s[1]}" E3="{s[2]}" E4="{s[3]}" E5="{s[4]}" E6="{s[5]}"/>'
+            )
         elif name == "Delay":
             if isinstance(delay, bool) or not isinstance(delay, int) or delay < 0:
                 raise RsiProtocolError(f"Delay {delay!r}: must be a non-negative integer")
             parts.append(f'<Delay D="{delay}"/>')
+        else:
+            raise RsiProtocolError(f"SEND element {name!r}: unknown (one of {', '.join(SEND)})")
     parts.append(f"<IPOC>{ipoc}</IPOC></Rob>")
     return "".join(parts).encode("ascii")
