@@ -1,14 +1,22 @@
 """The KR C4 emulator's strictness (SPEC section 8), against a scripted responder on 127.0.0.1."""
 
+import json
+import re
 import threading
 import time
+from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
-from rsi_helpers import rsi_config, rsi_threads_alive, udp_socket
+from rsi_helpers import rsi_config, rsi_threads_alive, run_loopback, udp_socket
+from typer.testing import CliRunner
 
+from smvs_cli.cli.main import app
+from smvs_cli.config import ConfigError
 from smvs_cli.rsi.codec import RsiProtocolError, build_sen, parse_rob
+from smvs_cli.rsi.config import load_rsi
 from smvs_cli.rsi.emulator import Emulator, Faults, kuka_abc_deg, rist_mm_deg
+from smvs_cli.rsi.server import RsiServer
 
 
 class Responder:
@@ -21,6 +29,7 @@ class Responder:
         self.delay_s = delay_s
         self.n = 0
         self.rob = []
+        self.raw = []
         self._exit = threading.Event()
         self._t = threading.Thread(target=self._run, daemon=True)
         self._t.start()
@@ -38,6 +47,7 @@ class Responder:
             except RsiProtocolError:
                 continue
             self.rob.append(frame)
+            self.raw.append(data)
             out = self.reply(self.n, frame.ipoc)
             self.n += 1
             if out is not None:
@@ -190,3 +200,130 @@ def test_fault_probabilities_are_checked():
         Faults(drop=1.5)
     with pytest.raises(ValueError, match="delay_ms"):
         Faults(delay=0.1, delay_ms=-1.0)
+
+
+# ----------------------------------------------------------------- the SEND list on the wire
+
+KROSHU_SEND = ["RIst", "AIPos", "EIPos", "Delay"]  # kroshu's rsi_ethernet.xml SEND list
+
+
+def read_by_position(data):
+    """An independent reader of a fixed layout, as kroshu's SDK reads <Rob>: the children by
+    position, each as (tag, values in the order written); no XML parser, no names looked up."""
+    head, tail = b'<Rob Type="KUKA">', b"</Rob>"
+    assert data.startswith(head) and data.endswith(tail), data
+    body = data[len(head) : -len(tail)]
+    element = re.compile(rb'<(\w+)((?: \w+="[^"]*")*)/>|<IPOC>(\d+)</IPOC>')
+    out, pos = [], 0
+    while pos < len(body):
+        m = element.match(body, pos)
+        assert m is not None, body[pos:]
+        if m[1] is not None:
+            out.append((m[1].decode(), [float(v) for v in re.findall(rb'="([^"]*)"', m[2])]))
+        else:
+            out.append(("IPOC", [float(m[3])]))
+        pos = m.end()
+    return out
+
+
+def _still(n, ipoc):
+    return build_sen("ImFree", ipoc, [0.0] * 6)  # zero correction: AIPos stays q0
+
+
+@pytest.mark.parametrize(
+    "send",
+    [
+        ("RIst", "RSol", "AIPos", "ASPos", "Delay"),
+        tuple(KROSHU_SEND),
+        ("Delay", "ESPos", "EIPos", "ASPos", "AIPos", "RSol", "RIst"),
+        ("AIPos",),
+    ],
+)
+def test_emulator_sends_exactly_the_send_list_in_its_order(robot, send):
+    ext = (1.5, -2.0, 0.0, 0.0, 300.25, 0.0)  # controller units (deg or mm)
+    cfg = rsi_config(protocol={"send": send}, emulator={"external_axes": ext})
+    _, res, resp = run_against(cfg, robot, _still, duration_s=0.2)
+    assert res["cycles"] == 50 and len(resp.raw) >= 45  # all sent; a few may be late
+    for data in resp.raw:
+        assert [el.tag for el in ET.fromstring(data)] == [*send, "IPOC"]
+    for frame in resp.rob:
+        if "EIPos" in send:
+            assert list(frame.eipos.values()) == list(ext)
+        if "ESPos" in send:
+            assert list(frame.espos.values()) == list(ext)
+
+
+def test_kroshu_layout_read_by_position_gives_aipos_as_aipos(robot):
+    cfg = load_rsi("kroshu")
+    assert list(cfg.protocol.send) == KROSHU_SEND
+    _, res, resp = run_against(cfg, robot, _still, duration_s=0.2)
+    assert res["cycles"] == 50 and len(resp.raw) >= 45
+    q0_deg = np.rad2deg(cfg.emulator.q0_rad)
+    for data, frame in zip(resp.raw, resp.rob, strict=True):
+        fields = read_by_position(data)
+        assert [tag for tag, _ in fields] == [*KROSHU_SEND, "IPOC"]
+        (_, cart), (_, joints), (_, ext), (_, delay), (_, ipoc) = fields
+        # what a position-based reader takes for the joints are the joints (the start
+        # position, under zero correction), not a Cartesian pose in mm
+        np.testing.assert_allclose(joints, q0_deg, atol=5e-5)  # deg: 4 decimals on the wire
+        # mm and deg; the joints read are rounded to 1e-4 deg (~1e-3 mm at the flange)
+        np.testing.assert_allclose(cart, rist_mm_deg(robot, np.deg2rad(joints)), atol=5e-3)
+        assert ext == list(cfg.emulator.external_axes) == [0.0] * 6
+        # and the codec reads the same datagram the same way
+        np.testing.assert_allclose(np.rad2deg(frame.aipos_rad), joints, atol=1e-9)  # deg
+        np.testing.assert_allclose(np.asarray(frame.rist[:3]) * 1e3, cart[:3], atol=1e-9)  # mm
+        assert frame.rsol is None and frame.aspos_rad is None
+        assert dict(frame.eipos) == {f"E{i}": 0.0 for i in range(1, 7)}
+        assert [frame.delay, frame.ipoc] == [int(delay[0]), int(ipoc[0])]
+
+
+def test_kroshu_layout_runs_against_the_server(robot):
+    cfg = load_rsi("kroshu")
+    a = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.01])  # rad/s^2 on A6
+
+    def control(t, server):
+        server.set_command("acc", a)
+
+    server, _emu, res = run_loopback(cfg, robot, 1.0, control=control)
+    assert res["cycles"] == 250 and not res["stopped"]
+    assert server.counts["malformed"] == 0
+    st = server.latest_state()
+    assert st.cycle == res["sent"] == 250  # every datagram read and integrated
+    # the server took its start position from AIPos (4 decimals of deg on the wire)
+    np.testing.assert_allclose(st.q_start_rad, cfg.emulator.q0_rad, atol=1e-6)  # rad
+    t = st.cycle * 0.004  # s
+    np.testing.assert_allclose(st.ak_rad, 0.5 * a * t**2, rtol=1e-9, atol=1e-12)  # rad
+    assert res["replies"] >= 0.9 * res["cycles"]
+
+
+def test_emulate_command_with_the_kroshu_config(robot):
+    sock = udp_socket()
+    server = RsiServer(load_rsi("kroshu"), robot, sock=sock).start()
+    try:
+        host, port = sock.getsockname()
+        r = CliRunner().invoke(
+            app,
+            [
+                *("hil", "emulate", "--config", "kroshu", "--server", f"{host}:{port}"),
+                *("--duration", "0.4", "--summary-json", "-"),
+            ],
+        )
+    finally:
+        server.close(stop_timeout_s=0.2)
+        sock.close()
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output)
+    assert res["cycles"] == 100 and res["malformed"] == 0 and res["replies"] >= 80
+    assert server.counts["malformed"] == 0 and server.counts["cycles"] >= 100
+    assert rsi_threads_alive() == []
+
+
+def test_emulator_config_is_checked():
+    with pytest.raises(ConfigError, match=r"emulator\.external_axes: expected 6 values, got 2"):
+        rsi_config(emulator={"external_axes": (0.0, 0.0)})
+    with pytest.raises(ConfigError, match=r"external_axes\[3\]: must be within"):
+        rsi_config(emulator={"external_axes": (0.0, 0.0, 0.0, 1e12, 0.0, 0.0)})
+    with pytest.raises(ConfigError, match=r"protocol\.send: listed more than once: AIPos"):
+        rsi_config(protocol={"send": ("AIPos", "Delay", "AIPos")})
+    with pytest.raises(ConfigError, match=r"protocol\.receive: listed more than once: Stop"):
+        rsi_config(protocol={"receive": ("Stop", "AK", "Stop")})

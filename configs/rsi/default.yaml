@@ -37,6 +37,9 @@ emulator:
   servo_lag_s: 0.012       # first-order lag from setpoint (ASPos) to actual (AIPos)
   ipoc_start: 1000000      # first IPOC; it grows by the cycle in ms
   seed: 0                  # fault injection random generator
+  # EIPos/ESPos E1..E6 (controller units, deg or mm), held constant: the KR6 has no external
+  # axes. Sent only if protocol.send lists EIPos or ESPos.
+  external_axes: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 krc:
   pc_ip: 192.168.1.25      # IP_NUMBER of the ethernet XML: the PC running `smvs` (RSI subnet)
   controller_ip: 192.168.1.20  # the controller's RSI ethernet address (for the network notes)

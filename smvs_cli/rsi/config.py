@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
+import math
 from pathlib import Path
 
 from ..config import ConfigError, from_mapping, load_yaml, resolve_config_path
@@ -64,6 +65,9 @@ class EmulatorConfig:
     servo_lag_s: float = 0.012
     ipoc_start: int = 1_000_000
     seed: int = 0
+    # EIPos / ESPos E1..E6 in the controller's units (deg or mm), held constant: the KR6 has
+    # no external axes; sent only where protocol.send lists EIPos / ESPos
+    external_axes: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,6 +122,11 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
             raise ConfigError(
                 f"{where} protocol.send: unknown element {name!r} (one of {', '.join(KNOWN_SEND)})"
             )
+    for key in ("send", "receive"):
+        names = getattr(pro, key)
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ConfigError(f"{where} protocol.{key}: listed more than once: {', '.join(twice)}")
     if "AIPos" not in pro.send:
         raise ConfigError(f"{where} protocol.send: must contain AIPos (the measured joints)")
     for name in pro.receive:
@@ -150,6 +159,10 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
         raise ConfigError(f"{where} emulator.servo_lag_s: must be >= 0")
     if not 0 <= emu.ipoc_start < 2**62:
         raise ConfigError(f"{where} emulator.ipoc_start: out of range")
+    _six(f"{where} emulator.external_axes", emu.external_axes)
+    for i, v in enumerate(emu.external_axes):
+        if not (math.isfinite(v) and abs(v) < 1e9):
+            raise ConfigError(f"{where} emulator.external_axes[{i}]: must be within +-1e9, got {v}")
     for key in ("pc_ip", "controller_ip"):
         try:
             ipaddress.ip_address(getattr(krc, key))

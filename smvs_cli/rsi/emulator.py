@@ -3,8 +3,9 @@
 Strict like the real thing (SPEC section 8):
 
 - its own clock with absolute deadlines ``t0 + k * cycle_s`` (never sleep-after-receive); each
-  cycle it sends one ``<Rob>`` (elements in the SEND list order: RIst, RSol, AIPos, ASPos,
-  Delay; IPOC last) to the server;
+  cycle it sends one ``<Rob>`` to the server with exactly the elements of ``protocol.send``, in
+  that order, IPOC last (default RIst, RSol, AIPos, ASPos, Delay; EIPos / ESPos carry the
+  constant ``emulator.external_axes``: the KR6 has none);
 - a reply counts only if it arrives before the next cycle starts, echoes this cycle's IPOC and
   carries ``Type`` = SENTYPE; anything else is a loss (late: an older IPOC; malformed; wrong
   type). ``Delay`` = the number of consecutive losses so far;
@@ -224,6 +225,7 @@ class Emulator:
         sys.setswitchinterval(cfg.server.switch_interval_s)
 
         q0 = self.q0_deg
+        ext = list(emu.external_axes)
         ak = np.zeros(6)  # applied correction (deg)
         ak_prev = ak.copy()
         ak_prev2 = ak.copy()
@@ -278,6 +280,8 @@ class Emulator:
                 rsol_mm_deg=rist_mm_deg(self.robot, np.deg2rad(q_sp)),
                 aipos_deg=q_act.tolist(),
                 aspos_deg=q_sp.tolist(),
+                eipos=ext,
+                espos=ext,
                 delay=delay,
             )
 
