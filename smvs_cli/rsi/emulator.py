@@ -46,7 +46,7 @@ import numpy as np
 
 from ..core.robot import RobotModel, fk
 from ..core.spatial import matrix_to_compact
-from .codec import RsiProtocolError, build_rob, parse_sen
+from .codec import RsiProtocolError, SenFrame, build_rob, parse_sen
 from .config import RsiConfig
 from .server import enable_realtime
 from .stats import percentiles_ms
@@ -202,254 +202,7 @@ class Emulator:
         return data[: int(rng.integers(1, len(data) - 1))]
 
     def _loop(self, sock: socket.socket) -> dict[str, Any]:
-        cfg, pro, emu, krc = self.cfg, self.cfg.protocol, self.cfg.emulator, self.cfg.krc
-        dt = pro.cycle_s
-        ipoc_step = round(dt * 1000)
-        alpha = 1.0 if emu.servo_lag_s <= 0 else 1.0 - math.exp(-dt / emu.servo_lag_s)
-        lower = np.asarray(krc.axiscorr_lower_deg)
-        upper = np.asarray(krc.axiscorr_upper_deg)
-        mon = np.asarray(krc.axiscorrmon_max_deg)
-        rng = np.random.default_rng(emu.seed)
-        fl = self.faults
-        sock.setblocking(False)
-        kernel_stamps = False
-        if _SO_TIMESTAMPNS > 0:
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-                kernel_stamps = True
-            except OSError:
-                pass
-        dest = self.server
-        realtime = enable_realtime(cfg.server.sched_fifo_priority)
-        old_switch = sys.getswitchinterval()
-        sys.setswitchinterval(cfg.server.switch_interval_s)
-
-        q0 = self.q0_deg
-        ext = list(emu.external_axes)
-        ak = np.zeros(6)  # applied correction (deg)
-        ak_prev = ak.copy()
-        ak_prev2 = ak.copy()
-        q_sp = q0.copy()
-        q_act = q0.copy()
-        counts = dict.fromkeys(
-            (
-                "cycles",
-                "replies",
-                "lost",
-                "late",
-                "malformed",
-                "wrong_type",
-                "wrong_ipoc",
-                "duplicate_replies",
-                "sent",
-                "dropped_tx",
-                "delayed_tx",
-                "duplicated_tx",
-                "reordered_tx",
-                "corrupted_tx",
-                "overruns",
-                "send_errors",
-            ),
-            0,
-        )
-        consecutive = 0
-        max_consecutive = 0
-        stopped = False
-        stop_reason: str | None = None
-        rtts: list[float] = []
-        send_delays: list[float] = []  # own clock quality: send time - deadline
-        max_step = 0.0
-        max_vel = 0.0
-        max_acc = 0.0
-        pending: list[tuple[float, int, bytes]] = []  # (send time, seq, data)
-        seq = 0
-        held: bytes | None = None
-        perf = time.perf_counter
-        t0 = perf() + 0.002
-        k = 0
-
-        def prepare(k: int, ak_applied: np.ndarray, delay: int) -> bytes:
-            """Servo step to cycle ``k`` under the correction ``ak_applied``, and its <Rob>."""
-            nonlocal q_sp, q_act
-            q_sp = q0 + ak_applied
-            q_act = q_act + alpha * (q_sp - q_act)
-            return build_rob(
-                emu.ipoc_start + k * ipoc_step,
-                send=pro.send,
-                rist_mm_deg=rist_mm_deg(self.robot, np.deg2rad(q_act)),
-                rsol_mm_deg=rist_mm_deg(self.robot, np.deg2rad(q_sp)),
-                aipos_deg=q_act.tolist(),
-                aspos_deg=q_sp.tolist(),
-                eipos=ext,
-                espos=ext,
-                delay=delay,
-            )
-
-        # The next cycle's datagram is built as soon as its inputs are known (when this
-        # cycle's reply is accepted), so that it leaves right at its deadline.
-        prepared: bytes | None = None
-        try:
-            while k < self.n_cycles and not self._exit.is_set():
-                t_k = t0 + k * dt
-                ipoc = emu.ipoc_start + k * ipoc_step
-                data = prepared if prepared is not None else prepare(k, ak, consecutive)
-                prepared = None
-                now = perf()
-                if now < t_k:
-                    time.sleep(t_k - now)
-                elif now - t_k > dt:
-                    counts["overruns"] += 1
-                counts["cycles"] += 1
-                # faults, then transmit
-                send_now: list[bytes] = []
-                hold_next: bytes | None = None
-                if rng.random() < fl.drop:
-                    counts["dropped_tx"] += 1
-                else:
-                    if rng.random() < fl.corrupt:
-                        data = self._corrupt(data, rng)
-                        counts["corrupted_tx"] += 1
-                    copies = 2 if rng.random() < fl.duplicate else 1
-                    counts["duplicated_tx"] += copies - 1
-                    if held is None and rng.random() < fl.reorder:
-                        hold_next = data
-                        counts["reordered_tx"] += 1
-                    elif rng.random() < fl.delay:
-                        counts["delayed_tx"] += 1
-                        for _ in range(copies):
-                            heapq.heappush(pending, (t_k + fl.delay_ms * 1e-3, seq, data))
-                            seq += 1
-                    else:
-                        send_now = [data] * copies
-                for d in send_now:
-                    counts["send_errors"] += self._send(sock, d, dest)
-                    counts["sent"] += 1
-                t_sent = perf()
-                send_delays.append(t_sent - t_k)
-                if held is not None:  # last cycle's datagram, now behind this one
-                    counts["send_errors"] += self._send(sock, held, dest)
-                    counts["sent"] += 1
-                held = hold_next
-                # receive until the next cycle starts
-                t_next = t0 + (k + 1) * dt
-                accepted: tuple[float, ...] | None = None
-                ak_accepted = ak
-                stop_by_reply: str | None = None
-                while True:
-                    now = perf()
-                    while pending and pending[0][0] <= now:
-                        counts["send_errors"] += self._send(sock, heapq.heappop(pending)[2], dest)
-                        counts["sent"] += 1
-                    wait_until = min(t_next, pending[0][0]) if pending else t_next
-                    remaining = wait_until - now
-                    final = False
-                    if remaining <= 0:
-                        if wait_until < t_next:
-                            continue
-                        # the deadline: judge what is queued by its kernel arrival time
-                        final = True
-                    elif not select.select([sock], [], [], remaining)[0]:
-                        continue
-                    for reply, addr, t_rx in self._drain(sock, pro.max_datagram_bytes + 1, perf):
-                        if addr[1] != dest[1]:
-                            continue
-                        if t_rx > t_next:
-                            counts["late"] += 1  # arrived after this cycle ended
-                            continue
-                        if self.echo_ok and reply == data:
-                            if accepted is None:
-                                accepted = tuple(ak.tolist())
-                                rtts.append(t_rx - t_sent)
-                                if k + 1 < self.n_cycles:
-                                    prepared = prepare(k + 1, ak_accepted, 0)
-                            continue
-                        try:
-                            sen = parse_sen(reply, pro.max_datagram_bytes)
-                        except RsiProtocolError:
-                            counts["malformed"] += 1
-                            continue
-                        if sen.type != pro.sentype:
-                            counts["wrong_type"] += 1
-                        elif sen.ipoc < ipoc:
-                            counts["late"] += 1
-                        elif sen.ipoc != ipoc:
-                            counts["wrong_ipoc"] += 1
-                        elif accepted is not None:
-                            counts["duplicate_replies"] += 1
-                        else:
-                            accepted = sen.ak_deg
-                            rtts.append(t_rx - t_sent)
-                            requested = np.asarray(accepted)
-                            ak_accepted = np.clip(requested, lower, upper)
-                            over = np.abs(requested) > mon
-                            if np.any(over):
-                                axis = int(np.argmax(over)) + 1
-                                stop_by_reply = (
-                                    f"AXISCORRMON: correction of A{axis} beyond its maximum"
-                                )
-                            elif sen.stop:
-                                stop_by_reply = "Stop requested by the sensor (<Stop>1</Stop>)"
-                            elif k + 1 < self.n_cycles:
-                                prepared = prepare(k + 1, ak_accepted, 0)
-                    if final:
-                        break
-                # end of cycle k: accept or count the loss
-                if accepted is not None:
-                    counts["replies"] += 1
-                    consecutive = 0
-                    ak_new = ak_accepted
-                    if stop_by_reply is not None:
-                        stopped = True
-                        stop_reason = stop_by_reply
-                else:
-                    counts["lost"] += 1
-                    consecutive += 1
-                    max_consecutive = max(max_consecutive, consecutive)
-                    ak_new = ak.copy() if pro.holdon == 1 else np.zeros(6)
-                    if consecutive >= pro.timeout_cycles:
-                        stopped = True
-                        stop_reason = (
-                            f"timeout: {consecutive} consecutive replies lost "
-                            f"(Timeout = {pro.timeout_cycles})"
-                        )
-                if not stopped:
-                    ak_prev2, ak_prev, ak = ak_prev, ak, ak_new
-                    step = np.abs(ak - ak_prev)
-                    max_step = max(max_step, float(step.max()))
-                    max_vel = max(max_vel, float(step.max()) / dt)
-                    max_acc = max(max_acc, float(np.abs(ak - 2 * ak_prev + ak_prev2).max()) / dt**2)
-                if self.record:
-                    self.trace_ak_deg.append(ak.tolist())
-                    self.trace_q_deg.append(q_act.tolist())
-                k += 1
-                if stopped:
-                    break
-        finally:
-            if sys.getswitchinterval() == cfg.server.switch_interval_s:
-                sys.setswitchinterval(old_switch)
-            self.rtt_s = np.asarray(rtts)
-            self.send_delay_s = np.asarray(send_delays)
-        return {
-            **counts,
-            "max_consecutive_lost": max_consecutive,
-            "stopped": stopped,
-            "stop_reason": stop_reason,
-            "rtt_ms": percentiles_ms(np.asarray(rtts)),
-            "send_delay_ms": percentiles_ms(np.asarray(send_delays)),
-            "q_final_deg": q_act.tolist(),
-            "q_setpoint_final_deg": q_sp.tolist(),
-            "ak_final_deg": ak.tolist(),
-            "q0_deg": q0.tolist(),
-            "max_step_deg": max_step,
-            "max_vel_deg_s": max_vel,
-            "max_acc_deg_s2": max_acc,
-            "holdon": pro.holdon,
-            "timeout_cycles": pro.timeout_cycles,
-            "sentype": pro.sentype,
-            "realtime": realtime,
-            "kernel_rx_stamps": kernel_stamps,
-            "faults": dataclasses.asdict(self.faults),
-        }
+        return _Run(self, sock).execute()
 
     @staticmethod
     def _drain(sock: socket.socket, bufsize: int, perf: Any) -> list[tuple[bytes, Any, float]]:
@@ -482,3 +235,313 @@ class Emulator:
         except OSError:
             return 1
         return 0
+
+
+_COUNTS = (
+    "cycles",
+    "replies",
+    "lost",
+    "late",
+    "malformed",
+    "wrong_type",
+    "wrong_ipoc",
+    "duplicate_replies",
+    "sent",
+    "dropped_tx",
+    "delayed_tx",
+    "duplicated_tx",
+    "reordered_tx",
+    "corrupted_tx",
+    "overruns",
+    "send_errors",
+)
+
+
+@dataclasses.dataclass
+class _Reply:
+    """What the receive phase of one cycle found."""
+
+    ak: np.ndarray  # the correction to apply if accepted (deg, clamped by AXISCORR)
+    accepted: tuple[float, ...] | None = None  # the accepted reply's requested AK (deg)
+    stop_reason: str | None = None  # the accepted reply stops RSI (AXISCORRMON, <Stop>)
+    prepared: bytes | None = None  # the next cycle's <Rob>, built as soon as its inputs are known
+
+
+class _Run:
+    """The state of one emulator run, and its cycle in three phases: :meth:`_transmit` (fault
+    injection and sending), :meth:`_receive` (replies until the next cycle starts) and
+    :meth:`_end_cycle` (accept or count the loss, Timeout, the correction's statistics)."""
+
+    def __init__(self, emu: Emulator, sock: socket.socket) -> None:
+        cfg = emu.cfg
+        pro, em, krc = cfg.protocol, cfg.emulator, cfg.krc
+        self.emu, self.sock, self.cfg, self.pro = emu, sock, cfg, pro
+        self.dt = pro.cycle_s
+        self.ipoc_start = em.ipoc_start
+        self.ipoc_step = round(self.dt * 1000)
+        self.alpha = 1.0 if em.servo_lag_s <= 0 else 1.0 - math.exp(-self.dt / em.servo_lag_s)
+        self.lower = np.asarray(krc.axiscorr_lower_deg)
+        self.upper = np.asarray(krc.axiscorr_upper_deg)
+        self.mon = np.asarray(krc.axiscorrmon_max_deg)
+        self.rng = np.random.default_rng(em.seed)
+        self.faults = emu.faults
+        self.dest = emu.server
+        self.ext = list(em.external_axes)
+        self.q0 = emu.q0_deg
+        self.ak = np.zeros(6)  # applied correction (deg)
+        self.ak_prev = self.ak.copy()
+        self.ak_prev2 = self.ak.copy()
+        self.q_sp = self.q0.copy()
+        self.q_act = self.q0.copy()
+        self.counts = dict.fromkeys(_COUNTS, 0)
+        self.consecutive = 0
+        self.max_consecutive = 0
+        self.stopped = False
+        self.stop_reason: str | None = None
+        self.rtts: list[float] = []
+        self.send_delays: list[float] = []  # own clock quality: send time - deadline
+        self.max_step = 0.0
+        self.max_vel = 0.0
+        self.max_acc = 0.0
+        self.pending: list[tuple[float, int, bytes]] = []  # (send time, seq, data)
+        self.seq = 0
+        self.held: bytes | None = None
+        self.perf = time.perf_counter
+        self.kernel_stamps = False
+        self.realtime = False
+        self.t0 = 0.0
+
+    # ------------------------------------------------------------------ the run
+
+    def execute(self) -> dict[str, Any]:
+        cfg, emu, sock = self.cfg, self.emu, self.sock
+        sock.setblocking(False)
+        if _SO_TIMESTAMPNS > 0:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self.kernel_stamps = True
+            except OSError:
+                pass
+        self.realtime = enable_realtime(cfg.server.sched_fifo_priority)
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(cfg.server.switch_interval_s)
+        self.t0 = self.perf() + 0.002
+        k = 0
+        # The next cycle's datagram is built as soon as its inputs are known (when this
+        # cycle's reply is accepted), so that it leaves right at its deadline.
+        prepared: bytes | None = None
+        try:
+            while k < emu.n_cycles and not emu._exit.is_set():
+                data = prepared if prepared is not None else self._prepare(k, self.ak)
+                t_sent, data = self._transmit(k, data)
+                reply = self._receive(k, data, t_sent)
+                prepared = reply.prepared
+                self._end_cycle(reply)
+                k += 1
+                if self.stopped:
+                    break
+        finally:
+            if sys.getswitchinterval() == cfg.server.switch_interval_s:
+                sys.setswitchinterval(old_switch)
+            emu.rtt_s = np.asarray(self.rtts)
+            emu.send_delay_s = np.asarray(self.send_delays)
+        return self._summary()
+
+    def _prepare(self, k: int, ak_applied: np.ndarray, delay: int | None = None) -> bytes:
+        """Servo step to cycle ``k`` under the correction ``ak_applied``, and its <Rob>.
+
+        ``delay``: the Delay value (default: the consecutive losses so far)."""
+        self.q_sp = self.q0 + ak_applied
+        self.q_act = self.q_act + self.alpha * (self.q_sp - self.q_act)
+        robot = self.emu.robot
+        return build_rob(
+            self.ipoc_start + k * self.ipoc_step,
+            send=self.pro.send,
+            rist_mm_deg=rist_mm_deg(robot, np.deg2rad(self.q_act)),
+            rsol_mm_deg=rist_mm_deg(robot, np.deg2rad(self.q_sp)),
+            aipos_deg=self.q_act.tolist(),
+            aspos_deg=self.q_sp.tolist(),
+            eipos=self.ext,
+            espos=self.ext,
+            delay=self.consecutive if delay is None else delay,
+        )
+
+    def _send(self, data: bytes) -> None:
+        self.counts["send_errors"] += self.emu._send(self.sock, data, self.dest)
+        self.counts["sent"] += 1
+
+    def _transmit(self, k: int, data: bytes) -> tuple[float, bytes]:
+        """Wait for cycle ``k``'s deadline, inject faults, send; return (send time, the datagram
+        as sent: corrupted or not)."""
+        counts, fl, rng = self.counts, self.faults, self.rng
+        t_k = self.t0 + k * self.dt
+        now = self.perf()
+        if now < t_k:
+            time.sleep(t_k - now)
+        elif now - t_k > self.dt:
+            counts["overruns"] += 1
+        counts["cycles"] += 1
+        send_now: list[bytes] = []
+        hold_next: bytes | None = None
+        if rng.random() < fl.drop:
+            counts["dropped_tx"] += 1
+        else:
+            if rng.random() < fl.corrupt:
+                data = self.emu._corrupt(data, rng)
+                counts["corrupted_tx"] += 1
+            copies = 2 if rng.random() < fl.duplicate else 1
+            counts["duplicated_tx"] += copies - 1
+            if self.held is None and rng.random() < fl.reorder:
+                hold_next = data
+                counts["reordered_tx"] += 1
+            elif rng.random() < fl.delay:
+                counts["delayed_tx"] += 1
+                for _ in range(copies):
+                    heapq.heappush(self.pending, (t_k + fl.delay_ms * 1e-3, self.seq, data))
+                    self.seq += 1
+            else:
+                send_now = [data] * copies
+        for d in send_now:
+            self._send(d)
+        t_sent = self.perf()
+        self.send_delays.append(t_sent - t_k)
+        if self.held is not None:  # last cycle's datagram, now behind this one
+            self._send(self.held)
+        self.held = hold_next
+        return t_sent, data
+
+    def _receive(self, k: int, data: bytes, t_sent: float) -> _Reply:
+        """Replies to cycle ``k`` until the next cycle starts (delayed datagrams go out
+        meanwhile); at the deadline, what is queued is judged by its kernel arrival time."""
+        perf, pending = self.perf, self.pending
+        t_next = self.t0 + (k + 1) * self.dt
+        reply = _Reply(ak=self.ak)
+        while True:
+            now = perf()
+            while pending and pending[0][0] <= now:
+                self._send(heapq.heappop(pending)[2])
+            wait_until = min(t_next, pending[0][0]) if pending else t_next
+            remaining = wait_until - now
+            final = False
+            if remaining <= 0:
+                if wait_until < t_next:
+                    continue
+                final = True
+            elif not select.select([self.sock], [], [], remaining)[0]:
+                continue
+            for datagram, addr, t_rx in self.emu._drain(
+                self.sock, self.pro.max_datagram_bytes + 1, perf
+            ):
+                if addr[1] != self.dest[1]:
+                    continue
+                if t_rx > t_next:
+                    self.counts["late"] += 1  # arrived after this cycle ended
+                    continue
+                self._judge(k, datagram, data, t_rx - t_sent, reply)
+            if final:
+                return reply
+
+    def _judge(self, k: int, datagram: bytes, sent: bytes, rtt: float, reply: _Reply) -> None:
+        """One datagram that arrived in time for cycle ``k``: accept it into ``reply`` or count
+        why not."""
+        if self.emu.echo_ok and datagram == sent:
+            if reply.accepted is None:  # a bare echo: the correction unchanged
+                reply.accepted = tuple(self.ak.tolist())
+                self.rtts.append(rtt)
+                self._prepare_next(k, reply)
+            return
+        try:
+            sen = parse_sen(datagram, self.pro.max_datagram_bytes)
+        except RsiProtocolError:
+            self.counts["malformed"] += 1
+            return
+        rejected = self._rejection(k, sen, reply)
+        if rejected is not None:
+            self.counts[rejected] += 1
+            return
+        reply.accepted = sen.ak_deg
+        self.rtts.append(rtt)
+        requested = np.asarray(reply.accepted)
+        reply.ak = np.clip(requested, self.lower, self.upper)  # AXISCORR
+        over = np.abs(requested) > self.mon
+        if np.any(over):
+            axis = int(np.argmax(over)) + 1
+            reply.stop_reason = f"AXISCORRMON: correction of A{axis} beyond its maximum"
+        elif sen.stop:
+            reply.stop_reason = "Stop requested by the sensor (<Stop>1</Stop>)"
+        else:
+            self._prepare_next(k, reply)
+
+    def _rejection(self, k: int, sen: SenFrame, reply: _Reply) -> str | None:
+        """The count a well-formed reply to cycle ``k`` falls under if not accepted, else None."""
+        if sen.type != self.pro.sentype:
+            return "wrong_type"
+        ipoc = self.ipoc_start + k * self.ipoc_step
+        if sen.ipoc < ipoc:
+            return "late"
+        if sen.ipoc != ipoc:
+            return "wrong_ipoc"
+        if reply.accepted is not None:
+            return "duplicate_replies"
+        return None
+
+    def _prepare_next(self, k: int, reply: _Reply) -> None:
+        if k + 1 < self.emu.n_cycles:
+            reply.prepared = self._prepare(k + 1, reply.ak, 0)
+
+    def _end_cycle(self, reply: _Reply) -> None:
+        """Accept the reply or count the loss (HOLDON, Timeout); the correction's statistics."""
+        pro, counts = self.pro, self.counts
+        if reply.accepted is not None:
+            counts["replies"] += 1
+            self.consecutive = 0
+            ak_new = reply.ak
+            if reply.stop_reason is not None:
+                self.stopped = True
+                self.stop_reason = reply.stop_reason
+        else:
+            counts["lost"] += 1
+            self.consecutive += 1
+            self.max_consecutive = max(self.max_consecutive, self.consecutive)
+            ak_new = self.ak.copy() if pro.holdon == 1 else np.zeros(6)
+            if self.consecutive >= pro.timeout_cycles:
+                self.stopped = True
+                self.stop_reason = (
+                    f"timeout: {self.consecutive} consecutive replies lost "
+                    f"(Timeout = {pro.timeout_cycles})"
+                )
+        if not self.stopped:
+            dt = self.dt
+            self.ak_prev2, self.ak_prev, self.ak = self.ak_prev, self.ak, ak_new
+            step = float(np.abs(self.ak - self.ak_prev).max())
+            self.max_step = max(self.max_step, step)
+            self.max_vel = max(self.max_vel, step / dt)
+            acc = float(np.abs(self.ak - 2 * self.ak_prev + self.ak_prev2).max()) / dt**2
+            self.max_acc = max(self.max_acc, acc)
+        if self.emu.record:
+            self.emu.trace_ak_deg.append(self.ak.tolist())
+            self.emu.trace_q_deg.append(self.q_act.tolist())
+
+    def _summary(self) -> dict[str, Any]:
+        pro = self.pro
+        return {
+            **self.counts,
+            "max_consecutive_lost": self.max_consecutive,
+            "stopped": self.stopped,
+            "stop_reason": self.stop_reason,
+            "rtt_ms": percentiles_ms(np.asarray(self.rtts)),
+            "send_delay_ms": percentiles_ms(np.asarray(self.send_delays)),
+            "q_final_deg": self.q_act.tolist(),
+            "q_setpoint_final_deg": self.q_sp.tolist(),
+            "ak_final_deg": self.ak.tolist(),
+            "q0_deg": self.q0.tolist(),
+            "max_step_deg": self.max_step,
+            "max_vel_deg_s": self.max_vel,
+            "max_acc_deg_s2": self.max_acc,
+            "holdon": pro.holdon,
+            "timeout_cycles": pro.timeout_cycles,
+            "sentype": pro.sentype,
+            "realtime": self.realtime,
+            "kernel_rx_stamps": self.kernel_stamps,
+            "faults": dataclasses.asdict(self.faults),
+        }
