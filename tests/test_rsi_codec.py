@@ -259,3 +259,24 @@ def test_fast_path_and_xml_parser_agree(rng):
         fast = _parse_rob_fast(data)
         assert fast is not None
         assert fast == _parse_rob_xml(data, 2048)
+
+
+def test_build_rob_writes_every_element_the_config_admits():
+    from smvs_cli.rsi.codec import SEND
+    from smvs_cli.rsi.config import KNOWN_SEND
+
+    assert set(SEND) == set(KNOWN_SEND)
+    values = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]  # mm / deg / controller units
+    data = build_rob(
+        3,
+        send=SEND,
+        rist_mm_deg=values,
+        rsol_mm_deg=values,
+        aipos_deg=values,
+        aspos_deg=values,
+        eipos=values,
+        espos=values,
+    )
+    from xml.etree import ElementTree as ET
+
+    assert [el.tag for el in ET.fromstring(data)] == [*SEND, "IPOC"]
