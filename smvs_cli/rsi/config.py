@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
-import math
 from pathlib import Path
 
 from ..config import ConfigError, from_mapping, load_yaml, resolve_config_path
@@ -161,7 +160,7 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
         raise ConfigError(f"{where} emulator.ipoc_start: out of range")
     _six(f"{where} emulator.external_axes", emu.external_axes)
     for i, v in enumerate(emu.external_axes):
-        if not (math.isfinite(v) and abs(v) < 1e9):
+        if not abs(v) < 1e9:  # (also False for NaN)
             raise ConfigError(f"{where} emulator.external_axes[{i}]: must be within +-1e9, got {v}")
     for key in ("pc_ip", "controller_ip"):
         try:
