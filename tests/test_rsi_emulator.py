@@ -313,8 +313,11 @@ def test_emulate_command_with_the_kroshu_config(robot):
         sock.close()
     assert r.exit_code == 0, r.output
     res = json.loads(r.output)
-    assert res["cycles"] == 100 and res["malformed"] == 0 and res["replies"] >= 80
-    assert server.counts["malformed"] == 0 and server.counts["cycles"] >= 100
+    # both sides understood each other in the kroshu layout (how many replies came in time
+    # depends on the machine's load: test_kroshu_layout_runs_against_the_server counts them)
+    assert res["cycles"] == 100 and res["replies"] > 0
+    assert res["malformed"] == res["wrong_type"] == res["wrong_ipoc"] == 0
+    assert server.counts["malformed"] == 0 and 0 < server.counts["cycles"] <= res["sent"]
     assert rsi_threads_alive() == []
 
 
