@@ -291,7 +291,7 @@ def test_kroshu_layout_runs_against_the_server(robot):
     assert st.cycle == res["sent"] == 250  # every datagram read and integrated
     # the server took its start position from AIPos (4 decimals of deg on the wire)
     np.testing.assert_allclose(st.q_start_rad, cfg.emulator.q0_rad, atol=1e-6)  # rad
-    t = st.cycle * 0.004  # s
+    t = (st.cycle - 1) * 0.004  # s: IPOC time since the first datagram (answered AK = 0)
     np.testing.assert_allclose(st.ak_rad, 0.5 * a * t**2, rtol=1e-9, atol=1e-12)  # rad
     assert res["replies"] >= 0.9 * res["cycles"]
 
