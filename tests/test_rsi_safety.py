@@ -9,7 +9,8 @@ and every reply is checked against the bounds the controller relies on:
   (as a change of mean velocity) by at most ``a_max * (dt_k + dt_k-1) / 2``, with
   ``dt = min(IPOC advance, max_advance_cycles)``;
 - over any two replies, AK moves no faster than ``v_max`` in wall-clock time, but for the
-  documented allowance ``v_max * (slack + max advance)``.
+  documented allowance ``v_max * (slack + 2 max advance)`` (one for a bounded step, one for
+  the estimate's rise once per lock).
 """
 
 import dataclasses
@@ -68,7 +69,7 @@ def check_replies(cfg, robot, replies):
     # wall clock: every pair of replies
     span = np.abs(ak[:, None, :] - ak[None, :, :])  # rad
     wall = np.abs(t[:, None] - t[None, :])[..., None]  # s
-    assert np.all(span <= v_max * (wall + slack_s + adv_s) + 2 * ROUND_RAD)  # rad
+    assert np.all(span <= v_max * (wall + slack_s + 2 * adv_s) + 2 * ROUND_RAD)  # rad
     cap = np.deg2rad(cfg.server.max_correction_deg)
     assert np.all(np.abs(ak) <= cap + ROUND_RAD)  # rad
 
@@ -138,19 +139,21 @@ def test_a_burst_ahead_is_bounded_and_cannot_lock_the_controller_out(robot):
             answered += 1
             replies.append((now, r))
     moved = np.abs(np.asarray(s.latest_state().ak_rad) - ak0)
-    assert answered <= cfg.server.ipoc_slack_cycles  # cycles: the slack, no more
-    assert np.all(moved <= v_max * (slack_s + 0.002) + ROUND_RAD)  # rad
+    # cycles: the slack and the once-per-lock rise of the clock estimate, no more
+    allowance = cfg.server.ipoc_slack_cycles + cfg.server.max_advance_cycles
+    assert answered <= allowance
+    assert np.all(moved <= v_max * (slack_s + _adv + 0.002) + ROUND_RAD)  # rad
     assert s.counts["ahead"] == 500 - answered
-    # the real controller is answered again after at most the slack
+    # the real controller is answered again after at most that allowance
     late = 0
-    for k in range(1, 6):
+    for k in range(1, 2 + allowance):
         now = t + k * DT
         r = s.process(rob(ipoc + 4 * k), CTRL, now)
         if r is None:
             late += 1
         else:
             replies.append((now, r))
-    assert late <= cfg.server.ipoc_slack_cycles and r is not None
+    assert late <= allowance and r is not None
     check_replies(cfg, robot, replies)
     assert s.counts["resyncs"] == 0
 
@@ -179,6 +182,15 @@ def test_resynchronises_when_the_first_datagram_came_late(robot):
     # ahead at 56 and 60 ms, resynchronised at the third (64 ms, 14 ms after the last answer)
     assert answered[0] == 16 and answered == list(range(16, 24))
     assert s.counts["ahead"] == 2 and s.counts["resyncs"] == 1
+
+
+def test_a_first_datagram_10_ms_late_costs_no_cycle(robot):
+    # a busy PC handled the first datagram 10 ms late: the estimate settles, nothing is ahead
+    cfg = rsi_config()
+    s = RsiServer(cfg, robot)
+    assert s.process(rob(B), CTRL, 0.010) is not None
+    assert all(s.process(rob(B + 4 * k), CTRL, k * DT) for k in range(3, 60))
+    assert s.counts["ahead"] == 0 and s.counts["resyncs"] == 0
 
 
 def test_a_forger_cannot_resynchronise_while_the_controller_sends(robot):
@@ -211,7 +223,7 @@ def test_a_stand_in_with_another_cycle_is_reported_and_never_runs_fast(robot, ip
             replies.append((t, r))
     wall = 399 * 0.0025  # s
     moved = abs(s.latest_state().ak_rad[0])
-    assert moved <= v_max[0] * (wall + slack_s + adv_s)  # rad: never faster than v_max
+    assert moved <= v_max[0] * (wall + slack_s + 2 * adv_s)  # rad: never faster than v_max
     if ipoc_per_datagram == "wall":
         # rad: at v_max after the acceleration ramp (v_max / a_max = 0.2 s)
         assert moved >= v_max[0] * (wall - 0.2)

@@ -16,14 +16,16 @@ tests drive) goes through these rules, in this order:
 2. **Which datagram is a cycle** (IPOC in ms). Let ``adv`` = IPOC - last answered IPOC and
    ``lead`` = IPOC - our monotonic clock (ms): for the real controller ``lead`` is its clock
    offset less the datagram's delay, constant but for drift. The server keeps an estimate of
-   the undelayed lead (from the first datagram on, following drift by at most 1 ms per s).
+   the undelayed lead (from the first datagram on, following drift by at most 1 ms per s;
+   in the first 25 cycles after the lock it may also rise by up to one max advance in all,
+   for a first datagram that reached us late).
 
    - ``adv <= 0``: stale, duplicate or replayed: counted (``out_of_order``), not answered, not
      integrated.
    - ``adv > 0`` and ``lead`` at most ``ipoc_slack_cycles`` above the estimate: a new cycle,
      answered and integrated over ``min(adv, max_advance_cycles)``. So the accepted IPOC never
      runs ahead of the wall clock by more than the slack, whatever arrives: in T seconds of
-     wall time AK moves by at most ``v_max * (T + slack + max advance)``, and a datagram with a
+     wall time AK moves by at most ``v_max * (T + slack + 2 max advance)``, and a datagram with a
      forged future IPOC can lock the real controller out for at most the slack (2 cycles).
      A gap in the controller's IPOCs (lost datagrams) is one bounded step, never a jump.
    - ``lead`` further ahead: counted (``ahead``), not answered, not integrated; the last IPOC
@@ -110,6 +112,7 @@ class RsiState:
 
 _ZERO6 = (0.0,) * 6
 _DRIFT = 1e-3  # largest drift of the controller's clock against ours that is followed (s/s)
+_SETTLE_CYCLES = 25  # after the lock, cycles in which the clock estimate may still settle
 _R2D = 180.0 / math.pi
 
 
@@ -187,6 +190,8 @@ class RsiServer:
         self._last_ipoc: int | None = None
         self._lead = 0.0  # ms: estimate of IPOC - monotonic ms for an undelayed datagram
         self._t_lead = 0.0
+        self._rise_ms = 0.0  # ms: what the estimate may still rise by at once (per lock)
+        self._t_lock = 0.0
         self._t_answer = 0.0
         # resync candidate: first IPOC, its lead (ms), datagrams on that lead so far
         self._cand: tuple[int, float, int] | None = None
@@ -347,9 +352,18 @@ class RsiServer:
                 self._cand = None  # the current timeline is alive: no resync
             return None
         lead = ipoc - now * 1e3  # ms: the controller's clock minus ours, less the delay
-        if lead <= self._lead + self._slack_ms:
-            # follow the clock offset, at most _DRIFT ms per s either way (clock drift)
+        above = lead - self._lead - self._slack_ms
+        if above > 0.0 and now - self._t_lock > _SETTLE_CYCLES * self._dt:
+            self._rise_ms = 0.0
+        if above <= self._rise_ms:
+            # follow the clock offset, at most _DRIFT ms per s either way (clock drift); in
+            # the first _SETTLE_CYCLES after the lock the estimate may also rise by up to one
+            # max advance in all (a late first datagram: the others look ahead of it by its
+            # delay)
             room = _DRIFT * max(now - self._t_lead, 0.0) * 1e3
+            if above > 0.0:
+                self._rise_ms -= above
+                self._lead += above
             self._lead += max(-room, min(room, lead - self._lead))
             self._t_lead = now
             self._last_ipoc = ipoc
@@ -402,6 +416,8 @@ class RsiServer:
             self._integ = self._make_integrator(np.asarray(q))
             self._last_ipoc = ipoc
             self._lead, self._t_lead = ipoc - now * 1e3, now
+            self._rise_ms = float(self._max_adv_ms)
+            self._t_lock = now
             self._prev_peer = (ipoc, now)
             dt = 0.0
         else:
