@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from rsi_helpers import DT, rsi_config, udp_socket
+from rsi_helpers import DT, STALL_S, rsi_config, udp_socket
 
 from smvs_cli.config import ConfigError
 from smvs_cli.rsi.codec import build_rob, parse_sen
@@ -371,7 +371,11 @@ def test_a_hostile_peer_on_loopback_does_not_break_the_bounds(robot):
         for (i, ak), t in zip(server.trace, server.trace_t, strict=True)
     ]
     check_replies(cfg, robot, replies)
-    # the controller kept its lock and its cycles: RSI did not time out
+    # the controller kept its lock and its cycles: RSI did not time out (unless the machine
+    # itself froze: the emulator's own sends were late, no server can answer then)
+    late_ms = float(np.max(emu.send_delay_s)) * 1e3
+    if res["stopped"] and late_ms > STALL_S * 1e3:
+        pytest.skip(f"machine stall: the emulator itself sent {late_ms:.0f} ms late")
     assert not res["stopped"] and res["max_consecutive_lost"] < cfg.protocol.timeout_cycles
     assert server.latest_state().cycle > 0.5 * res["cycles"]
 
