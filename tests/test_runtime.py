@@ -11,11 +11,13 @@ from smvs_cli.config import load_robot
 from smvs_cli.core.robot import RobotModel
 from smvs_cli.rsi.config import load_rsi
 from smvs_cli.runtime.runner import load_realtime, run_realtime
+from smvs_cli.runtime.stops import ExitCode
 
 
 def test_positioning_in_real_time_converges_and_logs(tmp_path):
     bag = tmp_path / "run.mcap"
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0, log=bag)
+    assert s["stop_kind"] == "completed" and s["exit_code"] == 0
     assert s["vision_lost"] == 0 and s["control_steps"] >= 25  # Ts = 0.1 s
     # e decays as exp(-t / Ka), Ka = 10 s: after about 3 s to about 0.74 of its start
     ratio = s["e_norm_final"] / s["e_norm_initial"]
@@ -35,7 +37,7 @@ def test_positioning_in_real_time_converges_and_logs(tmp_path):
         for conn, _t, raw in reader.messages():
             reader.deserialize(raw, conn.msgtype)
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
-    assert counts["/smvs/run"] == 1
+    assert counts["/smvs/run"] == 2  # at the start (summary {}) and at the end
     assert counts["/servo/state"] == counts["/camera/pose"] == counts["/joint_states"] >= 25
 
 
@@ -44,6 +46,7 @@ def test_a_lost_target_brings_the_robot_to_a_safe_stop():
     cfg = dataclasses.replace(load_realtime("positioning"), s0=(0.4, 0.0, 0.0, 0.0, 0.0, 0.0))
     s = run_realtime(cfg, "sim", duration_s=3.0)
     assert s["stop_reason"].startswith("target lost")
+    assert s["stop_kind"] == "target_lost" and s["exit_code"] == ExitCode.TARGET_LOST
     assert s["control_steps"] == 0 or s["vision_lost"] > 0
     assert s["emulator"]["max_consecutive_lost"] < 100  # cycles: no RSI timeout
 

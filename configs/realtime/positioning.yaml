@@ -14,3 +14,8 @@ cstar_M_o: [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
 # HIL: the screen is placed so that the first measurement gives s(0) as printed (SPEC 7).
 s0: [0.111, 0.006, 0.045, -0.049, -0.012, 0.014]
 circle: null
+# Safety and scheduling (hil/README.md, "Running at the cell"):
+controller_silence_s: 0.2   # no answered RSI datagram this long ends the run (exit 5)
+controller_wait_s: 120.0    # wait this long for the controller's first datagram (--backend rsi)
+vision_priority: 70         # SCHED_FIFO of the vision thread (RSI's is 80); 0 = do not try
+control_priority: 60        # SCHED_FIFO of the control thread

@@ -21,3 +21,8 @@ circle:
   # The paper does not say which way the circle turns. From its q(0) (A1 at 153 deg), +1
   # drives A1 into its limit (165 deg with the server's 5 deg margin) after about 14 s.
   direction: -1.0
+# Safety and scheduling (hil/README.md, "Running at the cell"):
+controller_silence_s: 0.2   # no answered RSI datagram this long ends the run (exit 5)
+controller_wait_s: 120.0    # wait this long for the controller's first datagram (--backend rsi)
+vision_priority: 70         # SCHED_FIFO of the vision thread (RSI's is 80); 0 = do not try
+control_priority: 60        # SCHED_FIFO of the control thread

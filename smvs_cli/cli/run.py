@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from .common import fail, user_errors, write_json
+from .common import err_console, user_errors, write_json
 from .simulate import Task
 
 
@@ -46,7 +46,10 @@ def run_cmd(
     """Run the task in real time: RSI server (4 ms), vision and control threads (Ts = 0.1 s).
 
     The RSI server enforces the joint limits and brings the joints to rest with bounded
-    deceleration when the command goes stale, the target is lost or the run ends.
+    deceleration when the command goes stale, the target is lost or the run ends. SIGINT and
+    SIGTERM end the run the same way. Exit code: 0 completed, 2 bad input, else the stop kind
+    (3 target lost, 4 joint limit, 5 controller silent, 6 RSI stopped by the controller,
+    7 stale command, 1 internal error, 130 SIGINT, 143 SIGTERM; hil/README.md).
     """
     from ..runtime.runner import load_realtime, run_realtime
 
@@ -58,14 +61,20 @@ def run_cmd(
         if je is not None:
             changes["je"] = je
         cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
-        try:
-            summary = run_realtime(cfg, backend.value, duration, log)
-        except RuntimeError as exc:  # the joints were brought to rest before this is raised
-            fail(f"run aborted: {exc}", code=1)
+        summary = run_realtime(cfg, backend.value, duration, log)
     if summary_json is not None:
         write_json(summary, summary_json)
     if summary_json != "-":
         keys = ("control_steps", "vision_lost", "e_norm_initial", "e_norm_final",
-                "e_t_final_max_m", "e_r_final_max_rad", "stop_reason")  # fmt: skip
+                "e_t_final_max_m", "e_r_final_max_rad", "stop_kind", "stop_reason")  # fmt: skip
         for k in keys:
             typer.echo(f"{k}: {summary.get(k)}")
+    for w in summary.get("warnings", []):
+        err_console.print(f"warning: {w}", markup=False, highlight=False, soft_wrap=True)
+    code = int(summary["exit_code"])
+    # one line on stderr for every end of a run
+    verdict = "run completed" if code == 0 else f"run stopped ({summary['stop_kind']})"
+    line = f"{verdict}: {summary['stop_reason']} (exit {code})"
+    err_console.print(line, markup=False, highlight=False, soft_wrap=True)
+    if code:
+        raise typer.Exit(code=code)

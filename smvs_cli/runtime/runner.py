@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import shlex
 import socket
 import subprocess
@@ -62,6 +63,7 @@ from ..core.spatial import (
 )
 from ..core.trajectory import CircleTrajectory, StaticTrajectory, Trajectory
 from ..core.uncertainty import perturb_jacobian
+from .stops import Stop, StopKind, StopSignals
 
 __all__ = ["CircleConfig", "Measurement", "RealtimeConfig", "load_realtime", "run_realtime"]
 
@@ -93,6 +95,19 @@ class RealtimeConfig:
     cstar_M_o: tuple[float, ...]
     s0: tuple[float, ...]
     circle: CircleConfig | None = None
+    # End the run when no RSI datagram was answered for this long (s). 0.2 s = 50 cycles: twice
+    # the longest stalls a shared PC shows (about 100 ms, hil/README.md "Measured"), half the
+    # KR C4's own Timeout (100 cycles = 0.4 s), which stops RSI anyway. Meanwhile the controller
+    # holds AK (HOLDON=1), so a shorter silence moves nothing; what must not happen is control
+    # going on blindly against a controller that has gone.
+    controller_silence_s: float = 0.2
+    # How long to wait for the controller's first datagram with --backend rsi (s); the
+    # emulator of --backend sim gets min(this, 20 s).
+    controller_wait_s: float = 120.0
+    # SCHED_FIFO priorities of the vision and control threads, below the RSI thread's
+    # (rsi server.sched_fifo_priority, 80); 0 = do not try. Refused -> a warning, normal priority.
+    vision_priority: int = 70
+    control_priority: int = 60
 
 
 def load_realtime(name_or_path: str | Path) -> RealtimeConfig:
@@ -100,11 +115,15 @@ def load_realtime(name_or_path: str | Path) -> RealtimeConfig:
     cfg = from_mapping(RealtimeConfig, load_yaml(path), f"{path}:")
     if cfg.controller not in LAWS:
         raise ConfigError(f"{path}: controller: {cfg.controller!r} is not one of {LAWS}")
-    for key in ("period_s", "duration_s", "ka", "u_plus"):
+    for key in ("period_s", "duration_s", "ka", "u_plus", "controller_silence_s",
+                "controller_wait_s"):  # fmt: skip
         if not getattr(cfg, key) > 0:
             raise ConfigError(f"{path}: {key}: must be > 0, got {getattr(cfg, key)}")
     if not 0.0 <= cfg.iir_pole < 1.0:
         raise ConfigError(f"{path}: iir_pole: must be in [0, 1), got {cfg.iir_pole}")
+    for key in ("vision_priority", "control_priority"):
+        if not 0 <= getattr(cfg, key) <= 99:
+            raise ConfigError(f"{path}: {key}: expected 0..99, got {getattr(cfg, key)}")
     for key in ("cstar_M_o", "s0"):
         if len(getattr(cfg, key)) != 6:
             raise ConfigError(f"{path}: {key}: expected 6 values")
@@ -128,21 +147,33 @@ class Measurement:
     F_M_C: Array  # camera pose from the measured joints (forward kinematics)
     F_M_O: Array  # the target's pose (what the synthetic camera saw)
     stamp: float
+    wall_ns: int  # time.time_ns() when the frame was taken (the bag's stamps)
 
 
 class _Periodic(threading.Thread):
     """Calls ``step(k, t)`` every ``period_s`` at absolute deadlines until ``stop`` is set;
-    counts overruns (a step that ended after the next deadline)."""
+    counts overruns (a step that ended after the next deadline). ``priority`` > 0: SCHED_FIFO
+    for this thread; ``sched`` then tells what the thread got, read from inside it."""
 
-    def __init__(self, name: str, period_s: float, t0: float, step: Callable[[int, float], None]):
+    def __init__(
+        self,
+        name: str,
+        period_s: float,
+        t0: float,
+        step: Callable[[int, float], None],
+        priority: int = 0,
+    ):
         super().__init__(name=name, daemon=True)
         self.period_s, self.t0, self.step = period_s, t0, step
+        self.priority = priority
+        self.sched: dict[str, Any] = {}
         self.stop_event = threading.Event()
         self.overruns = 0
         self.steps = 0
         self.error: BaseException | None = None
 
     def run(self) -> None:
+        self.sched = set_thread_priority(self.priority)
         k = 0
         try:
             while not self.stop_event.is_set():
@@ -159,6 +190,32 @@ class _Periodic(threading.Thread):
                     k += math.ceil(late / self.period_s)  # skip missed deadlines, never burst
         except BaseException as exc:  # reported by the runner, which stops the robot
             self.error = exc
+
+
+def thread_sched(tid: int = 0) -> dict[str, Any]:
+    """Scheduling policy and priority of thread ``tid`` (0: the calling one; Linux TIDs)."""
+    if not hasattr(os, "sched_getscheduler"):
+        return {"policy": "unknown", "priority": None}
+    try:
+        pol = os.sched_getscheduler(tid)
+        prio = os.sched_getparam(tid).sched_priority
+    except OSError as exc:
+        return {"policy": "unknown", "priority": None, "error": str(exc)}
+    names = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
+    return {"policy": names.get(pol, str(pol)), "priority": prio}
+
+
+def set_thread_priority(priority: int) -> dict[str, Any]:
+    """Try SCHED_FIFO ``priority`` for the calling thread (never raises); return what it got,
+    with ``warning`` set when the OS refused."""
+    warning = None
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            why = getattr(exc, "strerror", None) or exc
+            warning = f"SCHED_FIFO {priority} refused ({why}); running with normal priority"
+    return {**thread_sched(0), "requested": priority, "warning": warning}
 
 
 def _target_trajectory(cfg: RealtimeConfig, F_M_C0: Array) -> Trajectory:
@@ -186,6 +243,51 @@ def _free_udp_port() -> socket.socket:
     return s
 
 
+SIM_WAIT_S = 20.0  # the emulator child answers within about a second
+SAMPLE_S = 0.02  # the main loop's period (s): stop checks and the cycle-count samples
+EMULATOR_END_S = 3.0  # after <Stop>1</Stop> the emulator ends by itself; else terminated
+
+
+@dataclasses.dataclass
+class _Run:
+    """Everything one run holds, handed between its stages (main thread only)."""
+
+    cfg: RealtimeConfig
+    backend: str
+    duration: float
+    rsi_cfg: Any
+    robot: RobotModel
+    camera: CameraConfig
+    target: TargetConfig
+    server: Any
+    renderer: Any
+    tracker: Any
+    writer: Any = None
+    ch: dict[str, int] = dataclasses.field(default_factory=dict)
+    schema: Any = None
+    run_cfg: dict[str, Any] = dataclasses.field(default_factory=dict)
+    sock: socket.socket | None = None
+    emulator: subprocess.Popen[bytes] | None = None
+    tmp: Any = None
+    emu_json: Path | None = None
+    threads: list[_Periodic] = dataclasses.field(default_factory=list)
+    stats: dict[str, Any] = dataclasses.field(default_factory=lambda: {"lost": 0, "e_norm": []})
+    target_lost: list[str | None] = dataclasses.field(default_factory=lambda: [None])
+    samples: list[tuple[float, int]] = dataclasses.field(default_factory=list)
+    wall_start_ns: int = 0
+    wall_offset_ns: int = 0  # time.time_ns() - time.monotonic_ns() at the start
+
+    def wall_ns(self, mono_s: float) -> int:
+        """A monotonic time (s) as system time (ns since the epoch)."""
+        return int(mono_s * 1e9) + self.wall_offset_ns
+
+    def sample(self) -> None:
+        """Record (time of the last answered cycle, cycle count) when it changed."""
+        st = self.server.latest_state()
+        if st.cycle and (not self.samples or self.samples[-1][1] != st.cycle):
+            self.samples.append((st.stamp, st.cycle))
+
+
 def run_realtime(
     cfg: RealtimeConfig,
     backend: str = "sim",
@@ -193,9 +295,48 @@ def run_realtime(
     log: Path | None = None,
     progress: Callable[[float, float], None] | None = None,
 ) -> dict[str, Any]:
-    """Run the task in real time; returns a summary. ``backend``: ``sim`` (the project's KR C4
-    emulator in its own process on 127.0.0.1) or ``rsi`` (wait for the controller at the RSI
-    config's bind address)."""
+    """Run the task in real time; returns the summary, whose ``stop_kind``, ``stop_reason``
+    and ``exit_code`` say how the run ended (:mod:`smvs_cli.runtime.stops`). ``backend``:
+    ``sim`` (the project's KR C4 emulator in its own process on 127.0.0.1) or ``rsi`` (wait
+    for the controller at the RSI config's bind address).
+
+    Bad input raises ValueError (ConfigError) before anything starts. Once the RSI server
+    runs, every end (also SIGINT/SIGTERM in the main thread, a thread that raised) brings the
+    joints to rest before RSI is stopped, closes the bag and returns the summary.
+    """
+    run = _prepare(cfg, backend, duration_s, log)
+    stop: Stop | None = None
+    try:
+        _start_rsi(run)  # an address that cannot be bound is bad input: raised
+        with StopSignals() as signals:
+            try:
+                stop = _wait_for_controller(run, signals)
+                if stop is None:
+                    _start_threads(run)
+                    stop = _supervise(run, signals, progress)
+            except Exception as exc:  # the robot is still brought to rest below
+                stop = Stop(StopKind.internal_error, f"internal error: {exc!r}")
+            finally:
+                summary = _shut_down(run, stop)
+                if stop is not None and stop.kind is StopKind.completed and signals.stop:
+                    # a signal during the shut-down is reported, not lost
+                    summary.update(_stop_fields(signals.stop))
+                    _write_run_record(run, summary)
+    finally:
+        _close_bag(run)
+    return to_plain(summary)
+
+
+# ---------------------------------------------------------------------- start-up and warm-up
+
+
+def _prepare(cfg: RealtimeConfig, backend: str, duration_s: float | None, log: Path | None) -> _Run:
+    """Everything slow, before the RSI server answers its first datagram: configuration,
+    imports (OpenCV, the tracker, mcap and rosbags), a first rendered frame and detection, the
+    law and Jacobian once, the bag opened with its schemas and a first run record.
+
+    Measured (hil/README.md): imported after the server started, OpenCV alone held the GIL
+    for tens of ms with a cold disk cache, and the RSI thread missed its cycles."""
     from ..rsi.config import load_rsi
     from ..rsi.server import RsiServer
     from ..vision.render import SyntheticCamera
@@ -207,200 +348,467 @@ def run_realtime(
     if not duration > 0:
         raise ValueError(f"--duration: must be > 0 s, got {duration}")
     rsi_cfg = load_rsi(cfg.rsi)
+    rsi_prio = rsi_cfg.server.sched_fifo_priority
+    for key in ("vision_priority", "control_priority"):
+        p = getattr(cfg, key)
+        if p and rsi_prio and p >= rsi_prio:
+            raise ConfigError(
+                f"{key}: {p} must be below the RSI thread's priority "
+                f"(rsi {cfg.rsi}: server.sched_fifo_priority {rsi_prio})"
+            )
     robot = RobotModel.from_config(load_robot())
     camera: CameraConfig = load_camera(cfg.camera)
     target: TargetConfig = load_target(cfg.target)
+    _warm_up(cfg, robot, camera, target, rsi_cfg)
+    sock = _free_udp_port() if backend == "sim" else None
+    run = _Run(
+        cfg=cfg, backend=backend, duration=duration, rsi_cfg=rsi_cfg, robot=robot,
+        camera=camera, target=target, server=RsiServer(rsi_cfg, robot, sock=sock),
+        renderer=SyntheticCamera(camera, target, seed=0),
+        tracker=TargetTracker(camera, target),
+    )  # fmt: skip
+    run.wall_start_ns = time.time_ns()
+    run.wall_offset_ns = run.wall_start_ns - time.monotonic_ns()
+    run.sock = sock
+    if log is not None:
+        try:
+            _open_bag(run, log)
+        except BaseException:
+            if sock is not None:
+                sock.close()
+            raise
+    return run
+
+
+def _warm_up(
+    cfg: RealtimeConfig,
+    robot: RobotModel,
+    camera: CameraConfig,
+    target: TargetConfig,
+    rsi_cfg: Any,
+) -> None:
+    """Import, compile and run once what the threads will call (on throw-away objects)."""
+    import cv2  # noqa: F401 - a GIL-holding C extension import: never after the server started
+
+    from ..vision.render import SyntheticCamera
+    from ..vision.tracking import TargetTracker
+
     cMe = compact_to_matrix(np.asarray(camera.cMe))
-    eMc = inv_se3(cMe)
-    cVe = twist_transform(cMe)
+    cstar_M_o = compact_to_matrix(np.asarray(cfg.cstar_M_o))
+    frame = SyntheticCamera(camera, target, seed=0).render(cstar_M_o)
+    res = TargetTracker(camera, target).process(frame)
+    q = np.asarray(rsi_cfg.emulator.q0_rad, dtype=float)
+    frames = fk_chain(robot, q)
+    fk(robot, q)
+    s = np.zeros(6)
+    if res.ok and res.cMo is not None:
+        s, _ = pbvs_features(inv_se3(res.cMo), inv_se3(cstar_M_o))
+    filt = FeatureFilter(cfg.period_s, cfg.iir_pole)
+    _s_f, e, ed, _ = filt.update(s)
+    J = interaction_matrix(np.asarray(s), np.eye(4)) @ twist_transform(cMe)
+    J = J @ flange_jacobian(frames)
+    M = jacobian_map(perturb_jacobian(J, 0.1), "pinv")
+    gains = Gains(ka=cfg.ka, kj1=3 * math.sqrt(cfg.ka), kj2=cfg.ka)
+    smc_command(M, sliding_variable(1, np.array(e), np.array(ed), np.array(ed), gains),
+                cfg.u_plus, cfg.ka)  # fmt: skip
+
+
+def _open_bag(run: _Run, log: Path) -> None:
+    from ..bag import schema
+    from ..bag.writer import BagWriter
+
+    cfg = run.cfg
+    run.schema = schema
+    run.writer = BagWriter(log)
+    run.ch = {topic: run.writer.add_topic(topic, t) for topic, t in schema.TOPICS.items()}
+    label = f"{cfg.controller} pinv real-time ({run.backend})"
+    run.run_cfg = {
+        # the keys of a simulated run's record, so that bag tools read both alike
+        "task": {
+            "task": cfg.task, "controller": cfg.controller, "jacobian": "pinv",
+            "ts_s": cfg.period_s, "duration_s": run.duration, "camera": cfg.camera,
+            "target": cfg.target,
+        },
+        "law": dataclasses.asdict(CONTROL_LAWS[cfg.controller]),
+        "realtime": dataclasses.asdict(cfg),
+        "backend": run.backend,
+        "rsi": dataclasses.asdict(run.rsi_cfg),
+        "u_plus": cfg.u_plus if cfg.controller == "smc-acc" else 0.0,
+        "camera": dataclasses.asdict(run.camera),
+        "target": dataclasses.asdict(run.target),
+        "label": label,
+        "clock": "system",  # stamps: ns since the epoch (time.time_ns at the measurement)
+        "wall_start_ns": run.wall_start_ns,
+    }  # fmt: skip
+    _write_run_record(run, {})  # a killed run's recovered bag still knows its task
+
+
+def _write_run_record(run: _Run, summary: dict[str, Any]) -> None:
+    if run.writer is None:
+        return
+    t_ns = time.time_ns()
+    run.writer.put(run.ch["/smvs/run"], t_ns, run.schema.run_info(
+        t_ns, __version__, shlex.join(sys.argv), run.run_cfg["label"],
+        json.dumps(to_plain(run.run_cfg)), json.dumps(to_plain(summary)),
+    ))  # fmt: skip
+
+
+def _close_bag(run: _Run) -> None:
+    if run.writer is not None:
+        run.writer.close()
+        run.writer = None
+
+
+def _start_rsi(run: _Run) -> None:
+    """Start the RSI server and, with ``sim``, the emulator child (in its own session, so
+    that a Ctrl-C at the terminal reaches the runner only, as with a real controller)."""
+    try:
+        run.server.start()
+    except BaseException:
+        run.server.close()
+        if run.sock is not None:
+            run.sock.close()
+        raise
+    if run.backend != "sim":
+        return
+    run.tmp = tempfile.TemporaryDirectory(prefix="smvs-run-")
+    run.emu_json = Path(run.tmp.name) / "emulator.json"
+    host, port = run.server.address
+    cmd = [
+        sys.executable, "-c", "from smvs_cli.cli.main import main; main()",
+        "hil", "emulate", "--server", f"{host}:{port}", "--config", run.cfg.rsi,
+        "--duration", f"{run.duration + 3.0}", "--summary-json", str(run.emu_json),
+    ]  # fmt: skip
+    run.emulator = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+    )
+
+
+# ---------------------------------------------------------------------- waiting, supervision
+
+
+def _emulator_stop(run: _Run) -> Stop | None:
+    """The emulator child ended by itself: RSI stopped by the (emulated) controller."""
+    emu = run.emulator
+    if emu is None or emu.poll() is None:
+        return None
+    why = None
+    if run.emu_json is not None and run.emu_json.exists():
+        try:
+            why = json.loads(run.emu_json.read_text()).get("stop_reason")
+        except (OSError, ValueError):
+            why = None
+    if not why:
+        err = emu.stderr.read().decode(errors="replace") if emu.stderr else ""
+        lines = err.strip().splitlines()
+        why = lines[-1][-300:] if lines else f"the emulator exited with code {emu.returncode}"
+    return Stop(StopKind.controller_stopped, f"RSI stopped by the controller: {why}")
+
+
+def _wait_for_controller(run: _Run, signals: StopSignals) -> Stop | None:
+    """Wait for the controller's first datagram (the start position); a Stop if none came."""
+    wait = run.cfg.controller_wait_s
+    if run.backend == "sim":
+        wait = min(wait, SIM_WAIT_S)
+    t_end = time.monotonic() + wait
+    server = run.server
+    while server.latest_state().q_rad is None:
+        if signals.stop is not None:
+            return signals.stop
+        stop = _emulator_stop(run)
+        if stop is not None:
+            return stop
+        if time.monotonic() > t_end:
+            host, port = server.address
+            return Stop(
+                StopKind.no_controller,
+                f"no RSI datagram from the controller within {wait:g} s at {host}:{port} "
+                "(check the network and that RSI was started on the controller)",
+            )
+        time.sleep(0.005)
+    run.sample()
+    return None
+
+
+def _start_threads(run: _Run) -> None:
+    """The vision and control threads, from the start position."""
+    cfg, server, robot = run.cfg, run.server, run.robot
+    ts = cfg.period_s
+    eMc = inv_se3(compact_to_matrix(np.asarray(run.camera.cMe)))
+    cVe = twist_transform(compact_to_matrix(np.asarray(run.camera.cMe)))
     cstar_M_o = compact_to_matrix(np.asarray(cfg.cstar_M_o))
     gains = Gains(ka=cfg.ka, kj1=3 * math.sqrt(cfg.ka), kj2=cfg.ka)
-    ts = cfg.period_s
+    q0 = np.asarray(server.latest_state().q_rad)
+    traj = _target_trajectory(cfg, fk(robot, q0) @ eMc)
+    renderer, tracker = run.renderer, run.tracker
+    filt = FeatureFilter(ts, cfg.iir_pole)
+    writer, ch, schema, stats = run.writer, run.ch, run.schema, run.stats
+    latest: list[Measurement | None] = [None]  # one reference, swapped by the vision thread
 
-    sock = _free_udp_port() if backend == "sim" else None
-    server = RsiServer(rsi_cfg, robot, sock=sock)
-    emulator: subprocess.Popen[bytes] | None = None
-    tmp = tempfile.TemporaryDirectory(prefix="smvs-run-")
-    emu_json = Path(tmp.name) / "emulator.json"
-    writer = None
-    threads: list[_Periodic] = []
-    summary: dict[str, Any] = {"task": cfg.task, "controller": cfg.controller, "backend": backend}
-    try:
-        server.start()
-        if backend == "sim":
-            host, port = server.address
-            cmd = [
-                sys.executable, "-c", "from smvs_cli.cli.main import main; main()",
-                "hil", "emulate", "--server", f"{host}:{port}", "--config", cfg.rsi,
-                "--duration", f"{duration + 3.0}", "--summary-json", str(emu_json),
-            ]  # fmt: skip
-            emulator = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        # wait for the controller's first datagram: the start position
-        t_wait = time.monotonic() + (20.0 if backend == "sim" else 120.0)
-        while server.latest_state().q_rad is None:
-            if time.monotonic() > t_wait:
-                raise RuntimeError("no RSI datagram from the controller (check the network)")
-            if emulator is not None and emulator.poll() is not None:
-                err = emulator.stderr.read().decode() if emulator.stderr else ""
-                raise RuntimeError(f"the emulator ended early: {err.strip()[-300:]}")
-            time.sleep(0.01)
-        q0 = np.asarray(server.latest_state().q_rad)
-        F_M_C0 = fk(robot, q0) @ eMc
-        traj = _target_trajectory(cfg, F_M_C0)
-        renderer = SyntheticCamera(camera, target, seed=0)
-        tracker = TargetTracker(camera, target)
-        filt = FeatureFilter(ts, cfg.iir_pole)
-        if log is not None:
-            from ..bag import schema
-            from ..bag.writer import BagWriter
+    def vision_step(k: int, t: float) -> None:
+        st = server.latest_state()
+        wall = time.time_ns()
+        q = np.asarray(st.q_rad)
+        F_M_C = fk(robot, q) @ eMc
+        F_M_O = traj.pose(t)
+        frame = renderer.render(inv_se3(F_M_C) @ F_M_O)
+        res = tracker.process(frame)
+        now = time.monotonic()
+        if not res.ok or res.cMo is None:
+            stats["lost"] += 1
+            filt.reset()
+            z = np.zeros(6)
+            latest[0] = Measurement(
+                t, False, res.reason, z, np.eye(4), z, z, q, None, F_M_C, F_M_O, now, wall
+            )
+            return
+        # s: pose of C in C*, c*M_c = c*M_o (cM_o)^-1 (58)
+        s, cstar_M_c = pbvs_features(inv_se3(res.cMo), inv_se3(cstar_M_o))
+        _s_f, e, ed, _ = filt.update(s)
+        latest[0] = Measurement(t, True, "", s, cstar_M_c, np.array(e), np.array(ed), q,
+                                res.points_px, F_M_C, F_M_O, now, wall)  # fmt: skip
 
-            writer = BagWriter(log)
-            ch = {
-                topic: writer.add_topic(topic, msgtype) for topic, msgtype in schema.TOPICS.items()
-            }
-        latest: list[Measurement | None] = [None]  # one reference, swapped by the vision thread
-        stats: dict[str, Any] = {"lost": 0, "e_norm": []}
-        t0 = time.monotonic() + 0.05
-
-        def vision_step(k: int, t: float) -> None:
-            st = server.latest_state()
-            q = np.asarray(st.q_rad)
-            F_M_C = fk(robot, q) @ eMc
-            F_M_O = traj.pose(t)
-            frame = renderer.render(inv_se3(F_M_C) @ F_M_O)
-            res = tracker.process(frame)
-            now = time.monotonic()
-            if not res.ok or res.cMo is None:
-                stats["lost"] += 1
-                filt.reset()
-                z = np.zeros(6)
-                latest[0] = Measurement(
-                    t, False, res.reason, z, np.eye(4), z, z, q, None, F_M_C, F_M_O, now
-                )
-                return
-            # s: pose of C in C*, c*M_c = c*M_o (cM_o)^-1 (58)
-            s, cstar_M_c = pbvs_features(inv_se3(res.cMo), inv_se3(cstar_M_o))
-            _s_f, e, ed, _ = filt.update(s)
-            latest[0] = Measurement(t, True, "", s, cstar_M_c, np.array(e), np.array(ed), q,
-                                    res.points_px, F_M_C, F_M_O, now)  # fmt: skip
-
-        def control_step(k: int, t: float) -> None:
-            m = latest[0]
-            st = server.latest_state()
-            if m is None:
-                return
-            if not m.ok:
-                server.request_stop(f"target lost: {m.reason}")
-                return
-            q = np.asarray(st.q_rad)
-            frames = fk_chain(robot, q)
-            # J_s = L_s cVe eJe (3), L_s from the measured pose (no target model here)
-            J = interaction_matrix(m.s, m.cstar_M_c) @ cVe @ flange_jacobian(frames)
-            if cfg.je:
-                J = perturb_jacobian(J, cfg.je)
-            M = jacobian_map(J, "pinv")
-            if cfg.controller == "smc-acc":
-                phi = sliding_variable(1, m.e, m.ed, m.ed, gains)
-                u = smc_command(M, phi, cfg.u_plus, cfg.ka)
-                server.set_command("acc", u)
-                kind = "acceleration"
-            else:
-                # (43) with de/dt estimated by (44) from the measured ed and qd
-                qd = np.asarray(st.qd_rad_s)
-                de_dt = m.ed - J @ qd
-                phi = m.e + cfg.ka * m.ed
-                u = -(M @ (m.e / cfg.ka + de_dt))
-                server.set_command("vel", u)
-                kind = "velocity"
-            stats["e_norm"].append((t, float(np.linalg.norm(m.e)), m.e.copy()))
-            if writer is not None:  # one record per control step, with the measurement it used
-                t_ns = int(t * 1e9)
-                pts = np.asarray(m.points_px)
-                writer.put(ch["/camera/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_C))
-                writer.put(ch["/target/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_O))
-                writer.put(
-                    ch["/camera/points"], t_ns, schema.image_points(t_ns, pts[:, 0], pts[:, 1])
-                )
-                writer.put(
-                    ch["/joint_states"], t_ns, schema.joint_state(t_ns, q, np.asarray(st.qd_rad_s))
-                )
-                writer.put(ch["/servo/state"], t_ns, schema.servo_state(
-                    t_ns, controller=cfg.controller, jacobian="pinv", command_kind=kind,
-                    s=m.s, s_ref=np.zeros(6), e=m.e, ed=m.ed, edd=np.zeros(6), phi=phi,
-                    command=u, command_integral=np.asarray(st.qd_rad_s), qdd=np.zeros(6),
-                    u_plus=cfg.u_plus if cfg.controller == "smc-acc" else 0.0,
-                ))  # fmt: skip
-
-        vision = _Periodic("vision", ts, t0, vision_step)
-        control = _Periodic("control", ts, t0 + 0.5 * ts, control_step)
-        threads = [vision, control]
-        for th in threads:
-            th.start()
-        while time.monotonic() < t0 + duration:
-            if any(th.error is not None for th in threads):
-                break
-            if server.latest_state().mode in ("stopping", "stopped"):
-                break
-            if emulator is not None and emulator.poll() is not None:
-                break
-            if progress is not None:
-                progress(min(time.monotonic() - t0, duration), duration)
-            time.sleep(0.05)
-        summary.update(_finish(cfg, server, threads, stats))
-    finally:
-        for th in threads:
-            th.stop_event.set()
-        for th in threads:
-            th.join(timeout=2.0)
-        # bring the joints to rest, then stop RSI (the server sends <Stop>1</Stop>)
-        server.request_stop("end of run")
-        t_end = time.monotonic() + 3.0
-        while server.latest_state().mode not in ("stopped", "waiting") and time.monotonic() < t_end:
-            time.sleep(0.01)
-        server.close()
-        if emulator is not None:
-            try:
-                emulator.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                emulator.kill()
-        if emu_json.exists():
-            summary["emulator"] = json.loads(emu_json.read_text())
-        summary["server"] = server.summary()
-        if writer is not None:
-            label = f"{cfg.controller} pinv real-time ({backend})"
-            run_cfg = {
-                # the keys of a simulated run's record, so that bag tools read both alike
-                "task": {
-                    "task": cfg.task, "controller": cfg.controller, "jacobian": "pinv",
-                    "ts_s": ts, "duration_s": duration, "camera": cfg.camera,
-                    "target": cfg.target,
-                },
-                "law": dataclasses.asdict(CONTROL_LAWS[cfg.controller]),
-                "realtime": dataclasses.asdict(cfg),
-                "u_plus": cfg.u_plus if cfg.controller == "smc-acc" else 0.0,
-                "camera": dataclasses.asdict(camera),
-                "target": dataclasses.asdict(target),
-                "label": label,
-            }  # fmt: skip
-            writer.put(ch["/smvs/run"], 0, schema.run_info(
-                0, __version__, shlex.join(sys.argv), label,
-                json.dumps(to_plain(run_cfg)), json.dumps(to_plain(summary)),
+    def control_step(k: int, t: float) -> None:
+        m = latest[0]
+        st = server.latest_state()
+        if m is None:
+            return
+        if not m.ok:
+            reason = f"target lost: {m.reason}"
+            run.target_lost[0] = reason
+            server.request_stop(reason)
+            return
+        q = np.asarray(st.q_rad)
+        frames = fk_chain(robot, q)
+        # J_s = L_s cVe eJe (3), L_s from the measured pose (no target model here)
+        J = interaction_matrix(m.s, m.cstar_M_c) @ cVe @ flange_jacobian(frames)
+        if cfg.je:
+            J = perturb_jacobian(J, cfg.je)
+        M = jacobian_map(J, "pinv")
+        if cfg.controller == "smc-acc":
+            phi = sliding_variable(1, m.e, m.ed, m.ed, gains)
+            u = smc_command(M, phi, cfg.u_plus, cfg.ka)
+            server.set_command("acc", u)
+            kind = "acceleration"
+        else:
+            # (43) with de/dt estimated by (44) from the measured ed and qd
+            qd = np.asarray(st.qd_rad_s)
+            de_dt = m.ed - J @ qd
+            phi = m.e + cfg.ka * m.ed
+            u = -(M @ (m.e / cfg.ka + de_dt))
+            server.set_command("vel", u)
+            kind = "velocity"
+        stats["e_norm"].append((t, float(np.linalg.norm(m.e)), m.e.copy()))
+        if writer is not None:  # one record per control step, with the measurement it used
+            t_ns = m.wall_ns  # system time of the frame
+            t_q = run.wall_ns(st.stamp)  # system time of the joint angles
+            pts = np.asarray(m.points_px)
+            writer.put(ch["/camera/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_C))
+            writer.put(ch["/target/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_O))
+            writer.put(ch["/camera/points"], t_ns, schema.image_points(t_ns, pts[:, 0], pts[:, 1]))
+            writer.put(
+                ch["/joint_states"], t_q, schema.joint_state(t_q, q, np.asarray(st.qd_rad_s))
+            )
+            writer.put(ch["/servo/state"], t_ns, schema.servo_state(
+                t_ns, controller=cfg.controller, jacobian="pinv", command_kind=kind,
+                s=m.s, s_ref=np.zeros(6), e=m.e, ed=m.ed, edd=np.zeros(6), phi=phi,
+                command=u, command_integral=np.asarray(st.qd_rad_s), qdd=np.zeros(6),
+                u_plus=cfg.u_plus if cfg.controller == "smc-acc" else 0.0,
             ))  # fmt: skip
-            writer.close()
-        tmp.cleanup()
+
+    t0 = time.monotonic() + 0.05
+    run.threads = [
+        _Periodic("vision", ts, t0, vision_step, cfg.vision_priority),
+        _Periodic("control", ts, t0 + 0.5 * ts, control_step, cfg.control_priority),
+    ]
+    run.stats["t0"] = t0
+    for th in run.threads:
+        th.start()
+
+
+def _server_stop(run: _Run, st: Any) -> Stop:
+    """The server latched a safe stop: why (its stop_kind once it has one, else the reason)."""
+    reason = st.stop_reason or "safe stop"
+    kind = getattr(st, "stop_kind", None)
+    if kind == "joint_limit" or (kind is None and reason.startswith("joint limit")):
+        return Stop(StopKind.joint_limit, reason)
+    if kind == "stale" or (kind is None and reason.startswith("stale command")):
+        return Stop(StopKind.stale_command, reason)
+    if run.target_lost[0] is not None and reason.startswith("target lost"):
+        return Stop(StopKind.target_lost, reason)
+    return Stop(StopKind.internal_error, f"unexpected safe stop: {reason}")
+
+
+def _supervise(
+    run: _Run, signals: StopSignals, progress: Callable[[float, float], None] | None
+) -> Stop:
+    """The main loop, every SAMPLE_S: the first reason to stop wins."""
+    server, threads = run.server, run.threads
+    t0 = run.stats["t0"]
+    silence = run.cfg.controller_silence_s
+    t_prev = time.monotonic()
+    silent_seen: float | None = None
+    while True:
+        now = time.monotonic()
+        run.sample()
+        st = server.latest_state()
+        if signals.stop is not None:
+            return signals.stop
+        for th in threads:
+            if th.error is not None:
+                return Stop(StopKind.internal_error, f"{th.name} thread failed: {th.error!r}")
+        if st.mode in ("stopping", "stopped"):
+            return _server_stop(run, st)
+        stop = _emulator_stop(run)
+        if stop is not None:
+            return stop
+        # Silence: seen on two passes of this loop that were themselves on time, so that a
+        # stall of this whole process (which also delays the replies) is not taken for it.
+        quiet = now - st.stamp
+        if quiet > silence and now - t_prev < 0.5 * silence:
+            if silent_seen is not None and now - silent_seen >= SAMPLE_S:
+                return Stop(
+                    StopKind.controller_silent,
+                    f"controller silent for {quiet * 1e3:.0f} ms "
+                    f"(no RSI datagram answered; limit {silence * 1e3:.0f} ms)",
+                )
+            if silent_seen is None:
+                silent_seen = now
+        else:
+            silent_seen = None
+        if now >= t0 + run.duration:
+            return Stop(StopKind.completed, f"ran the full {run.duration:g} s")
+        if progress is not None:
+            progress(min(now - t0, run.duration), run.duration)
+        t_prev = now
+        time.sleep(SAMPLE_S)
+
+
+# ---------------------------------------------------------------------- shut-down
+
+
+def _stop_fields(stop: Stop) -> dict[str, Any]:
+    return {
+        "stop_kind": stop.kind.value,
+        "stop_reason": stop.reason,
+        "exit_code": int(stop.exit_code),
+    }
+
+
+def _shut_down(run: _Run, stop: Stop | None) -> dict[str, Any]:
+    """Stop the threads, bring the joints to rest, then stop RSI (<Stop>1</Stop>), end the
+    emulator, and build the summary (also written to the bag as the final run record)."""
+    server, threads = run.server, run.threads
+    if stop is None:  # an exception outside the stages' own handling
+        stop = Stop(StopKind.internal_error, "internal error")
     for th in threads:
-        if th.error is not None:
-            raise RuntimeError(f"{th.name} thread failed: {th.error!r}") from th.error
-    return to_plain(summary)
+        th.stop_event.set()
+    for th in threads:
+        th.join(timeout=2.0)
+    threads_info = _threads_info(run)  # the RSI thread's policy: read while it runs
+    st = server.latest_state()
+    server.request_stop(st.stop_reason or f"end of run ({stop.kind.value})")
+    # bring the joints to rest while the controller is still answering
+    t_end = time.monotonic() + 3.0
+    while time.monotonic() < t_end:
+        st = server.latest_state()
+        if st.mode in ("stopped", "waiting") or time.monotonic() - st.stamp > 0.1:
+            break
+        time.sleep(0.01)
+    server.close()
+    if run.sock is not None:
+        run.sock.close()
+    emu_info: dict[str, Any] = {}
+    if run.emulator is not None:
+        emu_info = _end_emulator(run.emulator)
+    summary: dict[str, Any] = {
+        "task": run.cfg.task,
+        "controller": run.cfg.controller,
+        "backend": run.backend,
+        **_stop_fields(stop),
+        "wall_start_ns": run.wall_start_ns,
+        "controller_silence_s": run.cfg.controller_silence_s,
+    }
+    if threads:
+        summary.update(_finish(server, threads, run.stats))
+    summary["server_mode"] = server.latest_state().mode
+    summary["server_stop_reason"] = server.latest_state().stop_reason
+    summary["cycles_per_s"] = cycles_per_second(run.samples, run.rsi_cfg.protocol.cycle_s)
+    summary["threads"] = threads_info
+    summary["warnings"] = [
+        f"{name} thread: {info['warning']}"
+        for name, info in summary["threads"].items()
+        if info.get("warning")
+    ]
+    summary.update(emu_info)
+    if run.emu_json is not None and run.emu_json.exists():
+        summary["emulator"] = json.loads(run.emu_json.read_text())
+    summary["server"] = server.summary()
+    if run.tmp is not None:
+        run.tmp.cleanup()
+    _write_run_record(run, summary)
+    return summary
+
+
+def _end_emulator(emu: subprocess.Popen[bytes]) -> dict[str, Any]:
+    """Let the emulator end by itself (it has been sent <Stop>1</Stop>); else terminate it."""
+    how = "ended by itself"
+    try:
+        emu.wait(timeout=EMULATOR_END_S)
+    except subprocess.TimeoutExpired:
+        emu.terminate()
+        how = "terminated"
+        try:
+            emu.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            emu.kill()
+            emu.wait()
+            how = "killed"
+    if emu.stderr is not None:
+        emu.stderr.close()
+    return {"emulator_pid": emu.pid, "emulator_exit": emu.returncode, "emulator_end": how}
+
+
+def _threads_info(run: _Run) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    th = getattr(run.server, "_thread", None)
+    tid = getattr(th, "native_id", None)
+    rsi = thread_sched(tid) if tid else {"policy": "unknown", "priority": None}
+    # the server's own words (enable_realtime): "SCHED_FIFO 80" or why it was refused
+    realtime = str(getattr(run.server, "realtime", ""))
+    rsi_warn = realtime if "refused" in realtime or "not available" in realtime else None
+    out["rsi"] = {
+        **rsi,
+        "requested": run.rsi_cfg.server.sched_fifo_priority,
+        "warning": rsi_warn,
+    }
+    for t in run.threads:
+        out[t.name] = dict(t.sched)
+    return out
+
+
+def cycles_per_second(samples: list[tuple[float, int]], cycle_s: float) -> list[float]:
+    """Answered RSI cycles in each whole second from the first one (cycles/s).
+
+    ``samples``: (monotonic time of the last answered cycle, cycle count) as the main loop
+    saw them; counts at the second boundaries are interpolated between samples (SAMPLE_S
+    apart: about SAMPLE_S / cycle_s cycles of resolution)."""
+    if len(samples) < 2:
+        return []
+    t = np.array([s[0] for s in samples])
+    c = np.array([s[1] for s in samples], dtype=float)
+    t_first = t[0] - (c[0] - 1) * cycle_s  # when cycle 1 was answered, had none been lost
+    n = int((t[-1] - t_first) // 1.0)
+    edges = t_first + np.arange(n + 1)
+    counts = np.diff(np.interp(edges, t, c, left=0.0))
+    return [round(float(x), 1) for x in counts]
 
 
 def _pose_msg(schema: Any, t_ns: int, T: Array) -> Any:
     return schema.pose_stamped(t_ns, T[:3, 3], schema.quaternion_from_rotation(T[:3, :3]))
 
 
-def _finish(
-    cfg: RealtimeConfig, server: Any, threads: list[_Periodic], stats: dict[str, Any]
-) -> dict[str, Any]:
+def _finish(server: Any, threads: list[_Periodic], stats: dict[str, Any]) -> dict[str, Any]:
     rows = stats["e_norm"]
     out: dict[str, Any] = {
         "duration_run_s": rows[-1][0] if rows else 0.0,
@@ -409,8 +817,6 @@ def _finish(
         "vision_lost": stats["lost"],
         "overruns_vision": threads[0].overruns,
         "overruns_control": threads[1].overruns,
-        "server_mode": server.latest_state().mode,
-        "stop_reason": server.latest_state().stop_reason,
     }
     if rows:
         e_last = rows[-1][2]

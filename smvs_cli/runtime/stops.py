@@ -1,0 +1,148 @@
+"""How a real-time run ends: stop kinds, their exit codes, and the signal flags of ``smvs run``.
+
+Every end of :func:`~smvs_cli.runtime.runner.run_realtime` is one :class:`Stop`: a
+machine-readable :class:`StopKind` and a sentence for the operator. :data:`EXIT_CODES` maps
+each kind to the exit code of ``smvs run``, defined once here; the table in hil/README.md
+("Running at the cell") is :func:`exit_code_table` (a test keeps the two the same).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import threading
+from enum import Enum, IntEnum
+from types import FrameType, TracebackType
+
+__all__ = [
+    "EXIT_CODES",
+    "ExitCode",
+    "Stop",
+    "StopKind",
+    "StopSignals",
+    "exit_code_table",
+]
+
+
+class ExitCode(IntEnum):
+    """Exit codes of ``smvs run``."""
+
+    COMPLETED = 0
+    INTERNAL_ERROR = 1
+    USAGE = 2  # bad input: the same as smvs_cli.cli.common.EXIT_USAGE
+    TARGET_LOST = 3
+    JOINT_LIMIT = 4
+    CONTROLLER_SILENT = 5
+    CONTROLLER_STOPPED = 6
+    STALE_COMMAND = 7
+    SIGINT = 130  # 128 + SIGINT, as a shell reports an interrupted program
+    SIGTERM = 143  # 128 + SIGTERM
+
+
+class StopKind(str, Enum):
+    """Why a run ended (the summary's ``stop_kind``)."""
+
+    completed = "completed"
+    target_lost = "target_lost"
+    joint_limit = "joint_limit"
+    stale_command = "stale_command"
+    no_controller = "no_controller"
+    controller_silent = "controller_silent"
+    controller_stopped = "controller_stopped"
+    sigint = "sigint"
+    sigterm = "sigterm"
+    internal_error = "internal_error"
+
+
+EXIT_CODES: dict[StopKind, ExitCode] = {
+    StopKind.completed: ExitCode.COMPLETED,
+    StopKind.target_lost: ExitCode.TARGET_LOST,
+    StopKind.joint_limit: ExitCode.JOINT_LIMIT,
+    StopKind.stale_command: ExitCode.STALE_COMMAND,
+    StopKind.no_controller: ExitCode.CONTROLLER_SILENT,
+    StopKind.controller_silent: ExitCode.CONTROLLER_SILENT,
+    StopKind.controller_stopped: ExitCode.CONTROLLER_STOPPED,
+    StopKind.sigint: ExitCode.SIGINT,
+    StopKind.sigterm: ExitCode.SIGTERM,
+    StopKind.internal_error: ExitCode.INTERNAL_ERROR,
+}
+
+# what each kind means, for the README table (same order as ExitCode)
+MEANING: dict[StopKind, str] = {
+    StopKind.completed: "the run lasted its duration; joints brought to rest, RSI stopped",
+    StopKind.target_lost: "safe stop: the vision thread lost the target",
+    StopKind.joint_limit: "safe stop: the server saw a joint within its limit margin "
+    "(the reason names the joint)",
+    StopKind.stale_command: "safe stop: the server's command went stale (the control thread "
+    "fell behind)",
+    StopKind.no_controller: "no first RSI datagram within the wait (network, RSI not started)",
+    StopKind.controller_silent: "no answered RSI datagram for `controller_silence_s`",
+    StopKind.controller_stopped: "RSI stopped by the controller (with the emulator: it ended "
+    "early, e.g. its RSI timeout)",
+    StopKind.sigint: "operator interrupt: SIGINT (Ctrl-C)",
+    StopKind.sigterm: "SIGTERM (e.g. `kill`, a service manager)",
+    StopKind.internal_error: "internal error: a thread of the runner raised (also any "
+    "unhandled error)",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Stop:
+    kind: StopKind
+    reason: str
+
+    @property
+    def exit_code(self) -> ExitCode:
+        return EXIT_CODES[self.kind]
+
+
+def exit_code_table() -> str:
+    """The Markdown table of exit codes and stop kinds (hil/README.md carries this text)."""
+    rows = ["| exit code | stop_kind | meaning |", "| --- | --- | --- |"]
+    for code in ExitCode:
+        kinds = [k for k, c in EXIT_CODES.items() if c is code]
+        if code is ExitCode.USAGE:
+            rows.append(f"| {int(code)} | - | bad input: a one-line error names it; nothing ran |")
+        for k in kinds:
+            rows.append(f"| {int(code)} | `{k.value}` | {MEANING[k]} |")
+    return "\n".join(rows)
+
+
+_KINDS_OF_SIGNAL = {signal.SIGINT: StopKind.sigint, signal.SIGTERM: StopKind.sigterm}
+
+
+class StopSignals:
+    """SIGINT and SIGTERM handlers for the time of a run (restored on exit).
+
+    The handler only records the first signal; the runner's main loop reads :attr:`stop` and
+    does the work (safe stop, bag, summary). Installed only in the main thread (Python delivers
+    signals there); elsewhere this does nothing.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, object] = {}
+
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
+        if self.signum is None:
+            self.signum = signum
+
+    @property
+    def stop(self) -> Stop | None:
+        if self.signum is None:
+            return None
+        name = signal.Signals(self.signum).name
+        return Stop(_KINDS_OF_SIGNAL[signal.Signals(self.signum)], f"{name} received")
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in _KINDS_OF_SIGNAL:
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)  # type: ignore[arg-type]
+        self._old.clear()
