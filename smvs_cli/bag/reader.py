@@ -34,7 +34,7 @@ class BagData:
 
     Attributes
     ----------
-    t_s : ndarray, shape (N,)
+    t_s : ndarray, shape (N,), from 0 s at the first logged sample (``t0_ns``)
     q_rad, qd_rad_s, qdd_rad_s2, s, e, ed, edd, phi, command, command_integral : (N, 6)
     camera_p_m, target_p_m : (N, 3) positions in F; camera_R, target_R : (N, 3, 3)
     points_u_px, points_v_px : (N, P) marker image coordinates (empty if not logged)
@@ -60,6 +60,12 @@ class BagData:
     target_R: Array
     points_u_px: Array
     points_v_px: Array
+    t0_ns: int = 0  # stamp of t_s = 0: simulated time (0), or ns since the epoch (real time)
+
+    @property
+    def clock(self) -> str:
+        """``sim`` (simulated time) or ``system`` (real-time runs: ns since the epoch)."""
+        return str(self.config.get("clock", "sim"))
 
     @property
     def config(self) -> dict[str, Any]:
@@ -233,7 +239,13 @@ class _FastReader:
 
 
 def _run_record(reader: Any, path: Path) -> dict[str, Any]:
+    """The run record: the last /smvs/run message that carries a summary, else the first.
+
+    A real-time run writes one at its start (configuration, summary ``{}``) and one at its
+    end (with the summary); a killed run's recovered bag has only the first."""
     conns = [c for c in reader.connections if c.topic == "/smvs/run"]
+    first: dict[str, Any] = {}
+    last_with_summary: dict[str, Any] = {}
     for conn, _, raw in reader.messages(connections=conns):
         m = reader.deserialize(raw, conn.msgtype)
         try:
@@ -241,14 +253,17 @@ def _run_record(reader: Any, path: Path) -> dict[str, Any]:
             summary = json.loads(m.summary_json or "{}")
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: /smvs/run carries invalid JSON: {exc}") from None
-        return {
+        rec = {
             "software_version": m.software_version,
             "command_line": m.command_line,
             "label": m.label,
             "config": config,
             "summary": summary,
         }
-    return {}
+        first = first or rec
+        if summary:
+            last_with_summary = rec
+    return last_with_summary or first
 
 
 POSE_TOPICS = ("/camera/pose", "/target/pose", "/camera/points")
@@ -316,10 +331,14 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
     tgt_p, tgt_R = pose_arrays("/target/pose")
     u = np.array(pu, dtype=float) if pu else np.zeros((0, 0))
     v = np.array(pv, dtype=float) if pv else np.zeros((0, 0))
+    # time axes from 0 s: a simulated run's first stamp is 0, a real-time run's is the system
+    # time of its first sample (subtracted in integers, before the float conversion)
+    t0_ns = min(sv_t[0], js_t[0])
     return BagData(
         path=path,
         run=run,
-        t_s=np.array(sv_t, dtype=np.int64) * 1e-9,
+        t0_ns=int(t0_ns),
+        t_s=(np.array(sv_t, dtype=np.int64) - t0_ns) * 1e-9,
         q_rad=q,
         qd_rad_s=qd,
         qdd_rad_s2=arr["qdd"],
@@ -351,16 +370,26 @@ def bag_info(path: str | Path) -> dict[str, Any]:
         start = int(r.start_time) if count else 0
         end = int(r.end_time) - 1 if count else 0  # rosbags' end_time is last + 1 ns
         run = _run_record(r, path)
+    clock = str(run.get("config", {}).get("clock", "sim"))
     return {
         "path": str(path),
         "size_bytes": path.stat().st_size,
         "messages": count,
+        "clock": clock,  # sim: simulated time; system: ns since the epoch (real-time runs)
+        "start_utc": _utc(start) if clock == "system" and count else None,
         "start_s": start * 1e-9,
         "end_s": end * 1e-9,
         "duration_s": (end - start) * 1e-9 if count else 0.0,
         "topics": topics,
         "run": run,
     }
+
+
+def _utc(t_ns: int) -> str:
+    import datetime
+
+    t = datetime.datetime.fromtimestamp(t_ns * 1e-9, tz=datetime.UTC)
+    return t.isoformat(timespec="milliseconds")
 
 
 def recover_bag(path: str | Path, out: str | Path | None = None) -> dict[str, Any]:

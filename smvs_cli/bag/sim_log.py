@@ -1,7 +1,9 @@
 """Log a simulated run (one scenario of a :class:`~smvs_cli.sim.SimResult`) to a bag.
 
-Timestamps are simulated time. s = e because s_ref = 0 in the simulations (SPEC section 3);
-the markers' image coordinates are projected from the true camera and target poses.
+Timestamps are simulated time (the run record says ``clock: sim`` and the wall-clock start,
+``wall_start_ns``, for aligning with other recordings). s = e because s_ref = 0 in the
+simulations (SPEC section 3); the markers' image coordinates are projected from the true
+camera and target poses.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import dataclasses
 import json
 import shlex
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -90,6 +93,7 @@ def write_sim_bag(
     u_plus = float(sc.u_plus) if sc.law.sliding else 0.0
     cmdline = command_line if command_line is not None else shlex.join(["smvs", *sys.argv[1:]])
 
+    run_cfg = {**scenario_config(result, index), "clock": "sim", "wall_start_ns": time.time_ns()}
     with BagWriter(path, flush_interval_s=flush_interval_s) as w:
         ch = {topic: w.add_topic(topic, msgtype) for topic, msgtype in schema.TOPICS.items()}
         w.put(
@@ -100,7 +104,7 @@ def write_sim_bag(
                 __version__,
                 cmdline,
                 sc.label,
-                _json(scenario_config(result, index)),
+                _json(run_cfg),
                 _json(result.metrics[index]),
             ),
         )

@@ -29,7 +29,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -267,6 +267,7 @@ class _Run:
     schema: Any = None
     run_cfg: dict[str, Any] = dataclasses.field(default_factory=dict)
     sock: socket.socket | None = None
+    emulator_args: tuple[str, ...] = ()
     emulator: subprocess.Popen[bytes] | None = None
     tmp: Any = None
     emu_json: Path | None = None
@@ -294,17 +295,20 @@ def run_realtime(
     duration_s: float | None = None,
     log: Path | None = None,
     progress: Callable[[float, float], None] | None = None,
+    emulator_args: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Run the task in real time; returns the summary, whose ``stop_kind``, ``stop_reason``
     and ``exit_code`` say how the run ended (:mod:`smvs_cli.runtime.stops`). ``backend``:
     ``sim`` (the project's KR C4 emulator in its own process on 127.0.0.1) or ``rsi`` (wait
-    for the controller at the RSI config's bind address).
+    for the controller at the RSI config's bind address). ``emulator_args``: more options of
+    ``smvs hil emulate`` (fault injection, e.g. ``("--drop", "0.1")``).
 
     Bad input raises ValueError (ConfigError) before anything starts. Once the RSI server
     runs, every end (also SIGINT/SIGTERM in the main thread, a thread that raised) brings the
     joints to rest before RSI is stopped, closes the bag and returns the summary.
     """
     run = _prepare(cfg, backend, duration_s, log)
+    run.emulator_args = tuple(emulator_args)
     stop: Stop | None = None
     try:
         _start_rsi(run)  # an address that cannot be bound is bad input: raised
@@ -478,6 +482,7 @@ def _start_rsi(run: _Run) -> None:
         sys.executable, "-c", "from smvs_cli.cli.main import main; main()",
         "hil", "emulate", "--server", f"{host}:{port}", "--config", run.cfg.rsi,
         "--duration", f"{run.duration + 3.0}", "--summary-json", str(run.emu_json),
+        *run.emulator_args,
     ]  # fmt: skip
     run.emulator = subprocess.Popen(
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True

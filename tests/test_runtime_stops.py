@@ -1,0 +1,343 @@
+"""How `smvs run` ends: stop kinds, exit codes, controller loss, signals, the run record."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from smvs_cli.cli.common import EXIT_USAGE
+from smvs_cli.cli.main import app
+from smvs_cli.config import config_dir
+from smvs_cli.rsi.codec import build_rob
+from smvs_cli.runtime import runner
+from smvs_cli.runtime.runner import cycles_per_second, load_realtime, run_realtime
+from smvs_cli.runtime.stops import EXIT_CODES, ExitCode, StopKind, exit_code_table
+
+REPO = Path(__file__).resolve().parents[1]
+SMVS = [sys.executable, "-c", "from smvs_cli.cli.main import main; main()"]
+STALL_MS = 50.0  # the emulator's own sends this late: the machine froze, not the runner
+
+
+# ---------------------------------------------------------------------- the table
+
+
+def test_exit_codes_are_distinct_per_stop_kind_and_keep_2_for_bad_input():
+    assert ExitCode.USAGE == EXIT_USAGE == 2
+    assert set(EXIT_CODES) == set(StopKind)
+    assert 2 not in EXIT_CODES.values()
+    assert EXIT_CODES[StopKind.completed] == 0
+    assert EXIT_CODES[StopKind.sigint] == 128 + signal.SIGINT
+    assert EXIT_CODES[StopKind.sigterm] == 128 + signal.SIGTERM
+    # one code per kind, except that no first datagram is also "controller silent"
+    safe = {k: c for k, c in EXIT_CODES.items() if k is not StopKind.no_controller}
+    assert len(set(safe.values())) == len(safe)
+    assert EXIT_CODES[StopKind.no_controller] == EXIT_CODES[StopKind.controller_silent]
+
+
+def test_readme_carries_the_exit_code_table_of_the_enum():
+    text = (REPO / "hil" / "README.md").read_text()
+    section = text[text.index("## Running at the cell: stop reasons, exit codes, signals") :]
+    assert exit_code_table() in section
+
+
+def _state(**kw):
+    base = {"stop_reason": None, "stop_kind": None, "mode": "stopping"}
+    return SimpleNamespace(**{**base, **kw})
+
+
+def test_a_joint_limit_stop_of_the_server_is_its_own_kind_naming_the_joint():
+    run = SimpleNamespace(target_lost=[None])
+    reason = "joint limit: A3 within 5.0 deg of its limit"
+    stop = runner._server_stop(run, _state(stop_reason=reason, stop_kind="joint_limit"))
+    assert stop.kind is StopKind.joint_limit and "A3" in stop.reason
+    assert stop.exit_code == ExitCode.JOINT_LIMIT
+    # the server of today: no stop_kind yet, the reason alone
+    old = SimpleNamespace(stop_reason=reason, mode="stopping")
+    assert runner._server_stop(run, old).kind is StopKind.joint_limit
+    stale = _state(stop_reason="stale command (older than 250 ms)", stop_kind="stale")
+    assert runner._server_stop(run, stale).kind is StopKind.stale_command
+
+
+def test_cycles_per_second_from_samples():
+    dt = 0.004
+    t = np.arange(1, 1001) * dt  # cycle k answered at k * 4 ms, sampled every 5th cycle
+    samples = [(float(t[i]), i + 1) for i in range(0, 1000, 5)]
+    assert cycles_per_second(samples, dt) == pytest.approx([250.0] * 3, abs=1.0)  # cycles/s
+    # no reply for 400 ms at 0.5 s: the server's count stands still, 100 cycles fewer
+    gap = [(s + (0.4 if s > 0.5 else 0.0), c) for s, c in samples]
+    per_s = cycles_per_second(gap, dt)
+    assert per_s[0] == pytest.approx(150.0, abs=5.0)  # cycles/s: 5 cycles between samples
+
+
+# ---------------------------------------------------------------------- controller loss
+
+
+def _rsi_config_at(tmp_path: Path, port: int) -> Path:
+    text = (config_dir() / "rsi" / "default.yaml").read_text()
+    p = tmp_path / "rsi.yaml"
+    p.write_text(text.replace("bind_port: 49152", f"bind_port: {port}"))
+    return p
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _rsi_run_config(tmp_path: Path, **changes):
+    rsi = _rsi_config_at(tmp_path, _free_port())
+    return dataclasses.replace(load_realtime("positioning"), rsi=str(rsi), **changes), rsi
+
+
+def _fake_controller(port: int, seconds: float, done: threading.Event) -> None:
+    """A controller that answers RSI for ``seconds`` and then falls silent (stays alive)."""
+    q0 = np.rad2deg([2.67, -1.80, 2.14, 0.79, -1.44, -0.97])
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(0.004)
+        t_end = time.monotonic() + seconds
+        ipoc = 1000
+        while time.monotonic() < t_end and not done.is_set():
+            s.sendto(build_rob(ipoc, aipos_deg=q0, aspos_deg=q0), ("127.0.0.1", port))
+            with contextlib.suppress(TimeoutError):
+                s.recvfrom(4096)
+            ipoc += 4
+            time.sleep(0.004)
+        done.wait(10.0)
+
+
+def test_a_silent_controller_ends_the_run_with_its_own_reason(tmp_path):
+    cfg, rsi = _rsi_run_config(tmp_path, controller_wait_s=10.0)
+    port = int(re.search(r"bind_port: (\d+)", rsi.read_text()).group(1))
+    done = threading.Event()
+    ctl = threading.Thread(target=_fake_controller, args=(port, 1.5, done), daemon=True)
+    ctl.start()
+    try:
+        s = run_realtime(cfg, "rsi", duration_s=20.0)
+    finally:
+        done.set()
+        ctl.join(5.0)
+    assert s["stop_kind"] == "controller_silent", s["stop_reason"]
+    assert s["exit_code"] == ExitCode.CONTROLLER_SILENT
+    m = re.fullmatch(r"controller silent for (\d+) ms .*", s["stop_reason"])
+    assert m and int(m.group(1)) >= 200  # ms: controller_silence_s of the config
+    # ended within a few silence limits of the controller's last datagram, not at 20 s
+    assert s["duration_run_s"] < 5.0  # s
+
+
+def test_no_first_datagram_exits_5_with_its_own_reason(tmp_path):
+    cfg_path = tmp_path / "rt.yaml"
+    rsi = _rsi_config_at(tmp_path, _free_port())
+    text = (config_dir() / "realtime" / "positioning.yaml").read_text()
+    text = text.replace("rsi: default", f"rsi: {rsi}")
+    cfg_path.write_text(text.replace("controller_wait_s: 120.0", "controller_wait_s: 0.5"))
+    summary = tmp_path / "s.json"
+    res = CliRunner().invoke(
+        app,
+        ["run", "positioning", "--config", str(cfg_path), "--backend", "rsi",
+         "--summary-json", str(summary)],
+    )  # fmt: skip
+    assert res.exit_code == ExitCode.CONTROLLER_SILENT, res.output
+    s = json.loads(summary.read_text())
+    assert s["stop_kind"] == "no_controller"
+    assert s["stop_reason"].startswith("no RSI datagram from the controller within 0.5 s")
+    assert "run stopped (no_controller)" in res.output
+
+
+def test_an_emulator_that_stops_rsi_ends_the_run_as_stopped_by_the_controller():
+    # every <Rob> dropped: the emulated controller's RSI times out after 100 cycles
+    s = run_realtime(
+        load_realtime("positioning"), "sim", duration_s=5.0, emulator_args=("--drop", "1.0")
+    )
+    assert s["stop_kind"] == "controller_stopped"
+    assert s["exit_code"] == ExitCode.CONTROLLER_STOPPED
+    assert s["stop_reason"].startswith("RSI stopped by the controller: timeout")
+
+
+def test_a_failing_thread_is_an_internal_error_and_the_robot_is_stopped(monkeypatch):
+    real = runner.jacobian_map
+
+    def failing(J, kind):
+        if threading.current_thread().name == "control":
+            raise FloatingPointError("injected")
+        return real(J, kind)
+
+    monkeypatch.setattr(runner, "jacobian_map", failing)
+    s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0)
+    assert s["stop_kind"] == "internal_error" and s["exit_code"] == 1
+    assert "control thread failed" in s["stop_reason"] and "injected" in s["stop_reason"]
+    assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
+    assert s["emulator"]["stop_reason"].startswith("Stop requested by the sensor")
+
+
+def test_thread_priorities_are_reported_from_inside_each_thread():
+    s = run_realtime(load_realtime("positioning"), "sim", duration_s=1.0)
+    th = s["threads"]
+    assert set(th) == {"rsi", "vision", "control"}
+    for name, want in (("vision", 70), ("control", 60)):
+        info = th[name]
+        assert info["requested"] == want
+        if info["warning"] is None:  # granted: what the thread itself read back
+            assert (info["policy"], info["priority"]) == ("SCHED_FIFO", want)
+        else:
+            assert info["policy"] == "SCHED_OTHER" and "refused" in info["warning"]
+    if th["rsi"]["policy"] == "SCHED_FIFO":
+        assert th["rsi"]["priority"] > th["vision"]["priority"] or th["vision"]["warning"]
+
+
+def test_priorities_not_below_the_rsi_thread_are_bad_input(tmp_path):
+    text = (config_dir() / "realtime" / "positioning.yaml").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("vision_priority: 70", "vision_priority: 85"))
+    res = CliRunner().invoke(app, ["run", "positioning", "--config", str(bad)])
+    assert res.exit_code == 2 and "vision_priority" in res.output
+
+
+# ---------------------------------------------------------------------- bag records
+
+
+def test_a_killed_runs_first_record_is_read_and_a_summary_record_wins(tmp_path):
+    from smvs_cli.bag import schema
+    from smvs_cli.bag.reader import bag_info
+    from smvs_cli.bag.writer import BagWriter
+
+    def bag(path: Path, summaries: list[str]) -> dict:
+        with BagWriter(path) as w:
+            ch = w.add_topic("/smvs/run", schema.TOPICS["/smvs/run"])
+            for i, summ in enumerate(summaries):
+                cfg = json.dumps({"task": {"task": "positioning"}, "n": i})
+                w.put(ch, i, schema.run_info(i, "v", "cmd", "lbl", cfg, summ))
+        return bag_info(path)["run"]
+
+    only_start = bag(tmp_path / "a.mcap", ["{}"])
+    assert only_start["config"]["task"]["task"] == "positioning" and only_start["summary"] == {}
+    both = bag(tmp_path / "b.mcap", ["{}", json.dumps({"stop_kind": "completed"})])
+    assert both["config"]["n"] == 1 and both["summary"]["stop_kind"] == "completed"
+
+
+# ---------------------------------------------------------------------- signals (real ones)
+
+
+def _bag_has(path: Path, topic: str) -> bool:
+    """Whether the (still open, partly flushed) bag already holds a message on ``topic``."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    if not path.exists():
+        return False
+    ids = set()
+    try:
+        with open(path, "rb") as f:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Channel) and rec.topic == topic:
+                    ids.add(rec.id)
+                elif isinstance(rec, Message) and rec.channel_id in ids:
+                    return True
+    except Exception:  # the tail of a file being written
+        return False
+    return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_the_run_safely_and_keeps_its_records(tmp_path, sig):
+    bag, summary = tmp_path / "run.mcap", tmp_path / "s.json"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(
+        [*SMVS, "run", "positioning", "--duration", "60", "--log", str(bag),
+         "--summary-json", str(summary)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=tmp_path,
+    )  # fmt: skip
+    try:
+        t_end = time.monotonic() + 60.0
+        while not _bag_has(bag, "/servo/state"):  # the control thread runs
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < t_end, "the run did not start within 60 s"
+            time.sleep(0.1)
+        proc.send_signal(sig)
+        _out, err = proc.communicate(timeout=30.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    name = signal.Signals(sig).name
+    assert proc.returncode == 128 + sig, err.decode()
+    lines = [ln for ln in err.decode().splitlines() if not ln.startswith("warning:")]
+    assert lines == [f"run stopped ({name.lower()}): {name} received (exit {128 + sig})"]
+    s = json.loads(summary.read_text())
+    assert s["stop_kind"] == name.lower() and s["exit_code"] == 128 + sig
+    # joints at rest, then <Stop>1</Stop>: the emulator ended on it, by itself
+    assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
+    assert s["emulator"]["stop_reason"].startswith("Stop requested by the sensor")
+    assert s["emulator_end"] == "ended by itself"
+    with pytest.raises(ProcessLookupError):
+        os.kill(s["emulator_pid"], 0)
+
+    from rosbags.highlevel import AnyReader
+
+    runs = []
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/smvs/run"]
+        for conn, _t, raw in reader.messages(connections=conns):
+            runs.append(json.loads(reader.deserialize(raw, conn.msgtype).summary_json))
+    assert runs[0] == {} and runs[-1]["stop_kind"] == name.lower()
+
+
+# ---------------------------------------------------------------------- bag time, start-up
+
+
+def test_a_real_time_bag_is_stamped_with_system_time_and_analyzed_from_0(tmp_path):
+    from smvs_cli.analysis.analyze import analyze
+    from smvs_cli.bag.reader import bag_info, read_bag
+
+    bag = tmp_path / "rt.mcap"
+    t_before = time.time_ns()
+    s = run_realtime(load_realtime("positioning"), "sim", duration_s=2.0, log=bag)
+    t_after = time.time_ns()
+    assert s["stop_kind"] == "completed"
+    info = bag_info(bag)
+    assert info["clock"] == "system" and info["start_utc"]
+    # ns since the epoch, within the run (its start-up included)
+    assert t_before <= info["start_s"] * 1e9 and info["end_s"] * 1e9 <= t_after + 1e6
+    assert info["run"]["summary"]["stop_kind"] == "completed"  # the end record
+    b = read_bag(bag)
+    assert abs(b.t0_ns - t_before) < 10e9  # ns: within a few seconds of the run's start
+    assert b.t_s[0] == 0.0 and 1.0 < b.t_s[-1] < 2.5  # s: from 0, about the run's duration
+    assert b.task == "positioning" and b.clock == "system"
+    m = analyze([bag], tmp_path / "fig")["metrics"][0]
+    assert m["label"] and (tmp_path / "fig" / "rt-run.png").exists()
+
+
+def test_a_fresh_process_loses_no_more_cycles_in_its_first_second(tmp_path):
+    """Everything slow (imports, the tracker, the bag) is done before the server answers
+    its first datagram: the first second is answered like the later ones."""
+    summary = tmp_path / "s.json"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    res = subprocess.run(
+        [*SMVS, "run", "positioning", "--duration", "3", "--log", str(tmp_path / "r.mcap"),
+         "--summary-json", str(summary)],
+        capture_output=True, env=env, cwd=tmp_path, timeout=120, check=False,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr.decode()
+    s = json.loads(summary.read_text())
+    delay = s["emulator"]["send_delay_ms"]["max"]
+    if delay > STALL_MS:
+        pytest.skip(f"the emulator itself sent {delay:.0f} ms late: the machine stalled")
+    per_s = s["cycles_per_s"]
+    assert len(per_s) >= 3
+    # 250 cycles/s at 4 ms; the samples are 20 ms apart: 5 cycles of resolution
+    assert per_s[0] >= min(per_s[1:]) - 5.0, per_s
