@@ -25,7 +25,12 @@ from smvs_cli.cli.main import app
 from smvs_cli.config import config_dir
 from smvs_cli.rsi.codec import build_rob
 from smvs_cli.runtime import runner
-from smvs_cli.runtime.runner import cycles_per_second, load_realtime, run_realtime
+from smvs_cli.runtime.runner import (
+    cycles_per_second,
+    late_cycles_per_second,
+    load_realtime,
+    run_realtime,
+)
 from smvs_cli.runtime.stops import EXIT_CODES, ExitCode, StopKind, exit_code_table
 
 REPO = Path(__file__).resolve().parents[1]
@@ -82,6 +87,18 @@ def test_cycles_per_second_from_samples():
     gap = [(s + (0.4 if s > 0.5 else 0.0), c) for s, c in samples]
     per_s = cycles_per_second(gap, dt)
     assert per_s[0] == pytest.approx(150.0, abs=5.0)  # cycles/s: 5 cycles between samples
+
+
+def test_late_cycles_per_second_from_interarrival_times():
+    dt = 0.004  # s
+    x = np.full(999, dt)
+    assert late_cycles_per_second(x, dt) == [0, 0, 0]
+    # 90 ms without a reply at 0.5 s, then the queued datagrams answered at once
+    stall = x.copy()
+    stall[125] = 0.090
+    stall[126:148] = 0.0001
+    late = late_cycles_per_second(stall, dt)
+    assert late[0] == pytest.approx(21, abs=1) and late[1:] == [0, 0]  # cycles
 
 
 # ---------------------------------------------------------------------- controller loss
@@ -337,7 +354,9 @@ def test_a_fresh_process_loses_no_more_cycles_in_its_first_second(tmp_path):
     delay = s["emulator"]["send_delay_ms"]["max"]
     if delay > STALL_MS:
         pytest.skip(f"the emulator itself sent {delay:.0f} ms late: the machine stalled")
-    per_s = s["cycles_per_s"]
-    assert len(per_s) >= 3
-    # 250 cycles/s at 4 ms; the samples are 20 ms apart: 5 cycles of resolution
-    assert per_s[0] >= min(per_s[1:]) - 5.0, per_s
+    late = s["late_cycles_per_s"]
+    assert len(late) >= 2 and sum(s["cycles_per_s"][:2]) >= 2 * 245  # cycles: 4 ms
+    # 3 cycles = 12 ms of a loaded VM's scheduling. Warm-up after the server started (OpenCV
+    # imported by the first frame, the bag opened): 6 to 10 late cycles in the first second
+    # here, 15 to 25 with a cold disk cache; with the warm-up first, 0 or 1.
+    assert late[0] <= max(late[1:]) + 3, late

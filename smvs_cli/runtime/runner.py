@@ -738,7 +738,11 @@ def _shut_down(run: _Run, stop: Stop | None) -> dict[str, Any]:
         summary.update(_finish(server, threads, run.stats))
     summary["server_mode"] = server.latest_state().mode
     summary["server_stop_reason"] = server.latest_state().stop_reason
-    summary["cycles_per_s"] = cycles_per_second(run.samples, run.rsi_cfg.protocol.cycle_s)
+    cycle_s = run.rsi_cfg.protocol.cycle_s
+    summary["cycles_per_s"] = cycles_per_second(run.samples, cycle_s)
+    inter = server.interarrival  # read only: the server's per-reply inter-arrival times
+    if inter.total == len(inter):  # not wrapped: in order from the second reply
+        summary["late_cycles_per_s"] = late_cycles_per_second(inter.values(), cycle_s)
     summary["threads"] = threads_info
     summary["warnings"] = [
         f"{name} thread: {info['warning']}"
@@ -807,6 +811,26 @@ def cycles_per_second(samples: list[tuple[float, int]], cycle_s: float) -> list[
     edges = t_first + np.arange(n + 1)
     counts = np.diff(np.interp(edges, t, c, left=0.0))
     return [round(float(x), 1) for x in counts]
+
+
+def late_cycles_per_second(interarrival_s: Array, cycle_s: float) -> list[int]:
+    """Per whole second from the first reply: replies to datagrams that reached the server
+    more than one cycle after their slot (the controller has counted those as lost).
+
+    ``interarrival_s``: the server's receive-time differences of consecutive replies. The
+    controller sends on a strict clock, so datagram ``k`` is due at ``t_0 + k cycle_s``; its
+    lateness is measured from the earliest arrival relative to that grid (the on-time
+    baseline). A GIL held for 90 ms shows as about 22 late replies in its second."""
+    x = np.asarray(interarrival_s, dtype=float)
+    if x.size == 0:
+        return []
+    t = np.concatenate([[0.0], np.cumsum(x)])
+    slot = np.arange(t.size) * cycle_s
+    off = t - slot
+    late = off - off.min() > cycle_s
+    n = int(slot[-1] // 1.0)
+    sec = (slot // 1.0).astype(int)
+    return [int(v) for v in np.bincount(sec[late], minlength=n + 1)[:n]]
 
 
 def _pose_msg(schema: Any, t_ns: int, T: Array) -> Any:
