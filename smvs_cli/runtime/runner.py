@@ -310,9 +310,9 @@ def run_realtime(
     run = _prepare(cfg, backend, duration_s, log)
     run.emulator_args = tuple(emulator_args)
     stop: Stop | None = None
-    try:
-        _start_rsi(run)  # an address that cannot be bound is bad input: raised
-        with StopSignals() as signals:
+    with StopSignals() as signals:  # a second signal during the shut-down changes nothing
+        try:
+            _start_rsi(run)  # an address that cannot be bound is bad input: raised
             try:
                 stop = _wait_for_controller(run, signals)
                 if stop is None:
@@ -326,8 +326,8 @@ def run_realtime(
                     # a signal during the shut-down is reported, not lost
                     summary.update(_stop_fields(signals.stop))
                     _write_run_record(run, summary)
-    finally:
-        _close_bag(run)
+        finally:
+            _close_bag(run)
     return to_plain(summary)
 
 
@@ -484,9 +484,16 @@ def _start_rsi(run: _Run) -> None:
         "--duration", f"{run.duration + 3.0}", "--summary-json", str(run.emu_json),
         *run.emulator_args,
     ]  # fmt: skip
-    run.emulator = subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
-    )
+    try:
+        run.emulator = subprocess.Popen(
+            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+        )
+    except BaseException:
+        run.server.close()  # no controller has answered yet: nothing moved
+        if run.sock is not None:
+            run.sock.close()
+        run.tmp.cleanup()
+        raise
 
 
 # ---------------------------------------------------------------------- waiting, supervision
