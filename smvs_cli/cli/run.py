@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
@@ -47,9 +48,7 @@ def run_cmd(
 
     The RSI server enforces the joint limits and brings the joints to rest with bounded
     deceleration when the command goes stale, the target is lost or the run ends. SIGINT and
-    SIGTERM end the run the same way. Exit code: 0 completed, 2 bad input, else the stop kind
-    (3 target lost, 4 joint limit, 5 controller silent, 6 RSI stopped by the controller,
-    7 stale command, 1 internal error, 130 SIGINT, 143 SIGTERM; hil/README.md).
+    SIGTERM end the run the same way (hil/README.md, "Running at the cell").
     """
     from ..runtime.runner import load_realtime, run_realtime
 
@@ -78,3 +77,14 @@ def run_cmd(
     err_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if code:
         raise typer.Exit(code=code)
+
+
+def _exit_codes_help() -> str:
+    from ..runtime.stops import EXIT_CODES, ExitCode
+
+    kinds = {int(c): [k.value for k, v in EXIT_CODES.items() if v is c] for c in ExitCode}
+    kinds[int(ExitCode.USAGE)] = ["bad input"]
+    return "\n\nExit codes: " + ", ".join(f"{c} {' or '.join(k)}" for c, k in kinds.items()) + "."
+
+
+run_cmd.__doc__ = inspect.cleandoc(run_cmd.__doc__ or "") + _exit_codes_help()
