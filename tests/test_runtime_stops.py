@@ -38,6 +38,14 @@ SMVS = [sys.executable, "-c", "from smvs_cli.cli.main import main; main()"]
 STALL_MS = 50.0  # the emulator's own sends this late: the machine froze, not the runner
 
 
+def _skip_if_the_machine_stalled(s: dict) -> None:
+    """A run that the emulated controller ended (RSI timeout) while the emulator itself sent
+    late by more than STALL_MS: the machine froze both processes; skip with the reason."""
+    delay = (s.get("emulator") or {}).get("send_delay_ms", {}).get("max") or 0.0
+    if s["stop_kind"] in ("controller_stopped", "controller_silent") and delay > STALL_MS:
+        pytest.skip(f"machine stall: the emulator sent {delay:.0f} ms late ({s['stop_reason']})")
+
+
 # ---------------------------------------------------------------------- the table
 
 
@@ -196,7 +204,8 @@ def test_a_failing_thread_is_an_internal_error_and_the_robot_is_stopped(monkeypa
 
     monkeypatch.setattr(runner, "jacobian_map", failing)
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0)
-    assert s["stop_kind"] == "internal_error" and s["exit_code"] == 1
+    _skip_if_the_machine_stalled(s)
+    assert s["stop_kind"] == "internal_error" and s["exit_code"] == 1, s["stop_reason"]
     assert "control thread failed" in s["stop_reason"] and "injected" in s["stop_reason"]
     assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
     assert s["emulator"]["stop_reason"].startswith("Stop requested by the sensor")
@@ -292,6 +301,8 @@ def test_a_signal_stops_the_run_safely_and_keeps_its_records(tmp_path, sig):
             proc.kill()
             proc.wait()
     name = signal.Signals(sig).name
+    if summary.exists():
+        _skip_if_the_machine_stalled(json.loads(summary.read_text()))
     assert proc.returncode == 128 + sig, err.decode()
     lines = [ln for ln in err.decode().splitlines() if not ln.startswith("warning:")]
     assert lines == [f"run stopped ({name.lower()}): {name} received (exit {128 + sig})"]
@@ -325,7 +336,8 @@ def test_a_real_time_bag_is_stamped_with_system_time_and_analyzed_from_0(tmp_pat
     t_before = time.time_ns()
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=2.0, log=bag)
     t_after = time.time_ns()
-    assert s["stop_kind"] == "completed"
+    _skip_if_the_machine_stalled(s)
+    assert s["stop_kind"] == "completed", s["stop_reason"]
     info = bag_info(bag)
     assert info["clock"] == "system" and info["start_utc"]
     # ns since the epoch, within the run (its start-up included)
@@ -333,7 +345,7 @@ def test_a_real_time_bag_is_stamped_with_system_time_and_analyzed_from_0(tmp_pat
     assert info["run"]["summary"]["stop_kind"] == "completed"  # the end record
     b = read_bag(bag)
     assert abs(b.t0_ns - t_before) < 10e9  # ns: within a few seconds of the run's start
-    assert b.t_s[0] == 0.0 and 1.0 < b.t_s[-1] < 2.5  # s: from 0, about the run's duration
+    assert b.t_s[0] == 0.0 and 1.0 < b.t_s[-1] < 2.5, b.t_s  # s: from 0, about the duration
     assert b.task == "positioning" and b.clock == "system"
     m = analyze([bag], tmp_path / "fig")["metrics"][0]
     assert m["label"] and (tmp_path / "fig" / "rt-run.png").exists()
@@ -349,8 +361,9 @@ def test_a_fresh_process_loses_no_more_cycles_in_its_first_second(tmp_path):
          "--summary-json", str(summary)],
         capture_output=True, env=env, cwd=tmp_path, timeout=120, check=False,
     )  # fmt: skip
-    assert res.returncode == 0, res.stderr.decode()
     s = json.loads(summary.read_text())
+    _skip_if_the_machine_stalled(s)
+    assert res.returncode == 0, res.stderr.decode()
     delay = s["emulator"]["send_delay_ms"]["max"]
     if delay > STALL_MS:
         pytest.skip(f"the emulator itself sent {delay:.0f} ms late: the machine stalled")

@@ -18,6 +18,7 @@ its own 4 ms clock (``smvs hil emulate``), and the code path is the one of a rea
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -271,6 +272,7 @@ class _Run:
     emulator: subprocess.Popen[bytes] | None = None
     tmp: Any = None
     emu_json: Path | None = None
+    emu_err: Path | None = None
     threads: list[_Periodic] = dataclasses.field(default_factory=list)
     stats: dict[str, Any] = dataclasses.field(default_factory=lambda: {"lost": 0, "e_norm": []})
     target_lost: list[str | None] = dataclasses.field(default_factory=lambda: [None])
@@ -484,10 +486,12 @@ def _start_rsi(run: _Run) -> None:
         "--duration", f"{run.duration + 3.0}", "--summary-json", str(run.emu_json),
         *run.emulator_args,
     ]  # fmt: skip
+    run.emu_err = Path(run.tmp.name) / "emulator.err"  # a file: a pipe could fill and block
     try:
-        run.emulator = subprocess.Popen(
-            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
-        )
+        with open(run.emu_err, "wb") as err:
+            run.emulator = subprocess.Popen(
+                cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True
+            )
     except BaseException:
         run.server.close()  # no controller has answered yet: nothing moved
         if run.sock is not None:
@@ -511,7 +515,9 @@ def _emulator_stop(run: _Run) -> Stop | None:
         except (OSError, ValueError):
             why = None
     if not why:
-        err = emu.stderr.read().decode(errors="replace") if emu.stderr else ""
+        err = ""
+        if run.emu_err is not None and run.emu_err.exists():
+            err = run.emu_err.read_text(errors="replace")
         lines = err.strip().splitlines()
         why = lines[-1][-300:] if lines else f"the emulator exited with code {emu.returncode}"
     return Stop(StopKind.controller_stopped, f"RSI stopped by the controller: {why}")
@@ -679,6 +685,12 @@ def _supervise(
         quiet = now - st.stamp
         if quiet > silence and now - t_prev < 0.5 * silence:
             if silent_seen is not None and now - silent_seen >= SAMPLE_S:
+                if run.emulator is not None:  # an emulator that stopped RSI is ending: say so
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        run.emulator.wait(timeout=EMULATOR_END_S)
+                    stop = _emulator_stop(run)
+                    if stop is not None:
+                        return stop
                 return Stop(
                     StopKind.controller_silent,
                     f"controller silent for {quiet * 1e3:.0f} ms "
@@ -780,8 +792,6 @@ def _end_emulator(emu: subprocess.Popen[bytes]) -> dict[str, Any]:
             emu.kill()
             emu.wait()
             how = "killed"
-    if emu.stderr is not None:
-        emu.stderr.close()
     return {"emulator_pid": emu.pid, "emulator_exit": emu.returncode, "emulator_end": how}
 
 
