@@ -148,7 +148,7 @@ class Measurement:
     F_M_C: Array  # camera pose from the measured joints (forward kinematics)
     F_M_O: Array  # the target's pose (what the synthetic camera saw)
     stamp: float
-    wall_ns: int  # time.time_ns() when the frame was taken (the bag's stamps)
+    wall_ns: int  # system time (ns since the epoch) when the frame was taken: the bag's stamps
 
 
 class _Periodic(threading.Thread):
@@ -452,7 +452,7 @@ def _open_bag(run: _Run, log: Path) -> None:
 def _write_run_record(run: _Run, summary: dict[str, Any]) -> None:
     if run.writer is None:
         return
-    t_ns = time.time_ns()
+    t_ns = run.wall_ns(time.monotonic())
     run.writer.put(run.ch["/smvs/run"], t_ns, run.schema.run_info(
         t_ns, __version__, shlex.join(sys.argv), run.run_cfg["label"],
         json.dumps(to_plain(run.run_cfg)), json.dumps(to_plain(summary)),
@@ -565,7 +565,8 @@ def _start_threads(run: _Run) -> None:
 
     def vision_step(k: int, t: float) -> None:
         st = server.latest_state()
-        wall = time.time_ns()
+        # system time of the frame, on the run's one monotonic base (no step mid-run)
+        wall = run.wall_ns(time.monotonic())
         q = np.asarray(st.q_rad)
         F_M_C = fk(robot, q) @ eMc
         F_M_O = traj.pose(t)
