@@ -211,8 +211,21 @@ def test_a_failing_thread_is_an_internal_error_and_the_robot_is_stopped(monkeypa
     assert s["emulator"]["stop_reason"].startswith("Stop requested by the sensor")
 
 
+def test_a_refused_priority_is_a_warning_and_normal_scheduling(monkeypatch):
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    info = runner.set_thread_priority(70)
+    assert info["policy"] == "SCHED_OTHER" and info["requested"] == 70
+    assert "SCHED_FIFO 70 refused (Operation not permitted)" in info["warning"]
+
+
 def test_thread_priorities_are_reported_from_inside_each_thread():
+    before = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=1.0)
+    # the run's signal handlers were there only during the run
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
     th = s["threads"]
     assert set(th) == {"rsi", "vision", "control"}
     for name, want in (("vision", 70), ("control", 60)):

@@ -454,7 +454,7 @@ def _write_run_record(run: _Run, summary: dict[str, Any]) -> None:
         return
     t_ns = run.wall_ns(time.monotonic())
     run.writer.put(run.ch["/smvs/run"], t_ns, run.schema.run_info(
-        t_ns, __version__, shlex.join(sys.argv), run.run_cfg["label"],
+        t_ns, __version__, shlex.join(["smvs", *sys.argv[1:]]), run.run_cfg["label"],
         json.dumps(to_plain(run.run_cfg)), json.dumps(to_plain(summary)),
     ))  # fmt: skip
 
