@@ -215,9 +215,12 @@ def test_a_refused_priority_is_a_warning_and_normal_scheduling(monkeypatch):
     def refuse(*args):
         raise PermissionError(1, "Operation not permitted")
 
+    before = runner.thread_sched(0)
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     info = runner.set_thread_priority(70)
-    assert info["policy"] == "SCHED_OTHER" and info["requested"] == 70
+    # unchanged (SCHED_OTHER, unless an earlier test left this thread real-time)
+    assert (info["policy"], info["priority"]) == (before["policy"], before["priority"])
+    assert info["requested"] == 70
     assert "SCHED_FIFO 70 refused (Operation not permitted)" in info["warning"]
 
 
