@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from .. import __version__
-from . import bag, hil, robot, vision
+from . import bag, hil, robot, target, vision
 from .analyze import analyze_cmd
 from .bench import bench_cmd
 from .reproduce import reproduce_cmd
@@ -26,6 +26,7 @@ app.add_typer(robot.app, name="robot")
 app.add_typer(hil.app, name="hil")
 app.add_typer(vision.app, name="vision")
 app.add_typer(bag.app, name="bag")
+app.add_typer(target.app, name="target")
 app.command("analyze")(analyze_cmd)
 app.command("reproduce")(reproduce_cmd)
 app.command("run")(run_cmd)

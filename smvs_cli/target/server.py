@@ -1,0 +1,339 @@
+"""The target page's HTTP server (standard library only: safe to run beside the runner).
+
+Routes: ``GET /`` the page; ``GET /state`` what the page polls (t0, calibration);
+``GET /status`` that plus the frame-time summary; ``POST /start`` ``{"t0_unix_ns": N}`` (or
+``{}``: now) starts the circle at t0; ``POST /reset`` back to the start position;
+``POST /frames`` the page's batches of requestAnimationFrame times; ``POST /calibration`` the
+pitch the operator matched on the page. :func:`start_target` is the runner's client.
+
+The page's clock and ``t0`` are the same machine's wall clock (``time.time_ns()`` here,
+``performance.timeOrigin + performance.now()`` there).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import ipaddress
+import itertools
+import json
+import math
+import socket
+import threading
+import time
+import urllib.request
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+from .page import render_page
+
+__all__ = [
+    "FrameSummary",
+    "TargetServer",
+    "reset_target",
+    "start_target",
+    "summarize_frames",
+    "target_status",
+]
+
+MAX_BODY = 1 << 20  # bytes of one POST
+MAX_FRAMES = 2_000_000  # frame times kept (about 9 h at 60 Hz); later ones are counted only
+T0_WINDOW_NS = 86_400 * 10**9  # a t0 more than a day from now is a mistake
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameSummary:
+    """Frame intervals within each page session (a reload starts a new one), pooled."""
+
+    frames: int
+    sessions: int
+    p50_ms: float | None
+    p99_ms: float | None
+    max_ms: float | None
+    dropped: int  # frames missing: an interval of k nominal periods counts k - 1
+
+    def line(self) -> str:
+        if self.p50_ms is None:
+            return f"frames: {self.frames} reported, too few for intervals"
+        assert self.p99_ms is not None and self.max_ms is not None
+        return (
+            f"frames: {self.frames} in {self.sessions} page load(s), interval p50 "
+            f"{self.p50_ms:.2f} ms, p99 {self.p99_ms:.2f} ms, max {self.max_ms:.1f} ms, "
+            f"dropped {self.dropped}"
+        )
+
+
+def _percentile(sorted_vals: list[float], q: float) -> float:
+    """Linear interpolation between closest ranks (numpy's default)."""
+    pos = (len(sorted_vals) - 1) * q
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(sorted_vals) - 1)
+    return sorted_vals[lo] + (sorted_vals[hi] - sorted_vals[lo]) * (pos - lo)
+
+
+def summarize_frames(sessions: dict[str, list[float]]) -> FrameSummary:
+    """``sessions``: page session -> its frames' rAF times (ms). Dropped frames: an interval
+    longer than 1.5 nominal periods (the median interval) counts round(dt / p50) - 1."""
+    intervals: list[float] = []
+    n = 0
+    for times in sessions.values():
+        ts = sorted(times)
+        n += len(ts)
+        intervals.extend(b - a for a, b in itertools.pairwise(ts))
+    if not intervals:
+        return FrameSummary(n, len(sessions), None, None, None, 0)
+    iv = sorted(intervals)
+    p50 = _percentile(iv, 0.5)
+    dropped = 0
+    if p50 > 0:
+        dropped = sum(round(dt / p50) - 1 for dt in iv if dt > 1.5 * p50)
+    return FrameSummary(n, len(sessions), p50, _percentile(iv, 0.99), iv[-1], dropped)
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server: _HTTPServer
+    protocol_version = "HTTP/1.1"
+
+    def log_message(self, format: str, *args: Any) -> None:  # quiet: no line per request
+        pass
+
+    def _send(self, code: int, body: bytes, ctype: str = "application/json") -> None:
+        self.send_response(code)
+        self.send_header("Content-Type", ctype)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        if self.command != "HEAD":
+            self.wfile.write(body)
+
+    def _json(self, code: int, obj: Any) -> None:
+        self._send(code, json.dumps(obj).encode())
+
+    def do_GET(self) -> None:
+        target = self.server.target
+        path = self.path.split("?", 1)[0]
+        if path in ("/", "/index.html"):
+            self._send(200, target.page, "text/html; charset=utf-8")
+        elif path == "/state":
+            self._json(200, target.state())
+        elif path == "/status":
+            self._json(200, target.status())
+        else:
+            self._json(404, {"error": f"no such page: {path}"})
+
+    do_HEAD = do_GET
+
+    def do_POST(self) -> None:
+        target = self.server.target
+        path = self.path.split("?", 1)[0]
+        try:
+            length = int(self.headers.get("Content-Length") or 0)
+        except ValueError:
+            length = -1
+        if not 0 <= length <= MAX_BODY:
+            self.close_connection = True
+            self._json(413, {"error": f"body must be 0..{MAX_BODY} bytes"})
+            return
+        raw = self.rfile.read(length) if length else b""
+        try:
+            body = json.loads(raw) if raw.strip() else {}
+            if not isinstance(body, dict):
+                raise ValueError("expected a JSON object")
+            if path == "/start":
+                self._json(200, target.start(body.get("t0_unix_ns")))
+            elif path == "/reset":
+                target.reset()
+                self._json(200, target.state())
+            elif path == "/frames":
+                target.add_frames(body)
+                self._json(200, {"ok": True})
+            elif path == "/calibration":
+                self._json(200, target.set_calibration(body))
+            else:
+                self._json(404, {"error": f"no such endpoint: {path}"})
+        except ValueError as exc:  # JSONDecodeError too
+            self._json(400, {"error": str(exc)})
+
+
+class _HTTPServer(ThreadingHTTPServer):
+    daemon_threads = True
+    target: TargetServer
+
+
+class TargetServer:
+    """Serves the page for ``page_config`` (``PageConfig.to_json()``) on ``bind``:``port``
+    (0: any free port) in a thread of its own. A context manager: ``with TargetServer(...) as
+    srv: print(srv.url)``."""
+
+    def __init__(self, page_config: dict[str, Any], bind: str = "127.0.0.1", port: int = 8765):
+        try:
+            addr = ipaddress.ip_address(bind)
+        except ValueError:
+            raise ValueError(f"--bind: not an IP address: {bind!r}") from None
+        if not 0 <= port <= 65535:
+            raise ValueError(f"--port: must be 0..65535, got {port}")
+        self.config = page_config
+        self.page = render_page(page_config)
+        self._lock = threading.Lock()
+        self._t0_ns: int | None = None
+        self._started_by: str | None = None
+        self._sessions: dict[str, list[tuple[float, float]]] = {}  # (unix ms, phase t s)
+        self._viewports: dict[str, Any] = {}
+        self._last: list[float] | None = None
+        self._overflow = 0
+        self._calibration: dict[str, Any] | None = None
+        cls = type("_Server", (_HTTPServer,), {})
+        if addr.version == 6:
+            cls.address_family = socket.AF_INET6
+        self._httpd = cls((bind, port), _Handler)
+        self._httpd.target = self
+        self._thread: threading.Thread | None = None
+
+    @property
+    def url(self) -> str:
+        host, port = self._httpd.server_address[:2]
+        h = f"[{host}]" if ":" in str(host) else str(host)
+        return f"http://{h}:{port}/"
+
+    def start_thread(self) -> TargetServer:
+        self._thread = threading.Thread(
+            target=self._httpd.serve_forever, name="target-page", daemon=True
+        )
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._httpd.shutdown()
+            self._thread.join(timeout=5)
+            self._thread = None
+        self._httpd.server_close()
+
+    def __enter__(self) -> TargetServer:
+        return self.start_thread()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ state
+
+    def start(self, t0_unix_ns: Any = None) -> dict[str, Any]:
+        now = time.time_ns()
+        if t0_unix_ns is None:
+            t0, who = now, "page"
+        else:
+            if isinstance(t0_unix_ns, bool) or not isinstance(t0_unix_ns, int):
+                raise ValueError(f"t0_unix_ns: expected an integer, got {t0_unix_ns!r}")
+            if abs(t0_unix_ns - now) > T0_WINDOW_NS:
+                raise ValueError(f"t0_unix_ns: {t0_unix_ns} is more than a day from now")
+            t0, who = t0_unix_ns, "client"
+        with self._lock:
+            self._t0_ns, self._started_by = t0, who
+        return self.state()
+
+    def reset(self) -> None:
+        with self._lock:
+            self._t0_ns, self._started_by = None, None
+
+    def add_frames(self, body: dict[str, Any]) -> None:
+        session = body.get("session")
+        frames = body.get("frames")
+        if not isinstance(session, str) or not 0 < len(session) <= 64:
+            raise ValueError("session: expected a short string")
+        if not isinstance(frames, list):
+            raise ValueError("frames: expected a list of [unix_ms, t_s]")
+        clean: list[tuple[float, float]] = []
+        for f in frames:
+            if (
+                not isinstance(f, list)
+                or len(f) != 2
+                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in f)
+                or not all(math.isfinite(v) for v in f)
+            ):
+                raise ValueError("frames: expected a list of [unix_ms, t_s]")
+            clean.append((float(f[0]), float(f[1])))
+        with self._lock:
+            times = self._sessions.setdefault(session, [])
+            room = MAX_FRAMES - sum(len(v) for v in self._sessions.values())
+            times.extend(clean[: max(room, 0)])
+            self._overflow += max(len(clean) - max(room, 0), 0)
+            if "viewport" in body:
+                self._viewports[session] = {"viewport": body.get("viewport"),
+                                            "dpr": body.get("dpr")}  # fmt: skip
+            if clean:
+                self._last = list(clean[-1])
+
+    def set_calibration(self, body: dict[str, Any]) -> dict[str, Any]:
+        mmpx = body.get("mm_per_px")
+        w, h = body.get("width_px"), body.get("height_px")
+        if isinstance(mmpx, bool) or not isinstance(mmpx, int | float) or not mmpx > 0:
+            raise ValueError("mm_per_px: expected a number > 0")
+        if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (w, h)):
+            raise ValueError("width_px, height_px: expected integers > 0")
+        cal = {"mm_per_px": float(mmpx), "width_px": w, "height_px": h,
+               "width_mm": round(w * mmpx, 1), "height_mm": round(h * mmpx, 1)}  # fmt: skip
+        with self._lock:
+            self._calibration = cal
+        return cal
+
+    def state(self) -> dict[str, Any]:
+        with self._lock:
+            t0 = self._t0_ns
+            return {
+                "task": self.config.get("task"),
+                "t0_unix_ns": t0,
+                "t0_unix_ms": None if t0 is None else t0 / 1e6,
+                "started_by": self._started_by,
+                "calibration": self._calibration,
+            }
+
+    def frame_summary(self) -> FrameSummary:
+        with self._lock:
+            sessions = {k: [f[0] for f in v] for k, v in self._sessions.items()}
+        return summarize_frames(sessions)
+
+    def frames(self) -> dict[str, list[tuple[float, float]]]:
+        """Per page session: (unix ms of the rAF timestamp, the phase t it drew, s)."""
+        with self._lock:
+            return {k: list(v) for k, v in self._sessions.items()}
+
+    def status(self) -> dict[str, Any]:
+        st = self.state()
+        with self._lock:
+            st["viewports"] = dict(self._viewports)
+            st["last_frame"] = self._last
+            st["frames_not_kept"] = self._overflow
+        st["frames"] = dataclasses.asdict(self.frame_summary())
+        return st
+
+
+# ---------------------------------------------------------------------- client
+
+
+def _post(url: str, path: str, body: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+    req = urllib.request.Request(
+        url.rstrip("/") + path,
+        data=json.dumps(body).encode(),
+        headers={"Content-Type": "application/json"},
+        method="POST",
+    )
+    with urllib.request.urlopen(req, timeout=timeout_s) as resp:
+        return dict(json.loads(resp.read()))
+
+
+def start_target(url: str, t0_unix_ns: int, timeout_s: float = 2.0) -> dict[str, Any]:
+    """Tell the target page at ``url`` (``http://127.0.0.1:8765``) that the motion starts at
+    ``t0_unix_ns`` (``time.time_ns()`` clock). Returns the server's state; raises OSError
+    (``urllib.error.URLError``, ``HTTPError``) when the server cannot be reached or refuses."""
+    if isinstance(t0_unix_ns, bool) or not isinstance(t0_unix_ns, int):
+        raise TypeError(f"t0_unix_ns: expected an int, got {type(t0_unix_ns).__name__}")
+    return _post(url, "/start", {"t0_unix_ns": t0_unix_ns}, timeout_s)
+
+
+def reset_target(url: str, timeout_s: float = 2.0) -> dict[str, Any]:
+    """Back to the start position (static until the next start)."""
+    return _post(url, "/reset", {}, timeout_s)
+
+
+def target_status(url: str, timeout_s: float = 2.0) -> dict[str, Any]:
+    with urllib.request.urlopen(url.rstrip("/") + "/status", timeout=timeout_s) as resp:
+        return dict(json.loads(resp.read()))

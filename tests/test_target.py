@@ -1,0 +1,289 @@
+"""``smvs target show``: the screen config, the page's placement and law, its server, and the
+page itself in a real browser (headless Chromium), measured with the project's dot detector."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from smvs_cli.cli.main import app
+from smvs_cli.config import ConfigError, config_dir, load_target
+from smvs_cli.core.trajectory import CircleTrajectory
+from smvs_cli.runtime.runner import load_realtime
+from smvs_cli.target import TargetServer, load_screen, reset_target, start_target, target_status
+from smvs_cli.target.layout import build_page_config, dot_positions_m
+from smvs_cli.target.server import summarize_frames
+
+runner = CliRunner()
+
+
+def page_for(task: str, screen: str | None = "monitor_24in", calibrate: bool = False):
+    rt = load_realtime(task)
+    scr = None if screen is None else load_screen(screen)
+    return build_page_config(
+        rt.task, load_target(rt.target), rt.circle, rt.duration_s, scr, calibrate
+    )
+
+
+# ----------------------------------------------------------------------------- screen config
+
+
+def test_shipped_screen_pitch_and_size_match_the_target_config():
+    scr = load_screen("monitor_24in")
+    px, py = scr.pitch_mm
+    assert px == pytest.approx(0.27, abs=1e-9)  # mm/px
+    assert py == pytest.approx(0.27, abs=1e-9)  # mm/px
+    # the target config's screen_size_m is this monitor's visible area (to 5 mm)
+    assert np.allclose(
+        [scr.width_mm / 1000, scr.height_mm / 1000],
+        load_target("screen_square").screen_size_m,
+        atol=5e-3,  # m
+    )
+
+
+@pytest.mark.parametrize(
+    ("change", "needle"),
+    [
+        ({"widht_mm": 1.0}, "widht_mm"),
+        ({"width_px": 0}, "width_px"),
+        ({"height_mm": -3.0}, "height_mm"),
+        ({"width_px": 1920.5}, "width_px"),
+        ({"height_mm": 518.4, "width_mm": 324.0}, "not square"),
+    ],
+)
+def test_bad_screen_configs_are_refused(tmp_path, change, needle):
+    data = yaml.safe_load((config_dir() / "screen" / "monitor_24in.yaml").read_text())
+    data.update(change)
+    f = tmp_path / "bad.yaml"
+    f.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match=needle):
+        load_screen(f)
+
+
+# ----------------------------------------------------------------------------- placement, law
+
+
+def test_static_target_is_centred_and_does_not_move():
+    cfg = page_for("positioning")
+    assert cfg.circle is None
+    d = dot_positions_m(cfg, np.array([0.0, 3.0, 50.0]))
+    want = np.asarray(load_target("screen_square").points_m)[:, :2]
+    assert np.abs(d - want).max() < 1e-12  # m
+
+
+def test_tracking_path_is_centred_on_the_screen_and_fits():
+    cfg = page_for("tracking")
+    rt = load_realtime("tracking")
+    assert cfg.circle is not None
+    assert cfg.circle.direction == rt.circle.direction == -1.0
+    t = np.linspace(0.0, rt.duration_s, 3001)
+    d = dot_positions_m(cfg, t).reshape(-1, 2)
+    r = 0.5 * cfg.dot_diameter_m
+    lo, hi = d.min(axis=0) - r, d.max(axis=0) + r
+    assert np.abs(lo + hi).max() < 1e-4  # m: the swept box is centred (sampling of 10 ms)
+    scr = load_screen("monitor_24in")
+    assert hi[0] - lo[0] < scr.width_mm / 1000 and hi[1] - lo[1] < scr.height_mm / 1000
+    # the displacement is CircleTrajectory's: dot 1 minus its t = 0 position
+    traj = CircleTrajectory((0.0,) * 6, 0.085, 0.1, 1.0, -1.0)
+    want = traj.pose(t)[:, :2, 3]
+    got = dot_positions_m(cfg, t)[:, 0] - dot_positions_m(cfg, 0.0)[0]
+    assert np.abs(got - want).max() < 1e-12  # m
+
+
+def test_a_path_that_does_not_fit_the_screen_is_refused(tmp_path):
+    f = tmp_path / "small.yaml"
+    f.write_text("name: small\nwidth_mm: 300\nheight_mm: 300\nwidth_px: 1000\nheight_px: 1000\n")
+    rt = load_realtime("tracking")
+    with pytest.raises(ConfigError, match=r"path over 30 s spans 364 x 280 mm"):
+        build_page_config(rt.task, load_target("screen_square"), rt.circle, 30.0, load_screen(f))
+
+
+def test_a_bad_circle_is_refused():
+    rt = load_realtime("tracking")
+    import dataclasses
+
+    bad = dataclasses.replace(rt.circle, alpha_rad_s2=0.0)
+    with pytest.raises(ConfigError, match="alpha_rad_s2"):
+        build_page_config("tracking", load_target("screen_square"), bad, 30.0, None)
+    bad = dataclasses.replace(rt.circle, direction=0.5)
+    with pytest.raises(ConfigError, match="direction"):
+        build_page_config("tracking", load_target("screen_square"), bad, 30.0, None)
+
+
+# ----------------------------------------------------------------------------- frame summary
+
+
+def test_frame_summary_counts_dropped_frames_within_each_page_load():
+    period = 1000.0 / 60.0  # ms
+    a = [i * period for i in range(100)]
+    a = [x for i, x in enumerate(a) if i not in (10, 50, 51)]  # 1 + 2 frames missing
+    b = [5e6 + i * period for i in range(20)]  # a reload long after: no interval across
+    s = summarize_frames({"a": a, "b": b})
+    assert s.frames == 117 and s.sessions == 2
+    assert s.p50_ms == pytest.approx(period, abs=1e-9)  # ms
+    assert s.max_ms == pytest.approx(3 * period, abs=1e-9)  # ms
+    assert s.dropped == 3
+    assert "dropped 3" in s.line()
+    assert summarize_frames({"a": [1.0]}).p50_ms is None
+
+
+# ----------------------------------------------------------------------------- server
+
+
+@pytest.fixture
+def server():
+    with TargetServer(page_for("tracking").to_json(), "127.0.0.1", 0) as srv:
+        yield srv
+
+
+def _post_raw(url: str, body: bytes) -> tuple[int, dict]:
+    req = urllib.request.Request(url, data=body, method="POST")
+    req.add_header("Content-Type", "application/json")
+    try:
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read())
+
+
+def test_start_reset_and_the_client(server):
+    assert target_status(server.url)["t0_unix_ns"] is None
+    t0 = time.time_ns() + 500_000_000
+    st = start_target(server.url, t0)
+    assert st["t0_unix_ns"] == t0 and st["started_by"] == "client"
+    assert target_status(server.url.rstrip("/"))["t0_unix_ms"] == pytest.approx(t0 / 1e6)
+    assert reset_target(server.url)["t0_unix_ns"] is None
+    code, st = _post_raw(server.url + "start", b"")  # the page's button: now
+    assert code == 200 and st["started_by"] == "page"
+    assert abs(st["t0_unix_ns"] - time.time_ns()) < 5 * 10**9  # ns
+    with pytest.raises(TypeError):
+        start_target(server.url, 1.5e18)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("path", "body", "code"),
+    [
+        ("start", b'{"t0_unix_ns": "soon"}', 400),
+        ("start", b'{"t0_unix_ns": true}', 400),
+        ("start", b'{"t0_unix_ns": 1}', 400),  # 1970: more than a day away
+        ("start", b"[1]", 400),
+        ("start", b"{not json", 400),
+        ("frames", b'{"session": "x", "frames": [[1, "a"]]}', 400),
+        ("frames", b'{"session": "x", "frames": [[1, NaN]]}', 400),
+        ("frames", b'{"frames": [[1, 2]]}', 400),
+        ("calibration", b'{"mm_per_px": -1, "width_px": 10, "height_px": 10}', 400),
+        ("nothing", b"{}", 404),
+    ],
+)
+def test_bad_posts_are_refused(server, path, body, code):
+    got, answer = _post_raw(server.url + path, body)
+    assert got == code and "error" in answer
+    assert target_status(server.url)["t0_unix_ns"] is None
+
+
+def test_oversized_body_is_refused_before_it_is_read(server):
+    import http.client
+    from urllib.parse import urlsplit
+
+    u = urlsplit(server.url)
+    conn = http.client.HTTPConnection(u.hostname, u.port, timeout=5)
+    try:
+        conn.putrequest("POST", "/frames")
+        conn.putheader("Content-Length", str((1 << 20) + 1))  # bytes; none are sent
+        conn.endheaders()
+        assert conn.getresponse().status == 413
+    finally:
+        conn.close()
+
+
+def test_frames_and_calibration_are_kept(server):
+    frames = [[1000.0 + 16.7 * i, 0.0] for i in range(10)]
+    code, _ = _post_raw(
+        server.url + "frames", json.dumps({"session": "s1", "frames": frames}).encode()
+    )
+    assert code == 200
+    assert server.frame_summary().frames == 10
+    assert server.frame_summary().p50_ms == pytest.approx(16.7, abs=1e-6)  # ms
+    cal = {"mm_per_px": 0.25, "width_px": 2560, "height_px": 1440}
+    code, st = _post_raw(server.url + "calibration", json.dumps(cal).encode())
+    assert code == 200 and st["width_mm"] == 640.0 and st["height_mm"] == 360.0
+    assert target_status(server.url)["calibration"]["mm_per_px"] == 0.25
+
+
+def test_page_is_self_contained_and_config_text_cannot_close_its_script():
+    cfg = page_for("tracking").to_json()
+    cfg["target_name"] = "</script><script>alert(1)</script>"
+    with TargetServer(cfg, "127.0.0.1", 0) as srv, urllib.request.urlopen(srv.url) as r:
+        html = r.read().decode()
+    assert html.count("<script>") == 1 and html.count("</script>") == 1
+    assert not re.search(r"<[^>]*\s(src|href)\s*=", html)  # no external asset
+    assert "http://" not in html and "https://" not in html and "//cdn" not in html
+
+
+def test_server_module_imports_no_numpy_or_opencv():
+    code = (
+        "import sys, smvs_cli.target, smvs_cli.target.server; "
+        "print(sorted(m for m in ('numpy', 'cv2', 'matplotlib', 'numba') if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
+    )
+    assert out.stdout.strip() == "[]"
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--screen", "nope"], "unknown screen config 'nope'"),
+        (["--bind", "localhost:1"], "--bind"),
+        (["--port", "70000"], "--port"),
+        (["--target", "[bold]x.yaml"], "[bold]x.yaml"),  # markup shown as typed
+        (["--task", "tracking", "--config", "configs/realtime/positioning.yaml"], "positioning"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, needle):
+    res = runner.invoke(app, ["target", "show", *args])
+    assert res.exit_code == 2
+    assert needle in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_show_prints_the_url_serves_and_stops_cleanly_on_ctrl_c():
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1])
+    cmd = [sys.executable, "-c", "from smvs_cli.cli.main import main; main()"]
+    cmd += ["target", "show", "--task", "tracking", "--screen", "monitor_24in", "--port", "0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert proc.stdout is not None
+        first = proc.stdout.readline()
+        m = re.match(r"open (http://127\.0\.0\.1:\d+/) .*F11", first)
+        assert m, first
+        start_target(m.group(1), time.time_ns())
+        body = {"session": "t", "frames": [[1e3 + 20.0 * i, 0.0] for i in range(5)]}
+        _post_raw(m.group(1) + "frames", json.dumps(body).encode())
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert err == ""
+    lines = out.strip().splitlines()
+    assert len(lines) == 1 and "frames: 5" in lines[0] and "p50 20.00 ms" in lines[0]
