@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -24,7 +25,7 @@ from smvs_cli.config import ConfigError, config_dir, load_target
 from smvs_cli.core.trajectory import CircleTrajectory
 from smvs_cli.runtime.runner import load_realtime
 from smvs_cli.target import TargetServer, load_screen, reset_target, start_target, target_status
-from smvs_cli.target.layout import build_page_config, dot_positions_m
+from smvs_cli.target.layout import build_page_config, dot_positions_m, dot_positions_px
 from smvs_cli.target.server import summarize_frames
 
 runner = CliRunner()
@@ -287,3 +288,170 @@ def test_show_prints_the_url_serves_and_stops_cleanly_on_ctrl_c():
     assert err == ""
     lines = out.strip().splitlines()
     assert len(lines) == 1 and "frames: 5" in lines[0] and "p50 20.00 ms" in lines[0]
+
+
+# ----------------------------------------------------------------------------- in a browser
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+needs_chromium = pytest.mark.skipif(
+    CHROMIUM is None,
+    reason="no chromium binary on PATH: the browser tests need headless Chromium "
+    "(`apt-get install -y chromium`; .ci/run installs it)",
+)
+SIZE = (1920, 1200)  # px, the window and so the canvas of a screenshot (the monitor's size)
+Z_M = 0.5  # m, the fronto-parallel camera's distance to the screen
+
+
+def _chromium_args(profile: Path) -> list[str]:
+    assert CHROMIUM is not None
+    return [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+            "--force-device-scale-factor=1", "--no-first-run", "--disable-extensions",
+            f"--user-data-dir={profile}", f"--window-size={SIZE[0]},{SIZE[1]}"]  # fmt: skip
+
+
+def screenshot(url: str, out: Path) -> Path:
+    cmd = [*_chromium_args(out.parent / f"{out.stem}-profile"), f"--screenshot={out}", url]
+    subprocess.run(cmd, capture_output=True, timeout=120, check=True)
+    return out
+
+
+def probe(url: str, times: list[float], profile: Path) -> dict:
+    q = ",".join(repr(t) for t in times)
+    cmd = [*_chromium_args(profile), "--dump-dom", f"{url}?hud=0&probe={q}"]
+    out = subprocess.run(cmd, capture_output=True, timeout=120, check=True, text=True).stdout
+    m = re.search(r'<pre id="probe">([^<]*)</pre>', out)
+    assert m, out[:2000]
+    return json.loads(m.group(1))
+
+
+def detect(png: Path, pitch_mm: float, tmp_path: Path) -> np.ndarray:
+    """The four dots (4, 2) px with the project's detector (``smvs vision detect``'s API),
+    seen by a fronto-parallel pinhole camera at Z_M with fx = fy such that one screen px is one
+    image px, principal point at the image centre."""
+    from smvs_cli.vision.api import detect_sources
+
+    f = Z_M / (pitch_mm / 1000.0)
+    cam = {"name": "screen", "fx_px": f, "fy_px": f, "u0_px": (SIZE[0] - 1) / 2.0,
+           "v0_px": (SIZE[1] - 1) / 2.0, "width_px": SIZE[0], "height_px": SIZE[1]}  # fmt: skip
+    cam_file = tmp_path / "screen_camera.yaml"
+    cam_file.write_text(yaml.safe_dump(cam))
+    (res,) = detect_sources([png], camera=cam_file, target="screen_square")
+    assert res["status"] == "ok", res
+    assert abs(res["pose"][2] - Z_M) < 2e-3  # m: the dots' size and spacing are physical
+    return np.asarray(res["dots_px"])
+
+
+def _served(task: str, **kw):
+    return TargetServer(page_for(task, **kw).to_json(), "127.0.0.1", 0)
+
+
+@needs_chromium
+def test_page_law_in_the_browser_is_circle_trajectory(tmp_path):
+    cfg = page_for("tracking")
+    times = [-1.0, 0.0, 0.03, 0.0999, 0.1, 0.1001, 1.0, 10.0, 29.9, 100.0]  # s
+    with TargetServer(cfg.to_json(), "127.0.0.1", 0) as srv:
+        got = probe(srv.url, times, tmp_path / "profile")
+    traj = cfg.circle.trajectory()
+    assert np.abs(np.asarray(got["phi"]) - traj.angle(times)).max() < 1e-12  # rad
+    assert np.abs(np.asarray(got["dots_m"]) - dot_positions_m(cfg, times)).max() < 1e-12  # m
+
+
+@needs_chromium
+def test_static_dots_in_a_screenshot_at_their_physical_spacing(tmp_path):
+    cfg = page_for("positioning")
+    pitch = cfg.pitch_mm[0]
+    with TargetServer(cfg.to_json(), "127.0.0.1", 0) as srv:  # help text shown: it must not
+        png = screenshot(srv.url, tmp_path / "static.png")  # disturb the detector
+    dots = detect(png, pitch, tmp_path)
+    want = dot_positions_px(cfg, 0.0, SIZE, cfg.pitch_mm)
+    err = np.hypot(*(dots - want).T)
+    print(f"static: dot position error max {err.max():.3f} px")
+    assert err.max() < 1.0  # px
+    side = np.hypot(*(dots - np.roll(dots, -1, axis=0)).T)
+    print(f"static: sides {side} px, want {170 / pitch:.3f}")
+    assert np.abs(side - 170.0 / pitch).max() < 1.0  # px: the 0.17 m square's sides
+
+
+@needs_chromium
+def test_screenshots_at_known_times_advance_the_phase_as_the_trapezoid_says(tmp_path):
+    cfg = page_for("tracking")
+    pitch = cfg.pitch_mm[0]
+    times = [0.0, 2.0, 20.0]  # s
+    with TargetServer(cfg.to_json(), "127.0.0.1", 0) as srv:
+        shots = [screenshot(f"{srv.url}?hud=0&t={t}", tmp_path / f"t{i}.png")
+                 for i, t in enumerate(times)]  # fmt: skip
+    centres = np.array([detect(png, pitch, tmp_path).mean(axis=0) for png in shots])
+    want = dot_positions_px(cfg, np.asarray(times), SIZE, cfg.pitch_mm).mean(axis=1)
+    pos_err = np.hypot(*(centres - want).T)
+    # the phase from the measured displacement: d = (r (cos phi - 1), direction r sin phi)
+    r_px = cfg.circle.radius_m * 1000.0 / pitch
+    d = centres - centres[0]
+    phi = np.arctan2(cfg.circle.direction * d[:, 1], r_px + d[:, 0])
+    law = cfg.circle.trajectory().angle(times)
+    print(f"phase: centre error {pos_err} px, phi {phi} rad, law {law} rad")
+    assert pos_err.max() < 0.3  # px
+    # 0.3 px along a 315 px radius is 1e-3 rad. Without the ramp (phi = omega t) the phase
+    # would be 0.005 rad (1.6 px) ahead: the tolerance tells the trapezoid from a step
+    assert np.abs(phi - law).max() < 0.3 / r_px  # rad
+    assert law[2] - 0.1 * 20.0 == pytest.approx(-0.005, abs=1e-12)  # rad: the ramp's lag
+    # the shipped direction (-1) moves the dots up the screen first (image v decreases)
+    assert d[1, 1] < -0.1 * r_px
+
+
+@needs_chromium
+def test_calibration_bar_matches_the_ruler_length(tmp_path):
+    cfg = page_for("positioning", calibrate=True)
+    with TargetServer(cfg.to_json(), "127.0.0.1", 0) as srv:
+        png = screenshot(f"{srv.url}?hud=0", tmp_path / "bar.png")
+    import cv2
+
+    img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+    row = img[SIZE[1] // 2]  # the bar lies across the centre row
+    dark = np.flatnonzero(row < 128)
+    length = dark.max() - dark.min() + 1
+    assert length == round(100.0 / cfg.pitch_mm[0])  # px, exactly: 100 mm at 0.27 mm/px
+    assert not (img[: SIZE[1] // 3] < 128).any()  # no dots while calibrating
+
+
+@needs_chromium
+def test_live_page_follows_the_posted_t0_and_reports_its_frames(tmp_path):
+    cfg = page_for("tracking")
+    with TargetServer(cfg.to_json(), "127.0.0.1", 0) as srv:
+        cmd = [*_chromium_args(tmp_path / "profile"), "--remote-debugging-port=0", srv.url]
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        )
+        try:
+
+            def wait_for(cond, what: str, limit_s: float = 60.0) -> None:
+                end = time.monotonic() + limit_s
+                while not cond():
+                    assert proc.poll() is None, "chromium exited"
+                    assert time.monotonic() < end, f"no {what} within {limit_s} s"
+                    time.sleep(0.2)
+
+            wait_for(lambda: srv.frame_summary().frames >= 30, "frames before the start")
+            t0 = time.time_ns() - 1_000_000_000  # the motion started 1 s ago
+            posted_ms = time.time() * 1000.0
+            start_target(srv.url, t0)
+            moving = lambda: [f for v in srv.frames().values() for f in v if f[1] != 0.0]  # noqa: E731
+            wait_for(lambda: len(moving()) >= 30, "moving frames")
+        finally:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=30)
+        frames = srv.frames()
+        summary = srv.frame_summary()
+    (session,) = frames.values()
+    before = [f for f in session if f[0] < posted_ms]
+    after = [f for f in session if f[1] != 0.0]
+    assert len(before) >= 30 and all(f[1] == 0.0 for f in before)  # s: still until started
+    # every moving frame drew the phase of its own rAF time against the server's t0
+    phase_err = max(abs(f[1] - (f[0] - t0 / 1e6) / 1000.0) for f in after)
+    assert phase_err < 1e-6  # s
+    assert min(f[1] for f in after) > 1.0 - 0.05  # s: none drew a phase before the post
+    # the summary is of these frames (no assertion on the browser's speed)
+    iv = np.diff(sorted(f[0] for f in session))
+    assert summary.frames == len(session)
+    assert summary.p50_ms == pytest.approx(float(np.median(iv)), abs=1e-9)  # ms
+    assert summary.p99_ms == pytest.approx(float(np.percentile(iv, 99)), abs=1e-9)  # ms
+    print(summary.line())

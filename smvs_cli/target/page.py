@@ -31,7 +31,7 @@ canvas { position: fixed; left: 0; top: 0; }
 #hud { position: fixed; left: 8px; top: 6px; color: #b4b4b4; font: 13px sans-serif;
        line-height: 1.45; user-select: none; }
 #hud button, #hud input { color: #b4b4b4; background: #fff; border: 1px solid #d8d8d8;
-       font: 13px sans-serif; }
+       font: 13px sans-serif; accent-color: #d0d0d0; }
 #calib { display: none; }
 #probe { display: none; }
 </style></head>
