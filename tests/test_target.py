@@ -255,7 +255,10 @@ def test_server_module_imports_no_numpy_or_opencv():
         (["--bind", "localhost:1"], "--bind"),
         (["--port", "70000"], "--port"),
         (["--target", "[bold]x.yaml"], "[bold]x.yaml"),  # markup shown as typed
-        (["--task", "tracking", "--config", "configs/realtime/positioning.yaml"], "positioning"),
+        (
+            ["--task", "tracking", "--config", str(config_dir() / "realtime" / "positioning.yaml")],
+            "positioning",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, needle):
