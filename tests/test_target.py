@@ -267,6 +267,19 @@ def test_bad_input_is_one_line_and_exit_2(args, needle):
     assert needle in res.output and len(res.output.strip().splitlines()) == 1
 
 
+def test_a_port_in_use_is_one_line_and_exit_2():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        res = runner.invoke(app, ["target", "show", "--port", str(port)])
+    assert res.exit_code == 2
+    assert f"cannot serve on 127.0.0.1 port {port}" in res.output
+    assert len(res.output.strip().splitlines()) == 1
+
+
 def test_show_prints_the_url_serves_and_stops_cleanly_on_ctrl_c():
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1])
@@ -445,13 +458,18 @@ def test_live_page_follows_the_posted_t0_and_reports_its_frames(tmp_path):
         frames = srv.frames()
         summary = srv.frame_summary()
     (session,) = frames.values()
-    before = [f for f in session if f[0] < posted_ms]
-    after = [f for f in session if f[1] != 0.0]
-    assert len(before) >= 30 and all(f[1] == 0.0 for f in before)  # s: still until started
+    session.sort()
+    first_moving = next(i for i, f in enumerate(session) if f[1] != 0.0)
+    before, after = session[:first_moving], session[first_moving:]
+    # still until the page learned t0 (it polls /state), then every frame moves
+    assert len(before) >= 30 and all(f[1] != 0.0 for f in after)
+    assert all(f[0] < posted_ms + 5000.0 for f in before)  # ms: it learned t0 within 5 s
     # every moving frame drew the phase of its own rAF time against the server's t0
     phase_err = max(abs(f[1] - (f[0] - t0 / 1e6) / 1000.0) for f in after)
     assert phase_err < 1e-6  # s
-    assert min(f[1] for f in after) > 1.0 - 0.05  # s: none drew a phase before the post
+    # t0 is 1 s before the post: a phase below that (less a frame's lead of its callback)
+    # would be a frame that moved before the page could know t0
+    assert min(f[1] for f in after) > (posted_ms - t0 / 1e6) / 1000.0 - 0.2  # s
     # the summary is of these frames (no assertion on the browser's speed)
     iv = np.diff(sorted(f[0] for f in session))
     assert summary.frames == len(session)

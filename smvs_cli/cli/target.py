@@ -86,7 +86,7 @@ def show_cmd(
         server.start_thread()
         what = "static target" if page.circle is None else "circle, starts on POST /start or S"
         typer.echo(f"open {server.url} on the cell's monitor, full screen (F11); {what}")
-        if bind not in ("127.0.0.1", "::1"):
+        if not server.loopback:
             err_console.print(
                 f"warning: serving on {escape(bind)}: anyone who reaches it can start the target",
                 highlight=False,

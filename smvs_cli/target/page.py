@@ -52,7 +52,8 @@ canvas { position: fixed; left: 0; top: 0; }
 "use strict";
 const CFG = __CONFIG__;
 const Q = new URLSearchParams(location.search);
-const FROZEN = Q.has("t") ? Number(Q.get("t")) : null;
+const FROZEN = Q.has("t") && Q.get("t") !== "" && isFinite(Number(Q.get("t")))
+  ? Number(Q.get("t")) : null;
 const SESSION = Math.random().toString(36).slice(2) + Date.now().toString(36);
 const canvas = document.getElementById("screen");
 const g = canvas.getContext("2d");

@@ -184,9 +184,17 @@ class TargetServer:
         cls = type("_Server", (_HTTPServer,), {})
         if addr.version == 6:
             cls.address_family = socket.AF_INET6
-        self._httpd = cls((bind, port), _Handler)
+        try:
+            self._httpd = cls((bind, port), _Handler)
+        except OSError as exc:
+            raise OSError(f"cannot serve on {bind} port {port}: {exc.strerror or exc}") from None
         self._httpd.target = self
         self._thread: threading.Thread | None = None
+
+    @property
+    def loopback(self) -> bool:
+        """Only this machine can reach the server."""
+        return ipaddress.ip_address(self._httpd.server_address[0]).is_loopback
 
     @property
     def url(self) -> str:
