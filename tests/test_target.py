@@ -165,7 +165,9 @@ def test_start_reset_and_the_client(server):
     t0 = time.time_ns() + 500_000_000
     st = start_target(server.url, t0)
     assert st["t0_unix_ns"] == t0 and st["started_by"] == "client"
-    assert target_status(server.url.rstrip("/"))["t0_unix_ms"] == pytest.approx(t0 / 1e6)
+    assert target_status(server.url.rstrip("/"))["t0_unix_ms"] == pytest.approx(
+        t0 / 1e6, abs=1e-3
+    )  # ms
     assert reset_target(server.url)["t0_unix_ns"] is None
     code, st = _post_raw(server.url + "start", b"")  # the page's button: now
     assert code == 200 and st["started_by"] == "page"
@@ -382,10 +384,11 @@ def test_static_dots_in_a_screenshot_at_their_physical_spacing(tmp_path):
     want = dot_positions_px(cfg, 0.0, SIZE, cfg.pitch_mm)
     err = np.hypot(*(dots - want).T)
     print(f"static: dot position error max {err.max():.3f} px")
-    assert err.max() < 1.0  # px
+    # px: the brief asks for 1 px; a half-pixel slip of the pixel-centre convention fails
+    assert err.max() < 0.25
     side = np.hypot(*(dots - np.roll(dots, -1, axis=0)).T)
     print(f"static: sides {side} px, want {170 / pitch:.3f}")
-    assert np.abs(side - 170.0 / pitch).max() < 1.0  # px: the 0.17 m square's sides
+    assert np.abs(side - 170.0 / pitch).max() < 0.25  # px: the 0.17 m square's sides
 
 
 @needs_chromium
