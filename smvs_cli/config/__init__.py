@@ -308,13 +308,22 @@ def load_robot(name_or_path: str | Path = "kr6r900sixx") -> RobotConfig:
 
 
 def load_camera(name_or_path: str | Path = "sim") -> CameraConfig:
+    """A shipped camera name or a camera file: our YAML, an OpenCV calibration file (YAML or
+    XML, ``cv2.FileStorage``) or a ROS camera_info YAML (see ``smvs_cli.vision.camera``)."""
+    from ..vision import camera as calib  # the foreign formats; OpenCV only for OpenCV files
+
+    p = Path(name_or_path)
+    if p.suffix.lower() == ".xml" and not p.is_file():
+        raise ConfigError(f"{p}: no such camera or calibration file")
     path = resolve_config_path(name_or_path, "camera")
-    cfg = from_mapping(CameraConfig, load_yaml(path), f"{path}:")
+    if calib.file_kind(path) == "opencv":
+        return calib.load_opencv_calibration(path)
+    data = load_yaml(path)
+    if calib.file_kind(path, data) == "ros":
+        return calib.load_ros_camera_info(path, data)
+    cfg = from_mapping(CameraConfig, data, f"{path}:")
     _check_len(f"{path}: cMe", cfg.cMe, 6)
-    for key in ("fx_px", "fy_px"):
-        if getattr(cfg, key) <= 0:
-            raise ConfigError(f"{path}: {key} must be > 0, got {getattr(cfg, key)}")
-    return cfg
+    return calib.check_camera(cfg, path)
 
 
 def load_target(name_or_path: str | Path = "sim_square") -> TargetConfig:

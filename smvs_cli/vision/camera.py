@@ -1,30 +1,67 @@
-"""Camera intrinsics for vision: from our camera config or from an OpenCV calibration file.
+"""Camera intrinsics: a shipped camera, our camera YAML, OpenCV calibration output, ROS camera_info.
 
-``load_intrinsics(name_or_path)`` accepts a shipped camera name (``webcam``), one of our camera
-YAML files, or an OpenCV calibration file (``cv2.FileStorage`` YAML starting ``%YAML:1.0``, or
-XML) with ``camera_matrix`` (3x3) and ``distortion_coefficients`` (4, 5, 8, 12 or 14 values),
-and ``image_width`` / ``image_height`` when present.
+``load_intrinsics(name_or_path)`` (and ``smvs_cli.config.load_camera``, which dispatches here for
+the foreign formats) accepts:
+
+- a shipped camera name (``webcam``) or one of our camera YAML files (``fx_px``, ``cMe``, ...);
+- an OpenCV calibration file (``cv2.FileStorage``: YAML with a ``%YAML:1.0`` or ``%YAML 1.2``
+  header, or XML) with ``camera_matrix`` (3x3) and ``distortion_coefficients`` (4, 5, 8, 12 or 14
+  values), ``image_width`` / ``image_height`` when present; also the OpenCV 2.4 tutorial's keys
+  ``Camera_Matrix``, ``Distortion_Coefficients``, ``image_Width``, ``image_Height``; an optional
+  ``cMe`` (1x6, compact notation, as ``smvs vision calibrate`` / ``handeye`` write it);
+- a ROS ``camera_info`` YAML (camera_calibration_parsers: ``image_width``, ``image_height``,
+  ``camera_name``, ``camera_matrix`` {rows, cols, data}, ``distortion_model`` ``plumb_bob`` (5
+  coefficients) or ``rational_polynomial`` (8), ``distortion_coefficients``,
+  ``rectification_matrix``, ``projection_matrix``). The raw image's K and D are used (the
+  tracker works on raw images); R and P are checked for shape only.
+
+The fisheye (equidistant) lens model (``fisheye_model: 1`` in OpenCV output, ``distortion_model:
+equidistant`` in ROS) is refused with an error naming the file and the model: the pose
+estimator and the renderer model the pinhole camera with OpenCV's radial-tangential (plumb-bob /
+rational) distortion only, and reading fisheye coefficients as plumb-bob would be silently wrong.
+
+Every error is a ``ConfigError`` that names the file and the key.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ..config import CameraConfig, ConfigError, load_camera
+from ..config import CameraConfig, ConfigError
 from ..core.spatial import Array
 
 __all__ = [
+    "DIST_LENGTHS",
+    "MAX_IMAGE_SIDE_PX",
     "camera_matrix",
+    "check_camera",
     "dist_coeffs",
+    "file_kind",
     "has_distortion",
     "load_intrinsics",
     "load_opencv_calibration",
+    "load_ros_camera_info",
 ]
 
-_DIST_LENGTHS = (4, 5, 8, 12, 14)
+DIST_LENGTHS = (4, 5, 8, 12, 14)
+_DIST_LENGTHS = DIST_LENGTHS
+MAX_IMAGE_SIDE_PX = 16384
+ROS_MODELS = {"plumb_bob": (5,), "rational_polynomial": (8,)}
+ROS_KEYS = (
+    "image_width",
+    "image_height",
+    "camera_name",
+    "camera_matrix",
+    "distortion_model",
+    "distortion_coefficients",
+    "rectification_matrix",
+    "projection_matrix",
+)
 
 
 def camera_matrix(cam: CameraConfig) -> Array:
@@ -54,6 +91,174 @@ def _is_opencv_file(path: Path) -> bool:
     return head.lstrip().startswith(b"%YAML") or b"<opencv_storage>" in head
 
 
+def file_kind(path: Path, data: dict[str, Any] | None = None) -> str:
+    """``opencv`` (a cv2.FileStorage file), ``ros`` (camera_info YAML) or ``ours``."""
+    if _is_opencv_file(path):
+        return "opencv"
+    if data is not None and isinstance(data.get("camera_matrix"), dict):
+        return "ros"
+    return "ours"
+
+
+def check_camera(
+    cfg: CameraConfig, where: str | Path, keys: dict[str, str] | None = None
+) -> CameraConfig:
+    """Value checks shared by every format: focal lengths, image size, principal point,
+    distortion length and finiteness, cMe. ``where`` (the file) prefixes the errors; ``keys``
+    maps our field names to the file's keys (``width_px`` -> ``image_width``) for the message."""
+    w = str(where)
+    names = {**dict.fromkeys(("fx_px", "fy_px", "u0_px", "v0_px")), **(keys or {})}
+
+    def name(key: str) -> str:
+        return names.get(key) or key
+
+    for key in ("fx_px", "fy_px", "u0_px", "v0_px"):
+        val = getattr(cfg, key)
+        if not math.isfinite(val):
+            raise ConfigError(f"{w}: {name(key)}: must be finite, got {val}")
+    for key in ("fx_px", "fy_px"):
+        if not getattr(cfg, key) > 0:
+            raise ConfigError(f"{w}: {name(key)}: must be > 0, got {getattr(cfg, key)}")
+    for key in ("width_px", "height_px"):
+        val = getattr(cfg, key)
+        if not 0 < val <= MAX_IMAGE_SIDE_PX:
+            raise ConfigError(f"{w}: {name(key)}: must be in 1..{MAX_IMAGE_SIDE_PX}, got {val}")
+    if not (-0.5 <= cfg.u0_px <= cfg.width_px - 0.5 and -0.5 <= cfg.v0_px <= cfg.height_px - 0.5):
+        pp = "u0_px/v0_px" if name("u0_px") == "u0_px" else name("u0_px")
+        raise ConfigError(
+            f"{w}: {pp}: principal point ({cfg.u0_px}, {cfg.v0_px}) outside the "
+            f"{cfg.width_px}x{cfg.height_px} image"
+        )
+    if len(cfg.distortion) not in (0, *DIST_LENGTHS):
+        raise ConfigError(
+            f"{w}: distortion: expected 0, 4, 5, 8, 12 or 14 values, got {len(cfg.distortion)}"
+        )
+    if not all(math.isfinite(v) for v in cfg.distortion):
+        raise ConfigError(f"{w}: distortion: values must be finite, got {list(cfg.distortion)}")
+    if len(cfg.cMe) != 6:
+        raise ConfigError(f"{w}: cMe: expected 6 values, got {len(cfg.cMe)}")
+    if not all(math.isfinite(v) for v in cfg.cMe):
+        raise ConfigError(f"{w}: cMe: values must be finite, got {list(cfg.cMe)}")
+    return cfg
+
+
+def _intrinsics_from_K(
+    path: Path,
+    key: str,
+    K: Array,
+    dist: Array,
+    width: int,
+    height: int,
+    name: str,
+    cMe: Any,
+    keys: dict[str, str],
+) -> CameraConfig:
+    if not np.all(np.isfinite(K)):
+        raise ConfigError(f"{path}: {key}: values must be finite")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ConfigError(f"{path}: {key}: focal lengths must be finite and > 0")
+    off = (K[0, 1], K[1, 0], K[2, 0], K[2, 1], K[2, 2] - 1.0)
+    if any(abs(v) > 1e-9 for v in off):
+        raise ConfigError(f"{path}: {key}: skew / non-pinhole entries are not supported")
+    cfg = CameraConfig(
+        name=name,
+        fx_px=float(K[0, 0]),
+        fy_px=float(K[1, 1]),
+        u0_px=float(K[0, 2]),
+        v0_px=float(K[1, 2]),
+        width_px=width,
+        height_px=height,
+        distortion=tuple(float(v) for v in dist),
+        cMe=tuple(float(v) for v in cMe),
+    )
+    return check_camera(cfg, path, {"fx_px": key, "fy_px": key, "u0_px": key, "v0_px": key, **keys})
+
+
+# ----------------------------------------------------------------------------- OpenCV
+
+
+def _fs_node(fs: Any, *keys: str) -> tuple[str, Any]:
+    """The first non-empty node among ``keys`` (spellings of one key), and its name."""
+    for k in keys:
+        node = fs.getNode(k)
+        if not node.empty():
+            return k, node
+    return keys[0], None
+
+
+def _fs_mat(path: Path, key: str, node: Any) -> Array:
+    """A matrix node: ``!!opencv-matrix`` / XML ``type_id="opencv-matrix"``, a ROS-style map
+    {rows, cols, data}, or a plain sequence of numbers (1xN)."""
+    import cv2
+
+    if node.isMap() and node.getNode("dt").empty():
+        r, c, d = node.getNode("rows"), node.getNode("cols"), node.getNode("data")
+        if r.empty() or c.empty() or d.empty() or not d.isSeq():
+            raise ConfigError(f"{path}: {key}: expected a matrix (rows, cols, data)")
+        vals = [d.at(i).real() for i in range(d.size())]
+        return _reshape(path, key, int(r.real()), int(c.real()), vals)
+    if node.isSeq():
+        return np.array([[node.at(i).real() for i in range(node.size())]], dtype=float)
+    if not node.isMap():
+        raise ConfigError(f"{path}: {key}: expected a matrix, got a {_node_type(node)}")
+    try:
+        m = node.mat()
+    except cv2.error as exc:
+        msg = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        raise ConfigError(
+            f"{path}: {key}: not a readable matrix ({msg[-1] if msg else 'cv2.error'})"
+        ) from None
+    if m is None:
+        raise ConfigError(f"{path}: {key}: expected a matrix, got a {_node_type(node)}")
+    return np.asarray(m, dtype=float).reshape(m.shape[0], -1)
+
+
+def _node_type(node: Any) -> str:
+    if node.isString():
+        return f"string {node.string()!r}"
+    if node.isReal() or node.isInt():
+        return f"number {node.real()}"
+    return "non-matrix node"
+
+
+def _reshape(path: Path, key: str, rows: int, cols: int, vals: list[float]) -> Array:
+    if rows <= 0 or cols <= 0 or rows * cols != len(vals):
+        raise ConfigError(
+            f"{path}: {key}: rows x cols = {rows} x {cols} does not match the {len(vals)} "
+            "data values"
+        )
+    return np.asarray(vals, dtype=float).reshape(rows, cols)
+
+
+def _shape(m: Array) -> str:
+    return "x".join(str(s) for s in m.shape)
+
+
+def _check_K(path: Path, key: str, K: Array) -> Array:
+    if K.shape != (3, 3):
+        raise ConfigError(f"{path}: {key}: expected a 3x3 matrix, got {_shape(K)}")
+    return K
+
+
+def _check_dist(path: Path, key: str, d: Array, lengths: tuple[int, ...] = DIST_LENGTHS) -> Array:
+    if d.ndim != 2 or min(d.shape) != 1 or d.size not in lengths:
+        raise ConfigError(
+            f"{path}: {key}: expected a 1xN or Nx1 matrix with N in {lengths}, got {_shape(d)}"
+        )
+    if not np.all(np.isfinite(d)):
+        raise ConfigError(f"{path}: {key}: values must be finite")
+    return d.ravel()
+
+
+def _fs_int(path: Path, key: str, node: Any) -> int:
+    if not (node.isInt() or node.isReal()):
+        raise ConfigError(f"{path}: {key}: expected an integer, got a {_node_type(node)}")
+    v = node.real()
+    if not math.isfinite(v) or v != int(v):
+        raise ConfigError(f"{path}: {key}: expected an integer, got {v}")
+    return int(v)
+
+
 def load_opencv_calibration(path: str | Path, name: str | None = None) -> CameraConfig:
     """Read an OpenCV calibration file (``cv2.FileStorage``) into a ``CameraConfig``."""
     import cv2
@@ -71,61 +276,149 @@ def load_opencv_calibration(path: str | Path, name: str | None = None) -> Camera
     try:
         if not fs.isOpened():
             raise ConfigError(f"{path}: not a readable OpenCV calibration file")
-        K_node = fs.getNode("camera_matrix")
-        if K_node.empty():
+        fk, fnode = _fs_node(fs, "fisheye_model")
+        numeric = fnode is not None and (fnode.isInt() or fnode.isReal())
+        if fnode is not None and not (numeric and fnode.real() == 0):
+            raise ConfigError(
+                f"{path}: {fk}: the fisheye (equidistant) lens model is not supported (only the "
+                "pinhole model with plumb-bob / rational distortion); recalibrate without "
+                "cv2.fisheye"
+            )
+        kk, K_node = _fs_node(fs, "camera_matrix", "Camera_Matrix")
+        if K_node is None:
             raise ConfigError(f"{path}: camera_matrix: missing")
-        K = K_node.mat()
-        if K is None or K.shape != (3, 3):
-            shape = "none" if K is None else "x".join(str(s) for s in K.shape)
-            raise ConfigError(f"{path}: camera_matrix: expected a 3x3 matrix, got {shape}")
-        d_node = fs.getNode("distortion_coefficients")
-        if d_node.empty():
-            dist = np.zeros(5)
-        else:
-            d = d_node.mat()
-            if d is None or d.ndim != 2 or min(d.shape) != 1 or d.size not in _DIST_LENGTHS:
-                shape = "none" if d is None else "x".join(str(s) for s in d.shape)
-                raise ConfigError(
-                    f"{path}: distortion_coefficients: expected a 1xN or Nx1 matrix with N in "
-                    f"{_DIST_LENGTHS}, got {shape}"
-                )
-            dist = d.ravel().astype(float)
-        w_node, h_node = fs.getNode("image_width"), fs.getNode("image_height")
-        width = int(w_node.real()) if not w_node.empty() else round(2 * K[0, 2] + 1)
-        height = int(h_node.real()) if not h_node.empty() else round(2 * K[1, 2] + 1)
+        K = _check_K(path, kk, _fs_mat(path, kk, K_node))
+        dk, d_node = _fs_node(fs, "distortion_coefficients", "Distortion_Coefficients")
+        dist = np.zeros(5) if d_node is None else _check_dist(path, dk, _fs_mat(path, dk, d_node))
+        wk, w_node = _fs_node(fs, "image_width", "image_Width")
+        hk, h_node = _fs_node(fs, "image_height", "image_Height")
+        width = _fs_int(path, wk, w_node) if w_node is not None else None
+        height = _fs_int(path, hk, h_node) if h_node is not None else None
+        ck, c_node = _fs_node(fs, "cMe")
+        cMe = np.zeros(6)
+        if c_node is not None:
+            cMe = _fs_mat(path, ck, c_node).ravel()
+            if cMe.size != 6:
+                raise ConfigError(f"{path}: cMe: expected 6 values, got {cMe.size}")
     finally:
         fs.release()
-    K = K.astype(float)
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ConfigError(f"{path}: camera_matrix: focal lengths must be finite and > 0")
-    if abs(K[0, 1]) > 1e-9 or abs(K[1, 0]) > 1e-9 or abs(K[2, 0]) > 1e-9 or abs(K[2, 1]) > 1e-9:
-        raise ConfigError(f"{path}: camera_matrix: skew / non-pinhole entries are not supported")
-    if width <= 0 or height <= 0:
-        raise ConfigError(f"{path}: image_width/image_height must be > 0")
-    return CameraConfig(
-        name=name or path.stem,
-        fx_px=float(K[0, 0]),
-        fy_px=float(K[1, 1]),
-        u0_px=float(K[0, 2]),
-        v0_px=float(K[1, 2]),
-        width_px=width,
-        height_px=height,
-        distortion=tuple(float(v) for v in dist),
+    if not np.all(np.isfinite(K)):
+        raise ConfigError(f"{path}: {kk}: values must be finite")
+    # without image_width/height: the principal point is taken as the image centre
+    if width is None:
+        width = round(2 * K[0, 2] + 1)
+    if height is None:
+        height = round(2 * K[1, 2] + 1)
+    keys = {"width_px": wk, "height_px": hk, "distortion": dk}
+    return _intrinsics_from_K(path, kk, K, dist, width, height, name or path.stem, cMe, keys)
+
+
+# ----------------------------------------------------------------------------- ROS
+
+
+def _ros_mat(path: Path, data: dict[str, Any], key: str, shape: tuple[int, int] | None) -> Array:
+    """A {rows, cols, data} matrix of ``shape``, or (``shape`` None) a 1xN or Nx1 vector."""
+    node = data[key]
+    if not isinstance(node, dict):
+        raise ConfigError(f"{path}: {key}: expected a mapping with rows, cols, data")
+    unknown = sorted(set(node) - {"rows", "cols", "data"})
+    if unknown:
+        raise ConfigError(f"{path}: {key}: unknown key {unknown[0]!r} (expected rows, cols, data)")
+    for k in ("rows", "cols", "data"):
+        if k not in node:
+            raise ConfigError(f"{path}: {key}.{k}: missing")
+    rows, cols, vals = node["rows"], node["cols"], node["data"]
+    for k, v in (("rows", rows), ("cols", cols)):
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{path}: {key}.{k}: expected an integer, got {v!r}")
+    if not isinstance(vals, list):
+        raise ConfigError(f"{path}: {key}.data: expected a list of numbers, got {vals!r}")
+    for i, v in enumerate(vals):
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ConfigError(f"{path}: {key}.data[{i}]: expected a number, got {v!r}")
+        if not math.isfinite(float(v)):
+            raise ConfigError(f"{path}: {key}.data[{i}]: must be finite, got {v!r}")
+    if shape is None and 1 not in (rows, cols):
+        raise ConfigError(f"{path}: {key}: expected 1xN or Nx1, got rows: {rows}, cols: {cols}")
+    if shape is not None and (rows, cols) != shape:
+        raise ConfigError(
+            f"{path}: {key}: expected {shape[0]}x{shape[1]}, got rows: {rows}, cols: {cols}"
+        )
+    return _reshape(path, key, rows, cols, [float(v) for v in vals])
+
+
+def load_ros_camera_info(
+    path: str | Path, data: dict[str, Any] | None = None, name: str | None = None
+) -> CameraConfig:
+    """Read a ROS camera_info YAML (camera_calibration_parsers) into a ``CameraConfig``."""
+    from ..config import load_yaml
+
+    path = Path(path)
+    if data is None:
+        data = load_yaml(path)
+    unknown = sorted(set(data) - set(ROS_KEYS))
+    if unknown:
+        raise ConfigError(
+            f"{path}: unknown key {unknown[0]!r} (a ROS camera_info file has: "
+            f"{', '.join(ROS_KEYS)})"
+        )
+    for key in ("image_width", "image_height", "camera_matrix"):
+        if key not in data:
+            raise ConfigError(f"{path}: {key}: missing")
+    for key in ("image_width", "image_height"):
+        v = data[key]
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{path}: {key}: expected an integer, got {v!r}")
+    K = _ros_mat(path, data, "camera_matrix", (3, 3))
+    model = data.get("distortion_model", "plumb_bob")
+    if model in ("equidistant", "fisheye"):
+        raise ConfigError(
+            f"{path}: distortion_model: {model!r} (fisheye) is not supported (only the pinhole "
+            "model with plumb_bob / rational_polynomial distortion)"
+        )
+    if model not in ROS_MODELS:
+        raise ConfigError(
+            f"{path}: distortion_model: unknown model {model!r} (one of {', '.join(ROS_MODELS)})"
+        )
+    dist = np.zeros(5)
+    dk = "distortion_coefficients"
+    if "distortion_coefficients" in data:
+        d = _ros_mat(path, data, "distortion_coefficients", None)
+        if d.size not in ROS_MODELS[model]:
+            raise ConfigError(
+                f"{path}: distortion_coefficients: {model} needs {ROS_MODELS[model][0]} values, "
+                f"got {d.size}"
+            )
+        dist = d.ravel()
+    if "rectification_matrix" in data:
+        _ros_mat(path, data, "rectification_matrix", (3, 3))
+    if "projection_matrix" in data:
+        _ros_mat(path, data, "projection_matrix", (3, 4))
+    cam_name = data.get("camera_name")
+    if cam_name is not None and not isinstance(cam_name, str):
+        cam_name = str(cam_name)
+    return _intrinsics_from_K(
+        path,
+        "camera_matrix",
+        K,
+        dist,
+        data["image_width"],
+        data["image_height"],
+        name or cam_name or path.stem,
+        np.zeros(6),
+        {"width_px": "image_width", "height_px": "image_height", "distortion": dk},
     )
 
 
+# ----------------------------------------------------------------------------- any
+
+
 def load_intrinsics(name_or_path: str | Path = "webcam") -> CameraConfig:
-    """A shipped camera name, one of our camera YAML files, or an OpenCV calibration file."""
+    """A shipped camera name, one of our camera YAML files, an OpenCV calibration file or a
+    ROS camera_info YAML (see the module docstring)."""
+    from ..config import load_camera
+
     p = Path(name_or_path)
     if p.suffix.lower() in (".xml", ".yml", ".yaml") and not p.is_file():
         raise ConfigError(f"{p}: no such camera or calibration file")
-    if p.is_file() and _is_opencv_file(p):
-        cfg = load_opencv_calibration(p)
-    else:
-        cfg = load_camera(name_or_path)
-    if len(cfg.distortion) not in (0, *_DIST_LENGTHS):
-        raise ConfigError(
-            f"{name_or_path}: distortion: expected 0, 4, 5, 8, 12 or 14 values, "
-            f"got {len(cfg.distortion)}"
-        )
-    return dataclasses.replace(cfg)
+    return dataclasses.replace(load_camera(name_or_path))

@@ -1,0 +1,267 @@
+"""Camera files of every common kind: the same K and distortion in each gives the same camera;
+fisheye is refused (never read as plumb-bob); bad files give one line naming the file and key."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from smvs_cli.cli.main import app
+from smvs_cli.config import ConfigError, load_camera
+from smvs_cli.vision.camera import load_intrinsics
+
+K = np.array([[712.25, 0.0, 318.5], [0.0, 709.75, 243.25], [0.0, 0.0, 1.0]])
+D5 = np.array([-0.21, 0.071, 0.0012, -0.0007, -0.011])
+D8 = np.array([-0.21, 0.071, 0.0012, -0.0007, -0.011, 0.02, -0.003, 0.004])
+W, H = 640, 480
+
+runner = CliRunner()
+
+
+def _l(a) -> list[float]:
+    return [float(x) for x in np.ravel(a)]
+
+
+def _fs_write(path, keys: dict) -> None:
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for k, v in keys.items():
+        fs.write(k, v)
+    fs.release()
+
+
+def _ours(path, dist) -> None:
+    path.write_text(
+        f"name: ours\nfx_px: {K[0, 0]}\nfy_px: {K[1, 1]}\nu0_px: {K[0, 2]}\nv0_px: {K[1, 2]}\n"
+        f"width_px: {W}\nheight_px: {H}\ndistortion: {_l(dist)}\n"
+    )
+
+
+def _ros(path, dist, model="plumb_bob", **override) -> None:
+    """The camera_calibration_parsers layout (as its writeCalibrationYml emits it)."""
+    fields = {
+        "image_width": W,
+        "image_height": H,
+        "camera_name": "narrow_stereo",
+        "camera_matrix": f"\n  rows: 3\n  cols: 3\n  data: {_l(K.ravel())}",
+        "distortion_model": model,
+        "distortion_coefficients": f"\n  rows: 1\n  cols: {len(dist)}\n  data: {_l(dist)}",
+        "rectification_matrix": f"\n  rows: 3\n  cols: 3\n  data: {_l(np.eye(3).ravel())}",
+        "projection_matrix": "\n  rows: 3\n  cols: 4\n  data: "
+        f"{_l(np.hstack([K, np.zeros((3, 1))]).ravel())}",
+    }
+    fields.update(override)
+    path.write_text("".join(f"{k}: {v}\n" for k, v in fields.items()))
+
+
+def _opencv_yaml10(path, dist) -> None:
+    """What OpenCV 3/4 write: the %YAML:1.0 header (OpenCV 5 writes %YAML 1.2)."""
+    path.write_text(
+        "%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\n"
+        "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+        f"   data: {_l(K.ravel())}\n"
+        "distortion_coefficients: !!opencv-matrix\n"
+        f"   rows: {len(dist)}\n   cols: 1\n   dt: d\n   data: {_l(dist)}\n"
+    )
+
+
+def _all_formats(tmp_path, dist):
+    out = {}
+    out["ours"] = tmp_path / "ours.yaml"
+    _ours(out["ours"], dist)
+    out["opencv_yaml12"] = tmp_path / "cv.yml"  # written by cv2.FileStorage itself
+    _fs_write(
+        out["opencv_yaml12"],
+        {"image_width": W, "image_height": H, "camera_matrix": K, "distortion_coefficients": dist},
+    )
+    assert out["opencv_yaml12"].read_text().startswith("%YAML")
+    out["opencv_yaml10"] = tmp_path / "cv10.yml"
+    _opencv_yaml10(out["opencv_yaml10"], dist)
+    out["opencv_xml"] = tmp_path / "cv.xml"
+    _fs_write(
+        out["opencv_xml"],
+        {
+            "image_width": W,
+            "image_height": H,
+            "camera_matrix": K,
+            "distortion_coefficients": dist.reshape(-1, 1),
+        },
+    )
+    out["opencv24_tutorial"] = tmp_path / "out_camera_data.yml"
+    _fs_write(
+        out["opencv24_tutorial"],
+        {
+            "nrOfFrames": 14,
+            "image_Width": W,
+            "image_Height": H,
+            "board_Width": 9,
+            "board_Height": 6,
+            "square_Size": 25.0,
+            "Camera_Matrix": K,
+            "Distortion_Coefficients": dist.reshape(-1, 1),
+            "Avg_Reprojection_Error": 0.21,
+        },
+    )
+    out["ros"] = tmp_path / "ost.yaml"
+    _ros(out["ros"], dist, "plumb_bob" if len(dist) == 5 else "rational_polynomial")
+    return out
+
+
+@pytest.mark.parametrize("dist", [D5, D8], ids=["plumb_bob_5", "rational_8"])
+def test_every_format_gives_the_same_camera(tmp_path, dist) -> None:
+    files = _all_formats(tmp_path, dist)
+    for kind, path in files.items():
+        for loader in (load_camera, load_intrinsics):
+            cam = loader(path)
+            got = (cam.fx_px, cam.fy_px, cam.u0_px, cam.v0_px)
+            np.testing.assert_allclose(got, K[[0, 1, 0, 1], [0, 1, 2, 2]], rtol=0, atol=1e-12)
+            assert (cam.width_px, cam.height_px) == (W, H), kind
+            np.testing.assert_allclose(cam.distortion, dist, rtol=0, atol=1e-15, err_msg=kind)
+            assert cam.cMe == (0.0,) * 6, kind
+    assert load_camera(files["ros"]).name == "narrow_stereo"
+
+
+def test_rendering_and_detection_take_every_format(tmp_path) -> None:
+    files = _all_formats(tmp_path, D5)
+    png = tmp_path / "f.png"
+    pose = ["0.01", "-0.02", "0.55", "-0.2", "0.1", "0.05"]
+    for kind in ("ros", "opencv24_tutorial"):
+        res = runner.invoke(
+            app,
+            [
+                "vision",
+                "render",
+                "--target-pose",
+                *pose,
+                "--out",
+                str(png),
+                "--camera",
+                str(files[kind]),
+            ],
+        )
+        assert res.exit_code == 0, res.output
+        res = runner.invoke(app, ["vision", "detect", str(png), "--camera", str(files[kind])])
+        assert res.exit_code == 0 and " ok " in res.stdout, res.output
+
+
+def _one_line_error(args, *fragments) -> None:
+    res = runner.invoke(app, [str(a) for a in args])
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
+    for f in fragments:
+        assert f in lines[0], lines[0]
+
+
+def test_fisheye_is_refused_not_read_as_plumb_bob(tmp_path) -> None:
+    cv_fe = tmp_path / "fisheye.yml"
+    _fs_write(
+        cv_fe,
+        {
+            "image_width": W,
+            "image_height": H,
+            "camera_matrix": K,
+            "distortion_coefficients": D5[:4],
+            "fisheye_model": 1,
+        },
+    )
+    ros_fe = tmp_path / "fisheye_ros.yaml"
+    _ros(ros_fe, D5[:4], "equidistant")
+    for path, frag in ((cv_fe, "fisheye_model"), (ros_fe, "equidistant")):
+        with pytest.raises(ConfigError, match=frag):
+            load_camera(path)
+        _one_line_error(
+            [
+                "vision",
+                "render",
+                "--target-pose",
+                0,
+                0,
+                0.5,
+                0,
+                0,
+                0,
+                "--out",
+                tmp_path / "f.png",
+                "--camera",
+                path,
+            ],
+            path.name,
+            frag,
+            "fisheye",
+        )
+    # fisheye_model: 0 is the pinhole model
+    _fs_write(cv_fe, {"camera_matrix": K, "distortion_coefficients": D5, "fisheye_model": 0})
+    assert load_camera(cv_fe).distortion == pytest.approx(tuple(D5))
+
+
+def _bad_files(tmp_path):
+    """(file, fragments of the message) for each bad file."""
+    bad = []
+    p = tmp_path / "ros_rows2.yaml"
+    _ros(p, D5, camera_matrix=f"\n  rows: 2\n  cols: 3\n  data: {_l(K.ravel()[:6])}")
+    bad.append((p, ["camera_matrix", "3x3", "rows: 2"]))
+    p = tmp_path / "ros_trunc.yaml"
+    _ros(p, D5)
+    p.write_text(p.read_text()[:150])
+    bad.append((p, ["ros_trunc.yaml"]))
+    p = tmp_path / "ros_short.yaml"
+    _ros(p, D5, camera_matrix=f"\n  rows: 3\n  cols: 3\n  data: {_l(K.ravel()[:8])}")
+    bad.append((p, ["camera_matrix", "8 data values"]))
+    p = tmp_path / "ros_nan.yaml"
+    nan_k = "[.nan, 0, 318, 0, 709, 243, 0, 0, 1]"
+    _ros(p, D5, camera_matrix=f"\n  rows: 3\n  cols: 3\n  data: {nan_k}")
+    bad.append((p, ["camera_matrix.data[0]", "finite"]))
+    p = tmp_path / "ros_wide.yaml"
+    _ros(p, D5, image_width=100000)
+    bad.append((p, ["image_width", "100000"]))
+    p = tmp_path / "ros_d6.yaml"
+    _ros(p, np.zeros(6))
+    bad.append((p, ["distortion_coefficients", "plumb_bob needs 5"]))
+    p = tmp_path / "ros_model.yaml"
+    _ros(p, D5, "kannala_brandt")
+    bad.append((p, ["distortion_model", "kannala_brandt"]))
+    p = tmp_path / "cv_rows2.yml"
+    _fs_write(p, {"camera_matrix": K[:2], "distortion_coefficients": D5})
+    bad.append((p, ["camera_matrix", "3x3", "2x3"]))
+    p = tmp_path / "cv_trunc.yml"
+    _fs_write(p, {"image_width": W, "image_height": H, "camera_matrix": K})
+    p.write_text(p.read_text()[:-40])
+    bad.append((p, ["cv_trunc.yml"]))
+    p = tmp_path / "cv_nan.yml"
+    Kn = K.copy()
+    Kn[0, 2] = np.nan
+    _fs_write(p, {"camera_matrix": Kn})
+    bad.append((p, ["camera_matrix", "finite"]))
+    p = tmp_path / "cv_dnan.yml"
+    _fs_write(p, {"camera_matrix": K, "distortion_coefficients": np.array([np.nan, 0, 0, 0, 0])})
+    bad.append((p, ["distortion_coefficients", "finite"]))
+    p = tmp_path / "cv_wide.xml"
+    _fs_write(p, {"image_width": 100000, "image_height": H, "camera_matrix": K})
+    bad.append((p, ["image_width", "100000"]))
+    p = tmp_path / "cv_string.yml"
+    _fs_write(p, {"camera_matrix": "K"})
+    bad.append((p, ["camera_matrix", "string"]))
+    p = tmp_path / "ours_wide.yaml"
+    _ours(p, D5)
+    p.write_text(p.read_text().replace("width_px: 640", "width_px: 100000"))
+    bad.append((p, ["width_px", "100000"]))
+    p = tmp_path / "ours_pp.yaml"
+    _ours(p, D5)
+    p.write_text(p.read_text().replace("u0_px: 318.5", "u0_px: 3180.5"))
+    bad.append((p, ["principal point"]))
+    return bad
+
+
+def test_bad_files_give_one_clear_error(tmp_path) -> None:
+    png = tmp_path / "f.png"
+    cv2.imwrite(str(png), np.full((H, W), 200, np.uint8))
+    for path, frags in _bad_files(tmp_path):
+        with pytest.raises(ConfigError) as err:
+            load_camera(path)
+        msg = str(err.value)
+        assert str(path) in msg, msg
+        for f in frags:
+            assert f in msg, msg
+        _one_line_error(["vision", "detect", png, "--camera", path], path.name, *frags)
