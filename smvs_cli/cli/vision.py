@@ -140,3 +140,148 @@ def bench_cmd(
         )
     Console().print(table)
     typer.echo(f"full searches after the first frame: {result['full_searches_after_first_frame']}")
+
+
+Pose6 = tuple[float, float, float, float, float, float]
+
+
+def _write_summary(summary: object, dest: Path | None, force: bool) -> None:
+    """--summary-json: a file (no overwrite unless --force, atomic) or ``-`` for stdout."""
+    if dest is None:
+        return
+    if str(dest) == "-":
+        typer.echo(to_json(summary))
+        return
+    from ..vision.calibrate import atomic_output
+
+    atomic_output(dest, force, lambda tmp: tmp.write_text(to_json(summary) + "\n"))
+
+
+def _precheck_outputs(out: Path, summary_json: Path | None, force: bool) -> None:
+    from ..vision.calibrate import check_output
+
+    check_output(out, force, "--out")
+    if summary_json is not None and str(summary_json) != "-":
+        if summary_json.resolve() == out.resolve():
+            raise ValueError(f"--summary-json {summary_json}: the same file as --out")
+        check_output(summary_json, force, "--summary-json")
+
+
+@app.command("calibrate")
+def calibrate_cmd(
+    images: Annotated[
+        list[str],
+        typer.Argument(help="Images of the board, or folders of them.", show_default=False),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="Camera file to write (.yaml/.yml/.xml, OpenCV format).")
+    ],
+    pattern: Annotated[
+        str, typer.Option(help="Inner corners (circles) per row x per column, e.g. 9x6.")
+    ] = "9x6",
+    square_mm: Annotated[
+        float, typer.Option("--square-mm", help="Square size (circle spacing), mm.")
+    ] = 25.0,
+    circles: Annotated[
+        bool, typer.Option("--circles", help="A symmetric grid of dark circles.")
+    ] = False,
+    cme: Annotated[
+        Pose6 | None,
+        typer.Option(
+            "--cme",
+            help="cMe to store (flange pose in the camera frame, X Y Z A B C, m/rad); "
+            "default zeros (run `smvs vision handeye` for it).",
+        ),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
+    summary_json: Annotated[
+        Path | None,
+        typer.Option(
+            "--summary-json", help="Write the result and per-view errors as JSON (- = stdout)."
+        ),
+    ] = None,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Camera intrinsics (K, distortion) from views of a chessboard or circle grid.
+
+    At least 5 usable views of the board at varied tilts (+-20..40 deg about different axes,
+    anywhere in the image) are needed; too few, repeated or all-parallel views are refused with
+    the reason. Prints the RMS and per-view reprojection errors.
+    """
+    import dataclasses
+
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    from ..vision.boards import Board
+    from ..vision.calibrate import (
+        calibrate_images,
+        collect_images,
+        parse_pattern,
+        write_camera_file,
+    )
+
+    with user_errors():
+        cols, rows = parse_pattern(pattern)
+        if not (square_mm > 0 and square_mm < 1e4):
+            raise ValueError(f"--square-mm: must be > 0 (mm), got {square_mm}")
+        if out.suffix.lower() not in (".yml", ".yaml", ".xml"):
+            raise ValueError(f"--out {out}: use a .yaml, .yml or .xml file")
+        _precheck_outputs(out, summary_json, force)
+        board = Board(cols, rows, square_mm / 1000.0, circles)
+        paths = collect_images(images)
+        prog, update = with_progress(progress, "detecting", len(paths))
+        if prog is not None:
+            with prog:
+                result = calibrate_images(paths, board, update)
+        else:
+            result = calibrate_images(paths, board)
+        cam = dataclasses.replace(
+            result.camera, name=out.stem, cMe=tuple(cme) if cme is not None else (0.0,) * 6
+        )
+        extra = {
+            "avg_reprojection_error": result.rms_px,
+            "nr_of_frames": sum(1 for v in result.views if v["used"]),
+            "board_width": cols,
+            "board_height": rows,
+            "square_size": square_mm / 1000.0,
+        }
+        write_camera_file(out, cam, force, extra)
+        summary = {**result.summary(), "out": str(out), "cMe": list(cam.cMe)}
+        summary["pattern"] = {
+            "cols": cols,
+            "rows": rows,
+            "square_mm": square_mm,
+            "circles": circles,
+        }
+        _write_summary(summary, summary_json, force)
+    if summary_json is not None and str(summary_json) == "-":
+        return
+    table = Table(title=f"calibration views ({escape(pattern)}, {square_mm:g} mm)")
+    for col in ("image", "used", "reproj RMS px", "tilt deg", "note"):
+        table.add_column(col, justify="left" if col in ("image", "note") else "right")
+    for v in result.views:
+        table.add_row(
+            escape(Path(v["image"]).name),
+            "yes" if v["used"] else "no",
+            f"{v['rms_px']:.3f}" if "rms_px" in v else "",
+            f"{v['tilt_deg']:.1f}" if "tilt_deg" in v else "",
+            escape(v.get("reason", "")),
+        )
+    con = Console()
+    con.print(table)
+    c = result.camera
+    con.print(
+        f"fx {c.fx_px:.3f} (+-{result.std_fx_px:.3f})  fy {c.fy_px:.3f} (+-{result.std_fy_px:.3f})"
+        f"  u0 {c.u0_px:.3f} (+-{result.std_u0_px:.3f})  v0 {c.v0_px:.3f} "
+        f"(+-{result.std_v0_px:.3f}) px",
+        highlight=False,
+    )
+    con.print("distortion " + " ".join(f"{d:.6g}" for d in c.distortion), highlight=False)
+    con.print(
+        f"RMS reprojection error {result.rms_px:.4f} px over {summary['views_used']} views; "
+        f"board orientations spread {result.tilt_spread_deg:.1f} deg",
+        highlight=False,
+    )
+    con.print(f"wrote {escape(str(out))}", highlight=False)
