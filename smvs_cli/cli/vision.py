@@ -285,3 +285,117 @@ def calibrate_cmd(
         highlight=False,
     )
     con.print(f"wrote {escape(str(out))}", highlight=False)
+
+
+@app.command("handeye")
+def handeye_cmd(
+    pairs: Annotated[
+        Path,
+        typer.Argument(
+            help="Pairs file: YAML ({q_unit, pairs: [{q, cMo}]}) or CSV (q1..q6, x y z alpha "
+            "gamma theta), or an smvs bag (.mcap).",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[
+        Path,
+        typer.Option("--out", help="Camera file to write with the new cMe (.yaml/.yml/.xml)."),
+    ],
+    camera: CameraOpt = "webcam",
+    target: TargetOpt = "screen_square",
+    robot: Annotated[str, typer.Option(help="Robot: shipped name or YAML path.")] = "kr6r900sixx",
+    method: Annotated[
+        str,
+        typer.Option(help="cv2.calibrateHandEye method: tsai, park, horaud, andreff, daniilidis."),
+    ] = "tsai",
+    q_unit: Annotated[
+        str | None, typer.Option("--q-unit", help="Joint unit of the pairs: rad or deg.")
+    ] = None,
+    refine: Annotated[
+        bool,
+        typer.Option(
+            help="Refine OpenCV's solution by least squares over all pairs (0.2 mm ~ 1 mrad)."
+        ),
+    ] = True,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
+    summary_json: Annotated[
+        Path | None,
+        typer.Option("--summary-json", help="Write cMe and the residuals as JSON (- = stdout)."),
+    ] = None,
+) -> None:
+    """cMe (the flange pose in the camera frame, as the camera config's cMe) from pairs of
+    joint positions (flange pose by forward kinematics) and target poses in the camera (cMo).
+
+    The target stays fixed while the robot moves to 10-20 poses, rotating about at least two
+    different axes. Pure translations and rotations about one axis are refused. Writes the
+    camera (intrinsics of --camera) with the new cMe; prints the AX = XB residual per motion and
+    the scatter of the target pose in the base per pair.
+    """
+    import dataclasses
+
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
+
+    from ..config import load_robot
+    from ..core.robot import RobotModel, fk
+    from ..core.spatial import matrix_to_compact
+    from ..vision.calibrate import write_camera_file
+    from ..vision.camera import load_intrinsics
+    from ..vision.handeye import METHODS, load_pairs, solve_handeye
+
+    with user_errors():
+        if method not in METHODS:
+            raise ValueError(f"--method: unknown method {method!r} (one of {', '.join(METHODS)})")
+        if q_unit is not None and q_unit not in ("rad", "deg"):
+            raise ValueError(f"--q-unit: must be rad or deg, got {q_unit!r}")
+        if out.suffix.lower() not in (".yml", ".yaml", ".xml"):
+            raise ValueError(f"--out {out}: use a .yaml, .yml or .xml file")
+        _precheck_outputs(out, summary_json, force)
+        cam = load_intrinsics(camera)
+        model = RobotModel.from_config(load_robot(robot))
+        if pairs.suffix.lower() == ".mcap":
+            from ..config import load_target
+            from ..vision.handeye import pairs_from_bag
+
+            q, cMo, info = pairs_from_bag(pairs, cam, load_target(target))
+        else:
+            q, cMo = load_pairs(pairs, q_unit)
+            info = {}
+        res = solve_handeye(fk(model, q), cMo, method, refine)
+        cMe = tuple(float(v) for v in matrix_to_compact(res.cMe))
+        new = dataclasses.replace(cam, name=out.stem, cMe=cMe)
+        write_camera_file(out, new, force)
+        summary = {**res.summary(), **info, "out": str(out), "camera": str(camera)}
+        _write_summary(summary, summary_json, force)
+    if summary_json is not None and str(summary_json) == "-":
+        return
+    con = Console()
+    table = Table(title=f"hand-eye residuals ({method}{', refined' if refine else ''})")
+    for col in ("pair", "AX=XB rot mrad", "AX=XB trans mm", "F_M_O rot mrad", "F_M_O trans mm"):
+        table.add_column(col, justify="right")
+    for i in range(len(res.pair_rot_mrad)):
+        a = f"{res.motion_rot_mrad[i - 1]:.3f}" if i else ""
+        b = f"{res.motion_trans_mm[i - 1]:.3f}" if i else ""
+        table.add_row(str(i), a, b, f"{res.pair_rot_mrad[i]:.3f}", f"{res.pair_trans_mm[i]:.3f}")
+    con.print(table)
+    con.print(
+        "AX=XB: the motion from the previous pair; F_M_O: the pair's target pose in the base "
+        "against the mean",
+        highlight=False,
+    )
+    s = res.summary()
+    con.print(
+        f"AX=XB RMS {s['motion_residual']['rot_mrad']['rms']:.3f} mrad "
+        f"{s['motion_residual']['trans_mm']['rms']:.3f} mm; rotation axes spread "
+        f"{res.axis_spread_deg:.1f} deg, largest relative rotation {res.max_rotation_deg:.1f} deg",
+        highlight=False,
+    )
+    con.print(
+        "cMe " + " ".join(f"{v:.6f}" for v in cMe) + "  (flange in camera, m/rad)", highlight=False
+    )
+    eMc = matrix_to_compact(np.linalg.inv(res.cMe))
+    con.print("eMc " + " ".join(f"{v:.6f}" for v in eMc) + "  (camera in flange)", highlight=False)
+    from rich.markup import escape
+
+    con.print(f"wrote {escape(str(out))}", highlight=False)

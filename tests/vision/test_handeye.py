@@ -1,0 +1,222 @@
+"""``smvs vision handeye``: cMe from synthetic pairs at a known cMe, and degenerate motions."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from smvs_cli.cli.main import app
+from smvs_cli.config import load_camera, load_robot
+from smvs_cli.core.robot import RobotModel, fk, fk_chain, flange_jacobian
+from smvs_cli.core.spatial import (
+    compact_to_matrix,
+    homogeneous,
+    inv_se3,
+    matrix_to_compact,
+    rot_z,
+    thetau_from_rotation,
+    thetau_to_rotation,
+)
+from smvs_cli.vision.handeye import METHODS, HandEyeError, solve_handeye
+
+runner = CliRunner()
+ROBOT = RobotModel.from_config(load_robot())
+Q0 = np.array([0.0, -0.82, 0.79, -0.35, -1.57, -2.09])  # the positioning task's start
+
+
+def run(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def _ik(T, q):
+    """Joint positions reaching flange pose T (Gauss-Newton from q), or None."""
+    for _ in range(200):
+        fr = fk_chain(ROBOT, q)
+        d = inv_se3(fr[6]) @ T
+        e = np.concatenate([d[:3, 3], thetau_from_rotation(d[:3, :3])])
+        if np.linalg.norm(e) < 1e-13:
+            break
+        dq = np.linalg.lstsq(flange_jacobian(fr), e, rcond=None)[0]
+        q = q + dq * min(1.0, 0.1 / np.linalg.norm(dq))
+    ok = np.linalg.norm(e) < 1e-10 and np.all((q > ROBOT.q_min_rad) & (q < ROBOT.q_max_rad))
+    return q if ok else None
+
+
+def synthetic_pairs(cMe, n=20, seed=0, sigma_m=0.2e-3, sigma_rad=1e-3):
+    """``n`` poses looking at a fixed target from 0.45-0.6 m, tilted 10-30 deg about random
+    axes, rolled +-40 deg; q by inverse kinematics; cMo with Gaussian noise per axis."""
+    rng = np.random.default_rng(seed)
+    eMc = inv_se3(cMe)
+    F_M_O = fk(ROBOT, Q0) @ eMc @ compact_to_matrix([0, 0, 0.5, 0, 0, 0])
+    qs, cMos = [], []
+    while len(qs) < n:
+        phi, tilt = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(10, 30))
+        R = thetau_to_rotation(tilt * np.array([np.cos(phi), np.sin(phi), 0.0]))
+        R = R @ rot_z(np.radians(rng.uniform(-40, 40)))
+        t = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.45, 0.6)])
+        cMo = homogeneous(R, t)
+        q = _ik(F_M_O @ inv_se3(cMo) @ cMe, Q0)
+        if q is not None:
+            qs.append(q)
+            cMos.append(cMo)
+    q, cMo = np.array(qs), np.array(cMos)
+    np.testing.assert_allclose(inv_se3(fk(ROBOT, q) @ eMc) @ F_M_O, cMo, atol=1e-9)
+    noise = homogeneous(
+        thetau_to_rotation(rng.normal(0, sigma_rad, (n, 3))), rng.normal(0, sigma_m, (n, 3))
+    )
+    return q, cMo @ noise
+
+
+def _err(cMe_est, cMe_true):
+    d = inv_se3(cMe_est) @ cMe_true
+    return np.linalg.norm(d[:3, 3]) * 1e3, np.linalg.norm(thetau_from_rotation(d[:3, :3])) * 1e3
+
+
+@pytest.fixture(scope="module")
+def cMe_true():
+    return compact_to_matrix(np.array(load_camera("webcam").cMe))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_handeye_recovers_cMe(method, cMe_true) -> None:
+    q, cMo = synthetic_pairs(cMe_true)
+    res = solve_handeye(fk(ROBOT, q), cMo, method)
+    mm, mrad = _err(res.cMe, cMe_true)
+    assert mm < 1.0 and mrad < 2.0  # mm, mrad: the issue's bound (noise 0.2 mm, 1 mrad)
+    mm0, mrad0 = _err(res.cMe_opencv, cMe_true)  # OpenCV's closed form alone
+    assert mm0 < 2.5 and mrad0 < 3.0  # mm, mrad
+    # residuals of the order of the noise: 0.2 mm and 1 mrad per axis, per pose
+    s = res.summary()
+    assert 0.05 < s["target_in_base_residual"]["trans_mm"]["rms"] < 1.5  # mm
+    assert 0.3 < s["motion_residual"]["rot_mrad"]["rms"] < 5.0  # mrad
+    assert len(s["motion_residual"]["per_motion"]) == 19
+    assert len(s["target_in_base_residual"]["per_pair"]) == 20
+
+
+def test_noise_free_pairs_are_exact(cMe_true) -> None:
+    q, cMo = synthetic_pairs(cMe_true, n=8, seed=3, sigma_m=0.0, sigma_rad=0.0)
+    res = solve_handeye(fk(ROBOT, q), cMo, "park")
+    mm, mrad = _err(res.cMe, cMe_true)
+    assert mm < 1e-6 and mrad < 1e-6  # mm, mrad
+    assert res.motion_trans_mm.max() < 1e-6  # mm
+
+
+def test_degenerate_motions_are_refused(cMe_true) -> None:
+    rng = np.random.default_rng(1)
+    E0 = fk(ROBOT, Q0)
+    cMo0 = compact_to_matrix([0, 0, 0.5, 0, 0, 0])
+    F_M_O = E0 @ inv_se3(cMe_true) @ cMo0
+
+    def pairs(E):
+        return E, inv_se3(E @ inv_se3(cMe_true)) @ F_M_O
+
+    shifts = rng.uniform(-0.05, 0.05, (10, 3))
+    E_trans = np.array([E0 @ homogeneous(np.eye(3), s) for s in shifts])  # pure translation
+    with pytest.raises(HandEyeError, match="pure translation"):
+        solve_handeye(*pairs(E_trans))
+    ang = rng.uniform(-0.5, 0.5, 10)
+    E_z = np.array([E0 @ homogeneous(rot_z(a), s) for a, s in zip(ang, shifts, strict=True)])
+    with pytest.raises(HandEyeError, match="one axis only"):
+        solve_handeye(*pairs(E_z))
+    with pytest.raises(HandEyeError, match="at least 5"):
+        solve_handeye(*pairs(E_z[:3]))
+
+
+def _write_yaml(path, q, cMo, unit="rad"):
+    qq = np.degrees(q) if unit == "deg" else q
+    data = {
+        "q_unit": unit,
+        "pairs": [
+            {"q": [float(v) for v in a], "cMo": [float(v) for v in matrix_to_compact(c)]}
+            for a, c in zip(qq, cMo, strict=True)
+        ],
+    }
+    path.write_text(yaml.safe_dump(data))
+
+
+def test_cli_yaml_and_csv(tmp_path, cMe_true) -> None:
+    q, cMo = synthetic_pairs(cMe_true, seed=4)
+    y = tmp_path / "pairs.yaml"
+    _write_yaml(y, q, cMo, "deg")
+    out = tmp_path / "cam.yaml"
+    res = run(
+        "vision",
+        "handeye",
+        y,
+        "--out",
+        out,
+        "--method",
+        "park",
+        "--summary-json",
+        tmp_path / "he.json",
+    )
+    assert res.exit_code == 0, res.output
+    assert "AX=XB" in res.stdout and "wrote" in res.stdout
+    cam = load_camera(out)
+    mm, mrad = _err(compact_to_matrix(np.array(cam.cMe)), cMe_true)
+    assert mm < 1.0 and mrad < 2.0  # mm, mrad
+    assert cam.fx_px == load_camera("webcam").fx_px  # the intrinsics of --camera
+    s = json.loads((tmp_path / "he.json").read_text())
+    np.testing.assert_allclose(s["cMe"], cam.cMe, atol=1e-12)
+    # the same pairs as CSV, joints in rad
+    c = tmp_path / "pairs.csv"
+    rows = ["q1,q2,q3,q4,q5,q6,x,y,z,alpha,gamma,theta"]
+    rows += [
+        ",".join(f"{v:.17g}" for v in (*a, *matrix_to_compact(b)))
+        for a, b in zip(q, cMo, strict=True)
+    ]
+    c.write_text("\n".join(rows) + "\n")
+    res = run("vision", "handeye", c, "--out", tmp_path / "cam2.yml", "--method", "park")
+    assert res.exit_code == 0, res.output
+    np.testing.assert_allclose(load_camera(tmp_path / "cam2.yml").cMe, cam.cMe, atol=1e-9)
+    # no overwrite without --force
+    before = out.read_bytes()
+    res = run("vision", "handeye", y, "--out", out)
+    assert res.exit_code == 2 and "exists" in res.stderr
+    assert out.read_bytes() == before
+    assert run("vision", "handeye", y, "--out", out, "--force").exit_code == 0
+
+
+def _one_line(res, *frags):
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
+    for f in frags:
+        assert f in lines[0], lines[0]
+
+
+def test_cli_refusals(tmp_path, cMe_true) -> None:
+    q, cMo = synthetic_pairs(cMe_true, n=8, seed=5)
+    y = tmp_path / "pairs.yaml"
+    _write_yaml(y, q, cMo, "rad")
+    out = tmp_path / "cam.yaml"
+    # degrees read as radians: flange and camera rotations disagree
+    _one_line(run("vision", "handeye", y, "--out", out, "--q-unit", "deg"), "q_unit")
+    y2 = tmp_path / "pairs_nounit.yaml"
+    data = yaml.safe_load(y.read_text())
+    data.pop("q_unit")
+    for p in data["pairs"]:
+        p["q"] = [float(np.degrees(v)) for v in p["q"]]
+    y2.write_text(yaml.safe_dump(data))
+    _one_line(run("vision", "handeye", y2, "--out", out), "rotations disagree", "rad/deg")
+    # only joint 6 moves: rotations about one axis
+    qz = np.repeat(Q0[None], 8, axis=0)
+    qz[:, 5] += np.linspace(-0.5, 0.5, 8)
+    F_M_O = fk(ROBOT, Q0) @ inv_se3(cMe_true) @ compact_to_matrix([0, 0, 0.5, 0, 0, 0])
+    cz = inv_se3(fk(ROBOT, qz) @ inv_se3(cMe_true)) @ F_M_O
+    y3 = tmp_path / "pairs_a6.yaml"
+    _write_yaml(y3, qz, cz)
+    _one_line(run("vision", "handeye", y3, "--out", out), "one axis only")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("pairs:\n  - {q: [1, 2, 3], cMo: [0, 0, 0.5, 0, 0, 0]}\n")
+    _one_line(run("vision", "handeye", bad, "--out", out), "bad.yaml", "pairs[0].q")
+    _one_line(run("vision", "handeye", y, "--out", out, "--method", "nope"), "--method")
+    bad_csv = tmp_path / "bad.csv"
+    bad_csv.write_text("q1,q2\n1,2\n")
+    _one_line(run("vision", "handeye", bad_csv, "--out", out), "bad.csv", "missing column")
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
