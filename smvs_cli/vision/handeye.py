@@ -50,6 +50,7 @@ __all__ = [
     "HandEyeResult",
     "check_motions",
     "load_pairs",
+    "pairs_from_bag",
     "refine_handeye",
     "solve_handeye",
 ]
@@ -343,3 +344,72 @@ def load_pairs(path: str | Path, q_unit: str | None = None) -> tuple[Array, Arra
         k = int(np.flatnonzero(cMo[:, 2, 3] <= 0)[0])
         raise ValueError(f"{path}: pair {k}: the target is behind the camera (cMo z <= 0)")
     return q, cMo
+
+
+MAX_REST_SPEED_RAD_S = 0.01
+MIN_STATION_STEP_RAD = 0.01
+
+
+def pairs_from_bag(
+    path: str | Path,
+    camera: Any,
+    target: Any,
+    max_speed_rad_s: float = MAX_REST_SPEED_RAD_S,
+    min_step_rad: float = MIN_STATION_STEP_RAD,
+) -> tuple[Array, Array, dict[str, Any]]:
+    """(q (n, 6) rad, cMo (n, 4, 4), info) from an smvs bag: ``/joint_states`` and the dots'
+    image points ``/camera/points``, whose pose in the camera is estimated with ``camera`` and
+    ``target`` (the tracker's PnP with the ellipse-centre correction: the points are taken as
+    measured dot centroids).
+
+    Only samples at rest are used (every joint speed below ``max_speed_rad_s``: no
+    camera-to-joint latency), grouped into stations (a new station when some joint moved by more
+    than ``min_step_rad`` from the station's first sample); per station, the joint positions and
+    the image points are averaged and the pose estimated once. Samples with lost points (nan)
+    are skipped.
+    """
+    from ..bag.reader import read_bag
+    from .pose import PoseEstimator
+
+    path = Path(path)
+    bag = read_bag(path, poses=True)
+    n = len(bag.q_rad)
+    if bag.points_u_px.shape[0] != n:
+        raise ValueError(
+            f"{path}: {bag.points_u_px.shape[0]} /camera/points messages but {n} /joint_states"
+        )
+    est = PoseEstimator(camera, target, max_reproj_px=float("inf"))
+    uv = np.stack([bag.points_u_px, bag.points_v_px], axis=-1)  # (n, P, 2)
+    if uv.shape[1] != len(est.points):
+        raise ValueError(
+            f"{path}: /camera/points has {uv.shape[1]} points, the target {len(est.points)}"
+        )
+    rest = np.all(np.abs(bag.qd_rad_s) < max_speed_rad_s, axis=1)
+    valid = rest & np.all(np.isfinite(uv), axis=(1, 2))
+    stations: list[list[int]] = []
+    for k in np.flatnonzero(valid):
+        if stations and np.abs(bag.q_rad[k] - bag.q_rad[stations[-1][0]]).max() <= min_step_rad:
+            stations[-1].append(int(k))
+        else:
+            stations.append([int(k)])
+    qs, poses, reproj = [], [], []
+    for st in stations:
+        res = est.estimate(uv[st].mean(axis=0))
+        if not np.isfinite(res.reproj_px) or res.cMo[2, 3] <= 0:
+            continue
+        qs.append(bag.q_rad[st].mean(axis=0))
+        poses.append(res.cMo)
+        reproj.append(res.reproj_px)
+    info = {
+        "bag": str(path),
+        "samples": n,
+        "samples_at_rest": int(rest.sum()),
+        "stations": len(qs),
+        "station_reproj_px_max": float(max(reproj)) if reproj else None,
+    }
+    if not qs:
+        raise ValueError(
+            f"{path}: no samples at rest with the target's points (joint speed < "
+            f"{max_speed_rad_s} rad/s, {int(rest.sum())} of {n} samples at rest)"
+        )
+    return np.array(qs), np.array(poses), info

@@ -220,3 +220,53 @@ def test_cli_refusals(tmp_path, cMe_true) -> None:
     _one_line(run("vision", "handeye", bad_csv, "--out", out), "bad.csv", "missing column")
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+SERVO_VECTORS = ("s", "s_ref", "e", "ed", "edd", "phi", "command", "command_integral", "qdd")
+
+
+def test_pairs_from_a_bag(tmp_path, cam, tgt, cMe_true) -> None:
+    """A bag of 12 stations (robot at rest, 3 samples each, then 2 moving samples between
+    stations): q from /joint_states, cMo estimated from /camera/points (exact dot centroids)."""
+    from smvs_cli.bag import schema
+    from smvs_cli.bag.writer import BagWriter
+    from smvs_cli.vision.camera import camera_matrix
+    from smvs_cli.vision.pose import disc_images
+
+    q, cMo = synthetic_pairs(cMe_true, n=12, seed=7, sigma_m=0.0, sigma_rad=0.0)
+    pts = np.asarray(tgt.points_m, dtype=float)
+    K = camera_matrix(cam)
+    bag = tmp_path / "he.mcap"
+    zero = np.zeros(6)
+    with BagWriter(bag) as w:
+        ch = {topic: w.add_topic(topic, msgtype) for topic, msgtype in schema.TOPICS.items()}
+        w.put(ch["/smvs/run"], 0, schema.run_info(0, "test", "test", "he", "{}", "{}"))
+        t = 1
+        for i in range(len(q)):
+            uv = disc_images(cMo[i], pts, 0.5 * tgt.dot_diameter_m, K).centers
+            samples = [(q[i], zero, uv)] * 3
+            if i + 1 < len(q):  # moving on to the next station: not at rest, not used
+                samples.append((0.5 * (q[i] + q[i + 1]), np.full(6, 0.3), uv + 5.0))
+            for qq, qd, p in samples:
+                w.put(ch["/joint_states"], t, schema.joint_state(t, qq, qd))
+                w.put(
+                    ch["/servo/state"],
+                    t,
+                    schema.servo_state(
+                        t,
+                        **dict.fromkeys(SERVO_VECTORS, zero),
+                        controller="none",
+                        jacobian="none",
+                        command_kind="none",
+                        u_plus=0.0,
+                    ),
+                )
+                w.put(ch["/camera/points"], t, schema.image_points(t, p[:, 0], p[:, 1]))
+                t += 100_000_000
+    out = tmp_path / "cam.yaml"
+    res = run("vision", "handeye", bag, "--out", out, "--summary-json", tmp_path / "s.json")
+    assert res.exit_code == 0, res.output
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["stations"] == 12 and s["samples"] == 12 * 3 + 11
+    mm, mrad = _err(compact_to_matrix(np.array(load_camera(out).cMe)), cMe_true)
+    assert mm < 0.1 and mrad < 0.5  # mm, mrad: only the PnP of exact centroids in between
