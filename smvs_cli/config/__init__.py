@@ -81,6 +81,9 @@ class CameraConfig:
     height_px: int
     distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
     cMe: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # plumb_bob: OpenCV's standard model (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]], so
+    # also ROS rational_polynomial); equidistant: cv2.fisheye (k1 k2 k3 k4)
+    distortion_model: str = "plumb_bob"
 
 
 @dataclasses.dataclass(frozen=True)

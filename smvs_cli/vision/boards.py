@@ -26,7 +26,14 @@ from numpy.typing import NDArray
 
 from ..config import CameraConfig
 from ..core.spatial import Array, homogeneous, thetau_to_rotation
-from .camera import camera_matrix, dist_coeffs, has_distortion
+from .camera import (
+    camera_matrix,
+    dist_coeffs,
+    has_distortion,
+    is_fisheye,
+    normalize_points,
+    project_points,
+)
 
 __all__ = ["Board", "BoardRenderer", "random_board_poses"]
 
@@ -67,10 +74,10 @@ class BoardRenderer:
         supersample: int = 4,
         levels: tuple[float, float, float] = (225.0, 35.0, 110.0),  # white, black, background
     ) -> None:
-        import cv2
 
         self.camera, self.board = camera, board
         self.K, self.dist = camera_matrix(camera), dist_coeffs(camera)
+        self.fisheye = is_fisheye(camera)
         self.levels = levels
         w, h, s = camera.width_px, camera.height_px, supersample
         self.shape, self.s = (h, w), s
@@ -79,13 +86,8 @@ class BoardRenderer:
         v = (np.arange(h)[:, None] + o[None, :]).ravel()  # (h s,)
         uu, vv = np.meshgrid(u, v)  # (h s, w s)
         if has_distortion(camera):
-            pts = np.stack([uu.ravel(), vv.ravel()], axis=-1).reshape(-1, 1, 2)
-            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-            if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
-                und = cv2.undistortPointsIter(pts, self.K, self.dist, None, None, crit)
-            else:  # OpenCV 5
-                und = cv2.undistortPoints(pts, self.K, self.dist, None, None, criteria=crit)
-            und = und.reshape((*uu.shape, 2))
+            pts = np.stack([uu.ravel(), vv.ravel()], axis=-1)
+            und = normalize_points(pts, self.K, self.dist, self.fisheye).reshape((*uu.shape, 2))
             self._mx, self._my = und[..., 0], und[..., 1]
         else:
             self._mx = (uu - self.K[0, 2]) / self.K[0, 0]
@@ -129,10 +131,7 @@ class BoardRenderer:
         import cv2
 
         rvec, _ = cv2.Rodrigues(np.asarray(cMb, dtype=float)[:3, :3])
-        uv, _ = cv2.projectPoints(
-            np.asarray(pts, dtype=float), rvec, cMb[:3, 3].copy(), self.K, self.dist
-        )
-        return uv.reshape(-1, 2)
+        return project_points(pts, rvec, cMb[:3, 3], self.K, self.dist, self.fisheye)
 
 
 def random_board_poses(

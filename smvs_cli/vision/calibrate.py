@@ -347,6 +347,8 @@ def write_camera_file(
             fs.write("image_height", int(camera.height_px))
             fs.write("camera_matrix", camera_matrix(camera))
             fs.write("distortion_coefficients", dist_coeffs(camera).reshape(1, -1))
+            if camera.distortion_model == "equidistant":
+                fs.write("fisheye_model", 1)
             fs.writeComment(CME_COMMENT)
             fs.write("cMe", np.asarray(camera.cMe, dtype=float).reshape(1, 6))
             for k, v in (extra or {}).items():

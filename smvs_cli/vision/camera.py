@@ -15,10 +15,12 @@ the foreign formats) accepts:
   ``rectification_matrix``, ``projection_matrix``). The raw image's K and D are used (the
   tracker works on raw images); R and P are checked for shape only.
 
-The fisheye (equidistant) lens model (``fisheye_model: 1`` in OpenCV output, ``distortion_model:
-equidistant`` in ROS) is refused with an error naming the file and the model: the pose
-estimator and the renderer model the pinhole camera with OpenCV's radial-tangential (plumb-bob /
-rational) distortion only, and reading fisheye coefficients as plumb-bob would be silently wrong.
+Two lens models (``CameraConfig.distortion_model``): ``plumb_bob``, OpenCV's standard model
+(4, 5, 8, 12 or 14 coefficients; ROS plumb_bob and rational_polynomial), and ``equidistant``,
+the fisheye model of ``cv2.fisheye`` (k1..k4; ``fisheye_model: 1`` in OpenCV output,
+``distortion_model: equidistant`` in ROS, ``distortion_model: equidistant`` in our YAML).
+``project_points`` and ``normalize_points`` project and back-project through either; the
+renderer and the pose estimator use them, so a fisheye camera is never read as plumb-bob.
 
 Every error is a ``ConfigError`` that names the file and the key.
 """
@@ -36,6 +38,7 @@ from ..config import CameraConfig, ConfigError
 from ..core.spatial import Array
 
 __all__ = [
+    "DISTORTION_MODELS",
     "DIST_LENGTHS",
     "MAX_IMAGE_SIDE_PX",
     "camera_matrix",
@@ -43,15 +46,19 @@ __all__ = [
     "dist_coeffs",
     "file_kind",
     "has_distortion",
+    "is_fisheye",
     "load_intrinsics",
     "load_opencv_calibration",
     "load_ros_camera_info",
+    "normalize_points",
+    "project_points",
 ]
 
 DIST_LENGTHS = (4, 5, 8, 12, 14)
 _DIST_LENGTHS = DIST_LENGTHS
 MAX_IMAGE_SIDE_PX = 16384
-ROS_MODELS = {"plumb_bob": (5,), "rational_polynomial": (8,)}
+DISTORTION_MODELS = ("plumb_bob", "equidistant")
+ROS_MODELS = {"plumb_bob": (5,), "rational_polynomial": (8,), "equidistant": (4,)}
 ROS_KEYS = (
     "image_width",
     "image_height",
@@ -78,7 +85,47 @@ def dist_coeffs(cam: CameraConfig) -> Array:
 
 
 def has_distortion(cam: CameraConfig) -> bool:
-    return bool(np.any(np.asarray(cam.distortion, dtype=float) != 0.0))
+    """True unless a plain pinhole: a fisheye lens maps r = f theta even with zero k1..k4."""
+    return is_fisheye(cam) or bool(np.any(np.asarray(cam.distortion, dtype=float) != 0.0))
+
+
+def is_fisheye(cam: CameraConfig) -> bool:
+    return cam.distortion_model == "equidistant"
+
+
+def project_points(
+    points: Array, rvec: Array, tvec: Array, K: Array, dist: Array, fisheye: bool = False
+) -> Array:
+    """Image points (n, 2) px of ``points`` (n, 3) through the lens (``cv2.projectPoints`` or
+    ``cv2.fisheye.projectPoints``)."""
+    import cv2
+
+    pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 1, 3))
+    rvec = np.ascontiguousarray(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
+    tvec = np.ascontiguousarray(np.asarray(tvec, dtype=np.float64).reshape(3, 1))
+    if fisheye:
+        uv, _ = cv2.fisheye.projectPoints(pts, rvec, tvec, K, np.asarray(dist, float).ravel()[:4])
+    else:
+        uv, _ = cv2.projectPoints(pts, rvec, tvec, K, dist)
+    return uv.reshape(-1, 2)
+
+
+def normalize_points(uv: Array, K: Array, dist: Array, fisheye: bool = False) -> Array:
+    """Undistorted normalized image coordinates (x/z, y/z) (n, 2) of pixels ``uv`` (n, 2),
+    iterated to 1e-12 (``cv2.undistortPoints[Iter]`` or ``cv2.fisheye.undistortPoints``)."""
+    import cv2
+
+    pts = np.ascontiguousarray(np.asarray(uv, dtype=np.float64).reshape(-1, 1, 2))
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    if fisheye:
+        und = cv2.fisheye.undistortPoints(
+            pts, K, np.asarray(dist, float).ravel()[:4], criteria=crit
+        )
+    elif hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
+        und = cv2.undistortPointsIter(pts, K, dist, None, None, crit)
+    else:  # OpenCV 5 folds the criteria into undistortPoints
+        und = cv2.undistortPoints(pts, K, dist, None, None, criteria=crit)
+    return und.reshape(-1, 2)
 
 
 def _is_opencv_file(path: Path) -> bool:
@@ -129,6 +176,16 @@ def check_camera(
             f"{w}: {pp}: principal point ({cfg.u0_px}, {cfg.v0_px}) outside the "
             f"{cfg.width_px}x{cfg.height_px} image"
         )
+    if cfg.distortion_model not in DISTORTION_MODELS:
+        raise ConfigError(
+            f"{w}: distortion_model: unknown model {cfg.distortion_model!r} (one of "
+            f"{', '.join(DISTORTION_MODELS)})"
+        )
+    if is_fisheye(cfg) and len(cfg.distortion) != 4:
+        raise ConfigError(
+            f"{w}: {name('distortion')}: the equidistant (fisheye) model needs 4 values "
+            f"(k1 k2 k3 k4), got {len(cfg.distortion)}"
+        )
     if len(cfg.distortion) not in (0, *DIST_LENGTHS):
         raise ConfigError(
             f"{w}: distortion: expected 0, 4, 5, 8, 12 or 14 values, got {len(cfg.distortion)}"
@@ -152,6 +209,7 @@ def _intrinsics_from_K(
     name: str,
     cMe: Any,
     keys: dict[str, str],
+    model: str = "plumb_bob",
 ) -> CameraConfig:
     if not np.all(np.isfinite(K)):
         raise ConfigError(f"{path}: {key}: values must be finite")
@@ -170,6 +228,7 @@ def _intrinsics_from_K(
         height_px=height,
         distortion=tuple(float(v) for v in dist),
         cMe=tuple(float(v) for v in cMe),
+        distortion_model=model,
     )
     return check_camera(cfg, path, {"fx_px": key, "fy_px": key, "u0_px": key, "v0_px": key, **keys})
 
@@ -277,19 +336,22 @@ def load_opencv_calibration(path: str | Path, name: str | None = None) -> Camera
         if not fs.isOpened():
             raise ConfigError(f"{path}: not a readable OpenCV calibration file")
         fk, fnode = _fs_node(fs, "fisheye_model")
-        numeric = fnode is not None and (fnode.isInt() or fnode.isReal())
-        if fnode is not None and not (numeric and fnode.real() == 0):
-            raise ConfigError(
-                f"{path}: {fk}: the fisheye (equidistant) lens model is not supported (only the "
-                "pinhole model with plumb-bob / rational distortion); recalibrate without "
-                "cv2.fisheye"
-            )
+        fisheye = False
+        if fnode is not None:
+            flag = _fs_int(path, fk, fnode)
+            if flag not in (0, 1):
+                raise ConfigError(f"{path}: {fk}: expected 0 or 1, got {flag}")
+            fisheye = flag == 1
         kk, K_node = _fs_node(fs, "camera_matrix", "Camera_Matrix")
         if K_node is None:
             raise ConfigError(f"{path}: camera_matrix: missing")
         K = _check_K(path, kk, _fs_mat(path, kk, K_node))
         dk, d_node = _fs_node(fs, "distortion_coefficients", "Distortion_Coefficients")
-        dist = np.zeros(5) if d_node is None else _check_dist(path, dk, _fs_mat(path, dk, d_node))
+        lengths = (4,) if fisheye else DIST_LENGTHS
+        if d_node is None:
+            dist = np.zeros(4 if fisheye else 5)
+        else:
+            dist = _check_dist(path, dk, _fs_mat(path, dk, d_node), lengths)
         wk, w_node = _fs_node(fs, "image_width", "image_Width")
         hk, h_node = _fs_node(fs, "image_height", "image_Height")
         width = _fs_int(path, wk, w_node) if w_node is not None else None
@@ -310,7 +372,8 @@ def load_opencv_calibration(path: str | Path, name: str | None = None) -> Camera
     if height is None:
         height = round(2 * K[1, 2] + 1)
     keys = {"width_px": wk, "height_px": hk, "distortion": dk}
-    return _intrinsics_from_K(path, kk, K, dist, width, height, name or path.stem, cMe, keys)
+    model = "equidistant" if fisheye else "plumb_bob"
+    return _intrinsics_from_K(path, kk, K, dist, width, height, name or path.stem, cMe, keys, model)
 
 
 # ----------------------------------------------------------------------------- ROS
@@ -371,16 +434,13 @@ def load_ros_camera_info(
             raise ConfigError(f"{path}: {key}: expected an integer, got {v!r}")
     K = _ros_mat(path, data, "camera_matrix", (3, 3))
     model = data.get("distortion_model", "plumb_bob")
-    if model in ("equidistant", "fisheye"):
-        raise ConfigError(
-            f"{path}: distortion_model: {model!r} (fisheye) is not supported (only the pinhole "
-            "model with plumb_bob / rational_polynomial distortion)"
-        )
+    if model == "fisheye":  # some drivers' name for it
+        model = "equidistant"
     if model not in ROS_MODELS:
         raise ConfigError(
             f"{path}: distortion_model: unknown model {model!r} (one of {', '.join(ROS_MODELS)})"
         )
-    dist = np.zeros(5)
+    dist = np.zeros(ROS_MODELS[model][0])
     dk = "distortion_coefficients"
     if "distortion_coefficients" in data:
         d = _ros_mat(path, data, "distortion_coefficients", None)
@@ -407,6 +467,7 @@ def load_ros_camera_info(
         name or cam_name or path.stem,
         np.zeros(6),
         {"width_px": "image_width", "height_px": "image_height", "distortion": dk},
+        "equidistant" if model == "equidistant" else "plumb_bob",
     )
 
 

@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike
 
 from ..config import CameraConfig, TargetConfig
 from ..core.spatial import Array, homogeneous, matrix_to_compact
-from .camera import camera_matrix, dist_coeffs
+from .camera import camera_matrix, dist_coeffs, has_distortion, is_fisheye, project_points
 
 __all__ = [
     "DiscImages",
@@ -116,11 +116,18 @@ def disc_images(cMo: Array, centers_o: Array, radius_m: float, K: Array) -> Disc
 
 
 def disc_images_distorted(
-    cMo: Array, centers_o: Array, radius_m: float, K: Array, dist: Array, n_vertices: int = 180
+    cMo: Array,
+    centers_o: Array,
+    radius_m: float,
+    K: Array,
+    dist: Array,
+    n_vertices: int = 180,
+    fisheye: bool = False,
 ) -> DiscImages:
     """The images of the discs through a camera with OpenCV distortion ``dist``.
 
-    Each disc's rim (``n_vertices`` points) is projected with ``cv2.projectPoints``; the image
+    Each disc's rim (``n_vertices`` points) is projected with ``cv2.projectPoints`` (or
+    ``cv2.fisheye.projectPoints``, ``fisheye``); the image
     blob is the polygon they bound, and its centre, area and covariance are the polygon's exact
     area moments (Green's theorem). (Uniform angular sampling: the centre error is below 1e-3 px
     for the shipped targets; with zero distortion this agrees with ``disc_images``.)
@@ -137,8 +144,7 @@ def disc_images_distorted(
     rvec, _ = cv2.Rodrigues(R)
     tvec = t.reshape(3, 1).copy()
     allp = np.vstack([pts, centers_o])
-    uv, _ = cv2.projectPoints(allp, rvec, tvec, K, dist)
-    uv = uv.reshape(-1, 2)
+    uv = project_points(allp, rvec, tvec, K, dist, fisheye)
     poly = uv[: n * n_vertices].reshape(n, n_vertices, 2)
     cp = uv[n * n_vertices :].copy()
     x, y = poly[..., 0], poly[..., 1]
@@ -218,7 +224,11 @@ class PoseEstimator:
         self.radius_m = 0.5 * target.dot_diameter_m
         self.max_reproj_px = max_reproj_px
         self.correct_ellipse_bias = correct_ellipse_bias and self.radius_m > 0
-        self._distorted = bool(np.any(self.dist != 0.0))
+        self._distorted = has_distortion(camera)
+        # fisheye: PnP runs on the points mapped to the ideal pinhole image of K (solvePnP*
+        # model plumb-bob only); projection and reprojection errors stay in the real image
+        self._fisheye = is_fisheye(camera)
+        self._pnp_dist = np.zeros(5) if self._fisheye else self.dist
         self._planar = bool(np.all(np.abs(self.points[:, 2]) < 1e-12))
         self._square = _square_order(self.points)
         self._crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-12)
@@ -230,8 +240,16 @@ class PoseEstimator:
         cv2 = self._cv2
         pts = self.points if points_o is None else points_o
         rvec, _ = cv2.Rodrigues(cMo[:3, :3])
-        uv, _ = cv2.projectPoints(pts, rvec, cMo[:3, 3].copy(), self.K, self.dist)
-        return uv.reshape(-1, 2)
+        return project_points(pts, rvec, cMo[:3, 3], self.K, self.dist, self._fisheye)
+
+    def _pnp_points(self, uv: Array) -> Array:
+        """The image points PnP sees: as measured, or (fisheye) in the ideal pinhole image."""
+        if not self._fisheye:
+            return uv
+        from .camera import normalize_points
+
+        n = normalize_points(uv, self.K, self.dist, True)
+        return np.ascontiguousarray(n * self.K[[0, 1], [0, 1]] + self.K[:2, 2])
 
     def _rms(self, cMo: Array, uv: Array) -> float:
         return float(np.sqrt(np.mean(np.sum((self.project(cMo) - uv) ** 2, axis=1))))
@@ -239,7 +257,13 @@ class PoseEstimator:
     def _refine(self, rvec: Array, tvec: Array, uv: Array) -> Array:
         cv2 = self._cv2
         rvec, tvec = cv2.solvePnPRefineLM(
-            self.points, uv, self.K, self.dist, rvec.copy(), tvec.copy(), self._crit
+            self.points,
+            self._pnp_points(uv),
+            self.K,
+            self._pnp_dist,
+            rvec.copy(),
+            tvec.copy(),
+            self._crit,
         )
         R, _ = cv2.Rodrigues(rvec)
         return homogeneous(R, tvec.ravel())
@@ -253,26 +277,33 @@ class PoseEstimator:
 
     def _initial(self, uv: Array) -> list[Array]:
         cv2 = self._cv2
+        uv_raw, uv = uv, self._pnp_points(uv)
         if self._planar:
             if self._square is not None:
                 idx = self._square
                 _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-                    self.points[idx], uv[idx], self.K, self.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
+                    self.points[idx],
+                    np.ascontiguousarray(uv[idx]),
+                    self.K,
+                    self._pnp_dist,
+                    flags=cv2.SOLVEPNP_IPPE_SQUARE,
                 )
             else:
                 _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-                    self.points, uv, self.K, self.dist, flags=cv2.SOLVEPNP_IPPE
+                    self.points, uv, self.K, self._pnp_dist, flags=cv2.SOLVEPNP_IPPE
                 )
         else:
             _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-                self.points, uv, self.K, self.dist, flags=cv2.SOLVEPNP_SQPNP
+                self.points, uv, self.K, self._pnp_dist, flags=cv2.SOLVEPNP_SQPNP
             )
-        return [self._refine(r, t, uv) for r, t in zip(rvecs, tvecs, strict=True)]
+        return [self._refine(r, t, uv_raw) for r, t in zip(rvecs, tvecs, strict=True)]
 
     def discs(self, cMo: Array) -> DiscImages:
         """The dots' images predicted at pose cMo (exact conics, or polygons with distortion)."""
         if self._distorted:
-            return disc_images_distorted(cMo, self.points, self.radius_m, self.K, self.dist)
+            return disc_images_distorted(
+                cMo, self.points, self.radius_m, self.K, self.dist, fisheye=self._fisheye
+            )
         return disc_images(cMo, self.points, self.radius_m, self.K)
 
     # ------------------------------------------------------------------ estimate

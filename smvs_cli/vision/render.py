@@ -4,7 +4,8 @@ The scene is a flat screen of ``screen_size_m`` centred on the target origin in 
 z = 0 plane, light (``screen_level``), with dark dots (``dot_level``) of ``dot_diameter_m`` at
 the target points, in front of a uniform background (``background_level``).
 
-Rendering is by inverse mapping, exact for any pinhole camera with OpenCV distortion: each pixel
+Rendering is by inverse mapping, exact for any pinhole camera with OpenCV distortion (or the
+cv2.fisheye equidistant model, ``distortion_model: equidistant``): each pixel
 centre is back-projected (undistorted when the camera has distortion) and intersected with the
 target plane, so a dot is exactly the projected ellipse of a circle (no polygon approximation).
 Pixels cut by an edge (found by a 3x3 morphological band) are anti-aliased by an S x S
@@ -25,7 +26,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..config import CameraConfig, TargetConfig
 from ..core.spatial import Array
-from .camera import camera_matrix, dist_coeffs, has_distortion
+from .camera import (
+    camera_matrix,
+    dist_coeffs,
+    has_distortion,
+    is_fisheye,
+    normalize_points,
+    project_points,
+)
 
 __all__ = ["RenderOptions", "SyntheticCamera", "render_target"]
 
@@ -69,6 +77,7 @@ class SyntheticCamera:
         self.K = camera_matrix(camera)
         self.dist = dist_coeffs(camera)
         self._distorted = has_distortion(camera)
+        self._fisheye = is_fisheye(camera)
         self.width, self.height = camera.width_px, camera.height_px
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"camera resolution must be > 0, got {self.width}x{self.height}")
@@ -94,15 +103,7 @@ class SyntheticCamera:
         """Pixel coordinates -> undistorted normalized image coordinates (x/z, y/z)."""
         if not self._distorted:
             return (u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1]
-        import cv2
-
-        pts = np.stack([u, v], axis=-1).reshape(-1, 1, 2).astype(np.float64)
-        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-        if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
-            und = cv2.undistortPointsIter(pts, self.K, self.dist, None, None, crit)
-        else:  # OpenCV 5 folds the criteria into undistortPoints
-            und = cv2.undistortPoints(pts, self.K, self.dist, None, None, criteria=crit)
-        und = und.reshape(-1, 2)
+        und = normalize_points(np.stack([u, v], axis=-1), self.K, self.dist, self._fisheye)
         return und[:, 0], und[:, 1]
 
     @staticmethod
@@ -151,8 +152,7 @@ class SyntheticCamera:
         if np.any(P[:, 2] <= 1e-6):
             return None
         rvec, _ = cv2.Rodrigues(cMo[:3, :3])
-        uv, _ = cv2.projectPoints(ring, rvec, cMo[:3, 3], self.K, self.dist)
-        uv = uv.reshape(-1, 2)
+        uv = project_points(ring, rvec, cMo[:3, 3], self.K, self.dist, self._fisheye)
         c0 = max(int(np.floor(uv[:, 0].min())) - 3, 0)
         c1 = min(int(np.ceil(uv[:, 0].max())) + 4, self.width)
         r0 = max(int(np.floor(uv[:, 1].min())) - 3, 0)

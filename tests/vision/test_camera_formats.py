@@ -154,7 +154,10 @@ def _one_line_error(args, *fragments) -> None:
         assert f in lines[0], lines[0]
 
 
-def test_fisheye_is_refused_not_read_as_plumb_bob(tmp_path) -> None:
+D4 = np.array([0.05, -0.02, 0.01, -0.003])  # fisheye k1..k4
+
+
+def test_fisheye_is_read_as_fisheye_never_as_plumb_bob(tmp_path) -> None:
     cv_fe = tmp_path / "fisheye.yml"
     _fs_write(
         cv_fe,
@@ -162,38 +165,54 @@ def test_fisheye_is_refused_not_read_as_plumb_bob(tmp_path) -> None:
             "image_width": W,
             "image_height": H,
             "camera_matrix": K,
-            "distortion_coefficients": D5[:4],
+            "distortion_coefficients": D4,
             "fisheye_model": 1,
         },
     )
     ros_fe = tmp_path / "fisheye_ros.yaml"
-    _ros(ros_fe, D5[:4], "equidistant")
-    for path, frag in ((cv_fe, "fisheye_model"), (ros_fe, "equidistant")):
-        with pytest.raises(ConfigError, match=frag):
-            load_camera(path)
-        _one_line_error(
-            [
-                "vision",
-                "render",
-                "--target-pose",
-                0,
-                0,
-                0.5,
-                0,
-                0,
-                0,
-                "--out",
-                tmp_path / "f.png",
-                "--camera",
-                path,
-            ],
-            path.name,
-            frag,
-            "fisheye",
-        )
-    # fisheye_model: 0 is the pinhole model
+    _ros(ros_fe, D4, "equidistant")
+    ours = tmp_path / "fisheye_ours.yaml"
+    _ours(ours, D4)
+    ours.write_text(ours.read_text() + "distortion_model: equidistant\n")
+    for path in (cv_fe, ros_fe, ours):
+        cam = load_camera(path)
+        assert cam.distortion_model == "equidistant", path
+        np.testing.assert_allclose(cam.distortion, D4, rtol=0, atol=1e-15)
+        assert (cam.fx_px, cam.v0_px) == (K[0, 0], K[1, 2])
+    # fisheye_model: 0 is the standard model
     _fs_write(cv_fe, {"camera_matrix": K, "distortion_coefficients": D5, "fisheye_model": 0})
-    assert load_camera(cv_fe).distortion == pytest.approx(tuple(D5))
+    assert load_camera(cv_fe).distortion_model == "plumb_bob"
+    # a fisheye file with 5 coefficients is refused, naming the file and the model
+    bad = tmp_path / "fisheye5.yml"
+    _fs_write(bad, {"camera_matrix": K, "distortion_coefficients": D5, "fisheye_model": 1})
+    with pytest.raises(ConfigError, match=r"fisheye5\.yml: distortion_coefficients"):
+        load_camera(bad)
+    bad_ros = tmp_path / "fisheye5_ros.yaml"
+    _ros(bad_ros, D5, "equidistant")
+    _one_line_error(
+        [
+            "vision",
+            "render",
+            "--target-pose",
+            0,
+            0,
+            0.5,
+            0,
+            0,
+            0,
+            "--out",
+            tmp_path / "f.png",
+            "--camera",
+            bad_ros,
+        ],
+        "fisheye5_ros.yaml",
+        "equidistant needs 4",
+    )
+    odd = tmp_path / "odd.yaml"
+    _ours(odd, D4)
+    odd.write_text(odd.read_text() + "distortion_model: kannala\n")
+    with pytest.raises(ConfigError, match=r"odd\.yaml: distortion_model: unknown model 'kannala'"):
+        load_camera(odd)
 
 
 def _bad_files(tmp_path):
