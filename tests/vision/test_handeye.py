@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
 from smvs_cli.config import load_camera, load_robot
-from smvs_cli.core.robot import RobotModel, fk, fk_chain, flange_jacobian
+from smvs_cli.core.robot import RobotModel, fk
 from smvs_cli.core.spatial import (
     compact_to_matrix,
     homogeneous,
@@ -19,56 +19,25 @@ from smvs_cli.core.spatial import (
     matrix_to_compact,
     rot_z,
     thetau_from_rotation,
-    thetau_to_rotation,
 )
+from smvs_cli.vision import handeye_study
 from smvs_cli.vision.handeye import METHODS, HandEyeError, solve_handeye
 
 runner = CliRunner()
 ROBOT = RobotModel.from_config(load_robot())
-Q0 = np.array([0.0, -0.82, 0.79, -0.35, -1.57, -2.09])  # the positioning task's start
+Q0 = handeye_study.Q0
 
 
 def run(*args):
     return runner.invoke(app, [str(a) for a in args])
 
 
-def _ik(T, q):
-    """Joint positions reaching flange pose T (Gauss-Newton from q), or None."""
-    for _ in range(200):
-        fr = fk_chain(ROBOT, q)
-        d = inv_se3(fr[6]) @ T
-        e = np.concatenate([d[:3, 3], thetau_from_rotation(d[:3, :3])])
-        if np.linalg.norm(e) < 1e-13:
-            break
-        dq = np.linalg.lstsq(flange_jacobian(fr), e, rcond=None)[0]
-        q = q + dq * min(1.0, 0.1 / np.linalg.norm(dq))
-    ok = np.linalg.norm(e) < 1e-10 and np.all((q > ROBOT.q_min_rad) & (q < ROBOT.q_max_rad))
-    return q if ok else None
-
-
 def synthetic_pairs(cMe, n=20, seed=0, sigma_m=0.2e-3, sigma_rad=1e-3):
-    """``n`` poses looking at a fixed target from 0.45-0.6 m, tilted 10-30 deg about random
-    axes, rolled +-40 deg; q by inverse kinematics; cMo with Gaussian noise per axis."""
-    rng = np.random.default_rng(seed)
-    eMc = inv_se3(cMe)
-    F_M_O = fk(ROBOT, Q0) @ eMc @ compact_to_matrix([0, 0, 0.5, 0, 0, 0])
-    qs, cMos = [], []
-    while len(qs) < n:
-        phi, tilt = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(10, 30))
-        R = thetau_to_rotation(tilt * np.array([np.cos(phi), np.sin(phi), 0.0]))
-        R = R @ rot_z(np.radians(rng.uniform(-40, 40)))
-        t = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.45, 0.6)])
-        cMo = homogeneous(R, t)
-        q = _ik(F_M_O @ inv_se3(cMo) @ cMe, Q0)
-        if q is not None:
-            qs.append(q)
-            cMos.append(cMo)
-    q, cMo = np.array(qs), np.array(cMos)
-    np.testing.assert_allclose(inv_se3(fk(ROBOT, q) @ eMc) @ F_M_O, cMo, atol=1e-9)
-    noise = homogeneous(
-        thetau_to_rotation(rng.normal(0, sigma_rad, (n, 3))), rng.normal(0, sigma_m, (n, 3))
-    )
-    return q, cMo @ noise
+    """``n`` poses looking at a fixed target (see smvs_cli.vision.handeye_study), noisy cMo."""
+    q, cMo = handeye_study.synthetic_pairs(ROBOT, cMe, n, seed, 0.0, 0.0)
+    F_M_O = fk(ROBOT, Q0) @ inv_se3(cMe) @ compact_to_matrix([0, 0, 0.5, 0, 0, 0])
+    np.testing.assert_allclose(inv_se3(fk(ROBOT, q) @ inv_se3(cMe)) @ F_M_O, cMo, atol=1e-9)
+    return handeye_study.synthetic_pairs(ROBOT, cMe, n, seed, sigma_m, sigma_rad)
 
 
 def _err(cMe_est, cMe_true):
@@ -88,7 +57,8 @@ def test_handeye_recovers_cMe(method, cMe_true) -> None:
     mm, mrad = _err(res.cMe, cMe_true)
     assert mm < 1.0 and mrad < 2.0  # mm, mrad: the issue's bound (noise 0.2 mm, 1 mrad)
     mm0, mrad0 = _err(res.cMe_opencv, cMe_true)  # OpenCV's closed form alone
-    assert mm0 < 2.5 and mrad0 < 3.0  # mm, mrad
+    # mm, mrad; Andreff's linear solution is weaker in translation (20 seeds: max 3.6 mm)
+    assert mm0 < (4.0 if method == "andreff" else 1.0) and mrad0 < 2.0
     # residuals of the order of the noise: 0.2 mm and 1 mrad per axis, per pose
     s = res.summary()
     assert 0.05 < s["target_in_base_residual"]["trans_mm"]["rms"] < 1.5  # mm
