@@ -18,6 +18,11 @@ Method, per frame:
 
 Without distortion the dots' images are computed exactly from the projected conics; with
 distortion, from the polygon of each disc's projected rim (``disc_images_distorted``).
+
+A fisheye camera (``distortion_model: equidistant``): the measured points are mapped to the
+ideal pinhole image of K (``cv2.fisheye.undistortPoints``) for OpenCV's PnP solvers, which model
+plumb-bob distortion only; projections, the dots' images and the reprojection error go through
+``cv2.fisheye.projectPoints``, in the real image.
 """
 
 from __future__ import annotations
