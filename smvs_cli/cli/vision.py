@@ -15,7 +15,8 @@ CameraOpt = Annotated[
     str,
     typer.Option(
         "--camera",
-        help="Camera: shipped name, camera YAML, or OpenCV calibration file (YAML/XML).",
+        help="Camera: shipped name, camera YAML, OpenCV calibration file (YAML/XML) or ROS "
+        "camera_info YAML.",
     ),
 ]
 TargetOpt = Annotated[str, typer.Option("--target", help="Target: shipped name or YAML path.")]
