@@ -15,7 +15,8 @@ CameraOpt = Annotated[
     str,
     typer.Option(
         "--camera",
-        help="Camera: shipped name, camera YAML, or OpenCV calibration file (YAML/XML).",
+        help="Camera: shipped name, camera YAML, OpenCV calibration file (YAML/XML) or ROS "
+        "camera_info YAML.",
     ),
 ]
 TargetOpt = Annotated[str, typer.Option("--target", help="Target: shipped name or YAML path.")]
@@ -140,3 +141,262 @@ def bench_cmd(
         )
     Console().print(table)
     typer.echo(f"full searches after the first frame: {result['full_searches_after_first_frame']}")
+
+
+Pose6 = tuple[float, float, float, float, float, float]
+
+
+def _write_summary(summary: object, dest: Path | None, force: bool) -> None:
+    """--summary-json: a file (no overwrite unless --force, atomic) or ``-`` for stdout."""
+    if dest is None:
+        return
+    if str(dest) == "-":
+        typer.echo(to_json(summary))
+        return
+    from ..vision.calibrate import atomic_output
+
+    atomic_output(dest, force, lambda tmp: tmp.write_text(to_json(summary) + "\n"))
+
+
+def _precheck_outputs(out: Path, summary_json: Path | None, force: bool) -> None:
+    from ..vision.calibrate import check_output
+
+    check_output(out, force, "--out")
+    if summary_json is not None and str(summary_json) != "-":
+        if summary_json.resolve() == out.resolve():
+            raise ValueError(f"--summary-json {summary_json}: the same file as --out")
+        check_output(summary_json, force, "--summary-json")
+
+
+@app.command("calibrate")
+def calibrate_cmd(
+    images: Annotated[
+        list[str],
+        typer.Argument(help="Images of the board, or folders of them.", show_default=False),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="Camera file to write (.yaml/.yml/.xml, OpenCV format).")
+    ],
+    pattern: Annotated[
+        str, typer.Option(help="Inner corners (circles) per row x per column, e.g. 9x6.")
+    ] = "9x6",
+    square_mm: Annotated[
+        float, typer.Option("--square-mm", help="Square size (circle spacing), mm.")
+    ] = 25.0,
+    circles: Annotated[
+        bool, typer.Option("--circles", help="A symmetric grid of dark circles.")
+    ] = False,
+    cme: Annotated[
+        Pose6 | None,
+        typer.Option(
+            "--cme",
+            help="cMe to store (flange pose in the camera frame, X Y Z A B C, m/rad); "
+            "default zeros (run `smvs vision handeye` for it).",
+        ),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
+    summary_json: Annotated[
+        Path | None,
+        typer.Option(
+            "--summary-json", help="Write the result and per-view errors as JSON (- = stdout)."
+        ),
+    ] = None,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Camera intrinsics (K, distortion) from views of a chessboard or circle grid.
+
+    At least 5 usable views of the board at varied tilts (+-20..40 deg about different axes,
+    anywhere in the image) are needed; too few, repeated or all-parallel views are refused with
+    the reason. Prints the RMS and per-view reprojection errors.
+    """
+    import dataclasses
+
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    from ..vision.boards import Board
+    from ..vision.calibrate import (
+        calibrate_images,
+        collect_images,
+        parse_pattern,
+        write_camera_file,
+    )
+
+    with user_errors():
+        cols, rows = parse_pattern(pattern)
+        if not (square_mm > 0 and square_mm < 1e4):
+            raise ValueError(f"--square-mm: must be > 0 (mm), got {square_mm}")
+        if out.suffix.lower() not in (".yml", ".yaml", ".xml"):
+            raise ValueError(f"--out {out}: use a .yaml, .yml or .xml file")
+        _precheck_outputs(out, summary_json, force)
+        board = Board(cols, rows, square_mm / 1000.0, circles)
+        paths = collect_images(images)
+        prog, update = with_progress(progress, "detecting", len(paths))
+        if prog is not None:
+            with prog:
+                result = calibrate_images(paths, board, update)
+        else:
+            result = calibrate_images(paths, board)
+        cam = dataclasses.replace(
+            result.camera, name=out.stem, cMe=tuple(cme) if cme is not None else (0.0,) * 6
+        )
+        extra = {
+            "avg_reprojection_error": result.rms_px,
+            "nr_of_frames": sum(1 for v in result.views if v["used"]),
+            "board_width": cols,
+            "board_height": rows,
+            "square_size": square_mm / 1000.0,
+        }
+        write_camera_file(out, cam, force, extra)
+        summary = {**result.summary(), "out": str(out), "cMe": list(cam.cMe)}
+        summary["pattern"] = {
+            "cols": cols,
+            "rows": rows,
+            "square_mm": square_mm,
+            "circles": circles,
+        }
+        _write_summary(summary, summary_json, force)
+    if summary_json is not None and str(summary_json) == "-":
+        return
+    table = Table(title=f"calibration views ({escape(pattern)}, {square_mm:g} mm)")
+    for col in ("image", "used", "reproj RMS px", "tilt deg", "note"):
+        table.add_column(col, justify="left" if col in ("image", "note") else "right")
+    for v in result.views:
+        table.add_row(
+            escape(Path(v["image"]).name),
+            "yes" if v["used"] else "no",
+            f"{v['rms_px']:.3f}" if "rms_px" in v else "",
+            f"{v['tilt_deg']:.1f}" if "tilt_deg" in v else "",
+            escape(v.get("reason", "")),
+        )
+    con = Console()
+    con.print(table)
+    c = result.camera
+    con.print(
+        f"fx {c.fx_px:.3f} (+-{result.std_fx_px:.3f})  fy {c.fy_px:.3f} (+-{result.std_fy_px:.3f})"
+        f"  u0 {c.u0_px:.3f} (+-{result.std_u0_px:.3f})  v0 {c.v0_px:.3f} "
+        f"(+-{result.std_v0_px:.3f}) px",
+        highlight=False,
+    )
+    con.print("distortion " + " ".join(f"{d:.6g}" for d in c.distortion), highlight=False)
+    con.print(
+        f"RMS reprojection error {result.rms_px:.4f} px over {summary['views_used']} views; "
+        f"board orientations spread {result.tilt_spread_deg:.1f} deg",
+        highlight=False,
+    )
+    con.print(f"wrote {escape(str(out))}", highlight=False)
+
+
+@app.command("handeye")
+def handeye_cmd(
+    pairs: Annotated[
+        Path,
+        typer.Argument(
+            help="Pairs file: YAML ({q_unit, pairs: [{q, cMo}]}) or CSV (q1..q6, x y z alpha "
+            "gamma theta), or an smvs bag (.mcap).",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[
+        Path,
+        typer.Option("--out", help="Camera file to write with the new cMe (.yaml/.yml/.xml)."),
+    ],
+    camera: CameraOpt = "webcam",
+    target: TargetOpt = "screen_square",
+    robot: Annotated[str, typer.Option(help="Robot: shipped name or YAML path.")] = "kr6r900sixx",
+    method: Annotated[
+        str,
+        typer.Option(help="cv2.calibrateHandEye method: tsai, park, horaud, andreff, daniilidis."),
+    ] = "tsai",
+    q_unit: Annotated[
+        str | None, typer.Option("--q-unit", help="Joint unit of the pairs: rad or deg.")
+    ] = None,
+    refine: Annotated[
+        bool,
+        typer.Option(
+            help="Refine OpenCV's solution by least squares over all pairs (0.2 mm ~ 1 mrad)."
+        ),
+    ] = True,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
+    summary_json: Annotated[
+        Path | None,
+        typer.Option("--summary-json", help="Write cMe and the residuals as JSON (- = stdout)."),
+    ] = None,
+) -> None:
+    """cMe (the flange pose in the camera frame, as the camera config's cMe) from pairs of
+    joint positions (flange pose by forward kinematics) and target poses in the camera (cMo).
+
+    The target stays fixed while the robot moves to 10-20 poses, rotating about at least two
+    different axes. Pure translations and rotations about one axis are refused. Writes the
+    camera (intrinsics of --camera) with the new cMe; prints the AX = XB residual per motion and
+    the scatter of the target pose in the base per pair.
+    """
+    import dataclasses
+
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
+
+    from ..config import load_robot
+    from ..core.robot import RobotModel, fk
+    from ..core.spatial import matrix_to_compact
+    from ..vision.calibrate import write_camera_file
+    from ..vision.camera import load_intrinsics
+    from ..vision.handeye import METHODS, load_pairs, solve_handeye
+
+    with user_errors():
+        if method not in METHODS:
+            raise ValueError(f"--method: unknown method {method!r} (one of {', '.join(METHODS)})")
+        if q_unit is not None and q_unit not in ("rad", "deg"):
+            raise ValueError(f"--q-unit: must be rad or deg, got {q_unit!r}")
+        if out.suffix.lower() not in (".yml", ".yaml", ".xml"):
+            raise ValueError(f"--out {out}: use a .yaml, .yml or .xml file")
+        _precheck_outputs(out, summary_json, force)
+        cam = load_intrinsics(camera)
+        model = RobotModel.from_config(load_robot(robot))
+        if pairs.suffix.lower() == ".mcap":
+            from ..config import load_target
+            from ..vision.handeye import pairs_from_bag
+
+            q, cMo, info = pairs_from_bag(pairs, cam, load_target(target))
+        else:
+            q, cMo = load_pairs(pairs, q_unit)
+            info = {}
+        res = solve_handeye(fk(model, q), cMo, method, refine)
+        cMe = tuple(float(v) for v in matrix_to_compact(res.cMe))
+        new = dataclasses.replace(cam, name=out.stem, cMe=cMe)
+        write_camera_file(out, new, force)
+        summary = {**res.summary(), **info, "out": str(out), "camera": str(camera)}
+        _write_summary(summary, summary_json, force)
+    if summary_json is not None and str(summary_json) == "-":
+        return
+    con = Console()
+    table = Table(title=f"hand-eye residuals ({method}{', refined' if refine else ''})")
+    for col in ("pair", "AX=XB rot mrad", "AX=XB trans mm", "F_M_O rot mrad", "F_M_O trans mm"):
+        table.add_column(col, justify="right")
+    for i in range(len(res.pair_rot_mrad)):
+        a = f"{res.motion_rot_mrad[i - 1]:.3f}" if i else ""
+        b = f"{res.motion_trans_mm[i - 1]:.3f}" if i else ""
+        table.add_row(str(i), a, b, f"{res.pair_rot_mrad[i]:.3f}", f"{res.pair_trans_mm[i]:.3f}")
+    con.print(table)
+    con.print(
+        "AX=XB: the motion from the previous pair; F_M_O: the pair's target pose in the base "
+        "against the mean",
+        highlight=False,
+    )
+    s = res.summary()
+    con.print(
+        f"AX=XB RMS {s['motion_residual']['rot_mrad']['rms']:.3f} mrad "
+        f"{s['motion_residual']['trans_mm']['rms']:.3f} mm; rotation axes spread "
+        f"{res.axis_spread_deg:.1f} deg, largest relative rotation {res.max_rotation_deg:.1f} deg",
+        highlight=False,
+    )
+    con.print(
+        "cMe " + " ".join(f"{v:.6f}" for v in cMe) + "  (flange in camera, m/rad)", highlight=False
+    )
+    eMc = matrix_to_compact(np.linalg.inv(res.cMe))
+    con.print("eMc " + " ".join(f"{v:.6f}" for v in eMc) + "  (camera in flange)", highlight=False)
+    from rich.markup import escape
+
+    con.print(f"wrote {escape(str(out))}", highlight=False)

@@ -81,6 +81,9 @@ class CameraConfig:
     height_px: int
     distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
     cMe: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # plumb_bob: OpenCV's standard model (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]], so
+    # also ROS rational_polynomial); equidistant: cv2.fisheye (k1 k2 k3 k4)
+    distortion_model: str = "plumb_bob"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -308,13 +311,22 @@ def load_robot(name_or_path: str | Path = "kr6r900sixx") -> RobotConfig:
 
 
 def load_camera(name_or_path: str | Path = "sim") -> CameraConfig:
+    """A shipped camera name or a camera file: our YAML, an OpenCV calibration file (YAML or
+    XML, ``cv2.FileStorage``) or a ROS camera_info YAML (see ``smvs_cli.vision.camera``)."""
+    from ..vision import camera as calib  # the foreign formats; OpenCV only for OpenCV files
+
+    p = Path(name_or_path)
+    if p.suffix.lower() == ".xml" and not p.is_file():
+        raise ConfigError(f"{p}: no such camera or calibration file")
     path = resolve_config_path(name_or_path, "camera")
-    cfg = from_mapping(CameraConfig, load_yaml(path), f"{path}:")
+    if calib.file_kind(path) == "opencv":
+        return calib.load_opencv_calibration(path)
+    data = load_yaml(path)
+    if calib.file_kind(path, data) == "ros":
+        return calib.load_ros_camera_info(path, data)
+    cfg = from_mapping(CameraConfig, data, f"{path}:")
     _check_len(f"{path}: cMe", cfg.cMe, 6)
-    for key in ("fx_px", "fy_px"):
-        if getattr(cfg, key) <= 0:
-            raise ConfigError(f"{path}: {key} must be > 0, got {getattr(cfg, key)}")
-    return cfg
+    return calib.check_camera(cfg, path)
 
 
 def load_target(name_or_path: str | Path = "sim_square") -> TargetConfig:

@@ -1,30 +1,74 @@
-"""Camera intrinsics for vision: from our camera config or from an OpenCV calibration file.
+"""Camera intrinsics: a shipped camera, our camera YAML, OpenCV calibration output, ROS camera_info.
 
-``load_intrinsics(name_or_path)`` accepts a shipped camera name (``webcam``), one of our camera
-YAML files, or an OpenCV calibration file (``cv2.FileStorage`` YAML starting ``%YAML:1.0``, or
-XML) with ``camera_matrix`` (3x3) and ``distortion_coefficients`` (4, 5, 8, 12 or 14 values),
-and ``image_width`` / ``image_height`` when present.
+``load_intrinsics(name_or_path)`` (and ``smvs_cli.config.load_camera``, which dispatches here for
+the foreign formats) accepts:
+
+- a shipped camera name (``webcam``) or one of our camera YAML files (``fx_px``, ``cMe``, ...);
+- an OpenCV calibration file (``cv2.FileStorage``: YAML with a ``%YAML:1.0`` or ``%YAML 1.2``
+  header, or XML) with ``camera_matrix`` (3x3) and ``distortion_coefficients`` (4, 5, 8, 12 or 14
+  values), ``image_width`` / ``image_height`` when present; also the OpenCV 2.4 tutorial's keys
+  ``Camera_Matrix``, ``Distortion_Coefficients``, ``image_Width``, ``image_Height``; an optional
+  ``cMe`` (1x6, compact notation, as ``smvs vision calibrate`` / ``handeye`` write it);
+- a ROS ``camera_info`` YAML (camera_calibration_parsers: ``image_width``, ``image_height``,
+  ``camera_name``, ``camera_matrix`` {rows, cols, data}, ``distortion_model`` ``plumb_bob`` (5
+  coefficients) or ``rational_polynomial`` (8), ``distortion_coefficients``,
+  ``rectification_matrix``, ``projection_matrix``). The raw image's K and D are used (the
+  tracker works on raw images); R and P are checked for shape only.
+
+Two lens models (``CameraConfig.distortion_model``): ``plumb_bob``, OpenCV's standard model
+(4, 5, 8, 12 or 14 coefficients; ROS plumb_bob and rational_polynomial), and ``equidistant``,
+the fisheye model of ``cv2.fisheye`` (k1..k4; ``fisheye_model: 1`` in OpenCV output,
+``distortion_model: equidistant`` in ROS, ``distortion_model: equidistant`` in our YAML).
+``project_points`` and ``normalize_points`` project and back-project through either; the
+renderer and the pose estimator use them, so a fisheye camera is never read as plumb-bob.
+
+Every error is a ``ConfigError`` that names the file and the key.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ..config import CameraConfig, ConfigError, load_camera
+from ..config import CameraConfig, ConfigError
 from ..core.spatial import Array
 
 __all__ = [
+    "DISTORTION_MODELS",
+    "DIST_LENGTHS",
+    "MAX_IMAGE_SIDE_PX",
     "camera_matrix",
+    "check_camera",
     "dist_coeffs",
+    "file_kind",
     "has_distortion",
+    "is_fisheye",
     "load_intrinsics",
     "load_opencv_calibration",
+    "load_ros_camera_info",
+    "normalize_points",
+    "project_points",
 ]
 
-_DIST_LENGTHS = (4, 5, 8, 12, 14)
+DIST_LENGTHS = (4, 5, 8, 12, 14)
+_DIST_LENGTHS = DIST_LENGTHS
+MAX_IMAGE_SIDE_PX = 16384
+DISTORTION_MODELS = ("plumb_bob", "equidistant")
+ROS_MODELS = {"plumb_bob": (5,), "rational_polynomial": (8,), "equidistant": (4,)}
+ROS_KEYS = (
+    "image_width",
+    "image_height",
+    "camera_name",
+    "camera_matrix",
+    "distortion_model",
+    "distortion_coefficients",
+    "rectification_matrix",
+    "projection_matrix",
+)
 
 
 def camera_matrix(cam: CameraConfig) -> Array:
@@ -41,7 +85,47 @@ def dist_coeffs(cam: CameraConfig) -> Array:
 
 
 def has_distortion(cam: CameraConfig) -> bool:
-    return bool(np.any(np.asarray(cam.distortion, dtype=float) != 0.0))
+    """True unless a plain pinhole: a fisheye lens maps r = f theta even with zero k1..k4."""
+    return is_fisheye(cam) or bool(np.any(np.asarray(cam.distortion, dtype=float) != 0.0))
+
+
+def is_fisheye(cam: CameraConfig) -> bool:
+    return cam.distortion_model == "equidistant"
+
+
+def project_points(
+    points: Array, rvec: Array, tvec: Array, K: Array, dist: Array, fisheye: bool = False
+) -> Array:
+    """Image points (n, 2) px of ``points`` (n, 3) through the lens (``cv2.projectPoints`` or
+    ``cv2.fisheye.projectPoints``)."""
+    import cv2
+
+    pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 1, 3))
+    rvec = np.ascontiguousarray(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
+    tvec = np.ascontiguousarray(np.asarray(tvec, dtype=np.float64).reshape(3, 1))
+    if fisheye:
+        uv, _ = cv2.fisheye.projectPoints(pts, rvec, tvec, K, np.asarray(dist, float).ravel()[:4])
+    else:
+        uv, _ = cv2.projectPoints(pts, rvec, tvec, K, dist)
+    return uv.reshape(-1, 2)
+
+
+def normalize_points(uv: Array, K: Array, dist: Array, fisheye: bool = False) -> Array:
+    """Undistorted normalized image coordinates (x/z, y/z) (n, 2) of pixels ``uv`` (n, 2),
+    iterated to 1e-12 (``cv2.undistortPoints[Iter]`` or ``cv2.fisheye.undistortPoints``)."""
+    import cv2
+
+    pts = np.ascontiguousarray(np.asarray(uv, dtype=np.float64).reshape(-1, 1, 2))
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    if fisheye:
+        und = cv2.fisheye.undistortPoints(
+            pts, K, np.asarray(dist, float).ravel()[:4], criteria=crit
+        )
+    elif hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
+        und = cv2.undistortPointsIter(pts, K, dist, None, None, crit)
+    else:  # OpenCV 5 folds the criteria into undistortPoints
+        und = cv2.undistortPoints(pts, K, dist, None, None, criteria=crit)
+    return und.reshape(-1, 2)
 
 
 def _is_opencv_file(path: Path) -> bool:
@@ -52,6 +136,186 @@ def _is_opencv_file(path: Path) -> bool:
     except OSError:
         return False
     return head.lstrip().startswith(b"%YAML") or b"<opencv_storage>" in head
+
+
+def file_kind(path: Path, data: dict[str, Any] | None = None) -> str:
+    """``opencv`` (a cv2.FileStorage file), ``ros`` (camera_info YAML) or ``ours``."""
+    if _is_opencv_file(path):
+        return "opencv"
+    if data is not None and isinstance(data.get("camera_matrix"), dict):
+        return "ros"
+    return "ours"
+
+
+def check_camera(
+    cfg: CameraConfig, where: str | Path, keys: dict[str, str] | None = None
+) -> CameraConfig:
+    """Value checks shared by every format: focal lengths, image size, principal point,
+    distortion length and finiteness, cMe. ``where`` (the file) prefixes the errors; ``keys``
+    maps our field names to the file's keys (``width_px`` -> ``image_width``) for the message."""
+    w = str(where)
+    names = {**dict.fromkeys(("fx_px", "fy_px", "u0_px", "v0_px")), **(keys or {})}
+
+    def name(key: str) -> str:
+        return names.get(key) or key
+
+    for key in ("fx_px", "fy_px", "u0_px", "v0_px"):
+        val = getattr(cfg, key)
+        if not math.isfinite(val):
+            raise ConfigError(f"{w}: {name(key)}: must be finite, got {val}")
+    for key in ("fx_px", "fy_px"):
+        if not getattr(cfg, key) > 0:
+            raise ConfigError(f"{w}: {name(key)}: must be > 0, got {getattr(cfg, key)}")
+    for key in ("width_px", "height_px"):
+        val = getattr(cfg, key)
+        if not 0 < val <= MAX_IMAGE_SIDE_PX:
+            raise ConfigError(f"{w}: {name(key)}: must be in 1..{MAX_IMAGE_SIDE_PX}, got {val}")
+    if not (-0.5 <= cfg.u0_px <= cfg.width_px - 0.5 and -0.5 <= cfg.v0_px <= cfg.height_px - 0.5):
+        pp = "u0_px/v0_px" if name("u0_px") == "u0_px" else name("u0_px")
+        raise ConfigError(
+            f"{w}: {pp}: principal point ({cfg.u0_px}, {cfg.v0_px}) outside the "
+            f"{cfg.width_px}x{cfg.height_px} image"
+        )
+    if cfg.distortion_model not in DISTORTION_MODELS:
+        raise ConfigError(
+            f"{w}: distortion_model: unknown model {cfg.distortion_model!r} (one of "
+            f"{', '.join(DISTORTION_MODELS)})"
+        )
+    if is_fisheye(cfg) and len(cfg.distortion) != 4:
+        raise ConfigError(
+            f"{w}: {name('distortion')}: the equidistant (fisheye) model needs 4 values "
+            f"(k1 k2 k3 k4), got {len(cfg.distortion)}"
+        )
+    if len(cfg.distortion) not in (0, *DIST_LENGTHS):
+        raise ConfigError(
+            f"{w}: distortion: expected 0, 4, 5, 8, 12 or 14 values, got {len(cfg.distortion)}"
+        )
+    if not all(math.isfinite(v) for v in cfg.distortion):
+        raise ConfigError(f"{w}: distortion: values must be finite, got {list(cfg.distortion)}")
+    if len(cfg.cMe) != 6:
+        raise ConfigError(f"{w}: cMe: expected 6 values, got {len(cfg.cMe)}")
+    if not all(math.isfinite(v) for v in cfg.cMe):
+        raise ConfigError(f"{w}: cMe: values must be finite, got {list(cfg.cMe)}")
+    return cfg
+
+
+def _intrinsics_from_K(
+    path: Path,
+    key: str,
+    K: Array,
+    dist: Array,
+    width: int,
+    height: int,
+    name: str,
+    cMe: Any,
+    keys: dict[str, str],
+    model: str = "plumb_bob",
+) -> CameraConfig:
+    if not np.all(np.isfinite(K)):
+        raise ConfigError(f"{path}: {key}: values must be finite")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ConfigError(f"{path}: {key}: focal lengths must be finite and > 0")
+    off = (K[0, 1], K[1, 0], K[2, 0], K[2, 1], K[2, 2] - 1.0)
+    if any(abs(v) > 1e-9 for v in off):
+        raise ConfigError(f"{path}: {key}: skew / non-pinhole entries are not supported")
+    cfg = CameraConfig(
+        name=name,
+        fx_px=float(K[0, 0]),
+        fy_px=float(K[1, 1]),
+        u0_px=float(K[0, 2]),
+        v0_px=float(K[1, 2]),
+        width_px=width,
+        height_px=height,
+        distortion=tuple(float(v) for v in dist),
+        cMe=tuple(float(v) for v in cMe),
+        distortion_model=model,
+    )
+    return check_camera(cfg, path, {"fx_px": key, "fy_px": key, "u0_px": key, "v0_px": key, **keys})
+
+
+# ----------------------------------------------------------------------------- OpenCV
+
+
+def _fs_node(fs: Any, *keys: str) -> tuple[str, Any]:
+    """The first non-empty node among ``keys`` (spellings of one key), and its name."""
+    for k in keys:
+        node = fs.getNode(k)
+        if not node.empty():
+            return k, node
+    return keys[0], None
+
+
+def _fs_mat(path: Path, key: str, node: Any) -> Array:
+    """A matrix node: ``!!opencv-matrix`` / XML ``type_id="opencv-matrix"``, a ROS-style map
+    {rows, cols, data}, or a plain sequence of numbers (1xN)."""
+    import cv2
+
+    if node.isMap() and node.getNode("dt").empty():
+        r, c, d = node.getNode("rows"), node.getNode("cols"), node.getNode("data")
+        if r.empty() or c.empty() or d.empty() or not d.isSeq():
+            raise ConfigError(f"{path}: {key}: expected a matrix (rows, cols, data)")
+        vals = [d.at(i).real() for i in range(d.size())]
+        return _reshape(path, key, int(r.real()), int(c.real()), vals)
+    if node.isSeq():
+        return np.array([[node.at(i).real() for i in range(node.size())]], dtype=float)
+    if not node.isMap():
+        raise ConfigError(f"{path}: {key}: expected a matrix, got a {_node_type(node)}")
+    try:
+        m = node.mat()
+    except cv2.error as exc:
+        msg = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        raise ConfigError(
+            f"{path}: {key}: not a readable matrix ({msg[-1] if msg else 'cv2.error'})"
+        ) from None
+    if m is None:
+        raise ConfigError(f"{path}: {key}: expected a matrix, got a {_node_type(node)}")
+    return np.asarray(m, dtype=float).reshape(m.shape[0], -1)
+
+
+def _node_type(node: Any) -> str:
+    if node.isString():
+        return f"string {node.string()!r}"
+    if node.isReal() or node.isInt():
+        return f"number {node.real()}"
+    return "non-matrix node"
+
+
+def _reshape(path: Path, key: str, rows: int, cols: int, vals: list[float]) -> Array:
+    if rows <= 0 or cols <= 0 or rows * cols != len(vals):
+        raise ConfigError(
+            f"{path}: {key}: rows x cols = {rows} x {cols} does not match the {len(vals)} "
+            "data values"
+        )
+    return np.asarray(vals, dtype=float).reshape(rows, cols)
+
+
+def _shape(m: Array) -> str:
+    return "x".join(str(s) for s in m.shape)
+
+
+def _check_K(path: Path, key: str, K: Array) -> Array:
+    if K.shape != (3, 3):
+        raise ConfigError(f"{path}: {key}: expected a 3x3 matrix, got {_shape(K)}")
+    return K
+
+
+def _check_dist(path: Path, key: str, d: Array, lengths: tuple[int, ...] = DIST_LENGTHS) -> Array:
+    if d.ndim != 2 or min(d.shape) != 1 or d.size not in lengths:
+        raise ConfigError(
+            f"{path}: {key}: expected a 1xN or Nx1 matrix with N in {lengths}, got {_shape(d)}"
+        )
+    if not np.all(np.isfinite(d)):
+        raise ConfigError(f"{path}: {key}: values must be finite")
+    return d.ravel()
+
+
+def _fs_int(path: Path, key: str, node: Any) -> int:
+    if not (node.isInt() or node.isReal()):
+        raise ConfigError(f"{path}: {key}: expected an integer, got a {_node_type(node)}")
+    v = node.real()
+    if not math.isfinite(v) or v != int(v):
+        raise ConfigError(f"{path}: {key}: expected an integer, got {v}")
+    return int(v)
 
 
 def load_opencv_calibration(path: str | Path, name: str | None = None) -> CameraConfig:
@@ -71,61 +335,151 @@ def load_opencv_calibration(path: str | Path, name: str | None = None) -> Camera
     try:
         if not fs.isOpened():
             raise ConfigError(f"{path}: not a readable OpenCV calibration file")
-        K_node = fs.getNode("camera_matrix")
-        if K_node.empty():
+        fk, fnode = _fs_node(fs, "fisheye_model")
+        fisheye = False
+        if fnode is not None:
+            flag = _fs_int(path, fk, fnode)
+            if flag not in (0, 1):
+                raise ConfigError(f"{path}: {fk}: expected 0 or 1, got {flag}")
+            fisheye = flag == 1
+        kk, K_node = _fs_node(fs, "camera_matrix", "Camera_Matrix")
+        if K_node is None:
             raise ConfigError(f"{path}: camera_matrix: missing")
-        K = K_node.mat()
-        if K is None or K.shape != (3, 3):
-            shape = "none" if K is None else "x".join(str(s) for s in K.shape)
-            raise ConfigError(f"{path}: camera_matrix: expected a 3x3 matrix, got {shape}")
-        d_node = fs.getNode("distortion_coefficients")
-        if d_node.empty():
-            dist = np.zeros(5)
+        K = _check_K(path, kk, _fs_mat(path, kk, K_node))
+        dk, d_node = _fs_node(fs, "distortion_coefficients", "Distortion_Coefficients")
+        lengths = (4,) if fisheye else DIST_LENGTHS
+        if d_node is None:
+            dist = np.zeros(4 if fisheye else 5)
         else:
-            d = d_node.mat()
-            if d is None or d.ndim != 2 or min(d.shape) != 1 or d.size not in _DIST_LENGTHS:
-                shape = "none" if d is None else "x".join(str(s) for s in d.shape)
-                raise ConfigError(
-                    f"{path}: distortion_coefficients: expected a 1xN or Nx1 matrix with N in "
-                    f"{_DIST_LENGTHS}, got {shape}"
-                )
-            dist = d.ravel().astype(float)
-        w_node, h_node = fs.getNode("image_width"), fs.getNode("image_height")
-        width = int(w_node.real()) if not w_node.empty() else round(2 * K[0, 2] + 1)
-        height = int(h_node.real()) if not h_node.empty() else round(2 * K[1, 2] + 1)
+            dist = _check_dist(path, dk, _fs_mat(path, dk, d_node), lengths)
+        wk, w_node = _fs_node(fs, "image_width", "image_Width")
+        hk, h_node = _fs_node(fs, "image_height", "image_Height")
+        width = _fs_int(path, wk, w_node) if w_node is not None else None
+        height = _fs_int(path, hk, h_node) if h_node is not None else None
+        ck, c_node = _fs_node(fs, "cMe")
+        cMe = np.zeros(6)
+        if c_node is not None:
+            cMe = _fs_mat(path, ck, c_node).ravel()
+            if cMe.size != 6:
+                raise ConfigError(f"{path}: cMe: expected 6 values, got {cMe.size}")
     finally:
         fs.release()
-    K = K.astype(float)
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ConfigError(f"{path}: camera_matrix: focal lengths must be finite and > 0")
-    if abs(K[0, 1]) > 1e-9 or abs(K[1, 0]) > 1e-9 or abs(K[2, 0]) > 1e-9 or abs(K[2, 1]) > 1e-9:
-        raise ConfigError(f"{path}: camera_matrix: skew / non-pinhole entries are not supported")
-    if width <= 0 or height <= 0:
-        raise ConfigError(f"{path}: image_width/image_height must be > 0")
-    return CameraConfig(
-        name=name or path.stem,
-        fx_px=float(K[0, 0]),
-        fy_px=float(K[1, 1]),
-        u0_px=float(K[0, 2]),
-        v0_px=float(K[1, 2]),
-        width_px=width,
-        height_px=height,
-        distortion=tuple(float(v) for v in dist),
+    if not np.all(np.isfinite(K)):
+        raise ConfigError(f"{path}: {kk}: values must be finite")
+    # without image_width/height: the principal point is taken as the image centre
+    if width is None:
+        width = round(2 * K[0, 2] + 1)
+    if height is None:
+        height = round(2 * K[1, 2] + 1)
+    keys = {"width_px": wk, "height_px": hk, "distortion": dk}
+    model = "equidistant" if fisheye else "plumb_bob"
+    return _intrinsics_from_K(path, kk, K, dist, width, height, name or path.stem, cMe, keys, model)
+
+
+# ----------------------------------------------------------------------------- ROS
+
+
+def _ros_mat(path: Path, data: dict[str, Any], key: str, shape: tuple[int, int] | None) -> Array:
+    """A {rows, cols, data} matrix of ``shape``, or (``shape`` None) a 1xN or Nx1 vector."""
+    node = data[key]
+    if not isinstance(node, dict):
+        raise ConfigError(f"{path}: {key}: expected a mapping with rows, cols, data")
+    unknown = sorted(set(node) - {"rows", "cols", "data"})
+    if unknown:
+        raise ConfigError(f"{path}: {key}: unknown key {unknown[0]!r} (expected rows, cols, data)")
+    for k in ("rows", "cols", "data"):
+        if k not in node:
+            raise ConfigError(f"{path}: {key}.{k}: missing")
+    rows, cols, vals = node["rows"], node["cols"], node["data"]
+    for k, v in (("rows", rows), ("cols", cols)):
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{path}: {key}.{k}: expected an integer, got {v!r}")
+    if not isinstance(vals, list):
+        raise ConfigError(f"{path}: {key}.data: expected a list of numbers, got {vals!r}")
+    for i, v in enumerate(vals):
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ConfigError(f"{path}: {key}.data[{i}]: expected a number, got {v!r}")
+        if not math.isfinite(float(v)):
+            raise ConfigError(f"{path}: {key}.data[{i}]: must be finite, got {v!r}")
+    if shape is None and 1 not in (rows, cols):
+        raise ConfigError(f"{path}: {key}: expected 1xN or Nx1, got rows: {rows}, cols: {cols}")
+    if shape is not None and (rows, cols) != shape:
+        raise ConfigError(
+            f"{path}: {key}: expected {shape[0]}x{shape[1]}, got rows: {rows}, cols: {cols}"
+        )
+    return _reshape(path, key, rows, cols, [float(v) for v in vals])
+
+
+def load_ros_camera_info(
+    path: str | Path, data: dict[str, Any] | None = None, name: str | None = None
+) -> CameraConfig:
+    """Read a ROS camera_info YAML (camera_calibration_parsers) into a ``CameraConfig``."""
+    from ..config import load_yaml
+
+    path = Path(path)
+    if data is None:
+        data = load_yaml(path)
+    unknown = sorted(set(data) - set(ROS_KEYS))
+    if unknown:
+        raise ConfigError(
+            f"{path}: unknown key {unknown[0]!r} (a ROS camera_info file has: "
+            f"{', '.join(ROS_KEYS)})"
+        )
+    for key in ("image_width", "image_height", "camera_matrix"):
+        if key not in data:
+            raise ConfigError(f"{path}: {key}: missing")
+    for key in ("image_width", "image_height"):
+        v = data[key]
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{path}: {key}: expected an integer, got {v!r}")
+    K = _ros_mat(path, data, "camera_matrix", (3, 3))
+    model = data.get("distortion_model", "plumb_bob")
+    if model == "fisheye":  # some drivers' name for it
+        model = "equidistant"
+    if model not in ROS_MODELS:
+        raise ConfigError(
+            f"{path}: distortion_model: unknown model {model!r} (one of {', '.join(ROS_MODELS)})"
+        )
+    dist = np.zeros(ROS_MODELS[model][0])
+    dk = "distortion_coefficients"
+    if "distortion_coefficients" in data:
+        d = _ros_mat(path, data, "distortion_coefficients", None)
+        if d.size not in ROS_MODELS[model]:
+            raise ConfigError(
+                f"{path}: distortion_coefficients: {model} needs {ROS_MODELS[model][0]} values, "
+                f"got {d.size}"
+            )
+        dist = d.ravel()
+    if "rectification_matrix" in data:
+        _ros_mat(path, data, "rectification_matrix", (3, 3))
+    if "projection_matrix" in data:
+        _ros_mat(path, data, "projection_matrix", (3, 4))
+    cam_name = data.get("camera_name")
+    if cam_name is not None and not isinstance(cam_name, str):
+        cam_name = str(cam_name)
+    return _intrinsics_from_K(
+        path,
+        "camera_matrix",
+        K,
+        dist,
+        data["image_width"],
+        data["image_height"],
+        name or cam_name or path.stem,
+        np.zeros(6),
+        {"width_px": "image_width", "height_px": "image_height", "distortion": dk},
+        "equidistant" if model == "equidistant" else "plumb_bob",
     )
 
 
+# ----------------------------------------------------------------------------- any
+
+
 def load_intrinsics(name_or_path: str | Path = "webcam") -> CameraConfig:
-    """A shipped camera name, one of our camera YAML files, or an OpenCV calibration file."""
+    """A shipped camera name, one of our camera YAML files, an OpenCV calibration file or a
+    ROS camera_info YAML (see the module docstring)."""
+    from ..config import load_camera
+
     p = Path(name_or_path)
     if p.suffix.lower() in (".xml", ".yml", ".yaml") and not p.is_file():
         raise ConfigError(f"{p}: no such camera or calibration file")
-    if p.is_file() and _is_opencv_file(p):
-        cfg = load_opencv_calibration(p)
-    else:
-        cfg = load_camera(name_or_path)
-    if len(cfg.distortion) not in (0, *_DIST_LENGTHS):
-        raise ConfigError(
-            f"{name_or_path}: distortion: expected 0, 4, 5, 8, 12 or 14 values, "
-            f"got {len(cfg.distortion)}"
-        )
-    return dataclasses.replace(cfg)
+    return dataclasses.replace(load_camera(name_or_path))
