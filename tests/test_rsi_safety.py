@@ -65,7 +65,9 @@ def check_replies(cfg, robot, replies):
     u = dak / dt[:, None]  # rad/s: mean velocity of each step
     du = np.abs(np.diff(u, axis=0))
     bound = a_max * (0.5 * (dt[1:] + dt[:-1]))[:, None]
-    assert np.all(du <= bound + 4 * ROUND_RAD / dt[1:, None])  # rad/s
+    # rad/s, + the wire rounding of the two steps' mean velocities
+    rounding = 2 * ROUND_RAD * (1 / dt[1:] + 1 / dt[:-1])[:, None]
+    assert np.all(du <= bound + rounding)
     # wall clock: every pair of replies
     span = np.abs(ak[:, None, :] - ak[None, :, :])  # rad
     wall = np.abs(t[:, None] - t[None, :])[..., None]  # s

@@ -73,17 +73,21 @@ def _state(**kw):
     return SimpleNamespace(**{**base, **kw})
 
 
-def test_a_joint_limit_stop_of_the_server_is_its_own_kind_naming_the_joint():
-    run = SimpleNamespace(target_lost=[None])
-    reason = "joint limit: A3 within 5.0 deg of its limit"
-    stop = runner._server_stop(run, _state(stop_reason=reason, stop_kind="joint_limit"))
-    assert stop.kind is StopKind.joint_limit and "A3" in stop.reason
-    assert stop.exit_code == ExitCode.JOINT_LIMIT
-    # the server of today: no stop_kind yet, the reason alone
-    old = SimpleNamespace(stop_reason=reason, mode="stopping")
-    assert runner._server_stop(run, old).kind is StopKind.joint_limit
-    stale = _state(stop_reason="stale command (older than 250 ms)", stop_kind="stale")
-    assert runner._server_stop(run, stale).kind is StopKind.stale_command
+def test_a_joint_reaching_its_cap_ends_the_run_with_exit_4_naming_the_joint(tmp_path):
+    # the server's correction cap at 0.3 deg per axis: positioning reaches it in well under 3 s
+    text = (config_dir() / "rsi" / "default.yaml").read_text()
+    line = "max_correction_deg: [30.0, 30.0, 30.0, 45.0, 45.0, 90.0]"
+    assert line in text
+    rsi = tmp_path / "tight.yaml"
+    rsi.write_text(text.replace(line, "max_correction_deg: [0.3, 0.3, 0.3, 0.3, 0.3, 0.3]"))
+    cfg = dataclasses.replace(load_realtime("positioning"), rsi=str(rsi))
+    s = run_realtime(cfg, "sim", duration_s=3.0)
+    _skip_if_the_machine_stalled(s)
+    assert s["stop_kind"] == "joint_limit" and s["exit_code"] == ExitCode.JOINT_LIMIT
+    assert re.fullmatch(r"joint limit: A[1-6] at its correction cap of 0\.3 deg", s["stop_reason"])
+    # deg: what the emulated controller applied never went past the cap (wire rounding)
+    assert max(abs(a) for a in s["emulator"]["ak_final_deg"]) <= 0.3 + 1e-6
+    assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
 
 
 def test_cycles_per_second_from_samples():

@@ -34,9 +34,9 @@ tests drive) goes through these rules, in this order:
      lead (within half a cycle: a clock that keeps pace with ours, not one that runs fast), no
      cycle was answered for ``resync_cycles`` cycles, and no
      datagram near the current timeline (stale by less than the controller's Timeout) came
-     meanwhile, the newest is answered as a new cycle (its step no longer than the wall time
-     since the last answer) and its lead becomes the estimate (a first datagram that came
-     late, a clock step). A forger cannot do this while the real
+     meanwhile, the newest is answered as a new cycle (a bounded step, after a silence of at
+     least ``resync_cycles``) and its lead becomes the estimate (a clock step, a first
+     datagram later than the settling allows). A forger cannot do this while the real
      controller is sending. An IPOC from a new RSI session (it restarts low) is stale for
      ever: the run then ends on controller silence, by design.
 3. The first datagram records the start position (AIPos) and is answered with AK = 0.
@@ -278,6 +278,12 @@ class RsiServer:
         return self._state
 
     @property
+    def thread_id(self) -> int | None:
+        """The OS id of the RSI thread (for its scheduling policy), or None before start."""
+        th = self._thread
+        return None if th is None else th.native_id
+
+    @property
     def address(self) -> tuple[str, int]:
         if self._sock is None:
             raise RuntimeError("server not started")
@@ -383,9 +389,7 @@ class RsiServer:
         self._cand = None
         self._last_ipoc = ipoc
         self._lead, self._t_lead = lead, now
-        # the step never exceeds the wall time since the last answer: a resync cannot make up
-        # for the silence before it
-        return min(adv * 1e-3, self._max_adv_ms * 1e-3, silent_s)
+        return min(adv, self._max_adv_ms) * 1e-3
 
     def _cycle(self, data: bytes, addr: Any, now: float) -> bytes | None:
         c = self.counts

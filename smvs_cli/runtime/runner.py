@@ -646,16 +646,28 @@ def _start_threads(run: _Run) -> None:
 
 
 def _server_stop(run: _Run, st: Any) -> Stop:
-    """The server latched a safe stop: why (its stop_kind once it has one, else the reason)."""
+    """The server latched a safe stop: why, from its stop_kind."""
     reason = st.stop_reason or "safe stop"
-    kind = getattr(st, "stop_kind", None)
-    if kind == "joint_limit" or (kind is None and reason.startswith("joint limit")):
+    kind = st.stop_kind
+    if kind == "joint_limit":
         return Stop(StopKind.joint_limit, reason)
-    if kind == "stale" or (kind is None and reason.startswith("stale command")):
+    if kind == "stale":
         return Stop(StopKind.stale_command, reason)
-    if run.target_lost[0] is not None and reason.startswith("target lost"):
+    if kind == "requested" and run.target_lost[0] is not None:
         return Stop(StopKind.target_lost, reason)
-    return Stop(StopKind.internal_error, f"unexpected safe stop: {reason}")
+    return Stop(StopKind.internal_error, f"unexpected safe stop ({kind}): {reason}")
+
+
+def _unanswered_why(server: Any) -> str:
+    """What the server saw instead of cycles, when it saw anything: for the silence line."""
+    c = server.counts
+    parts = [f"{c[k]} {name}" for k, name in (("dropped", "from another sender"),
+             ("out_of_order", "stale"), ("ahead", "ahead of the clock"),
+             ("malformed", "malformed")) if c[k]]  # fmt: skip
+    mismatch = server.controller_cycle()["mismatch"]
+    if mismatch:
+        parts.append(mismatch)
+    return f"; datagrams not answered: {', '.join(parts)}" if parts else ""
 
 
 def _supervise(
@@ -695,7 +707,8 @@ def _supervise(
                 return Stop(
                     StopKind.controller_silent,
                     f"controller silent for {quiet * 1e3:.0f} ms "
-                    f"(no RSI datagram answered; limit {silence * 1e3:.0f} ms)",
+                    f"(no RSI datagram answered; limit {silence * 1e3:.0f} ms)"
+                    + _unanswered_why(server),
                 )
             if silent_seen is None:
                 silent_seen = now
@@ -798,11 +811,10 @@ def _end_emulator(emu: subprocess.Popen[bytes]) -> dict[str, Any]:
 
 def _threads_info(run: _Run) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    th = getattr(run.server, "_thread", None)
-    tid = getattr(th, "native_id", None)
+    tid = run.server.thread_id
     rsi = thread_sched(tid) if tid else {"policy": "unknown", "priority": None}
     # the server's own words (enable_realtime): "SCHED_FIFO 80" or why it was refused
-    realtime = str(getattr(run.server, "realtime", ""))
+    realtime = str(run.server.realtime)
     rsi_warn = realtime if "refused" in realtime or "not available" in realtime else None
     out["rsi"] = {
         **rsi,

@@ -71,8 +71,8 @@ EXIT_CODES: dict[StopKind, ExitCode] = {
 MEANING: dict[StopKind, str] = {
     StopKind.completed: "the run lasted its duration; joints brought to rest, RSI stopped",
     StopKind.target_lost: "safe stop: the vision thread lost the target",
-    StopKind.joint_limit: "safe stop: the server saw a joint within its limit margin "
-    "(the reason names the joint)",
+    StopKind.joint_limit: "safe stop: a joint reached its limit margin or the server's "
+    "correction cap (the reason names the joint)",
     StopKind.stale_command: "safe stop: the server's command went stale (the control thread "
     "fell behind)",
     StopKind.no_controller: "no first RSI datagram within the wait (network, RSI not started)",
