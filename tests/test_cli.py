@@ -115,3 +115,18 @@ def test_fk_needs_six_angles():
 
 def test_version():
     assert run("--version").stdout.startswith("smvs ")
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["simulate", "tracking", "--config", "[/x].yaml"], "[/x].yaml"),
+        (["simulate", "tracking", "--config", "[red]x.yaml"], "[red]x.yaml"),
+        (["bag", "info", "[/x].mcap"], "[/x].mcap"),
+        (["hil", "emulate", "--server", "[/x]:1"], "[/x]:1"),
+    ],
+)
+def test_user_text_is_never_read_as_markup(args, named):
+    res = run(*args)
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert named in res.output and len(res.output.strip().splitlines()) == 1

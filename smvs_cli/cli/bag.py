@@ -28,29 +28,30 @@ def info_cmd(
         write_json(info, "-")
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     run = info["run"]
     tab = Table(
-        title=f"{info['path']}: {info['messages']} messages, "
+        title=f"{escape(str(info['path']))}: {info['messages']} messages, "
         f"{info['duration_s']:.3f} s, {info['size_bytes'] / 1e6:.2f} MB"
     )
     tab.add_column("topic")
     tab.add_column("type")
     tab.add_column("count", justify="right")
     for t in info["topics"]:
-        tab.add_row(t["topic"], t["type"], str(t["count"]))
+        tab.add_row(escape(t["topic"]), escape(t["type"]), str(t["count"]))
     con = Console()
     con.print(tab)
     if run:
         cfg = run.get("config", {})
         task = cfg.get("task", {})
         con.print(
-            f"run: [bold]{run.get('label')}[/]  task {task.get('task')}  "
+            f"run: [bold]{escape(str(run.get('label')))}[/]  task {task.get('task')}  "
             f"Ts {task.get('ts_s')} s  duration {task.get('duration_s')} s  "
             f"u+ {cfg.get('u_plus')}  smvs {run.get('software_version')}"
         )
-        con.print(f"command line: {run.get('command_line')}", highlight=False)
+        con.print(f"command line: {run.get('command_line')}", highlight=False, markup=False)
     else:
         con.print("no /smvs/run record: not written by smvs")
 
