@@ -71,18 +71,56 @@ def _emulate(
     q.put((res, emu.rtt_s))
 
 
+def _emu_counts(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Totals of the emulator's counters over runs (``Emulator.run()`` results or their JSON)."""
+    return {
+        "cycles": sum(r["cycles"] for r in results),
+        "replies": sum(r["replies"] for r in results),
+        "lost": sum(r["lost"] for r in results),
+        "late": sum(r["late"] for r in results),
+        "max_consecutive_lost": max(r["max_consecutive_lost"] for r in results),
+        # the emulator's own clock: how late its <Rob> went out (a stalled machine shows here)
+        "overruns": sum(r["overruns"] for r in results),
+        "send_delay_max_ms": max(r["send_delay_ms"]["max"] or 0.0 for r in results),
+    }
+
+
 def _emu_totals(results: list[tuple[dict[str, Any], np.ndarray]]) -> dict[str, Any]:
     return {
-        "cycles": sum(r["cycles"] for r, _ in results),
-        "replies": sum(r["replies"] for r, _ in results),
-        "lost": sum(r["lost"] for r, _ in results),
-        "late": sum(r["late"] for r, _ in results),
-        "max_consecutive_lost": max(r["max_consecutive_lost"] for r, _ in results),
-        # the emulator's own clock: how late its <Rob> went out (a stalled machine shows here)
-        "overruns": sum(r["overruns"] for r, _ in results),
-        "send_delay_max_ms": max(r["send_delay_ms"]["max"] or 0.0 for r, _ in results),
+        **_emu_counts([r for r, _ in results]),
         "rtt_ms": percentiles_ms(np.concatenate([rtt for _, rtt in results])),
     }
+
+
+def _run_block(
+    ctx: Any, cfg: RsiConfig, robot: RobotModel, which: str, block_s: float
+) -> tuple[np.ndarray, tuple[dict[str, Any], np.ndarray], str | None]:
+    """One block: the bare echo (``which="echo"``) or the RSI server alone (``"server"``)
+    answering the emulator in a child process for ``block_s``. Returns the receive-to-send
+    latencies (s), the emulator's (result, round-trip times) and the server's real-time status.
+    """
+    target: Any
+    if which == "echo":
+        target = _Echo(cfg).start()
+        addr = target.sock.getsockname()
+    else:
+        target = RsiServer(cfg, robot, bind=("127.0.0.1", 0)).start()
+        addr = target.address
+        target.set_command("vel", np.zeros(6))
+    try:
+        q = ctx.Queue()
+        p = ctx.Process(target=_emulate, args=(cfg, robot, addr, block_s, which == "echo", q))
+        p.start()
+        t_end = time.monotonic() + block_s + 30.0
+        while p.is_alive() and time.monotonic() < t_end:
+            if which == "server":
+                target.set_command("vel", np.zeros(6))  # a live control side
+            time.sleep(0.05)
+        res = q.get(timeout=10.0)
+        p.join(5.0)
+    finally:
+        target.close()
+    return target.latency.values(), res, target.realtime if which == "server" else None
 
 
 def bench_latency(
@@ -101,31 +139,11 @@ def bench_latency(
     try:
         for _ in range(blocks):
             for which in ("echo", "server"):
-                target: Any
-                if which == "echo":
-                    target = _Echo(cfg).start()
-                    addr = target.sock.getsockname()
-                else:
-                    target = RsiServer(cfg, robot, bind=("127.0.0.1", 0)).start()
-                    addr = target.address
-                    target.set_command("vel", np.zeros(6))
-                q = ctx.Queue()
-                p = ctx.Process(
-                    target=_emulate, args=(cfg, robot, addr, block_s, which == "echo", q)
-                )
-                p.start()
-                t_end = time.monotonic() + block_s + 30.0
-                while p.is_alive() and time.monotonic() < t_end:
-                    if which == "server":
-                        target.set_command("vel", np.zeros(6))  # a live control side
-                    time.sleep(0.05)
-                res = q.get(timeout=10.0)
-                p.join(5.0)
-                target.close()
-                lat[which].append(target.latency.values())
+                samples, res, rt = _run_block(ctx, cfg, robot, which, block_s)
+                lat[which].append(samples)
                 emu_res[which].append(res)
-                if which == "server":
-                    realtime = target.realtime
+                if rt is not None:
+                    realtime = rt
     finally:
         sys.setswitchinterval(old)
     return {
