@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from .common import user_errors, with_progress, write_json
+from .common import err_console, fail, user_errors, with_progress, write_json
 
 app = typer.Typer(
     help="KUKA RSI (Ethernet): KR C4 emulator, connection check, controller-side files.",
@@ -31,6 +31,7 @@ class Motion(str, Enum):
 class Bench(str, Enum):
     latency = "latency"
     fuzz = "fuzz"
+    threads = "threads"
 
 
 def _load(config: str) -> tuple[Any, Any]:
@@ -163,18 +164,88 @@ def krc_files_cmd(
         typer.echo(str(p))
 
 
+def _f(x: float | None, fmt: str = ".3f") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def _threads_lines(res: dict[str, Any]) -> list[str]:
+    """``bench threads``: one line per mode and block, its median and total, then the ratios."""
+    orders = ", ".join("/".join(o) for o in res["orders"])
+    lines = [
+        f"{res['blocks']} blocks x {res['block_s']:.1f} s per mode, orders {orders}; "
+        f"RSI thread {res['realtime'].get('server', '?')}",
+        f"{'':6}  {'block':6}  {'cycles':>6}  {'lost':>5}  {'run':>3}  "
+        f"{'reply p50':>9} {'p99':>6} {'p99.9':>6}  {'rtt p50':>7} {'p99':>6} {'p99.9':>6}  "
+        f"{'sent late max':>13}",
+    ]
+    for mode, m in res["modes"].items():
+        total = {**m["total"], "reply_latency_ms": {}, "rtt_ms": {}}
+        rows = [(str(r["block"]), r) for r in m["blocks"]]
+        for label, r in [*rows, ("median", m["median"]), ("total", total)]:
+            lat, rtt = r["reply_latency_ms"], r["rtt_ms"]
+            lines.append(
+                f"{mode:6}  {label:6}  {r['cycles']:>6.0f}  {r['lost']:>5.0f}  "
+                f"{r['max_consecutive_lost']:>3.0f}  {_f(lat.get('p50')):>9} "
+                f"{_f(lat.get('p99')):>6} {_f(lat.get('p999')):>6}  {_f(rtt.get('p50')):>7} "
+                f"{_f(rtt.get('p99')):>6} {_f(rtt.get('p999')):>6}  "
+                f"{_f(r['send_delay_max_ms'], '.1f'):>10} ms"
+            )
+    for a, b in (("full", "server"), ("server", "echo")):
+        c = res[f"{a}_vs_{b}"]
+        ratio = "" if c["lost_ratio"] is None else f" (x{c['lost_ratio']:.2f})"
+        diffs = " ".join(f"{d:+d}" for d in c["lost_diff_per_block"])
+        lines.append(
+            f"{a} vs {b}: lost {c['lost'][0]} vs {c['lost'][1]}{ratio}, per block {diffs}; "
+            f"p99.9 ratio (median over blocks): reply "
+            f"x{_f(c['reply_latency_p999_ratio_median'], '.2f')}, "
+            f"round trip x{_f(c['rtt_p999_ratio_median'], '.2f')}"
+        )
+    lines.append(
+        "run: longest run of consecutive losses; reply: server-side receive to send (ms); "
+        "rtt: emulator round trip (ms); sent late: the emulator's own worst send delay"
+    )
+    return lines
+
+
 @app.command("bench")
 def bench_cmd(
-    what: Annotated[Bench, typer.Argument(help="latency: server vs bare echo; fuzz: datagrams.")],
+    what: Annotated[
+        Bench,
+        typer.Argument(
+            help="latency: server vs bare echo; fuzz: datagrams; threads: echo, server alone "
+            "and a full real-time run (vision and control threads) side by side."
+        ),
+    ],
     config: ConfigOpt = "default",
-    duration: Annotated[float, typer.Option(help="latency: total seconds (both sides).")] = 20.0,
+    duration: Annotated[
+        float,
+        typer.Option(help="latency: total seconds (both sides); threads: seconds per mode."),
+    ] = 20.0,
     count: Annotated[int, typer.Option(help="fuzz: number of datagrams.")] = 100_000,
+    blocks: Annotated[int, typer.Option(help="threads: blocks per mode (the order rotates).")] = 3,
+    realtime: Annotated[
+        str, typer.Option(help="threads: real-time config of the full run (configs/realtime).")
+    ] = "positioning",
     summary_json: SummaryOpt = None,
 ) -> None:
-    """Benchmarks: reply latency vs a bare UDP echo, side by side; or the fuzz run."""
+    """Benchmarks: reply latency vs a bare UDP echo, or beside the real-time run's threads,
+    side by side; or the fuzz run."""
     with user_errors():
-        from ..rsi.bench import bench_fuzz, bench_latency
+        from ..rsi.bench import BenchError, bench_fuzz, bench_latency, bench_threads
 
+        if what is Bench.threads:
+            try:
+                res = bench_threads(
+                    config,
+                    duration,
+                    blocks,
+                    realtime,
+                    lambda m: err_console.print(m, highlight=False),
+                )
+            except BenchError as exc:
+                fail(str(exc), code=1)
+            _emit(res, summary_json, _threads_lines(res))
+            return
         cfg, robot = _load(config)
         if what is Bench.latency:
             res = bench_latency(cfg, robot, duration)

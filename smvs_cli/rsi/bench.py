@@ -5,15 +5,25 @@ the 100,000-datagram fuzz run.
 echo thread and the RSI server, each answering the KR C4 emulator (in its own process, its own
 4 ms clock) on 127.0.0.1. Both report receive-to-send latency measured the same way; the
 emulator reports its round-trip time.
+
+``bench_threads`` asks whether the vision and control threads of a real-time run disturb the
+RSI thread beside them (the GIL, allocation, the machine): in blocks of rotating order it runs
+the bare echo, the RSI server alone and a full real-time run (``run_realtime`` with the ``sim``
+backend: its emulator in a child process, the RSI server, vision and control threads here),
+each against the emulator for the same time, and reports per block, medians over blocks and
+totals: cycles, lost cycles, the longest run of losses, reply latency (server-side receive to
+send, emulator round trip) and the emulator's own worst send delay.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -25,7 +35,7 @@ from .fuzz import fuzz_server, mutated_datagrams
 from .server import RsiServer, enable_realtime
 from .stats import Ring, percentiles_ms
 
-__all__ = ["bench_fuzz", "bench_latency"]
+__all__ = ["THREAD_MODES", "BenchError", "bench_fuzz", "bench_latency", "bench_threads"]
 
 
 class _Echo:
@@ -155,6 +165,155 @@ def bench_latency(
         "server_reply_latency_ms": percentiles_ms(np.concatenate(lat["server"])),
         "echo_emulator": _emu_totals(emu_res["echo"]),
         "server_emulator": _emu_totals(emu_res["server"]),
+    }
+
+
+THREAD_MODES = ("echo", "server", "full")
+_EMU_KEYS = ("cycles", "replies", "lost", "late", "max_consecutive_lost", "overruns")
+_PCTS = ("p50", "p99", "p999", "max")
+
+
+class BenchError(RuntimeError):
+    """A benchmark could not be run or its inputs were not what it reads."""
+
+
+def _row(emu: dict[str, Any], reply_latency_ms: dict[str, Any]) -> dict[str, Any]:
+    """One block of one mode: the emulator's counters, both latencies (percentiles, ms)."""
+    return {**_emu_counts([emu]), "reply_latency_ms": reply_latency_ms, "rtt_ms": emu["rtt_ms"]}
+
+
+def _full_block(
+    realtime: str, rsi_config: str, block_s: float
+) -> tuple[dict[str, Any], dict[str, Any], str]:
+    """One full real-time run (``sim`` backend) of ``block_s``; reads only its summary's
+    ``emulator`` and ``server`` parts: the emulator's result, the server's receive-to-send
+    latency percentiles and its real-time status."""
+    from ..runtime.runner import load_realtime, run_realtime
+
+    rt = load_realtime(realtime)
+    if rt.rsi != rsi_config:
+        rt = dataclasses.replace(rt, rsi=rsi_config)
+    summary = run_realtime(rt, "sim", duration_s=block_s)
+    missing = [k for k in ("emulator", "server") if not isinstance(summary.get(k), dict)]
+    if missing:
+        raise BenchError(
+            f"the real-time run's summary has no {' and '.join(missing)} part "
+            f"(it has {', '.join(sorted(summary))}): cannot compare the full run"
+        )
+    emu, srv = summary["emulator"], summary["server"]
+    gone = [f"emulator.{k}" for k in (*_EMU_KEYS, "send_delay_ms", "rtt_ms") if k not in emu]
+    gone += [] if isinstance(srv.get("latency_ms"), dict) else ["server.latency_ms"]
+    if gone:
+        raise BenchError(f"the real-time run's summary lacks {', '.join(gone)}")
+    return emu, srv["latency_ms"], str(srv.get("realtime"))
+
+
+def _median(values: list[Any]) -> float | None:
+    return None if not values or any(v is None for v in values) else float(np.median(values))
+
+
+def _median_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The median over blocks of every number of a block row."""
+    out: dict[str, Any] = {
+        k: _median([r[k] for r in rows]) for k in (*_EMU_KEYS, "send_delay_max_ms")
+    }
+    for lat in ("reply_latency_ms", "rtt_ms"):
+        out[lat] = {p: _median([r[lat][p] for r in rows]) for p in _PCTS}
+    return out
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None or b == 0 else a / b
+
+
+def _compare(modes: dict[str, Any], a: str, b: str) -> dict[str, Any]:
+    """``a`` against ``b``: total lost cycles (and per 1000 cycles), and the medians over
+    blocks of the per-block ratios a / b of the p99.9 latencies (blocks run side by side)."""
+    ta, tb = modes[a]["total"], modes[b]["total"]
+    ba, bb = modes[a]["blocks"], modes[b]["blocks"]
+    out: dict[str, Any] = {
+        "lost": [ta["lost"], tb["lost"]],
+        "lost_per_1000_cycles": [
+            1e3 * ta["lost"] / max(1, ta["cycles"]),
+            1e3 * tb["lost"] / max(1, tb["cycles"]),
+        ],
+        "lost_ratio": _ratio(ta["lost"], tb["lost"]),
+        "lost_diff_per_block": [x["lost"] - y["lost"] for x, y in zip(ba, bb, strict=True)],
+    }
+    for lat in ("reply_latency_ms", "rtt_ms"):
+        rs = [_ratio(x[lat]["p999"], y[lat]["p999"]) for x, y in zip(ba, bb, strict=True)]
+        out[f"{lat.removesuffix('_ms')}_p999_ratio_median"] = _median(rs)
+    return out
+
+
+def bench_threads(
+    config: str = "default",
+    duration_s: float = 60.0,
+    blocks: int = 3,
+    realtime: str = "positioning",
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Bare echo, RSI server alone and a full real-time run, ``duration_s`` each, in
+    ``blocks`` blocks of ``duration_s / blocks`` whose order rotates (block i starts with mode
+    i mod 3). ``config``: the RSI config of all three; ``realtime``: the real-time config."""
+    from ..config import load_robot
+    from .config import load_rsi
+
+    if not duration_s > 0 or blocks < 1:
+        raise ValueError("duration must be > 0 s and blocks >= 1")
+    cfg = load_rsi(config)
+    robot = RobotModel.from_config(load_robot())
+    ctx = mp.get_context("spawn")
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(cfg.server.switch_interval_s)
+    block_s = duration_s / blocks
+    rows: dict[str, list[dict[str, Any]]] = {m: [] for m in THREAD_MODES}
+    emus: dict[str, list[dict[str, Any]]] = {m: [] for m in THREAD_MODES}
+    realtime_status: dict[str, str] = {}
+    orders = []
+    try:
+        for b in range(blocks):
+            order = THREAD_MODES[b % 3 :] + THREAD_MODES[: b % 3]
+            orders.append(list(order))
+            for pos, mode in enumerate(order):
+                if progress is not None:
+                    progress(f"block {b + 1}/{blocks}: {mode} ({block_s:.1f} s)")
+                t = time.monotonic()
+                if mode == "full":
+                    emu, reply, rt = _full_block(realtime, config, block_s)
+                else:
+                    samples, (emu, _rtt), rt = _run_block(ctx, cfg, robot, mode, block_s)
+                    reply = percentiles_ms(samples)
+                emus[mode].append(emu)
+                row = _row(emu, reply)
+                if rt is not None:
+                    realtime_status[mode] = rt
+                rows[mode].append(
+                    {"block": b + 1, "position": pos + 1, "wall_s": time.monotonic() - t, **row}
+                )
+    finally:
+        sys.setswitchinterval(old)
+    modes = {
+        m: {
+            "blocks": r,
+            "median": _median_rows(r),
+            # lost cycles summed, the longest run of losses and the worst send delay over blocks
+            "total": _emu_counts(emus[m]),
+        }
+        for m, r in rows.items()
+    }
+    return {
+        "duration_s": duration_s,
+        "blocks": blocks,
+        "block_s": block_s,
+        "orders": orders,
+        "rsi_config": config,
+        "realtime_config": realtime,
+        "switch_interval_s": cfg.server.switch_interval_s,
+        "realtime": realtime_status,
+        "modes": modes,
+        "full_vs_server": _compare(modes, "full", "server"),
+        "server_vs_echo": _compare(modes, "server", "echo"),
     }
 
 

@@ -1,0 +1,148 @@
+"""``smvs hil bench threads``: the three modes' structure and bookkeeping (never their speed)."""
+
+import json
+import threading
+
+import numpy as np
+import pytest
+from rsi_helpers import rsi_threads_alive
+from typer.testing import CliRunner
+
+from smvs_cli.cli.main import app
+from smvs_cli.rsi import bench
+from smvs_cli.rsi.bench import THREAD_MODES, BenchError, bench_threads
+
+runner = CliRunner()
+
+
+def _accounted(r: dict) -> bool:
+    return r["replies"] + r["lost"] == r["cycles"]
+
+
+def test_threads_runs_all_three_modes_against_the_emulator():
+    # one block of 1.5 s each: a real echo, a real server, a real real-time run
+    res = bench_threads(duration_s=1.5, blocks=1)
+    assert res["orders"] == [["echo", "server", "full"]]
+    assert set(res["modes"]) == set(THREAD_MODES)
+    for mode in THREAD_MODES:
+        m = res["modes"][mode]
+        (blk,) = m["blocks"]
+        assert blk["block"] == 1 and blk["position"] == THREAD_MODES.index(mode) + 1
+        assert blk["cycles"] > 0, mode
+        assert _accounted(blk) and _accounted(m["total"]), (mode, blk)
+        assert blk["lost"] >= blk["late"] and blk["max_consecutive_lost"] <= blk["lost"]
+        # one accepted reply, one round trip; every cycle the server answered, one latency
+        assert blk["rtt_ms"]["n"] == blk["replies"], mode
+        assert blk["reply_latency_ms"]["n"] > 0, mode
+        # one block: its total and its median are the block itself
+        for k in ("cycles", "replies", "lost", "max_consecutive_lost", "send_delay_max_ms"):
+            assert m["total"][k] == blk[k] == m["median"][k], (mode, k)
+    assert res["modes"]["echo"]["blocks"][0]["cycles"] == 375  # 1.5 s at 4 ms
+    fs = res["full_vs_server"]
+    assert fs["lost"] == [
+        res["modes"]["full"]["total"]["lost"],
+        res["modes"]["server"]["total"]["lost"],
+    ]
+    assert res["realtime"].keys() == {"server", "full"}
+    assert rsi_threads_alive() == []
+    assert not [t.name for t in threading.enumerate() if t.name in ("vision", "control")]
+
+
+def _fake_emu(cycles: int, lost: int, run: int, late_ms: float, rtt_p999: float) -> dict:
+    pct = {"n": cycles - lost, "p50": 0.1, "p99": 0.2, "p999": rtt_p999, "max": 1.0, "mean": 0.1}
+    return {
+        "cycles": cycles, "replies": cycles - lost, "lost": lost, "late": lost,
+        "max_consecutive_lost": run, "overruns": 0, "send_delay_ms": {"max": late_ms},
+        "rtt_ms": pct,
+    }  # fmt: skip
+
+
+@pytest.fixture
+def fake_blocks(monkeypatch):
+    """Each block's result is known in advance: lost = 10 * block + mode index."""
+    calls: list[str] = []
+
+    def emu(mode: str) -> dict:
+        calls.append(mode)
+        b = sum(1 for c in calls if c == mode)  # block number of this mode
+        i = THREAD_MODES.index(mode)
+        return _fake_emu(1000, 10 * b + i, b + i, float(b), rtt_p999=1.0 + i)
+
+    def run_block(ctx, cfg, robot, which, block_s):
+        return np.full(5, 1e-4 * (1 + THREAD_MODES.index(which))), (emu(which), None), "rt"
+
+    def full_block(realtime, rsi_config, block_s):
+        lat = {"n": 5, "p50": 0.1, "p99": 0.2, "p999": 0.3, "max": 0.4, "mean": 0.1}
+        return emu("full"), lat, "rt"
+
+    monkeypatch.setattr(bench, "_run_block", run_block)
+    monkeypatch.setattr(bench, "_full_block", full_block)
+    return calls
+
+
+def test_threads_rotates_the_order_and_sums_and_medians_over_blocks(fake_blocks):
+    res = bench_threads(duration_s=30.0, blocks=3)
+    assert res["block_s"] == 10.0
+    assert res["orders"] == [
+        ["echo", "server", "full"],
+        ["server", "full", "echo"],
+        ["full", "echo", "server"],
+    ]
+    assert fake_blocks == [m for o in res["orders"] for m in o]
+    for i, mode in enumerate(THREAD_MODES):
+        m = res["modes"][mode]
+        assert [b["lost"] for b in m["blocks"]] == [10 + i, 20 + i, 30 + i]
+        assert [b["position"] for b in m["blocks"]] == [o.index(mode) + 1 for o in res["orders"]]
+        assert m["total"]["lost"] == 60 + 3 * i and m["total"]["cycles"] == 3000
+        assert m["total"]["max_consecutive_lost"] == 3 + i  # the longest run, not a sum
+        assert m["total"]["send_delay_max_ms"] == 3.0
+        assert m["median"]["lost"] == 20 + i and m["median"]["rtt_ms"]["p999"] == 1.0 + i
+    fs = res["full_vs_server"]
+    assert fs["lost"] == [66, 63] and fs["lost_diff_per_block"] == [1, 1, 1]
+    assert fs["lost_ratio"] == pytest.approx(66 / 63)
+    assert fs["rtt_p999_ratio_median"] == pytest.approx(3.0 / 2.0)
+    # echo reply latency 0.1 ms, server 0.2 ms in every block
+    assert res["server_vs_echo"]["reply_latency_p999_ratio_median"] == pytest.approx(2.0)
+
+
+def test_threads_cli_prints_every_mode_and_block_and_writes_json(fake_blocks):
+    r = runner.invoke(app, ["hil", "bench", "threads", "--duration", "2", "--blocks", "2"])
+    assert r.exit_code == 0, r.output
+    for mode in THREAD_MODES:
+        for label in ("1", "2", "median", "total"):
+            assert any(line.split()[:2] == [mode, label] for line in r.output.splitlines())
+    assert "full vs server: lost" in r.output
+    fake_blocks.clear()
+    r = runner.invoke(app, ["hil", "bench", "threads", "--duration", "2", "--summary-json", "-"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    assert res["blocks"] == 3 and set(res["modes"]) == set(THREAD_MODES)
+
+
+def test_threads_refuses_a_bad_duration_or_block_count():
+    r = runner.invoke(app, ["hil", "bench", "threads", "--duration", "0"])
+    assert r.exit_code == 2 and "duration" in r.output
+    with pytest.raises(ValueError, match="blocks"):
+        bench_threads(duration_s=1.0, blocks=0)
+
+
+@pytest.mark.parametrize(
+    ("summary", "missing"),
+    [
+        ({"task": "positioning"}, "no emulator and server"),
+        ({"emulator": {"cycles": 1}, "server": {"latency_ms": {}}}, "emulator.replies"),
+        ({"emulator": _fake_emu(10, 0, 0, 0.1, 0.1), "server": {}}, "server.latency_ms"),
+    ],
+)
+def test_full_run_without_its_emulator_or_server_summary_fails_clearly(
+    monkeypatch, summary, missing
+):
+    import smvs_cli.runtime.runner as runner_mod
+
+    monkeypatch.setattr(runner_mod, "run_realtime", lambda *a, **k: summary)
+    with pytest.raises(BenchError, match=missing):
+        bench._full_block("positioning", "default", 1.0)
+    fake = _fake_emu(1, 0, 0, 0.0, 0.0)
+    monkeypatch.setattr(bench, "_run_block", lambda *a: (np.zeros(1), (fake, None), "rt"))
+    r = runner.invoke(app, ["hil", "bench", "threads", "--duration", "1", "--blocks", "1"])
+    assert r.exit_code == 1 and missing in r.output
