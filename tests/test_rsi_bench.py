@@ -31,11 +31,12 @@ def test_threads_runs_all_three_modes_against_the_emulator():
         assert blk["cycles"] > 0, mode
         assert _accounted(blk) and _accounted(m["total"]), (mode, blk)
         assert blk["lost"] >= blk["late"] and blk["max_consecutive_lost"] <= blk["lost"]
+        assert 0 <= blk["lost_on_time"] <= blk["lost"]
         # one accepted reply, one round trip; every cycle the server answered, one latency
         assert blk["rtt_ms"]["n"] == blk["replies"], mode
         assert blk["reply_latency_ms"]["n"] > 0, mode
         # one block: its total and its median are the block itself
-        for k in ("cycles", "replies", "lost", "max_consecutive_lost", "send_delay_max_ms"):
+        for k in ("cycles", "replies", "lost", "lost_on_time", "max_consecutive_lost"):
             assert m["total"][k] == blk[k] == m["median"][k], (mode, k)
     assert res["modes"]["echo"]["blocks"][0]["cycles"] == 375  # 1.5 s at 4 ms
     fs = res["full_vs_server"]
@@ -48,11 +49,13 @@ def test_threads_runs_all_three_modes_against_the_emulator():
     assert not [t.name for t in threading.enumerate() if t.name in ("vision", "control")]
 
 
-def _fake_emu(cycles: int, lost: int, run: int, late_ms: float, rtt_p999: float) -> dict:
+def _fake_emu(
+    cycles: int, lost: int, run: int, late_ms: float, rtt_p999: float, overruns: int = 0
+) -> dict:
     pct = {"n": cycles - lost, "p50": 0.1, "p99": 0.2, "p999": rtt_p999, "max": 1.0, "mean": 0.1}
     return {
         "cycles": cycles, "replies": cycles - lost, "lost": lost, "late": lost,
-        "max_consecutive_lost": run, "overruns": 0, "send_delay_ms": {"max": late_ms},
+        "max_consecutive_lost": run, "overruns": overruns, "send_delay_ms": {"max": late_ms},
         "rtt_ms": pct,
     }  # fmt: skip
 
@@ -66,7 +69,7 @@ def fake_blocks(monkeypatch):
         calls.append(mode)
         b = sum(1 for c in calls if c == mode)  # block number of this mode
         i = THREAD_MODES.index(mode)
-        return _fake_emu(1000, 10 * b + i, b + i, float(b), rtt_p999=1.0 + i)
+        return _fake_emu(1000, 10 * b + i, b + i, float(b), rtt_p999=1.0 + i, overruns=b)
 
     def run_block(ctx, cfg, robot, which, block_s):
         return np.full(5, 1e-4 * (1 + THREAD_MODES.index(which))), (emu(which), None), "rt"
@@ -95,10 +98,13 @@ def test_threads_rotates_the_order_and_sums_and_medians_over_blocks(fake_blocks)
         assert [b["position"] for b in m["blocks"]] == [o.index(mode) + 1 for o in res["orders"]]
         assert m["total"]["lost"] == 60 + 3 * i and m["total"]["cycles"] == 3000
         assert m["total"]["max_consecutive_lost"] == 3 + i  # the longest run, not a sum
+        # the emulator's own overruns (1, 2, 3) are lost whatever the server does
+        assert m["total"]["lost_on_time"] == 54 + 3 * i and m["median"]["lost_on_time"] == 18 + i
         assert m["total"]["send_delay_max_ms"] == 3.0
         assert m["median"]["lost"] == 20 + i and m["median"]["rtt_ms"]["p999"] == 1.0 + i
     fs = res["full_vs_server"]
     assert fs["lost"] == [66, 63] and fs["lost_diff_per_block"] == [1, 1, 1]
+    assert fs["lost_on_time"] == [60, 57]
     assert fs["lost_ratio"] == pytest.approx(66 / 63)
     assert fs["rtt_p999_ratio_median"] == pytest.approx(3.0 / 2.0)
     # echo reply latency 0.1 ms, server 0.2 ms in every block

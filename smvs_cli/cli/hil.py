@@ -174,7 +174,7 @@ def _threads_lines(res: dict[str, Any]) -> list[str]:
     lines = [
         f"{res['blocks']} blocks x {res['block_s']:.1f} s per mode, orders {orders}; "
         f"RSI thread {res['realtime'].get('server', '?')}",
-        f"{'':6}  {'block':6}  {'cycles':>6}  {'lost':>5}  {'run':>3}  "
+        f"{'':6}  {'block':6}  {'cycles':>6}  {'lost':>5}  {'on time':>7}  {'run':>3}  "
         f"{'reply p50':>9} {'p99':>6} {'p99.9':>6}  {'rtt p50':>7} {'p99':>6} {'p99.9':>6}  "
         f"{'sent late max':>13}",
     ]
@@ -185,6 +185,7 @@ def _threads_lines(res: dict[str, Any]) -> list[str]:
             lat, rtt = r["reply_latency_ms"], r["rtt_ms"]
             lines.append(
                 f"{mode:6}  {label:6}  {r['cycles']:>6.0f}  {r['lost']:>5.0f}  "
+                f"{r['lost_on_time']:>7.0f}  "
                 f"{r['max_consecutive_lost']:>3.0f}  {_f(lat.get('p50')):>9} "
                 f"{_f(lat.get('p99')):>6} {_f(lat.get('p999')):>6}  {_f(rtt.get('p50')):>7} "
                 f"{_f(rtt.get('p99')):>6} {_f(rtt.get('p999')):>6}  "
@@ -192,17 +193,20 @@ def _threads_lines(res: dict[str, Any]) -> list[str]:
             )
     for a, b in (("full", "server"), ("server", "echo")):
         c = res[f"{a}_vs_{b}"]
-        ratio = "" if c["lost_ratio"] is None else f" (x{c['lost_ratio']:.2f})"
-        diffs = " ".join(f"{d:+d}" for d in c["lost_diff_per_block"])
+        parts = []
+        for k, name in (("lost", "lost"), ("lost_on_time", "on time")):
+            ratio = "" if c[f"{k}_ratio"] is None else f" (x{c[f'{k}_ratio']:.2f})"
+            diffs = " ".join(f"{d:+d}" for d in c[f"{k}_diff_per_block"])
+            parts.append(f"{name} {c[k][0]} vs {c[k][1]}{ratio}, per block {diffs}")
         lines.append(
-            f"{a} vs {b}: lost {c['lost'][0]} vs {c['lost'][1]}{ratio}, per block {diffs}; "
-            f"p99.9 ratio (median over blocks): reply "
+            f"{a} vs {b}: {'; '.join(parts)}; p99.9 ratio (median over blocks): reply "
             f"x{_f(c['reply_latency_p999_ratio_median'], '.2f')}, "
             f"round trip x{_f(c['rtt_p999_ratio_median'], '.2f')}"
         )
     lines.append(
-        "run: longest run of consecutive losses; reply: server-side receive to send (ms); "
-        "rtt: emulator round trip (ms); sent late: the emulator's own worst send delay"
+        "on time: lost while the emulator kept its clock (not its own overruns); run: longest "
+        "run of consecutive losses; reply: server-side receive to send (ms); rtt: emulator "
+        "round trip (ms); sent late: the emulator's own worst send delay"
     )
     return lines
 

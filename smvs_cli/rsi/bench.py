@@ -11,8 +11,9 @@ RSI thread beside them (the GIL, allocation, the machine): in blocks of rotating
 the bare echo, the RSI server alone and a full real-time run (``run_realtime`` with the ``sim``
 backend: its emulator in a child process, the RSI server, vision and control threads here),
 each against the emulator for the same time, and reports per block, medians over blocks and
-totals: cycles, lost cycles, the longest run of losses, reply latency (server-side receive to
-send, emulator round trip) and the emulator's own worst send delay.
+totals: cycles, lost cycles (all, and those lost while the emulator kept its own clock), the
+longest run of losses, reply latency (server-side receive to send, emulator round trip) and the
+emulator's own worst send delay.
 """
 
 from __future__ import annotations
@@ -91,6 +92,9 @@ def _emu_counts(results: list[dict[str, Any]]) -> dict[str, Any]:
         "max_consecutive_lost": max(r["max_consecutive_lost"] for r in results),
         # the emulator's own clock: how late its <Rob> went out (a stalled machine shows here)
         "overruns": sum(r["overruns"] for r in results),
+        # an overrun (the emulator itself sent more than a cycle late) is lost whatever the
+        # server does: the rest are the cycles lost while the emulator kept its clock
+        "lost_on_time": sum(max(0, r["lost"] - r["overruns"]) for r in results),
         "send_delay_max_ms": max(r["send_delay_ms"]["max"] or 0.0 for r in results),
     }
 
@@ -217,6 +221,7 @@ def _median_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {
         k: _median([r[k] for r in rows]) for k in (*_EMU_KEYS, "send_delay_max_ms")
     }
+    out["lost_on_time"] = _median([r["lost_on_time"] for r in rows])
     for lat in ("reply_latency_ms", "rtt_ms"):
         out[lat] = {p: _median([r[lat][p] for r in rows]) for p in _PCTS}
     return out
@@ -227,19 +232,20 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 
 
 def _compare(modes: dict[str, Any], a: str, b: str) -> dict[str, Any]:
-    """``a`` against ``b``: total lost cycles (and per 1000 cycles), and the medians over
-    blocks of the per-block ratios a / b of the p99.9 latencies (blocks run side by side)."""
+    """``a`` against ``b``: total lost cycles (all, and those lost while the emulator kept its
+    clock; per 1000 cycles; per block a - b), and the medians over blocks of the per-block
+    ratios a / b of the p99.9 latencies (blocks run side by side)."""
     ta, tb = modes[a]["total"], modes[b]["total"]
     ba, bb = modes[a]["blocks"], modes[b]["blocks"]
-    out: dict[str, Any] = {
-        "lost": [ta["lost"], tb["lost"]],
-        "lost_per_1000_cycles": [
-            1e3 * ta["lost"] / max(1, ta["cycles"]),
-            1e3 * tb["lost"] / max(1, tb["cycles"]),
-        ],
-        "lost_ratio": _ratio(ta["lost"], tb["lost"]),
-        "lost_diff_per_block": [x["lost"] - y["lost"] for x, y in zip(ba, bb, strict=True)],
-    }
+    out: dict[str, Any] = {}
+    for k in ("lost", "lost_on_time"):
+        out[k] = [ta[k], tb[k]]
+        out[f"{k}_per_1000_cycles"] = [
+            1e3 * ta[k] / max(1, ta["cycles"]),
+            1e3 * tb[k] / max(1, tb["cycles"]),
+        ]
+        out[f"{k}_ratio"] = _ratio(ta[k], tb[k])
+        out[f"{k}_diff_per_block"] = [x[k] - y[k] for x, y in zip(ba, bb, strict=True)]
     for lat in ("reply_latency_ms", "rtt_ms"):
         rs = [_ratio(x[lat]["p999"], y[lat]["p999"]) for x, y in zip(ba, bb, strict=True)]
         out[f"{lat.removesuffix('_ms')}_p999_ratio_median"] = _median(rs)
