@@ -45,6 +45,9 @@ def test_threads_runs_all_three_modes_against_the_emulator():
         res["modes"]["server"]["total"]["lost"],
     ]
     assert res["realtime"].keys() == {"server", "full"}
+    # why each block ended: the full run always latches a stop (at the latest its end of run)
+    assert isinstance(res["modes"]["full"]["blocks"][0]["server_stop_reason"], str)
+    assert res["modes"]["echo"]["blocks"][0]["server_stop_reason"] is None
     assert rsi_threads_alive() == []
     assert not [t.name for t in threading.enumerate() if t.name in ("vision", "control")]
 
@@ -72,11 +75,12 @@ def fake_blocks(monkeypatch):
         return _fake_emu(1000, 10 * b + i, b + i, float(b), rtt_p999=1.0 + i, overruns=b)
 
     def run_block(ctx, cfg, robot, which, block_s):
-        return np.full(5, 1e-4 * (1 + THREAD_MODES.index(which))), (emu(which), None), "rt"
+        lat = np.full(5, 1e-4 * (1 + THREAD_MODES.index(which)))
+        return lat, (emu(which), None), "rt", None
 
     def full_block(realtime, rsi_config, block_s):
         lat = {"n": 5, "p50": 0.1, "p99": 0.2, "p999": 0.3, "max": 0.4, "mean": 0.1}
-        return emu("full"), lat, "rt"
+        return emu("full"), lat, "rt", "end of run"
 
     monkeypatch.setattr(bench, "_run_block", run_block)
     monkeypatch.setattr(bench, "_full_block", full_block)
@@ -149,6 +153,6 @@ def test_full_run_without_its_emulator_or_server_summary_fails_clearly(
     with pytest.raises(BenchError, match=missing):
         bench._full_block("positioning", "default", 1.0)
     fake = _fake_emu(1, 0, 0, 0.0, 0.0)
-    monkeypatch.setattr(bench, "_run_block", lambda *a: (np.zeros(1), (fake, None), "rt"))
+    monkeypatch.setattr(bench, "_run_block", lambda *a: (np.zeros(1), (fake, None), "rt", None))
     r = runner.invoke(app, ["hil", "bench", "threads", "--duration", "1", "--blocks", "1"])
     assert r.exit_code == 1 and missing in r.output

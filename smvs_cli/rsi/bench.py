@@ -108,10 +108,11 @@ def _emu_totals(results: list[tuple[dict[str, Any], np.ndarray]]) -> dict[str, A
 
 def _run_block(
     ctx: Any, cfg: RsiConfig, robot: RobotModel, which: str, block_s: float
-) -> tuple[np.ndarray, tuple[dict[str, Any], np.ndarray], str | None]:
+) -> tuple[np.ndarray, tuple[dict[str, Any], np.ndarray], str | None, str | None]:
     """One block: the bare echo (``which="echo"``) or the RSI server alone (``"server"``)
     answering the emulator in a child process for ``block_s``. Returns the receive-to-send
-    latencies (s), the emulator's (result, round-trip times) and the server's real-time status.
+    latencies (s), the emulator's (result, round-trip times), the server's real-time status and
+    the stop reason it latched (None for the echo).
     """
     target: Any
     if which == "echo":
@@ -134,7 +135,9 @@ def _run_block(
         p.join(5.0)
     finally:
         target.close()
-    return target.latency.values(), res, target.realtime if which == "server" else None
+    if which == "echo":
+        return target.latency.values(), res, None, None
+    return target.latency.values(), res, target.realtime, target.latest_state().stop_reason
 
 
 def bench_latency(
@@ -153,7 +156,7 @@ def bench_latency(
     try:
         for _ in range(blocks):
             for which in ("echo", "server"):
-                samples, res, rt = _run_block(ctx, cfg, robot, which, block_s)
+                samples, res, rt, _ = _run_block(ctx, cfg, robot, which, block_s)
                 lat[which].append(samples)
                 emu_res[which].append(res)
                 if rt is not None:
@@ -181,17 +184,26 @@ class BenchError(RuntimeError):
     """A benchmark could not be run or its inputs were not what it reads."""
 
 
-def _row(emu: dict[str, Any], reply_latency_ms: dict[str, Any]) -> dict[str, Any]:
-    """One block of one mode: the emulator's counters, both latencies (percentiles, ms)."""
-    return {**_emu_counts([emu]), "reply_latency_ms": reply_latency_ms, "rtt_ms": emu["rtt_ms"]}
+def _row(
+    emu: dict[str, Any], reply_latency_ms: dict[str, Any], server_stop: str | None
+) -> dict[str, Any]:
+    """One block of one mode: the emulator's counters, both latencies (percentiles, ms), and
+    why it ended (a block that ended early is shorter: compare per 1000 cycles)."""
+    return {
+        **_emu_counts([emu]),
+        "reply_latency_ms": reply_latency_ms,
+        "rtt_ms": emu["rtt_ms"],
+        "emulator_stop_reason": emu.get("stop_reason"),
+        "server_stop_reason": server_stop,
+    }
 
 
 def _full_block(
     realtime: str, rsi_config: str, block_s: float
-) -> tuple[dict[str, Any], dict[str, Any], str]:
+) -> tuple[dict[str, Any], dict[str, Any], str, str | None]:
     """One full real-time run (``sim`` backend) of ``block_s``; reads only its summary's
     ``emulator`` and ``server`` parts: the emulator's result, the server's receive-to-send
-    latency percentiles and its real-time status."""
+    latency percentiles, its real-time status and the stop reason it latched."""
     from ..runtime.runner import load_realtime, run_realtime
 
     rt = load_realtime(realtime)
@@ -209,7 +221,7 @@ def _full_block(
     gone += [] if isinstance(srv.get("latency_ms"), dict) else ["server.latency_ms"]
     if gone:
         raise BenchError(f"the real-time run's summary lacks {', '.join(gone)}")
-    return emu, srv["latency_ms"], str(srv.get("realtime"))
+    return emu, srv["latency_ms"], str(srv.get("realtime")), srv.get("stop_reason")
 
 
 def _median(values: list[Any]) -> float | None:
@@ -286,12 +298,12 @@ def bench_threads(
                     progress(f"block {b + 1}/{blocks}: {mode} ({block_s:.1f} s)")
                 t = time.monotonic()
                 if mode == "full":
-                    emu, reply, rt = _full_block(realtime, config, block_s)
+                    emu, reply, rt, stop = _full_block(realtime, config, block_s)
                 else:
-                    samples, (emu, _rtt), rt = _run_block(ctx, cfg, robot, mode, block_s)
+                    samples, (emu, _rtt), rt, stop = _run_block(ctx, cfg, robot, mode, block_s)
                     reply = percentiles_ms(samples)
                 emus[mode].append(emu)
-                row = _row(emu, reply)
+                row = _row(emu, reply, stop)
                 if rt is not None:
                     realtime_status[mode] = rt
                 rows[mode].append(
