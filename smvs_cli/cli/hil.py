@@ -191,6 +191,10 @@ def _threads_lines(res: dict[str, Any]) -> list[str]:
                 f"{_f(rtt.get('p99')):>6} {_f(rtt.get('p999')):>6}  "
                 f"{_f(r['send_delay_max_ms'], '.1f'):>10} ms"
             )
+        for r in m["blocks"]:  # a block that ended before its time (compare per 1000 cycles)
+            why = r["server_stop_reason"] if mode == "full" else r["emulator_stop_reason"]
+            if why not in (None, "end of run"):
+                lines.append(f"{mode:6}  block {r['block']} ended early: {why}")
     for a, b in (("full", "server"), ("server", "echo")):
         c = res[f"{a}_vs_{b}"]
         parts = []
