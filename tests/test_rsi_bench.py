@@ -111,6 +111,7 @@ def test_threads_rotates_the_order_and_sums_and_medians_over_blocks(fake_blocks)
     assert fs["lost_on_time"] == [60, 57]
     assert fs["lost_ratio"] == pytest.approx(66 / 63)
     assert fs["rtt_p999_ratio_median"] == pytest.approx(3.0 / 2.0)
+    assert fs["rtt_p99_ratio_median"] == pytest.approx(1.0)  # p99 0.2 ms everywhere
     # echo reply latency 0.1 ms, server 0.2 ms in every block
     assert res["server_vs_echo"]["reply_latency_p999_ratio_median"] == pytest.approx(2.0)
 

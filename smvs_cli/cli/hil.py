@@ -203,9 +203,10 @@ def _threads_lines(res: dict[str, Any]) -> list[str]:
             diffs = " ".join(f"{d:+d}" for d in c[f"{k}_diff_per_block"])
             parts.append(f"{name} {c[k][0]} vs {c[k][1]}{ratio}, per block {diffs}")
         lines.append(
-            f"{a} vs {b}: {'; '.join(parts)}; p99.9 ratio (median over blocks): reply "
-            f"x{_f(c['reply_latency_p999_ratio_median'], '.2f')}, "
-            f"round trip x{_f(c['rtt_p999_ratio_median'], '.2f')}"
+            f"{a} vs {b}: {'; '.join(parts)}; latency ratio p99 / p99.9 (median over blocks): "
+            f"reply x{_f(c['reply_latency_p99_ratio_median'], '.2f')} / "
+            f"x{_f(c['reply_latency_p999_ratio_median'], '.2f')}, round trip "
+            f"x{_f(c['rtt_p99_ratio_median'], '.2f')} / x{_f(c['rtt_p999_ratio_median'], '.2f')}"
         )
     lines.append(
         "on time: lost while the emulator kept its clock (not its own overruns); run: longest "

@@ -246,7 +246,7 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 def _compare(modes: dict[str, Any], a: str, b: str) -> dict[str, Any]:
     """``a`` against ``b``: total lost cycles (all, and those lost while the emulator kept its
     clock; per 1000 cycles; per block a - b), and the medians over blocks of the per-block
-    ratios a / b of the p99.9 latencies (blocks run side by side)."""
+    ratios a / b of the p99 and p99.9 latencies (blocks run side by side)."""
     ta, tb = modes[a]["total"], modes[b]["total"]
     ba, bb = modes[a]["blocks"], modes[b]["blocks"]
     out: dict[str, Any] = {}
@@ -259,8 +259,9 @@ def _compare(modes: dict[str, Any], a: str, b: str) -> dict[str, Any]:
         out[f"{k}_ratio"] = _ratio(ta[k], tb[k])
         out[f"{k}_diff_per_block"] = [x[k] - y[k] for x, y in zip(ba, bb, strict=True)]
     for lat in ("reply_latency_ms", "rtt_ms"):
-        rs = [_ratio(x[lat]["p999"], y[lat]["p999"]) for x, y in zip(ba, bb, strict=True)]
-        out[f"{lat.removesuffix('_ms')}_p999_ratio_median"] = _median(rs)
+        for p in ("p99", "p999"):
+            rs = [_ratio(x[lat][p], y[lat][p]) for x, y in zip(ba, bb, strict=True)]
+            out[f"{lat.removesuffix('_ms')}_{p}_ratio_median"] = _median(rs)
     return out
 
 
