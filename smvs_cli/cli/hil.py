@@ -193,7 +193,7 @@ def _threads_lines(res: dict[str, Any]) -> list[str]:
             )
         for r in m["blocks"]:  # a block that ended before its time (compare per 1000 cycles)
             why = r["server_stop_reason"] if mode == "full" else r["emulator_stop_reason"]
-            if why not in (None, "end of run"):
+            if why is not None and not why.startswith("end of run"):
                 lines.append(f"{mode:6}  block {r['block']} ended early: {why}")
     for a, b in (("full", "server"), ("server", "echo")):
         c = res[f"{a}_vs_{b}"]
