@@ -5,15 +5,26 @@ the 100,000-datagram fuzz run.
 echo thread and the RSI server, each answering the KR C4 emulator (in its own process, its own
 4 ms clock) on 127.0.0.1. Both report receive-to-send latency measured the same way; the
 emulator reports its round-trip time.
+
+``bench_threads`` asks whether the vision and control threads of a real-time run disturb the
+RSI thread beside them (the GIL, allocation, the machine): in blocks of rotating order it runs
+the bare echo, the RSI server alone and a full real-time run (``run_realtime`` with the ``sim``
+backend: its emulator in a child process, the RSI server, vision and control threads here),
+each against the emulator for the same time, and reports per block, medians over blocks and
+totals: cycles, lost cycles (all, and those lost while the emulator kept its own clock), the
+longest run of losses, reply latency (server-side receive to send, emulator round trip) and the
+emulator's own worst send delay.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -25,7 +36,7 @@ from .fuzz import fuzz_server, mutated_datagrams
 from .server import RsiServer, enable_realtime
 from .stats import Ring, percentiles_ms
 
-__all__ = ["bench_fuzz", "bench_latency"]
+__all__ = ["THREAD_MODES", "BenchError", "bench_fuzz", "bench_latency", "bench_threads"]
 
 
 class _Echo:
@@ -71,18 +82,62 @@ def _emulate(
     q.put((res, emu.rtt_s))
 
 
+def _emu_counts(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Totals of the emulator's counters over runs (``Emulator.run()`` results or their JSON)."""
+    return {
+        "cycles": sum(r["cycles"] for r in results),
+        "replies": sum(r["replies"] for r in results),
+        "lost": sum(r["lost"] for r in results),
+        "late": sum(r["late"] for r in results),
+        "max_consecutive_lost": max(r["max_consecutive_lost"] for r in results),
+        # the emulator's own clock: how late its <Rob> went out (a stalled machine shows here)
+        "overruns": sum(r["overruns"] for r in results),
+        # an overrun (the emulator itself sent more than a cycle late) is lost whatever the
+        # server does: the rest are the cycles lost while the emulator kept its clock
+        "lost_on_time": sum(max(0, r["lost"] - r["overruns"]) for r in results),
+        "send_delay_max_ms": max(r["send_delay_ms"]["max"] or 0.0 for r in results),
+    }
+
+
 def _emu_totals(results: list[tuple[dict[str, Any], np.ndarray]]) -> dict[str, Any]:
     return {
-        "cycles": sum(r["cycles"] for r, _ in results),
-        "replies": sum(r["replies"] for r, _ in results),
-        "lost": sum(r["lost"] for r, _ in results),
-        "late": sum(r["late"] for r, _ in results),
-        "max_consecutive_lost": max(r["max_consecutive_lost"] for r, _ in results),
-        # the emulator's own clock: how late its <Rob> went out (a stalled machine shows here)
-        "overruns": sum(r["overruns"] for r, _ in results),
-        "send_delay_max_ms": max(r["send_delay_ms"]["max"] or 0.0 for r, _ in results),
+        **_emu_counts([r for r, _ in results]),
         "rtt_ms": percentiles_ms(np.concatenate([rtt for _, rtt in results])),
     }
+
+
+def _run_block(
+    ctx: Any, cfg: RsiConfig, robot: RobotModel, which: str, block_s: float
+) -> tuple[np.ndarray, tuple[dict[str, Any], np.ndarray], str | None, str | None]:
+    """One block: the bare echo (``which="echo"``) or the RSI server alone (``"server"``)
+    answering the emulator in a child process for ``block_s``. Returns the receive-to-send
+    latencies (s), the emulator's (result, round-trip times), the server's real-time status and
+    the stop reason it latched (None for the echo).
+    """
+    target: Any
+    if which == "echo":
+        target = _Echo(cfg).start()
+        addr = target.sock.getsockname()
+    else:
+        target = RsiServer(cfg, robot, bind=("127.0.0.1", 0)).start()
+        addr = target.address
+        target.set_command("vel", np.zeros(6))
+    try:
+        q = ctx.Queue()
+        p = ctx.Process(target=_emulate, args=(cfg, robot, addr, block_s, which == "echo", q))
+        p.start()
+        t_end = time.monotonic() + block_s + 30.0
+        while p.is_alive() and time.monotonic() < t_end:
+            if which == "server":
+                target.set_command("vel", np.zeros(6))  # a live control side
+            time.sleep(0.05)
+        res = q.get(timeout=10.0)
+        p.join(5.0)
+    finally:
+        target.close()
+    if which == "echo":
+        return target.latency.values(), res, None, None
+    return target.latency.values(), res, target.realtime, target.latest_state().stop_reason
 
 
 def bench_latency(
@@ -101,31 +156,11 @@ def bench_latency(
     try:
         for _ in range(blocks):
             for which in ("echo", "server"):
-                target: Any
-                if which == "echo":
-                    target = _Echo(cfg).start()
-                    addr = target.sock.getsockname()
-                else:
-                    target = RsiServer(cfg, robot, bind=("127.0.0.1", 0)).start()
-                    addr = target.address
-                    target.set_command("vel", np.zeros(6))
-                q = ctx.Queue()
-                p = ctx.Process(
-                    target=_emulate, args=(cfg, robot, addr, block_s, which == "echo", q)
-                )
-                p.start()
-                t_end = time.monotonic() + block_s + 30.0
-                while p.is_alive() and time.monotonic() < t_end:
-                    if which == "server":
-                        target.set_command("vel", np.zeros(6))  # a live control side
-                    time.sleep(0.05)
-                res = q.get(timeout=10.0)
-                p.join(5.0)
-                target.close()
-                lat[which].append(target.latency.values())
+                samples, res, rt, _ = _run_block(ctx, cfg, robot, which, block_s)
+                lat[which].append(samples)
                 emu_res[which].append(res)
-                if which == "server":
-                    realtime = target.realtime
+                if rt is not None:
+                    realtime = rt
     finally:
         sys.setswitchinterval(old)
     return {
@@ -137,6 +172,167 @@ def bench_latency(
         "server_reply_latency_ms": percentiles_ms(np.concatenate(lat["server"])),
         "echo_emulator": _emu_totals(emu_res["echo"]),
         "server_emulator": _emu_totals(emu_res["server"]),
+    }
+
+
+THREAD_MODES = ("echo", "server", "full")
+_EMU_KEYS = ("cycles", "replies", "lost", "late", "max_consecutive_lost", "overruns")
+_PCTS = ("p50", "p99", "p999", "max")
+
+
+class BenchError(RuntimeError):
+    """A benchmark could not be run or its inputs were not what it reads."""
+
+
+def _row(
+    emu: dict[str, Any], reply_latency_ms: dict[str, Any], server_stop: str | None
+) -> dict[str, Any]:
+    """One block of one mode: the emulator's counters, both latencies (percentiles, ms), and
+    why it ended (a block that ended early is shorter: compare per 1000 cycles)."""
+    return {
+        **_emu_counts([emu]),
+        "reply_latency_ms": reply_latency_ms,
+        "rtt_ms": emu["rtt_ms"],
+        "emulator_stop_reason": emu.get("stop_reason"),
+        "server_stop_reason": server_stop,
+    }
+
+
+def _full_block(
+    realtime: str, rsi_config: str, block_s: float
+) -> tuple[dict[str, Any], dict[str, Any], str, str | None]:
+    """One full real-time run (``sim`` backend) of ``block_s``; reads only its summary's
+    ``emulator`` and ``server`` parts: the emulator's result, the server's receive-to-send
+    latency percentiles, its real-time status and the stop reason it latched."""
+    from ..runtime.runner import load_realtime, run_realtime
+
+    rt = load_realtime(realtime)
+    if rt.rsi != rsi_config:
+        rt = dataclasses.replace(rt, rsi=rsi_config)
+    summary = run_realtime(rt, "sim", duration_s=block_s)
+    missing = [k for k in ("emulator", "server") if not isinstance(summary.get(k), dict)]
+    if missing:
+        raise BenchError(
+            f"the real-time run's summary has no {' and '.join(missing)} part "
+            f"(it has {', '.join(sorted(summary))}): cannot compare the full run"
+        )
+    emu, srv = summary["emulator"], summary["server"]
+    gone = [f"emulator.{k}" for k in (*_EMU_KEYS, "send_delay_ms", "rtt_ms") if k not in emu]
+    gone += [] if isinstance(srv.get("latency_ms"), dict) else ["server.latency_ms"]
+    if gone:
+        raise BenchError(f"the real-time run's summary lacks {', '.join(gone)}")
+    return emu, srv["latency_ms"], str(srv.get("realtime")), srv.get("stop_reason")
+
+
+def _median(values: list[Any]) -> float | None:
+    return None if not values or any(v is None for v in values) else float(np.median(values))
+
+
+def _median_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The median over blocks of every number of a block row."""
+    out: dict[str, Any] = {
+        k: _median([r[k] for r in rows]) for k in (*_EMU_KEYS, "send_delay_max_ms")
+    }
+    out["lost_on_time"] = _median([r["lost_on_time"] for r in rows])
+    for lat in ("reply_latency_ms", "rtt_ms"):
+        out[lat] = {p: _median([r[lat][p] for r in rows]) for p in _PCTS}
+    return out
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None or b == 0 else a / b
+
+
+def _compare(modes: dict[str, Any], a: str, b: str) -> dict[str, Any]:
+    """``a`` against ``b``: total lost cycles (all, and those lost while the emulator kept its
+    clock; per 1000 cycles; per block a - b), and the medians over blocks of the per-block
+    ratios a / b of the p99 and p99.9 latencies (blocks run side by side)."""
+    ta, tb = modes[a]["total"], modes[b]["total"]
+    ba, bb = modes[a]["blocks"], modes[b]["blocks"]
+    out: dict[str, Any] = {}
+    for k in ("lost", "lost_on_time"):
+        out[k] = [ta[k], tb[k]]
+        out[f"{k}_per_1000_cycles"] = [
+            1e3 * ta[k] / max(1, ta["cycles"]),
+            1e3 * tb[k] / max(1, tb["cycles"]),
+        ]
+        out[f"{k}_ratio"] = _ratio(ta[k], tb[k])
+        out[f"{k}_diff_per_block"] = [x[k] - y[k] for x, y in zip(ba, bb, strict=True)]
+    for lat in ("reply_latency_ms", "rtt_ms"):
+        for p in ("p99", "p999"):
+            rs = [_ratio(x[lat][p], y[lat][p]) for x, y in zip(ba, bb, strict=True)]
+            out[f"{lat.removesuffix('_ms')}_{p}_ratio_median"] = _median(rs)
+    return out
+
+
+def bench_threads(
+    config: str = "default",
+    duration_s: float = 60.0,
+    blocks: int = 3,
+    realtime: str = "positioning",
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Bare echo, RSI server alone and a full real-time run, ``duration_s`` each, in
+    ``blocks`` blocks of ``duration_s / blocks`` whose order rotates (block i starts with mode
+    i mod 3). ``config``: the RSI config of all three; ``realtime``: the real-time config."""
+    from ..config import load_robot
+    from .config import load_rsi
+
+    if not duration_s > 0 or blocks < 1:
+        raise ValueError("duration must be > 0 s and blocks >= 1")
+    cfg = load_rsi(config)
+    robot = RobotModel.from_config(load_robot())
+    ctx = mp.get_context("spawn")
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(cfg.server.switch_interval_s)
+    block_s = duration_s / blocks
+    rows: dict[str, list[dict[str, Any]]] = {m: [] for m in THREAD_MODES}
+    emus: dict[str, list[dict[str, Any]]] = {m: [] for m in THREAD_MODES}
+    realtime_status: dict[str, str] = {}
+    orders = []
+    try:
+        for b in range(blocks):
+            order = THREAD_MODES[b % 3 :] + THREAD_MODES[: b % 3]
+            orders.append(list(order))
+            for pos, mode in enumerate(order):
+                if progress is not None:
+                    progress(f"block {b + 1}/{blocks}: {mode} ({block_s:.1f} s)")
+                t = time.monotonic()
+                if mode == "full":
+                    emu, reply, rt, stop = _full_block(realtime, config, block_s)
+                else:
+                    samples, (emu, _rtt), rt, stop = _run_block(ctx, cfg, robot, mode, block_s)
+                    reply = percentiles_ms(samples)
+                emus[mode].append(emu)
+                row = _row(emu, reply, stop)
+                if rt is not None:
+                    realtime_status[mode] = rt
+                rows[mode].append(
+                    {"block": b + 1, "position": pos + 1, "wall_s": time.monotonic() - t, **row}
+                )
+    finally:
+        sys.setswitchinterval(old)
+    modes = {
+        m: {
+            "blocks": r,
+            "median": _median_rows(r),
+            # lost cycles summed, the longest run of losses and the worst send delay over blocks
+            "total": _emu_counts(emus[m]),
+        }
+        for m, r in rows.items()
+    }
+    return {
+        "duration_s": duration_s,
+        "blocks": blocks,
+        "block_s": block_s,
+        "orders": orders,
+        "rsi_config": config,
+        "realtime_config": realtime,
+        "switch_interval_s": cfg.server.switch_interval_s,
+        "realtime": realtime_status,
+        "modes": modes,
+        "full_vs_server": _compare(modes, "full", "server"),
+        "server_vs_echo": _compare(modes, "server", "echo"),
     }
 
 
