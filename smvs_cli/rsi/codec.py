@@ -385,6 +385,8 @@ def _fixed(values: Sequence[float], n: int, decimals: int, what: str) -> list[st
     return out
 
 
+_ATTR_NAMES = {"RIst": CART, "RSol": CART, "AIPos": AXES, "ASPos": AXES, "EIPos": EXT, "ESPos": EXT}
+
 _AK_FMT = '<AK A1="%.6f" A2="%.6f" A3="%.6f" A4="%.6f" A5="%.6f" A6="%.6f"/>'
 
 
@@ -432,31 +434,22 @@ def build_rob(
     _check_name(type_, "Rob Type")
     _check_ipoc(ipoc)
     parts = [f'<Rob Type="{type_}">']
+    values = {
+        "RIst": rist_mm_deg,
+        "RSol": rsol_mm_deg,
+        "AIPos": aipos_deg,
+        "ASPos": aspos_deg,
+        "EIPos": eipos,
+        "ESPos": espos,
+    }
     for name in send:
-        if name in ("RIst", "RSol"):
-            vals = rist_mm_deg if name == "RIst" else rsol_mm_deg
+        if name in values:
+            vals = values[name]
             if vals is None:
                 continue
             s = _fixed(vals, 6, 4, name)
-            parts.append(
-                f'<{name} X="{s[0]}" Y="{s[1]}" Z="{s[2]}" A="{s[3]}" B="{s[4]}" C="{s[5]}"/>'
-            )
-        elif name in ("AIPos", "ASPos"):
-            vals = aipos_deg if name == "AIPos" else aspos_deg
-            if vals is None:
-                continue
-            s = _fixed(vals, 6, 4, name)
-            parts.append(
-                f'<{name} A1="{s[0]}" A2="{s[1]}" A3="{s[2]}" A4="{s[3]}" A5="{s[4]}" A6="{s[5]}"/>'
-            )
-        elif name in ("EIPos", "ESPos"):
-            vals = eipos if name == "EIPos" else espos
-            if vals is None:
-                continue
-            s = _fixed(vals, 6, 4, name)
-            parts.append(
-                f'<{name} E1="{s[0]}" E2="{s[1]}" E3="{s[2]}" E4="{s[3]}" E5="{s[4]}" E6="{s[5]}"/>'
-            )
+            attrs = " ".join(f'{a}="{v}"' for a, v in zip(_ATTR_NAMES[name], s, strict=True))
+            parts.append(f"<{name} {attrs}/>")
         elif name == "Delay":
             if isinstance(delay, bool) or not isinstance(delay, int) or delay < 0:
                 raise RsiProtocolError(f"Delay {delay!r}: must be a non-negative integer")
