@@ -384,3 +384,35 @@ def test_a_hostile_peer_on_loopback_does_not_break_the_bounds(robot):
 
 def _ak_attrs(ak_rad):
     return " ".join(f'A{i + 1}="{np.rad2deg(a):.6f}"' for i, a in enumerate(ak_rad))
+
+
+def test_the_stop_is_repeated_until_the_controller_goes_quiet(robot):
+    """A controller that missed the first <Stop>1</Stop> (a late reply) gets it again."""
+    cfg = rsi_config()
+    srv_sock, ctrl = udp_socket(), udp_socket()
+    ctrl.settimeout(1.0)
+    server = RsiServer(cfg, robot, sock=srv_sock).start()
+    dest = srv_sock.getsockname()
+    stops = []
+    try:
+        ctrl.sendto(rob(B), dest)
+        parse_sen(ctrl.recvfrom(4096)[0])
+        closer = threading.Thread(target=server.close, kwargs={"stop_timeout_s": 0.5})
+        closer.start()
+        for k in range(1, 40):  # the controller keeps its 4 ms cycle
+            ctrl.sendto(rob(B + 4 * k), dest)
+            try:
+                sen = parse_sen(ctrl.recvfrom(4096)[0])
+            except TimeoutError:
+                break
+            stops.append(sen.stop)
+            if stops.count(True) == 3:  # it takes the third one
+                break
+            time.sleep(DT)
+        closer.join(5.0)
+    finally:
+        server.close(stop_timeout_s=0.1)
+        srv_sock.close()
+        ctrl.close()
+    assert stops.count(True) == 3 and stops[-3:] == [True, True, True]
+    assert not closer.is_alive()

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import os
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -392,16 +391,21 @@ def _utc(t_ns: int) -> str:
     return t.isoformat(timespec="milliseconds")
 
 
-def recover_bag(path: str | Path, out: str | Path | None = None) -> dict[str, Any]:
+def recover_bag(
+    path: str | Path, out: str | Path | None = None, force: bool = False
+) -> dict[str, Any]:
     """Rewrite the readable part of ``path`` (e.g. from a killed run: no summary, maybe a
     truncated last chunk) as a complete, indexed MCAP file ``out``.
 
     ``out`` defaults to ``<stem>.recovered.mcap`` next to the input; the input is never
-    modified. The new file is written beside ``out`` and renamed into place when complete.
+    modified, nor is an existing ``out`` replaced unless ``force``. The new file is written
+    beside ``out`` and renamed into place when complete; a failure leaves nothing behind.
     """
     from mcap.records import Channel, Header, Message, Schema
     from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, Writer
+
+    from ..outputs import atomic_path, check_output
 
     src = Path(path)
     _check_file(src)
@@ -411,6 +415,7 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> dict[str, An
     dst = Path(out) if out is not None else src.with_name(f"{src.stem}.recovered.mcap")
     if dst.resolve() == src.resolve():
         raise ValueError(f"{dst}: the output must differ from the input")
+    check_output(dst, "--out", force, ".mcap")
 
     profile = ""
     schemas: dict[int, Schema] = {}
@@ -434,9 +439,8 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> dict[str, An
     if profile != "ros2":
         raise ValueError(f"{src}: not a ROS 2 bag (MCAP profile {profile!r}, expected 'ros2')")
 
-    tmp = dst.with_name(dst.name + ".part")
     counts: Counter[str] = Counter()
-    with open(tmp, "wb") as f:
+    with atomic_path(dst) as tmp, open(tmp, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile=profile, library="smvs bag recover")
         sid = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
@@ -455,7 +459,6 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> dict[str, An
             w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
             counts[channels[m.channel_id].topic] += 1
         w.finish()
-    os.replace(tmp, dst)
     times = [m.log_time for m in messages]
     return {
         "input": str(src),

@@ -22,6 +22,7 @@ from .. import __version__
 from ..core.control import COMMAND_KIND
 from ..core.plain import to_plain
 from ..core.spatial import Array, inv_se3
+from ..outputs import atomic_path
 from . import schema
 from .writer import BagWriter
 
@@ -94,7 +95,8 @@ def write_sim_bag(
     cmdline = command_line if command_line is not None else shlex.join(["smvs", *sys.argv[1:]])
 
     run_cfg = {**scenario_config(result, index), "clock": "sim", "wall_start_ns": time.time_ns()}
-    with BagWriter(path, flush_interval_s=flush_interval_s) as w:
+    # written as NAME.part, renamed to NAME when the bag is complete
+    with atomic_path(path) as part, BagWriter(part, flush_interval_s=flush_interval_s) as w:
         ch = {topic: w.add_topic(topic, msgtype) for topic, msgtype in schema.TOPICS.items()}
         w.put(
             ch["/smvs/run"],

@@ -63,13 +63,14 @@ def recover_cmd(
         Path | None, typer.Option(help="Output file (default: FILE's stem + .recovered.mcap).")
     ] = None,
     json_: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing output.")] = False,
 ) -> None:
     """Rewrite a bag from a killed run (no index, maybe a truncated tail) into a complete,
-    indexed file. The input is left untouched."""
+    indexed file. The input is left untouched; an existing output only with --force."""
     from ..bag.reader import recover_bag
 
     with user_errors():
-        rep = recover_bag(file, out)
+        rep = recover_bag(file, out, force=force)
     if json_:
         write_json(rep, "-")
     else:

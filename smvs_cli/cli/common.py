@@ -45,14 +45,20 @@ def to_json(obj: Any) -> str:
     return json.dumps(to_plain(obj), indent=2)
 
 
-def write_json(obj: Any, dest: str | Path) -> None:
-    """Write JSON to a file, or to stdout when ``dest`` is ``-``."""
+def write_json(obj: Any, dest: str | Path, what: str = "--summary-json") -> None:
+    """Write JSON to a file (through ``NAME.part``, renamed when complete), or to stdout when
+    ``dest`` is ``-``. A failure is one line naming ``what`` and the path, exit 2."""
+    from ..outputs import write_bytes_atomic
+
     text = to_json(obj)
-    if str(dest) == "-":
-        sys.stdout.write(text + "\n")
-        sys.stdout.flush()
-    else:
-        Path(dest).write_text(text + "\n")
+    try:
+        if str(dest) == "-":
+            sys.stdout.write(text + "\n")
+            sys.stdout.flush()
+        else:
+            write_bytes_atomic(dest, (text + "\n").encode())
+    except OSError as exc:
+        fail(f"{what} {dest}: cannot write: {exc.strerror or exc}")
 
 
 def progress_bar(enabled: bool) -> Any:

@@ -170,13 +170,17 @@ def check_cmd(
 def krc_files_cmd(
     out: Annotated[Path, typer.Option("--out", help="Directory to write the files into.")],
     config: ConfigOpt = "default",
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace files that exist in the directory.")
+    ] = False,
 ) -> None:
-    """Write the KR C4 files (KRL program, RSI ethernet XML, RSI object parameters)."""
+    """Write the KR C4 files (KRL program, RSI ethernet XML, RSI object parameters); files
+    that exist (a hand-edited program) are replaced only with --force."""
     with user_errors():
         from ..rsi.config import load_rsi
         from ..rsi.krc_files import write_krc_files
 
-        paths = write_krc_files(load_rsi(config), out, config_name=config)
+        paths = write_krc_files(load_rsi(config), out, config_name=config, force=force)
     for p in paths:
         typer.echo(str(p))
 

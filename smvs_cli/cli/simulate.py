@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from enum import Enum
 from pathlib import Path
@@ -74,21 +75,26 @@ def build_task(
     if jacobian is not None:
         changes["jacobian"] = jacobian
     if ts is not None:
-        if not ts > 0:
-            raise ValueError(f"--ts: sampling time must be > 0 s, got {ts}")
+        if not (math.isfinite(ts) and ts > 0):
+            raise ValueError(f"--ts: sampling time must be a finite number > 0 s, got {ts}")
         changes["ts_s"] = ts
     if duration is not None:
-        if not duration > 0:
-            raise ValueError(f"--duration: must be > 0 s, got {duration}")
+        if not (math.isfinite(duration) and duration > 0):
+            raise ValueError(f"--duration: must be a finite number > 0 s, got {duration}")
         changes["duration_s"] = duration
     if gain is not None:
-        if not gain > 0:
-            raise ValueError(f"--gain: switching gain must be > 0, got {gain}")
+        if not (math.isfinite(gain) and gain > 0):
+            raise ValueError(f"--gain: switching gain must be a finite number > 0, got {gain}")
         changes["u_plus"] = {**cfg.u_plus, (jacobian or cfg.jacobian): gain}
     changes["errors"] = parse_errors(errors, cfg.errors)
     if ce_level is not None:
         changes["ce_level"] = ce_level
-    return replace_task(cfg, **changes)
+    out = replace_task(cfg, **changes)
+    if out.duration_s < out.ts_s:
+        raise ValueError(
+            f"--duration {out.duration_s} s is shorter than one sampling time --ts {out.ts_s} s"
+        )
+    return out
 
 
 def simulate_cmd(
@@ -129,14 +135,23 @@ def simulate_cmd(
     log: Annotated[
         Path | None, typer.Option(help="Write the whole run as a ROS 2 bag (MCAP) to FILE.")
     ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace an existing --log or --summary-json file.")
+    ] = False,
 ) -> None:
     """Simulate a task offline at a fixed step and print a summary of the run.
 
     Example: smvs simulate tracking --controller smc-jerk --error ce=0.2 --summary-json -
     """
+    from ..outputs import check_output
     from ..sim import simulate
 
     with user_errors():
+        # outputs first: nothing runs (and nothing is replaced) when one of them is refused
+        if log is not None:
+            check_output(log, "--log", force, ".mcap")
+        if summary_json is not None and summary_json != "-":
+            check_output(summary_json, "--summary-json", force)
         cfg = build_task(
             task.value,
             config,

@@ -227,20 +227,31 @@ inside these limits; `smvs` refuses a config where it does not.
 """
 
 
-def write_krc_files(cfg: RsiConfig, out_dir: Path, config_name: str = "default") -> list[Path]:
-    """Write the three files into ``out_dir`` (created); return their paths."""
+def write_krc_files(
+    cfg: RsiConfig, out_dir: Path, config_name: str = "default", force: bool = False
+) -> list[Path]:
+    """Write the three files into ``out_dir`` (created); return their paths. An existing file
+    (a hand-edited program, say) is refused unless ``force``, before anything is written;
+    each file goes through ``NAME.part`` and is renamed into place when complete."""
+    from ..outputs import check_output, write_bytes_atomic
+
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise NotADirectoryError(f"--out {out_dir}: is a file, expected a folder")
     name = cfg.krc.program_name
     files = {
         f"{name}.src": krl_program(cfg, config_name),
         f"{name}_ethernet.xml": ethernet_xml(cfg),
         f"{name}_objects.txt": objects_notes(cfg),
     }
+    if out_dir.is_dir():
+        for fname in files:
+            check_output(out_dir / fname, "--out", force)
+    out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for fname, text in files.items():
         p = out_dir / fname
         # KRL and the controller's XML reader expect Windows line ends
-        p.write_bytes(text.replace("\n", "\r\n").encode("ascii"))
+        write_bytes_atomic(p, text.replace("\n", "\r\n").encode("ascii"))
         paths.append(p)
     return paths

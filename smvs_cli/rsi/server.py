@@ -48,8 +48,9 @@ tests drive) goes through these rules, in this order:
    state's ``stop_kind`` says which (``stale``, ``requested``, ``joint_limit``).
 5. The reply ``<Sen>`` echoes the IPOC.
 
-On :meth:`RsiServer.close` the joints are first brought to rest, then (``stop_on_shutdown``) one
-reply carries ``<Stop>1</Stop>``.
+On :meth:`RsiServer.close` the joints are first brought to rest, then (``stop_on_shutdown``) the
+replies carry ``<Stop>1</Stop>`` until the controller stops sending (at most 25 of them), so
+that one late or lost reply cannot leave RSI running.
 """
 
 from __future__ import annotations
@@ -113,6 +114,7 @@ class RsiState:
 _ZERO6 = (0.0,) * 6
 _DRIFT = 1e-3  # largest drift of the controller's clock against ours that is followed (s/s)
 _SETTLE_CYCLES = 25  # after the lock, cycles in which the clock estimate may still settle
+_STOP_REPLIES = 25  # <Stop>1</Stop> replies at most, until the controller goes quiet
 _R2D = 180.0 / math.pi
 
 
@@ -539,9 +541,13 @@ class RsiServer:
         mono = time.monotonic
         c = self.counts
         wait = select.select
+        quiet_s = 0.05
+        stop_replies = 0
         while not self._exit.is_set():
             try:
-                if not wait((sock,), (), (), 0.05)[0]:
+                if not wait((sock,), (), (), quiet_s)[0]:
+                    if self._final_sent:
+                        break  # the controller went quiet after our Stop: RSI has ended
                     continue
                 data, addr = sock.recvfrom(bufsize)
             except (BlockingIOError, InterruptedError):
@@ -558,7 +564,12 @@ class RsiServer:
                 continue
             self._send(sock, reply, addr, t_recv)
             if self._final_sent:
-                break
+                # keep answering with <Stop>1</Stop> until the controller stops sending (one
+                # late or lost Stop reply must not leave RSI running), at most _STOP_REPLIES
+                stop_replies += 1
+                quiet_s = 3 * self._dt
+                if stop_replies >= _STOP_REPLIES:
+                    break
 
     def close(self, stop_timeout_s: float = 2.0) -> None:
         """Safe stop, then ``<Stop>1</Stop>`` (if configured), then end the thread and socket."""
@@ -576,9 +587,8 @@ class RsiServer:
                 time.sleep(0.005)
             if self.cfg.server.stop_on_shutdown and self._with_stop:
                 self._send_stop = True
-                t_end = time.monotonic() + 0.1
-                while not self._final_sent and th.is_alive() and time.monotonic() < t_end:
-                    time.sleep(0.002)
+                # the thread ends by itself once the controller has taken the Stop
+                th.join(timeout=0.1 + (_STOP_REPLIES + 3) * self._dt)
         self._exit.set()
         if th is not None:
             th.join(timeout=2.0)

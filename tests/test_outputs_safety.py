@@ -1,0 +1,107 @@
+"""Outputs never destroy data: existing files are refused unless --force, inputs are checked
+before any output is opened, and a failed command leaves nothing under the final name (nor a
+``.part``)."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from smvs_cli.cli.main import app
+
+runner = CliRunner()
+
+
+def run(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def snapshot(folder):
+    return {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+
+
+def one_line_error(res, *needles):
+    assert res.exit_code == 2, res.output
+    assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
+    for n in needles:
+        assert n in res.output, res.output
+
+
+SHORT = ("simulate", "tracking", "--duration", "0.05")
+
+
+def test_simulate_log_refuses_an_existing_bag_and_replaces_it_only_with_force(tmp_path):
+    keep = tmp_path / "keep.mcap"
+    keep.write_bytes(b"precious bytes")
+    before = snapshot(tmp_path)
+    one_line_error(run(*SHORT, "--log", keep), "keep.mcap", "exists", "--force")
+    # an invalid run with --force is still refused before the file is touched
+    one_line_error(run(*SHORT, "--ts", "inf", "--log", keep, "--force"), "--ts")
+    assert snapshot(tmp_path) == before  # byte-identical, nothing added
+    res = run(*SHORT, "--log", keep, "--force")
+    assert res.exit_code == 0, res.output
+    assert keep.read_bytes()[:8] == b"\x89MCAP0\r\n" and not (tmp_path / "keep.mcap.part").exists()
+
+
+def test_simulate_log_checks_its_suffix_and_leaves_nothing_on_failure(tmp_path):
+    one_line_error(run(*SHORT, "--log", tmp_path / "x.txt"), "x.txt", "expected a .mcap file")
+    one_line_error(
+        run(*SHORT, "--duration", "0.0005", "--log", tmp_path / "new.mcap"),
+        "shorter than one sampling time",
+    )
+    one_line_error(run(*SHORT, "--gain", "inf"), "--gain", "finite")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_completed_log_has_no_part_left(tmp_path):
+    bag = tmp_path / "run.mcap"
+    res = run(*SHORT, "--log", bag, "--summary-json", tmp_path / "s.json")
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap", "s.json"]
+    assert json.loads((tmp_path / "s.json").read_text())["e_norm_max"] >= 0.0
+
+
+@pytest.mark.parametrize("dest", ["/proc/smvs-test/x.json", "/proc/version", "FOLDER"])
+def test_summary_json_that_cannot_be_written_is_one_line(tmp_path, dest):
+    if dest == "FOLDER":
+        dest = str(tmp_path)
+    one_line_error(run(*SHORT, "--summary-json", dest), dest)
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bag")
+    bag = folder / "run.mcap"
+    assert run(*SHORT, "--log", bag).exit_code == 0
+    return bag
+
+
+def test_recover_refuses_to_replace_a_bag_and_leaves_no_part(tmp_path, small_bag):
+    cut = tmp_path / "cut.mcap"
+    data = small_bag.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    other = tmp_path / "other_run.mcap"
+    other.write_bytes(data)
+    folder = tmp_path / "outdir"
+    folder.mkdir()
+    before = snapshot(tmp_path)
+    one_line_error(run("bag", "recover", cut, "--out", other), "other_run.mcap", "--force")
+    one_line_error(run("bag", "recover", cut, "--out", folder), "outdir", "folder")
+    assert snapshot(tmp_path) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.mcap", "other_run.mcap", "outdir"]
+    res = run("bag", "recover", cut, "--out", other, "--force")
+    assert res.exit_code == 0, res.output
+    assert other.read_bytes() != data and not (tmp_path / "other_run.mcap.part").exists()
+
+
+def test_krc_files_keep_a_hand_edited_program(tmp_path):
+    out = tmp_path / "krc"
+    assert run("hil", "krc-files", "--out", out).exit_code == 0
+    src = out / "smvs_rsi.src"
+    src.write_bytes(src.read_bytes() + b"; edited at the cell\r\n")
+    before = snapshot(out)
+    one_line_error(run("hil", "krc-files", "--out", out), "smvs_rsi", "--force")
+    assert snapshot(out) == before
+    assert run("hil", "krc-files", "--out", out, "--force").exit_code == 0
+    assert b"edited at the cell" not in src.read_bytes()
+    assert sorted(p.name for p in out.iterdir()) == sorted(before)  # no .part left
