@@ -20,8 +20,11 @@ __all__ = [
     "Panel",
     "columns_figure",
     "panel_figure",
+    "path3d_figure",
     "paths_figure",
     "run_label",
+    "stop_note",
+    "stop_time",
     "style_of",
 ]
 
@@ -59,11 +62,19 @@ def _plt() -> Any:
     return plt
 
 
+def realtime_je(b: Any) -> float:
+    """The signed Jacobian error je (65) of a real-time run (0 for simulated runs)."""
+    return float((b.config.get("realtime") or {}).get("je") or 0.0)
+
+
 def run_label(b: Any, errors: bool = True, ts: bool = False) -> str:
-    """'smc-acc J_s^+', 'cont-vel', plus the modeling errors and Ts when asked."""
+    """'smc-acc J_s^+', 'cont-vel', plus the modeling errors and Ts when asked; a real-time
+    run's Jacobian error always ('je = 0.3')."""
     parts = [b.controller]
     if b.sliding or b.jacobian != "pinv":
         parts.append(JAC_TEX.get(b.jacobian, b.jacobian))
+    if realtime_je(b):
+        parts.append(f"je = {realtime_je(b):g}")
     if errors and b.errors:
         parts.append(", ".join(f"{k}={v:g}" for k, v in b.errors.items()))
     if ts:
@@ -95,6 +106,43 @@ class Panel:
     curves: list[Curve]
     logy: bool = False
     xlabel: str = "t (s)"
+    vlines: list[tuple[float, str]] = field(default_factory=list)  # (t, label): a stop
+
+
+# how a real-time run ended, from its recorded summary (simulated runs carry no stop_kind)
+NOT_MEASURED_KINDS = (
+    "controller_silent",
+    "controller_stopped",
+    "no_controller",
+    "stale_command",
+    "joint_limit",
+    "internal_error",
+    "sigint",
+    "sigterm",
+)
+
+
+def stop_time(b: Any) -> float:
+    """When the run's logging ended (s from its first sample)."""
+    return float(b.t_s[-1]) if len(b.t_s) else 0.0
+
+
+def planned_duration(b: Any) -> float:
+    return float(b.config.get("task", {}).get("duration_s", float("nan")))
+
+
+def stop_note(b: Any) -> str:
+    """'' for a run that lasted its duration (or a simulated one); else how it ended:
+    'ended early at 12.3 s of 30 s: target lost: ...' (target loss: measured up to the stop)
+    or 'not measured (ended at 4.1 s of 30 s): controller silent ...' (any other stop)."""
+    kind = b.summary.get("stop_kind")
+    if kind in (None, "completed"):
+        return ""
+    reason = str(b.summary.get("stop_reason") or kind)
+    when = f"at {stop_time(b):.1f} s of {planned_duration(b):g} s"
+    if kind == "target_lost":
+        return f"ended early {when}: {reason}"
+    return f"not measured (ended {when}): {reason}"
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -108,9 +156,13 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def panel_figure(
-    panels: Sequence[Panel], path: str | Path, ncols: int = 2, title: str = ""
+    panels: Sequence[Panel],
+    path: str | Path,
+    ncols: int = 2,
+    title: str = "",
+    sharey: bool | str = False,
 ) -> Path:
-    """A grid of time plots, one legend per panel."""
+    """A grid of time plots, one legend per panel; ``sharey="row"`` for one y scale a row."""
     plt = _plt()
     nrows = -(-len(panels) // ncols)
     fig, axes = plt.subplots(
@@ -119,10 +171,13 @@ def panel_figure(
         figsize=(4.6 * ncols, 3.0 * nrows + 0.5),
         squeeze=False,
         layout="constrained",
+        sharey=sharey,
     )
     for ax, p in zip(axes.flat, panels, strict=False):
         for c in p.curves:
             ax.plot(c.t, c.y, label=c.label, **{"linewidth": 1.0, **c.style})
+        for t_v, lab in p.vlines:
+            ax.axvline(t_v, color="tab:red", linestyle="-.", linewidth=1.0, label=lab)
         if p.logy:
             ax.set_yscale("log", nonpositive="mask")
             bottom = _log_bottom(p.curves)
@@ -144,7 +199,8 @@ def panel_figure(
 def _wrap(text: str, width: int) -> str:
     import textwrap
 
-    return "\n".join(textwrap.wrap(text, width=max(width, 40)))
+    w = max(width, 40)
+    return "\n".join(line for para in text.split("\n") for line in textwrap.wrap(para, w) or [""])
 
 
 def _log_bottom(curves: Sequence[Curve]) -> float | None:
@@ -162,6 +218,15 @@ def _log_bottom(curves: Sequence[Curve]) -> float | None:
 
 
 def _component_panel(b: Any, kind: str) -> Panel:
+    p = _component_panel_plain(b, kind)
+    note = stop_note(b)
+    if note:
+        p.title += "\n" + _wrap(note, 70)
+        p.vlines.append((stop_time(b), "stop"))
+    return p
+
+
+def _component_panel_plain(b: Any, kind: str) -> Panel:
     t = b.t_s
     tag = run_label(b, errors=False)
     if kind == "e_t":
@@ -217,17 +282,22 @@ def _qty_word(order: int) -> str:
 
 
 def columns_figure(
-    bags: Sequence[Any], rows: Sequence[str], path: str | Path, title: str = ""
+    bags: Sequence[Any],
+    rows: Sequence[str],
+    path: str | Path,
+    title: str = "",
+    sharey: bool | str = False,
 ) -> Path:
     """One column per run, one row per quantity (e_t, e_r, e, e_norm, cmd_int, command, phi);
-    a single run is laid out two panels a row, as in the paper."""
+    a single run is laid out two panels a row, as in the paper. A real-time run that ended
+    before its duration says so in its panels' titles, with a line at the stop."""
     panels = []
     if len(bags) == 1:
         panels = [_component_panel(bags[0], k) for k in rows]
         return panel_figure(panels, path, ncols=2 if len(rows) > 1 else 1, title=title)
     for k in rows:
         panels.extend(_component_panel(b, k) for b in bags)
-    return panel_figure(panels, path, ncols=len(bags), title=title)
+    return panel_figure(panels, path, ncols=len(bags), title=title, sharey=sharey)
 
 
 def _frame(ax: Any, p: Any, R: Any, name: str, scale: float = 0.05) -> None:
@@ -263,6 +333,18 @@ def paths_figure(b: Any, path: str | Path, title: str = "") -> Path:
     ax1.legend(loc="best")
 
     ax2 = fig.add_subplot(1, 2, 2, projection="3d")
+    _paths3d(ax2, b)
+    note = stop_note(b)
+    if note:
+        title = f"{title}\n{note}" if title else note
+    if title:
+        fig.suptitle(_wrap(title, 100))
+    return _save(fig, Path(path))
+
+
+def _paths3d(ax2: Any, b: Any) -> None:
+    """The camera path in F (solid); a still target: the straight segment from the first to
+    the last camera position (dotted); a moving one: its path (dashed), first and last frames."""
     pc, pt = b.camera_p_m, b.target_p_m
     ax2.plot(pc[:, 0], pc[:, 1], pc[:, 2], "m-", linewidth=1.5, label="camera C")
     moving = len(pt) > 1 and float(np.ptp(pt, axis=0).max()) > 1e-6
@@ -289,6 +371,30 @@ def paths_figure(b: Any, path: str | Path, title: str = "") -> Path:
     ax2.set_zlabel("z (m)")
     ax2.set_title("3D paths in frame F")
     ax2.legend(loc="upper left")
+
+
+def path3d_figure(b: Any, path: str | Path, title: str = "") -> Path:
+    """The 3D camera path alone (Fig 17), with the object's path and the first and last
+    frames; beside it the camera path seen from the screen's normal (top view in the frame
+    of the object's first pose), where a circle shows as a circle."""
+    plt = _plt()
+    fig = plt.figure(figsize=(10, 4.6), layout="constrained")
+    ax1 = fig.add_subplot(1, 2, 1, projection="3d")
+    _paths3d(ax1, b)
+    ax2 = fig.add_subplot(1, 2, 2)
+    R0, p0 = b.target_R[0], b.target_p_m[0]
+    for pts, style, lab in ((b.camera_p_m, "m-", "camera C"), (b.target_p_m, "m--", "object O")):
+        local = (pts - p0) @ R0  # coordinates in the object's first frame
+        ax2.plot(local[:, 0], local[:, 1], style, linewidth=1.2, label=lab)
+        ax2.plot(local[0, 0], local[0, 1], "ko", markersize=4)
+    ax2.set_aspect("equal", adjustable="datalim")
+    ax2.set_xlabel("x in O(0) (m)")
+    ax2.set_ylabel("y in O(0) (m)")
+    ax2.set_title("seen along the screen's normal (black: start)")
+    ax2.legend(loc="best")
+    note = stop_note(b)
+    if note:
+        title = f"{title}\n{note}" if title else note
     if title:
         fig.suptitle(_wrap(title, 100))
     return _save(fig, Path(path))

@@ -1,5 +1,7 @@
 """``smvs reproduce``: every simulated experiment of the paper (Fig 2-12), logged to bags, the
-figures and the claims C1-C7 of SPEC section 9, all computed back from the bags.
+figures and the claims C1-C7 of SPEC section 9, all computed back from the bags; with
+``realtime=True`` (``--realtime``) also the real-time experiments of Sec 11 against the KR C4
+emulator, Fig 14-18 and the claims C8, C9 (:mod:`smvs_cli.analysis.realtime`).
 
 Scenarios that share a sampling time and duration run as one batch (one ``simulate()`` call);
 the batches run in up to two worker processes, each logging its runs to ``DIR/bags/``. The
@@ -21,9 +23,10 @@ import numpy as np
 
 from ..bag.reader import BagData, read_bag
 from . import figures as fg
+from . import realtime as rt
 from .metrics import diff_norm, norm, path_deviation, reaching_index
 
-__all__ = ["CLAIM_IDS", "FIGURES", "Experiment", "reproduce", "select_figures"]
+__all__ = ["CLAIM_IDS", "FIGURES", "Experiment", "planned_outputs", "reproduce", "select_figures"]
 
 SAMPLE_INTERVAL_S = 0.02  # logged sample interval (metrics of the simulator use every step)
 CASES = ("a", "b", "c", "d", "e", "f")
@@ -179,10 +182,12 @@ CLAIMS: dict[str, tuple[str, str, tuple[str, ...]]] = {
 CLAIM_IDS = tuple(CLAIMS)
 
 
-def select_figures(only: str | Sequence[str] | None) -> list[str]:
-    """Figure ids from ``--only`` (comma-separated, ``fig05`` or ``5``); all when None."""
+def select_figures(only: str | Sequence[str] | None, realtime: bool = False) -> list[str]:
+    """Figure ids from ``--only`` (comma-separated, ``fig05`` or ``5``); all when None (with
+    ``realtime``, Fig 14-18 too). A real-time figure needs ``realtime``."""
+    known = [*FIGURES, *rt.FIGURES]
     if only is None:
-        return list(FIGURES)
+        return [*FIGURES, *(rt.FIGURES if realtime else ())]
     items = only.split(",") if isinstance(only, str) else list(only)
     out: list[str] = []
     for raw in items:
@@ -190,15 +195,57 @@ def select_figures(only: str | Sequence[str] | None) -> list[str]:
         if not s:
             continue
         fid = s if s.startswith("fig") else f"fig{int(s):02d}" if s.isdigit() else s
-        if fid not in FIGURES:
+        if fid not in known:
             raise ValueError(
-                f"--only: unknown figure id {raw.strip()!r} (one of {', '.join(FIGURES)})"
+                f"--only: unknown figure id {raw.strip()!r} (one of {', '.join(known)})"
+            )
+        if fid in rt.FIGURES and not realtime:
+            raise ValueError(
+                f"--only: {fid} is a real-time figure (Sec 11): add --realtime to run the "
+                "real-time experiments against the emulator"
             )
         if fid not in out:
             out.append(fid)
     if not out:
         raise ValueError("--only: no figure id given")
     return out
+
+
+def _experiments(
+    fig_ids: Sequence[str],
+) -> tuple[dict[str, Experiment], list[rt.RealtimeExperiment]]:
+    exps: dict[str, Experiment] = {}
+    rt_exps: list[rt.RealtimeExperiment] = []
+    for fid in fig_ids:
+        if fid in rt.FIGURES:
+            rt_exps += [x for x in rt.FIGURES[fid][1] if x not in rt_exps]
+        else:
+            for x in FIGURES[fid][1]:
+                exps.setdefault(x.key, x)
+    return exps, [x for x in rt.EXPERIMENTS if x in rt_exps]  # in the order of EXPERIMENTS
+
+
+def planned_outputs(out_dir: str | Path, fig_ids: Sequence[str]) -> list[Path]:
+    """Every file ``reproduce`` writes for these figures: bags, figures, claims."""
+    out = Path(out_dir)
+    exps, rt_exps = _experiments(fig_ids)
+    keys = [*exps, *(x.key for x in rt_exps)]
+    return [
+        *(out / "bags" / f"{k}.mcap" for k in keys),
+        *(out / f"{fid}.png" for fid in fig_ids),
+        out / "claims.json",
+        out / "claims.md",
+    ]
+
+
+def check_outputs(paths: Sequence[Path], force: bool, option: str = "--out") -> None:
+    """Refuse to overwrite: raise ValueError naming the first existing output unless force."""
+    if force:
+        return
+    there = [p for p in paths if p.exists()]
+    if there:
+        more = f" and {len(there) - 1} more" if len(there) > 1 else ""
+        raise ValueError(f"{option}: {there[0]}{more} exist already (use --force to overwrite)")
 
 
 # ----------------------------------------------------------------------------- running
@@ -272,31 +319,37 @@ def reproduce(
     progress: Callable[[int, int, str], None] | None = None,
     workers: int | None = None,
     command_line: str = "smvs reproduce",
+    realtime: bool = False,
+    realtime_duration_s: float | None = None,
+    force: bool = False,
 ) -> dict[str, Any]:
     """Run the experiments of the selected figures, log them, write figures and claims.
 
-    ``progress(done, total, what)`` counts experiments (scenarios). Returns a report with the
-    figure paths, the claims and the wall times.
+    ``progress(done, total, what)`` counts experiments (scenarios); real-time runs count
+    percent of their duration. Returns a report with the figure paths, the claims and the
+    wall times. ``realtime``: also Sec 11 (Fig 14-18, C8, C9), each real-time run lasting
+    :data:`~smvs_cli.analysis.realtime.DURATIONS_S` or ``realtime_duration_s``. Existing
+    outputs are refused (ValueError, before any run) unless ``force``.
 
     ``workers``: processes for the batches. The default, 1, is the fastest with the compiled
     simulator, which already spreads a batch's scenarios over the cores (measured on 2 cores:
     35 s for everything, against 54-66 s with 2 processes that oversubscribe them).
     """
     t_start = time.perf_counter()
-    fig_ids = select_figures(only)
+    fig_ids = select_figures(only, realtime=realtime)
+    if realtime_duration_s is not None and not realtime_duration_s > 0:
+        raise ValueError(f"--realtime-duration: must be > 0 s, got {realtime_duration_s}")
     out = Path(out_dir)
+    check_outputs(planned_outputs(out, fig_ids), force)
     bag_dir = out / "bags"
     bag_dir.mkdir(parents=True, exist_ok=True)
-    exps: dict[str, Experiment] = {}
-    for fid in fig_ids:
-        for x in FIGURES[fid][1]:
-            exps.setdefault(x.key, x)
+    exps, rt_exps = _experiments(fig_ids)
     n_workers = max(1, min(workers or 1, os.cpu_count() or 1))
     batches = _batches(list(exps.values()), split=n_workers > 1)
     n_workers = min(n_workers, len(batches))
     total = len(exps)
     done = 0
-    if progress:
+    if progress and total:
         progress(0, total, "simulating")
     runs: list[dict[str, Any]] = []
     if n_workers <= 1:
@@ -322,30 +375,45 @@ def reproduce(
                 done += r["scenarios"]
                 if progress:
                     progress(done, total, "simulating")
+    t_sim = time.perf_counter() - t_start
+    rt_run: dict[str, Any] = {"paths": {}, "summaries": {}, "wall_s": {}}
+    if rt_exps:
+        rt_run = rt.run_experiments(rt_exps, bag_dir, realtime_duration_s, progress)
     t_runs = time.perf_counter() - t_start
 
     paths = {k: v for r in runs for k, v in r["paths"].items()}
     need_poses = {x.key for fid in ("fig02", "fig06") if fid in fig_ids for x in FIGURES[fid][1]}
     bags = {k: read_bag(p, poses=k in need_poses) for k, p in paths.items()}
+    rt_bags = {k: read_bag(p) for k, p in rt_run["paths"].items()}
     figs = {}
     for i, fid in enumerate(fig_ids):
-        figs[fid] = str(make_figure(fid, bags, out / f"{fid}.png"))
+        if fid in rt.FIGURES:
+            runs_of = [rt_bags[x.key] for x in rt.FIGURES[fid][1]]
+            figs[fid] = str(rt.make_figure(fid, runs_of, out / f"{fid}.png"))
+        else:
+            figs[fid] = str(make_figure(fid, bags, out / f"{fid}.png"))
         if progress:
             progress(i + 1, len(fig_ids), "figures")
-    claims = evaluate_claims(bags, fig_ids)
+    claims = evaluate_claims(bags, fig_ids) + rt.evaluate_claims(rt_bags, fig_ids)
     wall = time.perf_counter() - t_start
     report = {
         "figures": figs,
         "claims": claims,
-        "bags": sorted(paths.values()),
+        "bags": sorted([*paths.values(), *rt_run["paths"].values()]),
         "batches": [
             {k: r[k] for k in ("scenarios", "steps", "sim_wall_s", "log_wall_s")} for r in runs
         ],
         "runs_wall_s": t_runs,
         "wall_s": wall,
     }
+    if rt_exps:
+        report["sim_wall_s"] = t_sim
+        report["realtime"] = {
+            k: {**rt.run_status(b), "wall_s": rt_run["wall_s"][k]} for k, b in rt_bags.items()
+        }
     (out / "claims.json").write_text(json.dumps(claims, indent=2) + "\n")
-    (out / "claims.md").write_text(claims_markdown(claims, wall))
+    extra = rt.runs_markdown(rt_bags, rt_run["wall_s"]) if rt_exps else ""
+    (out / "claims.md").write_text(claims_markdown(claims, wall, extra))
     return report
 
 
@@ -625,7 +693,16 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def claims_markdown(claims: Sequence[dict[str, Any]], wall_s: float | None = None) -> str:
+def _pass_text(ok: bool | None) -> str:
+    return "not measured" if ok is None else "yes" if ok else "**no**"
+
+
+def claims_markdown(
+    claims: Sequence[dict[str, Any]], wall_s: float | None = None, extra: str = ""
+) -> str:
+    """The claims table; a claim with the paper's own numbers (``paper_values``, C8, C9)
+    shows them in the paper column, and its ``verdict`` under the table. ``pass`` None:
+    not measured (a run ended in a safe stop other than target loss)."""
     lines = [
         "# Claims of the paper, measured from the bags of `smvs reproduce`",
         "",
@@ -633,12 +710,23 @@ def claims_markdown(claims: Sequence[dict[str, Any]], wall_s: float | None = Non
         "|---|---|---|---|---|---|",
     ]
     for c in claims:
+        paper = c["paper"] + (f": {c['paper_values']}" if c.get("paper_values") else "")
         lines.append(
-            f"| {c['id']} | {c['claim']} | {c['paper']} | {_fmt(c['measured'])} | "
-            f"{c['threshold']} | {'yes' if c['pass'] else '**no**'} |"
+            f"| {c['id']} | {c['claim']} | {paper} | {_fmt(c['measured']) or '-'} | "
+            f"{c['threshold']} | {_pass_text(c['pass'])} |"
         )
-    failed = [c["id"] for c in claims if not c["pass"]]
+    verdicts = [c for c in claims if c.get("verdict")]
+    if verdicts:
+        lines += ["", *(f"- {c['id']}: {c['verdict']}." for c in verdicts)]
+    failed = [c["id"] for c in claims if c["pass"] is False]
+    unmeasured = [c["id"] for c in claims if c["pass"] is None]
     lines += ["", f"Failing: {', '.join(failed)}." if failed else "Every claim passes."]
+    if unmeasured:
+        lines[-1] = (
+            f"Failing: {', '.join(failed)}. " if failed else "No measured claim fails. "
+        ) + f"Not measured: {', '.join(unmeasured)} (see the runs)."
+    if extra:
+        lines += ["", extra.rstrip("\n")]
     if wall_s is not None:
         lines += ["", f"Wall time of the run that wrote this file: {wall_s:.1f} s."]
     return "\n".join(lines) + "\n"

@@ -23,16 +23,41 @@ def reproduce_cmd(
     summary_json: Annotated[
         str | None, typer.Option(help="Write the report (claims, wall time) as JSON, or -.")
     ] = None,
+    realtime: Annotated[
+        bool,
+        typer.Option(
+            "--realtime",
+            help="Also run Sec 11 in real time against the KR C4 emulator (positioning 45 s, "
+            "tracking 30 s x 4): Fig 14-18, claims C8, C9.",
+        ),
+    ] = False,
+    realtime_duration: Annotated[
+        float | None,
+        typer.Option(help="Seconds each real-time run lasts (shorter for a quick check)."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
 ) -> None:
     """Run every simulated experiment of the paper (Fig 2-12), log each run to OUT/bags/,
     write the figures OUT/fig02.png ... OUT/fig12.png and the claims C1-C7 (OUT/claims.json,
-    OUT/claims.md), all computed from the bags."""
-    from ..analysis.reproduce import reproduce, select_figures
+    OUT/claims.md), all computed from the bags. With --realtime also the real-time
+    experiments of Sec 11 (Fig 14-18, C8, C9). Existing outputs are refused unless --force."""
+    from ..analysis.reproduce import check_outputs, planned_outputs, reproduce, select_figures
 
     with user_errors():
-        select_figures(only)  # bad ids fail before any work
+        if realtime_duration is not None and not realtime:
+            raise ValueError("--realtime-duration: only with --realtime")
+        fig_ids = select_figures(only, realtime=realtime)  # bad ids fail before any work
+        check_outputs(planned_outputs(out, fig_ids), force)
+        if summary_json not in (None, "-"):
+            check_outputs([Path(summary_json)], force, "--summary-json")
         prog = progress_bar(summary_json != "-")
         cmdline = shlex.join(["smvs", *sys.argv[1:]])
+        kw: dict[str, Any] = {
+            "command_line": cmdline,
+            "realtime": realtime,
+            "realtime_duration_s": realtime_duration,
+            "force": force,
+        }
         if prog is not None:
             tasks: dict[str, Any] = {}
 
@@ -42,16 +67,18 @@ def reproduce_cmd(
                 prog.update(tasks[what], completed=done, total=total)
 
             with prog:
-                rep = reproduce(out, only, progress=update, command_line=cmdline)
+                rep = reproduce(out, only, progress=update, **kw)
         else:
-            rep = reproduce(out, only, command_line=cmdline)
+            rep = reproduce(out, only, **kw)
     if summary_json is not None:
         write_json(rep, summary_json)
     if summary_json != "-":
         print_claims(rep)
-    if not all(c["pass"] for c in rep["claims"]):
+    if any(c["pass"] is False for c in rep["claims"]):
         err_console.print("[bold red]some claims failed[/] (see claims.md)")
         raise typer.Exit(code=1)
+    if any(c["pass"] is None for c in rep["claims"]):
+        err_console.print("[yellow]some claims were not measured[/] (see claims.md)")
 
 
 def print_claims(rep: dict[str, Any]) -> None:
@@ -62,8 +89,23 @@ def print_claims(rep: dict[str, Any]) -> None:
     for col in ("id", "paper", "threshold", "pass"):
         tab.add_column(col)
     for c in rep["claims"]:
-        tab.add_row(c["id"], c["paper"], c["threshold"], "yes" if c["pass"] else "NO")
+        ok = c["pass"]
+        tab.add_row(
+            c["id"],
+            c["paper"],
+            c["threshold"],
+            "not measured" if ok is None else "yes" if ok else "NO",
+        )
     con = Console()
     con.print(tab)
+    for c in rep["claims"]:
+        if c.get("verdict"):
+            con.print(f"{c['id']}: {c['verdict']}", highlight=False)
+    for key, r in rep.get("realtime", {}).items():
+        con.print(
+            f"{key}: {r['status']} ({r['stop_kind']}: {r['stop_reason']}), "
+            f"{r['logged_s']:.1f} s logged, wall {r['wall_s']:.1f} s",
+            highlight=False,
+        )
     for fid, p in rep["figures"].items():
         con.print(f"{fid}: {p}", highlight=False)
