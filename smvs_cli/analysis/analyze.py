@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -113,10 +114,19 @@ def analyze(
     out_dir: str | Path | None = None,
     fmt: str = "png",
     progress: Callable[[int, int], None] | None = None,
+    force: bool = False,
 ) -> dict[str, Any]:
     """Read the bags, compute their metrics, and (when ``out_dir`` is given) write per-run
     figures ``<stem>-run.<fmt>``, ``<stem>-paths.<fmt>`` and, for several bags,
-    ``comparison.<fmt>``. Returns ``{"metrics": [...], "figures": [...]}``."""
+    ``comparison.<fmt>``. A real-time bag (``clock`` system: ``smvs run`` or a real cell)
+    also gets the paper's Sec 11 figures by its task: ``<stem>-fig14`` and ``-fig15``
+    (positioning), ``<stem>-fig16`` and ``-fig17`` (tracking); given the four tracking bags
+    of Fig 18 (smc-acc and cont-vel, each without and with je), ``fig18.<fmt>``, and the
+    claims C8 / C9 their bags allow. Existing outputs are refused (ValueError, nothing
+    written) unless ``force``. Returns ``{"metrics", "figures", "claims", "notes"}``."""
+    from . import realtime as rt
+    from .reproduce import check_outputs
+
     if fmt not in FORMATS:
         raise ValueError(f"unknown figure format {fmt!r} (one of {', '.join(FORMATS)})")
     if not paths:
@@ -127,34 +137,55 @@ def analyze(
         if progress:
             progress(i + 1, len(paths) + (len(paths) + 1 if out_dir else 0))
     metrics = [bag_metrics(b) for b in bags]
+    roles, notes = rt.roles_of(bags)
+    fig18 = [x.key for x in rt.FIGURES["fig18"][1]]
+    have18 = [k for k in fig18 if k in roles]
+    if have18 and len(have18) < len(fig18):
+        missing = ", ".join(k for k in fig18 if k not in roles)
+        notes.append(f"fig18 not drawn: it needs the four tracking bags; missing {missing}")
+    draw18 = len(have18) == len(fig18)
+    fig_ids = [
+        *(["fig14"] if rt.POS.key in roles else []),
+        *(["fig18"] if draw18 else []),
+    ]
+    claims = rt.evaluate_claims(roles, fig_ids)
     written: list[str] = []
     if out_dir is not None:
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
         stems = _unique_stems(bags)
-        for i, (b, stem) in enumerate(zip(bags, stems, strict=True)):
+        # (output, figure function taking the output path last); checked, then drawn
+        plan: list[tuple[Path, Callable[[Path], Path]]] = []
+        for b, stem in zip(bags, stems, strict=True):
             title = f"{b.task} task, {fg.run_label(b)} ({b.path.name})"
-            written.append(
-                str(fg.columns_figure([b], RUN_PANELS, out / f"{stem}-run.{fmt}", title))
-            )
-            if len(b.camera_p_m) and b.points_u_px.size:
-                written.append(str(fg.paths_figure(b, out / f"{stem}-paths.{fmt}", title)))
-            if progress:
-                progress(len(paths) + i + 1, 2 * len(paths) + 1)
-        if len(bags) > 1:
-            written.append(
-                str(
-                    fg.panel_figure(
-                        comparison_panels(bags),
-                        out / f"comparison.{fmt}",
-                        ncols=2,
-                        title="comparison of the runs: " + (common_settings(bags) or "mixed"),
-                    )
+            plan.append(
+                (
+                    out / f"{stem}-run.{fmt}",
+                    partial(fg.columns_figure, [b], RUN_PANELS, title=title),
                 )
             )
-        if progress:
-            progress(2 * len(paths) + 1, 2 * len(paths) + 1)
-    return {"metrics": metrics, "figures": written}
+            has_paths = bool(len(b.camera_p_m) and b.points_u_px.size)
+            if has_paths:
+                plan.append((out / f"{stem}-paths.{fmt}", partial(fg.paths_figure, b, title=title)))
+            if b.clock == "system" and has_paths:
+                for fid in rt.figures_for(b):
+                    plan.append((out / f"{stem}-{fid}.{fmt}", partial(rt.make_figure, fid, [b])))
+        if len(bags) > 1:
+            title = "comparison of the runs: " + (common_settings(bags) or "mixed")
+            panels = comparison_panels(bags)
+            plan.append(
+                (out / f"comparison.{fmt}", partial(fg.panel_figure, panels, ncols=2, title=title))
+            )
+        if draw18:
+            four = [roles[k] for k in fig18]
+            plan.append((out / f"fig18.{fmt}", partial(rt.make_figure, "fig18", four)))
+        check_outputs([p for p, _ in plan], force)
+        out.mkdir(parents=True, exist_ok=True)
+        total = len(paths) + len(plan)
+        for i, (p, draw) in enumerate(plan):
+            written.append(str(draw(p)))
+            if progress:
+                progress(len(paths) + i + 1, total)
+    return {"metrics": metrics, "figures": written, "claims": claims, "notes": notes}
 
 
 def _unique_stems(bags: Sequence[BagData]) -> list[str]:

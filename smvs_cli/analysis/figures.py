@@ -107,6 +107,7 @@ class Panel:
     logy: bool = False
     xlabel: str = "t (s)"
     vlines: list[tuple[float, str]] = field(default_factory=list)  # (t, label): a stop
+    xmax: float | None = None  # the time axis to here (a run that ended early: its duration)
 
 
 # how a real-time run ended, from its recorded summary (simulated runs carry no stop_kind)
@@ -178,6 +179,8 @@ def panel_figure(
             ax.plot(c.t, c.y, label=c.label, **{"linewidth": 1.0, **c.style})
         for t_v, lab in p.vlines:
             ax.axvline(t_v, color="tab:red", linestyle="-.", linewidth=1.0, label=lab)
+        if p.xmax is not None and np.isfinite(p.xmax):
+            ax.set_xlim(right=p.xmax)
         if p.logy:
             ax.set_yscale("log", nonpositive="mask")
             bottom = _log_bottom(p.curves)
@@ -223,6 +226,7 @@ def _component_panel(b: Any, kind: str) -> Panel:
     if note:
         p.title += "\n" + _wrap(note, 70)
         p.vlines.append((stop_time(b), "stop"))
+        p.xmax = planned_duration(b)
     return p
 
 
@@ -374,16 +378,30 @@ def _paths3d(ax2: Any, b: Any) -> None:
 
 
 def path3d_figure(b: Any, path: str | Path, title: str = "") -> Path:
-    """The 3D camera path alone (Fig 17), with the object's path and the first and last
-    frames; beside it the camera path seen from the screen's normal (top view in the frame
-    of the object's first pose), where a circle shows as a circle."""
+    """Fig 17: the 3D camera path in F (left, scaled to it, first and last camera frames);
+    right, the camera and object paths seen along the screen's normal (coordinates in the
+    object's first frame), where the circle shows as a circle."""
     plt = _plt()
     fig = plt.figure(figsize=(10, 4.6), layout="constrained")
     ax1 = fig.add_subplot(1, 2, 1, projection="3d")
-    _paths3d(ax1, b)
+    pc = b.camera_p_m
+    ax1.plot(pc[:, 0], pc[:, 1], pc[:, 2], "m-", linewidth=1.5, label="camera C")
+    ax1.plot(*pc[0], "ko", markersize=4, label="start")
+    lo, hi = pc.min(axis=0), pc.max(axis=0)
+    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 0.01) * 1.15
+    _frame(ax1, pc[0], b.camera_R[0], "C_i", scale=0.4 * half)
+    _frame(ax1, pc[-1], b.camera_R[-1], "C_f", scale=0.4 * half)
+    ax1.set_xlim(mid[0] - half, mid[0] + half)
+    ax1.set_ylim(mid[1] - half, mid[1] + half)
+    ax1.set_zlim(mid[2] - half, mid[2] + half)
+    ax1.set_xlabel("x (m)")
+    ax1.set_ylabel("y (m)")
+    ax1.set_zlabel("z (m)")
+    ax1.set_title("3D camera path in frame F")
+    ax1.legend(loc="upper left")
     ax2 = fig.add_subplot(1, 2, 2)
     R0, p0 = b.target_R[0], b.target_p_m[0]
-    for pts, style, lab in ((b.camera_p_m, "m-", "camera C"), (b.target_p_m, "m--", "object O")):
+    for pts, style, lab in ((b.camera_p_m, "m-", "camera C"), (b.target_p_m, "b--", "object O")):
         local = (pts - p0) @ R0  # coordinates in the object's first frame
         ax2.plot(local[:, 0], local[:, 1], style, linewidth=1.2, label=lab)
         ax2.plot(local[0, 0], local[0, 1], "ko", markersize=4)

@@ -720,11 +720,23 @@ def claims_markdown(
         lines += ["", *(f"- {c['id']}: {c['verdict']}." for c in verdicts)]
     failed = [c["id"] for c in claims if c["pass"] is False]
     unmeasured = [c["id"] for c in claims if c["pass"] is None]
-    lines += ["", f"Failing: {', '.join(failed)}." if failed else "Every claim passes."]
+    early = [
+        c["id"]
+        for c in claims
+        if any(r.get("status") == "ended early" for r in c.get("runs", {}).values())
+    ]
+    if failed:
+        end = f"Failing: {', '.join(failed)}."
+    else:
+        end = "No measured claim fails." if unmeasured else "Every claim passes."
     if unmeasured:
-        lines[-1] = (
-            f"Failing: {', '.join(failed)}. " if failed else "No measured claim fails. "
-        ) + f"Not measured: {', '.join(unmeasured)} (see the runs)."
+        end += f" Not measured: {', '.join(unmeasured)} (see the runs)."
+    if early:
+        end += (
+            f" A run of {', '.join(early)} ended early (target loss; measured up to its stop):"
+            " see the verdicts and the runs."
+        )
+    lines += ["", end]
     if extra:
         lines += ["", extra.rstrip("\n")]
     if wall_s is not None:

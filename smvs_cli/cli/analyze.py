@@ -36,27 +36,40 @@ def analyze_cmd(
     summary_json: Annotated[
         str | None, typer.Option(help="Write the metrics as JSON to FILE, or - for stdout.")
     ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
 ) -> None:
     """Metrics table and the paper's per-run and comparison figures, from bags alone.
+
+    Real-time bags (smvs run, or a real cell) also get Fig 14-17 by their task, and the four
+    tracking bags of Fig 18 together (smc-acc and cont-vel, without and with --je) fig18 and
+    the claim C9 (a positioning bag: C8). Existing outputs are refused unless --force.
 
     Example: smvs analyze runs/*.mcap --out figs --summary-json metrics.json
     """
     from ..analysis.analyze import analyze
+    from ..analysis.reproduce import check_outputs
 
     with user_errors():
+        if summary_json not in (None, "-"):
+            check_outputs([Path(summary_json)], force, "--summary-json")
         n = len(files)
         prog, update = with_progress(summary_json != "-", "analyze", 2 * n + 1)
         if prog is not None:
             with prog:
-                rep = analyze(files, out, format.value, progress=update)
+                rep = analyze(files, out, format.value, progress=update, force=force)
         else:
-            rep = analyze(files, out, format.value)
+            rep = analyze(files, out, format.value, force=force)
     if summary_json is not None:
         write_json(rep["metrics"], summary_json)
     if summary_json != "-":
         print_metrics(rep["metrics"])
         for f in rep["figures"]:
             typer.echo(f"wrote {f}")
+        for c in rep["claims"]:
+            ok = {True: "passes", False: "FAILS", None: "not measured"}[c["pass"]]
+            typer.echo(f"{c['id']} ({c['paper']}) {ok}: {c['verdict']}")
+        for note in rep["notes"]:
+            typer.echo(f"note: {note}")
 
 
 def print_metrics(rows: list[dict[str, Any]]) -> None:

@@ -1,0 +1,315 @@
+"""Sec 11 as a report: ``smvs reproduce --realtime`` (short runs against the emulator),
+Fig 14-18 from the bags, the claims C8/C9, ``smvs analyze`` on real-time bags."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from smvs_cli.analysis import figures as fg
+from smvs_cli.analysis import realtime as rt
+from smvs_cli.analysis.analyze import analyze
+from smvs_cli.analysis.reproduce import claims_markdown, reproduce, select_figures
+from smvs_cli.bag.reader import BagData, read_bag
+from smvs_cli.cli.main import app
+
+runner = CliRunner()
+RT_FIGS = ["fig14", "fig15", "fig16", "fig17", "fig18"]
+DURATION_S = 3.0
+STALL_MS = 50.0  # the emulator's own sends this late: the machine froze, not the runner
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One short --realtime report (five 3 s runs against the emulator, about 20 s)."""
+    out = tmp_path_factory.mktemp("rt") / "rep"
+    rep = reproduce(out, ",".join(RT_FIGS), realtime=True, realtime_duration_s=DURATION_S)
+    for path in rep["bags"]:
+        s = read_bag(path, poses=False).summary
+        delay = (s.get("emulator") or {}).get("send_delay_ms", {}).get("max") or 0.0
+        if s["stop_kind"] in ("controller_stopped", "controller_silent") and delay > STALL_MS:
+            pytest.skip(
+                f"machine stall: the emulator sent {delay:.0f} ms late ({s['stop_reason']})"
+            )
+    return {"out": out, "rep": rep, "bags": {Path(p).stem: read_bag(p) for p in rep["bags"]}}
+
+
+def test_realtime_report_writes_fig14_to_18_and_claims_c8_c9(report: dict[str, Any]) -> None:
+    out, rep = report["out"], report["rep"]
+    assert sorted(p.name for p in out.glob("fig*.png")) == [f"{f}.png" for f in RT_FIGS]
+    assert all((out / f"{f}.png").stat().st_size > 30_000 for f in RT_FIGS)  # bytes
+    assert sorted(report["bags"]) == sorted(x.key for x in rt.EXPERIMENTS)
+    claims = json.loads((out / "claims.json").read_text())
+    assert claims == rep["claims"]
+    assert [c["id"] for c in claims] == ["C8", "C9"]
+    c8, c9 = claims
+    # m, rad: after 3 s the positioning error is still on its way down from about 0.11 m
+    assert 0.0 < c8["measured"]["final max |e_T,i| (m)"] < 0.2
+    assert 0.0 < c8["measured"]["final max |e_R,i| (rad)"] < 0.1
+    assert c8["paper_values"].startswith("e_T,i < 5 mm, e_R,i < 2 mrad")
+    assert c8["pass"] is False  # 3 s are too short to reach the goal (numbers above)
+    for run in ("tracking smc-acc, je = 0.3", "tracking cont-vel, je = 0.3"):
+        assert 0.0 < c9["measured"][f"{run}: max |e_T,i| (m)"] < 0.05  # m
+        assert 0.0 < c9["measured"][f"{run}: max |e_R,i| (rad)"] < 0.2  # rad
+    assert "15 mm and 47 mrad" in c9["paper_values"]
+    assert c9["verdict"].startswith("SMC half")
+    md = (out / "claims.md").read_text()
+    assert "| C8 |" in md and "| C9 |" in md and "## Real-time runs" in md
+    for x in rt.EXPERIMENTS:
+        st = rep["realtime"][x.key]
+        assert st["planned_s"] == DURATION_S
+        assert st["status"] in ("completed", "ended early")
+        if st["status"] == "completed":
+            assert st["logged_s"] == pytest.approx(DURATION_S, abs=0.25)  # s: Ts = 0.1 s grid
+
+
+def test_existing_outputs_are_refused_without_force(report: dict[str, Any]) -> None:
+    out = report["out"]
+    before = (out / "claims.md").stat().st_mtime_ns
+    with pytest.raises(ValueError, match=r"exist already \(use --force"):
+        reproduce(out, "fig14", realtime=True, realtime_duration_s=DURATION_S)
+    res = runner.invoke(
+        app, ["reproduce", "--realtime", "--only", "fig16", "--out", str(out), "--force",
+              "--realtime-duration", "0"],
+    )  # fmt: skip
+    assert res.exit_code == 2 and "must be > 0 s" in res.output
+    assert (out / "claims.md").stat().st_mtime_ns == before
+
+
+def test_realtime_figures_need_realtime() -> None:
+    with pytest.raises(ValueError, match="fig14 is a real-time figure"):
+        select_figures("fig02,fig14")
+    assert select_figures("14,fig18", realtime=True) == ["fig14", "fig18"]
+    assert select_figures(None, realtime=True)[-5:] == RT_FIGS
+    assert "fig14" not in select_figures(None)
+    res = runner.invoke(app, ["reproduce", "--realtime-duration", "3", "--only", "fig02"])
+    assert res.exit_code == 2 and "only with --realtime" in res.output
+
+
+@pytest.fixture
+def drawn(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
+    """The matplotlib figures the figure functions save, kept for inspection."""
+    figs: list[Any] = []
+    save = fg._save
+
+    def keep(fig: Any, path: Path) -> Path:
+        figs.append(fig)
+        return save(fig, path)
+
+    monkeypatch.setattr(fg, "_save", keep)
+    return figs
+
+
+def _line(fig: Any, label: str, axis: int | None = None) -> Any:
+    """The one line labelled ``label`` (in axes number ``axis`` when given)."""
+    axes = fig.axes if axis is None else [fig.axes[axis]]
+    (line,) = [ln for ax in axes for ln in ax.get_lines() if ln.get_label() == label]
+    return line
+
+
+def test_fig15_straight_segment_joins_the_first_and_last_camera_positions(
+    report: dict[str, Any], drawn: list[Any], tmp_path: Path
+) -> None:
+    b = report["bags"][rt.POS.key]
+    rt.make_figure("fig15", [b], tmp_path / "f15.png")
+    xs, ys, zs = _line(drawn[-1], "straight segment").get_data_3d()
+    seg = np.stack([xs, ys, zs], axis=1)
+    np.testing.assert_allclose(seg, b.camera_p_m[[0, -1]], atol=1e-12)  # m
+    cx, cy, cz = _line(drawn[-1], "camera C").get_data_3d()
+    np.testing.assert_allclose(np.stack([cx, cy, cz], 1), b.camera_p_m, atol=1e-12)  # m
+    assert float(np.linalg.norm(b.camera_p_m[-1] - b.camera_p_m[0])) > 0.01  # m: it moved
+    u, v = _line(drawn[-1], "marker paths").get_data()
+    np.testing.assert_allclose(u, b.points_u_px[:, 0], atol=1e-9)  # px
+    np.testing.assert_allclose(v, b.points_v_px[:, 0], atol=1e-9)  # px
+
+
+def test_fig17_draws_the_logged_camera_path_and_the_object_circle(
+    report: dict[str, Any], drawn: list[Any], tmp_path: Path
+) -> None:
+    b = report["bags"][rt.TRK.key]
+    rt.make_figure("fig17", [b], tmp_path / "f17.png")
+    fig = drawn[-1]
+    cx, cy, cz = _line(fig, "camera C", 0).get_data_3d()
+    np.testing.assert_allclose(np.stack([cx, cy, cz], 1), b.camera_p_m, atol=1e-12)  # m
+    # top view: the object's path in its first frame stays on the screen plane (z = 0) and
+    # on the circle of radius 0.085 m through the start
+    local = (b.target_p_m - b.target_p_m[0]) @ b.target_R[0]
+    ox, oy = _line(fig, "object O").get_data()
+    np.testing.assert_allclose(ox, local[:, 0], atol=1e-12)  # m
+    np.testing.assert_allclose(local[:, 2], 0.0, atol=1e-6)  # m
+    assert float(np.hypot(ox, oy).max()) > 0.005  # m: the object moved along its circle
+
+
+def test_fig18_columns_are_the_four_runs_with_rows_sharing_a_scale(
+    report: dict[str, Any], drawn: list[Any], tmp_path: Path
+) -> None:
+    four = [report["bags"][x.key] for x in rt.FIGURES["fig18"][1]]
+    rt.make_figure("fig18", four, tmp_path / "f18.png")
+    axes = [ax for ax in drawn[-1].axes if ax.get_visible()]
+    titles = [ax.get_title() for ax in axes]
+    assert len(axes) == 8
+    for row in (titles[:4], titles[4:]):
+        assert "smc-acc" in row[0] and "je" not in row[0]
+        assert "smc-acc" in row[1] and "je = 0.3" in row[1]
+        assert "cont-vel" in row[2] and "je" not in row[2]
+        assert "cont-vel" in row[3] and "je = 0.3" in row[3]
+    assert len({axes[i].get_ylim() for i in range(4)}) == 1  # e_T row: one scale
+    for ax, b in zip(axes[:4], four, strict=True):
+        (ex,) = [ln for ln in ax.get_lines() if ln.get_label() == "$e_{T,x}$"]
+        np.testing.assert_allclose(ex.get_ydata(), b.e[:, 0], atol=1e-15)  # m
+
+
+def _ended(b: BagData, kind: str, reason: str) -> BagData:
+    run = json.loads(json.dumps(b.run))
+    run["summary"].update(stop_kind=kind, stop_reason=reason)
+    return dataclasses.replace(b, run=run)
+
+
+def test_a_run_ended_by_target_loss_is_drawn_up_to_its_stop_and_said_so(
+    report: dict[str, Any], drawn: list[Any], tmp_path: Path
+) -> None:
+    bags = report["bags"]
+    lost = _ended(bags[rt.CONT_JE.key], "target_lost", "target lost: 3 dots")
+    t_stop = float(lost.t_s[-1])
+    note = fg.stop_note(lost)
+    assert note == f"ended early at {t_stop:.1f} s of 3 s: target lost: 3 dots"
+    four = [bags[rt.TRK.key], bags[rt.TRK_JE.key], bags[rt.CONT.key], lost]
+    rt.make_figure("fig18", four, tmp_path / "f18.png")
+    ax = drawn[-1].axes[3]
+    assert "ended early" in ax.get_title()
+    (stop,) = [ln for ln in ax.get_lines() if ln.get_label() == "stop"]
+    assert stop.get_xdata()[0] == pytest.approx(t_stop, abs=1e-12)  # s
+    roles = {**{x.key: bags[x.key] for x in rt.EXPERIMENTS}, rt.CONT_JE.key: lost}
+    (c9,) = rt.evaluate_claims(roles, ["fig18"])
+    assert "did not run to its end: ended early" in c9["verdict"]
+    assert c9["runs"][rt.CONT_JE.key]["status"] == "ended early"
+    # the verdict still follows the numbers up to the stop: m, rad against 10 mm, 20 mrad
+    smc, cont = bags[rt.TRK_JE.key].e, lost.e
+    smc_in = np.abs(smc[:, :3]).max() < 0.010 and np.abs(smc[:, 3:]).max() < 0.020
+    cont_out = np.abs(cont[:, :3]).max() >= 0.010 or np.abs(cont[:, 3:]).max() >= 0.020
+    assert c9["pass"] is bool(smc_in and cont_out)
+
+
+def test_a_run_the_controller_stopped_is_not_measured_not_failed(
+    report: dict[str, Any],
+) -> None:
+    bags = report["bags"]
+    why = "RSI stopped by the controller: timeout"
+    roles = {x.key: bags[x.key] for x in rt.EXPERIMENTS}
+    roles[rt.POS.key] = _ended(bags[rt.POS.key], "controller_stopped", why)
+    roles[rt.CONT_JE.key] = _ended(bags[rt.CONT_JE.key], "controller_silent", why)
+    c8, c9 = rt.evaluate_claims(roles, ["fig14", "fig18"])
+    assert c8["pass"] is None and c8["measured"] == {} and why in c8["verdict"]
+    assert c9["runs"][rt.CONT_JE.key]["status"] == "not measured"
+    assert "continuous half not measured" in c9["verdict"]
+    assert c9["pass"] in (None, False)  # None unless the SMC half failed on its own
+    smc_in = "SMC half passes" in c9["verdict"]
+    assert (c9["pass"] is None) == smc_in
+    md = claims_markdown([c8, c9])
+    assert "| not measured |" in md and "Not measured: C8" in md
+
+
+def _bag(t_s: np.ndarray, e: np.ndarray, kind: str = "completed", task: str = "tracking",
+         controller: str = "smc-acc", je: float = 0.0) -> BagData:  # fmt: skip
+    n = len(t_s)
+    z = np.zeros((n, 6))
+    cfg = {
+        "task": {"task": task, "ts_s": 0.1, "duration_s": float(t_s[-1])},
+        "law": {"name": controller, "order": 2, "sliding": controller == "smc-acc"},
+        "realtime": {"je": je},
+        "clock": "system",
+    }
+    return BagData(
+        path=Path(f"{task}-{controller}-{je}.mcap"),
+        run={"config": cfg, "summary": {"stop_kind": kind, "stop_reason": kind}},
+        t_s=t_s, q_rad=z, qd_rad_s=z, qdd_rad_s2=z, s=z, e=e, ed=z, edd=z, phi=z, command=z,
+        command_integral=z, camera_p_m=np.zeros((0, 3)), camera_R=np.zeros((0, 3, 3)),
+        target_p_m=np.zeros((0, 3)), target_R=np.zeros((0, 3, 3)),
+        points_u_px=np.zeros((0, 0)), points_v_px=np.zeros((0, 0)),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("final_t_m", "final_r_rad", "ok"),
+    [(4.9e-3, 1.9e-3, True), (5.1e-3, 1e-3, False), (1e-3, 2.1e-3, False)],
+)
+def test_c8_judges_the_last_second_against_5_mm_and_2_mrad(
+    final_t_m: float, final_r_rad: float, ok: bool
+) -> None:
+    t = np.arange(0.0, 45.0, 0.1)
+    e = np.zeros((len(t), 6))
+    e[:, 0] = 0.11 * np.exp(-t / 5)  # m: large at first, not judged
+    last = t >= t[-1] - 1.0 + 1e-9
+    e[last, 1] = -final_t_m  # m, in the last second only
+    e[last, 4] = final_r_rad  # rad
+    (c8,) = rt.evaluate_claims({rt.POS.key: _bag(t, e, task="positioning")}, ["fig14"])
+    assert c8["pass"] is ok
+    # m: the last second's largest component (0.11 m exp(-t / 5) is below 2e-5 m there)
+    assert c8["measured"]["final max |e_T,i| (m)"] == pytest.approx(final_t_m, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("smc_t_m", "cont_r_rad", "cont_kind", "ok"),
+    [
+        (9e-3, 0.047, "completed", True),  # the paper's case
+        (11e-3, 0.047, "completed", False),  # SMC leaves 10 mm
+        (9e-3, 0.015, "completed", False),  # the continuous law stays inside 20 mrad
+        (9e-3, 0.047, "target_lost", True),  # left the bound before its stop
+        (9e-3, 0.015, "target_lost", False),  # stopped before leaving it
+        (9e-3, 0.047, "controller_silent", None),  # not measured
+    ],
+)
+def test_c9_pass_follows_the_numbers_and_the_ends(
+    smc_t_m: float, cont_r_rad: float, cont_kind: str, ok: bool | None
+) -> None:
+    t = np.arange(0.0, 30.0, 0.1)
+
+    def e_with(et: float, er: float) -> np.ndarray:
+        e = np.zeros((len(t), 6))
+        e[len(t) // 2, 2], e[len(t) // 3, 5] = et, -er  # m, rad
+        return e
+
+    roles = {
+        rt.TRK.key: _bag(t, e_with(3e-3, 2e-3)),
+        rt.TRK_JE.key: _bag(t, e_with(smc_t_m, 5e-3), je=0.3),
+        rt.CONT.key: _bag(t, e_with(2e-3, 1e-3), controller="cont-vel"),
+        rt.CONT_JE.key: _bag(t, e_with(8e-3, cont_r_rad), cont_kind, "tracking", "cont-vel", 0.3),
+    }
+    (c9,) = rt.evaluate_claims(roles, ["fig18"])
+    assert c9["pass"] is ok
+    assert c9["measured"]["tracking smc-acc, je = 0.3: max |e_T,i| (m)"] == smc_t_m
+    if cont_kind != "controller_silent":
+        assert c9["measured"]["tracking cont-vel, je = 0.3: max |e_R,i| (rad)"] == cont_r_rad
+
+
+def test_thresholds_come_from_paper_claims_yaml() -> None:
+    th = rt.thresholds()
+    assert th["C8"]["e_t_final_max_m"] == 0.005 and th["C8"]["e_r_final_max_rad"] == 0.002
+    assert th["C9"]["je"] == rt.JE == 0.3
+    assert (th["C9"]["cont_e_t_max_m"], th["C9"]["cont_e_r_max_rad"]) == (0.015, 0.047)
+
+
+def test_analyze_draws_the_sec11_figures_from_realtime_bags(
+    report: dict[str, Any], tmp_path: Path
+) -> None:
+    bags = sorted(report["rep"]["bags"])
+    res = runner.invoke(app, ["analyze", *bags, "--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    names = {p.name for p in (tmp_path / "a").iterdir()}
+    assert {f"{rt.POS.key}-fig14.png", f"{rt.POS.key}-fig15.png", "fig18.png"} <= names
+    for x in rt.EXPERIMENTS[1:]:
+        assert {f"{x.key}-fig16.png", f"{x.key}-fig17.png"} <= names
+    assert "C8 (Sec 11.2, Fig 14)" in res.output and "C9 (Sec 11.3, Fig 18)" in res.output
+    again = runner.invoke(app, ["analyze", *bags, "--out", str(tmp_path / "a")])
+    assert again.exit_code == 2 and "use --force" in again.output
+    # three of the four tracking bags: no fig18, and the report says why
+    three = [p for p in bags if rt.CONT_JE.key not in p and rt.POS.key not in p]
+    rep = analyze(three)  # no --out: the notes and claims only
+    assert rep["figures"] == [] and rep["claims"] == []
+    assert any(n.startswith("fig18 not drawn") and rt.CONT_JE.key in n for n in rep["notes"])
