@@ -8,6 +8,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from typer.testing import CliRunner
 
+from smvs_cli.analysis import realtime as rt
 from smvs_cli.analysis.reproduce import (
     CLAIMS,
     FIGURES,
@@ -32,6 +33,9 @@ def test_every_claim_names_figures_that_exist() -> None:
     assert list(CLAIMS) == [f"C{i}" for i in range(1, 8)]
     for _, _, figs in CLAIMS.values():
         assert set(figs) <= set(FIGURES)
+    assert list(rt.CLAIMS) == ["C8", "C9"]
+    for _, _, figs in rt.CLAIMS.values():
+        assert set(figs) <= set(rt.FIGURES)
 
 
 def test_reproduce_tracking_subset(tmp_path: Path) -> None:
@@ -58,6 +62,10 @@ def test_reproduce_tracking_subset(tmp_path: Path) -> None:
     assert max(c4.values()) < 7e-4  # m, rad: the paper's 0.7 mm
     md = (out / "claims.md").read_text()
     assert "| C4 |" in md and "| C5 |" in md
+    # a second run into the same folder is refused before any work, naming the file
+    again = runner.invoke(app, ["reproduce", "--out", str(out), "--only", "fig07"])
+    assert again.exit_code == 2 and "exist already (use --force" in again.output
+    assert (out / "claims.md").read_text() == md
 
 
 def _fake_bag(summary: dict[str, float]) -> BagData:

@@ -400,22 +400,27 @@ def evaluate_claims(roles: dict[str, BagData], fig_ids: Sequence[str]) -> list[d
 
 
 def runs_markdown(roles: dict[str, BagData], wall_s: dict[str, float] | None = None) -> str:
-    """A table of the real-time runs: how each ended, from its bag."""
+    """A table of the real-time runs from their bags: how each ended, lost frames, thread
+    overruns and the emulator's own latest send (a machine stall shows there)."""
     lines = [
         "## Real-time runs (against the KR C4 emulator, or as recorded)",
         "",
-        "| run | bag | ended | logged / planned (s) | wall (s) |",
-        "|---|---|---|---|---|",
+        "| run | bag | ended | logged / planned (s) | lost frames | overruns vision / control "
+        "| emulator send delay max (ms) | wall (s) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for x in EXPERIMENTS:
         if x.key not in roles:
             continue
         b = roles[x.key]
-        st = run_status(b)
+        st, sm = run_status(b), b.summary
         ended = st["status"] if st["status"] == "completed" else f"**{_status_text(b)}**"
         w = f"{wall_s[x.key]:.1f}" if wall_s and x.key in wall_s else "-"
+        delay = (sm.get("emulator") or {}).get("send_delay_ms", {}).get("max")
         lines.append(
             f"| {x.text} | {b.path.name} | {ended} | {st['logged_s']:.1f} / "
-            f"{st['planned_s']:g} | {w} |"
+            f"{st['planned_s']:g} | {sm.get('vision_lost', '-')} | "
+            f"{sm.get('overruns_vision', '-')} / {sm.get('overruns_control', '-')} | "
+            f"{'-' if delay is None else f'{delay:.0f}'} | {w} |"
         )
     return "\n".join(lines) + "\n"
