@@ -115,6 +115,7 @@ _ZERO6 = (0.0,) * 6
 _DRIFT = 1e-3  # largest drift of the controller's clock against ours that is followed (s/s)
 _SETTLE_CYCLES = 25  # after the lock, cycles in which the clock estimate may still settle
 _STOP_REPLIES = 25  # <Stop>1</Stop> replies at most, until the controller goes quiet
+_STOP_QUIET_S = 0.05  # that long without a datagram after a Stop: the controller has ended RSI
 _R2D = 180.0 / math.pi
 
 
@@ -541,7 +542,7 @@ class RsiServer:
         mono = time.monotonic
         c = self.counts
         wait = select.select
-        quiet_s = 0.05
+        quiet_s = 0.05  # select timeout: how often the exit flag is looked at
         stop_replies = 0
         while not self._exit.is_set():
             try:
@@ -567,7 +568,7 @@ class RsiServer:
                 # keep answering with <Stop>1</Stop> until the controller stops sending (one
                 # late or lost Stop reply must not leave RSI running), at most _STOP_REPLIES
                 stop_replies += 1
-                quiet_s = 3 * self._dt
+                quiet_s = _STOP_QUIET_S
                 if stop_replies >= _STOP_REPLIES:
                     break
 
@@ -588,7 +589,7 @@ class RsiServer:
             if self.cfg.server.stop_on_shutdown and self._with_stop:
                 self._send_stop = True
                 # the thread ends by itself once the controller has taken the Stop
-                th.join(timeout=0.1 + (_STOP_REPLIES + 3) * self._dt)
+                th.join(timeout=0.1 + _STOP_REPLIES * self._dt + 2 * _STOP_QUIET_S)
         self._exit.set()
         if th is not None:
             th.join(timeout=2.0)
