@@ -157,7 +157,7 @@ def test_a_silent_controller_ends_the_run_with_its_own_reason(tmp_path):
     ctl = threading.Thread(target=_fake_controller, args=(port, 1.5, done), daemon=True)
     ctl.start()
     try:
-        s = run_realtime(cfg, "rsi", duration_s=20.0)
+        s = run_realtime(cfg, "rsi", duration_s=20.0, camera="synthetic")
     finally:
         done.set()
         ctl.join(5.0)
@@ -179,7 +179,7 @@ def test_no_first_datagram_exits_5_with_its_own_reason(tmp_path):
     res = CliRunner().invoke(
         app,
         ["run", "positioning", "--config", str(cfg_path), "--backend", "rsi",
-         "--summary-json", str(summary)],
+         "--camera", "synthetic", "--summary-json", str(summary)],
     )  # fmt: skip
     assert res.exit_code == ExitCode.CONTROLLER_SILENT, res.output
     s = json.loads(summary.read_text())

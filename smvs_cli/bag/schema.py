@@ -19,6 +19,7 @@ __all__ = [
     "FRAME_F",
     "JOINT_NAMES",
     "PROJECT_TYPES",
+    "REALTIME_TOPICS",
     "TOPICS",
     "example_message",
     "msgdef",
@@ -29,7 +30,7 @@ __all__ = [
 
 JOINT_NAMES = ("a1", "a2", "a3", "a4", "a5", "a6")
 FRAME_F = "F"  # robot base frame of the paper (SPEC section 2)
-PROJECT_TYPES = ("ServoState", "ImagePoints", "RunInfo")
+PROJECT_TYPES = ("ServoState", "ImagePoints", "RunInfo", "FrameInfo")
 
 # topic -> message type
 TOPICS: dict[str, str] = {
@@ -39,6 +40,12 @@ TOPICS: dict[str, str] = {
     "/camera/pose": "geometry_msgs/msg/PoseStamped",
     "/target/pose": "geometry_msgs/msg/PoseStamped",
     "/camera/points": "smvs_msgs/msg/ImagePoints",
+}
+
+# a real-time run (smvs run) also logs, per control step, the camera frame it used
+REALTIME_TOPICS: dict[str, str] = {
+    **TOPICS,
+    "/camera/frame_info": "smvs_msgs/msg/FrameInfo",
 }
 
 
@@ -191,6 +198,20 @@ def image_points(t_ns: int, u: Array, v: Array) -> Any:
     )
 
 
+def frame_info(
+    t_ns: int, index: int, vision_step: int, age_s: float, late: bool, source: str
+) -> Any:
+    """``smvs_msgs/msg/FrameInfo``: stamp = the frame's capture time."""
+    return typestore().types["smvs_msgs/msg/FrameInfo"](
+        header=header(t_ns, "camera"),
+        index=int(index),
+        vision_step=int(vision_step),
+        age_s=float(age_s),
+        late=bool(late),
+        source=source,
+    )
+
+
 def run_info(
     t_ns: int, version: str, command_line: str, label: str, config_json: str, summary_json: str
 ) -> Any:
@@ -214,6 +235,8 @@ def example_message(msgtype: str) -> Any:
         return pose_stamped(0, z[:3], np.array([0.0, 0.0, 0.0, 1.0]))
     if msgtype == "smvs_msgs/msg/ImagePoints":
         return image_points(0, z[:4], z[:4])
+    if msgtype == "smvs_msgs/msg/FrameInfo":
+        return frame_info(0, 0, 0, 0.0, False, "")
     if msgtype == "smvs_msgs/msg/RunInfo":
         return run_info(0, "", "", "", "{}", "{}")
     if msgtype == "smvs_msgs/msg/ServoState":

@@ -43,6 +43,37 @@ def run_cmd(
     summary_json: Annotated[
         str | None, typer.Option(help="Write the summary as JSON to FILE, or - for stdout.")
     ] = None,
+    camera: Annotated[
+        str | None,
+        typer.Option(
+            help="synthetic (default with --backend sim: frames rendered from the robot's "
+            "joints), webcam:N or a device path (/dev/video0; a grabber thread keeps the newest "
+            "frame), video:FILE or folder:DIR (replayed one frame per Ts). --backend rsi needs "
+            "it; --camera synthetic there is a dry run against the real robot.",
+            show_default=False,
+        ),
+    ] = None,
+    camera_fps: Annotated[
+        float | None,
+        typer.Option(help="Frame rate to request from a device (size: the camera config's)."),
+    ] = None,
+    save_frames: Annotated[
+        Path | None,
+        typer.Option(
+            help="Write every frame the vision thread used to DIR as frame_NNNNNN.png with "
+            "frames.csv (index, file, t_s, capture_unix_ns); --camera folder:DIR replays them.",
+            show_default=False,
+        ),
+    ] = None,
+    target_url: Annotated[
+        str | None,
+        typer.Option(
+            help="The smvs target show page (http://127.0.0.1:8765): checked at start-up, its "
+            "circle started at the control thread's first step.",
+            show_default=False,
+        ),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
 ) -> None:
     """Run the task in real time: RSI server (4 ms), vision and control threads (Ts = 0.1 s).
 
@@ -53,6 +84,7 @@ def run_cmd(
     from ..runtime.runner import load_realtime, run_realtime
 
     with user_errors():
+        _check_outputs(log, summary_json, force)
         cfg = load_realtime(config if config is not None else task.value)
         changes: dict[str, object] = {}
         if controller is not None:
@@ -60,7 +92,10 @@ def run_cmd(
         if je is not None:
             changes["je"] = je
         cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
-        summary = run_realtime(cfg, backend.value, duration, log)
+        summary = run_realtime(
+            cfg, backend.value, duration, log, camera=camera, camera_fps=camera_fps,
+            save_frames=save_frames, force=force, target_url=target_url,
+        )  # fmt: skip
     if summary_json is not None:
         write_json(summary, summary_json)
     if summary_json != "-":
@@ -77,6 +112,19 @@ def run_cmd(
     err_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if code:
         raise typer.Exit(code=code)
+
+
+def _check_outputs(log: Path | None, summary_json: str | None, force: bool) -> None:
+    """Refuse existing outputs unless --force (before anything starts)."""
+    from ..vision.calibrate import check_output
+
+    if log is not None:
+        check_output(log, force, "--log")
+    if summary_json is not None and summary_json != "-":
+        path = Path(summary_json)
+        if log is not None and path.resolve() == log.resolve():
+            raise ValueError(f"--summary-json {path}: the same file as --log")
+        check_output(path, force, "--summary-json")
 
 
 def _exit_codes_help() -> str:

@@ -5,11 +5,14 @@ Threads, highest priority first (SPEC section 7, DESIGN.md):
 - **RSI** (:class:`~smvs_cli.rsi.server.RsiServer`, its own thread): answers the controller
   every 4 ms, integrates the latest command into the axis correction, enforces the limits and
   brings the joints to rest when the command goes stale or a stop is requested.
-- **vision** (every Ts, absolute deadlines): a frame of the camera (here the synthetic camera,
-  driven by the robot's measured joints and the target's motion), dots, pose, s, the IIR
-  filter and the backward differences; publishes the latest :class:`Measurement`.
-- **control** (every Ts, absolute deadlines): the law on the latest measurement, J_s at the
-  measured joints; hands the command to the RSI thread. A lost target requests a safe stop.
+- **vision** (:class:`VisionLoop`, every Ts, absolute deadlines): the newest frame of the
+  camera feed (:mod:`.camera`: the synthetic camera driven by the robot's measured joints and
+  the target's motion, a live device behind its grabber thread, or a replayed file or
+  folder), dots, pose, s, the IIR filter and the backward differences; publishes the latest
+  :class:`Measurement`.
+- **control** (:class:`ControlLoop`, every Ts, absolute deadlines): the law on the latest
+  measurement, J_s at the measured joints; hands the command to the RSI thread and measures
+  the age of the frame it used. A lost target requests a safe stop.
 
 Threads hand over the latest value by swapping one reference to an immutable object: no lock
 on any hot path. With ``backend="sim"`` the KR C4 emulator runs in a process of its own, with
@@ -66,7 +69,15 @@ from ..core.trajectory import CircleTrajectory, StaticTrajectory, Trajectory
 from ..core.uncertainty import perturb_jacobian
 from .stops import Stop, StopKind, StopSignals
 
-__all__ = ["CircleConfig", "Measurement", "RealtimeConfig", "load_realtime", "run_realtime"]
+__all__ = [
+    "CircleConfig",
+    "ControlLoop",
+    "Measurement",
+    "RealtimeConfig",
+    "VisionLoop",
+    "load_realtime",
+    "run_realtime",
+]
 
 BACKENDS = ("sim", "rsi")
 LAWS = ("smc-acc", "cont-vel")
@@ -109,6 +120,8 @@ class RealtimeConfig:
     # (rsi server.sched_fifo_priority, 80); 0 = do not try. Refused -> a warning, normal priority.
     vision_priority: int = 70
     control_priority: int = 60
+    # A live camera that gives no new frame for this long is a lost target (s): 5 periods.
+    camera_timeout_s: float = 0.5
 
 
 def load_realtime(name_or_path: str | Path) -> RealtimeConfig:
@@ -117,7 +130,7 @@ def load_realtime(name_or_path: str | Path) -> RealtimeConfig:
     if cfg.controller not in LAWS:
         raise ConfigError(f"{path}: controller: {cfg.controller!r} is not one of {LAWS}")
     for key in ("period_s", "duration_s", "ka", "u_plus", "controller_silence_s",
-                "controller_wait_s"):  # fmt: skip
+                "controller_wait_s", "camera_timeout_s"):  # fmt: skip
         if not getattr(cfg, key) > 0:
             raise ConfigError(f"{path}: {key}: must be > 0, got {getattr(cfg, key)}")
     if not 0.0 <= cfg.iir_pole < 1.0:
@@ -149,6 +162,10 @@ class Measurement:
     F_M_O: Array  # the target's pose (what the synthetic camera saw)
     stamp: float
     wall_ns: int  # system time (ns since the epoch) when the frame was taken: the bag's stamps
+    capture_s: float = 0.0  # monotonic capture time of the frame (s)
+    index: int = -1  # the frame's number in its source
+    k: int = -1  # the vision step that processed it
+    seq: int = -1  # frames processed by the vision loop before this one
 
 
 class _Periodic(threading.Thread):
@@ -170,6 +187,7 @@ class _Periodic(threading.Thread):
         self.sched: dict[str, Any] = {}
         self.stop_event = threading.Event()
         self.overruns = 0
+        self.skipped = 0  # deadlines passed without a step (after an overrun)
         self.steps = 0
         self.error: BaseException | None = None
 
@@ -188,7 +206,9 @@ class _Periodic(threading.Thread):
                 late = time.monotonic() - (self.t0 + k * self.period_s)
                 if late > 0:
                     self.overruns += 1
-                    k += math.ceil(late / self.period_s)  # skip missed deadlines, never burst
+                    skip = math.ceil(late / self.period_s)
+                    self.skipped += skip
+                    k += skip  # skip missed deadlines, never burst
         except BaseException as exc:  # reported by the runner, which stops the robot
             self.error = exc
 
@@ -261,8 +281,14 @@ class _Run:
     camera: CameraConfig
     target: TargetConfig
     server: Any
-    renderer: Any
+    feed: Any  # camera.SyntheticFeed, DeviceFeed or ReplayFeed, opened
     tracker: Any
+    saver: Any = None  # camera.FrameSaver of --save-frames
+    target_url: str | None = None
+    target_page: dict[str, Any] = dataclasses.field(default_factory=dict)
+    vision: VisionLoop | None = None
+    control: ControlLoop | None = None
+    t0: float = 0.0  # monotonic time of the vision loop's first deadline
     writer: Any = None
     ch: dict[str, int] = dataclasses.field(default_factory=dict)
     schema: Any = None
@@ -274,8 +300,6 @@ class _Run:
     emu_json: Path | None = None
     emu_err: Path | None = None
     threads: list[_Periodic] = dataclasses.field(default_factory=list)
-    stats: dict[str, Any] = dataclasses.field(default_factory=lambda: {"lost": 0, "e_norm": []})
-    target_lost: list[str | None] = dataclasses.field(default_factory=lambda: [None])
     samples: list[tuple[float, int]] = dataclasses.field(default_factory=list)
     wall_start_ns: int = 0
     wall_offset_ns: int = 0  # time.time_ns() - time.monotonic_ns() at the start
@@ -298,6 +322,12 @@ def run_realtime(
     log: Path | None = None,
     progress: Callable[[float, float], None] | None = None,
     emulator_args: Sequence[str] = (),
+    camera: str | None = None,
+    camera_fps: float | None = None,
+    save_frames: Path | None = None,
+    force: bool = False,
+    target_url: str | None = None,
+    feed: Any = None,
 ) -> dict[str, Any]:
     """Run the task in real time; returns the summary, whose ``stop_kind``, ``stop_reason``
     and ``exit_code`` say how the run ended (:mod:`smvs_cli.runtime.stops`). ``backend``:
@@ -305,11 +335,21 @@ def run_realtime(
     for the controller at the RSI config's bind address). ``emulator_args``: more options of
     ``smvs hil emulate`` (fault injection, e.g. ``("--drop", "0.1")``).
 
+    ``camera`` (:func:`~smvs_cli.runtime.camera.parse_camera`): ``synthetic`` (the default
+    with ``sim``; with ``rsi`` it must be given explicitly: a dry run against the real robot),
+    ``webcam:N`` or a device path (``camera_fps`` requested), ``video:FILE``, ``folder:DIR``.
+    ``feed``: an unopened feed object instead (tests: a fake device). ``save_frames``: write
+    every frame the vision loop used to that folder (refused when not empty unless ``force``).
+    ``target_url``: the ``smvs target show`` server, checked at start-up and started at the
+    control loop's first step.
+
     Bad input raises ValueError (ConfigError) before anything starts. Once the RSI server
     runs, every end (also SIGINT/SIGTERM in the main thread, a thread that raised) brings the
     joints to rest before RSI is stopped, closes the bag and returns the summary.
     """
-    run = _prepare(cfg, backend, duration_s, log)
+    run = _prepare(
+        cfg, backend, duration_s, log, camera, camera_fps, save_frames, force, target_url, feed
+    )
     run.emulator_args = tuple(emulator_args)
     stop: Stop | None = None
     with StopSignals() as signals:  # a second signal during the shut-down changes nothing
@@ -329,6 +369,7 @@ def run_realtime(
                     summary.update(_stop_fields(signals.stop))
                     _write_run_record(run, summary)
         finally:
+            _close_camera(run)
             _close_bag(run)
     return to_plain(summary)
 
@@ -336,10 +377,23 @@ def run_realtime(
 # ---------------------------------------------------------------------- start-up and warm-up
 
 
-def _prepare(cfg: RealtimeConfig, backend: str, duration_s: float | None, log: Path | None) -> _Run:
+def _prepare(
+    cfg: RealtimeConfig,
+    backend: str,
+    duration_s: float | None,
+    log: Path | None,
+    camera_spec: str | None = None,
+    camera_fps: float | None = None,
+    save_frames: Path | None = None,
+    force: bool = False,
+    target_url: str | None = None,
+    feed: Any = None,
+) -> _Run:
     """Everything slow, before the RSI server answers its first datagram: configuration,
     imports (OpenCV, the tracker, mcap and rosbags), a first rendered frame and detection, the
-    law and Jacobian once, the bag opened with its schemas and a first run record.
+    law and Jacobian once, the camera opened and its first frame grabbed and tracked (a real
+    device's start-up never costs RSI cycles), the target page checked, the bag opened with
+    its schemas and a first run record.
 
     Measured (hil/README.md): imported after the server started, OpenCV alone held the GIL
     for tens of ms with a cold disk cache, and the RSI thread missed its cycles."""
@@ -347,12 +401,28 @@ def _prepare(cfg: RealtimeConfig, backend: str, duration_s: float | None, log: P
     from ..rsi.server import RsiServer
     from ..vision.render import SyntheticCamera
     from ..vision.tracking import TargetTracker
+    from .camera import FrameSaver, check_save_dir, open_feed, parse_camera
 
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r} (one of {', '.join(BACKENDS)})")
     duration = cfg.duration_s if duration_s is None else duration_s
     if not duration > 0:
         raise ValueError(f"--duration: must be > 0 s, got {duration}")
+    if camera_spec is None and feed is None:
+        if backend == "rsi":
+            raise ValueError(
+                "--backend rsi needs --camera (webcam:N, /dev/videoN, video:FILE or "
+                "folder:DIR); --camera synthetic renders frames from the robot's joints, a "
+                "dry run against the real robot: give it explicitly"
+            )
+        camera_spec = "synthetic"
+    spec = parse_camera(camera_spec) if feed is None else None
+    if camera_fps is not None and not camera_fps > 0:
+        raise ValueError(f"--camera-fps: must be > 0, got {camera_fps}")
+    if save_frames is not None:
+        check_save_dir(save_frames, force)
+    if target_url is not None:
+        _check_target_page(target_url)
     rsi_cfg = load_rsi(cfg.rsi)
     rsi_prio = rsi_cfg.server.sched_fifo_priority
     for key in ("vision_priority", "control_priority"):
@@ -365,25 +435,61 @@ def _prepare(cfg: RealtimeConfig, backend: str, duration_s: float | None, log: P
     robot = RobotModel.from_config(load_robot())
     camera: CameraConfig = load_camera(cfg.camera)
     target: TargetConfig = load_target(cfg.target)
-    _warm_up(cfg, robot, camera, target, rsi_cfg)
-    sock = _free_udp_port() if backend == "sim" else None
-    run = _Run(
-        cfg=cfg, backend=backend, duration=duration, rsi_cfg=rsi_cfg, robot=robot,
-        camera=camera, target=target, server=RsiServer(rsi_cfg, robot, sock=sock),
-        renderer=SyntheticCamera(camera, target, seed=0),
-        tracker=TargetTracker(camera, target),
-    )  # fmt: skip
-    run.wall_start_ns = time.time_ns()
-    run.wall_offset_ns = run.wall_start_ns - time.monotonic_ns()
-    run.sock = sock
-    if log is not None:
-        try:
+    tracker = TargetTracker(camera, target)
+    if feed is None:
+        assert spec is not None
+        feed = open_feed(spec, camera, SyntheticCamera(camera, target, seed=0), cfg.period_s,
+                         camera_fps)  # fmt: skip
+    # the first frame: rendered, a device opened and grabbing, or a replay's first frame read
+    first = feed.open(compact_to_matrix(np.asarray(cfg.cstar_M_o))) if feed.renders else feed.open()
+    sock, saver = None, None
+    try:
+        _warm_up(cfg, robot, camera, target, rsi_cfg, first.image)
+        saver = FrameSaver(save_frames, force) if save_frames is not None else None
+        sock = _free_udp_port() if backend == "sim" else None
+        run = _Run(
+            cfg=cfg, backend=backend, duration=duration, rsi_cfg=rsi_cfg, robot=robot,
+            camera=camera, target=target, server=RsiServer(rsi_cfg, robot, sock=sock),
+            feed=feed, tracker=tracker, saver=saver, target_url=target_url,
+        )  # fmt: skip
+        run.wall_start_ns = time.time_ns()
+        run.wall_offset_ns = run.wall_start_ns - time.monotonic_ns()
+        run.sock = sock
+        if log is not None:
             _open_bag(run, log)
-        except BaseException:
-            if sock is not None:
-                sock.close()
-            raise
+    except BaseException:
+        feed.close()
+        if saver is not None:
+            saver.close()
+        if sock is not None:
+            sock.close()
+        raise
     return run
+
+
+def _check_target_page(url: str) -> None:
+    """``--target-url``: the page's server must answer GET /status before anything moves."""
+    from ..target import target_status
+
+    if not url.startswith(("http://", "https://")):
+        raise ValueError(f"--target-url {url}: expected http://HOST:PORT")
+    try:
+        target_status(url, timeout_s=2.0)
+    except (OSError, ValueError) as exc:  # URLError, HTTPError, a reply that is not JSON
+        why = getattr(exc, "reason", None) or exc
+        raise OSError(
+            f"--target-url {url}: the target page does not answer ({why}); "
+            "start it with smvs target show"
+        ) from None
+
+
+def _close_camera(run: _Run) -> None:
+    if run.saver is not None:
+        run.saver.close()
+        run.saver = None
+    if run.feed is not None:
+        run.feed.close()
+        run.feed = None
 
 
 def _warm_up(
@@ -392,16 +498,16 @@ def _warm_up(
     camera: CameraConfig,
     target: TargetConfig,
     rsi_cfg: Any,
+    frame: Any,
 ) -> None:
-    """Import, compile and run once what the threads will call (on throw-away objects)."""
+    """Import, compile and run once what the threads will call (on throw-away objects);
+    ``frame``: the camera feed's first frame."""
     import cv2  # noqa: F401 - a GIL-holding C extension import: never after the server started
 
-    from ..vision.render import SyntheticCamera
     from ..vision.tracking import TargetTracker
 
     cMe = compact_to_matrix(np.asarray(camera.cMe))
     cstar_M_o = compact_to_matrix(np.asarray(cfg.cstar_M_o))
-    frame = SyntheticCamera(camera, target, seed=0).render(cstar_M_o)
     res = TargetTracker(camera, target).process(frame)
     q = np.asarray(rsi_cfg.emulator.q0_rad, dtype=float)
     frames = fk_chain(robot, q)
@@ -426,7 +532,8 @@ def _open_bag(run: _Run, log: Path) -> None:
     cfg = run.cfg
     run.schema = schema
     run.writer = BagWriter(log)
-    run.ch = {topic: run.writer.add_topic(topic, t) for topic, t in schema.TOPICS.items()}
+    topics = schema.REALTIME_TOPICS.items()
+    run.ch = {topic: run.writer.add_topic(topic, t) for topic, t in topics}
     label = f"{cfg.controller} pinv real-time ({run.backend})"
     run.run_cfg = {
         # the keys of a simulated run's record, so that bag tools read both alike
@@ -443,6 +550,7 @@ def _open_bag(run: _Run, log: Path) -> None:
         "camera": dataclasses.asdict(run.camera),
         "target": dataclasses.asdict(run.target),
         "label": label,
+        "camera_source": run.feed.spec,
         "clock": "system",  # stamps: ns since the epoch (time.time_ns at the measurement)
         "wall_start_ns": run.wall_start_ns,
     }  # fmt: skip
@@ -548,64 +656,157 @@ def _wait_for_controller(run: _Run, signals: StopSignals) -> Stop | None:
     return None
 
 
-def _start_threads(run: _Run) -> None:
-    """The vision and control threads, from the start position."""
-    cfg, server, robot = run.cfg, run.server, run.robot
-    ts = cfg.period_s
-    eMc = inv_se3(compact_to_matrix(np.asarray(run.camera.cMe)))
-    cVe = twist_transform(compact_to_matrix(np.asarray(run.camera.cMe)))
-    cstar_M_o = compact_to_matrix(np.asarray(cfg.cstar_M_o))
-    gains = Gains(ka=cfg.ka, kj1=3 * math.sqrt(cfg.ka), kj2=cfg.ka)
-    q0 = np.asarray(server.latest_state().q_rad)
-    traj = _target_trajectory(cfg, fk(robot, q0) @ eMc)
-    renderer, tracker = run.renderer, run.tracker
-    filt = FeatureFilter(ts, cfg.iir_pole)
-    writer, ch, schema, stats = run.writer, run.ch, run.schema, run.stats
-    latest: list[Measurement | None] = [None]  # one reference, swapped by the vision thread
+class VisionLoop:
+    """The vision thread's work: ``step(k, t)`` takes the newest frame of ``feed``, tracks
+    the target, forms s and filters it, and publishes one :class:`Measurement` (``latest``,
+    swapped as one reference). With the synthetic feed it renders the target's pose ``traj``
+    as seen from the measured joints; with a live device, no new frame for ``timeout_s``
+    publishes a lost measurement (the control loop then stops the robot); a replay that ends
+    sets ``ended``."""
 
-    def vision_step(k: int, t: float) -> None:
-        st = server.latest_state()
-        # system time of the frame, on the run's one monotonic base (no step mid-run)
-        wall = run.wall_ns(time.monotonic())
+    def __init__(
+        self,
+        feed: Any,
+        tracker: Any,
+        filt: FeatureFilter,
+        server: Any,
+        robot: RobotModel,
+        eMc: Array,
+        cstar_M_o: Array,
+        traj: Trajectory | None,
+        wall_ns: Callable[[float], int],
+        timeout_s: float,
+        saver: Any = None,
+    ) -> None:
+        self.feed, self.tracker, self.filt, self.server = feed, tracker, filt, server
+        self.robot, self.eMc, self.cstar_M_o, self.traj = robot, eMc, cstar_M_o, traj
+        self.wall_ns, self.timeout_s, self.saver = wall_ns, timeout_s, saver
+        self.latest: Measurement | None = None  # one reference, swapped by step
+        self.frames = 0  # frames processed
+        self.lost = 0
+        self.no_new_frame = 0  # steps without a frame newer than the last one (live device)
+        self.ended: str | None = None
+        self._last_capture_s: float | None = None
+
+    def step(self, k: int, t: float) -> None:
+        feed = self.feed
+        mono = time.monotonic()
+        st = self.server.latest_state()
         q = np.asarray(st.q_rad)
-        F_M_C = fk(robot, q) @ eMc
-        F_M_O = traj.pose(t)
-        frame = renderer.render(inv_se3(F_M_C) @ F_M_O)
-        res = tracker.process(frame)
-        now = time.monotonic()
+        F_M_C = fk(self.robot, q) @ self.eMc
+        F_M_O: Array | None = None
+        if feed.renders:
+            assert self.traj is not None
+            F_M_O = self.traj.pose(t)
+            cap = feed.render(inv_se3(F_M_C) @ F_M_O, k, mono)
+        else:
+            cap = feed.take()
+            if cap is None:
+                if feed.ended is not None:
+                    self.ended = feed.ended
+                    return
+                self.no_new_frame += 1
+                last = self._last_capture_s
+                quiet = mono - (last if last is not None else mono)
+                if quiet > self.timeout_s:
+                    why = getattr(feed, "error", None) or "no new frame"
+                    reason = f"camera {feed.spec}: {why} for {quiet * 1e3:.0f} ms"
+                    self._publish_lost(t, reason, q, F_M_C, mono, k)
+                return
+        self._last_capture_s = cap.mono_s
+        wall = self.wall_ns(cap.mono_s)  # the frame's system time: the bag's stamps
+        res = self.tracker.process(cap.image)
+        seq = self.frames
+        self.frames += 1
         if not res.ok or res.cMo is None:
-            stats["lost"] += 1
-            filt.reset()
-            z = np.zeros(6)
-            latest[0] = Measurement(
-                t, False, res.reason, z, np.eye(4), z, z, q, None, F_M_C, F_M_O, now, wall
-            )
-            return
-        # s: pose of C in C*, c*M_c = c*M_o (cM_o)^-1 (58)
-        s, cstar_M_c = pbvs_features(inv_se3(res.cMo), inv_se3(cstar_M_o))
-        _s_f, e, ed, _ = filt.update(s)
-        latest[0] = Measurement(t, True, "", s, cstar_M_c, np.array(e), np.array(ed), q,
-                                res.points_px, F_M_C, F_M_O, now, wall)  # fmt: skip
+            self._publish_lost(t, res.reason, q, F_M_C, cap.mono_s, k, cap.index, seq, F_M_O)
+        else:
+            # s: pose of C in C*, c*M_c = c*M_o (cM_o)^-1 (58)
+            s, cstar_M_c = pbvs_features(inv_se3(res.cMo), inv_se3(self.cstar_M_o))
+            _s_f, e, ed, _ = self.filt.update(s)
+            if F_M_O is None:  # a real camera: the target where the camera measured it
+                F_M_O = F_M_C @ res.cMo
+            self.latest = Measurement(t, True, "", s, cstar_M_c, np.array(e), np.array(ed), q,
+                                      res.points_px, F_M_C, F_M_O, time.monotonic(), wall,
+                                      cap.mono_s, cap.index, k, seq)  # fmt: skip
+        if self.saver is not None:  # after the swap: the control loop has it already
+            self.saver.save(cap, k, t, wall)
 
-    def control_step(k: int, t: float) -> None:
-        m = latest[0]
+    def _publish_lost(
+        self,
+        t: float,
+        reason: str,
+        q: Array,
+        F_M_C: Array,
+        capture_s: float,
+        k: int,
+        index: int = -1,
+        seq: int = -1,
+        F_M_O: Array | None = None,
+    ) -> None:
+        self.lost += 1
+        self.filt.reset()
+        z = np.zeros(6)
+        F_M_O = np.full((4, 4), np.nan) if F_M_O is None else F_M_O
+        self.latest = Measurement(t, False, reason, z, np.eye(4), z, z, q, None, F_M_C, F_M_O,
+                                  time.monotonic(), self.wall_ns(capture_s), capture_s, index,
+                                  k, seq)  # fmt: skip
+
+
+class ControlLoop:
+    """The control thread's work: ``step(k, t)`` applies the law to the vision loop's latest
+    measurement, J_s at the measured joints, hands the command to the RSI server, and records
+    the age of the frame it used (capture to command), the bag's records and the error.
+    ``t0_unix_ns``: system time of its first step (the target page's start)."""
+
+    def __init__(
+        self,
+        cfg: RealtimeConfig,
+        server: Any,
+        robot: RobotModel,
+        vision: VisionLoop,
+        cVe: Array,
+        wall_ns: Callable[[float], int],
+        writer: Any = None,
+        ch: dict[str, int] | None = None,
+        schema: Any = None,
+        source: str = "",
+    ) -> None:
+        self.cfg, self.server, self.robot, self.vision, self.cVe = cfg, server, robot, vision, cVe
+        self.wall_ns, self.writer, self.ch, self.schema = wall_ns, writer, ch or {}, schema
+        self.source = source
+        self.gains = Gains(ka=cfg.ka, kj1=3 * math.sqrt(cfg.ka), kj2=cfg.ka)
+        self.e_norm: list[tuple[float, float, Array]] = []  # (t, ||e||, e) per command
+        self.ages_s: list[float] = []  # capture to command, per command (s)
+        self.late = 0  # commands from a frame older than one period
+        self.frames_used = 0  # distinct frames commands were computed from
+        self.unused = 0  # frames the vision loop processed between two used ones
+        self._last_seq = -1
+        self.t0_unix_ns: int | None = None
+        self.target_lost: str | None = None
+
+    def step(self, k: int, t: float) -> None:
+        if self.t0_unix_ns is None:
+            self.t0_unix_ns = time.time_ns()
+        cfg, server = self.cfg, self.server
+        m = self.vision.latest
         st = server.latest_state()
         if m is None:
             return
         if not m.ok:
             reason = f"target lost: {m.reason}"
-            run.target_lost[0] = reason
+            self.target_lost = reason
             server.request_stop(reason)
             return
         q = np.asarray(st.q_rad)
-        frames = fk_chain(robot, q)
+        frames = fk_chain(self.robot, q)
         # J_s = L_s cVe eJe (3), L_s from the measured pose (no target model here)
-        J = interaction_matrix(m.s, m.cstar_M_c) @ cVe @ flange_jacobian(frames)
+        J = interaction_matrix(m.s, m.cstar_M_c) @ self.cVe @ flange_jacobian(frames)
         if cfg.je:
             J = perturb_jacobian(J, cfg.je)
         M = jacobian_map(J, "pinv")
         if cfg.controller == "smc-acc":
-            phi = sliding_variable(1, m.e, m.ed, m.ed, gains)
+            phi = sliding_variable(1, m.e, m.ed, m.ed, self.gains)
             u = smc_command(M, phi, cfg.u_plus, cfg.ka)
             server.set_command("acc", u)
             kind = "acceleration"
@@ -617,10 +818,20 @@ def _start_threads(run: _Run) -> None:
             u = -(M @ (m.e / cfg.ka + de_dt))
             server.set_command("vel", u)
             kind = "velocity"
-        stats["e_norm"].append((t, float(np.linalg.norm(m.e)), m.e.copy()))
+        age = time.monotonic() - m.capture_s  # the frame's age when its command went out
+        late = age > cfg.period_s
+        self.ages_s.append(age)
+        self.late += int(late)
+        if m.seq != self._last_seq:
+            self.frames_used += 1
+            if self._last_seq >= 0:
+                self.unused += max(m.seq - self._last_seq - 1, 0)
+            self._last_seq = m.seq
+        self.e_norm.append((t, float(np.linalg.norm(m.e)), m.e.copy()))
+        writer, ch, schema = self.writer, self.ch, self.schema
         if writer is not None:  # one record per control step, with the measurement it used
             t_ns = m.wall_ns  # system time of the frame
-            t_q = run.wall_ns(st.stamp)  # system time of the joint angles
+            t_q = self.wall_ns(st.stamp)  # system time of the joint angles
             pts = np.asarray(m.points_px)
             writer.put(ch["/camera/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_C))
             writer.put(ch["/target/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_O))
@@ -634,13 +845,35 @@ def _start_threads(run: _Run) -> None:
                 command=u, command_integral=np.asarray(st.qd_rad_s), qdd=np.zeros(6),
                 u_plus=cfg.u_plus if cfg.controller == "smc-acc" else 0.0,
             ))  # fmt: skip
+            writer.put(ch["/camera/frame_info"], t_ns, schema.frame_info(
+                t_ns, index=m.index, vision_step=m.k, age_s=age, late=bool(late),
+                source=self.source,
+            ))  # fmt: skip
 
+
+def _start_threads(run: _Run) -> None:
+    """The vision and control loops, from the start position, each in its thread."""
+    cfg, server, robot = run.cfg, run.server, run.robot
+    ts = cfg.period_s
+    cMe = compact_to_matrix(np.asarray(run.camera.cMe))
+    eMc = inv_se3(cMe)
+    q0 = np.asarray(server.latest_state().q_rad)
+    traj = _target_trajectory(cfg, fk(robot, q0) @ eMc) if run.feed.renders else None
+    run.vision = VisionLoop(
+        run.feed, run.tracker, FeatureFilter(ts, cfg.iir_pole), server, robot, eMc,
+        compact_to_matrix(np.asarray(cfg.cstar_M_o)), traj, run.wall_ns,
+        cfg.camera_timeout_s, run.saver,
+    )  # fmt: skip
+    run.control = ControlLoop(
+        cfg, server, robot, run.vision, twist_transform(cMe), run.wall_ns,
+        run.writer, run.ch, run.schema, run.feed.spec,
+    )  # fmt: skip
     t0 = time.monotonic() + 0.05
     run.threads = [
-        _Periodic("vision", ts, t0, vision_step, cfg.vision_priority),
-        _Periodic("control", ts, t0 + 0.5 * ts, control_step, cfg.control_priority),
+        _Periodic("vision", ts, t0, run.vision.step, cfg.vision_priority),
+        _Periodic("control", ts, t0 + 0.5 * ts, run.control.step, cfg.control_priority),
     ]
-    run.stats["t0"] = t0
+    run.t0 = t0
     for th in run.threads:
         th.start()
 
@@ -653,7 +886,7 @@ def _server_stop(run: _Run, st: Any) -> Stop:
         return Stop(StopKind.joint_limit, reason)
     if kind == "stale":
         return Stop(StopKind.stale_command, reason)
-    if kind == "requested" and run.target_lost[0] is not None:
+    if kind == "requested" and run.control is not None and run.control.target_lost:
         return Stop(StopKind.target_lost, reason)
     return Stop(StopKind.internal_error, f"unexpected safe stop ({kind}): {reason}")
 
@@ -675,7 +908,7 @@ def _supervise(
 ) -> Stop:
     """The main loop, every SAMPLE_S: the first reason to stop wins."""
     server, threads = run.server, run.threads
-    t0 = run.stats["t0"]
+    t0 = run.t0
     silence = run.cfg.controller_silence_s
     t_prev = time.monotonic()
     silent_seen: float | None = None
@@ -693,6 +926,12 @@ def _supervise(
         stop = _emulator_stop(run)
         if stop is not None:
             return stop
+        if run.vision is not None and run.vision.ended is not None:
+            return Stop(StopKind.completed, run.vision.ended)
+        if run.target_url is not None and "t0_unix_ns" not in run.target_page:
+            stop = _start_target_page(run)
+            if stop is not None:
+                return stop
         # Silence: seen on two passes of this loop that were themselves on time, so that a
         # stall of this whole process (which also delays the replies) is not taken for it.
         quiet = now - st.stamp
@@ -720,6 +959,25 @@ def _supervise(
             progress(min(now - t0, run.duration), run.duration)
         t_prev = now
         time.sleep(SAMPLE_S)
+
+
+def _start_target_page(run: _Run) -> Stop | None:
+    """Once the control loop has made its first step: the page's circle starts at that
+    step's system time (sent from here, so that the control thread never waits on HTTP)."""
+    from ..target import start_target
+
+    t0_ns = run.control.t0_unix_ns if run.control is not None else None
+    if t0_ns is None or run.target_url is None:
+        return None
+    run.target_page = {"url": run.target_url, "t0_unix_ns": t0_ns}
+    try:
+        state = start_target(run.target_url, t0_ns)
+    except (OSError, ValueError) as exc:
+        run.target_page["error"] = str(exc)
+        return Stop(StopKind.internal_error, f"target page {run.target_url}: start failed: {exc}")
+    run.target_page["started_by"] = state.get("started_by")
+    run.target_page["sent_after_ms"] = round((time.time_ns() - t0_ns) / 1e6, 1)
+    return None
 
 
 # ---------------------------------------------------------------------- shut-down
@@ -767,8 +1025,14 @@ def _shut_down(run: _Run, stop: Stop | None) -> dict[str, Any]:
         "wall_start_ns": run.wall_start_ns,
         "controller_silence_s": run.cfg.controller_silence_s,
     }
-    if threads:
-        summary.update(_finish(server, threads, run.stats))
+    summary["camera"] = run.feed.spec
+    if threads and run.vision is not None and run.control is not None:
+        summary.update(_finish(run))
+    if run.saver is not None:
+        summary["frames_saved"] = run.saver.saved
+        summary["save_frames"] = str(run.saver.path)
+    if run.target_url is not None:
+        summary["target_page"] = {"url": run.target_url, **run.target_page}
     summary["server_mode"] = server.latest_state().mode
     summary["server_stop_reason"] = server.latest_state().stop_reason
     cycle_s = run.rsi_cfg.protocol.cycle_s
@@ -867,16 +1131,20 @@ def _pose_msg(schema: Any, t_ns: int, T: Array) -> Any:
     return schema.pose_stamped(t_ns, T[:3, 3], schema.quaternion_from_rotation(T[:3, :3]))
 
 
-def _finish(server: Any, threads: list[_Periodic], stats: dict[str, Any]) -> dict[str, Any]:
-    rows = stats["e_norm"]
+def _finish(run: _Run) -> dict[str, Any]:
+    assert run.vision is not None and run.control is not None
+    vision, control = run.vision, run.control
+    th_v, th_c = run.threads
+    rows = control.e_norm
     out: dict[str, Any] = {
         "duration_run_s": rows[-1][0] if rows else 0.0,
-        "control_steps": threads[1].steps,
-        "vision_frames": threads[0].steps,
-        "vision_lost": stats["lost"],
-        "overruns_vision": threads[0].overruns,
-        "overruns_control": threads[1].overruns,
+        "control_steps": th_c.steps,
+        "vision_frames": th_v.steps,
+        "vision_lost": vision.lost,
+        "overruns_vision": th_v.overruns,
+        "overruns_control": th_c.overruns,
     }
+    out.update(_frame_stats(run))
     if rows:
         e_last = rows[-1][2]
         out.update(
@@ -889,3 +1157,30 @@ def _finish(server: Any, threads: list[_Periodic], stats: dict[str, Any]) -> dic
             e_r_max_rad=max(float(np.abs(r[2][3:]).max()) for r in rows),
         )
     return out
+
+
+def _frame_stats(run: _Run) -> dict[str, Any]:
+    """Frame age (capture to the command that used it), late and dropped frames.
+
+    ``frames_dropped``: frames the vision loop processed that no command used, plus the
+    vision periods without a frame: deadlines the vision thread skipped after an overrun
+    (synthetic camera, live device) and steps that found no new frame (live device). A
+    replay never skips a frame, so its drops are only the unused ones."""
+    assert run.vision is not None and run.control is not None
+    vision, control, feed = run.vision, run.control, run.feed
+    ages = np.asarray(control.ages_s) * 1e3
+    age = (
+        {"p50": float(np.percentile(ages, 50)), "p99": float(np.percentile(ages, 99)),
+         "max": float(ages.max())}
+        if ages.size else {"p50": None, "p99": None, "max": None}
+    )  # fmt: skip
+    missed = vision.no_new_frame + (0 if feed.kind == "replay" else run.threads[0].skipped)
+    return {
+        "camera_kind": feed.kind,
+        "frame_age_ms": age,
+        "frames_late": control.late,
+        "frames_dropped": control.unused + missed,
+        "frames_used": control.frames_used,
+        "vision_frames_processed": vision.frames,
+        **feed.stats(),
+    }

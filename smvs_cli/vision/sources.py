@@ -39,6 +39,7 @@ __all__ = [
 ]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
+FRAMES_CSV = "frames.csv"  # sidecar of a saved frame sequence (smvs run --save-frames)
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov", ".mpg", ".mpeg", ".webm", ".m4v")
 
 Image = NDArray[np.uint8]
@@ -204,23 +205,39 @@ class _CaptureSource(FrameSource):
 
 
 class WebcamSource(_CaptureSource):
-    """``cv2.VideoCapture(index)``, resolution set to the camera config's and checked."""
+    """``cv2.VideoCapture(index)`` (an integer, or a device path such as ``/dev/video0``),
+    resolution set to the camera config's and checked; ``fps`` requested when given (what
+    the device grants is ``self.fps``). The driver keeps one buffered frame where it can."""
 
-    def __init__(self, index: int, camera: CameraConfig, backend: int | None = None) -> None:
+    def __init__(
+        self,
+        index: int | str,
+        camera: CameraConfig,
+        backend: int | None = None,
+        fps: float | None = None,
+    ) -> None:
         import cv2
 
+        what = f"camera index {index}" if isinstance(index, int) else f"camera {index}"
         with _QuietOpenCV():
             cap = cv2.VideoCapture(index) if backend is None else cv2.VideoCapture(index, backend)
         if not cap.isOpened():
             cap.release()
-            raise OSError(f"camera index {index} does not open (no such device, or busy)")
+            raise OSError(f"{what} does not open (no such device, or busy)")
         super().__init__(cap, camera, f"webcam {index}")
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, camera.width_px)
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, camera.height_px)
+        cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+        if fps is not None:
+            if not fps > 0:
+                self.close()
+                raise ValueError(f"{what}: frame rate must be > 0, got {fps}")
+            cap.set(cv2.CAP_PROP_FPS, float(fps))
+        self.fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         img = self._grab()
         if img is None:
             self.close()
-            raise OSError(f"camera index {index} opens but delivers no frame")
+            raise OSError(f"{what} opens but delivers no frame")
         try:
             self._check_size(img, self.name)
         except ValueError:
@@ -278,12 +295,16 @@ class ImageFilesSource(FrameSource):
         self.name = "images"
         self.dt_s = dt_s
         self.index = 0
+        self.indices: list[int] | None = None  # the frames' own numbers (frames.csv)
 
     @classmethod
     def folder(cls, path: str | Path, camera: CameraConfig, dt_s: float = 0.1) -> ImageFilesSource:
         path = Path(path)
         if not path.is_dir():
             raise OSError(f"{path}: no such folder")
+        sidecar = path / FRAMES_CSV
+        if sidecar.is_file():  # written by smvs run --save-frames: its order and indices
+            return cls.from_csv(sidecar, camera, dt_s)
         files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
             raise OSError(f"{path}: no image files ({', '.join(IMAGE_SUFFIXES)})")
@@ -291,12 +312,33 @@ class ImageFilesSource(FrameSource):
         src.name = str(path)
         return src
 
+    @classmethod
+    def from_csv(cls, sidecar: Path, camera: CameraConfig, dt_s: float = 0.1) -> ImageFilesSource:
+        """The frames listed in ``frames.csv`` (columns ``index``, ``file``, ...), in its order,
+        each with its ``index``."""
+        import csv
+
+        with open(sidecar, newline="") as f:
+            rows = list(csv.DictReader(f))
+        try:
+            paths = [sidecar.parent / r["file"] for r in rows]
+            indices = [int(r["index"]) for r in rows]
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"{sidecar}: expected columns index, file") from None
+        if not paths:
+            raise OSError(f"{sidecar}: lists no frames")
+        src = cls(paths, camera, dt_s)
+        src.indices = indices
+        src.name = str(sidecar.parent)
+        return src
+
     def read(self) -> Frame | None:
         if self.index >= len(self.paths):
             return None
         p = self.paths[self.index]
         img = self._check_size(read_image(p), str(p))
-        f = Frame(img, self.index * self.dt_s, self.index, str(p))
+        num = self.index if self.indices is None else self.indices[self.index]
+        f = Frame(img, self.index * self.dt_s, num, str(p))
         self.index += 1
         return f
 

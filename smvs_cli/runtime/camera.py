@@ -1,0 +1,295 @@
+"""Where the vision loop's frames come from in a real-time run (``smvs run --camera SOURCE``).
+
+Three kinds of feed, one interface for :class:`~smvs_cli.runtime.runner.VisionLoop`:
+
+- :class:`SyntheticFeed` (``synthetic``): renders the target as seen from the robot's
+  measured joints at the vision step (the runner closes the loop through it).
+- :class:`DeviceFeed` (``webcam:N`` or a device path such as ``/dev/video0``): a **grabber
+  thread** reads the device as fast as it delivers and keeps only the newest frame with its
+  capture time (one reference swap), so the vision thread never works on a frame that sat in
+  the driver's buffer; frames replaced before the vision thread took them are counted
+  (``overwritten``: expected when the camera runs faster than 1/Ts).
+- :class:`ReplayFeed` (``video:FILE``, ``folder:DIR``): the next frame of the file or folder
+  at each vision step, i.e. paced at Ts; never skips one (a replay gives the same frames in
+  the same order, whatever the machine's load), ends the run when the frames end.
+
+Capture times are ``time.monotonic()`` (s): for a device when the driver handed the frame
+over, for a replay when it was read, for the synthetic camera when the joints were read.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..config import CameraConfig
+from ..vision.sources import FRAMES_CSV  # the sidecar of --save-frames
+
+__all__ = [
+    "Captured",
+    "DeviceFeed",
+    "FrameSaver",
+    "ReplayFeed",
+    "SyntheticFeed",
+    "check_save_dir",
+    "open_feed",
+    "parse_camera",
+]
+
+FIRST_FRAME_TIMEOUT_S = 5.0  # a device that gives no first frame in this long is refused
+
+
+@dataclasses.dataclass(frozen=True)
+class Captured:
+    """One frame as the vision loop gets it."""
+
+    image: NDArray[np.uint8]
+    index: int  # the frame's number in its source (synthetic: the vision step)
+    mono_s: float  # capture time, time.monotonic() (s)
+    name: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraSpec:
+    kind: str  # synthetic | device | video | folder
+    spec: str  # as given
+    device: int | str | None = None
+    path: Path | None = None
+
+
+def parse_camera(spec: str) -> CameraSpec:
+    """``synthetic``, ``webcam:N``, a device path (``/dev/video0``), ``video:FILE``,
+    ``folder:DIR``; ValueError naming ``--camera`` otherwise."""
+    s = spec.strip()
+    if s == "synthetic":
+        return CameraSpec("synthetic", s)
+    if s.startswith("webcam:"):
+        num = s.split(":", 1)[1]
+        if not num.isdigit():
+            raise ValueError(f"--camera {spec}: the camera index must be an integer (webcam:0)")
+        return CameraSpec("device", s, device=int(num))
+    if s.startswith("/dev/"):
+        if not Path(s).exists():
+            raise OSError(f"--camera {spec}: no such device")
+        return CameraSpec("device", s, device=s)
+    for kind in ("video", "folder"):
+        if s.startswith(f"{kind}:"):
+            p = Path(s.split(":", 1)[1])
+            if not str(p) or str(p) == ".":
+                raise ValueError(f"--camera {spec}: expected {kind}:PATH")
+            if kind == "video" and not p.is_file():
+                raise OSError(f"--camera {spec}: no such video file {p}")
+            if kind == "folder" and not p.is_dir():
+                raise OSError(f"--camera {spec}: no such folder {p}")
+            return CameraSpec(kind, s, path=p)
+    raise ValueError(
+        f"--camera {spec}: expected synthetic, webcam:N, a device path (/dev/videoN), "
+        "video:FILE or folder:DIR"
+    )
+
+
+class SyntheticFeed:
+    """The synthetic camera: ``render(cMo, k, mono_s)`` draws the target at pose cMo."""
+
+    kind = "synthetic"
+    renders = True
+
+    def __init__(self, renderer: Any, spec: str = "synthetic") -> None:
+        self.renderer = renderer
+        self.spec = spec
+        self.ended: str | None = None
+
+    def open(self, first_cMo: NDArray[np.float64]) -> Captured:
+        return self.render(first_cMo, -1, time.monotonic())
+
+    def render(self, cMo: NDArray[np.float64], k: int, mono_s: float) -> Captured:
+        return Captured(self.renderer.render(cMo), k, mono_s, f"synthetic {k}")
+
+    def take(self) -> Captured | None:  # pragma: no cover - the vision loop renders instead
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def stats(self) -> dict[str, Any]:
+        return {}
+
+
+class ReplayFeed:
+    """A file or folder, one frame per vision step."""
+
+    kind = "replay"
+    renders = False
+
+    def __init__(self, source: Any, spec: str) -> None:
+        self.source = source
+        self.spec = spec
+        self.ended: str | None = None
+        self._pending: Any = None
+        self.read = 0
+
+    def open(self) -> Captured:
+        f = self.source.read()
+        if f is None:
+            raise OSError(f"--camera {self.spec}: no frame to replay")
+        self._pending = f
+        return Captured(f.image, f.index, time.monotonic(), f.name)
+
+    def take(self) -> Captured | None:
+        f, self._pending = (self._pending, None) if self._pending is not None else (None, None)
+        if f is None:
+            f = self.source.read()
+        now = time.monotonic()
+        if f is None:
+            self.ended = f"replay ended after {self.read} frames of {self.spec}"
+            return None
+        self.read += 1
+        return Captured(f.image, f.index, now, f.name)
+
+    def close(self) -> None:
+        self.source.close()
+
+    def stats(self) -> dict[str, Any]:
+        return {"frames_read": self.read}
+
+
+class DeviceFeed:
+    """A live camera behind a grabber thread that keeps only the newest frame."""
+
+    kind = "device"
+    renders = False
+
+    def __init__(
+        self, source: Any, spec: str, first_frame_timeout_s: float = FIRST_FRAME_TIMEOUT_S
+    ) -> None:
+        self.source = source
+        self.spec = spec
+        self.timeout_s = first_frame_timeout_s
+        self.ended: str | None = None
+        self._latest: Captured | None = None  # swapped by the grabber thread, read by vision
+        self._first = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.captured = 0
+        self._taken_seq = -1
+        self._seq = 0
+        self.overwritten = 0  # replaced by a newer frame before the vision loop took them
+        self.no_new_frame = 0  # vision steps that found no frame newer than their last one
+        self.error: str | None = None
+
+    def open(self) -> Captured:
+        self._thread = threading.Thread(target=self._grab, name="grabber", daemon=True)
+        self._thread.start()
+        if not self._first.wait(self.timeout_s) or self._latest is None:
+            self.close()
+            why = self.error or f"no frame within {self.timeout_s:g} s"
+            raise OSError(f"--camera {self.spec}: {why}")
+        return self._latest
+
+    def _grab(self) -> None:
+        try:
+            while not self._stop.is_set():
+                f = self.source.read()
+                now = time.monotonic()
+                if f is None:
+                    self.error = "the device stopped delivering frames"
+                    break
+                self._latest = Captured(f.image, self._seq, now, f.name)  # the one swap
+                self._seq += 1
+                self.captured += 1
+                self._first.set()
+        except Exception as exc:  # reported by the vision loop as no new frame
+            self.error = f"the device failed: {exc}"
+        finally:
+            self._first.set()
+
+    def take(self) -> Captured | None:
+        c = self._latest
+        if c is None or c.index == self._taken_seq:
+            self.no_new_frame += 1
+            return None
+        self.overwritten += max(c.index - self._taken_seq - 1, 0)
+        self._taken_seq = c.index
+        return c
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.source.close()
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "frames_captured": self.captured,
+            "frames_overwritten": self.overwritten,
+            "vision_steps_without_new_frame": self.no_new_frame,
+            "device_error": self.error,
+        }
+
+
+def open_feed(
+    spec: CameraSpec, camera: CameraConfig, renderer: Any, period_s: float, fps: float | None
+) -> Any:
+    """The feed of ``spec`` (not opened yet; a device is opened here and checked)."""
+    from ..vision.sources import ImageFilesSource, VideoFileSource, WebcamSource
+
+    if spec.kind == "synthetic":
+        return SyntheticFeed(renderer, spec.spec)
+    try:
+        if spec.kind == "device":
+            assert spec.device is not None
+            return DeviceFeed(WebcamSource(spec.device, camera, fps=fps), spec.spec)
+        assert spec.path is not None
+        if spec.kind == "video":
+            return ReplayFeed(VideoFileSource(spec.path, camera), spec.spec)
+        return ReplayFeed(ImageFilesSource.folder(spec.path, camera, period_s), spec.spec)
+    except (OSError, ValueError) as exc:
+        raise type(exc)(f"--camera {spec.spec}: {exc}") from None
+
+
+def check_save_dir(path: Path, force: bool) -> None:
+    """``--save-frames DIR``: refuse an existing non-empty folder unless ``force``."""
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"--save-frames {path}: exists and is not a folder")
+    if path.is_dir() and any(path.iterdir()) and not force:
+        raise ValueError(f"--save-frames {path}: folder is not empty (use --force to overwrite)")
+    if not path.parent.is_dir():
+        raise OSError(f"--save-frames {path}: no such folder {path.parent}")
+
+
+class FrameSaver:
+    """Writes each frame the vision loop used as ``frame_NNNNNN.png`` (NNNNNN: the vision
+    step) with a row of ``frames.csv``: index (the source's), file, t_s (run time of the
+    step), capture_unix_ns. ``folder:DIR`` replays them in that order with those indices."""
+
+    def __init__(self, path: Path, force: bool = False) -> None:
+        import cv2
+
+        self._cv2 = cv2
+        check_save_dir(path, force)
+        path.mkdir(exist_ok=True)
+        for old in [*path.glob("frame_*.png"), path / FRAMES_CSV]:
+            if old.exists():
+                old.unlink()
+        self.path = path
+        self._f = open(path / FRAMES_CSV, "w", newline="")  # noqa: SIM115 - closed by close()
+        self._csv = csv.writer(self._f)
+        self._csv.writerow(["index", "file", "t_s", "capture_unix_ns"])
+        self.saved = 0
+
+    def save(self, c: Captured, k: int, t_s: float, capture_unix_ns: int) -> None:
+        name = f"frame_{k:06d}.png"
+        if not self._cv2.imwrite(str(self.path / name), c.image):
+            raise OSError(f"--save-frames {self.path}: cannot write {name}")
+        self._csv.writerow([c.index, name, f"{t_s:.6f}", capture_unix_ns])
+        self.saved += 1
+
+    def close(self) -> None:
+        self._f.close()
