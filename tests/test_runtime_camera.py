@@ -158,14 +158,18 @@ def test_the_grabber_keeps_only_the_newest_frame_and_counts_the_rest():
     assert first.index == 0
     assert feed.take().index == 0  # the first frame, not yet taken by a vision step
     assert feed.take() is None  # nothing newer: the vision step skips, never reuses it
+    src.q.put(Frame(img, 0.0, 0))
+    _wait(lambda: feed.captured == 2)
+    feed.start()  # the vision loop starts: frames from before it are never used
+    assert feed.take() is None
     t_put = time.monotonic()
     for i in range(1, 4):
         src.q.put(Frame(img + i, 0.0, i))
-    _wait(lambda: feed.captured == 4)
+    _wait(lambda: feed.captured == 5)
     c = feed.take()
-    assert c.index == 3 and int(c.image[0, 0]) == 3  # the newest one
+    assert c.index == 4 and int(c.image[0, 0]) == 3  # the newest one (grabber numbering)
     assert c.mono_s >= t_put  # s: stamped when the device handed it over
-    assert feed.overwritten == 2 and feed.no_new_frame == 1  # frames 1 and 2; one empty take
+    assert feed.overwritten == 2 and feed.no_new_frame == 2  # two replaced; two empty takes
     src.q.put(None)  # the device stops
     _wait(lambda: feed.error is not None)
     assert feed.take() is None and feed.error == "the device stopped delivering frames"

@@ -112,6 +112,9 @@ class SyntheticFeed:
     def render(self, cMo: NDArray[np.float64], k: int, mono_s: float) -> Captured:
         return Captured(self.renderer.render(cMo), k, mono_s, f"synthetic {k}")
 
+    def start(self) -> None:
+        """The vision loop starts (nothing to do)."""
+
     def take(self) -> Captured | None:  # pragma: no cover - the vision loop renders instead
         raise NotImplementedError
 
@@ -141,6 +144,9 @@ class ReplayFeed:
             raise OSError(f"--camera {self.spec}: no frame to replay")
         self._pending = f
         return Captured(f.image, f.index, time.monotonic(), f.name)
+
+    def start(self) -> None:
+        """The vision loop starts: its first step gets the first frame (read by ``open``)."""
 
     def take(self) -> Captured | None:
         f, self._pending = (self._pending, None) if self._pending is not None else (None, None)
@@ -193,6 +199,13 @@ class DeviceFeed:
             raise OSError(f"--camera {self.spec}: {why}")
         return self._latest
 
+    def start(self) -> None:
+        """The vision loop starts: frames captured before (the warm-up's, possibly from
+        before a long wait for the controller) are never used."""
+        c = self._latest
+        if c is not None:
+            self._taken_seq = c.index
+
     def _grab(self) -> None:
         try:
             while not self._stop.is_set():
@@ -227,6 +240,7 @@ class DeviceFeed:
 
     def stats(self) -> dict[str, Any]:
         return {
+            "device_fps": getattr(self.source, "fps", None),  # what the device granted
             "frames_captured": self.captured,
             "frames_overwritten": self.overwritten,
             "vision_steps_without_new_frame": self.no_new_frame,

@@ -700,14 +700,15 @@ class VisionLoop:
             F_M_O = self.traj.pose(t)
             cap = feed.render(inv_se3(F_M_C) @ F_M_O, k, mono)
         else:
+            if self._last_capture_s is None:  # a live camera's silence counts from here
+                self._last_capture_s = mono
             cap = feed.take()
             if cap is None:
                 if feed.ended is not None:
                     self.ended = feed.ended
                     return
                 self.no_new_frame += 1
-                last = self._last_capture_s
-                quiet = mono - (last if last is not None else mono)
+                quiet = mono - self._last_capture_s
                 if quiet > self.timeout_s:
                     why = getattr(feed, "error", None) or "no new frame"
                     reason = f"camera {feed.spec}: {why} for {quiet * 1e3:.0f} ms"
@@ -868,6 +869,7 @@ def _start_threads(run: _Run) -> None:
         cfg, server, robot, run.vision, twist_transform(cMe), run.wall_ns,
         run.writer, run.ch, run.schema, run.feed.spec,
     )  # fmt: skip
+    run.feed.start()
     t0 = time.monotonic() + 0.05
     run.threads = [
         _Periodic("vision", ts, t0, run.vision.step, cfg.vision_priority),
