@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import queue
 import time
 from pathlib import Path
@@ -233,9 +234,14 @@ def test_a_live_camera_runs_through_the_grabber_and_reports_frame_age(tmp_path):
     ages_ms = np.array([m.age_s for m in info]) * 1e3
     assert s["frame_age_ms"]["max"] == pytest.approx(ages_ms.max(), abs=1e-6)  # ms
     assert s["frames_late"] == int((ages_ms > TS * 1e3).sum())
-    # the control step runs half a period after the vision step that took the frame
-    assert s["frame_age_ms"]["p50"] >= 0.5 * TS * 1e3  # ms
-    assert all(m.source == "fake:30fps" and not m.late for m in info if m.age_s <= TS)
+    assert all(m.source == "fake:30fps" and m.late == (m.age_s > TS) for m in info)
+    # the newest frame each period: the frames used are ever newer (a command computed from
+    # the same frame as the one before would be the only way an index repeats)
+    pairs = list(itertools.pairwise(info))
+    assert all(b.index > a.index or b.late for a, b in pairs)
+    gaps = sum(b.index - a.index - 1 for a, b in pairs if b.index > a.index)
+    # frames: a skipped index was replaced in the grabber, or processed and not used
+    assert gaps <= s["frames_overwritten"] + s["frames_dropped"]
 
 
 def test_a_camera_that_stops_delivering_is_a_lost_target():
