@@ -19,3 +19,4 @@ controller_silence_s: 0.2   # no answered RSI datagram this long ends the run (e
 controller_wait_s: 120.0    # wait this long for the controller's first datagram (--backend rsi)
 vision_priority: 70         # SCHED_FIFO of the vision thread (RSI's is 80); 0 = do not try
 control_priority: 60        # SCHED_FIFO of the control thread
+camera_timeout_s: 0.5       # a live camera without a new frame this long: target lost (exit 3)
