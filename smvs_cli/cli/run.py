@@ -77,6 +77,9 @@ def run_cmd(
 ) -> None:
     """Run the task in real time: RSI server (4 ms), vision and control threads (Ts = 0.1 s).
 
+    The vision thread takes the newest frame of --camera each period (hil/README.md, "Running
+    at the cell": the sources, frame age, late and dropped frames).
+
     The RSI server enforces the joint limits and brings the joints to rest with bounded
     deceleration when the command goes stale, the target is lost or the run ends. SIGINT and
     SIGTERM end the run the same way (hil/README.md, "Running at the cell").
@@ -100,7 +103,8 @@ def run_cmd(
         write_json(summary, summary_json)
     if summary_json != "-":
         keys = ("control_steps", "vision_lost", "e_norm_initial", "e_norm_final",
-                "e_t_final_max_m", "e_r_final_max_rad", "stop_kind", "stop_reason")  # fmt: skip
+                "e_t_final_max_m", "e_r_final_max_rad", "camera", "frame_age_ms",
+                "frames_late", "frames_dropped", "stop_kind", "stop_reason")  # fmt: skip
         for k in keys:
             typer.echo(f"{k}: {summary.get(k)}")
     for w in summary.get("warnings", []):

@@ -441,9 +441,11 @@ def _prepare(
         feed = open_feed(spec, camera, SyntheticCamera(camera, target, seed=0), cfg.period_s,
                          camera_fps)  # fmt: skip
     # the first frame: rendered, a device opened and grabbing, or a replay's first frame read
-    first = feed.open(compact_to_matrix(np.asarray(cfg.cstar_M_o))) if feed.renders else feed.open()
     sock, saver = None, None
     try:
+        first = (
+            feed.open(compact_to_matrix(np.asarray(cfg.cstar_M_o))) if feed.renders else feed.open()
+        )
         _warm_up(cfg, robot, camera, target, rsi_cfg, first.image)
         saver = FrameSaver(save_frames, force) if save_frames is not None else None
         sock = _free_udp_port() if backend == "sim" else None
