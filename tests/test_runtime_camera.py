@@ -86,6 +86,14 @@ def test_a_bad_camera_is_one_line_naming_it_and_exit_2(spec, words):
     assert words in line
 
 
+@pytest.mark.parametrize("fps", ["30", "-5"])
+def test_a_frame_rate_is_for_a_device_only(fps):
+    res = _invoke(["--camera-fps", fps])  # the synthetic camera
+    assert res.exit_code == 2
+    (line,) = _error_lines(res)
+    assert "--camera-fps:" in line
+
+
 def test_outputs_are_not_overwritten_without_force(tmp_path):
     log, summ, frames = tmp_path / "a.mcap", tmp_path / "s.json", tmp_path / "frames"
     log.write_text("x")

@@ -159,7 +159,7 @@ class Measurement:
     q_rad: Array
     points_px: Array | None
     F_M_C: Array  # camera pose from the measured joints (forward kinematics)
-    F_M_O: Array  # the target's pose (what the synthetic camera saw)
+    F_M_O: Array  # the target's pose: what the synthetic camera saw, or F_M_C cMo measured
     stamp: float
     wall_ns: int  # system time (ns since the epoch) when the frame was taken: the bag's stamps
     capture_s: float = 0.0  # monotonic capture time of the frame (s)
@@ -419,6 +419,8 @@ def _prepare(
     spec = parse_camera(camera_spec) if feed is None else None
     if camera_fps is not None and not camera_fps > 0:
         raise ValueError(f"--camera-fps: must be > 0, got {camera_fps}")
+    if camera_fps is not None and (spec is None or spec.kind != "device"):
+        raise ValueError("--camera-fps: only for a device (--camera webcam:N or /dev/videoN)")
     if save_frames is not None:
         check_save_dir(save_frames, force)
     if target_url is not None:
