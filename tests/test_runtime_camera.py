@@ -236,6 +236,10 @@ def test_a_live_camera_runs_through_the_grabber_and_reports_frame_age(tmp_path):
     # 30 frames/s against 10 vision steps/s: about 2 of every 3 replaced unused
     assert s["frames_overwritten"] >= s["frames_used"]
     assert s["e_norm_final"] < 1e-3  # m, rad: the target seen where it is wanted
+    grabber = s["threads"]["grabber"]  # at the vision thread's priority, read inside it
+    assert grabber["requested"] == s["threads"]["vision"]["requested"] == 70
+    if grabber["warning"] is None:
+        assert (grabber["policy"], grabber["priority"]) == ("SCHED_FIFO", 70)
     b = _bag(bag)
     info = [m for _t, m in b["/camera/frame_info"]]
     assert len(info) == len(b["/servo/state"]) <= s["control_steps"]  # one per command

@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from ..config import CameraConfig
 from ..vision.sources import FRAMES_CSV  # the sidecar of --save-frames
+from .sched import set_thread_priority
 
 __all__ = [
     "Captured",
@@ -173,11 +174,20 @@ class DeviceFeed:
     renders = False
 
     def __init__(
-        self, source: Any, spec: str, first_frame_timeout_s: float = FIRST_FRAME_TIMEOUT_S
+        self,
+        source: Any,
+        spec: str,
+        first_frame_timeout_s: float = FIRST_FRAME_TIMEOUT_S,
+        priority: int | None = None,
     ) -> None:
         self.source = source
         self.spec = spec
         self.timeout_s = first_frame_timeout_s
+        # SCHED_FIFO of the grabber thread (None: the runner gives it the vision thread's).
+        # A grabber at normal priority that holds the GIL can be preempted by any busy
+        # process, and the real-time threads then wait for it.
+        self.priority = priority
+        self.sched: dict[str, Any] = {}
         self.ended: str | None = None
         self._latest: Captured | None = None  # swapped by the grabber thread, read by vision
         self._first = threading.Event()
@@ -207,6 +217,7 @@ class DeviceFeed:
             self._taken_seq = c.index
 
     def _grab(self) -> None:
+        self.sched = set_thread_priority(self.priority or 0)
         try:
             while not self._stop.is_set():
                 f = self.source.read()

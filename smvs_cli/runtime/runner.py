@@ -25,7 +25,6 @@ import contextlib
 import dataclasses
 import json
 import math
-import os
 import shlex
 import socket
 import subprocess
@@ -67,6 +66,7 @@ from ..core.spatial import (
 )
 from ..core.trajectory import CircleTrajectory, StaticTrajectory, Trajectory
 from ..core.uncertainty import perturb_jacobian
+from .sched import set_thread_priority, thread_sched
 from .stops import Stop, StopKind, StopSignals
 
 __all__ = [
@@ -211,32 +211,6 @@ class _Periodic(threading.Thread):
                     k += skip  # skip missed deadlines, never burst
         except BaseException as exc:  # reported by the runner, which stops the robot
             self.error = exc
-
-
-def thread_sched(tid: int = 0) -> dict[str, Any]:
-    """Scheduling policy and priority of thread ``tid`` (0: the calling one; Linux TIDs)."""
-    if not hasattr(os, "sched_getscheduler"):
-        return {"policy": "unknown", "priority": None}
-    try:
-        pol = os.sched_getscheduler(tid)
-        prio = os.sched_getparam(tid).sched_priority
-    except OSError as exc:
-        return {"policy": "unknown", "priority": None, "error": str(exc)}
-    names = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
-    return {"policy": names.get(pol, str(pol)), "priority": prio}
-
-
-def set_thread_priority(priority: int) -> dict[str, Any]:
-    """Try SCHED_FIFO ``priority`` for the calling thread (never raises); return what it got,
-    with ``warning`` set when the OS refused."""
-    warning = None
-    if priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError) as exc:
-            why = getattr(exc, "strerror", None) or exc
-            warning = f"SCHED_FIFO {priority} refused ({why}); running with normal priority"
-    return {**thread_sched(0), "requested": priority, "warning": warning}
 
 
 def _target_trajectory(cfg: RealtimeConfig, F_M_C0: Array) -> Trajectory:
@@ -442,6 +416,8 @@ def _prepare(
         assert spec is not None
         feed = open_feed(spec, camera, SyntheticCamera(camera, target, seed=0), cfg.period_s,
                          camera_fps)  # fmt: skip
+    if getattr(feed, "priority", 0) is None:  # a grabber thread: at the vision thread's
+        feed.priority = cfg.vision_priority
     # the first frame: rendered, a device opened and grabbing, or a replay's first frame read
     sock, saver = None, None
     try:
@@ -1093,6 +1069,8 @@ def _threads_info(run: _Run) -> dict[str, Any]:
     }
     for t in run.threads:
         out[t.name] = dict(t.sched)
+    if getattr(run.feed, "sched", None):
+        out["grabber"] = dict(run.feed.sched)
     return out
 
 
