@@ -374,3 +374,27 @@ def test_a_replay_is_paced_at_ts(tmp_path):
     # before the main loop, every 20 ms, ended the run)
     assert s["vision_frames_processed"] == 10 and s["vision_frames"] >= 11
     assert s["frames_used"] == 10  # every frame commanded once
+
+
+def test_saved_frames_read_back_in_order_with_their_indices_and_force_replaces_them(tmp_path):
+    from smvs_cli.runtime.camera import Captured, FrameSaver
+    from smvs_cli.vision.sources import ImageFilesSource
+
+    cam = load_camera("webcam")
+    rng = np.random.default_rng(0)
+    imgs = [rng.integers(0, 256, (cam.height_px, cam.width_px), dtype=np.uint8) for _ in range(3)]
+    out = tmp_path / "frames"
+    saver = FrameSaver(out)
+    for k, (img, index) in enumerate(zip(imgs, (7, 9, 12), strict=True)):
+        saver.save(Captured(img, index, 0.0), k, 0.1 * k, 1_000 + k)
+    saver.close()
+    with ImageFilesSource.folder(out, cam) as src:
+        back = list(src)
+    assert [f.index for f in back] == [7, 9, 12]  # the source's numbers, from frames.csv
+    assert all(np.array_equal(f.image, img) for f, img in zip(back, imgs, strict=True))  # PNG
+    with pytest.raises(ValueError, match="not empty"):
+        FrameSaver(out)
+    FrameSaver(out, force=True).close()  # replaces: no frame of the old run is left
+    assert sorted(p.name for p in out.iterdir()) == ["frames.csv"]
+    with pytest.raises(OSError, match="lists no frames"):
+        ImageFilesSource.folder(out, cam)
