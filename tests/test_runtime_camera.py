@@ -28,8 +28,12 @@ TS = 0.1  # s: period of configs/realtime/positioning.yaml
 
 
 def _skip_if_the_machine_stalled(s: dict) -> None:
+    """A run that ended early while the emulator itself sent late by more than STALL_MS:
+    the machine froze (the controller timed out, or the control thread fell a stale limit
+    behind); skip with the reason."""
     delay = (s.get("emulator") or {}).get("send_delay_ms", {}).get("max") or 0.0
-    if s["stop_kind"] in ("controller_stopped", "controller_silent") and delay > STALL_MS:
+    early = ("controller_stopped", "controller_silent", "stale_command")
+    if s["stop_kind"] in early and delay > STALL_MS:
         pytest.skip(f"machine stall: the emulator sent {delay:.0f} ms late ({s['stop_reason']})")
 
 
