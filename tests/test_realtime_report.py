@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from rsi_helpers import skip_if_machine_stalled
 from typer.testing import CliRunner
 
 from smvs_cli.analysis import figures as fg
@@ -22,7 +23,6 @@ from smvs_cli.cli.main import app
 runner = CliRunner()
 RT_FIGS = ["fig14", "fig15", "fig16", "fig17", "fig18"]
 DURATION_S = 3.0
-STALL_MS = 50.0  # the emulator's own sends this late: the machine froze, not the runner
 
 
 @pytest.fixture(scope="module")
@@ -31,12 +31,7 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     out = tmp_path_factory.mktemp("rt") / "rep"
     rep = reproduce(out, ",".join(RT_FIGS), realtime=True, realtime_duration_s=DURATION_S)
     for path in rep["bags"]:
-        s = read_bag(path, poses=False).summary
-        delay = (s.get("emulator") or {}).get("send_delay_ms", {}).get("max") or 0.0
-        if s["stop_kind"] in ("controller_stopped", "controller_silent") and delay > STALL_MS:
-            pytest.skip(
-                f"machine stall: the emulator sent {delay:.0f} ms late ({s['stop_reason']})"
-            )
+        skip_if_machine_stalled(read_bag(path, poses=False).summary)
     return {"out": out, "rep": rep, "bags": {Path(p).stem: read_bag(p) for p in rep["bags"]}}
 
 

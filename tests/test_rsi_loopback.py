@@ -117,7 +117,7 @@ def test_stale_command_ends_in_a_smooth_stop(robot):
         if t < 1.0:  # then the control side falls silent
             server.set_command("vel", v_cmd)
 
-    server, _emu, res = run_loopback(cfg, robot, 2.5, control=control)
+    server, _emu, res = run_loopback(cfg, robot, 2.5, control=control, expect_stale=True)
     st = server.latest_state()
     assert st.mode == "stopped" and "stale" in st.stop_reason
     assert not res["stopped"]

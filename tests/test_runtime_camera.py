@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rsi_helpers import skip_if_machine_stalled
 from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
@@ -23,18 +24,7 @@ from smvs_cli.runtime.stops import ExitCode
 from smvs_cli.vision.sources import Frame, FrameSource, VideoFileSource
 from smvs_cli.vision.tracking import TargetTracker
 
-STALL_MS = 50.0  # the emulator's own sends this late: the machine froze, not the runner
 TS = 0.1  # s: period of configs/realtime/positioning.yaml
-
-
-def _skip_if_the_machine_stalled(s: dict) -> None:
-    """A run that ended early while the emulator itself sent late by more than STALL_MS:
-    the machine froze (the controller timed out, or the control thread fell a stale limit
-    behind); skip with the reason."""
-    delay = (s.get("emulator") or {}).get("send_delay_ms", {}).get("max") or 0.0
-    early = ("controller_stopped", "controller_silent", "stale_command")
-    if s["stop_kind"] in early and delay > STALL_MS:
-        pytest.skip(f"machine stall: the emulator sent {delay:.0f} ms late ({s['stop_reason']})")
 
 
 def _bag(path: Path) -> dict[str, list]:
@@ -233,7 +223,7 @@ def test_a_live_camera_runs_through_the_grabber_and_reports_frame_age(tmp_path):
     feed = DeviceFeed(_LiveSource(_frame_at_rest(), fps=30.0), "fake:30fps")
     bag = tmp_path / "live.mcap"
     s = run_realtime(cfg, "sim", duration_s=2.0, log=bag, feed=feed)
-    _skip_if_the_machine_stalled(s)
+    skip_if_machine_stalled(s)
     assert s["stop_kind"] == "completed", s["stop_reason"]
     assert s["camera"] == "fake:30fps" and s["camera_kind"] == "device"
     assert s["vision_lost"] == 0 and s["frames_used"] >= 15  # Ts = 0.1 s, 2 s
@@ -264,7 +254,7 @@ def test_a_camera_that_stops_delivering_is_a_lost_target():
     cfg = load_realtime("positioning")  # camera_timeout_s 0.5 s
     feed = DeviceFeed(_LiveSource(_frame_at_rest(), fps=30.0, frames=30), "fake")
     s = run_realtime(cfg, "sim", duration_s=5.0, feed=feed)
-    _skip_if_the_machine_stalled(s)
+    skip_if_machine_stalled(s)
     assert s["stop_kind"] == "target_lost" and s["exit_code"] == ExitCode.TARGET_LOST
     assert "camera fake: the device stopped delivering frames for" in s["stop_reason"]
     assert s["device_error"] == "the device stopped delivering frames"
@@ -281,7 +271,7 @@ def test_saved_frames_replayed_from_a_folder_give_the_same_measured_error(tmp_pa
     frames, a, b = tmp_path / "frames", tmp_path / "a.mcap", tmp_path / "b.mcap"
     cfg = load_realtime("positioning")
     sa = run_realtime(cfg, "sim", duration_s=2.0, log=a, camera="synthetic", save_frames=frames)
-    _skip_if_the_machine_stalled(sa)
+    skip_if_machine_stalled(sa)
     assert sa["stop_kind"] == "completed", sa["stop_reason"]
     with open(frames / "frames.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -289,7 +279,7 @@ def test_saved_frames_replayed_from_a_folder_give_the_same_measured_error(tmp_pa
     assert all((frames / r["file"]).is_file() for r in rows)
 
     sb = run_realtime(cfg, "sim", duration_s=10.0, log=b, camera=f"folder:{frames}")
-    _skip_if_the_machine_stalled(sb)
+    skip_if_machine_stalled(sb)
     assert sb["stop_kind"] == "completed" and sb["exit_code"] == 0
     assert sb["stop_reason"] == f"replay ended after {len(rows)} frames of folder:{frames}"
     assert sb["camera_kind"] == "replay" and sb["frames_read"] == len(rows)
@@ -310,7 +300,7 @@ def test_a_video_file_replays_through_the_runner(tmp_path):
     frames, video, bag = tmp_path / "frames", tmp_path / "run.avi", tmp_path / "v.mcap"
     cfg = load_realtime("positioning")
     s = run_realtime(cfg, "sim", duration_s=1.5, save_frames=frames)
-    _skip_if_the_machine_stalled(s)
+    skip_if_machine_stalled(s)
     cam = load_camera(cfg.camera)
     w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0,
                         (cam.width_px, cam.height_px), False)  # fmt: skip
@@ -321,7 +311,7 @@ def test_a_video_file_replays_through_the_runner(tmp_path):
     w.release()
 
     sv = run_realtime(cfg, "sim", duration_s=10.0, log=bag, camera=f"video:{video}")
-    _skip_if_the_machine_stalled(sv)
+    skip_if_machine_stalled(sv)
     assert sv["stop_kind"] == "completed", sv["stop_reason"]
     assert sv["stop_reason"].startswith("replay ended after") and sv["vision_lost"] == 0
     e_run = _e_by_index(_bag(bag))
@@ -351,7 +341,7 @@ def test_the_target_page_starts_at_the_control_threads_first_step():
         assert srv.state()["t0_unix_ns"] is None
         s = run_realtime(cfg, "sim", duration_s=1.0, target_url=srv.url)
         state = srv.state()
-    _skip_if_the_machine_stalled(s)
+    skip_if_machine_stalled(s)
     assert s["stop_kind"] == "completed", s["stop_reason"]
     tp = s["target_page"]
     assert tp["url"] == srv.url and tp["started_by"] == "client"
@@ -371,7 +361,7 @@ def test_a_replay_is_paced_at_ts(tmp_path):
         cv2.imwrite(str(frames / f"img{i:02d}.png"), img)
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=30.0,
                      camera=f"folder:{frames}")  # fmt: skip
-    _skip_if_the_machine_stalled(s)
+    skip_if_machine_stalled(s)
     assert s["stop_reason"] == f"replay ended after 10 frames of folder:{frames}"
     assert s["frames_read"] == 10 and s["frames_dropped"] == 0
     # vision steps: the 10 frames, then the one that found the end (and maybe one more

@@ -18,6 +18,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from rsi_helpers import STALL_MS, skip_if_machine_stalled
 from typer.testing import CliRunner
 
 from smvs_cli.cli.common import EXIT_USAGE
@@ -35,15 +36,6 @@ from smvs_cli.runtime.stops import EXIT_CODES, ExitCode, StopKind, exit_code_tab
 
 REPO = Path(__file__).resolve().parents[1]
 SMVS = [sys.executable, "-c", "from smvs_cli.cli.main import main; main()"]
-STALL_MS = 50.0  # the emulator's own sends this late: the machine froze, not the runner
-
-
-def _skip_if_the_machine_stalled(s: dict) -> None:
-    """A run that the emulated controller ended (RSI timeout) while the emulator itself sent
-    late by more than STALL_MS: the machine froze both processes; skip with the reason."""
-    delay = (s.get("emulator") or {}).get("send_delay_ms", {}).get("max") or 0.0
-    if s["stop_kind"] in ("controller_stopped", "controller_silent") and delay > STALL_MS:
-        pytest.skip(f"machine stall: the emulator sent {delay:.0f} ms late ({s['stop_reason']})")
 
 
 # ---------------------------------------------------------------------- the table
@@ -82,7 +74,7 @@ def test_a_joint_reaching_its_cap_ends_the_run_with_exit_4_naming_the_joint(tmp_
     rsi.write_text(text.replace(line, "max_correction_deg: [0.3, 0.3, 0.3, 0.3, 0.3, 0.3]"))
     cfg = dataclasses.replace(load_realtime("positioning"), rsi=str(rsi))
     s = run_realtime(cfg, "sim", duration_s=3.0)
-    _skip_if_the_machine_stalled(s)
+    skip_if_machine_stalled(s)
     assert s["stop_kind"] == "joint_limit" and s["exit_code"] == ExitCode.JOINT_LIMIT
     assert re.fullmatch(r"joint limit: A[1-6] at its correction cap of 0\.3 deg", s["stop_reason"])
     # deg: what the emulated controller applied never went past the cap (wire rounding)
@@ -208,7 +200,7 @@ def test_a_failing_thread_is_an_internal_error_and_the_robot_is_stopped(monkeypa
 
     monkeypatch.setattr(runner, "jacobian_map", failing)
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0)
-    _skip_if_the_machine_stalled(s)
+    skip_if_machine_stalled(s)
     assert s["stop_kind"] == "internal_error" and s["exit_code"] == 1, s["stop_reason"]
     assert "control thread failed" in s["stop_reason"] and "injected" in s["stop_reason"]
     assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
@@ -322,7 +314,7 @@ def test_a_signal_stops_the_run_safely_and_keeps_its_records(tmp_path, sig):
             proc.wait()
     name = signal.Signals(sig).name
     if summary.exists():
-        _skip_if_the_machine_stalled(json.loads(summary.read_text()))
+        skip_if_machine_stalled(json.loads(summary.read_text()))
     assert proc.returncode == 128 + sig, err.decode()
     lines = [ln for ln in err.decode().splitlines() if not ln.startswith("warning:")]
     assert lines == [f"run stopped ({name.lower()}): {name} received (exit {128 + sig})"]
@@ -356,7 +348,7 @@ def test_a_real_time_bag_is_stamped_with_system_time_and_analyzed_from_0(tmp_pat
     t_before = time.time_ns()
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=2.0, log=bag)
     t_after = time.time_ns()
-    _skip_if_the_machine_stalled(s)
+    skip_if_machine_stalled(s)
     assert s["stop_kind"] == "completed", s["stop_reason"]
     info = bag_info(bag)
     assert info["clock"] == "system" and info["start_utc"]
@@ -382,7 +374,7 @@ def test_a_fresh_process_loses_no_more_cycles_in_its_first_second(tmp_path):
         capture_output=True, env=env, cwd=tmp_path, timeout=120, check=False,
     )  # fmt: skip
     s = json.loads(summary.read_text())
-    _skip_if_the_machine_stalled(s)
+    skip_if_machine_stalled(s)
     assert res.returncode == 0, res.stderr.decode()
     delay = s["emulator"]["send_delay_ms"]["max"]
     if delay > STALL_MS:
