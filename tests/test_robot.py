@@ -13,7 +13,7 @@ def _checks():
     return [(c["q_rad"], c["F_M_E"]) for c in entries]
 
 
-# SPEC section 2 check poses (q rounded to 0.01 rad as printed in the paper)
+# conventions §2 check poses (q rounded to 0.01 rad as printed in the paper)
 CHECKS = _checks()
 
 

@@ -1,4 +1,4 @@
-"""Golden and property tests of the RSI XML codec (SPEC section 8)."""
+"""Golden and property tests of the RSI XML codec (conventions §8)."""
 
 import math
 
@@ -14,7 +14,7 @@ from smvs_cli.rsi.codec import (
 
 DEG = math.pi / 180
 
-# SPEC section 8's example, with numbers filled in
+# the datagrams of conventions §8, with numbers filled in
 ROB_SPEC = (
     b'<Rob Type="KUKA"><RIst X="445.5000" Y="-12.2500" Z="890.0000" A="180.0000" B="-0.5000" '
     b'C="90.0000"/><AIPos A1="0.0000" A2="-90.0000" A3="90.0000" A4="0.0000" A5="45.0000" '

@@ -1,4 +1,4 @@
-"""The KR C4 emulator's strictness (SPEC section 8), against a scripted responder on 127.0.0.1."""
+"""The KR C4 emulator's strictness (conventions §8), against a scripted responder on 127.0.0.1."""
 
 import json
 import re
@@ -112,7 +112,7 @@ def test_holdon_0_resets_the_correction_on_a_loss(robot):
     ak6 = np.array(emu.trace_ak_deg)[:, 5]
     assert ak6[-11] >= 0.6  # deg: the last accepted correction (0.80 if none was late)
     np.testing.assert_allclose(ak6[-10:], 0.0, atol=1e-12)  # deg: reset to zero
-    assert res["max_step_deg"] == pytest.approx(ak6[-11], abs=1e-9)  # deg: the jump SPEC warns of
+    assert res["max_step_deg"] == pytest.approx(ak6[-11], abs=1e-9)  # deg: the jump HOLDON=0 makes
 
 
 def test_late_and_wrong_type_replies_count_as_lost(robot):

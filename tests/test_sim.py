@@ -101,7 +101,7 @@ def test_robust_to_each_modeling_error(order):
 
 
 def test_ce_at_the_command_level_is_the_harsher_reading():
-    """ce on the commanded acceleration itself (SPEC section 6's reading) scales the
+    """ce on the commanded acceleration itself (ce_level: command, conventions §6) scales the
     disturbance with u+: the sliding condition (22) then holds only marginally. At the robot's
     velocity level (59) the SMC is as in the ideal case."""
     base = replace_task(load_task("tracking"), errors=ErrorsConfig(ce=0.2))

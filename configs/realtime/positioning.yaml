@@ -11,7 +11,7 @@ u_plus: 0.1
 iir_pole: 0.4            # first-order IIR on the pose before differentiation (Sec 11.1 vii)
 je: 0.0                  # signed Jacobian error (65), 0.3 in Sec 11.3
 cstar_M_o: [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
-# HIL: the screen is placed so that the first measurement gives s(0) as printed (SPEC 7).
+# HIL: the screen is placed so that the first measurement gives s(0) as printed (conventions §7).
 s0: [0.111, 0.006, 0.045, -0.049, -0.012, 0.014]
 circle: null
 # Safety and scheduling (hil/README.md, "Running at the cell"):

@@ -1,4 +1,4 @@
-# KUKA KR6 R900 sixx (Agilus), ceiling-mounted. SPEC section 2.
+# KUKA KR6 R900 sixx (Agilus), ceiling-mounted. conventions §2.
 # Standard DH, A_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i), theta_i = q_i + offset_i.
 name: KR6 R900 sixx
 dh:

@@ -33,11 +33,11 @@ server:
   control_period_s: 0.1    # period of the control thread that calls set_command
   stale_multiple: 2.5      # a command older than this many control periods triggers a safe stop
   stop_on_shutdown: true   # reply <Stop>1</Stop> once when the server shuts down
-  switch_interval_s: 0.0002  # sys.setswitchinterval while the server runs (DESIGN.md)
+  switch_interval_s: 0.0002  # sys.setswitchinterval while the server runs (hil/README.md)
   sched_fifo_priority: 80  # SCHED_FIFO priority of the RSI thread; 0 = do not try
   stats_capacity: 1048576  # ring buffer length of the latency statistics (cycles)
 emulator:
-  # Start position (rad): SPEC section 7's q(0) of the real experiment.
+  # Start position (rad): the q(0) of the real experiment.
   q0_rad: [2.67, -1.80, 2.14, 0.79, -1.44, -0.97]
   servo_lag_s: 0.012       # first-order lag from setpoint (ASPos) to actual (AIPos)
   ipoc_start: 1000000      # first IPOC; it grows by the cycle in ms

@@ -1,4 +1,4 @@
-# Simulated positioning task (Sec 9.1), SPEC section 5.
+# Simulated positioning task (Sec 9.1), conventions §5.
 task: positioning
 robot: kr6r900sixx
 camera: sim
@@ -12,7 +12,7 @@ cstar_M_o: [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
 trajectory:
   kind: static
   # The target sits 0.5 m along the optical axis of the desired camera pose F_M_C*
-  # (SPEC section 5: the printed object pose is impossible).
+  # (conventions §5: the printed object pose is impossible).
   desired_camera_pose: [0.624, 0.001, 0.377, 3.141592653589793, 0.0, 1.5707963267948966]
 gains:
   ka: 5.0
@@ -35,5 +35,5 @@ errors: {}
 # Where the low-level error ce acts: robot = on the joint velocity (59) the robot executes for
 # smc-acc/cont-vel/smc-vel, on the joint acceleration (60) for smc-jerk/cont-acc (an SMC
 # command is integrated to that level first, Sec 3.3); command = on each law's own commanded
-# signal, SPEC section 6's reading.
+# signal (conventions §6).
 ce_level: robot

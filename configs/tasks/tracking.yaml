@@ -1,4 +1,4 @@
-# Simulated tracking task (Sec 10.1), SPEC section 5.
+# Simulated tracking task (Sec 10.1), conventions §5.
 task: tracking
 robot: kr6r900sixx
 camera: sim
@@ -34,5 +34,5 @@ errors: {}
 # Where the low-level error ce acts: robot = on the joint velocity (59) the robot executes for
 # smc-acc/cont-vel/smc-vel, on the joint acceleration (60) for smc-jerk/cont-acc (an SMC
 # command is integrated to that level first, Sec 3.3); command = on each law's own commanded
-# signal, SPEC section 6's reading.
+# signal (conventions §6).
 ce_level: robot

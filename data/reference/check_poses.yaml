@@ -1,4 +1,4 @@
-# Forward-kinematics check values (SPEC section 2). q is the paper's q(0), rounded to 0.01 rad
+# Forward-kinematics check values (conventions §2). q is the paper's q(0), rounded to 0.01 rad
 # as printed; F_M_E is our model's flange pose in F (compact notation, m and rad); `paper` is
 # what the paper prints (residuals of a few mm / mrad are the rounding of q).
 - name: positioning q(0), Sec 9.1 iii

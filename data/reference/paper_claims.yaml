@@ -1,4 +1,4 @@
-# The paper's claims that our numbers must reproduce (SPEC section 9).
+# The paper's claims that our numbers must reproduce (conventions §9).
 C1: {claim: "PBVS camera path is a straight line in 3D from C to C*", where: "Fig 2"}
 C2: {claim: "SMC and its continuous equivalent give nearly the same qd (acc) / qdd (jerk) in sliding mode", where: "Fig 5, 9"}
 C3: {claim: "in positioning, the deviation of the SMC's e from its continuous equivalent's e is about 10x larger with J^T than with J^+", where: "Sec 9.2, Fig 5"}

@@ -1,5 +1,5 @@
 """``smvs reproduce``: every simulated experiment of the paper (Fig 2-12), logged to bags, the
-figures and the claims C1-C7 of SPEC section 9, all computed back from the bags; with
+figures and the claims C1-C7 of conventions §9, all computed back from the bags; with
 ``realtime=True`` (``--realtime``) also the real-time experiments of Sec 11 against the KR C4
 emulator, Fig 14-18 and the claims C8, C9 (:mod:`smvs_cli.analysis.realtime`).
 

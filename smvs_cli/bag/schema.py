@@ -29,7 +29,7 @@ __all__ = [
 ]
 
 JOINT_NAMES = ("a1", "a2", "a3", "a4", "a5", "a6")
-FRAME_F = "F"  # robot base frame of the paper (SPEC section 2)
+FRAME_F = "F"  # robot base frame of the paper (conventions §2)
 PROJECT_TYPES = ("ServoState", "ImagePoints", "RunInfo", "FrameInfo")
 
 # topic -> message type

@@ -2,7 +2,7 @@
 
 Timestamps are simulated time (the run record says ``clock: sim`` and the wall-clock start,
 ``wall_start_ns``, for aligning with other recordings). s = e because s_ref = 0 in the
-simulations (SPEC section 3); the markers' image coordinates are projected from the true
+simulations (conventions §3); the markers' image coordinates are projected from the true
 camera and target poses.
 """
 

@@ -36,7 +36,7 @@ class Task(str, Enum):
 
 
 def parse_errors(items: list[str] | None, base: ErrorsConfig) -> ErrorsConfig:
-    """``KEY=VALUE`` items -> ErrorsConfig (keys of SPEC section 6)."""
+    """``KEY=VALUE`` items -> ErrorsConfig (keys of conventions §6)."""
     values = dataclasses.asdict(base)
     for item in items or []:
         key, sep, val = item.partition("=")
@@ -118,7 +118,7 @@ def simulate_cmd(
         typer.Option(
             "--error",
             help="Modeling error KEY=VALUE, repeatable: ce, te, mde, mre, dhe, qe, je "
-            "(SPEC section 6), e.g. --error ce=0.2 --error qe=0.175.",
+            "(conventions §6), e.g. --error ce=0.2 --error qe=0.175.",
         ),
     ] = None,
     ce_level: Annotated[

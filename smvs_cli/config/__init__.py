@@ -131,7 +131,7 @@ class JacobianParams:
 
 @dataclasses.dataclass(frozen=True)
 class ErrorsConfig:
-    """Modeling errors of Sec 10.3 (SPEC section 6). All zero: the ideal case."""
+    """Modeling errors of Sec 10.3 (conventions §6). All zero: the ideal case."""
 
     ce: float = 0.0
     te: float = 0.0
@@ -173,7 +173,7 @@ class TaskConfig:
     errors: ErrorsConfig = dataclasses.field(default_factory=ErrorsConfig)
     # Where the low-level error ce acts: "robot" (default) on the signal the robot executes,
     # joint velocity (59) for smc-acc/cont-vel/smc-vel, joint acceleration (60) for
-    # smc-jerk/cont-acc; "command": on each law's own commanded signal (SPEC section 6).
+    # smc-jerk/cont-acc; "command": on each law's own commanded signal (conventions §6).
     ce_level: str = "robot"
 
 

@@ -1,4 +1,4 @@
-"""Control laws of SPEC section 4 and the Jacobian maps M of J_s. Batched over leading axes.
+"""Control laws of conventions §4 and the Jacobian maps M of J_s. Batched over leading axes.
 
 =========  ==================  ============================================================
 name       commanded signal    law

@@ -1,6 +1,6 @@
 """IIR low-pass filter (Sec 11.1 vii) and backward differences (Sec 7.1). Pure, no clocks.
 
-The real-time runner filters the measured feature vector s (SPEC section 3) with the paper's
+The real-time runner filters the measured feature vector s (conventions §3) with the paper's
 first-order IIR low-pass, y_k = 0.4 y_{k-1} + 0.6 x_k, and differentiates the error e = s - s_ref
 by backward differences to get ed and edd for the control laws (Sec 7.1). ``FeatureFilter`` is
 that chain; ``IIRLowPass`` and ``BackwardDifference`` are its parts.

@@ -1,6 +1,6 @@
 """SE(3) helpers: compact notation, theta-u, twist transforms. Batched over leading axes.
 
-Compact notation (SPEC section 2): ``[x y z alpha gamma theta]`` means
+Compact notation (conventions §2): ``[x y z alpha gamma theta]`` means
 ``T = Trans(x, y, z) Rx(alpha) Ry(gamma) Rz(theta)``.
 """
 
@@ -98,7 +98,7 @@ def compact_to_matrix(p: ArrayLike) -> Array:
 
 
 def matrix_to_compact(T: ArrayLike) -> Array:
-    """T (..., 4, 4) -> [x y z alpha gamma theta] (..., 6), SPEC section 2's extraction."""
+    """T (..., 4, 4) -> [x y z alpha gamma theta] (..., 6), conventions §2's extraction."""
     T = np.asarray(T, dtype=float)
     R = T[..., :3, :3]
     alpha = np.arctan2(-R[..., 1, 2], R[..., 2, 2])
@@ -171,7 +171,7 @@ def l_thetau(tu: ArrayLike) -> Array:
     dR/dt = R [omega]x (omega expressed in the moving frame, here the camera frame C).
 
     L = I + (theta/2)[u]x + (1 - sinc(theta)/sinc^2(theta/2)) [u]x^2, the inverse right
-    Jacobian of SO(3). SPEC section 3 prints the Chaumette & Hutchinson form with
+    Jacobian of SO(3). The paper prints the Chaumette & Hutchinson form with
     -(theta/2)[u]x, which holds for the opposite convention (omega applied on the left, or
     theta-u of the inverse rotation); the sign here is the one that matches numerical
     derivatives of s for a camera twist in C (tests/test_spatial.py).

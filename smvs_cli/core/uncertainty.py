@@ -1,4 +1,4 @@
-"""Modeling errors of Sec 10.3, (59)-(65) (SPEC section 6).
+"""Modeling errors of Sec 10.3, (59)-(65) (conventions §6).
 
 The controller believes a wrong model (``mde``, ``mre``, ``dhe``, ``qe``, ``je``, ``te``);
 the plant stays true except for ``ce``, which changes what the plant executes.

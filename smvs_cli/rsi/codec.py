@@ -1,6 +1,6 @@
 """KUKA RSI Ethernet XML codec: bytes in, values out (pure: no sockets, no clocks).
 
-The controller sends ``<Rob>`` every cycle (SPEC section 8)::
+The controller sends ``<Rob>`` every cycle (conventions §8)::
 
     <Rob Type="KUKA"><RIst X=".." Y=".." Z=".." A=".." B=".." C=".."/>
     <AIPos A1=".." .. A6=".."/><Delay D="0"/><IPOC>123456</IPOC></Rob>

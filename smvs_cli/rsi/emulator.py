@@ -1,6 +1,6 @@
 """A KR C4 stand-in for hardware-in-the-loop runs: speaks RSI Ethernet like the controller.
 
-Strict like the real thing (SPEC section 8):
+Strict like the real thing (conventions §8):
 
 - its own clock with absolute deadlines ``t0 + k * cycle_s`` (never sleep-after-receive); each
   cycle it sends one ``<Rob>`` to the server with exactly the elements of ``protocol.send``, in
@@ -19,7 +19,7 @@ Strict like the real thing (SPEC section 8):
 - the correction drives a servo model: the set point ASPos = q0 + AK, the actual AIPos follows
   it with a first-order lag ``servo_lag_s``, so AIPos differs from ASPos as on a real robot.
 
-RIst / RSol are the flange pose (DH frame 6) in the project's base frame F (SPEC section 2,
+RIst / RSol are the flange pose (DH frame 6) in the project's base frame F (conventions §2,
 ceiling mount), from the forward kinematics of AIPos / ASPos: X, Y, Z in mm, A, B, C in degrees
 as KUKA's ZYX Euler angles (R = Rz(A) Ry(B) Rx(C)). The real controller reports them in its
 $BASE/$TOOL frames instead; the server does not use them for control.

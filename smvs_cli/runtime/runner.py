@@ -1,6 +1,6 @@
 """The real-time runner of Sec 11: RSI server (4 ms), control (Ts) and vision (Ts) threads.
 
-Threads, highest priority first (SPEC section 7, DESIGN.md):
+Threads, highest priority first (conventions §7):
 
 - **RSI** (:class:`~smvs_cli.rsi.server.RsiServer`, its own thread): answers the controller
   every 4 ms, integrates the latest command into the axis correction, enforces the limits and
@@ -214,7 +214,7 @@ class _Periodic(threading.Thread):
 
 
 def _target_trajectory(cfg: RealtimeConfig, F_M_C0: Array) -> Trajectory:
-    """SPEC section 7: the target placed from the printed s(0) and the start pose.
+    """conventions §7: the target placed from the printed s(0) and the start pose.
 
     The printed s(0) is used as the pose of C* in C (c_M_c*). Read as the pose of C in C*
     (our s), the Sec 11 target (0.17 m square at 0.45 m) would put two dots on the image

@@ -10,7 +10,7 @@ from .simulator import simulate
 
 __all__ = ["ERROR_CASES", "bench_simulator", "error_case_batch"]
 
-# Fig 10/11 cases (SPEC section 6)
+# Fig 10/11 cases (conventions §6)
 ERROR_CASES: dict[str, dict[str, float]] = {
     "a": {},
     "b": {"ce": 0.2},

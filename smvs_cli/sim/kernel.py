@@ -4,7 +4,7 @@ This is the fast path of :func:`smvs_cli.sim.simulate`; the numpy implementation
 ``simulator.py`` (built from ``smvs_cli.core``) is the reference it is tested against.
 The same maths as ``core``: standard-DH chain, flange Jacobian, PBVS features and L_s, the
 Jacobian maps (all from one Jacobi SVD, so that singular J is handled as the maps define it),
-the laws of SPEC section 4 and the exact hold-and-integrate plant.
+the laws of conventions §4 and the exact hold-and-integrate plant.
 
 Why numba: one step is ~150 small-matrix operations; as numpy calls each costs microseconds
 of interpreter overhead (about 350 us a step), compiled it costs about 10 us.

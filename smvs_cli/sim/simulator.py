@@ -1,6 +1,6 @@
 """Fixed-step simulator of Sec 9 and 10, for one scenario or a batch (leading axis B).
 
-The plant is the true robot; the controller sees the possibly wrong model (SPEC section 6).
+The plant is the true robot; the controller sees the possibly wrong model (conventions §6).
 The commanded signal (velocity, acceleration or jerk) is held over a step and integrated
 exactly to the executed joint quantities (Sec 3.3).
 
@@ -102,7 +102,7 @@ class _Kinematics:
 
 
 def _refine_q0(sc: Scenario, q0: Array, iters: int = 20) -> Array:
-    """Newton steps on the pose error so that e(0) = 0 (SPEC section 5)."""
+    """Newton steps on the pose error so that e(0) = 0 (conventions §5)."""
     _, Tstar_inv = desired_camera_pose(sc, np.array(0.0))
     eMc = inv_se3(sc.cMe_true)
     cVe = twist_transform(sc.cMe_true)
@@ -377,7 +377,7 @@ def simulate(
             q[i] = _refine_q0(sc, q[i])
     qd = np.zeros((B, 6))
     qdd = np.zeros((B, 6))
-    # On the sliding surface at t = 0 where asked (SPEC section 5), with the true Jacobian.
+    # On the sliding surface at t = 0 where asked (conventions §5), with the true Jacobian.
     Ti0 = bt.target_block(0, 1)[:, 0]
     # at rest, ed0 = de/dt and edd0 = the drift term (both zero for a static target)
     e0, ed0, edd0, *_ = _measure(bt, q, qd, qdd, Ti0)

@@ -1,4 +1,4 @@
-# smvs_msgs/msg/ServoState: one control step of the visual servo (SPEC sections 3 and 4).
+# smvs_msgs/msg/ServoState: one control step of the visual servo (conventions §3 and §4).
 # Features and errors are [c*t_c (m, 3 values), theta-u of c*R_c (rad, 3 values)].
 std_msgs/Header header
 string controller
