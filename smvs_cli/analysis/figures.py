@@ -364,17 +364,23 @@ def _paths3d(ax2: Any, b: Any) -> None:
         _frame(ax2, pt[0], b.target_R[0], "O")
         _frame(ax2, pc[0], b.camera_R[0], "C")
         _frame(ax2, pc[-1], b.camera_R[-1], "C* (end)")
-    pts = np.concatenate([pc, pt])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 0.05) * 1.1
-    ax2.set_xlim(mid[0] - half, mid[0] + half)
-    ax2.set_ylim(mid[1] - half, mid[1] + half)
-    ax2.set_zlim(mid[2] - half, mid[2] + half)
-    ax2.set_xlabel("x (m)")
-    ax2.set_ylabel("y (m)")
-    ax2.set_zlabel("z (m)")
+    _equal_axes_3d(ax2, np.concatenate([pc, pt]), 0.05, 1.1)
     ax2.set_title("3D paths in frame F")
     ax2.legend(loc="upper left")
+
+
+def _equal_axes_3d(ax: Any, pts: np.ndarray, min_half_m: float, pad: float) -> float:
+    """Equal x, y, z scales around ``pts`` (n, 3) m, at least ``min_half_m`` each side, padded
+    by the factor ``pad``; labels in m. Returns the half width (m)."""
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, min_half_m) * pad
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    return half
 
 
 def path3d_figure(b: Any, path: str | Path, title: str = "") -> Path:
@@ -387,16 +393,9 @@ def path3d_figure(b: Any, path: str | Path, title: str = "") -> Path:
     pc = b.camera_p_m
     ax1.plot(pc[:, 0], pc[:, 1], pc[:, 2], "m-", linewidth=1.5, label="camera C")
     ax1.plot(*pc[0], "ko", markersize=4, label="start")
-    lo, hi = pc.min(axis=0), pc.max(axis=0)
-    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 0.01) * 1.15
+    half = _equal_axes_3d(ax1, pc, 0.01, 1.15)
     _frame(ax1, pc[0], b.camera_R[0], "C_i", scale=0.4 * half)
     _frame(ax1, pc[-1], b.camera_R[-1], "C_f", scale=0.4 * half)
-    ax1.set_xlim(mid[0] - half, mid[0] + half)
-    ax1.set_ylim(mid[1] - half, mid[1] + half)
-    ax1.set_zlim(mid[2] - half, mid[2] + half)
-    ax1.set_xlabel("x (m)")
-    ax1.set_ylabel("y (m)")
-    ax1.set_zlabel("z (m)")
     ax1.set_title("3D camera path in frame F")
     ax1.legend(loc="upper left")
     ax2 = fig.add_subplot(1, 2, 2)

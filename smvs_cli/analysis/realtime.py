@@ -255,6 +255,29 @@ def _max_abs(b: BagData, sl: slice, window_s: float | None = None) -> float:
 T_SL, R_SL = slice(0, 3), slice(3, 6)
 
 
+def claim_record(
+    table: dict[str, tuple[str, str, tuple[str, ...]]],
+    cid: str,
+    measured: dict[str, Any],
+    threshold: str,
+    ok: bool | None,
+    **extra: Any,
+) -> dict[str, Any]:
+    """One entry of claims.json: the claim's text and where the paper has it (from
+    ``table``), what we measured, the threshold and the verdict (None: not measured)."""
+    text, paper, _ = table[cid]
+    return {
+        "id": cid,
+        "claim": text,
+        "paper": paper,
+        **({"paper_values": extra.pop("paper_values")} if "paper_values" in extra else {}),
+        "measured": measured,
+        "threshold": threshold,
+        "pass": ok,
+        **extra,
+    }
+
+
 def _claim(
     cid: str,
     measured: dict[str, Any],
@@ -264,18 +287,9 @@ def _claim(
     verdict: str,
     runs: dict[str, Any],
 ) -> dict[str, Any]:
-    text, paper, _ = CLAIMS[cid]
-    return {
-        "id": cid,
-        "claim": text,
-        "paper": paper,
-        "paper_values": paper_values,
-        "measured": measured,
-        "threshold": threshold,
-        "pass": ok,
-        "verdict": verdict,
-        "runs": runs,
-    }
+    return claim_record(
+        CLAIMS, cid, measured, threshold, ok, paper_values=paper_values, verdict=verdict, runs=runs
+    )
 
 
 def _c8(b: BagData) -> dict[str, Any]:

@@ -528,15 +528,7 @@ def _e_dev(smc: BagData, cont: BagData) -> float:
 
 
 def _claim(cid: str, measured: dict[str, Any], threshold: str, ok: bool) -> dict[str, Any]:
-    text, paper, _ = CLAIMS[cid]
-    return {
-        "id": cid,
-        "claim": text,
-        "paper": paper,
-        "measured": measured,
-        "threshold": threshold,
-        "pass": bool(ok),
-    }
+    return rt.claim_record(CLAIMS, cid, measured, threshold, bool(ok))
 
 
 def evaluate_claims(bags: dict[str, BagData], fig_ids: Sequence[str]) -> list[dict[str, Any]]:
