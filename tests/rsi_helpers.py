@@ -50,6 +50,14 @@ def skip_if_machine_stalled(s: dict[str, Any]) -> None:
         pytest.skip(f"machine stall: the control thread overran ({s['stop_reason']})")
 
 
+def skip_if_emulator_stalled(emu: Emulator, what: str) -> None:
+    """Skip with the reason when the emulator itself sent more than STALL_S late in its run:
+    the machine froze, and ``what`` (a timing outcome) says nothing about the server then."""
+    late_ms = float(np.max(emu.send_delay_s)) * 1e3 if len(emu.send_delay_s) else 0.0
+    if late_ms > STALL_MS:
+        pytest.skip(f"machine stall: the emulator itself sent {late_ms:.0f} ms late ({what})")
+
+
 def run_loopback(
     cfg: RsiConfig,
     robot: Any,
