@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Mapping
 from enum import Enum
 from pathlib import Path
@@ -19,6 +20,7 @@ from ..config import (
     TaskConfig,
     load_task,
     replace_task,
+    show,
 )
 from ..core.uncertainty import ERROR_KEYS
 from .common import user_errors, with_progress, write_json
@@ -35,22 +37,30 @@ class Task(str, Enum):
     tracking = "tracking"
 
 
+# a plain decimal number: Python's float() also takes "1_0", "nan", "inf", "infinity"
+NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+
+
 def parse_errors(items: list[str] | None, base: ErrorsConfig) -> ErrorsConfig:
-    """``KEY=VALUE`` items -> ErrorsConfig (keys of SPEC section 6)."""
+    """``KEY=VALUE`` items -> ErrorsConfig (keys of SPEC section 6); a VALUE is a finite
+    decimal number."""
     values = dataclasses.asdict(base)
     for item in items or []:
         key, sep, val = item.partition("=")
-        key = key.strip()
+        key, val = key.strip(), val.strip()
         if not sep:
-            raise ValueError(f"--error {item!r}: expected KEY=VALUE, e.g. ce=0.2")
+            raise ValueError(f"--error {show(item)}: expected KEY=VALUE, e.g. ce=0.2")
         if key not in ERROR_KEYS:
             raise ValueError(
-                f"--error {item!r}: unknown error key {key!r} (one of {', '.join(ERROR_KEYS)})"
+                f"--error {show(item)}: unknown error key {show(key)} "
+                f"(one of {', '.join(ERROR_KEYS)})"
             )
-        try:
-            values[key] = float(val)
-        except ValueError:
-            raise ValueError(f"--error {item!r}: value {val!r} is not a number") from None
+        number = float(val) if NUMBER.fullmatch(val) else math.nan
+        if not math.isfinite(number):
+            raise ValueError(
+                f"--error {show(item)}: value {show(val)} is not a finite decimal number"
+            )
+        values[key] = number
     return ErrorsConfig(**values)
 
 

@@ -28,6 +28,7 @@ __all__ = [
     "TaskConfig",
     "TrajectoryConfig",
     "config_dir",
+    "cut",
     "data_dir",
     "from_mapping",
     "load_camera",
@@ -36,6 +37,7 @@ __all__ = [
     "load_task",
     "load_yaml",
     "resolve_config_path",
+    "show",
 ]
 
 
@@ -215,18 +217,71 @@ def resolve_config_path(name_or_path: str | Path, kind: str) -> Path:
     return shipped
 
 
+MAX_CONFIG_BYTES = 4 << 20  # a config file is a few KB; a bigger one is not a config
+
+
+class _NoAliasLoader(yaml.SafeLoader):
+    """SafeLoader that refuses aliases (``*name``): a few hundred bytes of nested aliases
+    expand to gigabytes (the "billion laughs"); no config needs them."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None,
+                None,
+                f"alias *{event.anchor} refused: no aliases in a config file",
+                event.start_mark,
+            )
+        return super().compose_node(parent, index)
+
+
+def cut(text: str, limit: int = 200) -> str:
+    """``text`` cut to about ``limit`` characters, for error messages."""
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def show(value: Any, limit: int = 200) -> str:
+    """``repr(value)`` cut to about ``limit`` characters, for error messages."""
+    return cut(repr(value), limit)
+
+
 def load_yaml(path: Path) -> dict[str, Any]:
+    """A YAML file whose top level is a mapping with string keys; ConfigError names the file."""
     try:
-        text = path.read_text()
+        if path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(
+                f"{path}: {path.stat().st_size} bytes, larger than a config file can be "
+                f"({MAX_CONFIG_BYTES} bytes)"
+            )
+        raw = path.read_bytes()
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{path}: not a text (UTF-8) YAML file (byte {exc.start} is {raw[exc.start]:#04x})"
+        ) from None
+    if "\0" in text:
+        raise ConfigError(f"{path}: not a text YAML file (it contains NUL bytes)")
+    try:
+        data = yaml.load(text, Loader=_NoAliasLoader)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}".replace("\n", " ")) from None
+        msg = " ".join(str(exc).replace('in "<unicode string>", ', "").split())
+        raise ConfigError(f"{path}: not valid YAML: {cut(msg, 300)}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid YAML: nested too deeply") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
+    _check_keys(data, f"{path}:")
     return data
+
+
+def _check_keys(data: dict[Any, Any], where: str) -> None:
+    for k in data:
+        if not isinstance(k, str):
+            raise ConfigError(f"{where} key {show(k)}: keys must be strings")
 
 
 T = TypeVar("T")
@@ -243,34 +298,38 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
         return _convert(args[0], value, where)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+            raise ConfigError(f"{where}: expected a mapping, got {show(value)}")
         return from_mapping(typing.cast(type, tp), value, where)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        if not math.isfinite(float(value)):
-            raise ConfigError(f"{where}: must be finite, got {value!r}")
-        return float(value)
+            raise ConfigError(f"{where}: expected a number, got {show(value)}")
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond the float range
+            number = math.inf
+        if not math.isfinite(number):
+            raise ConfigError(f"{where}: must be finite, got {show(value)}")
+        return number
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+            raise ConfigError(f"{where}: expected an integer, got {show(value)}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{where}: expected true or false, got {show(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
+            raise ConfigError(f"{where}: expected a string, got {show(value)}")
         return value
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            raise ConfigError(f"{where}: expected a list, got {show(value)}")
         inner = get_args(tp)[0]
         return tuple(_convert(inner, v, f"{where}[{i}]") for i, v in enumerate(value))
     if origin is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+            raise ConfigError(f"{where}: expected a mapping, got {show(value)}")
         kt, vt = get_args(tp)
         return {_convert(kt, k, where): _convert(vt, v, f"{where}.{k}") for k, v in value.items()}
     raise ConfigError(f"{where}: unsupported type {tp!r}")  # pragma: no cover
@@ -280,10 +339,11 @@ def from_mapping(cls: type[T], data: dict[str, Any], where: str) -> T:
     """Build the frozen dataclass ``cls`` from ``data``; ``where`` prefixes error messages."""
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    _check_keys(data, where)
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(
-            f"{where}: unknown key {unknown[0]!r} (expected one of: {', '.join(fields)})"
+            f"{where}: unknown key {show(unknown[0])} (expected one of: {', '.join(fields)})"
         )
     kwargs = {}
     for name, f in fields.items():
@@ -386,8 +446,17 @@ def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
     _check_len(f"{where} cstar_M_o", cfg.cstar_M_o, 6)
     for key in ("ce", "te", "dhe", "je"):
         val = getattr(cfg.errors, key)
-        if not -1.0 < val < 10.0:
-            raise ConfigError(f"{where} errors.{key}: relative error out of range, got {val}")
+        if not -1.0 < val < 10.0:  # (also False for NaN)
+            raise ConfigError(
+                f"{where} errors.{key}: relative error out of range -1..10, got {val}"
+            )
+    for key, bound, unit in (("mde", 1.0, "m"), ("mre", math.pi, "rad"), ("qe", math.pi, "rad")):
+        val = getattr(cfg.errors, key)
+        if not abs(val) <= bound:  # (also False for NaN)
+            raise ConfigError(
+                f"{where} errors.{key}: must be a finite number within +-{bound:.4g} {unit}, "
+                f"got {val}"
+            )
     tr = cfg.trajectory
     if tr.kind == "static" and (tr.pose is None) == (tr.desired_camera_pose is None):
         raise ConfigError(
