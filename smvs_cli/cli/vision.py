@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from .checks import check_number
 from .common import to_json, user_errors, with_progress
 
 app = typer.Typer(help="Synthetic camera, dot tracking and pose estimation (OpenCV).")
@@ -45,9 +46,13 @@ def render_cmd(
     Negative values need no `--`: `--target-pose 0 0 0.5 -0.2 0 0` works.
     """
     from ..vision.api import render_to_file
-    from ..vision.render import RenderOptions
+    from ..vision.render import MAX_BLUR_PX, MAX_GAIN, MAX_NOISE, MAX_OFFSET, RenderOptions
 
     with user_errors():
+        check_number("--noise", noise, low=0.0, high=MAX_NOISE, unit="grey levels")
+        check_number("--blur", blur, low=0.0, high=MAX_BLUR_PX, unit="px")
+        check_number("--gain", gain, low=-MAX_GAIN, high=MAX_GAIN)
+        check_number("--offset", offset, low=-MAX_OFFSET, high=MAX_OFFSET, unit="grey levels")
         opts = RenderOptions(noise_sigma=noise, blur_sigma_px=blur, gain=gain, offset=offset)
         path = render_to_file(target_pose, out, camera, target, opts, seed)
     typer.echo(str(path))
@@ -81,6 +86,9 @@ def detect_cmd(
 
     rows = []
     with user_errors():
+        if max_frames is not None and max_frames < 1:
+            raise ValueError(f"--max-frames: must be >= 1, got {max_frames}")
+        check_number("--max-reproj", max_reproj, low=0.0, low_open=True, unit="px")
         for row in detect_sources(sources, camera, target, max_frames, max_reproj):
             if as_json:
                 rows.append(row)

@@ -8,14 +8,18 @@ from typing import Any
 
 import numpy as np
 
-from ..config import load_target
+from ..config import CameraConfig, load_target
 from ..core.spatial import compact_to_matrix
 from .camera import load_intrinsics
+from .imageheader import image_size
 from .render import RenderOptions, SyntheticCamera
-from .sources import IMAGE_SUFFIXES, open_source
+from .sources import IMAGE_SUFFIXES, VIDEO_SUFFIXES, open_source
 from .tracking import TargetTracker
 
 __all__ = ["detect_sources", "render_to_file"]
+
+MAX_POSE_M = 1e3  # a target farther than 1 km is not seen by any camera
+MAX_ANGLE_RAD = 1e3
 
 
 def render_to_file(
@@ -34,6 +38,12 @@ def render_to_file(
         raise ValueError(
             f"--target-pose needs 6 values (x y z alpha gamma theta), got {len(target_pose)}"
         )
+    for i, v in enumerate(target_pose):
+        name, bound, unit = "XYZABC"[i], *((MAX_POSE_M, "m") if i < 3 else (MAX_ANGLE_RAD, "rad"))
+        if not abs(v) <= bound:  # (also False for NaN)
+            raise ValueError(
+                f"--target-pose {name}: must be a finite number within +-{bound:g} {unit}, got {v}"
+            )
     cam = load_intrinsics(camera)
     tgt = load_target(target)
     img = SyntheticCamera(cam, tgt, options, seed).render(
@@ -57,6 +67,34 @@ def render_to_file(
     return out
 
 
+def _image_files(spec: str | Path) -> list[Path]:
+    """The image files a source spec names (as ``open_source`` reads them), [] otherwise."""
+    s = str(spec)
+    if s.startswith("webcam:") or s.isdigit():
+        return []
+    p = Path(spec)
+    if p.is_dir():
+        return sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+    if p.suffix.lower() in VIDEO_SUFFIXES or not p.is_file():
+        return []
+    return [p]
+
+
+def check_image_headers(spec: str | Path, cam: CameraConfig) -> None:
+    """Refuse, before anything is decoded, an image file whose header declares another size
+    than the camera's (a small file can declare a huge image)."""
+    for p in _image_files(spec):
+        try:
+            size = image_size(p)
+        except OSError as exc:
+            raise OSError(f"{p}: cannot read the image ({exc.strerror or exc})") from None
+        if size is not None and size != (cam.width_px, cam.height_px):
+            raise ValueError(
+                f"{p}: frame is {size[0]}x{size[1]} px (from its header), the camera config "
+                f"says {cam.width_px}x{cam.height_px}"
+            )
+
+
 def detect_sources(
     sources: Sequence[str | Path],
     camera: str | Path = "webcam",
@@ -72,6 +110,8 @@ def detect_sources(
     """
     cam = load_intrinsics(camera)
     tgt = load_target(target)
+    for s in sources:
+        check_image_headers(s, cam)
     opened = []
     try:
         for s in sources:

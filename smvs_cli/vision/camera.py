@@ -56,7 +56,7 @@ __all__ = [
 
 DIST_LENGTHS = (4, 5, 8, 12, 14)
 _DIST_LENGTHS = DIST_LENGTHS
-MAX_IMAGE_SIDE_PX = 16384
+MAX_IMAGE_SIDE_PX = 10000  # px; the renderer holds several float arrays of the frame
 DISTORTION_MODELS = ("plumb_bob", "equidistant")
 ROS_MODELS = {"plumb_bob": (5,), "rational_polynomial": (8,), "equidistant": (4,)}
 ROS_KEYS = (

@@ -35,7 +35,22 @@ from .camera import (
     project_points,
 )
 
-__all__ = ["RenderOptions", "SyntheticCamera", "render_target"]
+__all__ = [
+    "MAX_BLUR_PX",
+    "MAX_GAIN",
+    "MAX_NOISE",
+    "MAX_OFFSET",
+    "RenderOptions",
+    "SyntheticCamera",
+    "render_target",
+]
+
+# bounds of the degradations: beyond them the image is saturated or flat anyway, and a blur
+# sigma of 1e6 px asks OpenCV for a kernel it cannot allocate
+MAX_BLUR_PX = 100.0
+MAX_NOISE = 1e4
+MAX_GAIN = 1e4
+MAX_OFFSET = 1e4
 
 Image = NDArray[np.uint8]
 
@@ -54,8 +69,18 @@ class RenderOptions:
     supersample: int = 8  # S: edge pixels get S x S samples
 
     def __post_init__(self) -> None:
-        if self.noise_sigma < 0 or self.blur_sigma_px < 0:
-            raise ValueError("noise_sigma and blur_sigma_px must be >= 0")
+        for key, low, high in (
+            ("screen_level", 0.0, 255.0),
+            ("dot_level", 0.0, 255.0),
+            ("background_level", 0.0, 255.0),
+            ("noise_sigma", 0.0, MAX_NOISE),
+            ("blur_sigma_px", 0.0, MAX_BLUR_PX),
+            ("gain", -MAX_GAIN, MAX_GAIN),
+            ("offset", -MAX_OFFSET, MAX_OFFSET),
+        ):
+            val = getattr(self, key)
+            if not low <= val <= high:  # (also False for NaN)
+                raise ValueError(f"{key}: must be a finite number in {low:g}..{high:g}, got {val}")
         if not 1 <= self.supersample <= 32:
             raise ValueError(f"supersample must be in 1..32, got {self.supersample}")
 
@@ -153,6 +178,8 @@ class SyntheticCamera:
             return None
         rvec, _ = cv2.Rodrigues(cMo[:3, :3])
         uv = project_points(ring, rvec, cMo[:3, 3], self.K, self.dist, self._fisheye)
+        if not np.all(np.isfinite(uv)):
+            return None
         c0 = max(int(np.floor(uv[:, 0].min())) - 3, 0)
         c1 = min(int(np.ceil(uv[:, 0].max())) + 4, self.width)
         r0 = max(int(np.floor(uv[:, 1].min())) - 3, 0)
