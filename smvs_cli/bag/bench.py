@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -12,7 +13,9 @@ import numpy as np
 from . import schema
 from .writer import BagWriter
 
-__all__ = ["bench_bag"]
+__all__ = ["MAX_MESSAGES", "bench_bag"]
+
+MAX_MESSAGES = 10_000_000  # three int64 timings each: 240 MB
 
 
 def bench_bag(messages: int = 20000, rate_hz: float | None = None) -> dict[str, Any]:
@@ -24,8 +27,10 @@ def bench_bag(messages: int = 20000, rate_hz: float | None = None) -> dict[str, 
     loop would); None: as fast as it can, which measures the writer's sustained rate
     (messages written / time until the file is closed).
     """
-    if messages < 1:
-        raise ValueError(f"messages must be >= 1, got {messages}")
+    if not 1 <= messages <= MAX_MESSAGES:
+        raise ValueError(f"messages must be in 1..{MAX_MESSAGES}, got {messages}")
+    if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz must be a finite number > 0 (or None), got {rate_hz}")
     z = np.zeros(6)
     put_ns = np.empty(messages, dtype=np.int64)
     build_ns = np.empty(messages, dtype=np.int64)

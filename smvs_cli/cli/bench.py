@@ -6,7 +6,12 @@ from typing import Annotated
 
 import typer
 
+from ..config import show
+from ..outputs import check_output
+from .checks import check_number
 from .common import user_errors, write_json
+
+MAX_REPEATS = 1000
 
 
 def bench_cmd(
@@ -28,9 +33,17 @@ def bench_cmd(
         return
     with user_errors():
         if what != "sim":
-            raise ValueError(f"unknown benchmark {what!r} (available: sim, bag)")
-        if repeats < 1:
-            raise ValueError(f"--repeats must be >= 1, got {repeats}")
+            raise ValueError(f"unknown benchmark {show(what)} (available: sim, bag)")
+        if not 1 <= repeats <= MAX_REPEATS:
+            raise ValueError(f"--repeats: must be in 1..{MAX_REPEATS}, got {repeats}")
+        check_number("--ts", ts, low=0.0, low_open=True, high=1.0, unit="s")
+        check_number("--duration", duration, low=0.0, low_open=True, high=1e5, unit="s")
+        if duration < ts:
+            raise ValueError(
+                f"--duration {duration} s is shorter than one sampling time --ts {ts} s"
+            )
+        if summary_json is not None and summary_json != "-":
+            check_output(summary_json, "--summary-json", True)
         from ..sim.bench import bench_simulator
 
         res = bench_simulator(duration, ts, repeats)
@@ -48,8 +61,14 @@ def bench_cmd(
 def bench_bag_cmd(messages: int, rate: float | None, summary_json: str | None) -> None:
     """Bag writer: enqueue cost per message (median, p99) and sustained messages/s."""
     with user_errors():
-        from ..bag.bench import bench_bag
+        from ..bag.bench import MAX_MESSAGES, bench_bag
 
+        if not 1 <= messages <= MAX_MESSAGES:
+            raise ValueError(f"--messages: must be in 1..{MAX_MESSAGES}, got {messages}")
+        if rate is not None:
+            check_number("--rate", rate, low=0.0, low_open=True, high=1e7, unit="Hz")
+        if summary_json is not None and summary_json != "-":
+            check_output(summary_json, "--summary-json", True)
         res = bench_bag(messages, rate)
     if summary_json is not None:
         write_json(res, summary_json)

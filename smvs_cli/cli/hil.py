@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
+from .checks import check_number
 from .common import err_console, fail, user_errors, with_progress, write_json
 
 app = typer.Typer(
@@ -42,6 +43,13 @@ def _load(config: str) -> tuple[Any, Any]:
     return load_rsi(config), RobotModel.from_config(load_robot())
 
 
+MAX_DURATION_S = 7 * 86400.0
+
+
+def _check_duration(duration: float) -> None:
+    check_number("--duration", duration, low=0.0, low_open=True, high=MAX_DURATION_S, unit="s")
+
+
 def _pct(d: dict[str, Any]) -> str:
     if not d.get("n"):
         return "no samples"
@@ -74,7 +82,17 @@ def emulate_cmd(
         from ..rsi.config import parse_host_port
         from ..rsi.emulator import Emulator, Faults
 
-        addr = parse_host_port(server, "--server")
+        addr = parse_host_port(server, "--server", allow_port_zero=False)
+        _check_duration(duration)
+        for opt, val in (
+            ("--drop", drop),
+            ("--delay-prob", delay_prob),
+            ("--duplicate", duplicate),
+            ("--reorder", reorder),
+            ("--corrupt", corrupt),
+        ):
+            check_number(opt, val, low=0.0, high=1.0)
+        check_number("--delay-ms", delay_ms, low=0.0, high=1000.0, unit="ms")
         faults = Faults(
             drop=drop,
             delay=delay_prob,
@@ -127,6 +145,7 @@ def check_cmd(
         from ..rsi.check import run_check
         from ..rsi.config import parse_host_port, validate_rsi
 
+        _check_duration(duration)
         cfg, robot = _load(config)
         net = cfg.network
         if bind is not None:
@@ -263,6 +282,12 @@ def bench_cmd(
     with user_errors():
         from ..rsi.bench import BenchError, bench_fuzz, bench_latency, bench_threads
 
+        if what is not Bench.fuzz:
+            _check_duration(duration)
+        if count < 1:
+            raise ValueError(f"--count: must be >= 1, got {count}")
+        if blocks < 1:
+            raise ValueError(f"--blocks: must be >= 1, got {blocks}")
         if what is Bench.threads:
             try:
                 res = bench_threads(

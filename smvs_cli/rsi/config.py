@@ -6,7 +6,7 @@ import dataclasses
 import ipaddress
 from pathlib import Path
 
-from ..config import ConfigError, from_mapping, load_yaml, resolve_config_path
+from ..config import ConfigError, from_mapping, load_yaml, resolve_config_path, show
 
 __all__ = [
     "EmulatorConfig",
@@ -20,6 +20,7 @@ __all__ = [
     "validate_rsi",
 ]
 
+MAX_STATS_CAPACITY = 1 << 24  # samples per statistic: 18 h at 4 ms, 128 MB
 KNOWN_SEND = ("RIst", "RSol", "AIPos", "ASPos", "EIPos", "ESPos", "Delay")
 KNOWN_RECEIVE = ("Stop", "AK")
 
@@ -158,8 +159,11 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
         raise ConfigError(f"{where} server.switch_interval_s: expected 1e-6..0.005 s")
     if not 0 <= srv.sched_fifo_priority <= 99:
         raise ConfigError(f"{where} server.sched_fifo_priority: expected 0..99")
-    if srv.stats_capacity < 16:
-        raise ConfigError(f"{where} server.stats_capacity: must be >= 16")
+    if not 16 <= srv.stats_capacity <= MAX_STATS_CAPACITY:
+        raise ConfigError(
+            f"{where} server.stats_capacity: expected 16..{MAX_STATS_CAPACITY} samples "
+            f"(8 bytes each, per statistic), got {srv.stats_capacity}"
+        )
     if not 1 <= srv.max_advance_cycles <= pro.timeout_cycles:
         raise ConfigError(
             f"{where} server.max_advance_cycles: expected 1..protocol.timeout_cycles "
@@ -174,6 +178,8 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
     _six(f"{where} emulator.q0_rad", emu.q0_rad)
     if emu.servo_lag_s < 0:
         raise ConfigError(f"{where} emulator.servo_lag_s: must be >= 0")
+    if not 0 <= emu.seed < 2**63:
+        raise ConfigError(f"{where} emulator.seed: expected 0..2**63-1, got {emu.seed}")
     if not 0 <= emu.ipoc_start < 2**62:
         raise ConfigError(f"{where} emulator.ipoc_start: out of range")
     _six(f"{where} emulator.external_axes", emu.external_axes)
@@ -244,21 +250,28 @@ def load_rsi(name_or_path: str | Path = "default") -> RsiConfig:
     return validate_rsi(cfg, f"{path}:")
 
 
-def parse_host_port(text: str, what: str = "address") -> tuple[str, int]:
-    """``HOST:PORT`` (IPv4 literal or ``localhost``) -> (host, port); ValueError names it."""
+def parse_host_port(
+    text: str, what: str = "address", allow_port_zero: bool = True
+) -> tuple[str, int]:
+    """``HOST:PORT`` (IPv4 literal or ``localhost``) -> (host, port); ValueError names it.
+
+    Port 0 (any free port) makes sense to listen on, not to send to: ``allow_port_zero``
+    False for the address of a server."""
+    shown = show(text)
     host, sep, port_s = text.rpartition(":")
     if not sep or not host:
-        raise ValueError(f"{what} {text!r}: expected HOST:PORT, e.g. 127.0.0.1:49152")
+        raise ValueError(f"{what} {shown}: expected HOST:PORT, e.g. 127.0.0.1:49152")
     if host == "localhost":
         host = "127.0.0.1"
     try:
         ipaddress.IPv4Address(host)
     except ValueError:
-        raise ValueError(f"{what} {text!r}: {host!r} is not an IPv4 address") from None
-    try:
-        port = int(port_s)
-    except ValueError:
-        raise ValueError(f"{what} {text!r}: port {port_s!r} is not a number") from None
+        raise ValueError(f"{what} {shown}: {show(host)} is not an IPv4 address") from None
+    if not (port_s.isascii() and port_s.isdigit() and len(port_s) <= 5):
+        raise ValueError(f"{what} {shown}: port {show(port_s)} is not a number 0..65535")
+    port = int(port_s)
     if not 0 <= port <= 65535:
-        raise ValueError(f"{what} {text!r}: port {port} out of range 0..65535")
+        raise ValueError(f"{what} {shown}: port {port} out of range 0..65535")
+    if port == 0 and not allow_port_zero:
+        raise ValueError(f"{what} {shown}: port 0 is not a server's port (1..65535)")
     return host, port
