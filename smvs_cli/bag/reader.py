@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import cut, show
 from ..core.spatial import Array
 from .schema import TOPICS, rotation_from_quaternion
 
@@ -125,7 +126,9 @@ def _open_error(path: Path, exc: BaseException) -> ValueError:
         return ValueError(f"{path}: not an MCAP bag (no MCAP magic at the start)")
     if tail != MCAP_MAGIC:
         hint = f"; it looks truncated (killed run?): try `smvs bag recover {path}`"
-    return ValueError(f"{path}: cannot read the bag: {exc}{hint}")
+    # mcap's EndOfFile has no text: say what it means
+    reason = " ".join(str(exc).split()) or f"the file ends inside a record ({type(exc).__name__})"
+    return ValueError(f"{path}: cannot read the bag: {cut(reason)}{hint}")
 
 
 def _check_file(path: Path) -> None:
@@ -237,21 +240,64 @@ class _FastReader:
         return self._store.deserialize_cdr(raw, msgtype)
 
 
+RUN_TYPE = "smvs_msgs/msg/RunInfo"
+
+
+def _missing_run(reader: Any, path: Path, why: str) -> ValueError:
+    have = sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})
+    missing = [t for t in REQUIRED_TOPICS if t not in {c.topic for c in reader.connections}]
+    miss = f"; missing topics {', '.join(missing)}" if missing else ""
+    return ValueError(
+        f"{path}: not an smvs bag: {why}{miss} (has: {cut(', '.join(have)) or 'no topics'})"
+    )
+
+
+def _check_run_json(path: Path, config: Any, summary: Any) -> None:
+    """The parts of the run record the readers use must have the shapes smvs writes."""
+    where = f"{path}: /smvs/run"
+    if not isinstance(config, dict):
+        raise ValueError(f"{where} config_json: expected a JSON object, got {show(config)}")
+    if not isinstance(summary, dict):
+        raise ValueError(f"{where} summary_json: expected a JSON object, got {show(summary)}")
+    for key in ("task", "law"):
+        if key in config and not isinstance(config[key], dict):
+            raise ValueError(
+                f"{where} config_json: {key!r} must be a JSON object, got {show(config[key])}"
+            )
+    errors = config.get("task", {}).get("errors", {})
+    if not isinstance(errors, dict):
+        raise ValueError(
+            f"{where} config_json: 'task.errors' must be a JSON object, got {show(errors)}"
+        )
+
+
 def _run_record(reader: Any, path: Path) -> dict[str, Any]:
     """The run record: the last /smvs/run message that carries a summary, else the first.
 
     A real-time run writes one at its start (configuration, summary ``{}``) and one at its
-    end (with the summary); a killed run's recovered bag has only the first."""
+    end (with the summary); a killed run's recovered bag has only the first. A bag without
+    one (another tool's) is a ValueError naming what is missing and what the bag has."""
     conns = [c for c in reader.connections if c.topic == "/smvs/run"]
+    if not conns:  # (AnyReader.messages of no connections would read every message)
+        raise _missing_run(reader, path, "no run record")
+    wrong = [c.msgtype for c in conns if c.msgtype != RUN_TYPE]
+    if wrong:
+        raise _missing_run(reader, path, f"/smvs/run is of type {wrong[0]}, not {RUN_TYPE}")
     first: dict[str, Any] = {}
     last_with_summary: dict[str, Any] = {}
     for conn, _, raw in reader.messages(connections=conns):
-        m = reader.deserialize(raw, conn.msgtype)
+        try:
+            m = reader.deserialize(raw, conn.msgtype)
+        except Exception as exc:  # a damaged record: rosbags raises its own types
+            raise ValueError(
+                f"{path}: /smvs/run: cannot decode a record ({type(exc).__name__})"
+            ) from None
         try:
             config = json.loads(m.config_json or "{}")
             summary = json.loads(m.summary_json or "{}")
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: /smvs/run carries invalid JSON: {exc}") from None
+        _check_run_json(path, config, summary)
         rec = {
             "software_version": m.software_version,
             "command_line": m.command_line,
@@ -262,6 +308,8 @@ def _run_record(reader: Any, path: Path) -> dict[str, Any]:
         first = first or rec
         if summary:
             last_with_summary = rec
+    if not first:
+        raise _missing_run(reader, path, "no /smvs/run record (the topic has no messages)")
     return last_with_summary or first
 
 
