@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import CameraConfig, ConfigError
+from ..config import CameraConfig, ConfigError, show
 from ..core.spatial import Array
 
 __all__ = [
@@ -169,7 +169,9 @@ def check_camera(
     for key in ("width_px", "height_px"):
         val = getattr(cfg, key)
         if not 0 < val <= MAX_IMAGE_SIDE_PX:
-            raise ConfigError(f"{w}: {name(key)}: must be in 1..{MAX_IMAGE_SIDE_PX}, got {val}")
+            raise ConfigError(
+                f"{w}: {name(key)}: must be in 1..{MAX_IMAGE_SIDE_PX} px, got {show(val, 40)}"
+            )
     if not (-0.5 <= cfg.u0_px <= cfg.width_px - 0.5 and -0.5 <= cfg.v0_px <= cfg.height_px - 0.5):
         pp = "u0_px/v0_px" if name("u0_px") == "u0_px" else name("u0_px")
         raise ConfigError(
@@ -318,6 +320,17 @@ def _fs_int(path: Path, key: str, node: Any) -> int:
     return int(v)
 
 
+def _size_from_principal_point(path: Path, key: str, kk: str, c: float) -> int:
+    """The image side when ``key`` is missing: 2 c + 1 (the principal point at the centre)."""
+    side = 2.0 * c + 1.0
+    if not 1.0 <= side <= MAX_IMAGE_SIDE_PX:
+        raise ConfigError(
+            f"{path}: {key}: missing, and the principal point {c:.6g} px of {kk} gives no "
+            f"image side in 1..{MAX_IMAGE_SIDE_PX} px"
+        )
+    return round(side)
+
+
 def load_opencv_calibration(path: str | Path, name: str | None = None) -> CameraConfig:
     """Read an OpenCV calibration file (``cv2.FileStorage``) into a ``CameraConfig``."""
     import cv2
@@ -368,9 +381,9 @@ def load_opencv_calibration(path: str | Path, name: str | None = None) -> Camera
         raise ConfigError(f"{path}: {kk}: values must be finite")
     # without image_width/height: the principal point is taken as the image centre
     if width is None:
-        width = round(2 * K[0, 2] + 1)
+        width = _size_from_principal_point(path, wk, kk, K[0, 2])
     if height is None:
-        height = round(2 * K[1, 2] + 1)
+        height = _size_from_principal_point(path, hk, kk, K[1, 2])
     keys = {"width_px": wk, "height_px": hk, "distortion": dk}
     model = "equidistant" if fisheye else "plumb_bob"
     return _intrinsics_from_K(path, kk, K, dist, width, height, name or path.stem, cMe, keys, model)
