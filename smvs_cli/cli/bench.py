@@ -8,7 +8,7 @@ import typer
 
 from ..config import show
 from ..outputs import check_output
-from .checks import check_number
+from .checks import check_number, integer, number
 from .common import user_errors, write_json
 
 MAX_REPEATS = 1000
@@ -16,13 +16,21 @@ MAX_REPEATS = 1000
 
 def bench_cmd(
     what: Annotated[str, typer.Argument(help="What to benchmark: sim or bag.")] = "sim",
-    duration: Annotated[float, typer.Option(help="Simulated seconds per run.")] = 10.0,
-    ts: Annotated[float, typer.Option(help="Sampling time (s).")] = 1e-3,
-    repeats: Annotated[int, typer.Option(help="Runs of each; medians are reported.")] = 3,
+    duration: Annotated[
+        float, typer.Option(help="Simulated seconds per run.", parser=number("--duration"))
+    ] = 10.0,
+    ts: Annotated[float, typer.Option(help="Sampling time (s).", parser=number("--ts"))] = 1e-3,
+    repeats: Annotated[
+        int,
+        typer.Option(help="Runs of each; medians are reported.", parser=integer("--repeats")),
+    ] = 3,
     summary_json: Annotated[str | None, typer.Option(help="JSON to FILE or - (stdout).")] = None,
-    messages: Annotated[int, typer.Option(help="bag: messages to enqueue.")] = 20000,
+    messages: Annotated[
+        int, typer.Option(help="bag: messages to enqueue.", parser=integer("--messages"))
+    ] = 20000,
     rate: Annotated[
-        float | None, typer.Option(help="bag: pace the producer at this rate (Hz).")
+        float | None,
+        typer.Option(help="bag: pace the producer at this rate (Hz).", parser=number("--rate")),
     ] = None,
 ) -> None:
     """sim: single-scenario steps/s and 18-scenario batch scenario-steps/s,
@@ -34,14 +42,14 @@ def bench_cmd(
     with user_errors():
         if what != "sim":
             raise ValueError(f"unknown benchmark {show(what)} (available: sim, bag)")
-        if not 1 <= repeats <= MAX_REPEATS:
-            raise ValueError(f"--repeats: must be in 1..{MAX_REPEATS}, got {repeats}")
         check_number("--ts", ts, low=0.0, low_open=True, high=1.0, unit="s")
         check_number("--duration", duration, low=0.0, low_open=True, high=1e5, unit="s")
         if duration < ts:
             raise ValueError(
                 f"--duration {duration} s is shorter than one sampling time --ts {ts} s"
             )
+        if not 1 <= repeats <= MAX_REPEATS:
+            raise ValueError(f"--repeats: must be in 1..{MAX_REPEATS}, got {repeats}")
         if summary_json is not None and summary_json != "-":
             check_output(summary_json, "--summary-json", True)
         from ..sim.bench import bench_simulator
@@ -63,10 +71,10 @@ def bench_bag_cmd(messages: int, rate: float | None, summary_json: str | None) -
     with user_errors():
         from ..bag.bench import MAX_MESSAGES, bench_bag
 
+        if rate is not None:  # (>= 1 Hz: a slower pace would take hours)
+            check_number("--rate", rate, low=1.0, high=1e7, unit="Hz")
         if not 1 <= messages <= MAX_MESSAGES:
             raise ValueError(f"--messages: must be in 1..{MAX_MESSAGES}, got {messages}")
-        if rate is not None:
-            check_number("--rate", rate, low=0.0, low_open=True, high=1e7, unit="Hz")
         if summary_json is not None and summary_json != "-":
             check_output(summary_json, "--summary-json", True)
         res = bench_bag(messages, rate)

@@ -4,8 +4,14 @@ which ``user_errors()`` reports as one line and exit code 2."""
 from __future__ import annotations
 
 import math
+import re
+from collections.abc import Callable
+from typing import Any
 
-__all__ = ["check_number"]
+from ..config import show
+from .common import fail
+
+__all__ = ["check_number", "integer", "number"]
 
 
 def check_number(
@@ -34,3 +40,39 @@ def check_number(
     if not ok:
         raise ValueError(f"{option}: must be a finite number{rng}, got {value!r}")
     return value
+
+
+# a decimal number, or nan / inf (refused by each command's range check, which names the
+# range); Python's float() also takes "1_0" (read as 10), "infinity", "-nan"
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?inf|nan", re.IGNORECASE)
+_INTEGER = re.compile(r"[+-]?\d{1,30}")
+
+
+def number(option: str) -> Callable[[Any], float]:
+    """A typer ``parser=`` for a decimal number (or nan / inf, left to the range check): other
+    text (``1_0``, ``[/x]``, empty) is one line naming the option and the value, exit 2 (not
+    typer's usage box)."""
+
+    def parse(value: Any) -> float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        text = str(value).strip()
+        if not _NUMBER.fullmatch(text):
+            fail(f"{option}: {show(str(value))} is not a decimal number")
+        return float(text)
+
+    return parse
+
+
+def integer(option: str) -> Callable[[Any], int]:
+    """A typer ``parser=`` for an integer, as :func:`number`."""
+
+    def parse(value: Any) -> int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        text = str(value).strip()
+        if not _INTEGER.fullmatch(text):
+            fail(f"{option}: {show(str(value))} is not an integer")
+        return int(text)
+
+    return parse

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from .checks import check_number
+from .checks import check_number, integer, number
 from .common import err_console, fail, user_errors, with_progress, write_json
 
 app = typer.Typer(
@@ -68,13 +68,29 @@ def _emit(summary: dict[str, Any], dest: str | None, lines: list[str]) -> None:
 def emulate_cmd(
     server: Annotated[str, typer.Option(help="The RSI server's HOST:PORT.")],
     config: ConfigOpt = "default",
-    duration: Annotated[float, typer.Option(help="Run length (s).")] = 10.0,
-    drop: Annotated[float, typer.Option(help="Probability to drop a datagram.")] = 0.0,
-    delay_ms: Annotated[float, typer.Option(help="Delay of a delayed datagram (ms).")] = 0.0,
-    delay_prob: Annotated[float, typer.Option(help="Probability to delay a datagram.")] = 0.0,
-    duplicate: Annotated[float, typer.Option(help="Probability to send a datagram twice.")] = 0.0,
-    reorder: Annotated[float, typer.Option(help="Probability to swap with the next one.")] = 0.0,
-    corrupt: Annotated[float, typer.Option(help="Probability to corrupt a datagram.")] = 0.0,
+    duration: Annotated[
+        float, typer.Option(help="Run length (s).", parser=number("--duration"))
+    ] = 10.0,
+    drop: Annotated[
+        float, typer.Option(help="Probability to drop a datagram.", parser=number("--drop"))
+    ] = 0.0,
+    delay_ms: Annotated[
+        float, typer.Option(help="Delay of a delayed datagram (ms).", parser=number("--delay-ms"))
+    ] = 0.0,
+    delay_prob: Annotated[
+        float, typer.Option(help="Probability to delay a datagram.", parser=number("--delay-prob"))
+    ] = 0.0,
+    duplicate: Annotated[
+        float,
+        typer.Option(help="Probability to send a datagram twice.", parser=number("--duplicate")),
+    ] = 0.0,
+    reorder: Annotated[
+        float,
+        typer.Option(help="Probability to swap with the next one.", parser=number("--reorder")),
+    ] = 0.0,
+    corrupt: Annotated[
+        float, typer.Option(help="Probability to corrupt a datagram.", parser=number("--corrupt"))
+    ] = 0.0,
     summary_json: SummaryOpt = None,
 ) -> None:
     """Emulate a KR C4 talking RSI to SERVER: strict 4 ms clock, Timeout, HOLDON, AXISCORR."""
@@ -131,7 +147,8 @@ def check_cmd(
     ] = None,
     config: ConfigOpt = "default",
     duration: Annotated[
-        float, typer.Option(help="Seconds to run after the first datagram.")
+        float,
+        typer.Option(help="Seconds to run after the first datagram.", parser=number("--duration")),
     ] = 10.0,
     motion: Annotated[
         Motion, typer.Option(help="none: zero correction; sine: small sine on A6.")
@@ -268,10 +285,20 @@ def bench_cmd(
     config: ConfigOpt = "default",
     duration: Annotated[
         float,
-        typer.Option(help="latency: total seconds (both sides); threads: seconds per mode."),
+        typer.Option(
+            help="latency: total seconds (both sides); threads: seconds per mode.",
+            parser=number("--duration"),
+        ),
     ] = 20.0,
-    count: Annotated[int, typer.Option(help="fuzz: number of datagrams.")] = 100_000,
-    blocks: Annotated[int, typer.Option(help="threads: blocks per mode (the order rotates).")] = 3,
+    count: Annotated[
+        int, typer.Option(help="fuzz: number of datagrams.", parser=integer("--count"))
+    ] = 100_000,
+    blocks: Annotated[
+        int,
+        typer.Option(
+            help="threads: blocks per mode (the order rotates).", parser=integer("--blocks")
+        ),
+    ] = 3,
     realtime: Annotated[
         str, typer.Option(help="threads: real-time config of the full run (configs/realtime).")
     ] = "positioning",

@@ -12,7 +12,7 @@ from rich.table import Table
 from ..config import load_robot
 from ..core.robot import RobotModel, fk
 from ..core.spatial import matrix_to_compact
-from .checks import check_number
+from .checks import check_number, number
 from .common import to_json, user_errors
 
 app = typer.Typer(help="The KR6 R900 sixx model: forward kinematics and parameters.")
@@ -21,7 +21,10 @@ app = typer.Typer(help="The KR6 R900 sixx model: forward kinematics and paramete
 @app.command("fk")
 def fk_cmd(
     q: Annotated[
-        list[float], typer.Argument(help="Six joint angles A1..A6 (rad, or deg with --deg).")
+        list[float],
+        typer.Argument(
+            help="Six joint angles A1..A6 (rad, or deg with --deg).", parser=number("Q")
+        ),
     ],
     deg: Annotated[bool, typer.Option("--deg", help="Joint angles are in degrees.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,

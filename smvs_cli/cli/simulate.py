@@ -23,6 +23,7 @@ from ..config import (
     show,
 )
 from ..core.uncertainty import ERROR_KEYS
+from .checks import number
 from .common import user_errors, with_progress, write_json
 
 Controller = Enum("Controller", {c.replace("-", "_"): c for c in CONTROLLERS}, type=str)  # type: ignore[misc]
@@ -118,10 +119,18 @@ def simulate_cmd(
     jacobian: Annotated[
         Jacobian | None, typer.Option(help="Jacobian map M (default from the config).")
     ] = None,
-    ts: Annotated[float | None, typer.Option(help="Sampling time Ts in seconds.")] = None,
-    duration: Annotated[float | None, typer.Option(help="Simulated time in seconds.")] = None,
+    ts: Annotated[
+        float | None, typer.Option(help="Sampling time Ts in seconds.", parser=number("--ts"))
+    ] = None,
+    duration: Annotated[
+        float | None,
+        typer.Option(help="Simulated time in seconds.", parser=number("--duration")),
+    ] = None,
     gain: Annotated[
-        float | None, typer.Option(help="Switching gain u+ (default: per Jacobian map).")
+        float | None,
+        typer.Option(
+            help="Switching gain u+ (default: per Jacobian map).", parser=number("--gain")
+        ),
     ] = None,
     error: Annotated[
         list[str] | None,

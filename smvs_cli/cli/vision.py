@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .checks import check_number
+from .checks import check_number, integer, number
 from .common import to_json, user_errors, with_progress
 
 app = typer.Typer(help="Synthetic camera, dot tracking and pose estimation (OpenCV).")
@@ -30,16 +30,26 @@ def render_cmd(
         typer.Option(
             "--target-pose",
             help="Target pose in the camera frame, compact notation X Y Z A B C (m, rad).",
+            parser=number("--target-pose"),
         ),
     ],
     out: Annotated[Path, typer.Option("--out", help="Output image (.png, ...).")],
     camera: CameraOpt = "webcam",
     target: TargetOpt = "screen_square",
-    noise: Annotated[float, typer.Option(help="Pixel noise sigma, grey levels.")] = 0.0,
-    seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
-    blur: Annotated[float, typer.Option(help="Gaussian blur sigma, px.")] = 0.0,
-    gain: Annotated[float, typer.Option(help="Brightness gain (I' = gain I + offset).")] = 1.0,
-    offset: Annotated[float, typer.Option(help="Brightness offset, grey levels.")] = 0.0,
+    noise: Annotated[
+        float, typer.Option(help="Pixel noise sigma, grey levels.", parser=number("--noise"))
+    ] = 0.0,
+    seed: Annotated[int | None, typer.Option(help="Noise seed.", parser=integer("--seed"))] = None,
+    blur: Annotated[
+        float, typer.Option(help="Gaussian blur sigma, px.", parser=number("--blur"))
+    ] = 0.0,
+    gain: Annotated[
+        float,
+        typer.Option(help="Brightness gain (I' = gain I + offset).", parser=number("--gain")),
+    ] = 1.0,
+    offset: Annotated[
+        float, typer.Option(help="Brightness offset, grey levels.", parser=number("--offset"))
+    ] = 0.0,
 ) -> None:
     """Render what the camera sees of the target at a pose; write an 8-bit grayscale image.
 
@@ -70,10 +80,18 @@ def detect_cmd(
     target: TargetOpt = "screen_square",
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON (a list of frames).")] = False,
     max_frames: Annotated[
-        int | None, typer.Option(help="At most this many frames per source (webcam: 30).")
+        int | None,
+        typer.Option(
+            help="At most this many frames per source (webcam: 30).",
+            parser=integer("--max-frames"),
+        ),
     ] = None,
     max_reproj: Annotated[
-        float, typer.Option(help="Reprojection error above which a pose is a loss, px.")
+        float,
+        typer.Option(
+            help="Reprojection error above which a pose is a loss, px.",
+            parser=number("--max-reproj"),
+        ),
     ] = 0.5,
 ) -> None:
     """Detect the target: per frame the dots, the pose, the reprojection error, ok / lost.
