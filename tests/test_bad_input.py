@@ -1,0 +1,397 @@
+"""Every command survives bad input: one line on stderr naming the option or ``file: key`` and
+the value, exit code 2, no traceback, and the files in the folder byte-identical afterwards.
+
+Each case was reproduced by a user from an empty folder (a traceback, a resource bomb, exit 0
+with nonsense out, or a message that did not name the problem)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from smvs_cli.cli.main import app
+
+runner = CliRunner()
+
+RENDER = ("vision", "render", "--target-pose", "0", "0", "0.5", "0", "0", "0")
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
+
+
+def refused(folder: Path, *args: object, needles: tuple[str, ...] = ()) -> str:
+    """Run ``smvs ARGS`` in ``folder``; assert one line, exit 2, no traceback, ``needles`` in
+    the line, and every file of the folder byte-identical afterwards. Returns the line."""
+    before = snapshot(folder)
+    res = runner.invoke(app, [str(a) for a in args])
+    out = res.output
+    assert res.exit_code == 2, out
+    assert "Traceback" not in out, out
+    assert res.exception is None or isinstance(res.exception, SystemExit), out
+    lines = out.strip().splitlines()
+    assert len(lines) == 1, out
+    assert lines[0].startswith("error: "), out
+    for n in needles:
+        assert n in lines[0], out
+    assert snapshot(folder) == before
+    return lines[0]
+
+
+@pytest.fixture
+def here(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """An empty folder, the working directory of the test."""
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+# ----------------------------------------------------------------------------- config YAML
+
+
+def test_task_yaml_with_non_string_keys(here: Path) -> None:
+    (here / "t.yaml").write_text("1: x\nzzz: y\n")
+    refused(here, "simulate", "positioning", "--config", "t.yaml", needles=("t.yaml", "key 1"))
+
+
+ALIAS_BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{n}: &{n} [{', '.join([f'*{p}'] * 9)}]\n" for p, n in zip("abcdefgh", "bcdefghi", strict=True)
+)
+
+
+@pytest.mark.parametrize(
+    ("args", "name"),
+    [
+        (("simulate", "positioning", "--config"), "task.yaml"),
+        (("robot", "info", "--robot"), "robot.yaml"),
+        (("hil", "krc-files", "--out", "krc", "--config"), "rsi.yaml"),
+        ((*RENDER, "--out", "x.png", "--camera"), "camera.yaml"),
+    ],
+)
+def test_yaml_aliases_are_refused_in_every_config(here: Path, args: tuple, name: str) -> None:
+    """A 1.4 KB file of 8 nested aliases expands to 9**9 strings (1.4 GB): refused before."""
+    (here / name).write_text(ALIAS_BOMB)
+    assert len(ALIAS_BOMB) < 1500
+    refused(here, *args, name, needles=(name, "alias"))
+
+
+def test_a_single_alias_is_refused_too(here: Path) -> None:
+    (here / "t.yaml").write_text("a: &x 1\nb: *x\n")
+    refused(here, "simulate", "positioning", "--config", "t.yaml", needles=("t.yaml", "*x"))
+
+
+@pytest.mark.parametrize(
+    ("args", "name"),
+    [
+        (("simulate", "positioning", "--config"), "bin.yaml"),
+        (("robot", "info", "--robot"), "x.mcap"),
+        ((*RENDER, "--out", "y.png", "--camera"), "x.png"),
+    ],
+)
+def test_a_binary_file_as_config_names_the_file(here: Path, args: tuple, name: str) -> None:
+    (here / name).write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe" + bytes(range(256)))
+    line = refused(here, *args, name, needles=(name, "UTF-8"))
+    assert "codec" not in line
+
+
+def test_deeply_nested_yaml_is_one_line(here: Path) -> None:
+    (here / "t.yaml").write_text("a: " + "[" * 5000 + "]" * 5000 + "\n")
+    refused(here, "simulate", "positioning", "--config", "t.yaml", needles=("t.yaml", "nested"))
+
+
+@pytest.mark.parametrize(
+    ("value", "needle"),
+    [(".nan", "finite"), (".inf", "finite"), ("1" + "0" * 400, "finite"), ("abc", "number")],
+)
+def test_every_float_from_yaml_is_finite(here: Path, value: str, needle: str) -> None:
+    from smvs_cli.config import config_dir
+
+    text = (config_dir() / "tasks" / "positioning.yaml").read_text()
+    lines = [f"ts_s: {value}" if ln.startswith("ts_s:") else ln for ln in text.splitlines()]
+    (here / "t.yaml").write_text("\n".join(lines) + "\n")
+    line = refused(
+        here, "simulate", "positioning", "--config", "t.yaml", needles=("t.yaml", "ts_s", needle)
+    )
+    assert len(line) < 320  # the 401-digit value is cut
+
+
+def test_rsi_stats_capacity_is_bounded(here: Path) -> None:
+    (here / "rsi.yaml").write_text("server:\n  stats_capacity: 1000000000000\n")
+    refused(
+        here,
+        "hil",
+        "check",
+        "--config",
+        "rsi.yaml",
+        "--duration",
+        "0.1",
+        needles=("rsi.yaml", "server.stats_capacity", "1000000000000"),
+    )
+
+
+# ----------------------------------------------------------------------------- camera files
+
+CV_K = "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {} ]\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "needles"),
+    [
+        (
+            "name: big\nfx_px: 100\nfy_px: 100\nu0_px: 50\nv0_px: 50\n"
+            "width_px: 100000\nheight_px: 100000\n",
+            ("width_px", "100000"),
+        ),
+        (  # above the new bound of 10000 px a side (the old one was 16384)
+            "name: big\nfx_px: 100\nfy_px: 100\nu0_px: 50\nv0_px: 50\n"
+            "width_px: 12000\nheight_px: 480\n",
+            ("width_px", "12000"),
+        ),
+        (
+            "%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n   rows: 2\n   cols: 3\n   dt: d\n"
+            "   data: [ 1., 0., 320., 0., 1., 240. ]\n",
+            ("camera_matrix", "2x3"),
+        ),
+        (
+            "%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+            "   data: [ 1., 0., 320., 0., 1.,",
+            ("not a readable OpenCV calibration file",),
+        ),
+        (
+            "%YAML:1.0\n---\nimage_width: .nan\n" + CV_K.format("500,0,320,0,500,240,0,0,1"),
+            ("image_width", "nan"),
+        ),
+        (
+            "%YAML:1.0\n---\nimage_width: abc\n" + CV_K.format("500,0,320,0,500,240,0,0,1"),
+            ("image_width", "'abc'"),
+        ),
+        (  # no image_width: the principal point gives it
+            "%YAML:1.0\n---\n" + CV_K.format("500,0,1e300,0,500,240,0,0,1"),
+            ("image_width", "principal point"),
+        ),
+    ],
+)
+def test_bad_camera_files(here: Path, text: str, needles: tuple[str, ...]) -> None:
+    (here / "cam.yaml").write_text(text)
+    line = refused(here, *RENDER, "--out", "x.png", "--camera", "cam.yaml", needles=needles)
+    assert "cam.yaml" in line and "cannot convert" not in line and len(line) < 400
+
+
+# ----------------------------------------------------------------------------- options
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "1e400", "-inf"])
+def test_robot_fk_refuses_non_finite_angles(here: Path, value: str) -> None:
+    refused(here, "robot", "fk", "--", value, 0, 0, 0, 0, 0, needles=("A1",))
+
+
+def test_robot_fk_refuses_1_0_and_markup(here: Path) -> None:
+    refused(here, "robot", "fk", "1_0", 0, 0, 0, 0, 0, needles=("'1_0'",))
+    refused(here, "robot", "fk", "0", "[/x]", 0, 0, 0, 0, needles=("'[/x]'",))
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("--blur", "1e6"),  # std::bad_alloc from OpenCV
+        ("--blur", "nan"),
+        ("--noise", "nan"),
+        ("--noise", "-1"),
+        ("--gain", "inf"),
+        ("--offset", "nan"),
+    ],
+)
+def test_render_degradations(here: Path, option: str, value: str) -> None:
+    refused(here, *RENDER, "--out", "x.png", option, value, needles=(option,))
+
+
+def test_render_target_pose_nan_names_the_option(here: Path) -> None:
+    line = refused(
+        here,
+        "vision",
+        "render",
+        "--target-pose",
+        "nan",
+        "0",
+        "0.5",
+        "0",
+        "0",
+        "0",
+        "--out",
+        "x.png",
+        needles=("--target-pose", "nan"),
+    )
+    assert "cannot convert" not in line
+
+
+@pytest.fixture(scope="module")
+def rendered_png(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("img") / "a.png"
+    res = runner.invoke(app, [*RENDER, "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+@pytest.mark.parametrize(
+    ("option", "value"), [("--max-reproj", "nan"), ("--max-reproj", "-1"), ("--max-frames", "-1")]
+)
+def test_detect_options(here: Path, rendered_png: Path, option: str, value: str) -> None:
+    shutil.copy(rendered_png, here / "a.png")
+    assert runner.invoke(app, ["vision", "detect", "a.png"]).exit_code == 0  # the image is fine
+    refused(here, "vision", "detect", "a.png", option, value, needles=(option,))
+
+
+def _png_header(width: int, height: int, idat: bytes = b"") -> bytes:
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+
+
+def test_detect_reads_the_image_size_from_the_header_before_decoding(here: Path) -> None:
+    """A 20000 x 20000 px PNG (389 KB of compressed zeros) took 850 MB to decode before the
+    size check: the header says it does not match the camera (640 x 480)."""
+    co = zlib.compressobj(9)
+    row = b"\0" * 20001
+    idat = b"".join(co.compress(row) for _ in range(20000)) + co.flush()
+    (here / "huge.png").write_bytes(_png_header(20000, 20000, idat))
+    assert (here / "huge.png").stat().st_size < 500_000
+    refused(here, "vision", "detect", "huge.png", needles=("huge.png", "20000x20000", "header"))
+    (here / "dir").mkdir()
+    shutil.move(here / "huge.png", here / "dir" / "huge.png")
+    refused(here, "vision", "detect", "dir", needles=("huge.png", "20000x20000", "header"))
+
+
+def test_image_header_sizes_agree_with_opencv(tmp_path: Path) -> None:
+    import cv2
+
+    from smvs_cli.vision.imageheader import image_size
+
+    img = np.zeros((37, 53), np.uint8)
+    for ext in ("png", "jpg", "bmp", "pgm", "webp", "tif"):
+        p = tmp_path / f"a.{ext}"
+        assert cv2.imwrite(str(p), img)
+        assert image_size(p) == (53, 37), ext
+        assert cv2.imread(str(p), cv2.IMREAD_UNCHANGED).shape[:2] == (37, 53)
+    (tmp_path / "junk.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    assert image_size(tmp_path / "junk.png") is None
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "-1", "0"])
+def test_hil_check_duration(here: Path, value: str) -> None:
+    line = refused(here, "hil", "check", "--duration", value, needles=("--duration",))
+    assert "convert" not in line
+
+
+def test_hil_emulate_server_port_zero(here: Path) -> None:
+    refused(
+        here,
+        "hil",
+        "emulate",
+        "--server",
+        "127.0.0.1:0",
+        "--duration",
+        "0.1",
+        needles=("--server", "port 0"),
+    )
+
+
+def test_bench_sim_ts_inf(here: Path) -> None:
+    refused(here, "bench", "sim", "--ts", "inf", needles=("--ts",))
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "0"])
+def test_bench_bag_rate(here: Path, value: str) -> None:
+    refused(here, "bench", "bag", "--messages", "10", "--rate", value, needles=("--rate",))
+
+
+@pytest.mark.parametrize("item", ["mde=nan", "mre=inf", "qe=nan", "ce=1_0", "ce=", "te=[/x]"])
+def test_simulate_error_values(here: Path, item: str) -> None:
+    refused(here, "simulate", "positioning", "--duration", "0.01", "--error", item, needles=(item,))
+
+
+def test_simulate_gain_inf(here: Path) -> None:
+    refused(here, "simulate", "positioning", "--gain", "inf", needles=("--gain",))
+
+
+# ----------------------------------------------------------------------------- bags
+
+
+def _write_foreign_bag(path: Path) -> None:
+    """A bag made by another tool: rosbags' own writer, std_msgs/String on /chatter."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    String = store.types["std_msgs/msg/String"]
+    d = path.parent / "rosbags_out"
+    with Writer(d, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection("/chatter", String.__msgtype__, typestore=store)
+        for i in range(3):
+            w.write(c, i * 1000, store.serialize_cdr(String(data=f"hi {i}"), String.__msgtype__))
+    shutil.move(next(d.glob("*.mcap")), path)
+    shutil.rmtree(d)
+
+
+def _write_joints_bag(path: Path) -> None:
+    from smvs_cli.bag import schema
+    from smvs_cli.bag.writer import BagWriter
+
+    with BagWriter(path) as w:
+        ch = w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        for k in range(3):
+            w.put(ch, k * 1000, schema.joint_state(k * 1000, np.zeros(6), np.zeros(6)))
+
+
+def _write_run_bag(path: Path, config: object) -> None:
+    from smvs_cli.bag import schema
+    from smvs_cli.bag.writer import BagWriter
+
+    with BagWriter(path) as w:
+        ch = w.add_topic("/smvs/run", "smvs_msgs/msg/RunInfo")
+        w.put(ch, 0, schema.run_info(0, "0", "smvs x", "x", json.dumps(config), "{}"))
+
+
+def test_bag_info_on_another_tools_bag(here: Path) -> None:
+    _write_foreign_bag(here / "other.mcap")
+    refused(
+        here,
+        "bag",
+        "info",
+        "other.mcap",
+        needles=("other.mcap", "/smvs/run", "/chatter", "std_msgs/msg/String"),
+    )
+
+
+def test_bag_info_on_a_bag_with_only_joint_states(here: Path) -> None:
+    _write_joints_bag(here / "j.mcap")
+    refused(here, "bag", "info", "j.mcap", needles=("j.mcap", "/smvs/run", "/servo/state"))
+
+
+@pytest.mark.parametrize(("config", "needle"), [({"task": 5}, "'task'"), ([1, 2], "config_json")])
+def test_bag_info_on_a_crafted_run_record(here: Path, config: object, needle: str) -> None:
+    _write_run_bag(here / "r.mcap", config)
+    refused(here, "bag", "info", "r.mcap", needles=("r.mcap", "/smvs/run", needle))
+
+
+def test_a_truncated_bag_has_a_reason(here: Path) -> None:
+    from smvs_cli.bag.reader import read_bag
+
+    _write_joints_bag(here / "j.mcap")
+    data = (here / "j.mcap").read_bytes()
+    for n in (8, 9, 17, 25):
+        (here / "t.mcap").write_bytes(data[:n])
+        with pytest.raises(ValueError, match=r"cannot read the bag: \S") as exc:
+            read_bag(here / "t.mcap")
+        assert "cannot read the bag: ;" not in str(exc.value)
