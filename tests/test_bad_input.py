@@ -7,13 +7,18 @@ with nonsense out, or a message that did not name the problem)."""
 from __future__ import annotations
 
 import json
+import math
+import re
 import shutil
 import struct
+import tempfile
 import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
@@ -395,3 +400,322 @@ def test_a_truncated_bag_has_a_reason(here: Path) -> None:
         with pytest.raises(ValueError, match=r"cannot read the bag: \S") as exc:
             read_bag(here / "t.mcap")
         assert "cannot read the bag: ;" not in str(exc.value)
+
+
+# ----------------------------------------------------------------------------- property test
+#
+# Generated bad values (NaN, inf, negative, zero, huge, rich markup, empty, Python-only number
+# spellings) for the numeric and text options of robot fk, vision render, bench bag, bench sim,
+# simulate and hil emulate --server, and generated bad YAML as --config. Each command either
+# refuses with exactly one line (exit 2) that names the generated option, or, for a value that
+# is valid, goes on: then it is stopped by a second option that is always refused and checked
+# later (so no simulation, emulator or render really runs), and the line names that one.
+# robot fk runs for real (it is fast): exit 0 only for six finite angles.
+
+SPECIAL = [
+    "nan",
+    "NaN",
+    "-nan",
+    "inf",
+    "-inf",
+    "+inf",
+    "infinity",
+    "1e400",
+    "-1e400",
+    "1e308",
+    "-1e308",
+    "1e30",
+    "-1",
+    "-0.5",
+    "0",
+    "-0",
+    "0.0",
+    "1e-300",
+    "[/x]",
+    "[red]x[/]",
+    "[bold]",
+    "",
+    " ",
+    "1_0",
+    "0x10",
+    "1,5",
+    "1.5.2",
+    "--",
+    "\u0663",  # an Arabic-Indic digit: str.isdigit() says yes
+    "\u221e",
+]
+values = st.one_of(
+    st.sampled_from(SPECIAL),
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.floats(min_value=-1e6, max_value=1e6).map(lambda v: f"{v:g}"),
+    st.integers(min_value=-(10**30), max_value=10**30).map(str),
+    st.text(max_size=6),
+)
+STRICT = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+PROPS = settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+
+
+def number_of(text: str) -> float | None:
+    """The oracle: a finite decimal number, or None (NaN, inf, 1_0, markup, empty...)."""
+    t = text.strip()
+    if not STRICT.fullmatch(t):
+        return None
+    v = float(t)
+    return v if math.isfinite(v) else None
+
+
+def one_line(folder: Path, args: list[str]) -> tuple[int, str]:
+    before = snapshot(folder)
+    res = runner.invoke(app, args)
+    assert "Traceback" not in res.output, res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.output
+    assert res.exit_code in (0, 2), res.output
+    assert snapshot(folder) == before, args
+    if res.exit_code == 2:
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: "), res.output
+        return 2, lines[0]
+    return 0, res.output
+
+
+@pytest.fixture
+def folder():
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d)
+        (p / "keep.yaml").write_text("precious: 1\n")
+        yield p
+
+
+@PROPS
+@given(index=st.integers(0, 5), value=values)
+def test_property_robot_fk(folder: Path, index: int, value: str) -> None:
+    q = ["0"] * 6
+    q[index] = value
+    code, out = one_line(folder, ["robot", "fk", "--", *q])
+    if number_of(value) is None:
+        assert code == 2 and "error: Q" in out, out
+    else:
+        assert code == 0 and len(out.split()) == 6, out
+
+
+RENDER_RANGES = {
+    "--noise": (0.0, 1e4),
+    "--blur": (0.0, 100.0),
+    "--gain": (-1e4, 1e4),
+    "--offset": (-1e4, 1e4),
+}
+
+
+@PROPS
+@given(option=st.sampled_from(sorted(RENDER_RANGES)), value=values)
+def test_property_vision_render_options(folder: Path, option: str, value: str) -> None:
+    out = str(folder / "x.png")
+    args = ["vision", "render", "--target-pose", "nan", "0", "0.5", "0", "0", "0"]
+    code, line = one_line(folder, [*args, "--out", out, option, value])
+    lo, hi = RENDER_RANGES[option]
+    v = number_of(value)
+    assert code == 2
+    if v is not None and lo <= v <= hi:
+        assert line.startswith("error: --target-pose X:"), line  # the value was taken
+    else:
+        assert line.startswith(f"error: {option}:"), line
+
+
+@PROPS
+@given(index=st.integers(0, 5), value=values)
+def test_property_vision_render_pose(folder: Path, index: int, value: str) -> None:
+    pose = ["0", "0", "0.5", "0", "0", "0"]
+    pose[index] = value
+    args = ["vision", "render", "--target-pose", *pose, "--out", str(folder / "x.png")]
+    code, line = one_line(folder, [*args, "--camera", str(folder / "nosuch.yaml")])
+    v = number_of(value)
+    assert code == 2
+    if v is not None and abs(v) <= 1e3:
+        assert "nosuch.yaml" in line, line
+    else:
+        assert line.startswith("error: --target-pose"), line
+
+
+@PROPS
+@given(value=values)
+def test_property_bench_bag_rate(folder: Path, value: str) -> None:
+    code, line = one_line(folder, ["bench", "bag", "--rate", value, "--messages", "0"])
+    v = number_of(value)
+    assert code == 2
+    if v is not None and 1.0 <= v <= 1e7:
+        assert line.startswith("error: --messages:"), line
+    else:
+        assert line.startswith("error: --rate:"), line
+
+
+@PROPS
+@given(option=st.sampled_from(["--ts", "--duration"]), value=values)
+def test_property_bench_sim(folder: Path, option: str, value: str) -> None:
+    fixed = {"--ts": "0.001", "--duration": "0.002"}
+    fixed[option] = value
+    args = ["bench", "sim", "--ts", fixed["--ts"], "--duration", fixed["--duration"]]
+    code, line = one_line(folder, [*args, "--repeats", "0"])
+    v = number_of(value)
+    high = 1.0 if option == "--ts" else 1e5
+    assert code == 2
+    if v is None or not 0 < v <= high:
+        assert line.startswith(f"error: {option}:"), line
+    elif float(fixed["--duration"]) < float(fixed["--ts"]):
+        assert "shorter than one sampling time" in line, line
+    else:
+        assert line.startswith("error: --repeats:"), line
+
+
+@PROPS
+@given(option=st.sampled_from(["--ts", "--duration", "--gain"]), value=values)
+def test_property_simulate_options(folder: Path, option: str, value: str) -> None:
+    args = ["simulate", "positioning", option, value, "--error", "ce=x"]
+    code, line = one_line(folder, args)
+    v = number_of(value)
+    assert code == 2
+    if v is not None and v > 0:
+        assert line.startswith("error: --error"), line  # taken; stopped by the bad --error
+    else:
+        assert line.startswith(f"error: {option}:"), line
+
+
+ERROR_BOUNDS = {"ce": 10, "te": 10, "dhe": 10, "je": 10, "mde": 1.0, "mre": math.pi, "qe": math.pi}
+
+
+@PROPS
+@given(key=st.sampled_from(sorted(ERROR_BOUNDS)), value=values)
+def test_property_simulate_error(folder: Path, key: str, value: str) -> None:
+    # --duration 0.0005 is shorter than Ts = 1 ms: refused after every other check
+    args = ["simulate", "positioning", "--duration", "0.0005", "--error", f"{key}={value}"]
+    code, line = one_line(folder, args)
+    v = number_of(value)
+    bound = ERROR_BOUNDS[key]
+    ok = v is not None and (-1 < v < bound if bound == 10 else abs(v) <= bound)
+    assert code == 2
+    if ok:
+        assert "shorter than one sampling time" in line, line
+    else:
+        assert line.startswith("error: --error"), line
+
+
+def valid_server(text: str) -> bool:
+    import ipaddress
+
+    host, sep, port = text.rpartition(":")
+    host = "127.0.0.1" if host == "localhost" else host
+    try:
+        ipaddress.IPv4Address(host)
+    except ValueError:
+        return False
+    return bool(sep) and port.isascii() and port.isdigit() and 1 <= int(port) <= 65535
+
+
+servers = st.one_of(
+    st.sampled_from(
+        [
+            "127.0.0.1:0",
+            "127.0.0.1:65536",
+            "127.0.0.1:-1",
+            "127.0.0.1:+5",
+            "127.0.0.1: 5",
+            "127.0.0.1:1_0",
+            "127.0.0.1:\u0663",
+            "localhost:49152",
+            "[/x]:1",
+            "::1:5",
+            "256.1.1.1:5",
+            ":",
+            "",
+        ]
+    ),
+    st.builds(lambda h, p: f"{h}:{p}", st.sampled_from(["127.0.0.1", "10.0.0.1", "x"]), values),
+    st.text(max_size=12),
+)
+
+
+@PROPS
+@given(server=servers)
+def test_property_hil_emulate_server(folder: Path, server: str) -> None:
+    code, line = one_line(folder, ["hil", "emulate", "--server", server, "--drop", "2"])
+    assert code == 2
+    if valid_server(server):
+        assert line.startswith("error: --drop:"), line  # taken; stopped by --drop
+    else:
+        assert line.startswith("error: --server"), line
+
+
+scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(min_value=-(10**400), max_value=10**400),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from(["[/x]", "", "abc", "1_0", ".nan"]),
+)
+yaml_values = st.recursive(
+    scalars,
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner, max_size=3)
+    ),
+    max_leaves=6,
+)
+
+
+def _task_text() -> str:
+    from smvs_cli.config import config_dir
+
+    return (config_dir() / "tasks" / "positioning.yaml").read_text()
+
+
+def _camera_text() -> str:
+    from smvs_cli.config import config_dir
+
+    return (config_dir() / "camera" / "webcam.yaml").read_text()
+
+
+@st.composite
+def bad_yaml(draw: st.DrawFn, shipped: str = "task") -> bytes:
+    import yaml
+
+    kind = draw(st.sampled_from(["mutated", "mutated", "mapping", "text", "bytes", "alias"]))
+    if kind == "mutated":  # the shipped config with one top-level value replaced
+        data = yaml.safe_load(_task_text() if shipped == "task" else _camera_text())
+        data[draw(st.sampled_from(sorted(data)))] = draw(yaml_values)
+        return yaml.safe_dump(data).encode()
+    if kind == "mapping":
+        keys = st.one_of(st.text(max_size=5), st.integers(), st.booleans(), st.floats(), st.none())
+        return yaml.safe_dump(draw(st.dictionaries(keys, yaml_values, max_size=4))).encode()
+    if kind == "text":
+        return draw(st.text(max_size=60)).encode()
+    if kind == "bytes":
+        return draw(st.binary(max_size=60))
+    n = draw(st.integers(1, 4))
+    return ("a: &a [1, 2]\n" + "".join(f"k{i}: *a\n" for i in range(n))).encode()
+
+
+@PROPS
+@given(text=bad_yaml())
+def test_property_config_yaml(folder: Path, text: bytes) -> None:
+    cfg = folder / "t.yaml"
+    cfg.write_bytes(text)
+    code, line = one_line(
+        folder, ["simulate", "positioning", "--config", str(cfg), "--error", "ce=x"]
+    )
+    assert code == 2
+    assert "t.yaml" in line or line.startswith("error: --error"), line
+    code, out = one_line(folder, ["robot", "info", "--robot", str(cfg)])
+    assert code == 0 or "t.yaml" in out, out
+    cfg.unlink()
+
+
+@PROPS
+@given(text=bad_yaml("camera"))
+def test_property_camera_yaml(folder: Path, text: bytes) -> None:
+    cfg = folder / "cam.yaml"
+    cfg.write_bytes(text)
+    args = ["vision", "detect", str(folder / "nosuch.png"), "--camera", str(cfg)]
+    code, line = one_line(folder, args)
+    assert code == 2
+    assert "cam.yaml" in line or "nosuch.png: no such image file" in line, line
+    cfg.unlink()

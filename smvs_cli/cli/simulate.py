@@ -18,6 +18,7 @@ from ..config import (
     JACOBIANS,
     ErrorsConfig,
     TaskConfig,
+    check_errors,
     load_task,
     replace_task,
     show,
@@ -62,7 +63,7 @@ def parse_errors(items: list[str] | None, base: ErrorsConfig) -> ErrorsConfig:
                 f"--error {show(item)}: value {show(val)} is not a finite decimal number"
             )
         values[key] = number
-    return ErrorsConfig(**values)
+    return check_errors(ErrorsConfig(**values), "--error ")
 
 
 def build_task(

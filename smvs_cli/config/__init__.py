@@ -27,6 +27,7 @@ __all__ = [
     "TargetConfig",
     "TaskConfig",
     "TrajectoryConfig",
+    "check_errors",
     "config_dir",
     "cut",
     "data_dir",
@@ -397,6 +398,22 @@ def load_target(name_or_path: str | Path = "sim_square") -> TargetConfig:
     return cfg
 
 
+def check_errors(errors: ErrorsConfig, where: str) -> ErrorsConfig:
+    """The modeling errors' ranges; ``where`` prefixes the key in messages (``file: errors.``,
+    ``--error ``)."""
+    for key in ("ce", "te", "dhe", "je"):
+        val = getattr(errors, key)
+        if not -1.0 < val < 10.0:  # (also False for NaN)
+            raise ConfigError(f"{where}{key}: relative error out of range -1..10, got {val}")
+    for key, bound, unit in (("mde", 1.0, "m"), ("mre", math.pi, "rad"), ("qe", math.pi, "rad")):
+        val = getattr(errors, key)
+        if not abs(val) <= bound:  # (also False for NaN)
+            raise ConfigError(
+                f"{where}{key}: must be a finite number within +-{bound:.4g} {unit}, got {val}"
+            )
+    return errors
+
+
 def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
     """Check the values of a task config (names, signs, lengths)."""
     if cfg.task not in TASKS:
@@ -444,19 +461,7 @@ def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
         )
     _check_len(f"{where} q0_rad", cfg.q0_rad, 6)
     _check_len(f"{where} cstar_M_o", cfg.cstar_M_o, 6)
-    for key in ("ce", "te", "dhe", "je"):
-        val = getattr(cfg.errors, key)
-        if not -1.0 < val < 10.0:  # (also False for NaN)
-            raise ConfigError(
-                f"{where} errors.{key}: relative error out of range -1..10, got {val}"
-            )
-    for key, bound, unit in (("mde", 1.0, "m"), ("mre", math.pi, "rad"), ("qe", math.pi, "rad")):
-        val = getattr(cfg.errors, key)
-        if not abs(val) <= bound:  # (also False for NaN)
-            raise ConfigError(
-                f"{where} errors.{key}: must be a finite number within +-{bound:.4g} {unit}, "
-                f"got {val}"
-            )
+    check_errors(cfg.errors, f"{where} errors.")
     tr = cfg.trajectory
     if tr.kind == "static" and (tr.pose is None) == (tr.desired_camera_pose is None):
         raise ConfigError(
