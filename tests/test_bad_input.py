@@ -237,6 +237,19 @@ def test_render_target_pose_nan_names_the_option(here: Path) -> None:
     assert "cannot convert" not in line
 
 
+@pytest.mark.parametrize("seed", ["-1", str(2**64)])
+def test_render_seed_names_the_option(here: Path, seed: str) -> None:
+    refused(here, *RENDER, "--out", "x.png", "--seed", seed, needles=("--seed",))
+
+
+@pytest.mark.parametrize(
+    ("option", "value"), [("--frames", "100000000000"), ("--frames", "x"), ("--repeats", "0")]
+)
+def test_vision_bench_sizes(here: Path, option: str, value: str) -> None:
+    """--frames 1e11 asked numpy for 745 GiB of frame times before anything else."""
+    refused(here, "vision", "bench", option, value, needles=(option,))
+
+
 @pytest.fixture(scope="module")
 def rendered_png(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("img") / "a.png"

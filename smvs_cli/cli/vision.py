@@ -7,10 +7,13 @@ from typing import Annotated
 
 import typer
 
+from ..config import show
 from .checks import check_number, integer, number
 from .common import to_json, user_errors, with_progress
 
 app = typer.Typer(help="Synthetic camera, dot tracking and pose estimation (OpenCV).")
+
+MAX_BENCH_FRAMES = 2000
 
 CameraOpt = Annotated[
     str,
@@ -59,6 +62,8 @@ def render_cmd(
     from ..vision.render import MAX_BLUR_PX, MAX_GAIN, MAX_NOISE, MAX_OFFSET, RenderOptions
 
     with user_errors():
+        if seed is not None and not 0 <= seed < 2**63:
+            raise ValueError(f"--seed: must be in 0..2**63-1, got {show(seed, 40)}")
         check_number("--noise", noise, low=0.0, high=MAX_NOISE, unit="grey levels")
         check_number("--blur", blur, low=0.0, high=MAX_BLUR_PX, unit="px")
         check_number("--gain", gain, low=-MAX_GAIN, high=MAX_GAIN)
@@ -127,8 +132,13 @@ def _format_row(row: dict[str, object]) -> str:
 
 @app.command("bench")
 def bench_cmd(
-    frames: Annotated[int, typer.Option(help="Rendered frames (Sec 11 circle, 100 ms).")] = 100,
-    repeats: Annotated[int, typer.Option(help="Timed passes over the frames.")] = 5,
+    frames: Annotated[
+        int,
+        typer.Option(help="Rendered frames (Sec 11 circle, 100 ms).", parser=integer("--frames")),
+    ] = 100,
+    repeats: Annotated[
+        int, typer.Option(help="Timed passes over the frames.", parser=integer("--repeats"))
+    ] = 5,
     camera: CameraOpt = "webcam",
     target: TargetOpt = "screen_square",
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
@@ -140,6 +150,11 @@ def bench_cmd(
     from ..vision.camera import load_intrinsics
 
     with user_errors():
+        # the frames are rendered and kept in memory before the timed passes
+        if not 2 <= frames <= MAX_BENCH_FRAMES:
+            raise ValueError(f"--frames: must be in 2..{MAX_BENCH_FRAMES}, got {frames}")
+        if not 1 <= repeats <= 1000:
+            raise ValueError(f"--repeats: must be in 1..1000, got {repeats}")
         cam, tgt = load_intrinsics(camera), load_target(target)
         prog, update = with_progress(progress and not as_json, "vision bench", 2 * repeats)
         if prog is not None:
