@@ -142,6 +142,23 @@ def test_rsi_stats_capacity_is_bounded(here: Path) -> None:
     )
 
 
+@pytest.mark.parametrize(
+    ("text", "needles"),
+    [
+        ("network:\n  bind_host: '[/x]'\n", ("network.bind_host", "'[/x]'")),
+        ("emulator:\n  q0_rad: [1.0e+308, 0, 0, 0, 0, 0]\n", ("emulator.q0_rad[0]",)),
+        ("emulator:\n  seed: -1\n", ("emulator.seed",)),
+        ("krc:\n  pc_ip: " + "x" * 500 + "\n", ("krc.pc_ip", "...")),
+    ],
+)
+def test_rsi_config_values(here: Path, text: str, needles: tuple[str, ...]) -> None:
+    (here / "rsi.yaml").write_text(text)
+    line = refused(
+        here, "hil", "krc-files", "--config", "rsi.yaml", "--out", "krc", needles=needles
+    )
+    assert len(line) < 330  # the 500-character value is cut
+
+
 # ----------------------------------------------------------------------------- camera files
 
 CV_K = "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {} ]\n"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
+import math
 from pathlib import Path
 
 from ..config import ConfigError, from_mapping, load_yaml, resolve_config_path, show
@@ -111,9 +112,17 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
     net, pro, srv, emu, krc = cfg.network, cfg.protocol, cfg.server, cfg.emulator, cfg.krc
     if not 0 <= net.bind_port <= 65535:
         raise ConfigError(f"{where} network.bind_port: not a UDP port: {net.bind_port}")
+    try:
+        ipaddress.IPv4Address(net.bind_host)
+    except ValueError:
+        raise ConfigError(
+            f"{where} network.bind_host: not an IPv4 address: {show(net.bind_host)}"
+        ) from None
     _check_controller_host(where, net)
     if not pro.sentype or not pro.sentype.isidentifier():
-        raise ConfigError(f"{where} protocol.sentype: must be a plain name, got {pro.sentype!r}")
+        raise ConfigError(
+            f"{where} protocol.sentype: must be a plain name, got {show(pro.sentype)}"
+        )
     if not 0.001 <= pro.cycle_s <= 0.1:
         raise ConfigError(f"{where} protocol.cycle_s: expected 0.001..0.1 s, got {pro.cycle_s}")
     if abs(pro.cycle_s * 1000 - round(pro.cycle_s * 1000)) > 1e-9:
@@ -127,7 +136,8 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
     for name in pro.send:
         if name not in KNOWN_SEND:
             raise ConfigError(
-                f"{where} protocol.send: unknown element {name!r} (one of {', '.join(KNOWN_SEND)})"
+                f"{where} protocol.send: unknown element {show(name)} "
+                f"(one of {', '.join(KNOWN_SEND)})"
             )
     for key in ("send", "receive"):
         names = getattr(pro, key)
@@ -139,7 +149,7 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
     for name in pro.receive:
         if name not in KNOWN_RECEIVE:
             raise ConfigError(
-                f"{where} protocol.receive: unknown element {name!r} "
+                f"{where} protocol.receive: unknown element {show(name)} "
                 f"(one of {', '.join(KNOWN_RECEIVE)})"
             )
     if "AK" not in pro.receive:
@@ -176,6 +186,9 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
     if not 2 <= srv.resync_cycles <= 50:
         raise ConfigError(f"{where} server.resync_cycles: expected 2..50, got {srv.resync_cycles}")
     _six(f"{where} emulator.q0_rad", emu.q0_rad)
+    for i, v in enumerate(emu.q0_rad):
+        if not abs(v) <= 2 * math.pi:  # (also False for NaN)
+            raise ConfigError(f"{where} emulator.q0_rad[{i}]: must be within +-2 pi rad, got {v}")
     if emu.servo_lag_s < 0:
         raise ConfigError(f"{where} emulator.servo_lag_s: must be >= 0")
     if not 0 <= emu.seed < 2**63:
@@ -191,7 +204,7 @@ def validate_rsi(cfg: RsiConfig, where: str) -> RsiConfig:
             ipaddress.ip_address(getattr(krc, key))
         except ValueError:
             bad = getattr(krc, key)
-            raise ConfigError(f"{where} krc.{key}: not an IP address: {bad!r}") from None
+            raise ConfigError(f"{where} krc.{key}: not an IP address: {show(bad)}") from None
     if not krc.program_name.isidentifier() or len(krc.program_name) > 24:
         raise ConfigError(f"{where} krc.program_name: must be a KRL name (<= 24 chars)")
     if not 1 <= krc.ptp_velocity_percent <= 100:
@@ -230,7 +243,7 @@ def _check_controller_host(where: str, net: NetworkConfig) -> None:
         ctrl = ipaddress.IPv4Address(host)
     except ValueError:
         raise ConfigError(
-            f"{where} network.controller_host: not an IPv4 address or 'any': {host!r}"
+            f"{where} network.controller_host: not an IPv4 address or 'any': {show(host)}"
         ) from None
     try:
         bind = ipaddress.ip_address(net.bind_host)
