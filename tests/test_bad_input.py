@@ -128,6 +128,47 @@ def test_every_float_from_yaml_is_finite(here: Path, value: str, needle: str) ->
     assert len(line) < 320  # the 401-digit value is cut
 
 
+def _shipped(kind: str, name: str) -> dict:
+    import yaml
+
+    from smvs_cli.config import config_dir
+
+    return yaml.safe_load((config_dir() / kind / f"{name}.yaml").read_text())
+
+
+def test_robot_dh_values_are_bounded(here: Path) -> None:
+    """d_m of 1e308 m made fk print nan with overflow warnings, exit 0."""
+    import yaml
+
+    data = _shipped("robot", "kr6r900sixx")
+    data["dh"]["d_m"] = [1e308] * 6
+    (here / "r.yaml").write_text(yaml.safe_dump(data))
+    refused(here, "robot", "fk", 0, 0, 0, 0, 0, 0, "--robot", "r.yaml", needles=("dh.d_m[0]",))
+
+
+@pytest.mark.parametrize(
+    ("key", "value"), [("dot_diameter_m", 1e300), ("screen_size_m", []), ("points_m", [])]
+)
+def test_target_values_are_checked(here: Path, key: str, value: object) -> None:
+    """A dot of 1e300 m was an OverflowError, an empty screen size an IndexError."""
+    import yaml
+
+    data = _shipped("target", "screen_square")
+    data[key] = value
+    (here / "t.yaml").write_text(yaml.safe_dump(data))
+    refused(here, *RENDER, "--out", "x.png", "--target", "t.yaml", needles=("t.yaml", key))
+
+
+def test_task_names_in_messages_are_cut(here: Path) -> None:
+    import yaml
+
+    data = _shipped("tasks", "positioning")
+    data["controller"] = "x" * 1000
+    (here / "t.yaml").write_text(yaml.safe_dump(data))
+    line = refused(here, "simulate", "positioning", "--config", "t.yaml", needles=("controller",))
+    assert len(line) < 400
+
+
 def test_rsi_stats_capacity_is_bounded(here: Path) -> None:
     (here / "rsi.yaml").write_text("server:\n  stats_capacity: 1000000000000\n")
     refused(

@@ -368,7 +368,36 @@ def load_robot(name_or_path: str | Path = "kr6r900sixx") -> RobotConfig:
         _check_len(f"{path}: dh.{fld.name}", getattr(cfg.dh, fld.name), 6)
     for fld in dataclasses.fields(LimitsConfig):
         _check_len(f"{path}: limits.{fld.name}", getattr(cfg.limits, fld.name), 6)
+    # a robot arm: lengths within 10 m, angles within 2 pi, limits ordered and positive
+    for key, bound, unit in (
+        ("d_m", 10.0, "m"),
+        ("a_m", 10.0, "m"),
+        ("alpha_rad", 2 * math.pi, "rad"),
+        ("offset_rad", 2 * math.pi, "rad"),
+    ):
+        _check_within(f"{path}: dh.{key}", getattr(cfg.dh, key), bound, unit)
+    _check_within(f"{path}: base_height_m", (cfg.base_height_m,), 10.0, "m")
+    lim = cfg.limits
+    _check_within(f"{path}: limits.q_min_deg", lim.q_min_deg, 720.0, "deg")
+    _check_within(f"{path}: limits.q_max_deg", lim.q_max_deg, 720.0, "deg")
+    for i in range(6):
+        if not lim.q_min_deg[i] < lim.q_max_deg[i]:
+            raise ConfigError(
+                f"{path}: limits: A{i + 1} q_min_deg {lim.q_min_deg[i]} is not below q_max_deg "
+                f"{lim.q_max_deg[i]}"
+            )
+    for key in ("qd_max_deg_s", "qdd_max_deg_s2"):
+        for i, v in enumerate(getattr(lim, key)):
+            if not 0 < v <= 1e5:
+                raise ConfigError(f"{path}: limits.{key}[{i}]: expected 0 < value <= 1e5, got {v}")
     return cfg
+
+
+def _check_within(where: str, values: tuple[float, ...], bound: float, unit: str) -> None:
+    for i, v in enumerate(values):
+        if not abs(v) <= bound:
+            idx = f"[{i}]" if len(values) > 1 else ""
+            raise ConfigError(f"{where}{idx}: must be within +-{bound:.4g} {unit}, got {v}")
 
 
 def load_camera(name_or_path: str | Path = "sim") -> CameraConfig:
@@ -393,8 +422,19 @@ def load_camera(name_or_path: str | Path = "sim") -> CameraConfig:
 def load_target(name_or_path: str | Path = "sim_square") -> TargetConfig:
     path = resolve_config_path(name_or_path, "target")
     cfg = from_mapping(TargetConfig, load_yaml(path), f"{path}:")
+    if not 4 <= len(cfg.points_m) <= 100:
+        raise ConfigError(f"{path}: points_m: expected 4..100 points, got {len(cfg.points_m)}")
     for i, p in enumerate(cfg.points_m):
         _check_len(f"{path}: points_m[{i}]", p, 3)
+        _check_within(f"{path}: points_m[{i}]", p, 100.0, "m")
+    if not 0 < cfg.dot_diameter_m <= 10.0:
+        raise ConfigError(
+            f"{path}: dot_diameter_m: expected 0 < value <= 10 m, got {cfg.dot_diameter_m}"
+        )
+    _check_len(f"{path}: screen_size_m", cfg.screen_size_m, 2)
+    for i, v in enumerate(cfg.screen_size_m):
+        if not 0 < v <= 100.0:
+            raise ConfigError(f"{path}: screen_size_m[{i}]: expected 0 < value <= 100 m, got {v}")
     return cfg
 
 
@@ -417,20 +457,22 @@ def check_errors(errors: ErrorsConfig, where: str) -> ErrorsConfig:
 def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
     """Check the values of a task config (names, signs, lengths)."""
     if cfg.task not in TASKS:
-        raise ConfigError(f"{where} task: unknown task {cfg.task!r} (one of {', '.join(TASKS)})")
+        raise ConfigError(
+            f"{where} task: unknown task {show(cfg.task)} (one of {', '.join(TASKS)})"
+        )
     if cfg.controller not in CONTROLLERS:
         raise ConfigError(
-            f"{where} controller: unknown controller {cfg.controller!r} "
+            f"{where} controller: unknown controller {show(cfg.controller)} "
             f"(one of {', '.join(CONTROLLERS)})"
         )
     if cfg.jacobian not in JACOBIANS:
         raise ConfigError(
-            f"{where} jacobian: unknown Jacobian map {cfg.jacobian!r} "
+            f"{where} jacobian: unknown Jacobian map {show(cfg.jacobian)} "
             f"(one of {', '.join(JACOBIANS)})"
         )
     if cfg.trajectory.kind not in TRAJECTORIES:
         raise ConfigError(
-            f"{where} trajectory.kind: unknown trajectory {cfg.trajectory.kind!r} "
+            f"{where} trajectory.kind: unknown trajectory {show(cfg.trajectory.kind)} "
             f"(one of {', '.join(TRAJECTORIES)})"
         )
     if not cfg.ts_s > 0:
@@ -448,16 +490,16 @@ def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
         raise ConfigError(f"{where} gains.kj1: must be > 0, got {cfg.gains.kj1}")
     for k, v in cfg.u_plus.items():
         if k not in JACOBIANS:
-            raise ConfigError(f"{where} u_plus: unknown Jacobian map {k!r}")
+            raise ConfigError(f"{where} u_plus: unknown Jacobian map {show(k)}")
         if not v > 0:
             raise ConfigError(f"{where} u_plus.{k}: switching gain must be > 0, got {v}")
     if cfg.ce_level not in CE_LEVELS:
         raise ConfigError(
-            f"{where} ce_level: must be one of {', '.join(CE_LEVELS)}, got {cfg.ce_level!r}"
+            f"{where} ce_level: must be one of {', '.join(CE_LEVELS)}, got {show(cfg.ce_level)}"
         )
     if cfg.initial_state not in ("rest", "sliding"):
         raise ConfigError(
-            f"{where} initial_state: must be 'rest' or 'sliding', got {cfg.initial_state!r}"
+            f"{where} initial_state: must be 'rest' or 'sliding', got {show(cfg.initial_state)}"
         )
     _check_len(f"{where} q0_rad", cfg.q0_rad, 6)
     _check_len(f"{where} cstar_M_o", cfg.cstar_M_o, 6)
@@ -472,6 +514,19 @@ def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
         val = getattr(tr, key)
         if val is not None:
             _check_len(f"{where} trajectory.{key}", val, 6)
+            _check_within(f"{where} trajectory.{key}", val, 1e3, "(m, rad)")
+    _check_within(f"{where} q0_rad", cfg.q0_rad, 2 * math.pi, "rad")
+    _check_within(f"{where} cstar_M_o", cfg.cstar_M_o, 1e3, "(m, rad)")
+    for key, high, unit in (
+        ("radius_m", 100.0, "m"),
+        ("omega_rad_s", 100.0, "rad/s"),
+        ("alpha_rad_s2", 1e4, "rad/s^2"),
+    ):
+        val = getattr(tr, key)
+        if not 0 < val <= high:
+            raise ConfigError(
+                f"{where} trajectory.{key}: expected 0 < value <= {high:g} {unit}, got {val}"
+            )
     return cfg
 
 
