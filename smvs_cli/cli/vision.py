@@ -7,9 +7,13 @@ from typing import Annotated
 
 import typer
 
+from ..config import show
+from .checks import check_number, integer, number
 from .common import to_json, user_errors, with_progress
 
 app = typer.Typer(help="Synthetic camera, dot tracking and pose estimation (OpenCV).")
+
+MAX_BENCH_FRAMES = 2000
 
 CameraOpt = Annotated[
     str,
@@ -29,25 +33,41 @@ def render_cmd(
         typer.Option(
             "--target-pose",
             help="Target pose in the camera frame, compact notation X Y Z A B C (m, rad).",
+            parser=number("--target-pose"),
         ),
     ],
     out: Annotated[Path, typer.Option("--out", help="Output image (.png, ...).")],
     camera: CameraOpt = "webcam",
     target: TargetOpt = "screen_square",
-    noise: Annotated[float, typer.Option(help="Pixel noise sigma, grey levels.")] = 0.0,
-    seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
-    blur: Annotated[float, typer.Option(help="Gaussian blur sigma, px.")] = 0.0,
-    gain: Annotated[float, typer.Option(help="Brightness gain (I' = gain I + offset).")] = 1.0,
-    offset: Annotated[float, typer.Option(help="Brightness offset, grey levels.")] = 0.0,
+    noise: Annotated[
+        float, typer.Option(help="Pixel noise sigma, grey levels.", parser=number("--noise"))
+    ] = 0.0,
+    seed: Annotated[int | None, typer.Option(help="Noise seed.", parser=integer("--seed"))] = None,
+    blur: Annotated[
+        float, typer.Option(help="Gaussian blur sigma, px.", parser=number("--blur"))
+    ] = 0.0,
+    gain: Annotated[
+        float,
+        typer.Option(help="Brightness gain (I' = gain I + offset).", parser=number("--gain")),
+    ] = 1.0,
+    offset: Annotated[
+        float, typer.Option(help="Brightness offset, grey levels.", parser=number("--offset"))
+    ] = 0.0,
 ) -> None:
     """Render what the camera sees of the target at a pose; write an 8-bit grayscale image.
 
     Negative values need no `--`: `--target-pose 0 0 0.5 -0.2 0 0` works.
     """
     from ..vision.api import render_to_file
-    from ..vision.render import RenderOptions
+    from ..vision.render import MAX_BLUR_PX, MAX_GAIN, MAX_NOISE, MAX_OFFSET, RenderOptions
 
     with user_errors():
+        if seed is not None and not 0 <= seed < 2**63:
+            raise ValueError(f"--seed: must be in 0..2**63-1, got {show(seed, 40)}")
+        check_number("--noise", noise, low=0.0, high=MAX_NOISE, unit="grey levels")
+        check_number("--blur", blur, low=0.0, high=MAX_BLUR_PX, unit="px")
+        check_number("--gain", gain, low=-MAX_GAIN, high=MAX_GAIN)
+        check_number("--offset", offset, low=-MAX_OFFSET, high=MAX_OFFSET, unit="grey levels")
         opts = RenderOptions(noise_sigma=noise, blur_sigma_px=blur, gain=gain, offset=offset)
         path = render_to_file(target_pose, out, camera, target, opts, seed)
     typer.echo(str(path))
@@ -65,10 +85,18 @@ def detect_cmd(
     target: TargetOpt = "screen_square",
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON (a list of frames).")] = False,
     max_frames: Annotated[
-        int | None, typer.Option(help="At most this many frames per source (webcam: 30).")
+        int | None,
+        typer.Option(
+            help="At most this many frames per source (webcam: 30).",
+            parser=integer("--max-frames"),
+        ),
     ] = None,
     max_reproj: Annotated[
-        float, typer.Option(help="Reprojection error above which a pose is a loss, px.")
+        float,
+        typer.Option(
+            help="Reprojection error above which a pose is a loss, px.",
+            parser=number("--max-reproj"),
+        ),
     ] = 0.5,
 ) -> None:
     """Detect the target: per frame the dots, the pose, the reprojection error, ok / lost.
@@ -81,6 +109,9 @@ def detect_cmd(
 
     rows = []
     with user_errors():
+        if max_frames is not None and max_frames < 1:
+            raise ValueError(f"--max-frames: must be >= 1, got {max_frames}")
+        check_number("--max-reproj", max_reproj, low=0.0, low_open=True, unit="px")
         for row in detect_sources(sources, camera, target, max_frames, max_reproj):
             if as_json:
                 rows.append(row)
@@ -101,8 +132,13 @@ def _format_row(row: dict[str, object]) -> str:
 
 @app.command("bench")
 def bench_cmd(
-    frames: Annotated[int, typer.Option(help="Rendered frames (Sec 11 circle, 100 ms).")] = 100,
-    repeats: Annotated[int, typer.Option(help="Timed passes over the frames.")] = 5,
+    frames: Annotated[
+        int,
+        typer.Option(help="Rendered frames (Sec 11 circle, 100 ms).", parser=integer("--frames")),
+    ] = 100,
+    repeats: Annotated[
+        int, typer.Option(help="Timed passes over the frames.", parser=integer("--repeats"))
+    ] = 5,
     camera: CameraOpt = "webcam",
     target: TargetOpt = "screen_square",
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
@@ -114,6 +150,11 @@ def bench_cmd(
     from ..vision.camera import load_intrinsics
 
     with user_errors():
+        # the frames are rendered and kept in memory before the timed passes
+        if not 2 <= frames <= MAX_BENCH_FRAMES:
+            raise ValueError(f"--frames: must be in 2..{MAX_BENCH_FRAMES}, got {frames}")
+        if not 1 <= repeats <= 1000:
+            raise ValueError(f"--repeats: must be in 1..1000, got {repeats}")
         cam, tgt = load_intrinsics(camera), load_target(target)
         prog, update = with_progress(progress and not as_json, "vision bench", 2 * repeats)
         if prog is not None:

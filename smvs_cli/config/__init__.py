@@ -27,7 +27,9 @@ __all__ = [
     "TargetConfig",
     "TaskConfig",
     "TrajectoryConfig",
+    "check_errors",
     "config_dir",
+    "cut",
     "data_dir",
     "from_mapping",
     "load_camera",
@@ -36,6 +38,7 @@ __all__ = [
     "load_task",
     "load_yaml",
     "resolve_config_path",
+    "show",
 ]
 
 
@@ -215,18 +218,71 @@ def resolve_config_path(name_or_path: str | Path, kind: str) -> Path:
     return shipped
 
 
+MAX_CONFIG_BYTES = 4 << 20  # a config file is a few KB; a bigger one is not a config
+
+
+class _NoAliasLoader(yaml.SafeLoader):
+    """SafeLoader that refuses aliases (``*name``): a few hundred bytes of nested aliases
+    expand to gigabytes (the "billion laughs"); no config needs them."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None,
+                None,
+                f"alias *{event.anchor} refused: no aliases in a config file",
+                event.start_mark,
+            )
+        return super().compose_node(parent, index)
+
+
+def cut(text: str, limit: int = 200) -> str:
+    """``text`` cut to about ``limit`` characters, for error messages."""
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def show(value: Any, limit: int = 200) -> str:
+    """``repr(value)`` cut to about ``limit`` characters, for error messages."""
+    return cut(repr(value), limit)
+
+
 def load_yaml(path: Path) -> dict[str, Any]:
+    """A YAML file whose top level is a mapping with string keys; ConfigError names the file."""
     try:
-        text = path.read_text()
+        if path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(
+                f"{path}: {path.stat().st_size} bytes, larger than a config file can be "
+                f"({MAX_CONFIG_BYTES} bytes)"
+            )
+        raw = path.read_bytes()
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{path}: not a text (UTF-8) YAML file (byte {exc.start} is {raw[exc.start]:#04x})"
+        ) from None
+    if "\0" in text:
+        raise ConfigError(f"{path}: not a text YAML file (it contains NUL bytes)")
+    try:
+        data = yaml.load(text, Loader=_NoAliasLoader)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}".replace("\n", " ")) from None
+        msg = " ".join(str(exc).replace('in "<unicode string>", ', "").split())
+        raise ConfigError(f"{path}: not valid YAML: {cut(msg, 300)}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid YAML: nested too deeply") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
+    _check_keys(data, f"{path}:")
     return data
+
+
+def _check_keys(data: dict[Any, Any], where: str) -> None:
+    for k in data:
+        if not isinstance(k, str):
+            raise ConfigError(f"{where} key {show(k)}: keys must be strings")
 
 
 T = TypeVar("T")
@@ -243,34 +299,38 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
         return _convert(args[0], value, where)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+            raise ConfigError(f"{where}: expected a mapping, got {show(value)}")
         return from_mapping(typing.cast(type, tp), value, where)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        if not math.isfinite(float(value)):
-            raise ConfigError(f"{where}: must be finite, got {value!r}")
-        return float(value)
+            raise ConfigError(f"{where}: expected a number, got {show(value)}")
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond the float range
+            number = math.inf
+        if not math.isfinite(number):
+            raise ConfigError(f"{where}: must be finite, got {show(value)}")
+        return number
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+            raise ConfigError(f"{where}: expected an integer, got {show(value)}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{where}: expected true or false, got {show(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
+            raise ConfigError(f"{where}: expected a string, got {show(value)}")
         return value
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            raise ConfigError(f"{where}: expected a list, got {show(value)}")
         inner = get_args(tp)[0]
         return tuple(_convert(inner, v, f"{where}[{i}]") for i, v in enumerate(value))
     if origin is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+            raise ConfigError(f"{where}: expected a mapping, got {show(value)}")
         kt, vt = get_args(tp)
         return {_convert(kt, k, where): _convert(vt, v, f"{where}.{k}") for k, v in value.items()}
     raise ConfigError(f"{where}: unsupported type {tp!r}")  # pragma: no cover
@@ -280,10 +340,11 @@ def from_mapping(cls: type[T], data: dict[str, Any], where: str) -> T:
     """Build the frozen dataclass ``cls`` from ``data``; ``where`` prefixes error messages."""
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    _check_keys(data, where)
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(
-            f"{where}: unknown key {unknown[0]!r} (expected one of: {', '.join(fields)})"
+            f"{where}: unknown key {show(unknown[0])} (expected one of: {', '.join(fields)})"
         )
     kwargs = {}
     for name, f in fields.items():
@@ -307,7 +368,36 @@ def load_robot(name_or_path: str | Path = "kr6r900sixx") -> RobotConfig:
         _check_len(f"{path}: dh.{fld.name}", getattr(cfg.dh, fld.name), 6)
     for fld in dataclasses.fields(LimitsConfig):
         _check_len(f"{path}: limits.{fld.name}", getattr(cfg.limits, fld.name), 6)
+    # a robot arm: lengths within 10 m, angles within 2 pi, limits ordered and positive
+    for key, bound, unit in (
+        ("d_m", 10.0, "m"),
+        ("a_m", 10.0, "m"),
+        ("alpha_rad", 2 * math.pi, "rad"),
+        ("offset_rad", 2 * math.pi, "rad"),
+    ):
+        _check_within(f"{path}: dh.{key}", getattr(cfg.dh, key), bound, unit)
+    _check_within(f"{path}: base_height_m", (cfg.base_height_m,), 10.0, "m")
+    lim = cfg.limits
+    _check_within(f"{path}: limits.q_min_deg", lim.q_min_deg, 720.0, "deg")
+    _check_within(f"{path}: limits.q_max_deg", lim.q_max_deg, 720.0, "deg")
+    for i in range(6):
+        if not lim.q_min_deg[i] < lim.q_max_deg[i]:
+            raise ConfigError(
+                f"{path}: limits: A{i + 1} q_min_deg {lim.q_min_deg[i]} is not below q_max_deg "
+                f"{lim.q_max_deg[i]}"
+            )
+    for key in ("qd_max_deg_s", "qdd_max_deg_s2"):
+        for i, v in enumerate(getattr(lim, key)):
+            if not 0 < v <= 1e5:
+                raise ConfigError(f"{path}: limits.{key}[{i}]: expected 0 < value <= 1e5, got {v}")
     return cfg
+
+
+def _check_within(where: str, values: tuple[float, ...], bound: float, unit: str) -> None:
+    for i, v in enumerate(values):
+        if not abs(v) <= bound:
+            idx = f"[{i}]" if len(values) > 1 else ""
+            raise ConfigError(f"{where}{idx}: must be within +-{bound:.4g} {unit}, got {v}")
 
 
 def load_camera(name_or_path: str | Path = "sim") -> CameraConfig:
@@ -332,28 +422,57 @@ def load_camera(name_or_path: str | Path = "sim") -> CameraConfig:
 def load_target(name_or_path: str | Path = "sim_square") -> TargetConfig:
     path = resolve_config_path(name_or_path, "target")
     cfg = from_mapping(TargetConfig, load_yaml(path), f"{path}:")
+    if not 4 <= len(cfg.points_m) <= 100:
+        raise ConfigError(f"{path}: points_m: expected 4..100 points, got {len(cfg.points_m)}")
     for i, p in enumerate(cfg.points_m):
         _check_len(f"{path}: points_m[{i}]", p, 3)
+        _check_within(f"{path}: points_m[{i}]", p, 100.0, "m")
+    if not 0 < cfg.dot_diameter_m <= 10.0:
+        raise ConfigError(
+            f"{path}: dot_diameter_m: expected 0 < value <= 10 m, got {cfg.dot_diameter_m}"
+        )
+    _check_len(f"{path}: screen_size_m", cfg.screen_size_m, 2)
+    for i, v in enumerate(cfg.screen_size_m):
+        if not 0 < v <= 100.0:
+            raise ConfigError(f"{path}: screen_size_m[{i}]: expected 0 < value <= 100 m, got {v}")
     return cfg
+
+
+def check_errors(errors: ErrorsConfig, where: str) -> ErrorsConfig:
+    """The modeling errors' ranges; ``where`` prefixes the key in messages (``file: errors.``,
+    ``--error ``)."""
+    for key in ("ce", "te", "dhe", "je"):
+        val = getattr(errors, key)
+        if not -1.0 < val < 10.0:  # (also False for NaN)
+            raise ConfigError(f"{where}{key}: relative error out of range -1..10, got {val}")
+    for key, bound, unit in (("mde", 1.0, "m"), ("mre", math.pi, "rad"), ("qe", math.pi, "rad")):
+        val = getattr(errors, key)
+        if not abs(val) <= bound:  # (also False for NaN)
+            raise ConfigError(
+                f"{where}{key}: must be a finite number within +-{bound:.4g} {unit}, got {val}"
+            )
+    return errors
 
 
 def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
     """Check the values of a task config (names, signs, lengths)."""
     if cfg.task not in TASKS:
-        raise ConfigError(f"{where} task: unknown task {cfg.task!r} (one of {', '.join(TASKS)})")
+        raise ConfigError(
+            f"{where} task: unknown task {show(cfg.task)} (one of {', '.join(TASKS)})"
+        )
     if cfg.controller not in CONTROLLERS:
         raise ConfigError(
-            f"{where} controller: unknown controller {cfg.controller!r} "
+            f"{where} controller: unknown controller {show(cfg.controller)} "
             f"(one of {', '.join(CONTROLLERS)})"
         )
     if cfg.jacobian not in JACOBIANS:
         raise ConfigError(
-            f"{where} jacobian: unknown Jacobian map {cfg.jacobian!r} "
+            f"{where} jacobian: unknown Jacobian map {show(cfg.jacobian)} "
             f"(one of {', '.join(JACOBIANS)})"
         )
     if cfg.trajectory.kind not in TRAJECTORIES:
         raise ConfigError(
-            f"{where} trajectory.kind: unknown trajectory {cfg.trajectory.kind!r} "
+            f"{where} trajectory.kind: unknown trajectory {show(cfg.trajectory.kind)} "
             f"(one of {', '.join(TRAJECTORIES)})"
         )
     if not cfg.ts_s > 0:
@@ -371,23 +490,20 @@ def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
         raise ConfigError(f"{where} gains.kj1: must be > 0, got {cfg.gains.kj1}")
     for k, v in cfg.u_plus.items():
         if k not in JACOBIANS:
-            raise ConfigError(f"{where} u_plus: unknown Jacobian map {k!r}")
+            raise ConfigError(f"{where} u_plus: unknown Jacobian map {show(k)}")
         if not v > 0:
             raise ConfigError(f"{where} u_plus.{k}: switching gain must be > 0, got {v}")
     if cfg.ce_level not in CE_LEVELS:
         raise ConfigError(
-            f"{where} ce_level: must be one of {', '.join(CE_LEVELS)}, got {cfg.ce_level!r}"
+            f"{where} ce_level: must be one of {', '.join(CE_LEVELS)}, got {show(cfg.ce_level)}"
         )
     if cfg.initial_state not in ("rest", "sliding"):
         raise ConfigError(
-            f"{where} initial_state: must be 'rest' or 'sliding', got {cfg.initial_state!r}"
+            f"{where} initial_state: must be 'rest' or 'sliding', got {show(cfg.initial_state)}"
         )
     _check_len(f"{where} q0_rad", cfg.q0_rad, 6)
     _check_len(f"{where} cstar_M_o", cfg.cstar_M_o, 6)
-    for key in ("ce", "te", "dhe", "je"):
-        val = getattr(cfg.errors, key)
-        if not -1.0 < val < 10.0:
-            raise ConfigError(f"{where} errors.{key}: relative error out of range, got {val}")
+    check_errors(cfg.errors, f"{where} errors.")
     tr = cfg.trajectory
     if tr.kind == "static" and (tr.pose is None) == (tr.desired_camera_pose is None):
         raise ConfigError(
@@ -398,6 +514,19 @@ def validate_task(cfg: TaskConfig, where: str) -> TaskConfig:
         val = getattr(tr, key)
         if val is not None:
             _check_len(f"{where} trajectory.{key}", val, 6)
+            _check_within(f"{where} trajectory.{key}", val, 1e3, "(m, rad)")
+    _check_within(f"{where} q0_rad", cfg.q0_rad, 2 * math.pi, "rad")
+    _check_within(f"{where} cstar_M_o", cfg.cstar_M_o, 1e3, "(m, rad)")
+    for key, high, unit in (
+        ("radius_m", 100.0, "m"),
+        ("omega_rad_s", 100.0, "rad/s"),
+        ("alpha_rad_s2", 1e4, "rad/s^2"),
+    ):
+        val = getattr(tr, key)
+        if not 0 < val <= high:
+            raise ConfigError(
+                f"{where} trajectory.{key}: expected 0 < value <= {high:g} {unit}, got {val}"
+            )
     return cfg
 
 
