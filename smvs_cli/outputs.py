@@ -17,6 +17,8 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
+from .errors import InputError
+
 __all__ = ["OutputExistsError", "atomic_path", "check_output", "write_bytes_atomic"]
 
 
@@ -34,7 +36,7 @@ def check_output(
     if p.is_dir():
         raise IsADirectoryError(f"{what} {p}: is a folder, expected a file name")
     if suffix is not None and p.suffix.lower() != suffix:
-        raise ValueError(f"{what} {p}: expected a {suffix} file")
+        raise InputError(f"{what} {p}: expected a {suffix} file")
     if p.exists() and not force:
         raise OutputExistsError(f"{what} {p}: exists; pass --force to replace it")
     parent = p.parent if str(p.parent) else Path(".")

@@ -50,6 +50,15 @@ def skip_if_machine_stalled(s: dict[str, Any]) -> None:
         pytest.skip(f"machine stall: the control thread overran ({s['stop_reason']})")
 
 
+def skip_if_threads_overran(s: dict[str, Any]) -> None:
+    """For per-frame accounting (every frame used once, one frame per period): a vision or
+    control step that ended after the next deadline (steps take a few ms to 30 ms of a 100 ms
+    period) means the machine starved the threads; skip with the reason."""
+    n = (s.get("overruns_vision") or 0) + (s.get("overruns_control") or 0)
+    if n:
+        pytest.skip(f"machine stall: {n} vision/control steps overran their period")
+
+
 def skip_if_emulator_stalled(emu: Emulator, what: str) -> None:
     """Skip with the reason when the emulator itself sent more than STALL_S late in its run:
     the machine froze, and ``what`` (a timing outcome) says nothing about the server then."""

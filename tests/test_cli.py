@@ -130,3 +130,22 @@ def test_user_text_is_never_read_as_markup(args, named):
     res = run(*args)
     assert res.exit_code == 2 and "Traceback" not in res.output
     assert named in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_a_bug_is_not_reported_as_bad_input(monkeypatch):
+    # a numpy-style ValueError from inside the code is a bug: traceback and exit 1, never the
+    # one-line exit 2 of bad input (which only InputError and OSError on a path get)
+    import smvs_cli.cli.robot as robot_mod
+
+    def broken(*args, **kwargs):
+        raise ValueError("operands could not be broadcast together with shapes (6,) (5,)")
+
+    monkeypatch.setattr(robot_mod, "fk", broken)
+    res = run("robot", "fk", "--", "0", "0", "0", "0", "0", "0")
+    assert res.exit_code == 1 and isinstance(res.exception, ValueError)
+    assert "error:" not in res.output
+
+
+def test_bad_input_is_an_input_error_with_exit_2():
+    res = run("simulate", "tracking", "--ts", "-1")
+    assert res.exit_code == 2 and "--ts" in res.output and "Traceback" not in res.output

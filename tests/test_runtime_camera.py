@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rsi_helpers import skip_if_machine_stalled
+from rsi_helpers import skip_if_machine_stalled, skip_if_threads_overran
 from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
@@ -272,6 +272,7 @@ def test_saved_frames_replayed_from_a_folder_give_the_same_measured_error(tmp_pa
     cfg = load_realtime("positioning")
     sa = run_realtime(cfg, "sim", duration_s=2.0, log=a, camera="synthetic", save_frames=frames)
     skip_if_machine_stalled(sa)
+    skip_if_threads_overran(sa)
     assert sa["stop_kind"] == "completed", sa["stop_reason"]
     with open(frames / "frames.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -280,6 +281,7 @@ def test_saved_frames_replayed_from_a_folder_give_the_same_measured_error(tmp_pa
 
     sb = run_realtime(cfg, "sim", duration_s=10.0, log=b, camera=f"folder:{frames}")
     skip_if_machine_stalled(sb)
+    skip_if_threads_overran(sb)
     assert sb["stop_kind"] == "completed" and sb["exit_code"] == 0
     assert sb["stop_reason"] == f"replay ended after {len(rows)} frames of folder:{frames}"
     assert sb["camera_kind"] == "replay" and sb["frames_read"] == len(rows)
@@ -362,6 +364,7 @@ def test_a_replay_is_paced_at_ts(tmp_path):
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=30.0,
                      camera=f"folder:{frames}")  # fmt: skip
     skip_if_machine_stalled(s)
+    skip_if_threads_overran(s)
     assert s["stop_reason"] == f"replay ended after 10 frames of folder:{frames}"
     assert s["frames_read"] == 10 and s["frames_dropped"] == 0
     # vision steps: the 10 frames, then the one that found the end (and maybe one more

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ..bag.reader import BagData, read_bag
+from ..errors import InputError
 from . import figures as fg
 from .metrics import diff_norm, norm, run_metrics
 
@@ -128,9 +129,9 @@ def analyze(
     from .reproduce import check_outputs
 
     if fmt not in FORMATS:
-        raise ValueError(f"unknown figure format {fmt!r} (one of {', '.join(FORMATS)})")
+        raise InputError(f"unknown figure format {fmt!r} (one of {', '.join(FORMATS)})")
     if not paths:
-        raise ValueError("no bag given")
+        raise InputError("no bag given")
     bags = []
     for i, p in enumerate(paths):
         bags.append(read_bag(p))

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from .metrics import norm
 
 __all__ = [
@@ -278,7 +279,7 @@ def _component_panel_plain(b: Any, kind: str) -> Panel:
         }[b.order]
         curves = [Curve(t, b.command[:, i], JOINTS[i]) for i in range(6)]
         return Panel(f"commanded signal {name}: {tag}", f"{name} ({unit})", curves)
-    raise ValueError(f"unknown panel kind {kind!r}")
+    raise InputError(f"unknown panel kind {kind!r}")
 
 
 def _qty_word(order: int) -> str:

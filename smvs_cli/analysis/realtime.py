@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..bag.reader import BagData
+from ..errors import InputError
 from . import figures as fg
 
 __all__ = [
@@ -207,9 +208,9 @@ def make_figure(fid: str, bags: Sequence[BagData], path: Path) -> Path:
         return fg.path3d_figure(bags[0], path, title)
     if fid == "fig18":
         if len(bags) != 4:
-            raise ValueError(f"fig18 needs 4 tracking runs, got {len(bags)}")
+            raise InputError(f"fig18 needs 4 tracking runs, got {len(bags)}")
         return fg.columns_figure(list(bags), ["e_t", "e_r"], path, title, sharey="row")
-    raise ValueError(f"unknown real-time figure id {fid!r}")
+    raise InputError(f"unknown real-time figure id {fid!r}")
 
 
 def figures_for(b: BagData) -> list[str]:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..bag.reader import BagData, read_bag
+from ..errors import InputError
 from . import figures as fg
 from . import realtime as rt
 from .metrics import diff_norm, norm, path_deviation, reaching_index
@@ -196,18 +197,18 @@ def select_figures(only: str | Sequence[str] | None, realtime: bool = False) -> 
             continue
         fid = s if s.startswith("fig") else f"fig{int(s):02d}" if s.isdigit() else s
         if fid not in known:
-            raise ValueError(
+            raise InputError(
                 f"--only: unknown figure id {raw.strip()!r} (one of {', '.join(known)})"
             )
         if fid in rt.FIGURES and not realtime:
-            raise ValueError(
+            raise InputError(
                 f"--only: {fid} is a real-time figure (Sec 11): add --realtime to run the "
                 "real-time experiments against the emulator"
             )
         if fid not in out:
             out.append(fid)
     if not out:
-        raise ValueError("--only: no figure id given")
+        raise InputError("--only: no figure id given")
     return out
 
 
@@ -245,7 +246,7 @@ def check_outputs(paths: Sequence[Path], force: bool, option: str = "--out") -> 
     there = [p for p in paths if p.exists()]
     if there:
         more = f" and {len(there) - 1} more" if len(there) > 1 else ""
-        raise ValueError(f"{option}: {there[0]}{more} exist already (use --force to overwrite)")
+        raise InputError(f"{option}: {there[0]}{more} exist already (use --force to overwrite)")
 
 
 # ----------------------------------------------------------------------------- running
@@ -338,7 +339,7 @@ def reproduce(
     t_start = time.perf_counter()
     fig_ids = select_figures(only, realtime=realtime)
     if realtime_duration_s is not None and not realtime_duration_s > 0:
-        raise ValueError(f"--realtime-duration: must be > 0 s, got {realtime_duration_s}")
+        raise InputError(f"--realtime-duration: must be > 0 s, got {realtime_duration_s}")
     out = Path(out_dir)
     check_outputs(planned_outputs(out, fig_ids), force)
     bag_dir = out / "bags"
@@ -474,7 +475,7 @@ def make_figure(fid: str, bags: dict[str, BagData], path: Path) -> Path:
                 )
             )
         return fg.panel_figure(panels, path, ncols=2, title=title)
-    raise ValueError(f"unknown figure id {fid!r}")  # pragma: no cover - validated before
+    raise InputError(f"unknown figure id {fid!r}")  # pragma: no cover - validated before
 
 
 def _joint_diff_panel(smc: Sequence[BagData], cont: BagData) -> fg.Panel:
@@ -511,7 +512,7 @@ def _summary(b: BagData, key: str) -> float:
     """A per-step metric from the simulator's summary recorded in the bag."""
     v = b.summary.get(key)
     if v is None:
-        raise ValueError(f"{b.path}: the recorded summary has no {key!r}")
+        raise InputError(f"{b.path}: the recorded summary has no {key!r}")
     return float(v)
 
 

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from . import schema
 from .writer import BagWriter
 
@@ -28,9 +29,9 @@ def bench_bag(messages: int = 20000, rate_hz: float | None = None) -> dict[str, 
     (messages written / time until the file is closed).
     """
     if not 1 <= messages <= MAX_MESSAGES:
-        raise ValueError(f"messages must be in 1..{MAX_MESSAGES}, got {messages}")
+        raise InputError(f"messages must be in 1..{MAX_MESSAGES}, got {messages}")
     if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError(f"rate_hz must be a finite number > 0 (or None), got {rate_hz}")
+        raise InputError(f"rate_hz must be a finite number > 0 (or None), got {rate_hz}")
     z = np.zeros(6)
     put_ns = np.empty(messages, dtype=np.int64)
     build_ns = np.empty(messages, dtype=np.int64)

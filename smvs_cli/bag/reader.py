@@ -20,6 +20,7 @@ import numpy as np
 
 from ..config import cut, show
 from ..core.spatial import Array
+from ..errors import InputError
 from .schema import TOPICS, rotation_from_quaternion
 
 __all__ = ["BagData", "bag_info", "read_bag", "recover_bag"]
@@ -113,7 +114,7 @@ class BagData:
         return str(self.run.get("label") or self.path.stem)
 
 
-def _open_error(path: Path, exc: BaseException) -> ValueError:
+def _open_error(path: Path, exc: BaseException) -> InputError:
     hint = ""
     try:
         with open(path, "rb") as f:
@@ -123,21 +124,21 @@ def _open_error(path: Path, exc: BaseException) -> ValueError:
     except OSError:
         head = tail = b""
     if head != MCAP_MAGIC:
-        return ValueError(f"{path}: not an MCAP bag (no MCAP magic at the start)")
+        return InputError(f"{path}: not an MCAP bag (no MCAP magic at the start)")
     if tail != MCAP_MAGIC:
         hint = f"; it looks truncated (killed run?): try `smvs bag recover {path}`"
     # mcap's EndOfFile has no text: say what it means
     reason = " ".join(str(exc).split()) or f"the file ends inside a record ({type(exc).__name__})"
-    return ValueError(f"{path}: cannot read the bag: {cut(reason)}{hint}")
+    return InputError(f"{path}: cannot read the bag: {cut(reason)}{hint}")
 
 
 def _check_file(path: Path) -> None:
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
     if path.is_dir():
-        raise ValueError(f"{path}: is a directory, expected an .mcap file")
+        raise InputError(f"{path}: is a directory, expected an .mcap file")
     if path.suffix != ".mcap":
-        raise ValueError(f"{path}: expected an .mcap file")
+        raise InputError(f"{path}: expected an .mcap file")
 
 
 class _Reader:
@@ -196,15 +197,15 @@ class _FastReader:
         self._f = open(self.path, "rb")
         try:
             if self._f.read(8) != MCAP_MAGIC:
-                raise ValueError("no MCAP magic")
+                raise InputError("no MCAP magic")
             self._f.seek(0)
             self._r = make_reader(self._f)
             header = self._r.get_header()
             summary = self._r.get_summary()
             if summary is None:
-                raise ValueError("no summary section")
+                raise InputError("no summary section")
             if header.profile != "ros2":
-                raise ValueError(f"MCAP profile {header.profile!r}, expected 'ros2'")
+                raise InputError(f"MCAP profile {header.profile!r}, expected 'ros2'")
             defs = tuple(
                 sorted(
                     (sc.name, sc.data.decode())
@@ -243,11 +244,11 @@ class _FastReader:
 RUN_TYPE = "smvs_msgs/msg/RunInfo"
 
 
-def _missing_run(reader: Any, path: Path, why: str) -> ValueError:
+def _missing_run(reader: Any, path: Path, why: str) -> InputError:
     have = sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})
     missing = [t for t in REQUIRED_TOPICS if t not in {c.topic for c in reader.connections}]
     miss = f"; missing topics {', '.join(missing)}" if missing else ""
-    return ValueError(
+    return InputError(
         f"{path}: not an smvs bag: {why}{miss} (has: {cut(', '.join(have)) or 'no topics'})"
     )
 
@@ -256,17 +257,17 @@ def _check_run_json(path: Path, config: Any, summary: Any) -> None:
     """The parts of the run record the readers use must have the shapes smvs writes."""
     where = f"{path}: /smvs/run"
     if not isinstance(config, dict):
-        raise ValueError(f"{where} config_json: expected a JSON object, got {show(config)}")
+        raise InputError(f"{where} config_json: expected a JSON object, got {show(config)}")
     if not isinstance(summary, dict):
-        raise ValueError(f"{where} summary_json: expected a JSON object, got {show(summary)}")
+        raise InputError(f"{where} summary_json: expected a JSON object, got {show(summary)}")
     for key in ("task", "law"):
         if key in config and not isinstance(config[key], dict):
-            raise ValueError(
+            raise InputError(
                 f"{where} config_json: {key!r} must be a JSON object, got {show(config[key])}"
             )
     errors = config.get("task", {}).get("errors", {})
     if not isinstance(errors, dict):
-        raise ValueError(
+        raise InputError(
             f"{where} config_json: 'task.errors' must be a JSON object, got {show(errors)}"
         )
 
@@ -289,14 +290,14 @@ def _run_record(reader: Any, path: Path) -> dict[str, Any]:
         try:
             m = reader.deserialize(raw, conn.msgtype)
         except Exception as exc:  # a damaged record: rosbags raises its own types
-            raise ValueError(
+            raise InputError(
                 f"{path}: /smvs/run: cannot decode a record ({type(exc).__name__})"
             ) from None
         try:
             config = json.loads(m.config_json or "{}")
             summary = json.loads(m.summary_json or "{}")
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: /smvs/run carries invalid JSON: {exc}") from None
+            raise InputError(f"{path}: /smvs/run carries invalid JSON: {exc}") from None
         _check_run_json(path, config, summary)
         rec = {
             "software_version": m.software_version,
@@ -325,7 +326,7 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
         topics = {c.topic for c in r.connections}
         missing = [t for t in REQUIRED_TOPICS if t not in topics]
         if missing:
-            raise ValueError(
+            raise InputError(
                 f"{path}: not an smvs run log: missing topic {missing[0]} "
                 f"(has: {', '.join(sorted(topics)) or 'none'})"
             )
@@ -358,10 +359,10 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
                 pu.append(m.u)
                 pv.append(m.v)
     if not sv_t:
-        raise ValueError(f"{path}: no /servo/state messages")
+        raise InputError(f"{path}: no /servo/state messages")
     n = len(sv_t)
     if len(js_t) != n:
-        raise ValueError(f"{path}: {len(js_t)} /joint_states but {n} /servo/state messages")
+        raise InputError(f"{path}: {len(js_t)} /joint_states but {n} /servo/state messages")
     q = np.array([a for a, _ in js], dtype=float).reshape(n, 6)
     qd = np.array([b for _, b in js], dtype=float).reshape(n, 6)
     arr = {k: np.array(v, dtype=float).reshape(n, 6) for k, v in sv.items()}
@@ -369,7 +370,7 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
     def pose_arrays(topic: str) -> tuple[Array, Array]:
         vals = np.array(pose_vals[topic], dtype=np.float64).reshape(-1, 7)
         if len(vals) not in (0, n):
-            raise ValueError(f"{path}: {len(vals)} {topic} messages but {n} /servo/state")
+            raise InputError(f"{path}: {len(vals)} {topic} messages but {n} /servo/state")
         if not len(vals):
             return np.zeros((0, 3)), np.zeros((0, 3, 3))
         return vals[:, :3], rotation_from_quaternion(vals[:, 3:])
@@ -459,10 +460,10 @@ def recover_bag(
     _check_file(src)
     with open(src, "rb") as f:
         if f.read(8) != MCAP_MAGIC:
-            raise ValueError(f"{src}: not an MCAP bag (no MCAP magic at the start)")
+            raise InputError(f"{src}: not an MCAP bag (no MCAP magic at the start)")
     dst = Path(out) if out is not None else src.with_name(f"{src.stem}.recovered.mcap")
     if dst.resolve() == src.resolve():
-        raise ValueError(f"{dst}: the output must differ from the input")
+        raise InputError(f"{dst}: the output must differ from the input")
     check_output(dst, "--out", force, ".mcap")
 
     profile = ""
@@ -485,7 +486,7 @@ def recover_bag(
         except Exception as exc:  # truncated or corrupt tail: keep what came before
             stop_reason = f"stopped at a damaged record ({type(exc).__name__})"
     if profile != "ros2":
-        raise ValueError(f"{src}: not a ROS 2 bag (MCAP profile {profile!r}, expected 'ros2')")
+        raise InputError(f"{src}: not a ROS 2 bag (MCAP profile {profile!r}, expected 'ros2')")
 
     counts: Counter[str] = Counter()
     with atomic_path(dst) as tmp, open(tmp, "wb") as f:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..core.spatial import Array
+from ..errors import InputError
 
 __all__ = [
     "FRAME_F",
@@ -256,4 +257,4 @@ def example_message(msgtype: str) -> Any:
             qdd=z,
             u_plus=0.0,
         )
-    raise ValueError(f"no example message for type {msgtype!r}")
+    raise InputError(f"no example message for type {msgtype!r}")

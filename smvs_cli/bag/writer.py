@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
+from ..errors import InputError
 from .schema import example_message, msgdef, typestore
 
 __all__ = ["BagWriteError", "BagWriter"]
@@ -59,9 +60,9 @@ class BagWriter:
             "none": CompressionType.NONE,
         }
         if compression not in kinds:
-            raise ValueError(f"unknown compression {compression!r} (one of {', '.join(kinds)})")
+            raise InputError(f"unknown compression {compression!r} (one of {', '.join(kinds)})")
         if not flush_interval_s > 0:
-            raise ValueError(f"flush interval must be > 0 s, got {flush_interval_s}")
+            raise InputError(f"flush interval must be > 0 s, got {flush_interval_s}")
         self.path = Path(path)
         self.flush_interval_s = float(flush_interval_s)
         typestore()  # build the typestore before the thread starts
@@ -98,7 +99,7 @@ class BagWriter:
         if not box:
             raise BagWriteError(f"{self.path}: writer thread did not register {topic!r}")
         if isinstance(box[0], BaseException):
-            raise ValueError(f"topic {topic!r}: {box[0]}") from box[0]
+            raise InputError(f"topic {topic!r}: {box[0]}") from box[0]
         return int(box[0])
 
     def put(self, channel: int, t_ns: int, message: Any) -> None:

@@ -7,6 +7,7 @@ from typing import Annotated
 import typer
 
 from ..config import show
+from ..errors import InputError
 from ..outputs import check_output
 from .checks import check_number, integer, number
 from .common import user_errors, write_json
@@ -41,15 +42,15 @@ def bench_cmd(
         return
     with user_errors():
         if what != "sim":
-            raise ValueError(f"unknown benchmark {show(what)} (available: sim, bag)")
+            raise InputError(f"unknown benchmark {show(what)} (available: sim, bag)")
         check_number("--ts", ts, low=0.0, low_open=True, high=1.0, unit="s")
         check_number("--duration", duration, low=0.0, low_open=True, high=1e5, unit="s")
         if duration < ts:
-            raise ValueError(
+            raise InputError(
                 f"--duration {duration} s is shorter than one sampling time --ts {ts} s"
             )
         if not 1 <= repeats <= MAX_REPEATS:
-            raise ValueError(f"--repeats: must be in 1..{MAX_REPEATS}, got {repeats}")
+            raise InputError(f"--repeats: must be in 1..{MAX_REPEATS}, got {repeats}")
         if summary_json is not None and summary_json != "-":
             check_output(summary_json, "--summary-json", True)
         from ..sim.bench import bench_simulator
@@ -74,7 +75,7 @@ def bench_bag_cmd(messages: int, rate: float | None, summary_json: str | None) -
         if rate is not None:  # (>= 1 Hz: a slower pace would take hours)
             check_number("--rate", rate, low=1.0, high=1e7, unit="Hz")
         if not 1 <= messages <= MAX_MESSAGES:
-            raise ValueError(f"--messages: must be in 1..{MAX_MESSAGES}, got {messages}")
+            raise InputError(f"--messages: must be in 1..{MAX_MESSAGES}, got {messages}")
         if summary_json is not None and summary_json != "-":
             check_output(summary_json, "--summary-json", True)
         res = bench_bag(messages, rate)

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ..config import show
+from ..errors import InputError
 from .common import fail
 
 __all__ = ["check_number", "integer", "number"]
@@ -38,7 +39,7 @@ def check_number(
     if ok and high is not None:
         ok = value <= high
     if not ok:
-        raise ValueError(f"{option}: must be a finite number{rng}, got {value!r}")
+        raise InputError(f"{option}: must be a finite number{rng}, got {value!r}")
     return value
 
 

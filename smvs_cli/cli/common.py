@@ -14,13 +14,14 @@ from rich.console import Console
 from rich.markup import escape
 
 from ..core.plain import to_plain
+from ..errors import InputError
 
 err_console = Console(stderr=True)
 
 EXIT_USAGE = 2
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """Bad input from the user: reported as one line on stderr, exit code 2."""
 
 
@@ -32,12 +33,15 @@ def fail(message: str, code: int = EXIT_USAGE) -> NoReturn:
 
 @contextmanager
 def user_errors() -> Iterator[None]:
-    """Turn ValueError (ConfigError, UsageError, ...) and OSError into a one-line error."""
+    """The error boundary: bad input (:class:`~smvs_cli.errors.InputError` and its kinds:
+    ConfigError, UsageError, RsiProtocolError, ...) and OSError on a path (a file that does not
+    exist, a full disk) become one line and exit 2. Anything else is a bug and propagates: a
+    traceback, exit 1."""
     try:
         yield
     except (typer.Exit, typer.Abort):
         raise
-    except (ValueError, OSError) as exc:
+    except (InputError, OSError) as exc:
         fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
 
 

@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
+from ..errors import InputError
 from .checks import check_number, integer, number
 from .common import err_console, fail, user_errors, with_progress, write_json
 
@@ -312,9 +313,9 @@ def bench_cmd(
         if what is not Bench.fuzz:
             _check_duration(duration)
         if count < 1:
-            raise ValueError(f"--count: must be >= 1, got {count}")
+            raise InputError(f"--count: must be >= 1, got {count}")
         if blocks < 1:
-            raise ValueError(f"--blocks: must be >= 1, got {blocks}")
+            raise InputError(f"--blocks: must be >= 1, got {blocks}")
         if what is Bench.threads:
             try:
                 res = bench_threads(

@@ -9,6 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
+from ..errors import InputError
 from .common import err_console, progress_bar, user_errors, write_json
 
 
@@ -45,7 +46,7 @@ def reproduce_cmd(
 
     with user_errors():
         if realtime_duration is not None and not realtime:
-            raise ValueError("--realtime-duration: only with --realtime")
+            raise InputError("--realtime-duration: only with --realtime")
         fig_ids = select_figures(only, realtime=realtime)  # bad ids fail before any work
         check_outputs(planned_outputs(out, fig_ids), force)
         if summary_json not in (None, "-"):

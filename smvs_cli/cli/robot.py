@@ -12,6 +12,7 @@ from rich.table import Table
 from ..config import load_robot
 from ..core.robot import RobotModel, fk
 from ..core.spatial import matrix_to_compact
+from ..errors import InputError
 from .checks import check_number, number
 from .common import to_json, user_errors
 
@@ -38,7 +39,7 @@ def fk_cmd(
     """
     with user_errors():
         if len(q) != 6:
-            raise ValueError(f"fk needs 6 joint angles, got {len(q)}")
+            raise InputError(f"fk needs 6 joint angles, got {len(q)}")
         for i, v in enumerate(q):
             check_number(f"Q A{i + 1}", v, unit="deg" if deg else "rad")
         model = RobotModel.from_config(load_robot(robot))

@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 
+from ..errors import InputError
 from .common import err_console, user_errors, write_json
 from .simulate import Task
 
@@ -127,7 +128,7 @@ def _check_outputs(log: Path | None, summary_json: str | None, force: bool) -> N
     if summary_json is not None and summary_json != "-":
         path = Path(summary_json)
         if log is not None and path.resolve() == log.resolve():
-            raise ValueError(f"--summary-json {path}: the same file as --log")
+            raise InputError(f"--summary-json {path}: the same file as --log")
         check_output(path, force, "--summary-json")
 
 

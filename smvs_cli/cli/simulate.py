@@ -24,6 +24,7 @@ from ..config import (
     show,
 )
 from ..core.uncertainty import ERROR_KEYS
+from ..errors import InputError
 from .checks import number
 from .common import user_errors, with_progress, write_json
 
@@ -51,15 +52,15 @@ def parse_errors(items: list[str] | None, base: ErrorsConfig) -> ErrorsConfig:
         key, sep, val = item.partition("=")
         key, val = key.strip(), val.strip()
         if not sep:
-            raise ValueError(f"--error {show(item)}: expected KEY=VALUE, e.g. ce=0.2")
+            raise InputError(f"--error {show(item)}: expected KEY=VALUE, e.g. ce=0.2")
         if key not in ERROR_KEYS:
-            raise ValueError(
+            raise InputError(
                 f"--error {show(item)}: unknown error key {show(key)} "
                 f"(one of {', '.join(ERROR_KEYS)})"
             )
         number = float(val) if NUMBER.fullmatch(val) else math.nan
         if not math.isfinite(number):
-            raise ValueError(
+            raise InputError(
                 f"--error {show(item)}: value {show(val)} is not a finite decimal number"
             )
         values[key] = number
@@ -80,7 +81,7 @@ def build_task(
     """The task config with the command-line overrides applied and validated."""
     cfg = load_task(config if config is not None else task)
     if cfg.task != task:
-        raise ValueError(f"{config}: the config is for task {cfg.task!r}, not {task!r}")
+        raise InputError(f"{config}: the config is for task {cfg.task!r}, not {task!r}")
     changes: dict[str, object] = {}
     if controller is not None:
         changes["controller"] = controller
@@ -88,22 +89,22 @@ def build_task(
         changes["jacobian"] = jacobian
     if ts is not None:
         if not (math.isfinite(ts) and ts > 0):
-            raise ValueError(f"--ts: sampling time must be a finite number > 0 s, got {ts}")
+            raise InputError(f"--ts: sampling time must be a finite number > 0 s, got {ts}")
         changes["ts_s"] = ts
     if duration is not None:
         if not (math.isfinite(duration) and duration > 0):
-            raise ValueError(f"--duration: must be a finite number > 0 s, got {duration}")
+            raise InputError(f"--duration: must be a finite number > 0 s, got {duration}")
         changes["duration_s"] = duration
     if gain is not None:
         if not (math.isfinite(gain) and gain > 0):
-            raise ValueError(f"--gain: switching gain must be a finite number > 0, got {gain}")
+            raise InputError(f"--gain: switching gain must be a finite number > 0, got {gain}")
         changes["u_plus"] = {**cfg.u_plus, (jacobian or cfg.jacobian): gain}
     changes["errors"] = parse_errors(errors, cfg.errors)
     if ce_level is not None:
         changes["ce_level"] = ce_level
     out = replace_task(cfg, **changes)
     if out.duration_s < out.ts_s:
-        raise ValueError(
+        raise InputError(
             f"--duration {out.duration_s} s is shorter than one sampling time --ts {out.ts_s} s"
         )
     return out

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from ..config import show
+from ..errors import InputError
 from .checks import check_number, integer, number
 from .common import to_json, user_errors, with_progress
 
@@ -63,7 +64,7 @@ def render_cmd(
 
     with user_errors():
         if seed is not None and not 0 <= seed < 2**63:
-            raise ValueError(f"--seed: must be in 0..2**63-1, got {show(seed, 40)}")
+            raise InputError(f"--seed: must be in 0..2**63-1, got {show(seed, 40)}")
         check_number("--noise", noise, low=0.0, high=MAX_NOISE, unit="grey levels")
         check_number("--blur", blur, low=0.0, high=MAX_BLUR_PX, unit="px")
         check_number("--gain", gain, low=-MAX_GAIN, high=MAX_GAIN)
@@ -110,7 +111,7 @@ def detect_cmd(
     rows = []
     with user_errors():
         if max_frames is not None and max_frames < 1:
-            raise ValueError(f"--max-frames: must be >= 1, got {max_frames}")
+            raise InputError(f"--max-frames: must be >= 1, got {max_frames}")
         check_number("--max-reproj", max_reproj, low=0.0, low_open=True, unit="px")
         for row in detect_sources(sources, camera, target, max_frames, max_reproj):
             if as_json:
@@ -152,9 +153,9 @@ def bench_cmd(
     with user_errors():
         # the frames are rendered and kept in memory before the timed passes
         if not 2 <= frames <= MAX_BENCH_FRAMES:
-            raise ValueError(f"--frames: must be in 2..{MAX_BENCH_FRAMES}, got {frames}")
+            raise InputError(f"--frames: must be in 2..{MAX_BENCH_FRAMES}, got {frames}")
         if not 1 <= repeats <= 1000:
-            raise ValueError(f"--repeats: must be in 1..1000, got {repeats}")
+            raise InputError(f"--repeats: must be in 1..1000, got {repeats}")
         cam, tgt = load_intrinsics(camera), load_target(target)
         prog, update = with_progress(progress and not as_json, "vision bench", 2 * repeats)
         if prog is not None:
@@ -205,7 +206,7 @@ def _precheck_outputs(out: Path, summary_json: Path | None, force: bool) -> None
     check_output(out, force, "--out")
     if summary_json is not None and str(summary_json) != "-":
         if summary_json.resolve() == out.resolve():
-            raise ValueError(f"--summary-json {summary_json}: the same file as --out")
+            raise InputError(f"--summary-json {summary_json}: the same file as --out")
         check_output(summary_json, force, "--summary-json")
 
 
@@ -267,9 +268,9 @@ def calibrate_cmd(
     with user_errors():
         cols, rows = parse_pattern(pattern)
         if not (square_mm > 0 and square_mm < 1e4):
-            raise ValueError(f"--square-mm: must be > 0 (mm), got {square_mm}")
+            raise InputError(f"--square-mm: must be > 0 (mm), got {square_mm}")
         if out.suffix.lower() not in (".yml", ".yaml", ".xml"):
-            raise ValueError(f"--out {out}: use a .yaml, .yml or .xml file")
+            raise InputError(f"--out {out}: use a .yaml, .yml or .xml file")
         _precheck_outputs(out, summary_json, force)
         board = Board(cols, rows, square_mm / 1000.0, circles)
         paths = collect_images(images)
@@ -388,11 +389,11 @@ def handeye_cmd(
 
     with user_errors():
         if method not in METHODS:
-            raise ValueError(f"--method: unknown method {method!r} (one of {', '.join(METHODS)})")
+            raise InputError(f"--method: unknown method {method!r} (one of {', '.join(METHODS)})")
         if q_unit is not None and q_unit not in ("rad", "deg"):
-            raise ValueError(f"--q-unit: must be rad or deg, got {q_unit!r}")
+            raise InputError(f"--q-unit: must be rad or deg, got {q_unit!r}")
         if out.suffix.lower() not in (".yml", ".yaml", ".xml"):
-            raise ValueError(f"--out {out}: use a .yaml, .yml or .xml file")
+            raise InputError(f"--out {out}: use a .yaml, .yml or .xml file")
         _precheck_outputs(out, summary_json, force)
         cam = load_intrinsics(camera)
         model = RobotModel.from_config(load_robot(robot))

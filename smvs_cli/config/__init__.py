@@ -15,6 +15,8 @@ from typing import Any, TypeVar, get_args, get_origin, get_type_hints
 
 import yaml
 
+from ..errors import InputError
+
 __all__ = [
     "CameraConfig",
     "ConfigError",
@@ -42,7 +44,7 @@ __all__ = [
 ]
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A configuration file or value is wrong; the message names file, key and value."""
 
 

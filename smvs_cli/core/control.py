@@ -17,6 +17,7 @@ import dataclasses
 
 import numpy as np
 
+from ..errors import InputError
 from .spatial import Array
 
 __all__ = [
@@ -115,7 +116,7 @@ def jacobian_map(
             inv_det = np.where(det != 0.0, 1.0 / det, np.inf)
         sat = np.clip(inv_det, -adjsat_epsilon, adjsat_epsilon)
         return Jt @ adjugate(JJt) * sat[..., None, None]
-    raise ValueError(f"unknown Jacobian map {kind!r}")
+    raise InputError(f"unknown Jacobian map {kind!r}")
 
 
 def sliding_variable(surface_order: int, e: Array, ed: Array, edd: Array, g: Gains) -> Array:
@@ -148,8 +149,8 @@ def continuous_command(
         rhs = e / g.ka + de_dt
     elif law == "cont-acc":
         if jdot_qd is None:
-            raise ValueError("cont-acc needs jdot_qd")
+            raise InputError("cont-acc needs jdot_qd")
         rhs = e / g.kj2 + (g.kj1 / g.kj2) * ed + jdot_qd + de_dt
     else:
-        raise ValueError(f"not a continuous law: {law!r}")
+        raise InputError(f"not a continuous law: {law!r}")
     return -(M @ rhs[..., None])[..., 0]

@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..errors import InputError
+
 Array = NDArray[Any]
 
 __all__ = [
@@ -92,7 +94,7 @@ def compact_to_matrix(p: ArrayLike) -> Array:
     """[x y z alpha gamma theta] (..., 6) -> T (..., 4, 4) = Trans Rx(alpha) Ry(gamma) Rz(theta)."""
     p = np.asarray(p, dtype=float)
     if p.shape[-1] != 6:
-        raise ValueError(f"compact pose needs 6 values in the last axis, got shape {p.shape}")
+        raise InputError(f"compact pose needs 6 values in the last axis, got shape {p.shape}")
     R = rot_x(p[..., 3]) @ rot_y(p[..., 4]) @ rot_z(p[..., 5])
     return homogeneous(R, p[..., :3])
 

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..core.robot import RobotModel
+from ..errors import InputError
 from .config import RsiConfig
 from .emulator import Emulator
 from .fuzz import fuzz_server, mutated_datagrams
@@ -145,7 +146,7 @@ def bench_latency(
 ) -> dict[str, Any]:
     """Echo and RSI server alternately, ``blocks`` blocks each of ``duration_s / (2 blocks)``."""
     if not duration_s > 0 or blocks < 1:
-        raise ValueError("duration must be > 0 s and blocks >= 1")
+        raise InputError("duration must be > 0 s and blocks >= 1")
     ctx = mp.get_context("spawn")
     old = sys.getswitchinterval()
     sys.setswitchinterval(cfg.server.switch_interval_s)
@@ -279,7 +280,7 @@ def bench_threads(
     from .config import load_rsi
 
     if not duration_s > 0 or blocks < 1:
-        raise ValueError("duration must be > 0 s and blocks >= 1")
+        raise InputError("duration must be > 0 s and blocks >= 1")
     cfg = load_rsi(config)
     robot = RobotModel.from_config(load_robot())
     ctx = mp.get_context("spawn")
@@ -339,7 +340,7 @@ def bench_threads(
 def bench_fuzz(cfg: RsiConfig, robot: RobotModel, count: int = 100_000, seed: int = 1) -> dict:
     """Feed ``count`` generated and mutated datagrams to the server's cycle function."""
     if count < 1:
-        raise ValueError(f"count must be >= 1, got {count}")
+        raise InputError(f"count must be >= 1, got {count}")
     q0 = np.rad2deg(np.asarray(cfg.emulator.q0_rad))
     res = fuzz_server(cfg, robot, mutated_datagrams(count, seed, q0), seed=seed)
     res["ok"] = (

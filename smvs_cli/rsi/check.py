@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..core.robot import RobotModel
+from ..errors import InputError
 from .config import RsiConfig
 from .server import RsiServer
 
@@ -39,11 +40,11 @@ def run_check(
     """Run the server for ``duration_s`` (s) after the first datagram or at most that long
     waiting for one; return its summary."""
     if motion not in MOTIONS:
-        raise ValueError(f"unknown motion {motion!r} (one of {', '.join(MOTIONS)})")
+        raise InputError(f"unknown motion {motion!r} (one of {', '.join(MOTIONS)})")
     if not (math.isfinite(duration_s) and duration_s > 0):
-        raise ValueError(f"duration must be > 0 s, got {duration_s}")
+        raise InputError(f"duration must be > 0 s, got {duration_s}")
     if not 0 < amplitude_deg <= 5.0:
-        raise ValueError(f"sine amplitude must be in (0, 5] deg, got {amplitude_deg}")
+        raise InputError(f"sine amplitude must be in (0, 5] deg, got {amplitude_deg}")
     period = cfg.server.control_period_s
     server = RsiServer(cfg, robot, bind=bind).start()
     host, port = server.address

@@ -29,6 +29,8 @@ from types import MappingProxyType
 from typing import Any
 from xml.etree import ElementTree as ET
 
+from ..errors import InputError
+
 __all__ = [
     "AXES",
     "CART",
@@ -55,7 +57,7 @@ _INTEGER = re.compile(r"\s*\+?\d{1,19}\s*\Z")
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}\Z")
 
 
-class RsiProtocolError(ValueError):
+class RsiProtocolError(InputError):
     """A datagram is not a valid RSI message; the message says what is wrong."""
 
 

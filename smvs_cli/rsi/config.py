@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 from ..config import ConfigError, from_mapping, load_yaml, resolve_config_path, show
+from ..errors import InputError
 
 __all__ = [
     "EmulatorConfig",
@@ -273,18 +274,18 @@ def parse_host_port(
     shown = show(text)
     host, sep, port_s = text.rpartition(":")
     if not sep or not host:
-        raise ValueError(f"{what} {shown}: expected HOST:PORT, e.g. 127.0.0.1:49152")
+        raise InputError(f"{what} {shown}: expected HOST:PORT, e.g. 127.0.0.1:49152")
     if host == "localhost":
         host = "127.0.0.1"
     try:
         ipaddress.IPv4Address(host)
     except ValueError:
-        raise ValueError(f"{what} {shown}: {show(host)} is not an IPv4 address") from None
+        raise InputError(f"{what} {shown}: {show(host)} is not an IPv4 address") from None
     if not (port_s.isascii() and port_s.isdigit() and len(port_s) <= 5):
-        raise ValueError(f"{what} {shown}: port {show(port_s)} is not a number 0..65535")
+        raise InputError(f"{what} {shown}: port {show(port_s)} is not a number 0..65535")
     port = int(port_s)
     if not 0 <= port <= 65535:
-        raise ValueError(f"{what} {shown}: port {port} out of range 0..65535")
+        raise InputError(f"{what} {shown}: port {port} out of range 0..65535")
     if port == 0 and not allow_port_zero:
-        raise ValueError(f"{what} {shown}: port 0 is not a server's port (1..65535)")
+        raise InputError(f"{what} {shown}: port 0 is not a server's port (1..65535)")
     return host, port

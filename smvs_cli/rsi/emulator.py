@@ -46,6 +46,7 @@ import numpy as np
 
 from ..core.robot import RobotModel, fk
 from ..core.spatial import matrix_to_compact
+from ..errors import InputError
 from .codec import RsiProtocolError, SenFrame, build_rob, parse_sen
 from .config import RsiConfig
 from .server import enable_realtime
@@ -88,9 +89,9 @@ class Faults:
         for f in ("drop", "delay", "duplicate", "reorder", "corrupt"):
             p = getattr(self, f)
             if not (isinstance(p, int | float) and 0.0 <= p <= 1.0):
-                raise ValueError(f"fault probability {f}={p!r}: must be in [0, 1]")
+                raise InputError(f"fault probability {f}={p!r}: must be in [0, 1]")
         if not (math.isfinite(self.delay_ms) and 0.0 <= self.delay_ms <= 1000.0):
-            raise ValueError(f"delay_ms={self.delay_ms!r}: must be in 0..1000 ms")
+            raise InputError(f"delay_ms={self.delay_ms!r}: must be in 0..1000 ms")
 
 
 class Emulator:
@@ -129,7 +130,7 @@ class Emulator:
         echo_ok: bool = False,
     ) -> None:
         if not (math.isfinite(duration_s) and duration_s > 0):
-            raise ValueError(f"duration must be > 0 s, got {duration_s}")
+            raise InputError(f"duration must be > 0 s, got {duration_s}")
         self.cfg = cfg
         self.robot = robot
         self.server = server
@@ -139,7 +140,7 @@ class Emulator:
             np.asarray(cfg.emulator.q0_rad if q0_rad is None else q0_rad, dtype=float)
         )
         if self.q0_deg.shape != (6,):
-            raise ValueError("q0 must have 6 values")
+            raise InputError("q0 must have 6 values")
         self._sock = sock
         self._own_sock = sock is None
         self.record = record

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
 from .codec import AXES
 from .config import RsiConfig
 
@@ -66,7 +67,7 @@ def receive_wiring(cfg: RsiConfig) -> tuple[ReceiveChannel, ...]:
                 ReceiveChannel("Stop", "BOOL", len(out) + 1, "STOP object (stops RSI when 1)")
             )
         else:  # the loader admits only the names above
-            raise ValueError(f"protocol.receive: no wiring known for {name!r}")
+            raise InputError(f"protocol.receive: no wiring known for {name!r}")
     return tuple(out)
 
 
@@ -85,7 +86,7 @@ _SEND_TYPES = {"Delay": "LONG"}
 
 def _check_safe(cfg: RsiConfig) -> None:
     if cfg.protocol.holdon != 1:
-        raise ValueError(
+        raise InputError(
             "protocol.holdon must be 1 for a real controller (HOLDON=0 resets the correction "
             "to zero on a lost reply: a jump)"
         )

@@ -28,6 +28,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..errors import InputError
+
 __all__ = ["KINDS", "CorrectionIntegrator"]
 
 KINDS = ("acc", "jerk", "vel")
@@ -36,7 +38,7 @@ KINDS = ("acc", "jerk", "vel")
 def _vec(x: ArrayLike, name: str) -> list[float]:
     v = np.array(x, dtype=float).reshape(-1)
     if v.shape != (6,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"{name}: expected 6 finite values, got {x!r}")
+        raise InputError(f"{name}: expected 6 finite values, got {x!r}")
     return [float(e) for e in v]
 
 
@@ -80,7 +82,7 @@ class CorrectionIntegrator:
         max_step: ArrayLike,
     ) -> None:
         if not dt_s > 0:
-            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+            raise InputError(f"dt_s must be > 0, got {dt_s}")
         self.dt = float(dt_s)
         self.lo = [min(x, 0.0) for x in _vec(lo_rad, "lo_rad")]
         self.hi = [max(x, 0.0) for x in _vec(hi_rad, "hi_rad")]
@@ -91,7 +93,7 @@ class CorrectionIntegrator:
         self.max_step = _vec(max_step, "max_step")
         for name in ("v_max", "a_max", "j_max", "a_stop", "max_step"):
             if not all(x > 0 for x in getattr(self, name)):
-                raise ValueError(f"{name} must be > 0")
+                raise InputError(f"{name} must be > 0")
         # The envelope brakes with half the acceleration limit, leaving headroom for the
         # discretisation and for whatever the command does meanwhile.
         self.a_brake = [0.5 * x for x in self.a_max]
@@ -148,7 +150,7 @@ class CorrectionIntegrator:
         Returns the new correction ``p`` (rad), 6 values (the integrator's own list).
         """
         if kind not in KINDS:
-            raise ValueError(f"unknown command kind {kind!r} (one of {', '.join(KINDS)})")
+            raise InputError(f"unknown command kind {kind!r} (one of {', '.join(KINDS)})")
         dt = self.dt if dt is None else dt
         if not dt > 0:
             return self.p

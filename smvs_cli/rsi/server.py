@@ -70,6 +70,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..core.robot import RobotModel
+from ..errors import InputError
 from .codec import RsiProtocolError, build_sen, parse_rob
 from .config import RsiConfig
 from .motion import KINDS, CorrectionIntegrator
@@ -260,10 +261,10 @@ class RsiServer:
     def set_command(self, kind: str, value: ArrayLike, stamp: float | None = None) -> None:
         """Hand over the latest command (never blocks). ``stamp``: time.monotonic() of it."""
         if kind not in KINDS:
-            raise ValueError(f"unknown command kind {kind!r} (one of {', '.join(KINDS)})")
+            raise InputError(f"unknown command kind {kind!r} (one of {', '.join(KINDS)})")
         v = np.asarray(value, dtype=float).reshape(-1)
         if v.shape != (6,) or not np.all(np.isfinite(v)):
-            raise ValueError(f"command value must be 6 finite numbers, got {value!r}")
+            raise InputError(f"command value must be 6 finite numbers, got {value!r}")
         t = time.monotonic() if stamp is None else float(stamp)
         self._command = Command(kind, tuple(v.tolist()), t)
 

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..config import CameraConfig
+from ..errors import InputError
 from ..vision.sources import FRAMES_CSV  # the sidecar of --save-frames
 from .sched import set_thread_priority
 
@@ -74,7 +75,7 @@ def parse_camera(spec: str) -> CameraSpec:
     if s.startswith("webcam:"):
         num = s.split(":", 1)[1]
         if not num.isdigit():
-            raise ValueError(f"--camera {spec}: the camera index must be an integer (webcam:0)")
+            raise InputError(f"--camera {spec}: the camera index must be an integer (webcam:0)")
         return CameraSpec("device", s, device=int(num))
     if s.startswith("/dev/"):
         if not Path(s).exists():
@@ -84,13 +85,13 @@ def parse_camera(spec: str) -> CameraSpec:
         if s.startswith(f"{kind}:"):
             p = Path(s.split(":", 1)[1])
             if not str(p) or str(p) == ".":
-                raise ValueError(f"--camera {spec}: expected {kind}:PATH")
+                raise InputError(f"--camera {spec}: expected {kind}:PATH")
             if kind == "video" and not p.is_file():
                 raise OSError(f"--camera {spec}: no such video file {p}")
             if kind == "folder" and not p.is_dir():
                 raise OSError(f"--camera {spec}: no such folder {p}")
             return CameraSpec(kind, s, path=p)
-    raise ValueError(
+    raise InputError(
         f"--camera {spec}: expected synthetic, webcam:N, a device path (/dev/videoN), "
         "video:FILE or folder:DIR"
     )
@@ -282,9 +283,9 @@ def open_feed(
 def check_save_dir(path: Path, force: bool) -> None:
     """``--save-frames DIR``: refuse an existing non-empty folder unless ``force``."""
     if path.exists() and not path.is_dir():
-        raise ValueError(f"--save-frames {path}: exists and is not a folder")
+        raise InputError(f"--save-frames {path}: exists and is not a folder")
     if path.is_dir() and any(path.iterdir()) and not force:
-        raise ValueError(f"--save-frames {path}: folder is not empty (use --force to overwrite)")
+        raise InputError(f"--save-frames {path}: folder is not empty (use --force to overwrite)")
     if not path.parent.is_dir():
         raise OSError(f"--save-frames {path}: no such folder {path.parent}")
 

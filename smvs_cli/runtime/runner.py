@@ -66,6 +66,7 @@ from ..core.spatial import (
 )
 from ..core.trajectory import CircleTrajectory, StaticTrajectory, Trajectory
 from ..core.uncertainty import perturb_jacobian
+from ..errors import InputError
 from .sched import set_thread_priority, thread_sched
 from .stops import Stop, StopKind, StopSignals
 
@@ -378,13 +379,13 @@ def _prepare(
     from .camera import FrameSaver, check_save_dir, open_feed, parse_camera
 
     if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r} (one of {', '.join(BACKENDS)})")
+        raise InputError(f"unknown backend {backend!r} (one of {', '.join(BACKENDS)})")
     duration = cfg.duration_s if duration_s is None else duration_s
     if not duration > 0:
-        raise ValueError(f"--duration: must be > 0 s, got {duration}")
+        raise InputError(f"--duration: must be > 0 s, got {duration}")
     if camera_spec is None and feed is None:
         if backend == "rsi":
-            raise ValueError(
+            raise InputError(
                 "--backend rsi needs --camera (webcam:N, /dev/videoN, video:FILE or "
                 "folder:DIR); --camera synthetic renders frames from the robot's joints, a "
                 "dry run against the real robot: give it explicitly"
@@ -392,9 +393,9 @@ def _prepare(
         camera_spec = "synthetic"
     spec = parse_camera(camera_spec) if feed is None else None
     if camera_fps is not None and not camera_fps > 0:
-        raise ValueError(f"--camera-fps: must be > 0, got {camera_fps}")
+        raise InputError(f"--camera-fps: must be > 0, got {camera_fps}")
     if camera_fps is not None and (spec is None or spec.kind != "device"):
-        raise ValueError("--camera-fps: only for a device (--camera webcam:N or /dev/videoN)")
+        raise InputError("--camera-fps: only for a device (--camera webcam:N or /dev/videoN)")
     if save_frames is not None:
         check_save_dir(save_frames, force)
     if target_url is not None:
@@ -452,7 +453,7 @@ def _check_target_page(url: str) -> None:
     from ..target import target_status
 
     if not url.startswith(("http://", "https://")):
-        raise ValueError(f"--target-url {url}: expected http://HOST:PORT")
+        raise InputError(f"--target-url {url}: expected http://HOST:PORT")
     try:
         target_status(url, timeout_s=2.0)
     except (OSError, ValueError) as exc:  # URLError, HTTPError, a reply that is not JSON

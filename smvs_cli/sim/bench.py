@@ -7,6 +7,7 @@ import math
 import statistics
 
 from ..config import ErrorsConfig, TaskConfig, load_task, replace_task
+from ..errors import InputError
 from .simulator import simulate
 
 __all__ = ["ERROR_CASES", "bench_simulator", "error_case_batch"]
@@ -40,11 +41,11 @@ def bench_simulator(
     """Median over ``repeats`` of: one tracking run (smc-acc, pinv) and the 18-scenario batch,
     run alternately so that both see the same machine load."""
     if not (math.isfinite(ts_s) and ts_s > 0 and math.isfinite(duration_s)):
-        raise ValueError(f"ts_s and duration_s must be finite, ts_s > 0; got {ts_s}, {duration_s}")
+        raise InputError(f"ts_s and duration_s must be finite, ts_s > 0; got {ts_s}, {duration_s}")
     if duration_s < ts_s:
-        raise ValueError(f"duration_s {duration_s} s is shorter than one sampling time {ts_s} s")
+        raise InputError(f"duration_s {duration_s} s is shorter than one sampling time {ts_s} s")
     if repeats < 1:
-        raise ValueError(f"repeats must be >= 1, got {repeats}")
+        raise InputError(f"repeats must be >= 1, got {repeats}")
     base = replace_task(load_task("tracking"), duration_s=duration_s, ts_s=ts_s)
     single_cfg = dataclasses.replace(base, controller="smc-acc", jacobian="pinv")
     batch = error_case_batch(base)

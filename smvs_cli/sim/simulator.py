@@ -33,6 +33,7 @@ from ..core.uncertainty import (
     perturb_q,
     perturb_rate,
 )
+from ..errors import InputError
 from .scenario import Scenario, build_scenario, desired_camera_pose
 
 __all__ = ["SimResult", "simulate"]
@@ -356,15 +357,15 @@ def simulate(
     ``backend``: ``numba`` (compiled step loop) or ``numpy`` (the reference, from core).
     """
     if backend not in ("numba", "numpy"):
-        raise ValueError(f"unknown simulator backend {backend!r} (numba or numpy)")
+        raise InputError(f"unknown simulator backend {backend!r} (numba or numpy)")
     scs = [c if isinstance(c, Scenario) else build_scenario(c) for c in configs]
     if not scs:
-        raise ValueError("no scenario to simulate")
+        raise InputError("no scenario to simulate")
     ts = scs[0].cfg.ts_s
     dur = scs[0].cfg.duration_s
     for sc in scs[1:]:
         if sc.cfg.ts_s != ts or sc.cfg.duration_s != dur:
-            raise ValueError("a batch needs one sampling time and duration for all scenarios")
+            raise InputError("a batch needs one sampling time and duration for all scenarios")
     n_steps = round(dur / ts)
     B = len(scs)
     bt = _Batch.build(scs, ts)

@@ -24,6 +24,7 @@ import urllib.request
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
+from ..errors import InputError
 from .page import render_page
 
 __all__ = [
@@ -137,7 +138,7 @@ class _Handler(BaseHTTPRequestHandler):
         try:
             body = json.loads(raw) if raw.strip() else {}
             if not isinstance(body, dict):
-                raise ValueError("expected a JSON object")
+                raise InputError("expected a JSON object")
             if path == "/start":
                 self._json(200, target.start(body.get("t0_unix_ns")))
             elif path == "/reset":
@@ -168,9 +169,9 @@ class TargetServer:
         try:
             addr = ipaddress.ip_address(bind)
         except ValueError:
-            raise ValueError(f"--bind: not an IP address: {bind!r}") from None
+            raise InputError(f"--bind: not an IP address: {bind!r}") from None
         if not 0 <= port <= 65535:
-            raise ValueError(f"--port: must be 0..65535, got {port}")
+            raise InputError(f"--port: must be 0..65535, got {port}")
         self.config = page_config
         self.page = render_page(page_config)
         self._lock = threading.Lock()
@@ -230,9 +231,9 @@ class TargetServer:
             t0, who = now, "page"
         else:
             if isinstance(t0_unix_ns, bool) or not isinstance(t0_unix_ns, int):
-                raise ValueError(f"t0_unix_ns: expected an integer, got {t0_unix_ns!r}")
+                raise InputError(f"t0_unix_ns: expected an integer, got {t0_unix_ns!r}")
             if abs(t0_unix_ns - now) > T0_WINDOW_NS:
-                raise ValueError(f"t0_unix_ns: {t0_unix_ns} is more than a day from now")
+                raise InputError(f"t0_unix_ns: {t0_unix_ns} is more than a day from now")
             t0, who = t0_unix_ns, "client"
         with self._lock:
             self._t0_ns, self._started_by = t0, who
@@ -246,9 +247,9 @@ class TargetServer:
         session = body.get("session")
         frames = body.get("frames")
         if not isinstance(session, str) or not 0 < len(session) <= 64:
-            raise ValueError("session: expected a short string")
+            raise InputError("session: expected a short string")
         if not isinstance(frames, list):
-            raise ValueError("frames: expected a list of [unix_ms, t_s]")
+            raise InputError("frames: expected a list of [unix_ms, t_s]")
         clean: list[tuple[float, float]] = []
         for f in frames:
             if (
@@ -257,7 +258,7 @@ class TargetServer:
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in f)
                 or not all(math.isfinite(v) for v in f)
             ):
-                raise ValueError("frames: expected a list of [unix_ms, t_s]")
+                raise InputError("frames: expected a list of [unix_ms, t_s]")
             clean.append((float(f[0]), float(f[1])))
         with self._lock:
             times = self._sessions.setdefault(session, [])
@@ -274,9 +275,9 @@ class TargetServer:
         mmpx = body.get("mm_per_px")
         w, h = body.get("width_px"), body.get("height_px")
         if isinstance(mmpx, bool) or not isinstance(mmpx, int | float) or not mmpx > 0:
-            raise ValueError("mm_per_px: expected a number > 0")
+            raise InputError("mm_per_px: expected a number > 0")
         if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (w, h)):
-            raise ValueError("width_px, height_px: expected integers > 0")
+            raise InputError("width_px, height_px: expected integers > 0")
         cal = {"mm_per_px": float(mmpx), "width_px": w, "height_px": h,
                "width_mm": round(w * mmpx, 1), "height_mm": round(h * mmpx, 1)}  # fmt: skip
         with self._lock:

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..config import CameraConfig, load_target
 from ..core.spatial import compact_to_matrix
+from ..errors import InputError
 from .camera import load_intrinsics
 from .imageheader import image_size
 from .render import RenderOptions, SyntheticCamera
@@ -35,13 +36,13 @@ def render_to_file(
     import cv2
 
     if len(target_pose) != 6:
-        raise ValueError(
+        raise InputError(
             f"--target-pose needs 6 values (x y z alpha gamma theta), got {len(target_pose)}"
         )
     for i, v in enumerate(target_pose):
         name, bound, unit = "XYZABC"[i], *((MAX_POSE_M, "m") if i < 3 else (MAX_ANGLE_RAD, "rad"))
         if not abs(v) <= bound:  # (also False for NaN)
-            raise ValueError(
+            raise InputError(
                 f"--target-pose {name}: must be a finite number within +-{bound:g} {unit}, got {v}"
             )
     cam = load_intrinsics(camera)
@@ -51,7 +52,7 @@ def render_to_file(
     )
     out = Path(out)
     if out.suffix.lower() not in IMAGE_SUFFIXES:
-        raise ValueError(
+        raise InputError(
             f"{out}: unknown image format {out.suffix!r} (use {', '.join(IMAGE_SUFFIXES)})"
         )
     if not out.parent.is_dir():
@@ -89,7 +90,7 @@ def check_image_headers(spec: str | Path, cam: CameraConfig) -> None:
         except OSError as exc:
             raise OSError(f"{p}: cannot read the image ({exc.strerror or exc})") from None
         if size is not None and size != (cam.width_px, cam.height_px):
-            raise ValueError(
+            raise InputError(
                 f"{p}: frame is {size[0]}x{size[1]} px (from its header), the camera config "
                 f"says {cam.width_px}x{cam.height_px}"
             )

@@ -24,6 +24,7 @@ import numpy as np
 
 from ..config import CameraConfig, TargetConfig
 from ..core.trajectory import CircleTrajectory
+from ..errors import InputError
 from .render import RenderOptions, SyntheticCamera
 from .tracking import TargetTracker
 
@@ -68,7 +69,7 @@ def run_vision_bench(
 ) -> dict[str, Any]:
     """Time the stages over ``n_frames`` rendered frames, ``repeats`` passes each."""
     if n_frames < 2 or repeats < 1:
-        raise ValueError("the bench needs >= 2 frames and >= 1 repeat")
+        raise InputError("the bench needs >= 2 frames and >= 1 repeat")
     frames = bench_frames(camera, target, n_frames, seed)
     clock = time.perf_counter
     out: dict[str, list[float]] = {
@@ -86,13 +87,13 @@ def run_vision_bench(
             det = tr.dots.update(f)
             out["full_detection"].append(clock() - t0)
             if not det.ok:
-                raise ValueError(f"bench frame not detected: {det.reason}")
+                raise InputError(f"bench frame not detected: {det.reason}")
             tr.reset()
             t0 = clock()
             res = tr.process(f)
             out["full_total"].append(clock() - t0)
             if not res.ok:
-                raise ValueError(f"bench frame lost: {res.reason}")
+                raise InputError(f"bench frame lost: {res.reason}")
         step += 1
         if progress:
             progress(step, total_steps)
@@ -104,7 +105,7 @@ def run_vision_bench(
             det = tr.dots.update(f)
             t1 = clock()
             if not det.ok or det.points is None:
-                raise ValueError(f"bench tracking lost: {det.reason}")
+                raise InputError(f"bench tracking lost: {det.reason}")
             pose = tr.pose.estimate(det.points, previous=prev)
             t2 = clock()
             prev = pose
@@ -118,7 +119,7 @@ def run_vision_bench(
             res = tr.process(f)
             out["tracking_total"].append(clock() - t0)
             if not res.ok:
-                raise ValueError(f"bench tracking lost: {res.reason}")
+                raise InputError(f"bench tracking lost: {res.reason}")
         step += 1
         if progress:
             progress(step, total_steps)

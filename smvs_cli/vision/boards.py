@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from ..config import CameraConfig
 from ..core.spatial import Array, homogeneous, thetau_to_rotation
+from ..errors import InputError
 from .camera import (
     camera_matrix,
     dist_coeffs,
@@ -174,7 +175,7 @@ def random_board_poses(
             continue
         out.append(cMb)
     if len(out) < n:
-        raise ValueError(f"could not place {n} boards in the image (placed {len(out)})")
+        raise InputError(f"could not place {n} boards in the image (placed {len(out)})")
     return out
 
 

@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 
 from ..config import CameraConfig
 from ..core.spatial import Array
+from ..errors import InputError
 from .boards import Board
 from .camera import camera_matrix, dist_coeffs
 from .sources import IMAGE_SUFFIXES
@@ -60,7 +61,7 @@ MAX_REL_STD = 0.01
 DUPLICATE_RMS_PX = 0.5
 
 
-class CalibrationError(ValueError):
+class CalibrationError(InputError):
     """The views do not determine the camera; the message says why."""
 
 
@@ -111,12 +112,12 @@ def parse_pattern(text: str) -> tuple[int, int]:
     """``9x6`` -> (9, 6): inner corners (circles) per row, per column."""
     m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
     if not m:
-        raise ValueError(f"--pattern: expected COLSxROWS such as 9x6, got {text!r}")
+        raise InputError(f"--pattern: expected COLSxROWS such as 9x6, got {text!r}")
     cols, rows = int(m.group(1)), int(m.group(2))
     if cols < 3 or rows < 3 or cols > 100 or rows > 100:
-        raise ValueError(f"--pattern: needs 3..100 corners each way, got {text!r}")
+        raise InputError(f"--pattern: needs 3..100 corners each way, got {text!r}")
     if cols == rows:
-        raise ValueError(
+        raise InputError(
             f"--pattern: {text}: a square pattern has no defined orientation (use e.g. 9x6)"
         )
     return cols, rows
@@ -130,14 +131,14 @@ def collect_images(sources: Sequence[str | Path]) -> list[Path]:
         if p.is_dir():
             files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
             if not files:
-                raise ValueError(f"{p}: no images in the folder ({', '.join(IMAGE_SUFFIXES)})")
+                raise InputError(f"{p}: no images in the folder ({', '.join(IMAGE_SUFFIXES)})")
             out.extend(files)
         elif p.is_file():
             out.append(p)
         else:
             raise OSError(f"{p}: no such image or folder")
     if not out:
-        raise ValueError("no images given")
+        raise InputError("no images given")
     return out
 
 
@@ -277,7 +278,7 @@ def calibrate_images(
         if size is None:
             size = hw
         elif hw != size:
-            raise ValueError(
+            raise InputError(
                 f"{p}: image size {hw[0]}x{hw[1]} differs from the first image's "
                 f"{size[0]}x{size[1]}"
             )
@@ -295,9 +296,9 @@ def calibrate_images(
 def check_output(path: Path, force: bool, option: str = "--out") -> None:
     """Refuse an existing output unless ``force``; the folder must exist."""
     if path.is_dir():
-        raise ValueError(f"{option} {path}: is a folder")
+        raise InputError(f"{option} {path}: is a folder")
     if path.exists() and not force:
-        raise ValueError(f"{option} {path}: exists (use --force to overwrite)")
+        raise InputError(f"{option} {path}: exists (use --force to overwrite)")
     if not path.parent.is_dir():
         raise OSError(f"{option} {path}: no such folder {path.parent}")
 
@@ -312,7 +313,7 @@ def atomic_output(path: Path, force: bool, write: Callable[[Path], None]) -> Pat
         if not tmp.is_file():
             raise OSError(f"{path}: could not be written")
         if path.exists() and not force:  # appeared meanwhile
-            raise ValueError(f"--out {path}: exists (use --force to overwrite)")
+            raise InputError(f"--out {path}: exists (use --force to overwrite)")
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -335,7 +336,7 @@ def write_camera_file(
 
     path = Path(path)
     if path.suffix.lower() not in (".yml", ".yaml", ".xml"):
-        raise ValueError(f"--out {path}: use a .yaml, .yml or .xml file")
+        raise InputError(f"--out {path}: use a .yaml, .yml or .xml file")
 
     def write(tmp: Path) -> None:
         fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)

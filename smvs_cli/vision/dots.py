@@ -50,6 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..core.spatial import Array
+from ..errors import InputError
 
 __all__ = ["Dot", "DotDetection", "DotParams", "DotTracker", "measure_dot", "order_dots"]
 
@@ -264,7 +265,7 @@ class DotTracker:
         self.params = params or DotParams()
         self.reference_xy = np.asarray(reference_xy, dtype=float).reshape(-1, 2)
         if self.reference_xy.shape[0] != self.params.n_dots:
-            raise ValueError(
+            raise InputError(
                 f"the target has {self.reference_xy.shape[0]} points, "
                 f"the tracker expects {self.params.n_dots}"
             )
@@ -393,7 +394,7 @@ def _as_gray(frame: NDArray[np.generic]) -> Image:
     elif a.ndim == 3 and a.shape[2] == 1:
         a = a[:, :, 0]
     if a.ndim != 2:
-        raise ValueError(f"expected a 2-D grayscale frame, got shape {a.shape}")
+        raise InputError(f"expected a 2-D grayscale frame, got shape {a.shape}")
     if a.dtype != np.uint8:
-        raise ValueError(f"expected an 8-bit frame, got dtype {a.dtype}")
+        raise InputError(f"expected an 8-bit frame, got dtype {a.dtype}")
     return np.ascontiguousarray(a)

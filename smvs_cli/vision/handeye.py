@@ -43,6 +43,7 @@ from ..core.spatial import (
     thetau_from_rotation,
     thetau_to_rotation,
 )
+from ..errors import InputError
 
 __all__ = [
     "METHODS",
@@ -65,7 +66,7 @@ METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
 CSV_COLUMNS = ("q1", "q2", "q3", "q4", "q5", "q6", "x", "y", "z", "alpha", "gamma", "theta")
 
 
-class HandEyeError(ValueError):
+class HandEyeError(InputError):
     """The pairs do not determine cMe; the message says why."""
 
 
@@ -221,11 +222,11 @@ def solve_handeye(
     import cv2
 
     if method not in METHODS:
-        raise ValueError(f"--method: unknown method {method!r} (one of {', '.join(METHODS)})")
+        raise InputError(f"--method: unknown method {method!r} (one of {', '.join(METHODS)})")
     F_M_E = np.asarray(F_M_E, dtype=float)
     cMo = np.asarray(cMo, dtype=float)
     if F_M_E.shape != cMo.shape or F_M_E.shape[1:] != (4, 4):
-        raise ValueError(f"pairs: shapes differ, {F_M_E.shape} and {cMo.shape}")
+        raise InputError(f"pairs: shapes differ, {F_M_E.shape} and {cMo.shape}")
     spread, max_deg = check_motions(F_M_E, cMo)
     flag = getattr(cv2, f"CALIB_HAND_EYE_{method.upper()}")
     R, t = cv2.calibrateHandEye(
@@ -266,17 +267,17 @@ def solve_handeye(
 
 def _q_scale(path: Path, unit: str, key: str) -> float:
     if unit not in ("rad", "deg"):
-        raise ValueError(f"{path}: {key}: must be rad or deg, got {unit!r}")
+        raise InputError(f"{path}: {key}: must be rad or deg, got {unit!r}")
     return math.pi / 180.0 if unit == "deg" else 1.0
 
 
 def _numbers(path: Path, where: str, vals: Any, n: int) -> Array:
     if not isinstance(vals, list | tuple) or len(vals) != n:
-        raise ValueError(f"{path}: {where}: expected {n} numbers, got {vals!r}")
+        raise InputError(f"{path}: {where}: expected {n} numbers, got {vals!r}")
     out = []
     for v in vals:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ValueError(f"{path}: {where}: expected {n} finite numbers, got {vals!r}")
+            raise InputError(f"{path}: {where}: expected {n} finite numbers, got {vals!r}")
         out.append(float(v))
     return np.array(out)
 
@@ -303,7 +304,7 @@ def load_pairs(path: str | Path, q_unit: str | None = None) -> tuple[Array, Arra
                 cols = [c.strip() for c in (reader.fieldnames or [])]
                 missing = [c for c in CSV_COLUMNS if c not in cols]
                 if missing:
-                    raise ValueError(
+                    raise InputError(
                         f"{path}: missing column {missing[0]!r} (need {', '.join(CSV_COLUMNS)})"
                     )
                 for k, raw in enumerate(reader, start=2):
@@ -311,38 +312,38 @@ def load_pairs(path: str | Path, q_unit: str | None = None) -> tuple[Array, Arra
                     try:
                         vals = [float(row[c]) for c in CSV_COLUMNS]
                     except (TypeError, ValueError):
-                        raise ValueError(f"{path}: line {k}: expected numbers") from None
+                        raise InputError(f"{path}: line {k}: expected numbers") from None
                     if not all(math.isfinite(v) for v in vals):
-                        raise ValueError(f"{path}: line {k}: values must be finite")
+                        raise InputError(f"{path}: line {k}: values must be finite")
                     qs.append(np.array(vals[:6]))
                     poses.append(np.array(vals[6:]))
         except UnicodeDecodeError:
-            raise ValueError(f"{path}: not a text CSV file") from None
+            raise InputError(f"{path}: not a text CSV file") from None
     else:
         data = load_yaml(path)
         unknown = sorted(set(data) - {"q_unit", "pairs"})
         if unknown:
-            raise ValueError(f"{path}: unknown key {unknown[0]!r} (expected q_unit, pairs)")
+            raise InputError(f"{path}: unknown key {unknown[0]!r} (expected q_unit, pairs)")
         file_unit = data.get("q_unit")
         if file_unit is not None and q_unit is not None and file_unit != q_unit:
-            raise ValueError(f"{path}: q_unit: {file_unit!r} but --q-unit {q_unit}")
+            raise InputError(f"{path}: q_unit: {file_unit!r} but --q-unit {q_unit}")
         unit = file_unit or q_unit or "rad"
         pairs = data.get("pairs")
         if not isinstance(pairs, list):
-            raise ValueError(f"{path}: pairs: expected a list of {{q, cMo}}")
+            raise InputError(f"{path}: pairs: expected a list of {{q, cMo}}")
         for i, p in enumerate(pairs):
             if not isinstance(p, dict) or set(p) != {"q", "cMo"}:
-                raise ValueError(f"{path}: pairs[{i}]: expected a mapping with q and cMo")
+                raise InputError(f"{path}: pairs[{i}]: expected a mapping with q and cMo")
             qs.append(_numbers(path, f"pairs[{i}].q", p["q"], 6))
             poses.append(_numbers(path, f"pairs[{i}].cMo", p["cMo"], 6))
     scale = _q_scale(path, unit, "q_unit")
     if not qs:
-        raise ValueError(f"{path}: no pairs")
+        raise InputError(f"{path}: no pairs")
     q = np.array(qs) * scale
     cMo = compact_to_matrix(np.array(poses))
     if np.any(cMo[:, 2, 3] <= 0):
         k = int(np.flatnonzero(cMo[:, 2, 3] <= 0)[0])
-        raise ValueError(f"{path}: pair {k}: the target is behind the camera (cMo z <= 0)")
+        raise InputError(f"{path}: pair {k}: the target is behind the camera (cMo z <= 0)")
     return q, cMo
 
 
@@ -375,13 +376,13 @@ def pairs_from_bag(
     bag = read_bag(path, poses=True)
     n = len(bag.q_rad)
     if bag.points_u_px.shape[0] != n:
-        raise ValueError(
+        raise InputError(
             f"{path}: {bag.points_u_px.shape[0]} /camera/points messages but {n} /joint_states"
         )
     est = PoseEstimator(camera, target, max_reproj_px=float("inf"))
     uv = np.stack([bag.points_u_px, bag.points_v_px], axis=-1)  # (n, P, 2)
     if uv.shape[1] != len(est.points):
-        raise ValueError(
+        raise InputError(
             f"{path}: /camera/points has {uv.shape[1]} points, the target {len(est.points)}"
         )
     rest = np.all(np.abs(bag.qd_rad_s) < max_speed_rad_s, axis=1)
@@ -408,7 +409,7 @@ def pairs_from_bag(
         "station_reproj_px_max": float(max(reproj)) if reproj else None,
     }
     if not qs:
-        raise ValueError(
+        raise InputError(
             f"{path}: no samples at rest with the target's points (joint speed < "
             f"{max_speed_rad_s} rad/s, {int(rest.sum())} of {n} samples at rest)"
         )

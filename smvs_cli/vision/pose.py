@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike
 
 from ..config import CameraConfig, TargetConfig
 from ..core.spatial import Array, homogeneous, matrix_to_compact
+from ..errors import InputError
 from .camera import camera_matrix, dist_coeffs, has_distortion, is_fisheye, project_points
 
 __all__ = [
@@ -225,7 +226,7 @@ class PoseEstimator:
         self.dist = dist_coeffs(camera)
         self.points = np.asarray(target.points_m, dtype=float).reshape(-1, 3)
         if self.points.shape[0] < 4:
-            raise ValueError(f"pose estimation needs >= 4 target points, got {len(self.points)}")
+            raise InputError(f"pose estimation needs >= 4 target points, got {len(self.points)}")
         self.radius_m = 0.5 * target.dot_diameter_m
         self.max_reproj_px = max_reproj_px
         self.correct_ellipse_bias = correct_ellipse_bias and self.radius_m > 0
@@ -321,7 +322,7 @@ class PoseEstimator:
         """
         uv = np.ascontiguousarray(np.asarray(uv, dtype=float).reshape(-1, 2))
         if uv.shape[0] != self.points.shape[0]:
-            raise ValueError(f"expected {self.points.shape[0]} image points, got {uv.shape[0]}")
+            raise InputError(f"expected {self.points.shape[0]} image points, got {uv.shape[0]}")
         if not np.all(np.isfinite(uv)):
             return PoseResult(np.eye(4), float("inf"), False, "non-finite image points")
         correct = self.correct_ellipse_bias

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..config import CameraConfig, TargetConfig
 from ..core.spatial import Array
+from ..errors import InputError
 from .camera import (
     camera_matrix,
     dist_coeffs,
@@ -80,9 +81,9 @@ class RenderOptions:
         ):
             val = getattr(self, key)
             if not low <= val <= high:  # (also False for NaN)
-                raise ValueError(f"{key}: must be a finite number in {low:g}..{high:g}, got {val}")
+                raise InputError(f"{key}: must be a finite number in {low:g}..{high:g}, got {val}")
         if not 1 <= self.supersample <= 32:
-            raise ValueError(f"supersample must be in 1..32, got {self.supersample}")
+            raise InputError(f"supersample must be in 1..32, got {self.supersample}")
 
 
 class SyntheticCamera:
@@ -105,7 +106,7 @@ class SyntheticCamera:
         self._fisheye = is_fisheye(camera)
         self.width, self.height = camera.width_px, camera.height_px
         if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"camera resolution must be > 0, got {self.width}x{self.height}")
+            raise InputError(f"camera resolution must be > 0, got {self.width}x{self.height}")
         self.rng = np.random.default_rng(seed)
         u, v = np.meshgrid(np.arange(self.width, dtype=float), np.arange(self.height, dtype=float))
         mx, my = self._normalize(u.ravel(), v.ravel())
@@ -115,7 +116,7 @@ class SyntheticCamera:
         self._my = my.reshape(self.height, self.width).astype(np.float32)
         self._points = np.asarray(target.points_m, dtype=float).reshape(-1, 3)
         if np.any(np.abs(self._points[:, 2]) > 1e-12):
-            raise ValueError("the synthetic camera renders planar targets (points with z = 0)")
+            raise InputError("the synthetic camera renders planar targets (points with z = 0)")
         self._radius = 0.5 * target.dot_diameter_m
         s = self.options.supersample
         o = (np.arange(s) + 0.5) / s - 0.5
@@ -196,7 +197,7 @@ class SyntheticCamera:
 
         cMo = np.asarray(cMo, dtype=float)
         if cMo.shape != (4, 4):
-            raise ValueError(f"cMo must be a 4x4 transform, got shape {cMo.shape}")
+            raise InputError(f"cMo must be a 4x4 transform, got shape {cMo.shape}")
         opt = self.options
         img = np.full((self.height, self.width), opt.background_level, dtype=float)
         Hn = np.column_stack([cMo[:3, 0], cMo[:3, 1], cMo[:3, 3]])

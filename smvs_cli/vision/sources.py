@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from ..config import CameraConfig, TargetConfig
 from ..core.spatial import Array, inv_se3
+from ..errors import InputError
 from .render import RenderOptions, SyntheticCamera
 
 __all__ = [
@@ -63,7 +64,7 @@ def _gray(img: NDArray[Any]) -> Image:
         if img.dtype == np.uint16:
             img = (img >> 8).astype(np.uint8)
         else:
-            raise ValueError(f"unsupported image dtype {img.dtype}")
+            raise InputError(f"unsupported image dtype {img.dtype}")
     return np.ascontiguousarray(img)
 
 
@@ -125,7 +126,7 @@ class FrameSource:
     def _check_size(self, img: Image, what: str) -> Image:
         h, w = img.shape[:2]
         if (w, h) != (self.camera.width_px, self.camera.height_px):
-            raise ValueError(
+            raise InputError(
                 f"{what}: frame is {w}x{h} px, the camera config says "
                 f"{self.camera.width_px}x{self.camera.height_px}"
             )
@@ -154,7 +155,7 @@ class SyntheticSource(FrameSource):
         seed: int | None = None,
     ) -> None:
         if not dt_s > 0:
-            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+            raise InputError(f"dt_s must be > 0, got {dt_s}")
         self.camera = camera
         self.name = "synthetic"
         self.renderer = SyntheticCamera(camera, target, options, seed)
@@ -231,7 +232,7 @@ class WebcamSource(_CaptureSource):
         if fps is not None:
             if not fps > 0:
                 self.close()
-                raise ValueError(f"{what}: frame rate must be > 0, got {fps}")
+                raise InputError(f"{what}: frame rate must be > 0, got {fps}")
             cap.set(cv2.CAP_PROP_FPS, float(fps))
         self.fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         img = self._grab()
@@ -324,7 +325,7 @@ class ImageFilesSource(FrameSource):
             paths = [sidecar.parent / r["file"] for r in rows]
             indices = [int(r["index"]) for r in rows]
         except (KeyError, TypeError, ValueError):
-            raise ValueError(f"{sidecar}: expected columns index, file") from None
+            raise InputError(f"{sidecar}: expected columns index, file") from None
         if not paths:
             raise OSError(f"{sidecar}: lists no frames")
         src = cls(paths, camera, dt_s)
@@ -351,7 +352,7 @@ def open_source(spec: str | Path, camera: CameraConfig) -> FrameSource:
         try:
             index = int(num)
         except ValueError:
-            raise ValueError(f"{s}: camera index must be an integer") from None
+            raise InputError(f"{s}: camera index must be an integer") from None
         return WebcamSource(index, camera)
     p = Path(spec)
     if p.is_dir():
