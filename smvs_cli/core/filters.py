@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike
 
 from .spatial import Array
 
-__all__ = ["BackwardDifference", "FeatureFilter", "IIRLowPass", "iir_filter"]
+__all__ = ["BackwardDifference", "FeatureFilter", "IIRLowPass", "iir_filter", "partial_rate"]
 
 
 def _check_pole(pole: float) -> None:
@@ -166,3 +166,15 @@ class FeatureFilter:
     def reset(self) -> None:
         self._iir.reset()
         self._diff.reset()
+
+
+def partial_rate(ed: ArrayLike, J: ArrayLike, qd_f: ArrayLike) -> Array:
+    """(44) de/dt = ed - J qd, time-consistent: ``ed`` the backward difference of the IIR-filtered
+    e and ``qd_f`` the backward difference of the joints taken at the same frames through the
+    same IIR (a :class:`FeatureFilter` of q). Both terms are then the same linear operation on
+    s and on J q, so a feature motion caused by the joints alone (s = J q, J constant) gives
+    exactly zero, whatever the filter's lag (docs/realtime-loop.md)."""
+    if qd_f is None:
+        raise ValueError("partial_rate needs the filtered joint rate qd_f")
+    J = np.asarray(J, dtype=float)
+    return np.asarray(ed, dtype=float) - J @ np.asarray(qd_f, dtype=float)

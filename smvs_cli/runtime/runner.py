@@ -53,7 +53,7 @@ from ..config import (
 from ..core.control import LAWS as CONTROL_LAWS
 from ..core.control import Gains, jacobian_map, sliding_variable, smc_command
 from ..core.features import interaction_matrix, pbvs_features
-from ..core.filters import FeatureFilter
+from ..core.filters import FeatureFilter, partial_rate
 from ..core.plain import to_plain
 from ..core.robot import RobotModel, fk, fk_chain, flange_jacobian
 from ..core.spatial import (
@@ -166,6 +166,9 @@ class Measurement:
     index: int = -1  # the frame's number in its source
     k: int = -1  # the vision step that processed it
     seq: int = -1  # frames processed by the vision loop before this one
+    # the joints at the frames' times through the same IIR and backward difference as e, ed:
+    # the J_s qd term of (44) from the same signals at the same instants (docs/realtime-loop.md)
+    qd_f: Array | None = None
 
 
 class _Periodic(threading.Thread):
@@ -667,6 +670,8 @@ class VisionLoop:
         self.no_new_frame = 0  # steps without a frame newer than the last one (live device)
         self.ended: str | None = None
         self._last_capture_s: float | None = None
+        # q -> IIR -> backward difference, the chain of s (docs/realtime-loop.md)
+        self.qfilt = FeatureFilter(filt.dt_s, filt.pole)
 
     def step(self, k: int, t: float) -> None:
         feed = self.feed
@@ -705,11 +710,12 @@ class VisionLoop:
             # s: pose of C in C*, c*M_c = c*M_o (cM_o)^-1 (58)
             s, cstar_M_c = pbvs_features(inv_se3(res.cMo), inv_se3(self.cstar_M_o))
             _s_f, e, ed, _ = self.filt.update(s)
+            _q_f, _, qd_f, _ = self.qfilt.update(q)
             if F_M_O is None:  # a real camera: the target where the camera measured it
                 F_M_O = F_M_C @ res.cMo
             self.latest = Measurement(t, True, "", s, cstar_M_c, np.array(e), np.array(ed), q,
                                       res.points_px, F_M_C, F_M_O, time.monotonic(), wall,
-                                      cap.mono_s, cap.index, k, seq)  # fmt: skip
+                                      cap.mono_s, cap.index, k, seq, np.array(qd_f))  # fmt: skip
         if self.saver is not None:  # after the swap: the control loop has it already
             self.saver.save(cap, k, t, wall)
 
@@ -727,6 +733,7 @@ class VisionLoop:
     ) -> None:
         self.lost += 1
         self.filt.reset()
+        self.qfilt.reset()
         z = np.zeros(6)
         F_M_O = np.full((4, 4), np.nan) if F_M_O is None else F_M_O
         self.latest = Measurement(t, False, reason, z, np.eye(4), z, z, q, None, F_M_C, F_M_O,
@@ -792,9 +799,9 @@ class ControlLoop:
             server.set_command("acc", u)
             kind = "acceleration"
         else:
-            # (43) with de/dt estimated by (44) from the measured ed and qd
-            qd = np.asarray(st.qd_rad_s)
-            de_dt = m.ed - J @ qd
+            # (43) with de/dt estimated by (44): ed and qd through the same IIR and backward
+            # difference, at the frames' times (docs/realtime-loop.md)
+            de_dt = partial_rate(m.ed, J, m.qd_f)
             phi = m.e + cfg.ka * m.ed
             u = -(M @ (m.e / cfg.ka + de_dt))
             server.set_command("vel", u)
