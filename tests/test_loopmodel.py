@@ -1,5 +1,8 @@
 """The real-time loop model (docs/realtime-loop.md) against hand-solved cases and the runs."""
 
+import dataclasses
+import types
+
 import numpy as np
 import pytest
 
@@ -114,3 +117,42 @@ def test_simulation_grows_only_for_the_current_estimate(J_q0: np.ndarray, robot)
         _, _q, v = simulate(J_q0, Jw, p, est, np.full(6, 1e-3), 150, amax, vmax)
         peak[est] = np.abs(v[-250:]).max()  # rad/s, the last second
     assert peak["current"] > 10.0 * peak["consistent"]
+
+
+class _Server:
+    def __init__(self, q: np.ndarray, qd: np.ndarray) -> None:
+        self.state = types.SimpleNamespace(q_rad=tuple(q), qd_rad_s=tuple(qd), stamp=0.0)
+        self.commands: list[tuple[str, np.ndarray]] = []
+
+    def latest_state(self) -> types.SimpleNamespace:
+        return self.state
+
+    def set_command(self, kind: str, u: np.ndarray) -> None:
+        self.commands.append((kind, np.asarray(u)))
+
+
+def test_control_loop_cont_vel_uses_the_filtered_joint_rate_not_the_current_qd(robot) -> None:
+    # The runner's cont-vel with a measurement whose ed is exactly J_w qd_f (the features moved
+    # only because of the joints): de/dt = 0, so u = -J_w^+ e / Ka, whatever the server's qd.
+    from smvs_cli.runtime.runner import ControlLoop, Measurement, load_realtime
+
+    cfg = dataclasses.replace(load_realtime("tracking"), controller="cont-vel", je=0.3)
+    q = np.asarray(load_rsi("default").emulator.q0_rad)
+    cVe = twist_transform(compact_to_matrix(np.asarray(load_camera(cfg.camera).cMe)))
+    s = np.array([0.01, -0.02, 0.005, 0.02, -0.01, 0.03])
+    cstar_M_c = compact_to_matrix(s)
+    Jw = perturb_jacobian(
+        interaction_matrix(s, cstar_M_c) @ cVe @ flange_jacobian(fk_chain(robot, q)), 0.3
+    )
+    qd_f = np.array([0.05, -0.02, 0.03, 0.1, -0.05, 0.2])  # rad/s
+    e = 0.8 * s
+    z, eye = np.zeros(6), np.eye(4)
+    m = Measurement(0.0, True, "", s, cstar_M_c, e, Jw @ qd_f, q, None, eye, eye, 0.0, 0,
+                    qd_f=qd_f)  # fmt: skip
+    for qd_now in (z, 5.0 * qd_f, -qd_f):
+        server = _Server(q, qd_now)
+        loop = ControlLoop(cfg, server, robot, types.SimpleNamespace(latest=m), cVe, lambda t: 0)
+        loop.step(0, 0.0)
+        kind, u = server.commands[-1]
+        assert kind == "vel"
+        np.testing.assert_allclose(u, -np.linalg.pinv(Jw) @ e / cfg.ka, atol=1e-12)  # rad/s
