@@ -8,8 +8,10 @@ configuration, where the features move as s = J q + w (J = J_s there, w the targ
 - control step k at t_k + offset Ts, with the newest measurement (k): the command u_k;
 - the RSI server integrates the velocity command every h = 4 ms with bounded acceleration; in
   the small-signal limit the new velocity takes over one cycle after the command (one cycle
-  waiting on average half a cycle, then a trapezoid step), so over one vision period
-  q_{k+1} = q_k + c1 u_{k-1} + c2 u_k, c1 = offset Ts + h, c2 = Ts - c1.
+  waiting on average half a cycle, then a trapezoid step); the joints the vision step reads
+  are ``sense_delay`` older than the integration (servo lag, reply cycle), so over one vision
+  period the measured q_{k+1} = q_k + c1 u_{k-1} + c2 u_k, c1 = offset Ts + h + sense_delay,
+  c2 = Ts - c1.
 
 ``cont-vel`` is (43) u_k = -M (e_k / Ka + de/dt) with M = J_w^+ (J_w the controller's J_s),
 de/dt estimated by (44) in one of two ways:
@@ -159,7 +161,6 @@ def simulate(
                 qf = p.pole * qf + (1.0 - p.pole) * q_seen
             if i == ctrl_at:  # control step: (43), qd = the server's velocity now
                 if estimate == "current":
-                    # Ku u_{k-1} is M J_w qd with qd the actual velocity
                     cmd = _law_current(Jw, p, y, y_prev, v)
                 else:
                     cmd = _law_consistent(Jw, p, y, y_prev, qf, qf_prev)
