@@ -250,18 +250,19 @@ def test_c8_judges_the_last_second_against_5_mm_and_2_mrad(
 
 
 @pytest.mark.parametrize(
-    ("smc_t_m", "cont_r_rad", "cont_kind", "ok"),
+    ("smc_t_m", "cont_t_m", "cont_r_rad", "cont_kind", "ok"),
     [
-        (9e-3, 0.047, "completed", True),  # the paper's case
-        (11e-3, 0.047, "completed", False),  # SMC leaves 10 mm
-        (9e-3, 0.015, "completed", False),  # the continuous law stays inside 20 mrad
-        (9e-3, 0.047, "target_lost", True),  # left the bound before its stop
-        (9e-3, 0.015, "target_lost", False),  # stopped before leaving it
-        (9e-3, 0.047, "controller_silent", None),  # not measured
+        # the continuous law without je: 2 mm, 1 mrad (below)
+        (9e-3, 8e-3, 0.047, "completed", True),  # the paper's case: 4x and 47x
+        (11e-3, 8e-3, 0.047, "completed", False),  # SMC leaves 10 mm
+        (9e-3, 2.5e-3, 0.047, "completed", False),  # translation grows 1.25x only
+        (9e-3, 8e-3, 1.2e-3, "completed", False),  # rotation grows 1.2x only
+        (9e-3, 8e-3, 0.047, "target_lost", False),  # the continuous law did not complete
+        (9e-3, 8e-3, 0.047, "controller_silent", None),  # not measured
     ],
 )
 def test_c9_pass_follows_the_numbers_and_the_ends(
-    smc_t_m: float, cont_r_rad: float, cont_kind: str, ok: bool | None
+    smc_t_m: float, cont_t_m: float, cont_r_rad: float, cont_kind: str, ok: bool | None
 ) -> None:
     t = np.arange(0.0, 30.0, 0.1)
 
@@ -274,7 +275,9 @@ def test_c9_pass_follows_the_numbers_and_the_ends(
         rt.TRK.key: _bag(t, e_with(3e-3, 2e-3)),
         rt.TRK_JE.key: _bag(t, e_with(smc_t_m, 5e-3), je=0.3),
         rt.CONT.key: _bag(t, e_with(2e-3, 1e-3), controller="cont-vel"),
-        rt.CONT_JE.key: _bag(t, e_with(8e-3, cont_r_rad), cont_kind, "tracking", "cont-vel", 0.3),
+        rt.CONT_JE.key: _bag(
+            t, e_with(cont_t_m, cont_r_rad), cont_kind, "tracking", "cont-vel", 0.3
+        ),
     }
     (c9,) = rt.evaluate_claims(roles, ["fig18"])
     assert c9["pass"] is ok

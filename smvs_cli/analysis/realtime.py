@@ -341,6 +341,7 @@ def _c9(roles: dict[str, BagData]) -> dict[str, Any]:
     st_, sr_ = float(th["smc_e_t_max_m"]), float(th["smc_e_r_max_rad"])
     ct_, cr_ = float(th["cont_e_t_max_m"]), float(th["cont_e_r_max_rad"])
     je = float(th["je"])
+    grow = float(th["cont_growth_min"])
     paper_values = (
         f"je = {je:g}: SMC always below {st_ * 1e3:g} mm and {sr_ * 1e3:g} mrad; continuous "
         f"up to {ct_ * 1e3:g} mm and {cr_ * 1e3:g} mrad (about twice its error without je in "
@@ -349,8 +350,8 @@ def _c9(roles: dict[str, BagData]) -> dict[str, Any]:
     threshold = (
         f"smc-acc with je = {je:g}, over the whole run: max |e_T,i| < {st_ * 1e3:g} mm and max "
         f"|e_R,i| < {sr_ * 1e3:g} mrad, having run its full duration; cont-vel with je = "
-        f"{je:g}: leaves that bound (max |e_T,i| >= {st_ * 1e3:g} mm or max |e_R,i| >= "
-        f"{sr_ * 1e3:g} mrad) before its end or its stop. The runs without je are reported"
+        f"{je:g}: runs its full duration and both its max |e_T,i| and max |e_R,i| grow by at "
+        f"least {grow:g}x over cont-vel without je (the paper: about 2x and 3x)"
     )
     halves = {
         x.key: _half(roles[x.key], x.text) for x in (TRK_JE, CONT_JE, TRK, CONT) if x.key in roles
@@ -380,20 +381,23 @@ def _c9(roles: dict[str, BagData]) -> dict[str, Any]:
             smc_v = f"SMC half {'passes' if inside else 'fails'} ({nums} over the run)"
         else:
             smc_v = f"SMC half fails: {s['note']} ({nums} up to the stop)"
-    # the continuous half: leaves the SMC's bound (a prefix's max can only grow with more run)
-    if c["status"] == "not measured":
+    # the continuous half: completes, and degrades with je by at least `grow` in e_T and e_R
+    if c["status"] == "not measured" or c0.get("status", "not measured") == "not measured":
         cont_ok: bool | None = None
-        cont_v = f"continuous half not measured ({c['note']})"
+        why = c["note"] if c["status"] == "not measured" else c0.get("note", "no run")
+        cont_v = f"continuous half not measured ({why})"
     else:
-        left = c["e_t"] >= st_ or c["e_r"] >= sr_
-        cont_ok = left
+        g_t, g_r = c["e_t"] / c0["e_t"], c["e_r"] / c0["e_r"]
+        done = c["status"] == "completed"
+        cont_ok = done and g_t >= grow and g_r >= grow
         nums = f"{c['e_t'] * 1e3:.1f} mm, {c['e_r'] * 1e3:.1f} mrad"
-        where = "over the run" if c["status"] == "completed" else "up to its stop"
+        where = "over the run" if done else "up to its stop"
         cont_v = (
-            f"continuous half {'passes' if left else 'fails'}: reached {nums} {where} "
-            f"(paper: up to {ct_ * 1e3:g} mm, {cr_ * 1e3:g} mrad)"
+            f"continuous half {'passes' if cont_ok else 'fails'}: {nums} {where}, "
+            f"{g_t:.2g}x and {g_r:.2g}x its errors without je (needs {grow:g}x; paper: up to "
+            f"{ct_ * 1e3:g} mm, {cr_ * 1e3:g} mrad, about 2x and 3x)"
         )
-        if c["status"] != "completed":
+        if not done:
             cont_v += f"; it did not run to its end: {c['note']}"
     if smc_ok is False or cont_ok is False:
         ok: bool | None = False
