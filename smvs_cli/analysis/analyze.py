@@ -139,6 +139,7 @@ def analyze(
             progress(i + 1, len(paths) + (len(paths) + 1 if out_dir else 0))
     metrics = [bag_metrics(b) for b in bags]
     roles, notes = rt.roles_of(bags)
+    notes[:0] = [b.cut for b in bags if b.cut]  # a killed run: what its prefix left out
     fig18 = [x.key for x in rt.FIGURES["fig18"][1]]
     have18 = [k for k in fig18 if k in roles]
     if have18 and len(have18) < len(fig18):

@@ -62,6 +62,7 @@ class BagData:
     points_u_px: Array
     points_v_px: Array
     t0_ns: int = 0  # stamp of t_s = 0: simulated time (0), or ns since the epoch (real time)
+    cut: str | None = None  # what was left out to keep the topics' common prefix (killed run)
 
     @property
     def clock(self) -> str:
@@ -360,9 +361,22 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
                 pv.append(m.v)
     if not sv_t:
         raise InputError(f"{path}: no /servo/state messages")
-    n = len(sv_t)
-    if len(js_t) != n:
-        raise InputError(f"{path}: {len(js_t)} /joint_states but {n} /servo/state messages")
+    # A killed run's recovered bag may end with one topic a sample ahead of another (the writer
+    # flushed between them): keep the common prefix and say what was left out.
+    counts = {"/servo/state": len(sv_t), "/joint_states": len(js_t)}
+    counts.update({t: len(v) for t, v in pose_vals.items() if v})
+    if pu:
+        counts["/camera/points"] = len(pu)
+    n = min(counts.values())
+    if n == 0:
+        raise InputError(f"{path}: no /joint_states messages")
+    cut = None
+    if max(counts.values()) != n:
+        extra = ", ".join(f"{t} {c}" for t, c in counts.items() if c != n)
+        cut = f"{path}: read the first {n} samples of every topic; left out the rest of {extra}"
+    sv_t, js_t, js, pu, pv = sv_t[:n], js_t[:n], js[:n], pu[:n], pv[:n]
+    sv = {k: v[:n] for k, v in sv.items()}
+    pose_vals = {t: v[:n] for t, v in pose_vals.items()}
     q = np.array([a for a, _ in js], dtype=float).reshape(n, 6)
     qd = np.array([b for _, b in js], dtype=float).reshape(n, 6)
     arr = {k: np.array(v, dtype=float).reshape(n, 6) for k, v in sv.items()}
@@ -403,6 +417,7 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
         target_R=tgt_R,
         points_u_px=u,
         points_v_px=v,
+        cut=cut,
     )
 
 

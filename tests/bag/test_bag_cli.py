@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from smvs_cli.analysis.metrics import METRIC_KEYS
 from smvs_cli.bag import schema
+from smvs_cli.bag.reader import read_bag
 from smvs_cli.bag.sim_log import write_sim_bag
 from smvs_cli.bag.writer import BagWriter
 from smvs_cli.cli.main import app
@@ -194,3 +195,40 @@ def test_shipped_msg_files_are_packaged() -> None:
 
     files = {p.name for p in (resources.files("smvs_cli.bag") / "msg").iterdir()}
     assert {f"{n}.msg" for n in schema.PROJECT_TYPES} <= files
+
+
+def test_a_killed_runs_bag_with_one_topic_behind_analyzes_its_common_prefix(
+    short_bag: Path, tmp_path: Path
+) -> None:
+    """The writer may be killed between two topics' messages of one sample: the recovered bag
+    then has one /camera/pose fewer than /servo/state. analyze reads the common prefix and says
+    what it left out (it refused the whole bag before)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    cut = tmp_path / "cut.mcap"
+    with open(short_bag, "rb") as f:
+        msgs = list(make_reader(f).iter_messages())
+    last_pose = max(i for i, (_s, ch, _m) in enumerate(msgs) if ch.topic == "/camera/pose")
+    with open(cut, "wb") as out:
+        w = Writer(out)
+        w.start(profile="ros2", library="test")
+        sids: dict[int, int] = {}
+        cids: dict[int, int] = {}
+        for i, (sch, ch, m) in enumerate(msgs):
+            if sch.id not in sids:
+                sids[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
+            if ch.id not in cids:
+                cids[ch.id] = w.register_channel(
+                    ch.topic, ch.message_encoding, sids[sch.id], dict(ch.metadata)
+                )
+            if i != last_pose:
+                w.add_message(cids[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    n_full = read_bag(short_bag).t_s.size
+    b = read_bag(cut)
+    assert b.t_s.size == n_full - 1 and b.camera_p_m.shape == (n_full - 1, 3)
+    assert b.cut is not None and "/servo/state" in b.cut and "/camera/pose" not in b.cut
+    res = runner.invoke(app, ["analyze", str(cut), "--out", str(tmp_path / "fig")])
+    assert res.exit_code == 0, res.output
+    assert "note:" in res.output and "left out the rest of" in res.output
