@@ -41,7 +41,7 @@ def check_output(
         raise OutputExistsError(f"{what} {p}: exists; pass --force to replace it")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
-        raise FileNotFoundError(f"{what} {p}: folder {parent} does not exist")
+        raise FileNotFoundError(f"{what} {p}: no such folder {parent}")
     part = _part(p)
     if part.exists() and not force:
         raise OutputExistsError(
@@ -56,10 +56,12 @@ def _part(p: Path) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield the temporary ``NAME.part`` to write; rename it to ``path`` on success."""
+def atomic_path(path: str | Path, keep_suffix: bool = False) -> Iterator[Path]:
+    """Yield the temporary ``NAME.part`` to write; rename it to ``path`` on success.
+    ``keep_suffix``: ``STEM.part.SUFFIX`` instead, for writers that choose the format by the
+    file's suffix (OpenCV's FileStorage)."""
     p = Path(path)
-    tmp = _part(p)
+    tmp = p.with_name(f"{p.stem}.part{p.suffix}") if keep_suffix else _part(p)
     try:
         yield tmp
     except BaseException:

@@ -147,6 +147,16 @@ def stop_note(b: Any) -> str:
     return f"not measured (ended {when}): {reason}"
 
 
+def _save_with_stop_note(fig: Any, b: Any, title: str, path: str | Path) -> Path:
+    """The figure's title, with the run's stop note under it when it ended early; saved."""
+    note = stop_note(b)
+    if note:
+        title = f"{title}\n{note}" if title else note
+    if title:
+        fig.suptitle(_wrap(title, 100))
+    return _save(fig, Path(path))
+
+
 def _save(fig: Any, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -339,12 +349,7 @@ def paths_figure(b: Any, path: str | Path, title: str = "") -> Path:
 
     ax2 = fig.add_subplot(1, 2, 2, projection="3d")
     _paths3d(ax2, b)
-    note = stop_note(b)
-    if note:
-        title = f"{title}\n{note}" if title else note
-    if title:
-        fig.suptitle(_wrap(title, 100))
-    return _save(fig, Path(path))
+    return _save_with_stop_note(fig, b, title, path)
 
 
 def _paths3d(ax2: Any, b: Any) -> None:
@@ -410,12 +415,7 @@ def path3d_figure(b: Any, path: str | Path, title: str = "") -> Path:
     ax2.set_ylabel("y in O(0) (m)")
     ax2.set_title("seen along the screen's normal (black: start)")
     ax2.legend(loc="best")
-    note = stop_note(b)
-    if note:
-        title = f"{title}\n{note}" if title else note
-    if title:
-        fig.suptitle(_wrap(title, 100))
-    return _save(fig, Path(path))
+    return _save_with_stop_note(fig, b, title, path)
 
 
 def compared_quantity(b: Any) -> tuple[str, str, str]:

@@ -121,15 +121,15 @@ def run_cmd(
 
 def _check_outputs(log: Path | None, summary_json: str | None, force: bool) -> None:
     """Refuse existing outputs unless --force (before anything starts)."""
-    from ..vision.calibrate import check_output
+    from ..outputs import check_output
 
     if log is not None:
-        check_output(log, force, "--log")
+        check_output(log, "--log", force)
     if summary_json is not None and summary_json != "-":
         path = Path(summary_json)
         if log is not None and path.resolve() == log.resolve():
             raise InputError(f"--summary-json {path}: the same file as --log")
-        check_output(path, force, "--summary-json")
+        check_output(path, "--summary-json", force)
 
 
 def _exit_codes_help() -> str:

@@ -195,9 +195,10 @@ def _write_summary(summary: object, dest: Path | None, force: bool) -> None:
     if str(dest) == "-":
         typer.echo(to_json(summary))
         return
-    from ..vision.calibrate import atomic_output
+    from ..outputs import check_output, write_bytes_atomic
 
-    atomic_output(dest, force, lambda tmp: tmp.write_text(to_json(summary) + "\n"))
+    check_output(dest, "--summary-json", force)
+    write_bytes_atomic(dest, (to_json(summary) + "\n").encode())
 
 
 def _precheck_outputs(out: Path, summary_json: Path | None, force: bool) -> None:

@@ -197,8 +197,8 @@ class RsiServer:
         self._rise_ms = 0.0  # ms: what the estimate may still rise by at once (per lock)
         self._t_lock = 0.0
         self._t_answer = 0.0
-        # resync candidate: first IPOC, its lead (ms), datagrams on that lead so far
-        self._cand: tuple[int, float, int] | None = None
+        # resync candidate: the lead (ms) of its first datagram, datagrams on that lead so far
+        self._cand: tuple[float, int] | None = None
         self._prev_peer: tuple[int, float] | None = None  # last parsed datagram of the peer
         self._latched: tuple[str, str] | None = None  # (kind, reason)
         self._send_stop = False
@@ -380,12 +380,12 @@ class RsiServer:
             self._cand = None
             return min(adv, self._max_adv_ms) * 1e-3
         cand = self._cand
-        if cand is not None and abs(lead - cand[1]) <= 0.5 * self._cycle_ms:
-            cand = (cand[0], cand[1], cand[2] + 1)
+        if cand is not None and abs(lead - cand[0]) <= 0.5 * self._cycle_ms:
+            cand = (cand[0], cand[1] + 1)
         else:
-            cand = (ipoc, lead, 1)
+            cand = (lead, 1)
         silent_s = now - self._t_answer
-        if cand[2] < self._resync_n or silent_s < self._resync_n * self._dt:
+        if cand[1] < self._resync_n or silent_s < self._resync_n * self._dt:
             c["ahead"] += 1
             self._cand = cand
             return None

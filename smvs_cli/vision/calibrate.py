@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import re
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -37,6 +36,7 @@ from numpy.typing import NDArray
 from ..config import CameraConfig
 from ..core.spatial import Array
 from ..errors import InputError
+from ..outputs import atomic_path, check_output
 from .boards import Board
 from .camera import camera_matrix, dist_coeffs
 from .sources import IMAGE_SUFFIXES
@@ -45,10 +45,8 @@ __all__ = [
     "CalibrationError",
     "CalibrationResult",
     "View",
-    "atomic_output",
     "calibrate",
     "calibrate_images",
-    "check_output",
     "collect_images",
     "detect_board",
     "parse_pattern",
@@ -293,34 +291,6 @@ def calibrate_images(
 # ----------------------------------------------------------------------------- output
 
 
-def check_output(path: Path, force: bool, option: str = "--out") -> None:
-    """Refuse an existing output unless ``force``; the folder must exist."""
-    if path.is_dir():
-        raise InputError(f"{option} {path}: is a folder")
-    if path.exists() and not force:
-        raise InputError(f"{option} {path}: exists (use --force to overwrite)")
-    if not path.parent.is_dir():
-        raise OSError(f"{option} {path}: no such folder {path.parent}")
-
-
-def atomic_output(path: Path, force: bool, write: Callable[[Path], None]) -> Path:
-    """``write(tmp)`` to a temporary name beside ``path`` (same suffix), then rename into
-    place; on any failure nothing is left under either name."""
-    check_output(path, force)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    try:
-        write(tmp)
-        if not tmp.is_file():
-            raise OSError(f"{path}: could not be written")
-        if path.exists() and not force:  # appeared meanwhile
-            raise InputError(f"--out {path}: exists (use --force to overwrite)")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
-
-
 CME_COMMENT = (
     "cMe: pose of the flange E in the camera frame C (eMc = cMe^-1 is the camera in the flange), "
     "compact notation [x y z alpha gamma theta] = Trans Rx Ry Rz (m, rad)"
@@ -357,4 +327,9 @@ def write_camera_file(
         finally:
             fs.release()
 
-    return atomic_output(path, force, write)
+    check_output(path, "--out", force)
+    with atomic_path(path, keep_suffix=True) as tmp:
+        write(tmp)
+        if not tmp.is_file():
+            raise OSError(f"{path}: could not be written")
+    return path
