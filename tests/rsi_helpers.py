@@ -88,9 +88,8 @@ def run_loopback(
     server, emu, res = _run_loopback_once(
         cfg, robot, duration_s, control, faults, q0_rad, timeout_s, close_server
     )
-    late_ms = float(np.max(emu.send_delay_s)) * 1e3 if len(emu.send_delay_s) else 0.0
-    if res["stopped"] and str(res["stop_reason"]).startswith("timeout") and late_ms > STALL_MS:
-        pytest.skip(f"machine stall: the emulator itself sent {late_ms:.0f} ms late")
+    if res["stopped"] and str(res["stop_reason"]).startswith("timeout"):
+        skip_if_emulator_stalled(emu, "RSI timed out")
     if not expect_stale and server.latest_state().stop_kind == "stale":
         pytest.skip("machine stall: the test's 20 ms control loop did not run for 250 ms")
     return server, emu, res

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from rsi_helpers import DT, STALL_S, rsi_config, udp_socket
+from rsi_helpers import DT, rsi_config, skip_if_emulator_stalled, udp_socket
 
 from smvs_cli.config import ConfigError
 from smvs_cli.rsi.codec import build_rob, parse_sen
@@ -375,9 +375,8 @@ def test_a_hostile_peer_on_loopback_does_not_break_the_bounds(robot):
     check_replies(cfg, robot, replies)
     # the controller kept its lock and its cycles: RSI did not time out (unless the machine
     # itself froze: the emulator's own sends were late, no server can answer then)
-    late_ms = float(np.max(emu.send_delay_s)) * 1e3
-    if res["stopped"] and late_ms > STALL_S * 1e3:
-        pytest.skip(f"machine stall: the emulator itself sent {late_ms:.0f} ms late")
+    if res["stopped"]:
+        skip_if_emulator_stalled(emu, "RSI timed out")
     assert not res["stopped"] and res["max_consecutive_lost"] < cfg.protocol.timeout_cycles
     assert server.latest_state().cycle > 0.5 * res["cycles"]
 
