@@ -110,6 +110,72 @@ def comparison_panels(bags: Sequence[BagData]) -> list[fg.Panel]:
     return panels
 
 
+Plan = list[tuple[Path, Callable[[Path], Path]]]  # (output, figure function of its path)
+
+
+def _read_all(
+    paths: Sequence[str | Path], total: int, progress: Callable[[int, int], None] | None
+) -> list[BagData]:
+    bags = []
+    for i, p in enumerate(paths):
+        bags.append(read_bag(p))
+        if progress:
+            progress(i + 1, total)
+    return bags
+
+
+def _sec11(bags: Sequence[BagData]) -> tuple[dict[str, BagData], list[str], bool]:
+    """The real-time roles of the bags, the notes (a cut bag, a role given twice, fig18's
+    missing runs) and whether fig18 can be drawn."""
+    from . import realtime as rt
+
+    roles, notes = rt.roles_of(bags)
+    notes[:0] = [b.cut for b in bags if b.cut]  # a killed run: what its prefix left out
+    fig18 = [x.key for x in rt.FIGURES["fig18"][1]]
+    have18 = [k for k in fig18 if k in roles]
+    if have18 and len(have18) < len(fig18):
+        missing = ", ".join(k for k in fig18 if k not in roles)
+        notes.append(f"fig18 not drawn: it needs the four tracking bags; missing {missing}")
+    return roles, notes, len(have18) == len(fig18)
+
+
+def _run_plan(b: BagData, stem: str, out: Path, fmt: str) -> Plan:
+    """The figures of one bag: its run figure, its paths, and Sec 11's for a real-time bag."""
+    from . import realtime as rt
+
+    title = f"{b.task} task, {fg.run_label(b)} ({b.path.name})"
+    plan: Plan = [
+        (out / f"{stem}-run.{fmt}", partial(fg.columns_figure, [b], RUN_PANELS, title=title))
+    ]
+    has_paths = bool(len(b.camera_p_m) and b.points_u_px.size)
+    if has_paths:
+        plan.append((out / f"{stem}-paths.{fmt}", partial(fg.paths_figure, b, title=title)))
+    if b.clock == "system" and has_paths:
+        for fid in rt.figures_for(b):
+            plan.append((out / f"{stem}-{fid}.{fmt}", partial(rt.make_figure, fid, [b])))
+    return plan
+
+
+def _plan(
+    bags: Sequence[BagData], out: Path, fmt: str, roles: dict[str, BagData], draw18: bool
+) -> Plan:
+    from . import realtime as rt
+
+    plan: Plan = []
+    for b, stem in zip(bags, _unique_stems(bags), strict=True):
+        plan += _run_plan(b, stem, out, fmt)
+    if len(bags) > 1:
+        title = "comparison of the runs: " + (common_settings(bags) or "mixed")
+        panels = comparison_panels(bags)
+        plan.append(
+            (out / f"comparison.{fmt}", partial(fg.panel_figure, panels, ncols=2, title=title))
+        )
+    if draw18:
+        four = [roles[x.key] for x in rt.FIGURES["fig18"][1]]
+        plan.append((out / f"fig18.{fmt}", partial(rt.make_figure, "fig18", four)))
+    return plan
+
+
 def analyze(
     paths: Sequence[str | Path],
     out_dir: str | Path | None = None,
@@ -132,20 +198,9 @@ def analyze(
         raise InputError(f"unknown figure format {fmt!r} (one of {', '.join(FORMATS)})")
     if not paths:
         raise InputError("no bag given")
-    bags = []
-    for i, p in enumerate(paths):
-        bags.append(read_bag(p))
-        if progress:
-            progress(i + 1, len(paths) + (len(paths) + 1 if out_dir else 0))
+    bags = _read_all(paths, len(paths) + (len(paths) + 1 if out_dir else 0), progress)
     metrics = [bag_metrics(b) for b in bags]
-    roles, notes = rt.roles_of(bags)
-    notes[:0] = [b.cut for b in bags if b.cut]  # a killed run: what its prefix left out
-    fig18 = [x.key for x in rt.FIGURES["fig18"][1]]
-    have18 = [k for k in fig18 if k in roles]
-    if have18 and len(have18) < len(fig18):
-        missing = ", ".join(k for k in fig18 if k not in roles)
-        notes.append(f"fig18 not drawn: it needs the four tracking bags; missing {missing}")
-    draw18 = len(have18) == len(fig18)
+    roles, notes, draw18 = _sec11(bags)
     fig_ids = [
         *(["fig14"] if rt.POS.key in roles else []),
         *(["fig18"] if draw18 else []),
@@ -154,32 +209,7 @@ def analyze(
     written: list[str] = []
     if out_dir is not None:
         out = Path(out_dir)
-        stems = _unique_stems(bags)
-        # (output, figure function taking the output path last); checked, then drawn
-        plan: list[tuple[Path, Callable[[Path], Path]]] = []
-        for b, stem in zip(bags, stems, strict=True):
-            title = f"{b.task} task, {fg.run_label(b)} ({b.path.name})"
-            plan.append(
-                (
-                    out / f"{stem}-run.{fmt}",
-                    partial(fg.columns_figure, [b], RUN_PANELS, title=title),
-                )
-            )
-            has_paths = bool(len(b.camera_p_m) and b.points_u_px.size)
-            if has_paths:
-                plan.append((out / f"{stem}-paths.{fmt}", partial(fg.paths_figure, b, title=title)))
-            if b.clock == "system" and has_paths:
-                for fid in rt.figures_for(b):
-                    plan.append((out / f"{stem}-{fid}.{fmt}", partial(rt.make_figure, fid, [b])))
-        if len(bags) > 1:
-            title = "comparison of the runs: " + (common_settings(bags) or "mixed")
-            panels = comparison_panels(bags)
-            plan.append(
-                (out / f"comparison.{fmt}", partial(fg.panel_figure, panels, ncols=2, title=title))
-            )
-        if draw18:
-            four = [roles[k] for k in fig18]
-            plan.append((out / f"fig18.{fmt}", partial(rt.make_figure, "fig18", four)))
+        plan = _plan(bags, out, fmt, roles, draw18)
         check_outputs([p for p, _ in plan], force)
         out.mkdir(parents=True, exist_ok=True)
         total = len(paths) + len(plan)
