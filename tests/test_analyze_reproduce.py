@@ -1,10 +1,14 @@
 """``smvs reproduce --only``: a cheap subset end to end (simulate, log, figures, claims)."""
 
 import json
+import re
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 from typer.testing import CliRunner
 
@@ -18,6 +22,10 @@ from smvs_cli.analysis.reproduce import (
 )
 from smvs_cli.bag.reader import BagData
 from smvs_cli.cli.main import app
+from smvs_cli.config import data_dir, load_task
+from smvs_cli.errors import InputError
+from smvs_cli.experiments import load_paper, paper, thresholds_table
+from smvs_cli.sim.bench import error_case_batch
 
 runner = CliRunner()
 
@@ -31,11 +39,11 @@ def test_select_figures_accepts_ids_and_numbers() -> None:
 
 def test_every_claim_names_figures_that_exist() -> None:
     assert list(CLAIMS) == [f"C{i}" for i in range(1, 8)]
-    for _, _, figs in CLAIMS.values():
-        assert set(figs) <= set(FIGURES)
+    for c in CLAIMS.values():
+        assert set(c.figures) <= set(FIGURES)
     assert list(rt.CLAIMS) == ["C8", "C9"]
-    for _, _, figs in rt.CLAIMS.values():
-        assert set(figs) <= set(rt.FIGURES)
+    for c in rt.CLAIMS.values():
+        assert set(c.figures) <= set(rt.FIGURES)
 
 
 def test_reproduce_tracking_subset(tmp_path: Path) -> None:
@@ -105,3 +113,118 @@ def test_claim_c4_pass_follows_the_numbers(acc_m: float, jerk_m: float, ok: bool
     (c4,) = [c for c in evaluate_claims(bags, ["fig07", "fig08"]) if c["id"] == "C4"]
     assert c4["pass"] is ok
     assert c4["measured"]["smc-jerk pinv e_norm_max"] == jerk_m
+
+
+@pytest.mark.parametrize(("acc_m", "ok"), [(6.99e-4, True), (7e-4, False)])
+def test_claim_c4_is_judged_by_the_threshold_of_the_claims_file(acc_m: float, ok: bool) -> None:
+    """C4's bound is the file's 0.7 mm (strict): at 0.7 mm the claim fails."""
+    assert paper().claims["C4"].thresholds["e_norm_max"] == 7e-4  # m-rad norm, the paper's
+    phi = {"phi_abs_max_sm": 1e-4}
+    bags = {
+        Experiment("tracking", "smc-acc").key: _fake_bag({"e_norm_max": acc_m, **phi}),
+        Experiment("tracking", "smc-jerk").key: _fake_bag({"e_norm_max": 1e-4, **phi}),
+    }
+    for c in ("smc-acc", "smc-jerk"):
+        bags[Experiment("tracking", c, "transpose").key] = _fake_bag(phi)
+    (c4, _) = evaluate_claims(bags, ["fig07", "fig08"])
+    assert c4["pass"] is ok
+    assert c4["threshold"] == "tracking, ideal case, J^+: max ||e|| < 0.7 mm (0.0007), every step"
+    assert c4["claim"] == "tracking error always below 0.7 mm for SMC (ideal case)"
+
+
+def test_the_claims_file_gives_the_cases_and_their_labels() -> None:
+    p = paper()
+    assert list(p.error_cases) == ["a", "b", "c", "d", "e", "f"]
+    labels = [p.case_label(c) for c in p.error_cases]
+    assert labels == [
+        "(a) ideal",
+        "(b) ce = 0.2",
+        "(c) te = 0.4",
+        "(d) mde = 0.05 m, mre = 0.35 rad",
+        "(e) dhe = 0.2",
+        "(f) qe = 0.175 rad",
+    ]
+    assert p.all_errors == {"ce": 0.2, "te": 0.2, "mde": 0.02, "mre": 0.2, "dhe": 0.1, "qe": 0.1}
+    # the benchmark's Fig 10 batch runs those cases, in that order (3 laws each)
+    batch = error_case_batch(load_task("tracking"))
+    assert [b.errors.nonzero() for b in batch[::3]] == list(p.error_cases.values())
+
+
+def test_docs_thresholds_table_is_the_one_rendered_from_the_claims_file() -> None:
+    doc = (Path(__file__).parent.parent / "docs" / "reproduce.md").read_text()
+    table = thresholds_table()
+    assert table in doc
+    assert "| C9 | smc-acc with je = 0.3, over the whole run: max \\|e_T,i\\| < 10 mm" in table
+
+
+def _write_claims(tmp_path: Path, edit: Callable[[dict[str, Any]], None]) -> Path:
+    data = yaml.safe_load((data_dir() / "reference" / "paper_claims.yaml").read_text())
+    edit(data)
+    p = tmp_path / "claims.yaml"
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+    return p
+
+
+def _set(*keys: str, value: Any) -> Callable[[dict[str, Any]], None]:
+    def edit(d: dict[str, Any]) -> None:
+        for k in keys[:-1]:
+            d = d[k]
+        d[keys[-1]] = value
+
+    return edit
+
+
+def _drop(*keys: str) -> Callable[[dict[str, Any]], None]:
+    def edit(d: dict[str, Any]) -> None:
+        for k in keys[:-1]:
+            d = d[k]
+        del d[keys[-1]]
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (
+            _drop("claims", "C4", "thresholds", "e_norm_max"),
+            "claims.C4.thresholds.e_norm_max: missing",
+        ),
+        (
+            _set("claims", "C4", "thresholds", "e_norm_mx", value=1.0),
+            "e_norm_mx: unknown threshold",
+        ),
+        (
+            _set("claims", "C1", "thresholds", "path_deviation_max_m", value="1e-3"),
+            "claims.C1.thresholds.path_deviation_max_m: expected a finite number, got '1e-3'",
+        ),
+        (
+            _set("claims", "C1", "threshold", value="< {path_dev:mm}"),
+            "claims.C1.threshold: placeholder {path_dev} names no threshold",
+        ),
+        (
+            _set("claims", "C2", "figures", value=["5"]),
+            "claims.C2.figures[0]: expected a figure id",
+        ),
+        (_drop("claims", "C9"), "claims.C9: missing required key"),
+        (_set("claims", "C10", value={}), "claims.C10: unknown claim"),
+        (
+            _set("error_cases", "a", value={"ce": 0.1}),
+            "error_cases: the first case must be the ideal",
+        ),
+        (
+            _set("error_cases", "b", value={"ce": 20.0}),
+            "error_cases.b.ce: relative error out of range",
+        ),
+        (_set("error_cases", "c", value={"tee": 0.4}), "error_cases.c: unknown key 'tee'"),
+        (_set("all_errors", "je", value=0.3), "all_errors.je: the simulated cases"),
+        (_set("extra", value=1), "extra: unknown key"),
+    ],
+)
+def test_a_broken_claims_file_is_refused_naming_file_and_key(
+    tmp_path: Path, edit: Callable[[dict[str, Any]], None], message: str
+) -> None:
+    p = _write_claims(tmp_path, edit)
+    with pytest.raises(InputError, match=re.escape(message)) as exc:
+        load_paper(p)
+    assert str(exc.value).startswith(str(p))

@@ -16,7 +16,12 @@ from typer.testing import CliRunner
 from smvs_cli.analysis import figures as fg
 from smvs_cli.analysis import realtime as rt
 from smvs_cli.analysis.analyze import analyze
-from smvs_cli.analysis.reproduce import claims_markdown, reproduce, select_figures
+from smvs_cli.analysis.reproduce import (
+    claims_markdown,
+    planned_outputs,
+    reproduce,
+    select_figures,
+)
 from smvs_cli.bag.reader import BagData, read_bag
 from smvs_cli.cli.main import app
 
@@ -29,7 +34,9 @@ DURATION_S = 3.0
 def report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """One short --realtime report (five 3 s runs against the emulator, about 20 s)."""
     out = tmp_path_factory.mktemp("rt") / "rep"
-    rep = reproduce(out, ",".join(RT_FIGS), realtime=True, realtime_duration_s=DURATION_S)
+    rep = reproduce(
+        out, ",".join(RT_FIGS), realtime=True, realtime_duration_s=DURATION_S, realtime_repeats=1
+    )
     for path in rep["bags"]:
         skip_if_machine_stalled(read_bag(path, poses=False).summary)
     return {"out": out, "rep": rep, "bags": {Path(p).stem: read_bag(p) for p in rep["bags"]}}
@@ -311,3 +318,96 @@ def test_analyze_draws_the_sec11_figures_from_realtime_bags(
     rep = analyze(three)  # no --out: the notes and claims only
     assert rep["figures"] == [] and rep["claims"] == []
     assert any(n.startswith("fig18 not drawn") and rt.CONT_JE.key in n for n in rep["notes"])
+
+
+def _record(
+    ok: bool | None, et_m: float, note: str = "completed (30.0 s logged)"
+) -> dict[str, Any]:
+    """A synthetic C9 record of one repeat, as claim_record makes it."""
+    measured = {"smc: max |e_T,i| (m)": et_m, "smc: run": note}
+    runs = {rt.TRK_JE.key: {"status": "completed", "bag": f"/x/rt-trk-{et_m}.mcap"}}
+    return rt.claim_record(rt.CLAIMS["C9"], measured, ok, verdict=f"v{et_m}", runs=runs)
+
+
+def test_repeats_give_the_median_and_the_min_max_spread_of_each_number() -> None:
+    recs = [_record(True, 2e-3), _record(True, 5e-3), _record(True, 3e-3)]  # m
+    c9 = rt.aggregate_claim(recs)
+    spread = c9["measured"]["smc: max |e_T,i| (m)"]
+    assert spread == {"median": 3e-3, "min": 2e-3, "max": 5e-3, "n": 3}  # m
+    assert c9["measured"]["smc: run"] == "completed (30.0 s logged)"  # the same in all three
+    assert c9["pass"] is True
+    assert c9["verdict"].startswith("passes in every one of 3 repeats")
+    assert [r["verdict"] for r in c9["repeats"]] == ["v0.002", "v0.005", "v0.003"]
+    assert sorted(c9["runs"]) == ["rt-trk-0.002", "rt-trk-0.003", "rt-trk-0.005"]
+    assert c9["paper_values"] == rt.CLAIMS["C9"].paper_values
+    assert "15 mm and 47 mrad" in c9["paper_values"]
+    md = claims_markdown([c9])
+    assert "0.003 [0.002, 0.005]" in md
+    assert "passes when every repeat passes" in md
+    # an even count: the median is the mean of the middle two
+    four = rt.aggregate_claim([*recs, _record(True, 4e-3)])
+    assert four["measured"]["smc: max |e_T,i| (m)"]["median"] == pytest.approx(3.5e-3, abs=1e-15)
+
+
+@pytest.mark.parametrize(
+    ("passes", "ok", "verdict"),
+    [
+        ((True, False, True), False, "fails in 1 of 3 repeats (2); repeat 2: v0.002"),
+        ((True, None, True), None, "not measured in 1 (2); repeat 2: v0.002"),
+        ((None, False, True), False, "fails in 1 of 3 repeats (2); not measured in 1 (1)"),
+        ((False, False, False), False, "fails in 3 of 3 repeats (1, 2, 3); repeat 1: v0.001"),
+    ],
+)
+def test_a_repeated_claim_passes_only_when_every_repeat_passes(
+    passes: tuple[bool | None, ...], ok: bool | None, verdict: str
+) -> None:
+    recs = [_record(p, (i + 1) * 1e-3) for i, p in enumerate(passes)]
+    c9 = rt.aggregate_claim(recs)
+    assert c9["pass"] is ok
+    assert c9["verdict"].startswith(verdict)
+    assert [r["pass"] for r in c9["repeats"]] == list(passes)
+
+
+def test_a_number_some_repeats_did_not_measure_counts_the_others() -> None:
+    recs = [_record(True, 2e-3), _record(None, 9e-3), _record(True, 4e-3)]
+    del recs[1]["measured"]["smc: max |e_T,i| (m)"]  # a stalled repeat: no number
+    recs[1]["measured"]["smc: run"] = "not measured: stalled"
+    c9 = rt.aggregate_claim(recs)
+    assert c9["measured"]["smc: max |e_T,i| (m)"] == {
+        "median": 3e-3, "min": 2e-3, "max": 4e-3, "n": 2,
+    }  # fmt: skip
+    assert c9["measured"]["smc: run"] == [
+        "completed (30.0 s logged)", "not measured: stalled", "completed (30.0 s logged)",
+    ]  # fmt: skip
+    assert c9["pass"] is None
+
+
+def test_evaluate_repeated_judges_each_repeat_of_c8_alone() -> None:
+    """Three synthetic positioning repeats: the second ends 6 mm off, so C8 fails."""
+    t = np.arange(0.0, 45.0, 0.1)
+    bags = []
+    for i, final_m in enumerate((1e-3, 6e-3, 2e-3)):  # m, in the last second
+        e = np.zeros((len(t), 6))
+        e[t >= t[-1] - 1.0 + 1e-9, 0] = final_m
+        b = _bag(t, e, task="positioning")
+        bags.append(dataclasses.replace(b, path=Path(f"rt-pos-smc-acc-r{i + 1}.mcap")))
+    (c8,) = rt.evaluate_repeated({rt.POS.key: bags}, ["fig14"])
+    assert c8["pass"] is False
+    assert c8["verdict"].startswith("fails in 1 of 3 repeats (2); repeat 2: fails: 6.00 mm")
+    assert c8["measured"]["final max |e_T,i| (m)"]["median"] == 2e-3  # m
+    assert sorted(c8["runs"]) == [f"rt-pos-smc-acc-r{i}" for i in (1, 2, 3)]
+    # one repeat is the single-run claim as it is
+    (one,) = rt.evaluate_repeated({rt.POS.key: bags[:1]}, ["fig14"])
+    assert one == rt.evaluate_claims({rt.POS.key: bags[0]}, ["fig14"])[0]
+    assert "repeats" not in one
+
+
+def test_repeats_name_the_bags_and_are_checked() -> None:
+    assert rt.run_keys(rt.POS, 1) == ["rt-pos-smc-acc"]
+    assert rt.run_keys(rt.CONT_JE, 2) == ["rt-trk-cont-vel-je0p3-r1", "rt-trk-cont-vel-je0p3-r2"]
+    outs = {p.name for p in planned_outputs("o", ["fig14"], 3)}
+    assert {"rt-pos-smc-acc-r1.mcap", "rt-pos-smc-acc-r3.mcap", "fig14.png"} <= outs
+    res = runner.invoke(app, ["reproduce", "--repeats", "2", "--only", "fig02"])
+    assert res.exit_code == 2 and "--repeats: only with --realtime" in res.output
+    res = runner.invoke(app, ["reproduce", "--realtime", "--repeats", "0", "--only", "fig14"])
+    assert res.exit_code == 2 and "--repeats: must be >= 1, got 0" in res.output

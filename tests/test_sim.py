@@ -1,4 +1,9 @@
-"""The simulator against the paper's claims (issue 2), with the shipped task configs."""
+"""The simulator against the paper's claims (issue 2), with the shipped task configs.
+
+The claims' thresholds (and the error cases) are read from data/reference/paper_claims.yaml,
+the file `smvs reproduce` judges by: a test fails when the simulator's numbers get worse than
+the claim allows. Bounds that are no claim's are given here, with their reason.
+"""
 
 import dataclasses
 
@@ -6,8 +11,14 @@ import numpy as np
 import pytest
 
 from smvs_cli.config import ErrorsConfig, load_task, replace_task
+from smvs_cli.experiments import paper
 from smvs_cli.sim import simulate
-from smvs_cli.sim.bench import ALL_ERRORS, ERROR_CASES, error_case_batch
+from smvs_cli.sim.bench import error_case_batch
+
+
+def th(cid):
+    """The thresholds of claim ``cid`` (SI units) from data/reference/paper_claims.yaml."""
+    return paper().claims[cid].thresholds
 
 
 def runs(task, pairs, **changes):
@@ -47,8 +58,8 @@ def test_tracking_error_below_paper_bound_and_band_as_41(tracking):
     for i in (0, 2):  # smc-acc, smc-jerk with J+
         m = tracking.metrics[i]
         assert m["steps"] == 10000
-        assert m["e_norm_max"] < 7e-4  # m-rad norm; paper: below 0.7 mm
-        assert m["phi_abs_max_sm"] <= 1.5 * m["chattering_band"]
+        assert m["e_norm_max"] < th("C4")["e_norm_max"]  # m-rad norm; paper: below 0.7 mm
+        assert m["phi_abs_max_sm"] <= th("C5")["band_factor_max"] * m["chattering_band"]
         assert m["reaching_time_s"] == 0.0  # starts on the sliding surface (e(0) = 0)
     # the J^T band is wider than the J+ band (Sec 10.2)
     assert tracking.metrics[4]["phi_abs_max_sm"] > tracking.metrics[0]["phi_abs_max_sm"]
@@ -63,13 +74,14 @@ def test_sliding_mode_matches_its_continuous_equivalent_tracking(tracking, smc, 
     """Fig 9: in sliding mode the SMC's qd (acc) / qdd (jerk) follows the continuous law's."""
     x = getattr(tracking, key)
     rel = max_norm(x[smc] - x[cont]) / max_norm(x[cont])
-    assert rel <= 0.05  # measured 2.3 % (acc), 2.2 % (jerk)
+    assert rel <= th("C2")["ratio_max"]  # measured 2.3 % (acc), 2.2 % (jerk)
 
 
 def test_positioning_converges_on_a_straight_line(positioning):
     m = positioning.metrics[0]
-    assert m["e_norm_final"] <= 0.01 * m["e_norm_initial"]
-    assert m["path_deviation_max_m"] < 1e-3  # m: PBVS moves the camera on a straight line
+    assert m["e_norm_final"] <= 0.01 * m["e_norm_initial"]  # 25 s: about five time constants
+    # m: PBVS moves the camera on a straight line (C1)
+    assert m["path_deviation_max_m"] < th("C1")["path_deviation_max_m"]
     # the system starts on the sliding surface: phi(0) = 0
     assert np.abs(positioning.phi[0, 0]).max() < 1e-9
     # J^T converges too, with a larger deviation from the continuous law (Sec 9.2, Fig 5)
@@ -77,27 +89,29 @@ def test_positioning_converges_on_a_straight_line(positioning):
     assert mt["e_norm_final"] <= 0.02 * mt["e_norm_initial"]
     dev_pinv = max_norm(positioning.e[0] - positioning.e[1])
     dev_t = max_norm(positioning.e[2] - positioning.e[1])
-    assert dev_t >= 3 * dev_pinv
+    assert dev_t >= th("C3")["ratio_min"] * dev_pinv
 
 
 def test_sliding_mode_matches_its_continuous_equivalent_positioning(positioning):
     x = positioning.qd_rad_s
-    assert max_norm(x[0] - x[1]) <= 0.05 * max_norm(x[1])  # measured 1.4 %
+    assert max_norm(x[0] - x[1]) <= th("C2")["ratio_max"] * max_norm(x[1])  # measured 1.4 %
 
 
 @pytest.mark.parametrize("order", ["acc", "jerk"])
 def test_robust_to_each_modeling_error(order):
-    """Fig 10/11: SMC J+ stays below 1 mm in every case; the continuous law grows >= 10x;
+    """Fig 10/11 (C6): SMC J+ stays below 1 mm in every case; the continuous law grows >= 10x;
     SMC J^T has a larger error than SMC J+."""
+    c6 = th("C6")
     res = simulate(error_case_batch(load_task("tracking"), order))
     ideal = res.metrics[0]["e_norm_max"]
-    for i, case in enumerate(ERROR_CASES):
+    for i, case in enumerate(paper().error_cases):
         smc, smc_t, cont = res.metrics[3 * i : 3 * i + 3]
-        assert smc["e_norm_max"] < 1e-3, case  # m-rad norm
-        assert smc["e_norm_max"] < 1.5 * ideal, case  # "approximately remains the same"
+        assert smc["e_norm_max"] < c6["smc_e_norm_max"], case  # m-rad norm
+        # C6's "approximately remains the same", which reproduce reports but does not judge
+        assert smc["e_norm_max"] < 1.5 * ideal, case
         assert smc_t["e_norm_max"] > smc["e_norm_max"], case
-        if case != "a":
-            assert cont["e_norm_max"] >= 10 * smc["e_norm_max"], case
+        if i > 0:  # the first case is the ideal one
+            assert cont["e_norm_max"] >= c6["cont_over_smc_min"] * smc["e_norm_max"], case
 
 
 def test_ce_at_the_command_level_is_the_harsher_reading():
@@ -113,15 +127,16 @@ def test_ce_at_the_command_level_is_the_harsher_reading():
 
 
 def test_all_errors_smc_improves_with_faster_sampling_continuous_does_not():
-    """Fig 12: Ts 1 ms -> 0.1 ms cuts the SMC jerk error, not the continuous one."""
-    e = ErrorsConfig(**ALL_ERRORS)
+    """Fig 12 (C7): Ts 1 ms -> 0.1 ms cuts the SMC jerk error, not the continuous one."""
+    c7 = th("C7")
+    e = ErrorsConfig(**paper().all_errors)
     out = {}
     for ts in (1e-3, 1e-4):
         res = runs("tracking", [("smc-jerk", "pinv"), ("cont-acc", "pinv")], ts_s=ts, errors=e)
         out[ts] = [m["e_norm_max"] for m in res.metrics]
-    assert out[1e-3][0] >= 5 * out[1e-4][0]
+    assert out[1e-3][0] >= c7["smc_ratio_min"] * out[1e-4][0]
     ratio = out[1e-3][1] / out[1e-4][1]
-    assert 0.5 < ratio < 2.0
+    assert c7["cont_ratio_min"] < ratio < c7["cont_ratio_max"]
 
 
 def test_numba_kernel_matches_numpy_reference():

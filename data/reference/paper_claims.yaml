@@ -1,18 +1,124 @@
-# The paper's claims that our numbers must reproduce (conventions §9).
-C1: {claim: "PBVS camera path is a straight line in 3D from C to C*", where: "Fig 2"}
-C2: {claim: "SMC and its continuous equivalent give nearly the same qd (acc) / qdd (jerk) in sliding mode", where: "Fig 5, 9"}
-C3: {claim: "in positioning, the deviation of the SMC's e from its continuous equivalent's e is about 10x larger with J^T than with J^+", where: "Sec 9.2, Fig 5"}
-C4: {claim: "tracking error always below 0.7 mm for SMC (ideal case)", where: "Sec 10.2"}
-C5: {claim: "chattering band about Ts u+ (41), larger with J^T", where: "Sec 4.5, 10.2"}
-C6: {claim: "under each modeling error (b)-(f), SMC J^+ error stays about as in (a); the continuous law's grows by orders of magnitude; SMC J^T in between", where: "Fig 10, 11"}
-C7: {claim: "all errors combined: Ts 1 ms -> 0.1 ms cuts the SMC error about 10x; the continuous error stays", where: "Fig 12"}
-# C8, C9 (Sec 11, real robot): the paper's numbers, read by `smvs reproduce --realtime`
-# (smvs_cli/analysis/realtime.py). C8 is judged on the final error (max over the last
-# final_window_s of the run); C9: the SMC with je inside smc_* over its full run, the continuous
-# law with je running its full duration with both errors at least cont_growth_min times its
-# errors without je (the paper: about 2x and 3x; its maxima cont_* are quoted beside ours).
-C8: {claim: "real positioning: e_T < 5 mm, e_R < 0.002 rad with Ts = 0.1 s and noisy vision", where: "Sec 11.2",
-     e_t_final_max_m: 0.005, e_r_final_max_rad: 0.002, final_window_s: 1.0}
-C9: {claim: "real tracking with je = 0.3: SMC < 0.010 m, 0.020 rad; continuous up to 0.015 m, 0.047 rad", where: "Sec 11.3",
-     je: 0.3, smc_e_t_max_m: 0.010, smc_e_r_max_rad: 0.020, cont_e_t_max_m: 0.015, cont_e_r_max_rad: 0.047,
-     cont_growth_min: 1.5}
+# The paper's experiments and claims, the one source for `smvs reproduce`, `smvs analyze`,
+# the simulator benchmark and the tests (conventions §6, §9). Read and validated by
+# smvs_cli/experiments.py: an unknown or missing key, a number that is not one, or a
+# placeholder that names no threshold is refused with the file and the key.
+#
+# error_cases: the modeling errors of Fig 10/11 (Sec 10.3), in the figures' order, the ideal
+# case first; the keys are ErrorsConfig's (m for mde, rad for mre and qe, the others
+# relative). The panel labels, "(b) ce = 0.2", are rendered from them.
+# all_errors: Fig 12, every error at once.
+error_cases:
+  a: {}
+  b: {ce: 0.2}
+  c: {te: 0.4}
+  d: {mde: 0.05, mre: 0.35}
+  e: {dhe: 0.2}
+  f: {qe: 0.175}
+all_errors: {ce: 0.2, te: 0.2, mde: 0.02, mre: 0.2, dhe: 0.1, qe: 0.1}
+
+# claims: what the paper says (`claim`), where (`where`), the figures whose runs measure it
+# (`figures`), the numbers a claim is judged by (`thresholds`, SI units: m, rad, ratios) and
+# the criterion as text (`threshold`). `claim`, `threshold` and `paper_values` (the paper's
+# own numbers, C8 and C9) are templates filled from `thresholds`: {key:mm} and {key:mrad}
+# print the value x 1e3 with the unit, {key:pct} x 100 with %, {key:x} as a factor, {key:g}
+# as is.
+claims:
+  C1:
+    claim: "PBVS camera path is a straight line in 3D from C to C*"
+    where: "Fig 2"
+    figures: [fig02]
+    thresholds: {path_deviation_max_m: 1.0e-3}
+    threshold: "camera path deviation from the straight segment C -> C* < {path_deviation_max_m:mm}"
+  C2:
+    claim: >-
+      SMC and its continuous equivalent give nearly the same qd (acc) / qdd (jerk) in sliding
+      mode
+    where: "Fig 5, 9"
+    figures: [fig05, fig09]
+    thresholds: {ratio_max: 0.05}
+    threshold: >-
+      with J^+, both orders, both tasks: max over the sliding phase of ||qd_smc - qd_cont||
+      (qdd for jerk) <= {ratio_max:pct} of max ||qd_cont|| (ratio <= {ratio_max:g}); J^T ratios
+      reported only
+  C3:
+    claim: >-
+      in positioning, the deviation of the SMC's e from its continuous equivalent's e is about
+      10x larger with J^T than with J^+
+    where: "Sec 9.2, Fig 5"
+    figures: [fig05]
+    thresholds: {ratio_min: 3.0}
+    threshold: >-
+      ratio (J^T over J^+) of max over time ||e_smc - e_cont|| >= {ratio_min:g}, both orders
+  C4:
+    claim: "tracking error always below {e_norm_max:mm} for SMC (ideal case)"
+    where: "Sec 10.2"
+    figures: [fig07, fig08]
+    thresholds: {e_norm_max: 7.0e-4}
+    threshold: >-
+      tracking, ideal case, J^+: max ||e|| < {e_norm_max:mm} ({e_norm_max:g}), every step
+  C5:
+    claim: "chattering band about Ts u+ (41), larger with J^T"
+    where: "Sec 4.5, 10.2"
+    figures: [fig07, fig08]
+    thresholds: {band_factor_max: 1.5}
+    threshold: >-
+      tracking, sliding phase, every step: max |phi_i| <= {band_factor_max:g} Ts u+ with J^+,
+      and the J^T band larger than the J^+ band
+  C6:
+    claim: >-
+      under each modeling error (b)-(f), SMC J^+ error stays about as in (a); the continuous
+      law's grows by orders of magnitude; SMC J^T in between
+    where: "Fig 10, 11"
+    figures: [fig10, fig11]
+    thresholds: {smc_e_norm_max: 1.0e-3, cont_over_smc_min: 10.0}
+    threshold: >-
+      every case (b)-(f), both orders: SMC J^+ max ||e|| < {smc_e_norm_max:mm}
+      ({smc_e_norm_max:g}) and the continuous law's >= {cont_over_smc_min:x} it (J^T reported
+      only)
+  C7:
+    claim: >-
+      all errors combined: Ts 1 ms -> 0.1 ms cuts the SMC error about 10x; the continuous
+      error stays
+    where: "Fig 12"
+    figures: [fig12]
+    thresholds: {smc_ratio_min: 5.0, cont_ratio_min: 0.5, cont_ratio_max: 2.0}
+    threshold: >-
+      max ||e||, all errors combined: smc-jerk J^+ falls >= {smc_ratio_min:x} from Ts = 1 ms
+      to 0.1 ms, while cont-acc changes < {cont_ratio_max:x} (ratio in ({cont_ratio_min:g},
+      {cont_ratio_max:g}))
+  # Sec 11 (real robot), measured by `smvs reproduce --realtime` against the emulator, each
+  # run repeated (five times by default); a claim passes when every repeat passes.
+  C8:
+    claim: >-
+      real positioning: e_T,i < {e_t_final_max_m:mm}, e_R,i < {e_r_final_max_rad:mrad} with
+      Ts = 0.1 s and noisy vision
+    where: "Sec 11.2, Fig 14"
+    figures: [fig14]
+    thresholds: {e_t_final_max_m: 0.005, e_r_final_max_rad: 0.002, final_window_s: 1.0}
+    threshold: >-
+      positioning smc-acc, over the last {final_window_s:g} s of the run (its final error):
+      max |e_T,i| < {e_t_final_max_m:mm} and max |e_R,i| < {e_r_final_max_rad:mrad}, and the
+      run completed
+    paper_values: "e_T,i < {e_t_final_max_m:mm}, e_R,i < {e_r_final_max_rad:mrad}"
+  C9:
+    claim: >-
+      real tracking with je = {je:g}: SMC < {smc_e_t_max_m:mm}, {smc_e_r_max_rad:mrad};
+      continuous up to {cont_e_t_max_m:mm}, {cont_e_r_max_rad:mrad}
+    where: "Sec 11.3, Fig 18"
+    figures: [fig18]
+    thresholds:
+      je: 0.3
+      smc_e_t_max_m: 0.010
+      smc_e_r_max_rad: 0.020
+      cont_e_t_max_m: 0.015
+      cont_e_r_max_rad: 0.047
+      cont_growth_min: 1.5
+    threshold: >-
+      smc-acc with je = {je:g}, over the whole run: max |e_T,i| < {smc_e_t_max_m:mm} and max
+      |e_R,i| < {smc_e_r_max_rad:mrad}, having run its full duration; cont-vel with je =
+      {je:g}: runs its full duration and both its max |e_T,i| and max |e_R,i| grow by at least
+      {cont_growth_min:x} over cont-vel without je (the paper: about 2x and 3x)
+    paper_values: >-
+      je = {je:g}: SMC always below {smc_e_t_max_m:mm} and {smc_e_r_max_rad:mrad}; continuous
+      up to {cont_e_t_max_m:mm} and {cont_e_r_max_rad:mrad} (about twice its error without je
+      in translation, far more in rotation)

@@ -18,9 +18,9 @@ How a run ended decides what it measures (the summary's ``stop_kind``):
 from __future__ import annotations
 
 import dataclasses
+import statistics
 import time
 from collections.abc import Callable, Sequence
-from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ import numpy as np
 
 from ..bag.reader import BagData
 from ..errors import InputError
+from ..experiments import Claim, paper
 from . import figures as fg
 
 __all__ = [
@@ -43,10 +44,12 @@ __all__ = [
     "run_status",
 ]
 
-JE = 0.3  # the signed Jacobian error of Sec 11.3 (65)
+JE = paper().claims["C9"].thresholds["je"]  # the signed Jacobian error of Sec 11.3 (65)
 # Full durations: positioning converges within about 30 s at Ts = 0.1 s (README "Real time");
 # the paper's tracking figures span 30 s.
 DURATIONS_S = {"positioning": 45.0, "tracking": 30.0}
+# Sec 11.3: "five repeated runs each"; every real-time run of the report is repeated so
+REPEATS = 5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,33 +96,22 @@ FIGURES: dict[str, tuple[str, list[RealtimeExperiment]]] = {
     ),
 }
 
-CLAIMS: dict[str, tuple[str, str, tuple[str, ...]]] = {
-    "C8": (
-        "real positioning: e_T,i < 5 mm, e_R,i < 0.002 rad with Ts = 0.1 s and noisy vision",
-        "Sec 11.2, Fig 14",
-        ("fig14",),
-    ),
-    "C9": (
-        "real tracking with je = 0.3: SMC < 0.010 m, 0.020 rad; continuous up to 0.015 m, "
-        "0.047 rad",
-        "Sec 11.3, Fig 18",
-        ("fig18",),
-    ),
-}
+# C8, C9 as data/reference/paper_claims.yaml states them (the paper's numbers)
+CLAIMS: dict[str, Claim] = {cid: paper().claims[cid] for cid in ("C8", "C9")}
 
 
-@cache
-def thresholds() -> dict[str, dict[str, Any]]:
-    """C8 and C9 as data/reference/paper_claims.yaml states them (the paper's numbers)."""
-    import yaml
-
-    from ..config import data_dir
-
-    data = yaml.safe_load((data_dir() / "reference" / "paper_claims.yaml").read_text())
-    return {k: dict(data[k]) for k in ("C8", "C9")}
+def thresholds() -> dict[str, dict[str, float]]:
+    """C8's and C9's thresholds (SI units), from data/reference/paper_claims.yaml."""
+    return {cid: dict(c.thresholds) for cid, c in CLAIMS.items()}
 
 
 # ----------------------------------------------------------------------------- running
+
+
+def run_keys(x: RealtimeExperiment, repeats: int) -> list[str]:
+    """The bag stems of ``repeats`` runs of ``x``: its key alone for one run, else
+    ``<key>-r1`` ... ``<key>-rN``."""
+    return [x.key] if repeats == 1 else [f"{x.key}-r{i + 1}" for i in range(repeats)]
 
 
 def run_experiments(
@@ -127,20 +119,25 @@ def run_experiments(
     bag_dir: Path,
     duration_s: float | None = None,
     progress: Callable[[int, int, str], None] | None = None,
+    repeats: int = 1,
 ) -> dict[str, Any]:
-    """Run each experiment in real time against the emulator (one after the other), logging
-    it to ``bag_dir/<key>.mcap``. ``duration_s`` overrides :data:`DURATIONS_S`. Returns
-    ``{"paths": {key: bag}, "summaries": {key: summary}, "wall_s": {key: s}}``."""
+    """Run each experiment ``repeats`` times in real time against the emulator (one run
+    after the other, all of an experiment's repeats together), logging each to
+    ``bag_dir/<run key>.mcap`` (:func:`run_keys`). ``duration_s`` overrides
+    :data:`DURATIONS_S`. Returns ``{"paths": {run key: bag}, "summaries": {run key:
+    summary}, "wall_s": {run key: s}}``."""
     from ..runtime.runner import load_realtime, run_realtime
 
     paths: dict[str, str] = {}
     summaries: dict[str, dict[str, Any]] = {}
     walls: dict[str, float] = {}
-    for i, x in enumerate(exps):
+    plan = [(x, k) for x in exps for k in run_keys(x, repeats)]
+    for i, (x, key) in enumerate(plan):
         cfg = dataclasses.replace(load_realtime(x.task), controller=x.controller, je=x.je)
         dur = duration_s if duration_s is not None else DURATIONS_S[x.task]
-        bag = Path(bag_dir) / f"{x.key}.mcap"
-        what = f"real time {i + 1}/{len(exps)}: {x.text}"
+        bag = Path(bag_dir) / f"{key}.mcap"
+        rep = f" (repeat {key.rsplit('-r', 1)[1]})" if repeats > 1 else ""
+        what = f"real time {i + 1}/{len(plan)}: {x.text}{rep}"
         if progress:
             progress(0, 100, what)
 
@@ -149,12 +146,19 @@ def run_experiments(
                 progress(round(100 * t / max(d, 1e-9)), 100, what)
 
         t0 = time.perf_counter()
-        summaries[x.key] = run_realtime(cfg, "sim", duration_s=dur, log=bag, progress=tick)
-        walls[x.key] = time.perf_counter() - t0
-        paths[x.key] = str(bag)
+        summaries[key] = run_realtime(cfg, "sim", duration_s=dur, log=bag, progress=tick)
+        walls[key] = time.perf_counter() - t0
+        paths[key] = str(bag)
         if progress:
             progress(100, 100, what)
     return {"paths": paths, "summaries": summaries, "wall_s": walls}
+
+
+def group_repeats(
+    exps: Sequence[RealtimeExperiment], bags: dict[str, BagData], repeats: int
+) -> dict[str, list[BagData]]:
+    """``{experiment key: [its bags, repeat 1 first]}`` from ``{run key: bag}``."""
+    return {x.key: [bags[k] for k in run_keys(x, repeats)] for x in exps}
 
 
 # ----------------------------------------------------------------------------- status
@@ -257,56 +261,35 @@ T_SL, R_SL = slice(0, 3), slice(3, 6)
 
 
 def claim_record(
-    table: dict[str, tuple[str, str, tuple[str, ...]]],
-    cid: str,
-    measured: dict[str, Any],
-    threshold: str,
-    ok: bool | None,
-    **extra: Any,
+    claim: Claim, measured: dict[str, Any], ok: bool | None, **extra: Any
 ) -> dict[str, Any]:
-    """One entry of claims.json: the claim's text and where the paper has it (from
-    ``table``), what we measured, the threshold and the verdict (None: not measured)."""
-    text, paper, _ = table[cid]
+    """One entry of claims.json: the claim's text, where the paper has it and its numbers
+    (C8, C9), what we measured, the threshold and the verdict (None: not measured)."""
     return {
-        "id": cid,
-        "claim": text,
-        "paper": paper,
-        **({"paper_values": extra.pop("paper_values")} if "paper_values" in extra else {}),
+        "id": claim.id,
+        "claim": claim.text,
+        "paper": claim.where,
+        **({"paper_values": claim.paper_values} if claim.paper_values else {}),
         "measured": measured,
-        "threshold": threshold,
+        "threshold": claim.threshold,
         "pass": ok,
         **extra,
     }
 
 
 def _claim(
-    cid: str,
-    measured: dict[str, Any],
-    threshold: str,
-    ok: bool | None,
-    paper_values: str,
-    verdict: str,
-    runs: dict[str, Any],
+    cid: str, measured: dict[str, Any], ok: bool | None, verdict: str, runs: dict[str, Any]
 ) -> dict[str, Any]:
-    return claim_record(
-        CLAIMS, cid, measured, threshold, ok, paper_values=paper_values, verdict=verdict, runs=runs
-    )
+    return claim_record(CLAIMS[cid], measured, ok, verdict=verdict, runs=runs)
 
 
 def _c8(b: BagData) -> dict[str, Any]:
-    th = thresholds()["C8"]
-    lim_t, lim_r = float(th["e_t_final_max_m"]), float(th["e_r_final_max_rad"])
-    win = float(th["final_window_s"])
+    th = CLAIMS["C8"].thresholds
+    lim_t, lim_r, win = th["e_t_final_max_m"], th["e_r_final_max_rad"], th["final_window_s"]
     st = run_status(b)
-    threshold = (
-        f"positioning smc-acc, over the last {win:g} s of the run (its final error): "
-        f"max |e_T,i| < {lim_t * 1e3:g} mm and max |e_R,i| < {lim_r * 1e3:g} mrad"
-    )
-    paper_values = f"e_T,i < {lim_t * 1e3:g} mm, e_R,i < {lim_r * 1e3:g} mrad (Sec 11.2)"
     runs = {POS.key: st}
     if st["status"] == "not measured":
-        why = f"not measured: {fg.stop_note(b)}"
-        return _claim("C8", {}, threshold, None, paper_values, why, runs)
+        return _claim("C8", {}, None, f"not measured: {fg.stop_note(b)}", runs)
     et, er = _max_abs(b, T_SL, win), _max_abs(b, R_SL, win)
     measured = {
         "final max |e_T,i| (m)": et,
@@ -323,7 +306,7 @@ def _c8(b: BagData) -> dict[str, Any]:
             f"{'passes' if ok else 'fails'}: {et * 1e3:.2f} mm, {er * 1e3:.2f} mrad at the end "
             f"of {st['logged_s']:.1f} s"
         )
-    return _claim("C8", measured, threshold, ok, paper_values, verdict, runs)
+    return _claim("C8", measured, ok, verdict, runs)
 
 
 def _half(b: BagData, name: str) -> dict[str, Any]:
@@ -336,23 +319,51 @@ def _half(b: BagData, name: str) -> dict[str, Any]:
     return out
 
 
+def _smc_half(s: dict[str, Any], th: dict[str, float]) -> tuple[bool | None, str]:
+    """The SMC half of C9: inside the bound over its full duration."""
+    if s["status"] == "not measured":
+        return None, f"SMC half not measured ({s['note']})"
+    inside = s["e_t"] < th["smc_e_t_max_m"] and s["e_r"] < th["smc_e_r_max_rad"]
+    nums = f"{s['e_t'] * 1e3:.1f} mm, {s['e_r'] * 1e3:.1f} mrad"
+    if s["status"] == "completed":
+        return inside, f"SMC half {'passes' if inside else 'fails'} ({nums} over the run)"
+    return False, f"SMC half fails: {s['note']} ({nums} up to the stop)"
+
+
+def _cont_half(
+    c: dict[str, Any], c0: dict[str, Any], th: dict[str, float]
+) -> tuple[bool | None, str]:
+    """The continuous half of C9: completes, and degrades with je by at least
+    ``cont_growth_min`` in e_T and e_R."""
+    if c["status"] == "not measured" or c0.get("status", "not measured") == "not measured":
+        why = c["note"] if c["status"] == "not measured" else c0.get("note", "no run")
+        return None, f"continuous half not measured ({why})"
+    grow = th["cont_growth_min"]
+    g_t, g_r = c["e_t"] / c0["e_t"], c["e_r"] / c0["e_r"]
+    done = c["status"] == "completed"
+    ok = done and g_t >= grow and g_r >= grow
+    nums = f"{c['e_t'] * 1e3:.1f} mm, {c['e_r'] * 1e3:.1f} mrad"
+    where = "over the run" if done else "up to its stop"
+    text = (
+        f"continuous half {'passes' if ok else 'fails'}: {nums} {where}, "
+        f"{g_t:.2g}x and {g_r:.2g}x its errors without je (needs {grow:g}x; paper: up to "
+        f"{th['cont_e_t_max_m'] * 1e3:g} mm, {th['cont_e_r_max_rad'] * 1e3:g} mrad, about 2x "
+        "and 3x)"
+    )
+    if not done:
+        text += f"; it did not run to its end: {c['note']}"
+    return ok, text
+
+
+def _both(a: bool | None, b: bool | None) -> bool | None:
+    """False if either fails, else None if either is not measured, else True."""
+    if a is False or b is False:
+        return False
+    return None if a is None or b is None else True
+
+
 def _c9(roles: dict[str, BagData]) -> dict[str, Any]:
-    th = thresholds()["C9"]
-    st_, sr_ = float(th["smc_e_t_max_m"]), float(th["smc_e_r_max_rad"])
-    ct_, cr_ = float(th["cont_e_t_max_m"]), float(th["cont_e_r_max_rad"])
-    je = float(th["je"])
-    grow = float(th["cont_growth_min"])
-    paper_values = (
-        f"je = {je:g}: SMC always below {st_ * 1e3:g} mm and {sr_ * 1e3:g} mrad; continuous "
-        f"up to {ct_ * 1e3:g} mm and {cr_ * 1e3:g} mrad (about twice its error without je in "
-        "translation, far more in rotation) (Sec 11.3)"
-    )
-    threshold = (
-        f"smc-acc with je = {je:g}, over the whole run: max |e_T,i| < {st_ * 1e3:g} mm and max "
-        f"|e_R,i| < {sr_ * 1e3:g} mrad, having run its full duration; cont-vel with je = "
-        f"{je:g}: runs its full duration and both its max |e_T,i| and max |e_R,i| grow by at "
-        f"least {grow:g}x over cont-vel without je (the paper: about 2x and 3x)"
-    )
+    th = CLAIMS["C9"].thresholds
     halves = {
         x.key: _half(roles[x.key], x.text) for x in (TRK_JE, CONT_JE, TRK, CONT) if x.key in roles
     }
@@ -365,47 +376,11 @@ def _c9(roles: dict[str, BagData]) -> dict[str, Any]:
         measured[f"{h['name']}: run"] = h["note"]
     c, c0 = halves[CONT_JE.key], halves.get(CONT.key, {})
     if "e_t" in c and "e_t" in c0:
-        measured["cont-vel growth with je: e_T, e_R (x)"] = (
-            f"{c['e_t'] / c0['e_t']:.2g}, {c['e_r'] / c0['e_r']:.2g}"
-        )
-    s = halves[TRK_JE.key]
-    # the SMC half: inside the bound over its full duration
-    if s["status"] == "not measured":
-        smc_ok: bool | None = None
-        smc_v = f"SMC half not measured ({s['note']})"
-    else:
-        inside = s["e_t"] < st_ and s["e_r"] < sr_
-        smc_ok = inside and s["status"] == "completed"
-        nums = f"{s['e_t'] * 1e3:.1f} mm, {s['e_r'] * 1e3:.1f} mrad"
-        if s["status"] == "completed":
-            smc_v = f"SMC half {'passes' if inside else 'fails'} ({nums} over the run)"
-        else:
-            smc_v = f"SMC half fails: {s['note']} ({nums} up to the stop)"
-    # the continuous half: completes, and degrades with je by at least `grow` in e_T and e_R
-    if c["status"] == "not measured" or c0.get("status", "not measured") == "not measured":
-        cont_ok: bool | None = None
-        why = c["note"] if c["status"] == "not measured" else c0.get("note", "no run")
-        cont_v = f"continuous half not measured ({why})"
-    else:
-        g_t, g_r = c["e_t"] / c0["e_t"], c["e_r"] / c0["e_r"]
-        done = c["status"] == "completed"
-        cont_ok = done and g_t >= grow and g_r >= grow
-        nums = f"{c['e_t'] * 1e3:.1f} mm, {c['e_r'] * 1e3:.1f} mrad"
-        where = "over the run" if done else "up to its stop"
-        cont_v = (
-            f"continuous half {'passes' if cont_ok else 'fails'}: {nums} {where}, "
-            f"{g_t:.2g}x and {g_r:.2g}x its errors without je (needs {grow:g}x; paper: up to "
-            f"{ct_ * 1e3:g} mm, {cr_ * 1e3:g} mrad, about 2x and 3x)"
-        )
-        if not done:
-            cont_v += f"; it did not run to its end: {c['note']}"
-    if smc_ok is False or cont_ok is False:
-        ok: bool | None = False
-    elif smc_ok is None or cont_ok is None:
-        ok = None
-    else:
-        ok = True
-    return _claim("C9", measured, threshold, ok, paper_values, f"{smc_v}; {cont_v}", runs)
+        measured["cont-vel growth with je: e_T (x)"] = c["e_t"] / c0["e_t"]
+        measured["cont-vel growth with je: e_R (x)"] = c["e_r"] / c0["e_r"]
+    smc_ok, smc_v = _smc_half(halves[TRK_JE.key], th)
+    cont_ok, cont_v = _cont_half(c, c0, th)
+    return _claim("C9", measured, _both(smc_ok, cont_ok), f"{smc_v}; {cont_v}", runs)
 
 
 def evaluate_claims(roles: dict[str, BagData], fig_ids: Sequence[str]) -> list[dict[str, Any]]:
@@ -418,9 +393,85 @@ def evaluate_claims(roles: dict[str, BagData], fig_ids: Sequence[str]) -> list[d
     return out
 
 
-def runs_markdown(roles: dict[str, BagData], wall_s: dict[str, float] | None = None) -> str:
-    """A table of the real-time runs from their bags: how each ended, lost frames, thread
-    overruns and the emulator's own latest send (a machine stall shows there)."""
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _spread(values: Sequence[Any]) -> Any:
+    """One measured entry over the repeats: numbers as ``{"median", "min", "max", "n"}``
+    (``n`` the repeats that measured it); texts as the text when all agree, else the list."""
+    there = [v for v in values if v is not None]
+    if there and all(_is_number(v) for v in there):
+        nums = [float(v) for v in there]
+        return {
+            "median": statistics.median(nums),
+            "min": min(nums),
+            "max": max(nums),
+            "n": len(nums),
+        }
+    texts = [str(v) for v in there]
+    return texts[0] if len(set(texts)) == 1 else texts
+
+
+def _repeats_verdict(records: Sequence[dict[str, Any]]) -> str:
+    n = len(records)
+    fails = [i + 1 for i, r in enumerate(records) if r["pass"] is False]
+    unmeasured = [i + 1 for i, r in enumerate(records) if r["pass"] is None]
+    if not fails and not unmeasured:
+        return f"passes in every one of {n} repeats; repeat 1: {records[0]['verdict']}"
+    parts = []
+    if fails:
+        parts.append(f"fails in {len(fails)} of {n} repeats ({', '.join(map(str, fails))})")
+    if unmeasured:
+        parts.append(f"not measured in {len(unmeasured)} ({', '.join(map(str, unmeasured))})")
+    first = (fails or unmeasured)[0]
+    return f"{'; '.join(parts)}; repeat {first}: {records[first - 1]['verdict']}"
+
+
+def aggregate_claim(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """One claim over repeated runs, from its per-repeat records (:func:`claim_record`):
+    each measured number as its median and min-max spread over the repeats; ``pass`` True
+    when every repeat passes, False when one fails, else None (a repeat not measured); the
+    verdict says which repeats failed; ``repeats`` keeps each repeat's pass and verdict."""
+    if not records:
+        raise ValueError("aggregate_claim needs at least one record")  # a bug, not input
+    first = records[0]
+    keys = list(dict.fromkeys(k for r in records for k in r["measured"]))
+    passes = [r["pass"] for r in records]
+    ok: bool | None = True
+    for p in passes:
+        ok = _both(ok, p)
+    head: dict[str, Any] = {
+        k: first[k] for k in ("id", "claim", "paper", "paper_values") if k in first
+    }
+    return {
+        **head,
+        "measured": {k: _spread([r["measured"].get(k) for r in records]) for k in keys},
+        "threshold": first["threshold"],
+        "pass": ok,
+        "verdict": _repeats_verdict(records),
+        "runs": {Path(st["bag"]).stem: st for r in records for st in r["runs"].values()},
+        "repeats": [{"pass": r["pass"], "verdict": r["verdict"]} for r in records],
+    }
+
+
+def evaluate_repeated(
+    runs: dict[str, list[BagData]], fig_ids: Sequence[str]
+) -> list[dict[str, Any]]:
+    """C8 and C9 over repeated runs (``{experiment key: [bag of each repeat]}``): with one
+    repeat as :func:`evaluate_claims`, else each repeat judged alone and the claim
+    aggregated (:func:`aggregate_claim`)."""
+    n = min((len(v) for v in runs.values()), default=0)
+    per_repeat = [evaluate_claims({k: v[i] for k, v in runs.items()}, fig_ids) for i in range(n)]
+    if n <= 1:
+        return per_repeat[0] if per_repeat else []
+    return [aggregate_claim([rep[j] for rep in per_repeat]) for j in range(len(per_repeat[0]))]
+
+
+def runs_markdown(runs: dict[str, list[BagData]], wall_s: dict[str, float] | None = None) -> str:
+    """A table of the real-time runs (every repeat) from their bags: how each ended, lost
+    frames, thread overruns and the emulator's own latest send (a machine stall shows
+    there). ``wall_s`` is keyed by the bags' stems."""
     lines = [
         "## Real-time runs (against the KR C4 emulator, or as recorded)",
         "",
@@ -429,17 +480,22 @@ def runs_markdown(roles: dict[str, BagData], wall_s: dict[str, float] | None = N
         "|---|---|---|---|---|---|---|---|",
     ]
     for x in EXPERIMENTS:
-        if x.key not in roles:
-            continue
-        b = roles[x.key]
-        st, sm = run_status(b), b.summary
-        ended = st["status"] if st["status"] == "completed" else f"**{_status_text(b)}**"
-        w = f"{wall_s[x.key]:.1f}" if wall_s and x.key in wall_s else "-"
-        delay = (sm.get("emulator") or {}).get("send_delay_ms", {}).get("max")
-        lines.append(
-            f"| {x.text} | {b.path.name} | {ended} | {st['logged_s']:.1f} / "
-            f"{st['planned_s']:g} | {sm.get('vision_lost', '-')} | "
-            f"{sm.get('overruns_vision', '-')} / {sm.get('overruns_control', '-')} | "
-            f"{'-' if delay is None else f'{delay:.0f}'} | {w} |"
-        )
+        bags = runs.get(x.key, [])
+        for i, b in enumerate(bags):
+            name = x.text + (f" #{i + 1}" if len(bags) > 1 else "")
+            lines.append(_run_row(name, b, wall_s))
     return "\n".join(lines) + "\n"
+
+
+def _run_row(name: str, b: BagData, wall_s: dict[str, float] | None) -> str:
+    st, sm = run_status(b), b.summary
+    ended = st["status"] if st["status"] == "completed" else f"**{_status_text(b)}**"
+    stem = b.path.stem
+    w = f"{wall_s[stem]:.1f}" if wall_s and stem in wall_s else "-"
+    delay = (sm.get("emulator") or {}).get("send_delay_ms", {}).get("max")
+    return (
+        f"| {name} | {b.path.name} | {ended} | {st['logged_s']:.1f} / "
+        f"{st['planned_s']:g} | {sm.get('vision_lost', '-')} | "
+        f"{sm.get('overruns_vision', '-')} / {sm.get('overruns_control', '-')} | "
+        f"{'-' if delay is None else f'{delay:.0f}'} | {w} |"
+    )

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..bag.reader import BagData, read_bag
 from ..errors import InputError
+from ..experiments import Claim, paper
 from . import figures as fg
 from . import realtime as rt
 from .metrics import diff_norm, norm, path_deviation, reaching_index
@@ -30,15 +31,7 @@ from .metrics import diff_norm, norm, path_deviation, reaching_index
 __all__ = ["CLAIM_IDS", "FIGURES", "Experiment", "planned_outputs", "reproduce", "select_figures"]
 
 SAMPLE_INTERVAL_S = 0.02  # logged sample interval (metrics of the simulator use every step)
-CASES = ("a", "b", "c", "d", "e", "f")
-CASE_TEXT = {
-    "a": "(a) ideal",
-    "b": "(b) ce = 0.2",
-    "c": "(c) te = 0.4",
-    "d": "(d) mde = 0.05 m, mre = 0.35 rad",
-    "e": "(e) dhe = 0.2",
-    "f": "(f) qe = 0.175 rad",
-}
+CASES = tuple(paper().error_cases)  # a-f, Fig 10/11 (data/reference/paper_claims.yaml)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,42 +136,9 @@ FIGURES: dict[str, tuple[str, list[Experiment]]] = {
     ),
 }
 
-CLAIMS: dict[str, tuple[str, str, tuple[str, ...]]] = {
-    "C1": ("PBVS camera path is a straight line in 3D from C to C*", "Fig 2", ("fig02",)),
-    "C2": (
-        "SMC and its continuous equivalent give nearly the same qd (acc) / qdd (jerk) in "
-        "sliding mode",
-        "Fig 5, 9",
-        ("fig05", "fig09"),
-    ),
-    "C3": (
-        "in positioning, the deviation of the SMC's e from its continuous equivalent's e is "
-        "about 10x larger with J^T than with J^+",
-        "Sec 9.2, Fig 5 (2)",
-        ("fig05",),
-    ),
-    "C4": (
-        "tracking error always below 0.7 mm for SMC (ideal case)",
-        "Sec 10.2",
-        ("fig07", "fig08"),
-    ),
-    "C5": (
-        "chattering band about Ts u+ (41), larger with J^T",
-        "Sec 4.5, 10.2",
-        ("fig07", "fig08"),
-    ),
-    "C6": (
-        "under each modeling error (b)-(f), SMC J^+ error stays about as in (a); the "
-        "continuous law's grows by orders of magnitude; SMC J^T in between",
-        "Fig 10, 11",
-        ("fig10", "fig11"),
-    ),
-    "C7": (
-        "all errors combined: Ts 1 ms -> 0.1 ms cuts the SMC error about 10x; the continuous "
-        "error stays",
-        "Fig 12",
-        ("fig12",),
-    ),
+# C1-C7, the simulated claims, as data/reference/paper_claims.yaml states them
+CLAIMS: dict[str, Claim] = {
+    cid: paper().claims[cid] for cid in ("C1", "C2", "C3", "C4", "C5", "C6", "C7")
 }
 CLAIM_IDS = tuple(CLAIMS)
 
@@ -226,11 +186,14 @@ def _experiments(
     return exps, [x for x in rt.EXPERIMENTS if x in rt_exps]  # in the order of EXPERIMENTS
 
 
-def planned_outputs(out_dir: str | Path, fig_ids: Sequence[str]) -> list[Path]:
-    """Every file ``reproduce`` writes for these figures: bags, figures, claims."""
+def planned_outputs(
+    out_dir: str | Path, fig_ids: Sequence[str], repeats: int = rt.REPEATS
+) -> list[Path]:
+    """Every file ``reproduce`` writes for these figures (each real-time run ``repeats``
+    times): bags, figures, claims."""
     out = Path(out_dir)
     exps, rt_exps = _experiments(fig_ids)
-    keys = [*exps, *(x.key for x in rt_exps)]
+    keys = [*exps, *(k for x in rt_exps for k in rt.run_keys(x, repeats))]
     return [
         *(out / "bags" / f"{k}.mcap" for k in keys),
         *(out / f"{fid}.png" for fid in fig_ids),
@@ -254,9 +217,8 @@ def check_outputs(paths: Sequence[Path], force: bool, option: str = "--out") -> 
 
 def _config(x: Experiment) -> Any:
     from ..config import ErrorsConfig, load_task, replace_task
-    from ..sim.bench import ALL_ERRORS, ERROR_CASES
 
-    errs = ALL_ERRORS if x.case == "all" else ERROR_CASES[x.case]
+    errs = paper().all_errors if x.case == "all" else paper().error_cases[x.case]
     return replace_task(
         load_task(x.task),
         controller=x.controller,
@@ -314,41 +276,16 @@ def _batches(exps: Sequence[Experiment], split: bool = False) -> list[list[Exper
     return sorted(groups.values(), key=cost, reverse=True)
 
 
-def reproduce(
-    out_dir: str | Path = "reproduce",
-    only: str | Sequence[str] | None = None,
-    progress: Callable[[int, int, str], None] | None = None,
-    workers: int | None = None,
-    command_line: str = "smvs reproduce",
-    realtime: bool = False,
-    realtime_duration_s: float | None = None,
-    force: bool = False,
-) -> dict[str, Any]:
-    """Run the experiments of the selected figures, log them, write figures and claims.
-
-    ``progress(done, total, what)`` counts experiments (scenarios); real-time runs count
-    percent of their duration. Returns a report with the figure paths, the claims and the
-    wall times. ``realtime``: also Sec 11 (Fig 14-18, C8, C9), each real-time run lasting
-    :data:`~smvs_cli.analysis.realtime.DURATIONS_S` or ``realtime_duration_s``. Existing
-    outputs are refused (ValueError, before any run) unless ``force``.
-
-    ``workers``: processes for the batches. The default, 1, is the fastest with the compiled
-    simulator, which already spreads a batch's scenarios over the cores (measured on 2 cores:
-    35 s for everything, against 54-66 s with 2 processes that oversubscribe them).
-    """
-    t_start = time.perf_counter()
-    fig_ids = select_figures(only, realtime=realtime)
-    if realtime_duration_s is not None and not realtime_duration_s > 0:
-        raise InputError(f"--realtime-duration: must be > 0 s, got {realtime_duration_s}")
-    out = Path(out_dir)
-    check_outputs(planned_outputs(out, fig_ids), force)
-    bag_dir = out / "bags"
-    bag_dir.mkdir(parents=True, exist_ok=True)
-    exps, rt_exps = _experiments(fig_ids)
-    n_workers = max(1, min(workers or 1, os.cpu_count() or 1))
-    batches = _batches(list(exps.values()), split=n_workers > 1)
-    n_workers = min(n_workers, len(batches))
-    total = len(exps)
+def _simulate_batches(
+    batches: Sequence[list[Experiment]],
+    bag_dir: Path,
+    command_line: str,
+    n_workers: int,
+    progress: Callable[[int, int, str], None] | None,
+) -> list[dict[str, Any]]:
+    """Run the batches (one after the other, or in ``n_workers`` processes), counting
+    scenarios for ``progress``."""
+    total = sum(len(b) for b in batches)
     done = 0
     if progress and total:
         progress(0, total, "simulating")
@@ -364,38 +301,107 @@ def reproduce(
             done += len(b)
             if progress:
                 progress(done, total, "simulating")
-    else:
-        import multiprocessing as mp
+        return runs
+    import multiprocessing as mp
 
-        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-        with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
-            futs = [pool.submit(_run_batch, b, str(bag_dir), command_line) for b in batches]
-            for fut in as_completed(futs):
-                r = fut.result()
-                runs.append(r)
-                done += r["scenarios"]
-                if progress:
-                    progress(done, total, "simulating")
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
+        futs = [pool.submit(_run_batch, b, str(bag_dir), command_line) for b in batches]
+        for fut in as_completed(futs):
+            r = fut.result()
+            runs.append(r)
+            done += r["scenarios"]
+            if progress:
+                progress(done, total, "simulating")
+    return runs
+
+
+def _make_figures(
+    fig_ids: Sequence[str],
+    bags: dict[str, BagData],
+    rt_first: dict[str, BagData],
+    out: Path,
+    progress: Callable[[int, int, str], None] | None,
+) -> dict[str, str]:
+    """Every selected figure from the bags (a real-time one from the first repeat)."""
+    figs = {}
+    for i, fid in enumerate(fig_ids):
+        if fid in rt.FIGURES:
+            runs_of = [rt_first[x.key] for x in rt.FIGURES[fid][1]]
+            figs[fid] = str(rt.make_figure(fid, runs_of, out / f"{fid}.png"))
+        else:
+            figs[fid] = str(make_figure(fid, bags, out / f"{fid}.png"))
+        if progress:
+            progress(i + 1, len(fig_ids), "figures")
+    return figs
+
+
+def _check_args(realtime_duration_s: float | None, repeats: int) -> None:
+    if realtime_duration_s is not None and not realtime_duration_s > 0:
+        raise InputError(f"--realtime-duration: must be > 0 s, got {realtime_duration_s}")
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise InputError(f"--repeats: must be an integer >= 1, got {repeats!r}")
+
+
+def _write_claims(out: Path, claims: list[dict[str, Any]], wall_s: float, extra: str) -> None:
+    from ..outputs import write_bytes_atomic
+
+    write_bytes_atomic(out / "claims.json", (json.dumps(claims, indent=2) + "\n").encode())
+    write_bytes_atomic(out / "claims.md", claims_markdown(claims, wall_s, extra).encode())
+
+
+def reproduce(
+    out_dir: str | Path = "reproduce",
+    only: str | Sequence[str] | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+    workers: int | None = None,
+    command_line: str = "smvs reproduce",
+    realtime: bool = False,
+    realtime_duration_s: float | None = None,
+    force: bool = False,
+    realtime_repeats: int = rt.REPEATS,
+) -> dict[str, Any]:
+    """Run the experiments of the selected figures, log them, write figures and claims.
+
+    ``progress(done, total, what)`` counts experiments (scenarios); real-time runs count
+    percent of their duration. Returns a report with the figure paths, the claims and the
+    wall times. ``realtime``: also Sec 11 (Fig 14-18, C8, C9), each real-time run lasting
+    :data:`~smvs_cli.analysis.realtime.DURATIONS_S` or ``realtime_duration_s`` and repeated
+    ``realtime_repeats`` times (the claims then give the median and the min-max spread of
+    each number, and pass when every repeat passes; the figures show the first repeat).
+    Existing outputs are refused (ValueError, before any run) unless ``force``.
+
+    ``workers``: processes for the batches. The default, 1, is the fastest with the compiled
+    simulator, which already spreads a batch's scenarios over the cores (measured on 2 cores:
+    35 s for everything, against 54-66 s with 2 processes that oversubscribe them).
+    """
+    t_start = time.perf_counter()
+    fig_ids = select_figures(only, realtime=realtime)
+    _check_args(realtime_duration_s, realtime_repeats)
+    out = Path(out_dir)
+    check_outputs(planned_outputs(out, fig_ids, realtime_repeats), force)
+    bag_dir = out / "bags"
+    bag_dir.mkdir(parents=True, exist_ok=True)
+    exps, rt_exps = _experiments(fig_ids)
+    n_workers = max(1, min(workers or 1, os.cpu_count() or 1))
+    batches = _batches(list(exps.values()), split=n_workers > 1)
+    n_workers = min(n_workers, len(batches))
+    runs = _simulate_batches(batches, bag_dir, command_line, n_workers, progress)
     t_sim = time.perf_counter() - t_start
     rt_run: dict[str, Any] = {"paths": {}, "summaries": {}, "wall_s": {}}
     if rt_exps:
-        rt_run = rt.run_experiments(rt_exps, bag_dir, realtime_duration_s, progress)
+        rt_run = rt.run_experiments(
+            rt_exps, bag_dir, realtime_duration_s, progress, realtime_repeats
+        )
     t_runs = time.perf_counter() - t_start
 
     paths = {k: v for r in runs for k, v in r["paths"].items()}
     need_poses = {x.key for fid in ("fig02", "fig06") if fid in fig_ids for x in FIGURES[fid][1]}
     bags = {k: read_bag(p, poses=k in need_poses) for k, p in paths.items()}
     rt_bags = {k: read_bag(p) for k, p in rt_run["paths"].items()}
-    figs = {}
-    for i, fid in enumerate(fig_ids):
-        if fid in rt.FIGURES:
-            runs_of = [rt_bags[x.key] for x in rt.FIGURES[fid][1]]
-            figs[fid] = str(rt.make_figure(fid, runs_of, out / f"{fid}.png"))
-        else:
-            figs[fid] = str(make_figure(fid, bags, out / f"{fid}.png"))
-        if progress:
-            progress(i + 1, len(fig_ids), "figures")
-    claims = evaluate_claims(bags, fig_ids) + rt.evaluate_claims(rt_bags, fig_ids)
+    rt_runs = rt.group_repeats(rt_exps, rt_bags, realtime_repeats)
+    figs = _make_figures(fig_ids, bags, {k: v[0] for k, v in rt_runs.items()}, out, progress)
+    claims = evaluate_claims(bags, fig_ids) + rt.evaluate_repeated(rt_runs, fig_ids)
     wall = time.perf_counter() - t_start
     report = {
         "figures": figs,
@@ -412,9 +418,8 @@ def reproduce(
         report["realtime"] = {
             k: {**rt.run_status(b), "wall_s": rt_run["wall_s"][k]} for k, b in rt_bags.items()
         }
-    (out / "claims.json").write_text(json.dumps(claims, indent=2) + "\n")
-    extra = rt.runs_markdown(rt_bags, rt_run["wall_s"]) if rt_exps else ""
-    (out / "claims.md").write_text(claims_markdown(claims, wall, extra))
+    extra = rt.runs_markdown(rt_runs, rt_run["wall_s"]) if rt_exps else ""
+    _write_claims(out, claims, wall, extra)
     return report
 
 
@@ -456,7 +461,7 @@ def make_figure(fid: str, bags: dict[str, BagData], path: Path) -> Path:
             trio = B[3 * i : 3 * i + 3]
             panels.append(
                 fg.Panel(
-                    CASE_TEXT[c],
+                    paper().case_label(c),
                     r"$\|e\|$ (m, rad)",
                     [fg.error_norm_curve(b, errors=False) for b in (trio[2], trio[0], trio[1])],
                     logy=True,
@@ -528,162 +533,154 @@ def _e_dev(smc: BagData, cont: BagData) -> float:
     return float(diff_norm(smc.t_s, smc.e, cont.t_s, cont.e)[1].max())
 
 
-def _claim(cid: str, measured: dict[str, Any], threshold: str, ok: bool) -> dict[str, Any]:
-    return rt.claim_record(CLAIMS, cid, measured, threshold, bool(ok))
+Bags = Callable[..., BagData]  # the bag of Experiment(*args), see evaluate_claims
+
+
+def _claim(cid: str, measured: dict[str, Any], ok: bool) -> dict[str, Any]:
+    return rt.claim_record(CLAIMS[cid], measured, bool(ok))
+
+
+def _th(cid: str) -> dict[str, float]:
+    return CLAIMS[cid].thresholds
+
+
+def _c1(B: Bags) -> dict[str, Any]:
+    b = B("positioning", "smc-acc")
+    dev = path_deviation(b.camera_p_m)
+    m = {
+        "path_deviation_max_m": dev,
+        "run": "positioning smc-acc pinv",
+        "sample_interval_s": _interval(b),
+    }
+    return _claim("C1", m, dev < _th("C1")["path_deviation_max_m"])
+
+
+def _c2(B: Bags) -> dict[str, Any]:
+    m: dict[str, Any] = {}
+    for task in ("positioning", "tracking"):
+        for smc, cont in (("smc-acc", "cont-vel"), ("smc-jerk", "cont-acc")):
+            for jac in ("pinv", "transpose"):
+                r = _sliding_ratio(B(task, smc, jac), B(task, cont))
+                m[f"{task} {smc} {jac} vs {cont}"] = r
+    pinv = [v for k, v in m.items() if " pinv " in k]
+    return _claim("C2", {"ratio_max_diff_over_max_cont": m}, max(pinv) <= _th("C2")["ratio_max"])
+
+
+def _c3(B: Bags) -> dict[str, Any]:
+    m: dict[str, Any] = {}
+    ok = True
+    for smc, cont in (("smc-acc", "cont-vel"), ("smc-jerk", "cont-acc")):
+        dp = _e_dev(B("positioning", smc, "pinv"), B("positioning", cont))
+        dt = _e_dev(B("positioning", smc, "transpose"), B("positioning", cont))
+        m[f"{smc} pinv: max ||e_smc - e_cont||"] = dp
+        m[f"{smc} transpose: max ||e_smc - e_cont||"] = dt
+        m[f"{smc} ratio transpose/pinv"] = dt / dp
+        ok = ok and dt / dp >= _th("C3")["ratio_min"]
+    return _claim("C3", m, ok)
+
+
+def _c4(B: Bags) -> dict[str, Any]:
+    m = {
+        f"{c} pinv e_norm_max": _summary(B("tracking", c), "e_norm_max")
+        for c in ("smc-acc", "smc-jerk")
+    }
+    return _claim("C4", m, max(m.values()) < _th("C4")["e_norm_max"])
+
+
+def _c5(B: Bags) -> dict[str, Any]:
+    factor = _th("C5")["band_factor_max"]
+    m: dict[str, Any] = {}
+    ok = True
+    for c in ("smc-acc", "smc-jerk"):
+        bp, bt = B("tracking", c, "pinv"), B("tracking", c, "transpose")
+        pp = _summary(bp, "phi_abs_max_sm")
+        pt = _summary(bt, "phi_abs_max_sm")
+        lim = factor * bp.ts_s * bp.u_plus
+        m[f"{c} pinv phi_abs_max_sm"] = pp
+        m[f"{c} pinv {factor:g} Ts u+"] = lim
+        m[f"{c} transpose phi_abs_max_sm"] = pt
+        ok = ok and pp <= lim and pt > pp
+    return _claim("C5", m, ok)
+
+
+def _c6(B: Bags) -> dict[str, Any]:
+    th = _th("C6")
+    m: dict[str, Any] = {}
+    ok = True
+    for smc, cont in (("smc-acc", "cont-vel"), ("smc-jerk", "cont-acc")):
+        for c in CASES[1:]:
+            es = _summary(B("tracking", smc, "pinv", c), "e_norm_max")
+            et = _summary(B("tracking", smc, "transpose", c), "e_norm_max")
+            ec = _summary(B("tracking", cont, "pinv", c), "e_norm_max")
+            m[f"({c}) {smc} pinv"] = es
+            m[f"({c}) {smc} transpose"] = et
+            m[f"({c}) {cont}"] = ec
+            m[f"({c}) {cont} / {smc} pinv"] = ec / es
+            ok = ok and es < th["smc_e_norm_max"] and ec >= th["cont_over_smc_min"] * es
+    return _claim("C6", m, ok)
+
+
+def _c7(B: Bags) -> dict[str, Any]:
+    th = _th("C7")
+    m: dict[str, Any] = {}
+    for c, jacs in (("smc-jerk", ("pinv", "transpose")), ("cont-acc", ("pinv",))):
+        for jac in jacs:
+            e1 = _summary(B("tracking", c, jac, "all", 1e-3), "e_norm_max")
+            e01 = _summary(B("tracking", c, jac, "all", 1e-4), "e_norm_max")
+            m[f"{c} {jac} Ts=1ms"] = e1
+            m[f"{c} {jac} Ts=0.1ms"] = e01
+            m[f"{c} {jac} ratio 1ms/0.1ms"] = e1 / e01
+    rs = m["smc-jerk pinv ratio 1ms/0.1ms"]
+    rc = m["cont-acc pinv ratio 1ms/0.1ms"]
+    ok = rs >= th["smc_ratio_min"] and th["cont_ratio_min"] < rc < th["cont_ratio_max"]
+    return _claim("C7", m, ok)
+
+
+_EVALUATE: dict[str, Callable[[Bags], dict[str, Any]]] = {
+    "C1": _c1,
+    "C2": _c2,
+    "C3": _c3,
+    "C4": _c4,
+    "C5": _c5,
+    "C6": _c6,
+    "C7": _c7,
+}
 
 
 def evaluate_claims(bags: dict[str, BagData], fig_ids: Sequence[str]) -> list[dict[str, Any]]:
-    """Claims C1-C7 whose experiments were run, from the bags. Numbers in SI units
-    (m, rad, rad/s); ||e|| mixes m and rad as the paper does."""
+    """Claims C1-C7 whose figures were all made, from the bags, judged by the thresholds of
+    ``data/reference/paper_claims.yaml``. Numbers in SI units (m, rad, rad/s); ||e|| mixes m
+    and rad as the paper does."""
     have = set(fig_ids)
-    out: list[dict[str, Any]] = []
 
-    def B(*a: Any, **k: Any) -> BagData:
-        return bags[_exp(*a, **k)]
+    def B(*a: Any) -> BagData:
+        return bags[_exp(*a)]
 
-    def ready(cid: str) -> bool:
-        return all(f in have for f in CLAIMS[cid][2])
-
-    if ready("C1"):
-        b = B("positioning", "smc-acc")
-        dev = path_deviation(b.camera_p_m)
-        out.append(
-            _claim(
-                "C1",
-                {
-                    "path_deviation_max_m": dev,
-                    "run": "positioning smc-acc pinv",
-                    "sample_interval_s": _interval(b),
-                },
-                "camera path deviation from the straight segment C -> C* < 1 mm (1e-3 m)",
-                dev < 1e-3,
-            )
-        )
-    if ready("C2"):
-        m: dict[str, Any] = {}
-        for task in ("positioning", "tracking"):
-            for smc, cont in (("smc-acc", "cont-vel"), ("smc-jerk", "cont-acc")):
-                for jac in ("pinv", "transpose"):
-                    r = _sliding_ratio(B(task, smc, jac), B(task, cont))
-                    m[f"{task} {smc} {jac} vs {cont}"] = r
-        pinv = [v for k, v in m.items() if " pinv " in k]
-        out.append(
-            _claim(
-                "C2",
-                {"ratio_max_diff_over_max_cont": m},
-                "with J^+, both orders, both tasks: max over the sliding phase of "
-                "||qd_smc - qd_cont|| (qdd for jerk) <= 5 % of max ||qd_cont|| (ratio <= 0.05); "
-                "J^T ratios reported only",
-                max(pinv) <= 0.05,
-            )
-        )
-    if ready("C3"):
-        m = {}
-        ok = True
-        for smc, cont in (("smc-acc", "cont-vel"), ("smc-jerk", "cont-acc")):
-            dp = _e_dev(B("positioning", smc, "pinv"), B("positioning", cont))
-            dt = _e_dev(B("positioning", smc, "transpose"), B("positioning", cont))
-            m[f"{smc} pinv: max ||e_smc - e_cont||"] = dp
-            m[f"{smc} transpose: max ||e_smc - e_cont||"] = dt
-            m[f"{smc} ratio transpose/pinv"] = dt / dp
-            ok = ok and dt / dp >= 3.0
-        out.append(
-            _claim(
-                "C3",
-                m,
-                "ratio (J^T over J^+) of max over time ||e_smc - e_cont|| >= 3, both orders",
-                ok,
-            )
-        )
-    if ready("C4"):
-        m = {
-            f"{c} pinv e_norm_max": _summary(B("tracking", c), "e_norm_max")
-            for c in ("smc-acc", "smc-jerk")
-        }
-        out.append(
-            _claim(
-                "C4",
-                m,
-                "tracking, ideal case, J^+: max ||e|| < 0.7 mm (7e-4), every step",
-                max(m.values()) < 7e-4,
-            )
-        )
-    if ready("C5"):
-        m = {}
-        ok = True
-        for c in ("smc-acc", "smc-jerk"):
-            bp, bt = B("tracking", c, "pinv"), B("tracking", c, "transpose")
-            pp = _summary(bp, "phi_abs_max_sm")
-            pt = _summary(bt, "phi_abs_max_sm")
-            lim = 1.5 * bp.ts_s * bp.u_plus
-            m[f"{c} pinv phi_abs_max_sm"] = pp
-            m[f"{c} pinv 1.5 Ts u+"] = lim
-            m[f"{c} transpose phi_abs_max_sm"] = pt
-            ok = ok and pp <= lim and pt > pp
-        out.append(
-            _claim(
-                "C5",
-                m,
-                "tracking, sliding phase, every step: max |phi_i| <= 1.5 Ts u+ with J^+ "
-                "(Ts = 1 ms, u+ = 0.5: 7.5e-4), and the J^T band larger than the J^+ band",
-                ok,
-            )
-        )
-    if ready("C6"):
-        m = {}
-        ok = True
-        for smc, cont in (("smc-acc", "cont-vel"), ("smc-jerk", "cont-acc")):
-            for c in CASES[1:]:
-                es = _summary(B("tracking", smc, "pinv", c), "e_norm_max")
-                et = _summary(B("tracking", smc, "transpose", c), "e_norm_max")
-                ec = _summary(B("tracking", cont, "pinv", c), "e_norm_max")
-                m[f"({c}) {smc} pinv"] = es
-                m[f"({c}) {smc} transpose"] = et
-                m[f"({c}) {cont}"] = ec
-                m[f"({c}) {cont} / {smc} pinv"] = ec / es
-                ok = ok and es < 1e-3 and ec >= 10.0 * es
-        out.append(
-            _claim(
-                "C6",
-                m,
-                "every case (b)-(f), both orders: SMC J^+ max ||e|| < 1 mm (1e-3) and "
-                "the continuous law's >= 10 x it (J^T reported only)",
-                ok,
-            )
-        )
-    if ready("C7"):
-        m = {}
-        for c in ("smc-jerk", "cont-acc"):
-            for jac in ("pinv", "transpose") if c == "smc-jerk" else ("pinv",):
-                e1 = _summary(B("tracking", c, jac, "all", 1e-3), "e_norm_max")
-                e01 = _summary(B("tracking", c, jac, "all", 1e-4), "e_norm_max")
-                m[f"{c} {jac} Ts=1ms"] = e1
-                m[f"{c} {jac} Ts=0.1ms"] = e01
-                m[f"{c} {jac} ratio 1ms/0.1ms"] = e1 / e01
-        rs = m["smc-jerk pinv ratio 1ms/0.1ms"]
-        rc = m["cont-acc pinv ratio 1ms/0.1ms"]
-        out.append(
-            _claim(
-                "C7",
-                m,
-                "max ||e||, all errors combined: smc-jerk J^+ falls >= 5x from Ts = 1 ms "
-                "to 0.1 ms, while cont-acc changes < 2x (ratio in (0.5, 2))",
-                rs >= 5.0 and 0.5 < rc < 2.0,
-            )
-        )
-    return out
+    return [_EVALUATE[cid](B) for cid, claim in CLAIMS.items() if set(claim.figures) <= have]
 
 
 def _interval(b: BagData) -> float:
     return float(np.median(np.diff(b.t_s))) if len(b.t_s) > 1 else float("nan")
 
 
+SPREAD_KEYS = {"median", "min", "max", "n"}  # a number over repeated runs (realtime.py)
+
+
 def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.3g}"
+    if isinstance(v, dict) and set(v) == SPREAD_KEYS:
+        return f"{v['median']:.3g} [{v['min']:.3g}, {v['max']:.3g}]"
+    if isinstance(v, list):
+        return "; ".join(_fmt(x) for x in v)
     if isinstance(v, dict):
         return "<br>".join(f"{k}: {_fmt(x)}" for k, x in v.items())
     return str(v)
+
+
+def _cell(text: str) -> str:
+    """A table cell: a bar (||e||, |phi_i|) would end it, so it is escaped."""
+    return text.replace("|", r"\|")
 
 
 def _pass_text(ok: bool | None) -> str:
@@ -704,10 +701,21 @@ def claims_markdown(
     ]
     for c in claims:
         paper = c["paper"] + (f": {c['paper_values']}" if c.get("paper_values") else "")
+        cells = [c["claim"], paper, _fmt(c["measured"]) or "-", c["threshold"]]
+        claim, paper, measured, threshold = (_cell(x) for x in cells)
         lines.append(
-            f"| {c['id']} | {c['claim']} | {paper} | {_fmt(c['measured']) or '-'} | "
-            f"{c['threshold']} | {_pass_text(c['pass'])} |"
+            f"| {c['id']} | {claim} | {paper} | {measured} | {threshold} | "
+            f"{_pass_text(c['pass'])} |"
         )
+    repeated = [c for c in claims if c.get("repeats")]
+    if repeated:
+        n = ", ".join(sorted({str(len(c["repeats"])) for c in repeated}))
+        lines += [
+            "",
+            f"{', '.join(c['id'] for c in repeated)}: every real-time run repeated ({n} "
+            "repeats); each number is the median [min, max] over the repeats, and the claim "
+            "passes when every repeat passes.",
+        ]
     verdicts = [c for c in claims if c.get("verdict")]
     if verdicts:
         lines += ["", *(f"- {c['id']}: {c['verdict']}." for c in verdicts)]

@@ -29,26 +29,41 @@ def reproduce_cmd(
         typer.Option(
             "--realtime",
             help="Also run Sec 11 in real time against the KR C4 emulator (positioning 45 s, "
-            "tracking 30 s x 4): Fig 14-18, claims C8, C9.",
+            "tracking 30 s x 4, each --repeats times): Fig 14-18, claims C8, C9.",
         ),
     ] = False,
     realtime_duration: Annotated[
         float | None,
         typer.Option(help="Seconds each real-time run lasts (shorter for a quick check)."),
     ] = None,
+    repeats: Annotated[
+        int | None,
+        typer.Option(
+            help="Runs of each real-time experiment (Sec 11.3: five); C8, C9 give the median "
+            "and min-max spread of each number and pass when every repeat passes. Default 5.",
+        ),
+    ] = None,
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
 ) -> None:
     """Run every simulated experiment of the paper (Fig 2-12), log each run to OUT/bags/,
     write the figures OUT/fig02.png ... OUT/fig12.png and the claims C1-C7 (OUT/claims.json,
     OUT/claims.md), all computed from the bags. With --realtime also the real-time
-    experiments of Sec 11 (Fig 14-18, C8, C9). Existing outputs are refused unless --force."""
-    from ..analysis.reproduce import check_outputs, planned_outputs, reproduce, select_figures
-
+    experiments of Sec 11 (Fig 14-18, C8, C9), each run --repeats times. Existing outputs are
+    refused unless --force."""
     with user_errors():
+        # inside: a broken data/reference/paper_claims.yaml is reported as one line
+        from ..analysis import realtime as rt
+        from ..analysis.reproduce import check_outputs, planned_outputs, reproduce, select_figures
+
         if realtime_duration is not None and not realtime:
             raise InputError("--realtime-duration: only with --realtime")
+        if repeats is not None and not realtime:
+            raise InputError("--repeats: only with --realtime")
+        n_repeats = rt.REPEATS if repeats is None else repeats
+        if n_repeats < 1:
+            raise InputError(f"--repeats: must be >= 1, got {n_repeats}")
         fig_ids = select_figures(only, realtime=realtime)  # bad ids fail before any work
-        check_outputs(planned_outputs(out, fig_ids), force)
+        check_outputs(planned_outputs(out, fig_ids, n_repeats), force)
         if summary_json not in (None, "-"):
             check_outputs([Path(summary_json)], force, "--summary-json")
         prog = progress_bar(summary_json != "-")
@@ -57,6 +72,7 @@ def reproduce_cmd(
             "command_line": cmdline,
             "realtime": realtime,
             "realtime_duration_s": realtime_duration,
+            "realtime_repeats": n_repeats,
             "force": force,
         }
         if prog is not None:

@@ -8,27 +8,18 @@ import statistics
 
 from ..config import ErrorsConfig, TaskConfig, load_task, replace_task
 from ..errors import InputError
+from ..experiments import paper
 from .simulator import simulate
 
-__all__ = ["ERROR_CASES", "bench_simulator", "error_case_batch"]
-
-# Fig 10/11 cases (conventions §6)
-ERROR_CASES: dict[str, dict[str, float]] = {
-    "a": {},
-    "b": {"ce": 0.2},
-    "c": {"te": 0.4},
-    "d": {"mde": 0.05, "mre": 0.35},
-    "e": {"dhe": 0.2},
-    "f": {"qe": 0.175},
-}
-ALL_ERRORS = {"ce": 0.2, "te": 0.2, "mde": 0.02, "mre": 0.2, "dhe": 0.1, "qe": 0.1}
+__all__ = ["bench_simulator", "error_case_batch"]
 
 
 def error_case_batch(base: TaskConfig, order: str = "acc") -> list[TaskConfig]:
-    """The 18 scenarios of Fig 10 (acc) or Fig 11 (jerk): 6 cases x {SMC J+, SMC J^T, cont}."""
+    """The 18 scenarios of Fig 10 (acc) or Fig 11 (jerk): 6 cases x {SMC J+, SMC J^T, cont},
+    the cases of ``data/reference/paper_claims.yaml`` in its order (conventions §6)."""
     smc, cont = ("smc-acc", "cont-vel") if order == "acc" else ("smc-jerk", "cont-acc")
     out = []
-    for errs in ERROR_CASES.values():
+    for errs in paper().error_cases.values():
         e = ErrorsConfig(**errs)
         for ctl, jac in ((smc, "pinv"), (smc, "transpose"), (cont, "pinv")):
             out.append(replace_task(base, controller=ctl, jacobian=jac, errors=e))
