@@ -48,7 +48,7 @@ JE = paper().claims["C9"].thresholds["je"]  # the signed Jacobian error of Sec 1
 # Full durations: positioning converges within about 30 s at Ts = 0.1 s (README "Real time");
 # the paper's tracking figures span 30 s.
 DURATIONS_S = {"positioning": 45.0, "tracking": 30.0}
-# Sec 11.3: "five repeated runs each"; every real-time run of the report is repeated so
+# runs of each real-time experiment for C8, C9 (median and spread; docs/reproduce.md)
 REPEATS = 5
 
 

@@ -46,10 +46,11 @@ def analyze_cmd(
 
     Example: smvs analyze runs/*.mcap --out figs --summary-json metrics.json
     """
-    from ..analysis.analyze import analyze
-    from ..analysis.reproduce import check_outputs
-
     with user_errors():
+        # inside: a broken data/reference/paper_claims.yaml is reported as one line
+        from ..analysis.analyze import analyze
+        from ..analysis.reproduce import check_outputs
+
         if summary_json not in (None, "-"):
             check_outputs([Path(summary_json)], force, "--summary-json")
         n = len(files)

@@ -39,8 +39,8 @@ def reproduce_cmd(
     repeats: Annotated[
         int | None,
         typer.Option(
-            help="Runs of each real-time experiment (Sec 11.3: five); C8, C9 give the median "
-            "and min-max spread of each number and pass when every repeat passes. Default 5.",
+            help="Runs of each real-time experiment (default 5); C8, C9 give the median and "
+            "min-max spread of each number and pass when every repeat passes.",
         ),
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
