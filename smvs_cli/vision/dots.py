@@ -21,9 +21,10 @@ Per dot, in a window (``measure_dot``):
 
 Frame to frame (``DotTracker.update``): each dot is looked for only in a window around its
 constant-velocity prediction (half size: dot semi-major axis + dilation + ``search_margin_px``);
-a full-frame search happens only on the first frame and after a loss (``full_searches`` counts
-them). The frame is lost when any dot fails, two dots are found in one window, or a dot's area
-changes by more than ``max_area_change`` from one frame to the next (a partial occlusion).
+a full-frame search happens only on the first frame, after a loss and when the windows fail
+(:meth:`DotTracker.search` on the same frame; ``full_searches`` counts them all). The frame is
+lost when any dot fails, two dots are found in one window, or a dot's area changes by more
+than ``max_area_change`` from one frame to the next (a partial occlusion).
 
 Full-frame search: Otsu threshold of the frame, connected components prefiltered by area and
 box, then each candidate measured as above in a window around it; exactly ``n_dots`` good dots
@@ -296,6 +297,12 @@ class DotTracker:
         if self._dots is None or self._prev is None:
             return self._full_search(frame, order_guess)
         return self._track(frame)
+
+    def search(self, frame: Image, order_guess: Array | None = None) -> DotDetection:
+        """A full-frame search of ``frame`` again (the same frame as the last :meth:`update`,
+        whose windows failed), the order from ``order_guess`` (n, 2) px; not a new frame."""
+        self.reset()
+        return self._full_search(_as_gray(frame), order_guess)
 
     def _track(self, frame: Image) -> DotDetection:
         p = self.params

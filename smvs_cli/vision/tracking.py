@@ -12,6 +12,11 @@ hides less than ~5 % of a dot can pass the checks.)
 After a loss the next frame does a full search; if the last good pose is at most
 ``reacquire_frames`` frames old, it orders the dots (its projection is the order guess), so a
 short occlusion does not fall back to the roll convention.
+
+A lost frame is not a lost target: when the windowed tracking fails (a dot at its window's
+edge or out of it after a fast motion, two blobs in a window, an area jump) while the last good
+pose is recent, the same frame is searched again in full, ordered by that pose's projection
+(``researches`` counts those), before the frame is reported lost.
 """
 
 from __future__ import annotations
@@ -86,6 +91,7 @@ class TargetTracker:
         self._last_good: Array | None = None
         self._since_good = 0
         self._warm: PoseResult | None = None
+        self.researches = 0  # frames searched again in full after the windows failed
 
     @property
     def full_searches(self) -> int:
@@ -107,7 +113,18 @@ class TargetTracker:
                 guess = self._last_good
             if guess is not None:
                 guess_uv = self.pose.project(np.asarray(guess, dtype=float))
-        det = self.dots.update(np.asarray(frame), order_guess=guess_uv)
+        frame = np.asarray(frame)
+        det = self.dots.update(frame, order_guess=guess_uv)
+        recent = self._last_good is not None and self._since_good <= self.reacquire_frames
+        if not det.ok and not det.full_search and recent:
+            assert self._last_good is not None
+            self.researches += 1
+            first = det.reason
+            det = self.dots.search(frame, self.pose.project(self._last_good))
+            if not det.ok:
+                det = dataclasses.replace(
+                    det, reason=f"{first}; the same frame searched again: {det.reason}"
+                )
         if not det.ok or det.points is None:
             return self._lost(None, float("inf"), det.reason, det.full_search)
         res = self.pose.estimate(det.points, previous=self._warm)
