@@ -25,7 +25,8 @@ def test_positioning_in_real_time_converges_and_logs(tmp_path):
     assert s["e_t_max_m"] == pytest.approx(0.111, abs=0.005)  # m: |s_x(0)| of Sec 11.1 viii
     emu = s["emulator"]
     assert emu["stop_reason"].startswith("Stop requested by the sensor")  # our end of run
-    assert emu["max_consecutive_lost"] < 100  # cycles: RSI never timed out
+    # the joints were at rest before RSI was stopped, and the Stop was ours
+    assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
     robot = RobotModel.from_config(load_robot())
     v_lim = np.rad2deg(robot.qd_max_rad_s * load_rsi("default").server.vel_scale)
     assert emu["max_vel_deg_s"] <= v_lim.max() * 1.001  # deg/s: the server's velocity bound
@@ -47,8 +48,12 @@ def test_a_lost_target_brings_the_robot_to_a_safe_stop():
     s = run_realtime(cfg, "sim", duration_s=3.0)
     assert s["stop_reason"].startswith("target lost")
     assert s["stop_kind"] == "target_lost" and s["exit_code"] == ExitCode.TARGET_LOST
-    assert s["control_steps"] == 0 or s["vision_lost"] > 0
-    assert s["emulator"]["max_consecutive_lost"] < 100  # cycles: no RSI timeout
+    # frames: the tolerated lost ones and the one that stopped, and no command from a frame
+    assert s["vision_lost"] >= cfg.lost_frames_max + 1
+    assert s["frames_used"] == 0 and "e_norm_initial" not in s
+    assert s["emulator"]["max_vel_deg_s"] == 0.0  # deg/s: never seen, so nothing moved
+    # the safe stop was ours (the sensor's Stop), not the controller's RSI timeout
+    assert s["emulator"]["stop_reason"].startswith("Stop requested by the sensor")
 
 
 def test_run_bad_config_key_exits_2(tmp_path):

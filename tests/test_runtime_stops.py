@@ -25,7 +25,7 @@ from smvs_cli.cli.common import EXIT_USAGE
 from smvs_cli.cli.main import app
 from smvs_cli.config import config_dir
 from smvs_cli.rsi.codec import build_rob
-from smvs_cli.runtime import runner
+from smvs_cli.runtime import runner, steps
 from smvs_cli.runtime.runner import (
     cycles_per_second,
     late_cycles_per_second,
@@ -191,14 +191,14 @@ def test_an_emulator_that_stops_rsi_ends_the_run_as_stopped_by_the_controller():
 
 
 def test_a_failing_thread_is_an_internal_error_and_the_robot_is_stopped(monkeypatch):
-    real = runner.jacobian_map
+    real = steps.jacobian_map
 
     def failing(J, kind):
         if threading.current_thread().name == "control":
             raise FloatingPointError("injected")
         return real(J, kind)
 
-    monkeypatch.setattr(runner, "jacobian_map", failing)
+    monkeypatch.setattr(steps, "jacobian_map", failing)
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0)
     skip_if_machine_stalled(s)
     assert s["stop_kind"] == "internal_error" and s["exit_code"] == 1, s["stop_reason"]
@@ -385,3 +385,98 @@ def test_a_fresh_process_loses_no_more_cycles_in_its_first_second(tmp_path):
     # imported by the first frame, the bag opened): 6 to 10 late cycles in the first second
     # here, 15 to 25 with a cold disk cache; with the warm-up first, 0 or 1.
     assert late[0] <= max(late[1:]) + 3, late
+
+
+# ---------------------------------------------------------------------- lost frames (pure steps
+
+
+def _steps_setup(law: str, k: int):
+    from smvs_cli.config import load_camera, load_robot
+    from smvs_cli.core.robot import RobotModel, fk
+    from smvs_cli.core.spatial import compact_to_matrix, inv_se3, twist_transform
+    from smvs_cli.rsi.config import load_rsi
+
+    cfg = dataclasses.replace(load_realtime("tracking"), controller=law, je=0.3, lost_frames_max=k)
+    robot = RobotModel.from_config(load_robot())
+    cMe = compact_to_matrix(np.asarray(load_camera(cfg.camera).cMe))
+    params = runner.control_params(cfg, robot, twist_transform(cMe))
+    q = np.asarray(load_rsi(cfg.rsi).emulator.q0_rad)
+    F_M_C = fk(robot, q) @ inv_se3(cMe)
+    cstar_M_o = compact_to_matrix(np.asarray(cfg.cstar_M_o))
+    return cfg, params, q, F_M_C, cstar_M_o
+
+
+def _good(t: float, i: int, q, F_M_C):
+    from smvs_cli.core.spatial import compact_to_matrix
+
+    cMo = compact_to_matrix([0.004 * i, -0.002 * i, 0.5 + 0.001 * i, 0.01, -0.02, 0.003 * i])
+    return steps.Observation(t, q + 0.001 * i, F_M_C, cMo, seq=i)
+
+
+@pytest.mark.parametrize("law", ["cont-vel", "smc-acc"])
+@pytest.mark.parametrize("k", [0, 1, 3])
+def test_k_lost_frames_are_tolerated_without_growing_and_one_more_stops(law, k):
+    cfg, params, q, F_M_C, cstar_M_o = _steps_setup(law, k)
+    vs, cs = steps.vision_state(cfg.period_s, cfg.iir_pole), steps.ControlState()
+    qd_now = np.array([0.01, -0.02, 0.015, 0.03, -0.01, 0.02])  # rad/s, the server's velocity
+    for i in range(4):
+        vs, m = steps.vision_step(vs, _good(0.1 * i, i, q, F_M_C), cstar_M_o)
+        cs, cmd = steps.control_step(cs, m, m.q_rad, qd_now, params)
+        assert (
+            cmd.fresh and cmd.stop is None and cmd.kind == ("vel" if law == "cont-vel" else "acc")
+        )
+    # the velocity the held commands start from: cont-vel's last command; smc-acc commands an
+    # acceleration, so the server's velocity at the first held step (later ones: unused)
+    last = cmd.u if law == "cont-vel" else 3.0 * qd_now
+    prev = np.abs(last)
+    for j in range(1, k + 2):
+        obs = steps.Observation(0.1 * (3 + j), q, F_M_C, None, "dot 4: dot at the window edge")
+        vs, m = steps.vision_step(vs, obs, cstar_M_o)
+        assert not m.ok and m.lost_run == j
+        cs, cmd = steps.control_step(cs, m, q, (3.0 if j == 1 else 5.0) * qd_now, params)
+        if j <= k:  # tolerated: a velocity, per axis never above the one before (rad/s)
+            assert cmd.stop is None and not cmd.fresh and cmd.kind == "vel"
+            assert np.all(np.abs(cmd.u) <= prev) and np.linalg.norm(cmd.u) < np.linalg.norm(prev)
+            prev = np.abs(cmd.u)
+        else:
+            assert cmd.stop == "target lost: dot 4: dot at the window edge"
+            stop = runner.Stop(StopKind.target_lost, cmd.stop)
+            assert stop.exit_code == ExitCode.TARGET_LOST == 3
+    assert np.linalg.norm(prev) <= np.linalg.norm(last) / (k + 1) + 1e-15  # rad/s: ramped down
+
+
+def test_the_same_measurement_again_is_held_and_ramps_to_rest_without_a_stop():
+    k = 2
+    cfg, params, q, F_M_C, cstar_M_o = _steps_setup("cont-vel", k)
+    vs, cs = steps.vision_state(cfg.period_s, cfg.iir_pole), steps.ControlState()
+    for i in range(3):
+        vs, m = steps.vision_step(vs, _good(0.1 * i, i, q, F_M_C), cstar_M_o)
+        cs, cmd = steps.control_step(cs, m, m.q_rad, np.zeros(6), params)
+    u0 = cmd.u
+    norms = []
+    for _ in range(k + 3):  # the vision thread fell behind: no new frame
+        cs, cmd = steps.control_step(cs, m, m.q_rad, np.zeros(6), params)
+        assert cmd.stop is None and not cmd.fresh
+        norms.append(float(np.linalg.norm(cmd.u)))
+    # rad/s: (1 - n / (k + 1)) of the last fresh command, then at rest
+    expect = [np.linalg.norm(u0) * max(0.0, 1 - n / (k + 1)) for n in range(1, k + 4)]
+    np.testing.assert_allclose(norms, expect, rtol=1e-12, atol=1e-18)
+    vs, m = steps.vision_step(vs, _good(0.3, 3, q, F_M_C), cstar_M_o)
+    cs, cmd = steps.control_step(cs, m, m.q_rad, np.zeros(6), params)
+    assert cmd.fresh and np.linalg.norm(cmd.u) > 0  # a fresh frame: the law again
+
+
+def test_a_good_frame_after_lost_ones_differences_over_the_gap():
+    # constant s and q before the gap, new ones after two lost frames: the IIR gives
+    # y = 0.4 y_old + 0.6 x_new, its difference over 3 Ts; the same for the joints
+    cfg, _params, q, F_M_C, cstar_M_o = _steps_setup("cont-vel", 2)
+    vs = steps.vision_state(cfg.period_s, cfg.iir_pole)
+    for i in range(3):
+        obs = dataclasses.replace(_good(0.1 * i, 1, q, F_M_C), seq=i)
+        vs, m_old = steps.vision_step(vs, obs, cstar_M_o)
+    for j in (3, 4):
+        vs, _ = steps.vision_step(vs, steps.Observation(0.1 * j, q, F_M_C, None, "lost"), cstar_M_o)
+    vs, m = steps.vision_step(vs, _good(0.5, 5, q, F_M_C), cstar_M_o)
+    gap = 0.5 - 0.2  # s
+    np.testing.assert_allclose(m.ed, 0.6 * (m.s - m_old.s) / gap, atol=1e-12)  # 1/s
+    np.testing.assert_allclose(m.qd_f, 0.6 * (m.q_rad - m_old.q_rad) / gap, atol=1e-12)  # rad/s

@@ -51,11 +51,9 @@ from ..config import (
     resolve_config_path,
 )
 from ..core.control import LAWS as CONTROL_LAWS
-from ..core.control import Gains, jacobian_map, sliding_variable, smc_command
-from ..core.features import interaction_matrix, pbvs_features
-from ..core.filters import FeatureFilter, partial_rate
+from ..core.filters import FeatureFilter
 from ..core.plain import to_plain
-from ..core.robot import RobotModel, fk, fk_chain, flange_jacobian
+from ..core.robot import RobotModel, fk
 from ..core.spatial import (
     Array,
     compact_to_matrix,
@@ -65,9 +63,21 @@ from ..core.spatial import (
     twist_transform,
 )
 from ..core.trajectory import CircleTrajectory, StaticTrajectory, Trajectory
-from ..core.uncertainty import perturb_jacobian
 from ..errors import InputError
 from .sched import set_thread_priority, thread_sched
+from .steps import (
+    COMMAND_KINDS,
+    Command,
+    ControlParams,
+    ControlState,
+    Measurement,
+    Observation,
+    control_step,
+    error_summary,
+    realtime_gains,
+    vision_state,
+    vision_step,
+)
 from .stops import Stop, StopKind, StopSignals
 
 __all__ = [
@@ -123,6 +133,12 @@ class RealtimeConfig:
     control_priority: int = 60
     # A live camera that gives no new frame for this long is a lost target (s): 5 periods.
     camera_timeout_s: float = 0.5
+    # Lost frames in a row that are tolerated before the safe stop (docs/realtime-loop.md,
+    # "Lost frames"). 2: the target (at most r omega = 8.5 mm/s, 12 px/s at fx = 710 px and
+    # 0.5 m) moves at most 2.6 mm and 3.6 px in the 3 periods without a fresh measurement,
+    # a quarter of the 10 mm error bound and well inside the 20 px search margin, and
+    # 0.3 s stays below camera_timeout_s. 0: the first lost frame stops.
+    lost_frames_max: int = 2
 
 
 def load_realtime(name_or_path: str | Path) -> RealtimeConfig:
@@ -139,37 +155,12 @@ def load_realtime(name_or_path: str | Path) -> RealtimeConfig:
     for key in ("vision_priority", "control_priority"):
         if not 0 <= getattr(cfg, key) <= 99:
             raise ConfigError(f"{path}: {key}: expected 0..99, got {getattr(cfg, key)}")
+    if not 0 <= cfg.lost_frames_max <= 10:
+        raise ConfigError(f"{path}: lost_frames_max: expected 0..10, got {cfg.lost_frames_max}")
     for key in ("cstar_M_o", "s0"):
         if len(getattr(cfg, key)) != 6:
             raise ConfigError(f"{path}: {key}: expected 6 values")
     return cfg
-
-
-@dataclasses.dataclass(frozen=True)
-class Measurement:
-    """The vision thread's latest result (immutable). ``e``, ``ed``: filtered (IIR) error and
-    its backward difference; ``ok`` False when the target was lost."""
-
-    t_s: float
-    ok: bool
-    reason: str
-    s: Array
-    cstar_M_c: Array
-    e: Array
-    ed: Array
-    q_rad: Array
-    points_px: Array | None
-    F_M_C: Array  # camera pose from the measured joints (forward kinematics)
-    F_M_O: Array  # the target's pose: what the synthetic camera saw, or F_M_C cMo measured
-    stamp: float
-    wall_ns: int  # system time (ns since the epoch) when the frame was taken: the bag's stamps
-    capture_s: float = 0.0  # monotonic capture time of the frame (s)
-    index: int = -1  # the frame's number in its source
-    k: int = -1  # the vision step that processed it
-    seq: int = -1  # frames processed by the vision loop before this one
-    # the joints at the frames' times through the same IIR and backward difference as e, ed:
-    # the J_s qd term of (44) from the same signals at the same instants (docs/realtime-loop.md)
-    qd_f: Array | None = None
 
 
 class _Periodic(threading.Thread):
@@ -379,39 +370,13 @@ def _prepare(
     from ..rsi.server import RsiServer
     from ..vision.render import SyntheticCamera
     from ..vision.tracking import TargetTracker
-    from .camera import FrameSaver, check_save_dir, open_feed, parse_camera
+    from .camera import FrameSaver, open_feed
 
-    if backend not in BACKENDS:
-        raise InputError(f"unknown backend {backend!r} (one of {', '.join(BACKENDS)})")
-    duration = cfg.duration_s if duration_s is None else duration_s
-    if not duration > 0:
-        raise InputError(f"--duration: must be > 0 s, got {duration}")
-    if camera_spec is None and feed is None:
-        if backend == "rsi":
-            raise InputError(
-                "--backend rsi needs --camera (webcam:N, /dev/videoN, video:FILE or "
-                "folder:DIR); --camera synthetic renders frames from the robot's joints, a "
-                "dry run against the real robot: give it explicitly"
-            )
-        camera_spec = "synthetic"
-    spec = parse_camera(camera_spec) if feed is None else None
-    if camera_fps is not None and not camera_fps > 0:
-        raise InputError(f"--camera-fps: must be > 0, got {camera_fps}")
-    if camera_fps is not None and (spec is None or spec.kind != "device"):
-        raise InputError("--camera-fps: only for a device (--camera webcam:N or /dev/videoN)")
-    if save_frames is not None:
-        check_save_dir(save_frames, force)
-    if target_url is not None:
-        _check_target_page(target_url)
+    duration, spec = _check_options(
+        cfg, backend, duration_s, camera_spec, camera_fps, save_frames, force, target_url, feed
+    )
     rsi_cfg = load_rsi(cfg.rsi)
-    rsi_prio = rsi_cfg.server.sched_fifo_priority
-    for key in ("vision_priority", "control_priority"):
-        p = getattr(cfg, key)
-        if p and rsi_prio and p >= rsi_prio:
-            raise ConfigError(
-                f"{key}: {p} must be below the RSI thread's priority "
-                f"(rsi {cfg.rsi}: server.sched_fifo_priority {rsi_prio})"
-            )
+    _check_priorities(cfg, rsi_cfg)
     robot = RobotModel.from_config(load_robot())
     camera: CameraConfig = load_camera(cfg.camera)
     target: TargetConfig = load_target(cfg.target)
@@ -449,6 +414,57 @@ def _prepare(
             sock.close()
         raise
     return run
+
+
+def _check_options(
+    cfg: RealtimeConfig,
+    backend: str,
+    duration_s: float | None,
+    camera_spec: str | None,
+    camera_fps: float | None,
+    save_frames: Path | None,
+    force: bool,
+    target_url: str | None,
+    feed: Any,
+) -> tuple[float, Any]:
+    """The options, checked before anything opens: the run's duration and the camera spec
+    (None with a ``feed`` object)."""
+    from .camera import check_save_dir, parse_camera
+
+    if backend not in BACKENDS:
+        raise InputError(f"unknown backend {backend!r} (one of {', '.join(BACKENDS)})")
+    duration = cfg.duration_s if duration_s is None else duration_s
+    if not duration > 0:
+        raise InputError(f"--duration: must be > 0 s, got {duration}")
+    if camera_spec is None and feed is None:
+        if backend == "rsi":
+            raise InputError(
+                "--backend rsi needs --camera (webcam:N, /dev/videoN, video:FILE or "
+                "folder:DIR); --camera synthetic renders frames from the robot's joints, a "
+                "dry run against the real robot: give it explicitly"
+            )
+        camera_spec = "synthetic"
+    spec = parse_camera(camera_spec) if feed is None and camera_spec is not None else None
+    if camera_fps is not None and not camera_fps > 0:
+        raise InputError(f"--camera-fps: must be > 0, got {camera_fps}")
+    if camera_fps is not None and (spec is None or spec.kind != "device"):
+        raise InputError("--camera-fps: only for a device (--camera webcam:N or /dev/videoN)")
+    if save_frames is not None:
+        check_save_dir(save_frames, force)
+    if target_url is not None:
+        _check_target_page(target_url)
+    return duration, spec
+
+
+def _check_priorities(cfg: RealtimeConfig, rsi_cfg: Any) -> None:
+    rsi_prio = rsi_cfg.server.sched_fifo_priority
+    for key in ("vision_priority", "control_priority"):
+        p = getattr(cfg, key)
+        if p and rsi_prio and p >= rsi_prio:
+            raise ConfigError(
+                f"{key}: {p} must be below the RSI thread's priority "
+                f"(rsi {cfg.rsi}: server.sched_fifo_priority {rsi_prio})"
+            )
 
 
 def _check_target_page(url: str) -> None:
@@ -494,19 +510,14 @@ def _warm_up(
     cstar_M_o = compact_to_matrix(np.asarray(cfg.cstar_M_o))
     res = TargetTracker(camera, target).process(frame)
     q = np.asarray(rsi_cfg.emulator.q0_rad, dtype=float)
-    frames = fk_chain(robot, q)
-    fk(robot, q)
-    s = np.zeros(6)
-    if res.ok and res.cMo is not None:
-        s, _ = pbvs_features(inv_se3(res.cMo), inv_se3(cstar_M_o))
-    filt = FeatureFilter(cfg.period_s, cfg.iir_pole)
-    _s_f, e, ed, _ = filt.update(s)
-    J = interaction_matrix(np.asarray(s), np.eye(4)) @ twist_transform(cMe)
-    J = J @ flange_jacobian(frames)
-    M = jacobian_map(perturb_jacobian(J, 0.1), "pinv")
-    gains = Gains(ka=cfg.ka, kj1=3 * math.sqrt(cfg.ka), kj2=cfg.ka)
-    smc_command(M, sliding_variable(1, np.array(e), np.array(ed), np.array(ed), gains),
-                cfg.u_plus, cfg.ka)  # fmt: skip
+    F_M_C = fk(robot, q) @ inv_se3(cMe)
+    cMo = res.cMo if res.ok and res.cMo is not None else cstar_M_o
+    _state, m = vision_step(vision_state(cfg.period_s, cfg.iir_pole),
+                            Observation(0.0, q, F_M_C, cMo), cstar_M_o)  # fmt: skip
+    for law in LAWS:  # both laws' paths, the Jacobian error's too
+        p = control_params(dataclasses.replace(cfg, controller=law, je=0.1), robot,
+                           twist_transform(cMe))  # fmt: skip
+        control_step(ControlState(), m, q, np.zeros(6), p)
 
 
 def _open_bag(run: _Run, log: Path) -> None:
@@ -641,12 +652,12 @@ def _wait_for_controller(run: _Run, signals: StopSignals) -> Stop | None:
 
 
 class VisionLoop:
-    """The vision thread's work: ``step(k, t)`` takes the newest frame of ``feed``, tracks
-    the target, forms s and filters it, and publishes one :class:`Measurement` (``latest``,
-    swapped as one reference). With the synthetic feed it renders the target's pose ``traj``
-    as seen from the measured joints; with a live device, no new frame for ``timeout_s``
-    publishes a lost measurement (the control loop then stops the robot); a replay that ends
-    sets ``ended``."""
+    """The vision thread's IO shell around :func:`~.steps.vision_step`: ``step(k, t)`` takes
+    the newest frame of ``feed``, tracks the target and publishes one :class:`Measurement`
+    (``latest``, swapped as one reference). With the synthetic feed it renders the target's
+    pose ``traj`` as seen from the measured joints; with a live device, no new frame for
+    ``timeout_s`` publishes a lost measurement that stops at once; a replay that ends sets
+    ``ended``."""
 
     def __init__(
         self,
@@ -662,91 +673,77 @@ class VisionLoop:
         timeout_s: float,
         saver: Any = None,
     ) -> None:
-        self.feed, self.tracker, self.filt, self.server = feed, tracker, filt, server
+        self.feed, self.tracker, self.server = feed, tracker, server
         self.robot, self.eMc, self.cstar_M_o, self.traj = robot, eMc, cstar_M_o, traj
         self.wall_ns, self.timeout_s, self.saver = wall_ns, timeout_s, saver
+        self.state = vision_state(filt.dt_s, filt.pole)
         self.latest: Measurement | None = None  # one reference, swapped by step
         self.frames = 0  # frames processed
         self.lost = 0
         self.no_new_frame = 0  # steps without a frame newer than the last one (live device)
         self.ended: str | None = None
         self._last_capture_s: float | None = None
-        # q -> IIR -> backward difference, the chain of s (docs/realtime-loop.md)
-        self.qfilt = FeatureFilter(filt.dt_s, filt.pole)
 
     def step(self, k: int, t: float) -> None:
-        feed = self.feed
         mono = time.monotonic()
-        st = self.server.latest_state()
-        q = np.asarray(st.q_rad)
+        q = np.asarray(self.server.latest_state().q_rad)
         F_M_C = fk(self.robot, q) @ self.eMc
-        F_M_O: Array | None = None
-        if feed.renders:
+        F_M_O = None
+        if self.feed.renders:
             assert self.traj is not None
             F_M_O = self.traj.pose(t)
-            cap = feed.render(inv_se3(F_M_C) @ F_M_O, k, mono)
+            cap = self.feed.render(inv_se3(F_M_C) @ F_M_O, k, mono)
         else:
-            if self._last_capture_s is None:  # a live camera's silence counts from here
-                self._last_capture_s = mono
-            cap = feed.take()
+            cap = self._take(k, t, q, F_M_C, mono)
             if cap is None:
-                if feed.ended is not None:
-                    self.ended = feed.ended
-                    return
-                self.no_new_frame += 1
-                quiet = mono - self._last_capture_s
-                if quiet > self.timeout_s:
-                    why = getattr(feed, "error", None) or "no new frame"
-                    reason = f"camera {feed.spec}: {why} for {quiet * 1e3:.0f} ms"
-                    self._publish_lost(t, reason, q, F_M_C, mono, k)
                 return
         self._last_capture_s = cap.mono_s
         wall = self.wall_ns(cap.mono_s)  # the frame's system time: the bag's stamps
         res = self.tracker.process(cap.image)
         seq = self.frames
         self.frames += 1
-        if not res.ok or res.cMo is None:
-            self._publish_lost(t, res.reason, q, F_M_C, cap.mono_s, k, cap.index, seq, F_M_O)
-        else:
-            # s: pose of C in C*, c*M_c = c*M_o (cM_o)^-1 (58)
-            s, cstar_M_c = pbvs_features(inv_se3(res.cMo), inv_se3(self.cstar_M_o))
-            _s_f, e, ed, _ = self.filt.update(s)
-            _q_f, _, qd_f, _ = self.qfilt.update(q)
-            if F_M_O is None:  # a real camera: the target where the camera measured it
-                F_M_O = F_M_C @ res.cMo
-            self.latest = Measurement(t, True, "", s, cstar_M_c, np.array(e), np.array(ed), q,
-                                      res.points_px, F_M_C, F_M_O, time.monotonic(), wall,
-                                      cap.mono_s, cap.index, k, seq, np.array(qd_f))  # fmt: skip
+        ok = res.ok and res.cMo is not None
+        self._publish(Observation(
+            t, q, F_M_C, res.cMo if ok else None, res.reason, res.points_px if ok else None,
+            F_M_O, time.monotonic(), wall, cap.mono_s, cap.index, k, seq,
+        ))  # fmt: skip
         if self.saver is not None:  # after the swap: the control loop has it already
             self.saver.save(cap, k, t, wall)
 
-    def _publish_lost(
-        self,
-        t: float,
-        reason: str,
-        q: Array,
-        F_M_C: Array,
-        capture_s: float,
-        k: int,
-        index: int = -1,
-        seq: int = -1,
-        F_M_O: Array | None = None,
-    ) -> None:
-        self.lost += 1
-        self.filt.reset()
-        self.qfilt.reset()
-        z = np.zeros(6)
-        F_M_O = np.full((4, 4), np.nan) if F_M_O is None else F_M_O
-        self.latest = Measurement(t, False, reason, z, np.eye(4), z, z, q, None, F_M_C, F_M_O,
-                                  time.monotonic(), self.wall_ns(capture_s), capture_s, index,
-                                  k, seq)  # fmt: skip
+    def _take(self, k: int, t: float, q: Array, F_M_C: Array, mono: float) -> Any:
+        """A live or replayed feed's newest frame, or None (then ended, or a lost measurement
+        after ``timeout_s`` without one)."""
+        feed = self.feed
+        if self._last_capture_s is None:  # a live camera's silence counts from here
+            self._last_capture_s = mono
+        cap = feed.take()
+        if cap is not None:
+            return cap
+        if feed.ended is not None:
+            self.ended = feed.ended
+            return None
+        self.no_new_frame += 1
+        quiet = mono - self._last_capture_s
+        if quiet > self.timeout_s:
+            why = getattr(feed, "error", None) or "no new frame"
+            reason = f"camera {feed.spec}: {why} for {quiet * 1e3:.0f} ms"
+            self._publish(Observation(t, q, F_M_C, None, reason, stamp=time.monotonic(),
+                                      wall_ns=self.wall_ns(mono), capture_s=mono, k=k,
+                                      tolerable=False))  # fmt: skip
+        return None
+
+    def _publish(self, obs: Observation) -> None:
+        self.state, m = vision_step(self.state, obs, self.cstar_M_o)
+        self.lost += int(not m.ok)
+        self.latest = m
 
 
 class ControlLoop:
-    """The control thread's work: ``step(k, t)`` applies the law to the vision loop's latest
-    measurement, J_s at the measured joints, hands the command to the RSI server, and records
-    the age of the frame it used (capture to command), the bag's records and the error.
-    ``t0_unix_ns``: system time of its first step (the target page's start)."""
+    """The control thread's IO shell around :func:`~.steps.control_step`: ``step(k, t)``
+    applies it to the vision loop's latest measurement and the server's joints, hands the
+    command to the RSI server (or requests the safe stop), and records the age of the frame
+    it used (capture to command), the bag's records and the error. ``t0_unix_ns``: system
+    time of its first step (the target page's start)."""
 
     def __init__(
         self,
@@ -764,12 +761,14 @@ class ControlLoop:
         self.cfg, self.server, self.robot, self.vision, self.cVe = cfg, server, robot, vision, cVe
         self.wall_ns, self.writer, self.ch, self.schema = wall_ns, writer, ch or {}, schema
         self.source = source
-        self.gains = Gains(ka=cfg.ka, kj1=3 * math.sqrt(cfg.ka), kj2=cfg.ka)
+        self.params = control_params(cfg, robot, cVe)
+        self.state = ControlState()
         self.e_norm: list[tuple[float, float, Array]] = []  # (t, ||e||, e) per command
         self.ages_s: list[float] = []  # capture to command, per command (s)
         self.late = 0  # commands from a frame older than one period
         self.frames_used = 0  # distinct frames commands were computed from
         self.unused = 0  # frames the vision loop processed between two used ones
+        self.held = 0  # commands without a fresh measurement (lost frame, or none new)
         self._last_seq = -1
         self.t0_unix_ns: int | None = None
         self.target_lost: str | None = None
@@ -777,38 +776,26 @@ class ControlLoop:
     def step(self, k: int, t: float) -> None:
         if self.t0_unix_ns is None:
             self.t0_unix_ns = time.time_ns()
-        cfg, server = self.cfg, self.server
         m = self.vision.latest
-        st = server.latest_state()
+        st = self.server.latest_state()
         if m is None:
             return
-        if not m.ok:
-            reason = f"target lost: {m.reason}"
-            self.target_lost = reason
-            server.request_stop(reason)
-            return
         q = np.asarray(st.q_rad)
-        frames = fk_chain(self.robot, q)
-        # J_s = L_s cVe eJe (3), L_s from the measured pose (no target model here)
-        J = interaction_matrix(m.s, m.cstar_M_c) @ self.cVe @ flange_jacobian(frames)
-        if cfg.je:
-            J = perturb_jacobian(J, cfg.je)
-        M = jacobian_map(J, "pinv")
-        if cfg.controller == "smc-acc":
-            phi = sliding_variable(1, m.e, m.ed, m.ed, self.gains)
-            u = smc_command(M, phi, cfg.u_plus, cfg.ka)
-            server.set_command("acc", u)
-            kind = "acceleration"
-        else:
-            # (43) with de/dt estimated by (44): ed and qd through the same IIR and backward
-            # difference, at the frames' times (docs/realtime-loop.md)
-            de_dt = partial_rate(m.ed, J, m.qd_f)
-            phi = m.e + cfg.ka * m.ed
-            u = -(M @ (m.e / cfg.ka + de_dt))
-            server.set_command("vel", u)
-            kind = "velocity"
+        self.state, cmd = control_step(self.state, m, q, np.asarray(st.qd_rad_s), self.params)
+        if cmd.stop is not None:
+            self.target_lost = cmd.stop
+            self.server.request_stop(cmd.stop)
+            return
+        self.server.set_command(cmd.kind, cmd.u)
+        self.held += int(not cmd.fresh)
+        if m.ok:
+            self._account(t, m, st, q, cmd)
+
+    def _account(self, t: float, m: Measurement, st: Any, q: Array, cmd: Command) -> None:
+        """Frame age, late and used frames, the error, and the bag's records of one command
+        from a good measurement."""
         age = time.monotonic() - m.capture_s  # the frame's age when its command went out
-        late = age > cfg.period_s
+        late = age > self.cfg.period_s
         self.ages_s.append(age)
         self.late += int(late)
         if m.seq != self._last_seq:
@@ -817,27 +804,36 @@ class ControlLoop:
                 self.unused += max(m.seq - self._last_seq - 1, 0)
             self._last_seq = m.seq
         self.e_norm.append((t, float(np.linalg.norm(m.e)), m.e.copy()))
-        writer, ch, schema = self.writer, self.ch, self.schema
-        if writer is not None:  # one record per control step, with the measurement it used
-            t_ns = m.wall_ns  # system time of the frame
-            t_q = self.wall_ns(st.stamp)  # system time of the joint angles
-            pts = np.asarray(m.points_px)
-            writer.put(ch["/camera/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_C))
-            writer.put(ch["/target/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_O))
-            writer.put(ch["/camera/points"], t_ns, schema.image_points(t_ns, pts[:, 0], pts[:, 1]))
-            writer.put(
-                ch["/joint_states"], t_q, schema.joint_state(t_q, q, np.asarray(st.qd_rad_s))
-            )
-            writer.put(ch["/servo/state"], t_ns, schema.servo_state(
-                t_ns, controller=cfg.controller, jacobian="pinv", command_kind=kind,
-                s=m.s, s_ref=np.zeros(6), e=m.e, ed=m.ed, edd=np.zeros(6), phi=phi,
-                command=u, command_integral=np.asarray(st.qd_rad_s), qdd=np.zeros(6),
-                u_plus=cfg.u_plus if cfg.controller == "smc-acc" else 0.0,
-            ))  # fmt: skip
-            writer.put(ch["/camera/frame_info"], t_ns, schema.frame_info(
-                t_ns, index=m.index, vision_step=m.k, age_s=age, late=bool(late),
-                source=self.source,
-            ))  # fmt: skip
+        if self.writer is not None:  # one record per control step, with the measurement it used
+            self._write(m, st, q, cmd, age, late)
+
+    def _write(self, m: Measurement, st: Any, q: Array, cmd: Command, age: float,
+               late: bool) -> None:  # fmt: skip
+        cfg, writer, ch, schema = self.cfg, self.writer, self.ch, self.schema
+        t_ns = m.wall_ns  # system time of the frame
+        t_q = self.wall_ns(st.stamp)  # system time of the joint angles
+        pts = np.asarray(m.points_px)
+        phi = cmd.phi if cmd.phi is not None else np.zeros(6)
+        writer.put(ch["/camera/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_C))
+        writer.put(ch["/target/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_O))
+        writer.put(ch["/camera/points"], t_ns, schema.image_points(t_ns, pts[:, 0], pts[:, 1]))
+        writer.put(ch["/joint_states"], t_q, schema.joint_state(t_q, q, np.asarray(st.qd_rad_s)))
+        writer.put(ch["/servo/state"], t_ns, schema.servo_state(
+            t_ns, controller=cfg.controller, jacobian="pinv", command_kind=COMMAND_KINDS[cmd.kind],
+            s=m.s, s_ref=np.zeros(6), e=m.e, ed=m.ed, edd=np.zeros(6), phi=phi,
+            command=cmd.u, command_integral=np.asarray(st.qd_rad_s), qdd=np.zeros(6),
+            u_plus=cfg.u_plus if cfg.controller == "smc-acc" else 0.0,
+        ))  # fmt: skip
+        writer.put(ch["/camera/frame_info"], t_ns, schema.frame_info(
+            t_ns, index=m.index, vision_step=m.k, age_s=age, late=bool(late),
+            source=self.source,
+        ))  # fmt: skip
+
+
+def control_params(cfg: RealtimeConfig, robot: RobotModel, cVe: Array) -> ControlParams:
+    """The control step's constants from the real-time config."""
+    return ControlParams(cfg.controller, realtime_gains(cfg.ka), cfg.u_plus, cfg.je,
+                         cfg.lost_frames_max, robot, cVe)  # fmt: skip
 
 
 def _start_threads(run: _Run) -> None:
@@ -897,58 +893,70 @@ def _supervise(
     run: _Run, signals: StopSignals, progress: Callable[[float, float], None] | None
 ) -> Stop:
     """The main loop, every SAMPLE_S: the first reason to stop wins."""
-    server, threads = run.server, run.threads
     t0 = run.t0
-    silence = run.cfg.controller_silence_s
     t_prev = time.monotonic()
     silent_seen: float | None = None
     while True:
         now = time.monotonic()
         run.sample()
-        st = server.latest_state()
-        if signals.stop is not None:
-            return signals.stop
-        for th in threads:
-            if th.error is not None:
-                return Stop(StopKind.internal_error, f"{th.name} thread failed: {th.error!r}")
-        if st.mode in ("stopping", "stopped"):
-            return _server_stop(run, st)
-        stop = _emulator_stop(run)
+        st = run.server.latest_state()
+        stop = _check_stop(run, signals, st)
         if stop is not None:
             return stop
-        if run.vision is not None and run.vision.ended is not None:
-            return Stop(StopKind.completed, run.vision.ended)
-        if run.target_url is not None and "t0_unix_ns" not in run.target_page:
-            stop = _start_target_page(run)
-            if stop is not None:
-                return stop
-        # Silence: seen on two passes of this loop that were themselves on time, so that a
-        # stall of this whole process (which also delays the replies) is not taken for it.
-        quiet = now - st.stamp
-        if quiet > silence and now - t_prev < 0.5 * silence:
-            if silent_seen is not None and now - silent_seen >= SAMPLE_S:
-                if run.emulator is not None:  # an emulator that stopped RSI is ending: say so
-                    with contextlib.suppress(subprocess.TimeoutExpired):
-                        run.emulator.wait(timeout=EMULATOR_END_S)
-                    stop = _emulator_stop(run)
-                    if stop is not None:
-                        return stop
-                return Stop(
-                    StopKind.controller_silent,
-                    f"controller silent for {quiet * 1e3:.0f} ms "
-                    f"(no RSI datagram answered; limit {silence * 1e3:.0f} ms)"
-                    + _unanswered_why(server),
-                )
-            if silent_seen is None:
-                silent_seen = now
-        else:
-            silent_seen = None
+        stop, silent_seen = _check_silence(run, st, now, t_prev, silent_seen)
+        if stop is not None:
+            return stop
         if now >= t0 + run.duration:
             return Stop(StopKind.completed, f"ran the full {run.duration:g} s")
         if progress is not None:
             progress(min(now - t0, run.duration), run.duration)
         t_prev = now
         time.sleep(SAMPLE_S)
+
+
+def _check_stop(run: _Run, signals: StopSignals, st: Any) -> Stop | None:
+    """A signal, a failed thread, the server's safe stop, the emulator's end, a replay's end,
+    or the target page's start that failed."""
+    if signals.stop is not None:
+        return signals.stop
+    for th in run.threads:
+        if th.error is not None:
+            return Stop(StopKind.internal_error, f"{th.name} thread failed: {th.error!r}")
+    if st.mode in ("stopping", "stopped"):
+        return _server_stop(run, st)
+    stop = _emulator_stop(run)
+    if stop is not None:
+        return stop
+    if run.vision is not None and run.vision.ended is not None:
+        return Stop(StopKind.completed, run.vision.ended)
+    if run.target_url is not None and "t0_unix_ns" not in run.target_page:
+        return _start_target_page(run)
+    return None
+
+
+def _check_silence(
+    run: _Run, st: Any, now: float, t_prev: float, silent_seen: float | None
+) -> tuple[Stop | None, float | None]:
+    """Silence: seen on two passes of the main loop that were themselves on time, so that a
+    stall of this whole process (which also delays the replies) is not taken for it. Returns
+    the stop, and when the silence was first seen (None: not silent)."""
+    silence = run.cfg.controller_silence_s
+    quiet = now - st.stamp
+    if not (quiet > silence and now - t_prev < 0.5 * silence):
+        return None, None
+    if silent_seen is None or now - silent_seen < SAMPLE_S:
+        return None, now if silent_seen is None else silent_seen
+    if run.emulator is not None:  # an emulator that stopped RSI is ending: say so
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            run.emulator.wait(timeout=EMULATOR_END_S)
+        stop = _emulator_stop(run)
+        if stop is not None:
+            return stop, silent_seen
+    return Stop(
+        StopKind.controller_silent,
+        f"controller silent for {quiet * 1e3:.0f} ms "
+        f"(no RSI datagram answered; limit {silence * 1e3:.0f} ms)" + _unanswered_why(run.server),
+    ), silent_seen
 
 
 def _start_target_page(run: _Run) -> Stop | None:
@@ -984,29 +992,46 @@ def _stop_fields(stop: Stop) -> dict[str, Any]:
 def _shut_down(run: _Run, stop: Stop | None) -> dict[str, Any]:
     """Stop the threads, bring the joints to rest, then stop RSI (<Stop>1</Stop>), end the
     emulator, and build the summary (also written to the bag as the final run record)."""
-    server, threads = run.server, run.threads
     if stop is None:  # an exception outside the stages' own handling
         stop = Stop(StopKind.internal_error, "internal error")
-    for th in threads:
+    threads_info = _bring_to_rest(run, stop)
+    run.server.close()
+    if run.sock is not None:
+        run.sock.close()
+    emu_info = _end_emulator(run.emulator) if run.emulator is not None else {}
+    summary = _summary(run, stop, threads_info)
+    summary.update(emu_info)
+    if run.emu_json is not None and run.emu_json.exists():
+        summary["emulator"] = json.loads(run.emu_json.read_text())
+    summary["server"] = run.server.summary()
+    if run.tmp is not None:
+        run.tmp.cleanup()
+    _write_run_record(run, summary)
+    return summary
+
+
+def _bring_to_rest(run: _Run, stop: Stop) -> dict[str, Any]:
+    """Stop the threads and bring the joints to rest while the controller still answers;
+    returns the threads' scheduling (read while the RSI thread runs)."""
+    server = run.server
+    for th in run.threads:
         th.stop_event.set()
-    for th in threads:
+    for th in run.threads:
         th.join(timeout=2.0)
     threads_info = _threads_info(run)  # the RSI thread's policy: read while it runs
     st = server.latest_state()
     server.request_stop(st.stop_reason or f"end of run ({stop.kind.value})")
-    # bring the joints to rest while the controller is still answering
     t_end = time.monotonic() + 3.0
     while time.monotonic() < t_end:
         st = server.latest_state()
         if st.mode in ("stopped", "waiting") or time.monotonic() - st.stamp > 0.1:
             break
         time.sleep(0.01)
-    server.close()
-    if run.sock is not None:
-        run.sock.close()
-    emu_info: dict[str, Any] = {}
-    if run.emulator is not None:
-        emu_info = _end_emulator(run.emulator)
+    return threads_info
+
+
+def _summary(run: _Run, stop: Stop, threads_info: dict[str, Any]) -> dict[str, Any]:
+    server = run.server
     summary: dict[str, Any] = {
         "task": run.cfg.task,
         "controller": run.cfg.controller,
@@ -1016,7 +1041,7 @@ def _shut_down(run: _Run, stop: Stop | None) -> dict[str, Any]:
         "controller_silence_s": run.cfg.controller_silence_s,
     }
     summary["camera"] = run.feed.spec
-    if threads and run.vision is not None and run.control is not None:
+    if run.threads and run.vision is not None and run.control is not None:
         summary.update(_finish(run))
     if run.saver is not None:
         summary["frames_saved"] = run.saver.saved
@@ -1036,13 +1061,6 @@ def _shut_down(run: _Run, stop: Stop | None) -> dict[str, Any]:
         for name, info in summary["threads"].items()
         if info.get("warning")
     ]
-    summary.update(emu_info)
-    if run.emu_json is not None and run.emu_json.exists():
-        summary["emulator"] = json.loads(run.emu_json.read_text())
-    summary["server"] = server.summary()
-    if run.tmp is not None:
-        run.tmp.cleanup()
-    _write_run_record(run, summary)
     return summary
 
 
@@ -1137,17 +1155,8 @@ def _finish(run: _Run) -> dict[str, Any]:
         "overruns_control": th_c.overruns,
     }
     out.update(_frame_stats(run))
-    if rows:
-        e_last = rows[-1][2]
-        out.update(
-            e_norm_initial=rows[0][1],
-            e_norm_final=rows[-1][1],
-            e_norm_max=max(r[1] for r in rows),
-            e_t_final_max_m=float(np.abs(e_last[:3]).max()),
-            e_r_final_max_rad=float(np.abs(e_last[3:]).max()),
-            e_t_max_m=max(float(np.abs(r[2][:3]).max()) for r in rows),
-            e_r_max_rad=max(float(np.abs(r[2][3:]).max()) for r in rows),
-        )
+    out.update(error_summary(rows))
+    out["commands_held"] = control.held
     return out
 
 

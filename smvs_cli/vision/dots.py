@@ -289,7 +289,7 @@ class DotTracker:
         self.reset()
         return DotDetection(False, None, dots, reason, full)
 
-    def update(self, frame: Image, order_guess: Array | None = None) -> DotDetection:
+    def update(self, frame: NDArray[np.generic], order_guess: Array | None = None) -> DotDetection:
         """Dots in ``frame`` (uint8, 2-D). ``order_guess`` (n, 2) px: where the target points are
         expected, used for the order on a first detection instead of the convention."""
         frame = _as_gray(frame)
@@ -298,7 +298,7 @@ class DotTracker:
             return self._full_search(frame, order_guess)
         return self._track(frame)
 
-    def search(self, frame: Image, order_guess: Array | None = None) -> DotDetection:
+    def search(self, frame: NDArray[np.generic], order_guess: Array | None = None) -> DotDetection:
         """A full-frame search of ``frame`` again (the same frame as the last :meth:`update`,
         whose windows failed), the order from ``order_guess`` (n, 2) px; not a new frame."""
         self.reset()
