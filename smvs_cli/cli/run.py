@@ -6,7 +6,7 @@ import dataclasses
 import inspect
 from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -14,10 +14,14 @@ from ..errors import InputError
 from .common import err_console, user_errors, write_json
 from .simulate import Task
 
+if TYPE_CHECKING:
+    from ..runtime.runner import RealtimeConfig
+
 
 class Backend(str, Enum):
     sim = "sim"
     rsi = "rsi"
+    model = "model"
 
 
 class RunLaw(str, Enum):
@@ -34,7 +38,9 @@ def run_cmd(
         Backend,
         typer.Option(
             help="sim: start the project's KR C4 emulator on 127.0.0.1 (own process, own 4 ms "
-            "clock); rsi: wait for the controller at the RSI config's bind address."
+            "clock); rsi: wait for the controller at the RSI config's bind address; model: the "
+            "same loop simulated offline (smvs_cli/sim/realtime.py: the runner's vision and "
+            "control steps on simulated time, a modeled camera; no threads, no timing noise)."
         ),
     ] = Backend.sim,
     controller: Annotated[RunLaw | None, typer.Option(help="smc-acc or cont-vel.")] = None,
@@ -74,6 +80,14 @@ def run_cmd(
             show_default=False,
         ),
     ] = None,
+    model_noise: Annotated[
+        str | None,
+        typer.Option(
+            help="--backend model: the camera's pose noise as SIGMA_T_M,SIGMA_R_RAD (Gaussian, "
+            "per frame), e.g. 0.0005,0.001; default none (the true pose).",
+            show_default=False,
+        ),
+    ] = None,
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
 ) -> None:
     """Run the task in real time: RSI server (4 ms), vision and control threads (Ts = 0.1 s).
@@ -96,10 +110,17 @@ def run_cmd(
         if je is not None:
             changes["je"] = je
         cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
-        summary = run_realtime(
-            cfg, backend.value, duration, log, camera=camera, camera_fps=camera_fps,
-            save_frames=save_frames, force=force, target_url=target_url,
-        )  # fmt: skip
+        if backend is Backend.model:
+            given = {"--log": log, "--camera": camera, "--camera-fps": camera_fps,
+                     "--save-frames": save_frames, "--target-url": target_url}  # fmt: skip
+            summary = _run_model(cfg, duration, model_noise, given)
+        else:
+            if model_noise is not None:
+                raise InputError("--model-noise: only with --backend model")
+            summary = run_realtime(
+                cfg, backend.value, duration, log, camera=camera, camera_fps=camera_fps,
+                save_frames=save_frames, force=force, target_url=target_url,
+            )  # fmt: skip
     if summary_json is not None:
         write_json(summary, summary_json)
     if summary_json != "-":
@@ -107,7 +128,8 @@ def run_cmd(
                 "e_t_final_max_m", "e_r_final_max_rad", "camera", "frame_age_ms",
                 "frames_late", "frames_dropped", "stop_kind", "stop_reason")  # fmt: skip
         for k in keys:
-            typer.echo(f"{k}: {summary.get(k)}")
+            if k in summary or backend is not Backend.model:  # the model has no frame timing
+                typer.echo(f"{k}: {summary.get(k)}")
     for w in summary.get("warnings", []):
         err_console.print(f"warning: {w}", markup=False, highlight=False, soft_wrap=True)
     code = int(summary["exit_code"])
@@ -117,6 +139,28 @@ def run_cmd(
     err_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if code:
         raise typer.Exit(code=code)
+
+
+def _run_model(
+    cfg: RealtimeConfig, duration: float | None, noise: str | None, given: dict[str, Any]
+) -> dict[str, Any]:
+    """``--backend model``: the offline real-time model (no camera, bag or target page)."""
+    from ..sim.realtime import ModelCamera, simulate_realtime
+
+    for opt, value in given.items():
+        if value is not None:
+            raise InputError(f"{opt}: not with --backend model (a modeled camera, no bag)")
+    camera = ModelCamera()
+    if noise is not None:
+        parts = noise.split(",")
+        try:
+            sigma = [float(x) for x in parts]
+        except ValueError:
+            sigma = []
+        if len(sigma) != 2:
+            raise InputError(f"--model-noise {noise!r}: expected SIGMA_T_M,SIGMA_R_RAD")
+        camera = ModelCamera(noise_t_m=sigma[0], noise_r_rad=sigma[1])
+    return simulate_realtime(cfg, duration, camera)
 
 
 def _check_outputs(log: Path | None, summary_json: str | None, force: bool) -> None:

@@ -208,7 +208,7 @@ class _Periodic(threading.Thread):
             self.error = exc
 
 
-def _target_trajectory(cfg: RealtimeConfig, F_M_C0: Array) -> Trajectory:
+def target_trajectory(cfg: RealtimeConfig, F_M_C0: Array) -> Trajectory:
     """conventions §7: the target placed from the printed s(0) and the start pose.
 
     The printed s(0) is used as the pose of C* in C (c_M_c*). Read as the pose of C in C*
@@ -843,7 +843,7 @@ def _start_threads(run: _Run) -> None:
     cMe = compact_to_matrix(np.asarray(run.camera.cMe))
     eMc = inv_se3(cMe)
     q0 = np.asarray(server.latest_state().q_rad)
-    traj = _target_trajectory(cfg, fk(robot, q0) @ eMc) if run.feed.renders else None
+    traj = target_trajectory(cfg, fk(robot, q0) @ eMc) if run.feed.renders else None
     run.vision = VisionLoop(
         run.feed, run.tracker, FeatureFilter(ts, cfg.iir_pole), server, robot, eMc,
         compact_to_matrix(np.asarray(cfg.cstar_M_o)), traj, run.wall_ns,
@@ -864,15 +864,16 @@ def _start_threads(run: _Run) -> None:
         th.start()
 
 
-def _server_stop(run: _Run, st: Any) -> Stop:
-    """The server latched a safe stop: why, from its stop_kind."""
+def server_stop(st: Any, target_lost: str | None) -> Stop:
+    """The server latched a safe stop: why, from its stop_kind (``target_lost``: the control
+    step's reason when it requested the stop)."""
     reason = st.stop_reason or "safe stop"
     kind = st.stop_kind
     if kind == "joint_limit":
         return Stop(StopKind.joint_limit, reason)
     if kind == "stale":
         return Stop(StopKind.stale_command, reason)
-    if kind == "requested" and run.control is not None and run.control.target_lost:
+    if kind == "requested" and target_lost is not None:
         return Stop(StopKind.target_lost, reason)
     return Stop(StopKind.internal_error, f"unexpected safe stop ({kind}): {reason}")
 
@@ -923,7 +924,7 @@ def _check_stop(run: _Run, signals: StopSignals, st: Any) -> Stop | None:
         if th.error is not None:
             return Stop(StopKind.internal_error, f"{th.name} thread failed: {th.error!r}")
     if st.mode in ("stopping", "stopped"):
-        return _server_stop(run, st)
+        return server_stop(st, run.control.target_lost if run.control is not None else None)
     stop = _emulator_stop(run)
     if stop is not None:
         return stop

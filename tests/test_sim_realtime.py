@@ -1,0 +1,146 @@
+"""The offline real-time model (smvs_cli/sim/realtime.py): the runner's own steps on simulated
+time, against closed forms and the runner's stops."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from smvs_cli.cli.main import app
+from smvs_cli.config import load_robot
+from smvs_cli.core.robot import RobotModel
+from smvs_cli.errors import InputError
+from smvs_cli.rsi.config import load_rsi
+from smvs_cli.rsi.server import RsiServer
+from smvs_cli.runtime import steps
+from smvs_cli.runtime.runner import load_realtime
+from smvs_cli.runtime.stops import ExitCode
+from smvs_cli.sim.realtime import ModelCamera, simulate_realtime
+
+
+def _cfg(task: str = "tracking", **changes):
+    return dataclasses.replace(load_realtime(task), **changes)
+
+
+def test_positioning_decays_as_exp_minus_t_over_ka():
+    # (43) at je = 0 with a static target: e_dot = -e / Ka after the IIR's start, so over the
+    # run ||e|| falls by exp(-(t_end - t_1) / Ka), Ka = 10 s
+    s = simulate_realtime(_cfg("positioning", controller="cont-vel"), duration_s=5.0)
+    assert s["stop_kind"] == "completed" and s["exit_code"] == 0
+    span = s["duration_run_s"] - 0.1  # s: from the second command (the first has no ed)
+    ratio = s["e_norm_final"] / s["e_norm_initial"]
+    assert ratio == pytest.approx(math.exp(-span / 10.0), rel=0.02)  # 2 %: servo lag and IIR
+    assert s["e_t_max_m"] == pytest.approx(0.111, abs=0.002)  # m: |s_x(0)| of Sec 11.1 viii
+
+
+def test_the_model_is_deterministic_and_calls_the_runners_law(monkeypatch):
+    calls = []
+    real = steps.law_command
+
+    def counting(p, m, q):
+        calls.append(m.seq)
+        return real(p, m, q)
+
+    monkeypatch.setattr(steps, "law_command", counting)
+    cfg = _cfg(controller="cont-vel", je=0.3)
+    a = simulate_realtime(cfg, duration_s=3.0)
+    assert calls == list(range(len(calls))) and len(calls) == a["control_steps"] == 30
+    b = simulate_realtime(cfg, duration_s=3.0)
+    assert a == b
+
+
+def test_the_server_bounds_the_commanded_motion(monkeypatch):
+    # a huge gain error: the commands the server is handed may exceed its bounds, what the
+    # joints do may not (the server's velocity bound, 1e-9 rad/s of rounding)
+    seen = []
+    real = RsiServer._after_reply
+
+    def spy(self):
+        real(self)
+        seen.append(self.latest_state().qd_rad_s)
+
+    monkeypatch.setattr(RsiServer, "_after_reply", spy)
+    s = simulate_realtime(_cfg("positioning", controller="cont-vel", ka=0.05), duration_s=1.0)
+    robot = RobotModel.from_config(load_robot())
+    v_max = robot.qd_max_rad_s * load_rsi("default").server.vel_scale
+    qd = np.abs(np.array(seen))
+    assert s["command_max"] > v_max.max()  # rad/s: asked for more than allowed
+    assert np.all(qd <= v_max + 1e-9)  # rad/s
+    assert np.any(qd >= v_max - 1e-9)  # and the bound was reached
+
+
+@pytest.mark.parametrize("law", ["cont-vel", "smc-acc"])
+def test_lost_frames_are_tolerated_up_to_the_config_and_one_more_stops(law, monkeypatch):
+    k = load_realtime("tracking").lost_frames_max
+    commands = []
+    real = RsiServer.set_command
+
+    def spy(self, kind, value, stamp=None):
+        commands.append((kind, np.abs(np.asarray(value))))
+        real(self, kind, value, stamp)
+
+    monkeypatch.setattr(RsiServer, "set_command", spy)
+    cfg = _cfg(controller=law)
+    ok = simulate_realtime(cfg, 8.0, ModelCamera(lost=frozenset(range(50, 50 + k))))
+    assert ok["stop_kind"] == "completed" and ok["vision_lost"] == k
+    assert ok["commands_held"] == k
+    held = [u for kind, u in commands[50 : 50 + k]]  # the control steps after those frames
+    assert all(kind == "vel" for kind, _ in commands[50 : 50 + k])
+    if law == "cont-vel":  # from the last fresh command on
+        held.insert(0, commands[49][1])
+    for before, after in itertools.pairwise(held):
+        assert np.all(after <= before)  # rad/s: a held command never grows
+    lost = simulate_realtime(cfg, 8.0, ModelCamera(lost=frozenset(range(50, 51 + k))))
+    assert lost["stop_kind"] == "target_lost" and lost["exit_code"] == ExitCode.TARGET_LOST
+    assert lost["stop_reason"] == "target lost: model camera: frame lost"
+    assert lost["duration_run_s"] == pytest.approx(4.9)  # s: the last command from a frame
+
+
+def test_c9_structure_under_je_0_3():
+    # 30 s tracking, the runs of C9 (docs/realtime-loop.md, "The offline model")
+    out = {}
+    for law in ("cont-vel", "smc-acc"):
+        for je in (0.0, 0.3):
+            s = simulate_realtime(_cfg(controller=law, je=je))
+            assert s["stop_kind"] == "completed", (law, je, s["stop_reason"])
+            out[law, je] = (s["e_t_max_m"], s["e_r_max_rad"])
+    # the SMC half of C9: inside 10 mm and 20 mrad under je = 0.3
+    assert out["smc-acc", 0.3][0] < 0.010 and out["smc-acc", 0.3][1] < 0.020  # m, rad
+    # the continuous law stays bounded (the old (44) diverged here) and its rotation error
+    # grows with je
+    assert out["cont-vel", 0.3][0] < 0.005  # m
+    assert out["cont-vel", 0.3][1] > 2.0 * out["cont-vel", 0.0][1]
+
+
+def test_bad_model_options_are_input_errors():
+    with pytest.raises(InputError, match="noise_t_m"):
+        ModelCamera(noise_t_m=float("nan"))
+    with pytest.raises(InputError, match="--duration"):
+        simulate_realtime(_cfg(), duration_s=-1.0)
+    res = CliRunner().invoke(app, ["run", "tracking", "--backend", "model", "--log", "x.mcap"])
+    assert res.exit_code == 2 and "--log" in res.output
+    res = CliRunner().invoke(app, ["run", "tracking", "--model-noise", "0.001,0.001"])
+    assert res.exit_code == 2 and "--backend model" in res.output
+    res = CliRunner().invoke(
+        app, ["run", "tracking", "--backend", "model", "--model-noise", "0.001"]
+    )
+    assert res.exit_code == 2 and "SIGMA_T_M,SIGMA_R_RAD" in res.output
+
+
+def test_smvs_run_backend_model_prints_and_exits_like_a_run(tmp_path):
+    out = tmp_path / "s.json"
+    res = CliRunner().invoke(
+        app, ["run", "positioning", "--backend", "model", "--duration", "1",
+              "--model-noise", "0.0005,0.001", "--summary-json", str(out)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    import json
+
+    s = json.loads(out.read_text())
+    assert s["backend"] == "model" and s["camera"] == "model with pose noise"
+    assert s["control_steps"] == 10 and s["stop_kind"] == "completed"
