@@ -75,3 +75,14 @@ def test_run_rejects_non_positive_values(tmp_path, key):
     bad.write_text(text.replace(key, key.split(":")[0] + ": -1.0"))
     with pytest.raises(ConfigError, match=key.split(":")[0]):
         load_realtime(bad)
+
+
+@pytest.mark.parametrize(("value", "words"), [("-1", "0..10"), ("11", "0..10"), ("1.5", "")])
+def test_run_rejects_a_bad_lost_frame_count(tmp_path, value, words):
+    from smvs_cli.config import ConfigError, config_dir
+
+    text = (config_dir() / "realtime" / "tracking.yaml").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("lost_frames_max: 2", f"lost_frames_max: {value}"))
+    with pytest.raises(ConfigError, match=f"lost_frames_max.*{words}"):
+        load_realtime(bad)

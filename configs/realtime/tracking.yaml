@@ -27,3 +27,4 @@ controller_wait_s: 120.0    # wait this long for the controller's first datagram
 vision_priority: 70         # SCHED_FIFO of the vision thread (RSI's is 80); 0 = do not try
 control_priority: 60        # SCHED_FIFO of the control thread
 camera_timeout_s: 0.5       # a live camera without a new frame this long: target lost (exit 3)
+lost_frames_max: 2          # lost frames in a row tolerated (command ramped to rest); one more: exit 3
