@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from rsi_helpers import skip_if_machine_stalled
 from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
@@ -86,3 +87,34 @@ def test_run_rejects_a_bad_lost_frame_count(tmp_path, value, words):
     bad.write_text(text.replace("lost_frames_max: 2", f"lost_frames_max: {value}"))
     with pytest.raises(ConfigError, match=f"lost_frames_max.*{words}"):
         load_realtime(bad)
+
+
+def test_tolerated_lost_frames_do_not_stop_the_run_and_the_bag_stays_whole(tmp_path, monkeypatch):
+    from smvs_cli.vision.tracking import FrameResult, TargetTracker
+
+    real = TargetTracker.process
+    k = load_realtime("positioning").lost_frames_max
+
+    def losing(self, frame, pose_guess=None):
+        n = self.__dict__.setdefault("_calls", 0)
+        self._calls = n + 1
+        if 10 <= n < 10 + k:  # k frames in a row, 1 s into the run
+            return FrameResult("lost", None, None, float("inf"), "injected", False)
+        return real(self, frame, pose_guess)
+
+    monkeypatch.setattr(TargetTracker, "process", losing)
+    bag = tmp_path / "run.mcap"
+    s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0, log=bag)
+    skip_if_machine_stalled(s)
+    assert s["stop_kind"] == "completed", s["stop_reason"]
+    assert s["vision_lost"] == k and s["commands_held"] >= k
+    from rosbags.highlevel import AnyReader
+
+    counts: dict[str, int] = {}
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            reader.deserialize(raw, conn.msgtype)
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+    # one record set per command from a good frame: none for the k steps on lost frames
+    assert counts["/servo/state"] == counts["/camera/pose"] == counts["/joint_states"]
+    assert counts["/servo/state"] <= s["control_steps"] - k
