@@ -20,7 +20,7 @@ from smvs_cli.rsi.server import RsiServer
 from smvs_cli.runtime import steps
 from smvs_cli.runtime.runner import load_realtime
 from smvs_cli.runtime.stops import ExitCode
-from smvs_cli.sim.realtime import ModelCamera, simulate_realtime
+from smvs_cli.sim.realtime import ModelCamera, model_run, simulate_realtime
 
 
 def _cfg(task: str = "tracking", **changes):
@@ -144,3 +144,15 @@ def test_smvs_run_backend_model_prints_and_exits_like_a_run(tmp_path):
     s = json.loads(out.read_text())
     assert s["backend"] == "model" and s["camera"] == "model with pose noise"
     assert s["control_steps"] == 10 and s["stop_kind"] == "completed"
+
+
+def test_model_run_takes_the_simulate_options_it_can_honour():
+    from smvs_cli.config import ErrorsConfig
+
+    s = model_run("tracking", "cont-vel", 2.0, ErrorsConfig(je=0.3))
+    direct = simulate_realtime(_cfg(controller="cont-vel", je=0.3), duration_s=2.0)
+    assert s == direct and s["je"] == 0.3
+    with pytest.raises(InputError, match="--controller smc-jerk"):
+        model_run("tracking", "smc-jerk")
+    with pytest.raises(InputError, match=r"--error ce=0\.1"):
+        model_run("tracking", errors=ErrorsConfig(ce=0.1, je=0.3))

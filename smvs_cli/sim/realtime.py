@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import load_camera, load_robot
+from ..config import ErrorsConfig, load_camera, load_robot
 from ..core.plain import to_plain
 from ..core.robot import RobotModel, fk
 from ..core.spatial import compact_to_matrix, inv_se3, twist_transform
@@ -36,7 +36,14 @@ from ..errors import InputError
 from ..rsi.codec import build_rob, parse_sen
 from ..rsi.config import load_rsi
 from ..rsi.server import RsiServer
-from ..runtime.runner import RealtimeConfig, control_params, server_stop, target_trajectory
+from ..runtime.runner import (
+    LAWS,
+    RealtimeConfig,
+    control_params,
+    load_realtime,
+    server_stop,
+    target_trajectory,
+)
 from ..runtime.steps import (
     ControlState,
     Observation,
@@ -47,7 +54,7 @@ from ..runtime.steps import (
 )
 from ..runtime.stops import Stop, StopKind
 
-__all__ = ["ModelCamera", "simulate_realtime"]
+__all__ = ["ModelCamera", "model_run", "simulate_realtime"]
 
 T0_S = 0.05  # the vision loop's first deadline after the controller's first datagram (runner)
 _ADDR = ("127.0.0.1", 49152)
@@ -106,6 +113,30 @@ def simulate_realtime(
     }
     out.update(error_summary(rows))
     return to_plain(out)
+
+
+def model_run(
+    task: str,
+    controller: str | None = None,
+    duration_s: float | None = None,
+    errors: ErrorsConfig | None = None,
+    camera: ModelCamera | None = None,
+) -> dict[str, Any]:
+    """The real-time task ``task`` (configs/realtime/TASK) in the model, for ``smvs simulate
+    TASK --realtime-model``: ``controller`` smc-acc or cont-vel, of the modeling errors only
+    je (the real-time runner's one)."""
+    if controller is not None and controller not in LAWS:
+        raise InputError(f"--controller {controller}: the real-time loop runs {' or '.join(LAWS)}")
+    errs = errors or ErrorsConfig()
+    other = {k: v for k, v in errs.nonzero().items() if k != "je"}
+    if other:
+        names = ", ".join(f"{k}={v:g}" for k, v in other.items())
+        raise InputError(f"--error {names}: the real-time model takes only je")
+    cfg = load_realtime(task)
+    changes: dict[str, Any] = {"je": errs.je} if errs.je else {}
+    if controller is not None:
+        changes["controller"] = controller
+    return simulate_realtime(dataclasses.replace(cfg, **changes), duration_s, camera)
 
 
 class _Loop:
