@@ -12,7 +12,12 @@ Threads, highest priority first (conventions §7):
   :class:`Measurement`.
 - **control** (:class:`ControlLoop`, every Ts, absolute deadlines): the law on the latest
   measurement, J_s at the measured joints; hands the command to the RSI thread and measures
-  the age of the frame it used. A lost target requests a safe stop.
+  the age of the frame it used. ``lost_frames_max`` lost frames in a row are held (the
+  command ramped to rest); one more requests a safe stop.
+
+The work of the vision and control threads is done by the pure steps of :mod:`.steps`
+(:func:`~.steps.vision_step`, :func:`~.steps.control_step`); the thread classes are their IO
+shells, and the offline model (:mod:`smvs_cli.sim.realtime`) calls the same steps.
 
 Threads hand over the latest value by swapping one reference to an immutable object: no lock
 on any hot path. With ``backend="sim"`` the KR C4 emulator runs in a process of its own, with
