@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from rsi_helpers import skip_if_machine_stalled
 from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
@@ -25,7 +26,8 @@ def test_positioning_in_real_time_converges_and_logs(tmp_path):
     assert s["e_t_max_m"] == pytest.approx(0.111, abs=0.005)  # m: |s_x(0)| of Sec 11.1 viii
     emu = s["emulator"]
     assert emu["stop_reason"].startswith("Stop requested by the sensor")  # our end of run
-    assert emu["max_consecutive_lost"] < 100  # cycles: RSI never timed out
+    # the joints were at rest before RSI was stopped, and the Stop was ours
+    assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
     robot = RobotModel.from_config(load_robot())
     v_lim = np.rad2deg(robot.qd_max_rad_s * load_rsi("default").server.vel_scale)
     assert emu["max_vel_deg_s"] <= v_lim.max() * 1.001  # deg/s: the server's velocity bound
@@ -47,8 +49,12 @@ def test_a_lost_target_brings_the_robot_to_a_safe_stop():
     s = run_realtime(cfg, "sim", duration_s=3.0)
     assert s["stop_reason"].startswith("target lost")
     assert s["stop_kind"] == "target_lost" and s["exit_code"] == ExitCode.TARGET_LOST
-    assert s["control_steps"] == 0 or s["vision_lost"] > 0
-    assert s["emulator"]["max_consecutive_lost"] < 100  # cycles: no RSI timeout
+    # frames: the tolerated lost ones and the one that stopped, and no command from a frame
+    assert s["vision_lost"] >= cfg.lost_frames_max + 1
+    assert s["frames_used"] == 0 and "e_norm_initial" not in s
+    assert s["emulator"]["max_vel_deg_s"] == 0.0  # deg/s: never seen, so nothing moved
+    # the safe stop was ours (the sensor's Stop), not the controller's RSI timeout
+    assert s["emulator"]["stop_reason"].startswith("Stop requested by the sensor")
 
 
 def test_run_bad_config_key_exits_2(tmp_path):
@@ -70,3 +76,45 @@ def test_run_rejects_non_positive_values(tmp_path, key):
     bad.write_text(text.replace(key, key.split(":")[0] + ": -1.0"))
     with pytest.raises(ConfigError, match=key.split(":")[0]):
         load_realtime(bad)
+
+
+@pytest.mark.parametrize(("value", "words"), [("-1", "0..10"), ("11", "0..10"), ("1.5", "")])
+def test_run_rejects_a_bad_lost_frame_count(tmp_path, value, words):
+    from smvs_cli.config import ConfigError, config_dir
+
+    text = (config_dir() / "realtime" / "tracking.yaml").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("lost_frames_max: 2", f"lost_frames_max: {value}"))
+    with pytest.raises(ConfigError, match=f"lost_frames_max.*{words}"):
+        load_realtime(bad)
+
+
+def test_tolerated_lost_frames_do_not_stop_the_run_and_the_bag_stays_whole(tmp_path, monkeypatch):
+    from smvs_cli.vision.tracking import FrameResult, TargetTracker
+
+    real = TargetTracker.process
+    k = load_realtime("positioning").lost_frames_max
+
+    def losing(self, frame, pose_guess=None):
+        n = self.__dict__.setdefault("_calls", 0)
+        self._calls = n + 1
+        if 10 <= n < 10 + k:  # k frames in a row, 1 s into the run
+            return FrameResult("lost", None, None, float("inf"), "injected", False)
+        return real(self, frame, pose_guess)
+
+    monkeypatch.setattr(TargetTracker, "process", losing)
+    bag = tmp_path / "run.mcap"
+    s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0, log=bag)
+    skip_if_machine_stalled(s)
+    assert s["stop_kind"] == "completed", s["stop_reason"]
+    assert s["vision_lost"] == k and s["commands_held"] >= k
+    from rosbags.highlevel import AnyReader
+
+    counts: dict[str, int] = {}
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            reader.deserialize(raw, conn.msgtype)
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+    # one record set per command from a good frame: none for the k steps on lost frames
+    assert counts["/servo/state"] == counts["/camera/pose"] == counts["/joint_states"]
+    assert counts["/servo/state"] <= s["control_steps"] - k
