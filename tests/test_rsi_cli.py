@@ -5,13 +5,12 @@ import threading
 
 import numpy as np
 import pytest
-from rsi_helpers import rsi_config, rsi_threads_alive, udp_socket
+from rsi_helpers import EmulatorProcess, rsi_config, rsi_threads_alive, run_emulate_cli, udp_socket
 from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
 from smvs_cli.config import ConfigError
 from smvs_cli.rsi.config import load_rsi, parse_host_port
-from smvs_cli.rsi.emulator import Emulator
 from smvs_cli.rsi.krc_files import ethernet_xml, krl_program
 from smvs_cli.rsi.server import RsiServer
 
@@ -122,27 +121,10 @@ def test_emulate_command_against_a_server(robot):
     sock = udp_socket()
     server = RsiServer(rsi_config(), robot, sock=sock).start()
     try:
-        host, port = sock.getsockname()
-        r = runner.invoke(
-            app,
-            [
-                "hil",
-                "emulate",
-                "--server",
-                f"{host}:{port}",
-                "--duration",
-                "0.4",
-                "--duplicate",
-                "0.1",
-                "--summary-json",
-                "-",
-            ],
-        )
+        res = run_emulate_cli(sock.getsockname(), "--duration", "0.4", "--duplicate", "0.1")
     finally:
         server.close(stop_timeout_s=0.2)
         sock.close()
-    assert r.exit_code == 0, r.output
-    res = json.loads(r.output)
     for key in (
         "cycles",
         "replies",
@@ -167,8 +149,10 @@ def test_check_command_against_the_emulator(robot, tmp_path):
     port = probe.getsockname()[1]
     probe.close()  # a free port for the check to bind (a tiny race; fine on loopback)
     cfg = rsi_config()
-    emu = Emulator(cfg, robot, ("127.0.0.1", port), duration_s=1.5)
     out = tmp_path / "check.json"
+    # the emulator in its own process, ready; it starts sending 0.3 s after the check (which
+    # waits up to its duration for a first datagram, then runs that long)
+    emu = EmulatorProcess(cfg, robot, ("127.0.0.1", port), duration_s=1.5)
     t = threading.Timer(0.3, emu.start)
     t.start()
     try:
@@ -187,10 +171,11 @@ def test_check_command_against_the_emulator(robot, tmp_path):
                 str(out),
             ],
         )
-        res_emu = emu.join(timeout=10.0)
+        res_emu = emu.join(timeout_s=30.0).result
     finally:
         t.cancel()
-        emu.stop()
+        emu.start()  # (if the timer was cancelled: a child waiting for the start ends too)
+        emu.terminate()
     assert r.exit_code == 0, r.output
     res = json.loads(out.read_text())
     for key in ("cycles", "dropped", "malformed", "delay_max"):

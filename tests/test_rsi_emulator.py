@@ -1,7 +1,8 @@
 """The KR C4 emulator's strictness (conventions §8), against a scripted responder on 127.0.0.1."""
 
-import json
 import re
+import socket
+import struct
 import threading
 import time
 from xml.etree import ElementTree as ET
@@ -9,75 +10,137 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 from rsi_helpers import (
+    EmulatorProcess,
     rsi_config,
     rsi_threads_alive,
+    run_emulate_cli,
     run_loopback,
     skip_if_emulator_stalled,
     udp_socket,
 )
-from typer.testing import CliRunner
 
-from smvs_cli.cli.main import app
 from smvs_cli.config import ConfigError
 from smvs_cli.rsi.codec import RsiProtocolError, build_sen, parse_rob
 from smvs_cli.rsi.config import load_rsi
-from smvs_cli.rsi.emulator import Emulator, Faults, kuka_abc_deg, rist_mm_deg
-from smvs_cli.rsi.server import RsiServer
+from smvs_cli.rsi.emulator import Faults, kuka_abc_deg, rist_mm_deg
+from smvs_cli.rsi.server import RsiServer, enable_realtime
+
+_SO_TIMESTAMPNS = 35  # Linux (asm-generic/socket.h): the kernel's receive stamp, CLOCK_REALTIME
 
 
 class Responder:
-    """Answers ``<Rob>`` by a script: ``reply(n, ipoc) -> bytes | None`` (n = datagram count)."""
+    """Answers ``<Rob>`` by a script: ``reply(n, ipoc) -> bytes | None`` (n = datagram count).
 
-    def __init__(self, reply, delay_s=0.0):
+    Keeps every datagram received (``raw``, parsed in ``rob``) and, per IPOC answered, how long
+    after the datagram reached its socket (kernel receive stamp) the reply was handed back to
+    the kernel (``answer_s``, s): the responder's own lateness, besides any ``delay_s`` it is
+    told to add. Its thread runs at ``priority`` (SCHED_FIFO where allowed), as the RSI
+    server's does."""
+
+    def __init__(self, reply, delay_s=0.0, priority=0):
         self.sock = udp_socket()
+        self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
         self.sock.settimeout(0.05)
         self.reply = reply
         self.delay_s = delay_s
         self.n = 0
         self.rob = []
         self.raw = []
+        self.answer_s = {}
+        self.priority = priority
         self._exit = threading.Event()
         self._t = threading.Thread(target=self._run, daemon=True)
         self._t.start()
 
+    def _recv(self):
+        data, anc, _flags, addr = self.sock.recvmsg(4096, socket.CMSG_SPACE(16))
+        t_rx = time.time()
+        for level, kind, cdata in anc:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                sec, nsec = struct.unpack("qq", cdata[:16])
+                t_rx = sec + nsec * 1e-9
+        return data, addr, t_rx
+
+    def _keep(self, data):
+        try:
+            frame = parse_rob(data)
+        except RsiProtocolError:
+            return None
+        self.rob.append(frame)
+        self.raw.append(data)
+        return frame
+
     def _run(self):
+        enable_realtime(self.priority)
         while not self._exit.is_set():
             try:
-                data, addr = self.sock.recvfrom(4096)
+                data, addr, t_rx = self._recv()
             except TimeoutError:
                 continue
             except OSError:
                 break
-            try:
-                frame = parse_rob(data)
-            except RsiProtocolError:
+            frame = self._keep(data)
+            if frame is None:
                 continue
-            self.rob.append(frame)
-            self.raw.append(data)
             out = self.reply(self.n, frame.ipoc)
             self.n += 1
             if out is not None:
                 if self.delay_s:
                     time.sleep(self.delay_s)
                 self.sock.sendto(out, addr)
+                self.answer_s[frame.ipoc] = time.time() - t_rx - self.delay_s
 
     def close(self):
+        """Stop answering; what is still queued is kept (unanswered), then the socket closes."""
         self._exit.set()
         self._t.join(2.0)
+        self.sock.setblocking(False)
+        while True:
+            try:
+                self._keep(self._recv()[0])
+            except OSError:
+                break
         self.sock.close()
 
 
+# A reply counts when it arrives before the emulator's next cycle starts, one cycle (4 ms)
+# after the deadline of its own. The emulator's lateness in sending (measured after its
+# sendto returned, so it includes the hop out) plus the responder's in answering (from the
+# kernel's receive stamp to after its sendto returned) is when the reply reached the kernel,
+# counted from the deadline; 0.5 ms of the 4 are kept for the hop back. Beyond that one of the
+# two processes was starved by the machine, and a reply may have been late for that alone.
+REPLY_BUDGET_S = 0.0035
+
+
+def skip_if_reply_path_stalled(cfg, emu, resp, what):
+    """Skip with the measured reason when, in some answered cycle, the emulator's lateness in
+    sending plus the responder's in answering exceeded REPLY_BUDGET_S (see above)."""
+    step = round(cfg.protocol.cycle_s * 1000)
+    worst = (0.0, None, 0.0, 0.0)
+    for ipoc, answer in resp.answer_s.items():
+        k = (ipoc - cfg.emulator.ipoc_start) // step
+        send = float(emu.send_delay_s[k]) if 0 <= k < len(emu.send_delay_s) else 0.0
+        if send + answer > worst[0]:
+            worst = (send + answer, k, send, answer)
+    if worst[0] > REPLY_BUDGET_S:
+        _, k, send, answer = worst
+        pytest.skip(
+            f"machine stall: cycle {k} was sent {send * 1e3:.1f} ms late and answered "
+            f"{answer * 1e3:.1f} ms after it arrived, of a {step} ms cycle ({what})"
+        )
+
+
 def run_against(cfg, robot, reply, duration_s=2.0, delay_s=0.0, faults=None):
-    resp = Responder(reply, delay_s)
-    emu = Emulator(cfg, robot, resp.sock.getsockname(), duration_s, faults=faults, record=True)
+    """The emulator, in its own process, against a :class:`Responder` in this one."""
+    resp = Responder(reply, delay_s, cfg.server.sched_fifo_priority)
+    emu = EmulatorProcess(cfg, robot, resp.sock.getsockname(), duration_s, faults=faults)
     try:
-        emu.start()
-        res = emu.join(timeout=duration_s + 10.0)
+        run = emu.start().join(timeout_s=duration_s + 30.0)
     finally:
-        emu.stop()
+        emu.terminate()
         resp.close()
     assert rsi_threads_alive() == []
-    return emu, res, resp
+    return run, run.result, resp
 
 
 def ramp(n_answered, sentype="ImFree", step_deg=0.01):
@@ -96,16 +159,17 @@ def test_timeout_stop_after_consecutive_losses_with_holdon_1(robot):
     cfg = rsi_config(protocol={"timeout_cycles": 30, "holdon": 1})
     emu, res, resp = run_against(cfg, robot, ramp(50))
     assert res["stopped"] and res["stop_reason"].startswith("timeout")
-    # 30 in a row stopped it, after the responder fell silent (it answers 50 cycles; a busy
-    # machine may make some of those late, which are losses, never replies)
-    assert res["max_consecutive_lost"] == 30 and 0 < res["replies"] <= 50
-    assert res["cycles"] == res["replies"] + res["lost"]
+    skip_if_reply_path_stalled(cfg, emu, resp, f"{res['replies']} of 50 replies in time")
+    # the 50 answered cycles were accepted, then 30 silent ones in a row stopped it
+    assert res["replies"] == 50 and res["lost"] == 30 and res["cycles"] == 80
+    assert res["max_consecutive_lost"] == 30
     ak6 = np.array(emu.trace_ak_deg)[:, 5]
+    np.testing.assert_allclose(ak6[:50], 0.01 * np.arange(1, 51), atol=1e-9)  # deg: the ramp
     # HOLDON=1: the last correction is held through the 30 losses, no jump
     held = ak6[-31]
-    assert held >= 0.40  # deg: the ramp got through (0.50 if no reply was late)
+    assert held == pytest.approx(0.50, abs=1e-9)  # deg
     np.testing.assert_allclose(ak6[-30:], held, atol=1e-12)  # deg
-    assert res["max_step_deg"] <= 0.05  # deg: ramp steps of 0.01 (a few if replies were late)
+    assert res["max_step_deg"] == pytest.approx(0.01, abs=1e-9)  # deg: the ramp's step
     # Delay counts the consecutive losses, as the controller reports it
     delays = [f.delay for f in resp.rob]
     assert delays[-29:] == list(range(1, 30))
@@ -115,10 +179,12 @@ def test_timeout_stop_after_consecutive_losses_with_holdon_1(robot):
 
 def test_holdon_0_resets_the_correction_on_a_loss(robot):
     cfg = rsi_config(protocol={"timeout_cycles": 10, "holdon": 0})
-    emu, res, _ = run_against(cfg, robot, ramp(40, step_deg=0.02))
+    emu, res, resp = run_against(cfg, robot, ramp(40, step_deg=0.02))
     assert res["stopped"] and res["max_consecutive_lost"] == 10
+    skip_if_reply_path_stalled(cfg, emu, resp, f"{res['replies']} of 40 replies in time")
+    assert res["replies"] == 40 and res["lost"] == 10
     ak6 = np.array(emu.trace_ak_deg)[:, 5]
-    assert ak6[-11] >= 0.6  # deg: the last accepted correction (0.80 if none was late)
+    assert ak6[-11] == pytest.approx(0.80, abs=1e-9)  # deg: the last accepted correction
     np.testing.assert_allclose(ak6[-10:], 0.0, atol=1e-12)  # deg: reset to zero
     assert res["max_step_deg"] == pytest.approx(ak6[-11], abs=1e-9)  # deg: the jump HOLDON=0 makes
 
@@ -128,16 +194,20 @@ def test_late_and_wrong_type_replies_count_as_lost(robot):
     _, res, _ = run_against(cfg, robot, ramp(1000), delay_s=0.0065)  # later than one cycle
     assert res["stopped"] and res["replies"] == 0 and res["lost"] == 15
     assert res["late"] >= 1  # they do arrive, but after the next cycle began
-    _, res, _ = run_against(cfg, robot, ramp(1000, sentype="Other"))
+    emu, res, resp = run_against(cfg, robot, ramp(1000, sentype="Other"))
     assert res["stopped"] and res["replies"] == 0 and res["lost"] == 15
-    assert res["wrong_type"] >= 10  # (the others, late on a busy machine, count as late)
+    skip_if_reply_path_stalled(cfg, emu, resp, f"{res['wrong_type']} of 15 of the wrong type")
+    assert res["wrong_type"] == 15 and res["late"] == 0
 
 
 def test_malformed_replies_count_as_lost(robot):
     cfg = rsi_config(protocol={"timeout_cycles": 12})
-    _, res, _ = run_against(cfg, robot, lambda n, ipoc: b"<Sen Type='ImFree'><AK A1='0'/></Sen>")
+    emu, res, resp = run_against(
+        cfg, robot, lambda n, ipoc: b"<Sen Type='ImFree'><AK A1='0'/></Sen>"
+    )
     assert res["stopped"] and res["replies"] == 0 and res["lost"] == 12
-    assert res["malformed"] >= 8  # (the others, late on a busy machine, count as late)
+    skip_if_reply_path_stalled(cfg, emu, resp, f"{res['malformed']} of 12 malformed")
+    assert res["malformed"] == 12 and res["late"] == 0
 
 
 def test_axiscorrmon_stops_rsi(robot):
@@ -147,11 +217,11 @@ def test_axiscorrmon_stops_rsi(robot):
     def reply(n, ipoc):
         return build_sen("ImFree", ipoc, [0, 0, big if n >= 5 else 0, 0, 0, 0])
 
-    _, res, _ = run_against(cfg, robot, reply)
+    emu, res, resp = run_against(cfg, robot, reply)
     assert res["stopped"] and "AXISCORRMON" in res["stop_reason"] and "A3" in res["stop_reason"]
-    # it stopped at the first big correction it accepted: after at most the 5 small replies
-    # (fewer if some came late on a busy machine, which count as lost, not as replies)
-    assert 1 <= res["replies"] <= 6 and res["cycles"] == res["replies"] + res["lost"]
+    skip_if_reply_path_stalled(cfg, emu, resp, f"stopped after {res['replies']} replies")
+    # it stopped at the first big correction, the sixth reply, in the sixth cycle
+    assert res["replies"] == 6 and res["lost"] == 0 and res["cycles"] == 6
     assert res["ak_final_deg"] == [0.0] * 6  # the offending correction was never applied
 
 
@@ -164,9 +234,10 @@ def test_axiscorr_clamps_and_stop_flag_stops(robot):
     def reply(n, ipoc):
         return build_sen("ImFree", ipoc, [mon - 0.1, 0, 0, 0, 0, 0], stop=n >= 20)
 
-    emu, res, _ = run_against(cfg, robot, reply)
+    emu, res, resp = run_against(cfg, robot, reply)
     assert res["stopped"] and "Stop" in res["stop_reason"]
-    assert 1 <= res["replies"] <= 21 and res["cycles"] == res["replies"] + res["lost"]
+    skip_if_reply_path_stalled(cfg, emu, resp, f"stopped after {res['replies']} replies")
+    assert res["replies"] == 21 and res["lost"] == 0 and res["cycles"] == 21
     assert np.array(emu.trace_ak_deg)[:, 0].max() == pytest.approx(up, abs=1e-12)  # deg
 
 
@@ -254,7 +325,7 @@ def test_emulator_sends_exactly_the_send_list_in_its_order(robot, send):
     ext = (1.5, -2.0, 0.0, 0.0, 300.25, 0.0)  # controller units (deg or mm)
     cfg = rsi_config(protocol={"send": send}, emulator={"external_axes": ext})
     _, res, resp = run_against(cfg, robot, _still, duration_s=0.2)
-    assert res["cycles"] == 50 and len(resp.raw) >= 45  # all sent; a few may be late
+    assert res["cycles"] == res["sent"] == len(resp.raw) == 50  # all sent, all received
     for data in resp.raw:
         assert [el.tag for el in ET.fromstring(data)] == [*send, "IPOC"]
     for frame in resp.rob:
@@ -268,7 +339,7 @@ def test_kroshu_layout_read_by_position_gives_aipos_as_aipos(robot):
     cfg = load_rsi("kroshu")
     assert list(cfg.protocol.send) == KROSHU_SEND
     _, res, resp = run_against(cfg, robot, _still, duration_s=0.2)
-    assert res["cycles"] == 50 and len(resp.raw) >= 45
+    assert res["cycles"] == res["sent"] == len(resp.raw) == 50
     q0_deg = np.rad2deg(cfg.emulator.q0_rad)
     for data, frame in zip(resp.raw, resp.rob, strict=True):
         fields = read_by_position(data)
@@ -313,24 +384,20 @@ def test_emulate_command_with_the_kroshu_config(robot):
     sock = udp_socket()
     server = RsiServer(load_rsi("kroshu"), robot, sock=sock).start()
     try:
-        host, port = sock.getsockname()
-        r = CliRunner().invoke(
-            app,
-            [
-                *("hil", "emulate", "--config", "kroshu", "--server", f"{host}:{port}"),
-                *("--duration", "0.4", "--summary-json", "-"),
-            ],
-        )
+        args = ("--config", "kroshu", "--duration", "0.4")
+        res = run_emulate_cli(sock.getsockname(), *args)  # in its own process
     finally:
         server.close(stop_timeout_s=0.2)
         sock.close()
-    assert r.exit_code == 0, r.output
-    res = json.loads(r.output)
-    # both sides understood each other in the kroshu layout (how many replies came in time
-    # depends on the machine's load: test_kroshu_layout_runs_against_the_server counts them)
-    assert res["cycles"] == 100 and res["replies"] > 0
+    # both sides understood each other in the kroshu layout: every datagram was read and
+    # answered, and every reply was well-formed, of the right type and IPOC (it came in time,
+    # or was counted late: test_kroshu_layout_runs_against_the_server counts the rate)
+    assert res["cycles"] == res["sent"] == 100
     assert res["malformed"] == res["wrong_type"] == res["wrong_ipoc"] == 0
-    assert server.counts["malformed"] == 0 and 0 < server.counts["cycles"] <= res["sent"]
+    assert server.counts["malformed"] == 0 and server.counts["cycles"] == 100
+    assert res["replies"] > 0
+    # each reply sent was accepted or counted late; only the last may have come after the end
+    assert server.counts["replies"] - (res["replies"] + res["late"]) in (0, 1)
     assert rsi_threads_alive() == []
 
 

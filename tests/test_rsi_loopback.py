@@ -1,4 +1,5 @@
-"""Loopback HIL tests: the real RSI server against the KR C4 emulator over 127.0.0.1.
+"""Loopback HIL tests: the real RSI server against the KR C4 emulator over 127.0.0.1, the
+emulator in its own process as in production (rsi_helpers.run_loopback).
 
 Timing-insensitive by construction: assertions are on what was sent and integrated, counted
 per RSI cycle, never on wall-clock durations.
@@ -50,7 +51,7 @@ def _refresh(kind, value):
 def test_constant_acceleration_for_10_s_gives_the_double_integral(robot):
     cfg = rsi_config()
     a = np.array([-0.004, -0.003, 0.002, 0.005, -0.004, 0.006])  # rad/s^2
-    server, _emu, res = run_loopback(cfg, robot, 10.0, control=_refresh("acc", a))
+    server, emu, res = run_loopback(cfg, robot, 10.0, control=_refresh("acc", a))
     assert res["cycles"] == 2500 and not res["stopped"]
     st = server.latest_state()
     # every datagram sent reached the server (loopback), each integrated exactly once, over
@@ -65,8 +66,10 @@ def test_constant_acceleration_for_10_s_gives_the_double_integral(robot):
     one_step_deg = np.rad2deg(np.abs(a) * t * DT)
     diff = np.abs(np.asarray(res["ak_final_deg"]) - np.rad2deg(0.5 * a * t**2))
     assert np.all(diff <= one_step_deg + 1e-6)  # deg
+    # every reply was accepted or counted late (only the last may come after the end)
+    assert server.counts["replies"] - (res["replies"] + res["late"]) in (0, 1)
     if res["replies"] < 0.9 * res["cycles"]:
-        skip_if_emulator_stalled(_emu, f"{res['replies']} of {res['cycles']} replies in time")
+        skip_if_emulator_stalled(emu, f"{res['replies']} of {res['cycles']} replies in time")
     assert res["replies"] >= 0.9 * res["cycles"]
 
 
@@ -181,7 +184,15 @@ def test_duplicates_reorders_delays_and_corruption_are_counted_and_harmless(robo
     assert c["datagrams"] == sum(c[k] for k in kinds)
     assert res["corrupted_tx"] <= c["malformed"] <= 2 * res["corrupted_tx"]
     assert c["out_of_order"] >= res["duplicated_tx"]  # every second copy is refused
-    assert c["out_of_order"] > 0 and res["late"] + res["wrong_ipoc"] >= 0
+    assert c["out_of_order"] > 0
+    # the server answers only this cycle's IPOC, once, well-formed: nothing the controller
+    # could see as a future IPOC, a second reply, a bad type or a broken document
+    assert res["wrong_ipoc"] == res["duplicate_replies"] == 0
+    assert res["wrong_type"] == res["malformed"] == 0
+    # every reply sent was accepted in its cycle or counted late by the controller (a reply
+    # to a delayed datagram is answered in the next cycle); only the last may come after the
+    # end of the run
+    assert c["replies"] - (res["replies"] + res["late"]) in (0, 1)
     ipocs = [i for i, _ in server.trace]
     assert np.all(np.diff(ipocs) > 0)  # answered in order, each cycle once
     _ak, v, _dt = _velocity(server)
