@@ -28,23 +28,35 @@ def test_locks_onto_the_first_peer_and_records_the_start(robot):
     assert s.counts["dropped"] == 2 and s.counts["cycles"] == 2 and s.delay_max == 3
 
 
+def _served(server, ipocs):
+    """Feed the datagrams of these IPOCs to ``server``; the AK (deg) of each reply, or None."""
+    out = []
+    for ipoc in ipocs:
+        reply = server.process(rob(ipoc), PEER, 0.0)
+        out.append(None if reply is None else parse_sen(reply).ak_deg)
+    return out
+
+
 def test_duplicate_and_old_ipoc_are_not_integrated_twice(robot):
-    s = RsiServer(rsi_config(), robot, controller="any")
-    s.set_command("vel", [0.1] * 6, stamp=0.0)
-    s.process(rob(100), PEER, 0.0)
-    s.process(rob(104), PEER, 0.0)
-    ak = s.latest_state().ak_rad
-    # the next cycle is integrated ahead on a copy: the state itself has not moved
-    assert tuple(s._integ.p) == ak and s._precomputed is not None
-    assert s.process(rob(104), PEER, 0.0) is None  # duplicate
-    assert s.process(rob(100), PEER, 0.0) is None  # reordered, older
-    assert s.latest_state().ak_rad == ak
-    assert s.counts["out_of_order"] == 2 and s.counts["cycles"] == 2
-    # a far-away IPOC (a corrupted or forged stamp) is not answered and does not lock the
-    # real ones out
-    assert s.process(rob(10_000_000), PEER, 0.0) is None
-    assert s.process(rob(108), PEER, 0.0) is not None
-    assert s.counts["ahead"] == 1
+    def server():
+        s = RsiServer(rsi_config(), robot, controller="any")
+        s.set_command("vel", [0.1] * 6, stamp=0.0)
+        return s
+
+    # the oracle: a server that sees each cycle once, in order
+    clean = server()
+    want = _served(clean, [100, 104, 108, 112])
+    s = server()
+    got = _served(s, [100, 104, 104, 100, 108, 10_000_000, 112])
+    # the duplicate and the older one are not answered; a far-away IPOC (a corrupted or
+    # forged stamp) is not answered and does not lock the real ones out
+    assert got[2] is None and got[3] is None and got[5] is None
+    # the cycles answered got the replies of the clean run: nothing was integrated twice
+    assert [got[0], got[1], got[4], got[6]] == want
+    assert want[1] != want[0] and want[2] != want[1]  # deg: it does move, the check bites
+    assert s.latest_state().ak_rad == clean.latest_state().ak_rad
+    assert s.counts["out_of_order"] == 2 and s.counts["ahead"] == 1
+    assert s.counts["cycles"] == clean.counts["cycles"] == 4
 
 
 def test_first_datagram_without_axes_is_refused(robot):
