@@ -32,11 +32,40 @@ def test_transpose_map():
     np.testing.assert_array_equal(jacobian_map(J, "transpose"), J.T)
 
 
-def test_dls_map_is_formula_48_and_tends_to_pinv(rng):
-    J = random_J(rng)
+def _tikhonov(J, e, x, lam):
+    """||J x - e||^2 + lam^2 ||x||^2, the cost damped least squares minimises."""
+    return float(np.sum((J @ x - e) ** 2) + lam**2 * np.sum(x**2))
+
+
+@pytest.mark.parametrize("cond", [10.0, 1e6])
+def test_dls_map_minimises_the_damped_least_squares_cost(rng, cond):
+    """Oracle: x = M e minimises ||J x - e||^2 + lam^2 ||x||^2 (Tikhonov): its gradient,
+    taken by central differences, vanishes, and every step away costs more."""
+    J = random_J(rng, cond)
     lam = 0.3
-    expected = J.T @ np.linalg.inv(J @ J.T + lam**2 * np.eye(6))
-    np.testing.assert_allclose(jacobian_map(J, "dls", dls_lambda=lam), expected, atol=1e-12)
+    M = jacobian_map(J, "dls", dls_lambda=lam)
+    h = 1e-5
+    for _ in range(10):
+        e = rng.normal(size=6)
+        x = M @ e
+        grad = [
+            (_tikhonov(J, e, x + h * d, lam) - _tikhonov(J, e, x - h * d, lam)) / (2 * h)
+            for d in np.eye(6)
+        ]
+        np.testing.assert_allclose(grad, 0.0, atol=1e-8)  # cost per unit of x
+        f0 = _tikhonov(J, e, x, lam)
+        for d in rng.normal(size=(20, 6)) * 1e-3:
+            assert _tikhonov(J, e, x + d, lam) > f0
+
+
+def test_dls_map_has_the_tikhonov_filter_factors_of_numpys_svd(rng):
+    """Oracle: with J = U diag(s) V^T from numpy's SVD, the damped inverse is
+    V diag(s / (s^2 + lam^2)) U^T; as lam -> 0 it tends to the inverse."""
+    J = random_J(rng, cond=100.0)
+    U, sv, Vt = np.linalg.svd(J)
+    for lam in (1e-3, 0.05, 0.3, 2.0):
+        want = Vt.T @ np.diag(sv / (sv**2 + lam**2)) @ U.T
+        np.testing.assert_allclose(jacobian_map(J, "dls", dls_lambda=lam), want, atol=1e-10)
     np.testing.assert_allclose(jacobian_map(J, "dls", dls_lambda=1e-9), np.linalg.inv(J), atol=1e-6)
 
 

@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 
@@ -10,7 +11,6 @@ from smvs_cli.core.spatial import (
     rot_x,
     rot_y,
     rot_z,
-    skew,
     thetau_from_rotation,
     thetau_to_rotation,
     twist_transform,
@@ -77,13 +77,45 @@ def test_interaction_matrix_against_numerical_derivative(rng):
         np.testing.assert_allclose(interaction_matrix(s0, X) @ v, (s1 - s0) / dt, atol=2e-5)
 
 
-def test_twist_transform_moves_velocities_between_frames(rng):
-    # a point p_b fixed in frame b: its velocity from the twist in b and from the twist in a
-    aMb = compact_to_matrix(rng.uniform(-1, 1, size=6))
+def _rotation_about(w, angle):
+    """cv2.Rodrigues: the rotation by ``angle`` (rad) about the unit axis ``w`` (an independent
+    closed form, not this package's theta-u)."""
+    R, _ = cv2.Rodrigues(np.asarray(w, dtype=float).reshape(3, 1) * angle)
+    return R
+
+
+def test_twist_transform_gives_the_velocities_of_the_points_of_a_rigid_body(rng):
+    """Oracle: a rigid body moves so that, in frame b, it turns at w_b (rad/s) about b's
+    origin while that point moves at v_b (m/s); the twist (v_b, w_b) in b. Seen from frame a
+    (aMb fixed), a point of the body at x_a moves at v_a + w_a x x_a for the twist in a; that
+    velocity is taken by central differences of the transformed positions."""
+    h = 1e-6  # s
+    for _ in range(20):
+        aMb = compact_to_matrix(rng.uniform(-1, 1, size=6))
+        tw_b = rng.normal(size=6)
+        v_b, w_b = tw_b[:3], tw_b[3:]
+        speed = np.linalg.norm(w_b)
+        body_b = rng.uniform(-1, 1, size=(8, 3))  # points of the body in b at t = 0 (m)
+
+        def in_a(t, aMb=aMb, v_b=v_b, w_b=w_b, speed=speed, body_b=body_b):
+            x_b = body_b @ _rotation_about(w_b / speed, speed * t).T + v_b * t
+            return x_b @ aMb[:3, :3].T + aMb[:3, 3]
+
+        vel_num = (in_a(h) - in_a(-h)) / (2 * h)  # m/s
+        tw_a = twist_transform(aMb) @ tw_b
+        vel = tw_a[:3] + np.cross(tw_a[3:], in_a(0.0))
+        np.testing.assert_allclose(vel, vel_num, atol=1e-7)  # m/s
+        # the angular velocity: the body's rotation over 0.1 s seen in a, a constant rate (the
+        # rotation vector of R_a(t) is w_a t while |w_a| t < pi)
+        t = 0.1  # s
+        Ra = aMb[:3, :3] @ _rotation_about(w_b / speed, speed * t) @ aMb[:3, :3].T
+        w_num = cv2.Rodrigues(Ra)[0].ravel() / t
+        np.testing.assert_allclose(tw_a[3:], w_num, atol=1e-9)  # rad/s
+
+
+def test_twist_transform_batches(rng):
+    aMb = compact_to_matrix(rng.uniform(-1, 1, size=(5, 6)))
     V = twist_transform(aMb)
-    tw_b = rng.normal(size=6)
-    tw_a = V @ tw_b
-    # velocity of the origin of a expressed in a: v_a; angular: w_a = R w_b
-    R, t = aMb[:3, :3], aMb[:3, 3]
-    np.testing.assert_allclose(tw_a[3:], R @ tw_b[3:])
-    np.testing.assert_allclose(tw_a[:3], R @ tw_b[:3] + skew(t) @ (R @ tw_b[3:]), atol=1e-12)
+    assert V.shape == (5, 6, 6)
+    for i in range(5):
+        np.testing.assert_array_equal(V[i], twist_transform(aMb[i]))
