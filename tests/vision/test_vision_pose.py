@@ -3,6 +3,7 @@ frames of the Sec 11 camera and target (the issue's 1 mm / 2 mrad bound)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from vision_helpers import pose_errors, random_pose
@@ -22,12 +23,53 @@ def test_ippe_square_order_of_the_shipped_targets(tgt) -> None:
     assert _square_order(pts * [1.0, 2.0, 1.0]) is None  # a rectangle: generic IPPE
 
 
+def _cv_project(T, points_o, cam):
+    """Image points (n, 2) px of ``points_o`` at pose T by cv2.projectPoints (the oracle)."""
+    K = np.array([[cam.fx_px, 0, cam.u0_px], [0, cam.fy_px, cam.v0_px], [0, 0, 1.0]])
+    rvec, _ = cv2.Rodrigues(T[:3, :3])
+    uv, _ = cv2.projectPoints(points_o, rvec, T[:3, 3], K, np.asarray(cam.distortion))
+    return uv.reshape(-1, 2)
+
+
+def _cv_pnp(uv, tgt, cam):
+    """The pose (4x4) OpenCV's own iterative PnP finds for these image points."""
+    K = np.array([[cam.fx_px, 0, cam.u0_px], [0, cam.fy_px, cam.v0_px], [0, 0, 1.0]])
+    pts = np.asarray(tgt.points_m, dtype=float)
+    ok, rvec, tvec = cv2.solvePnP(pts, uv, K, np.asarray(cam.distortion))
+    assert ok
+    rvec, tvec = cv2.solvePnPRefineLM(pts, uv, K, np.asarray(cam.distortion), rvec, tvec)
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T[:3, 3] = tvec.ravel()
+    return T
+
+
+def _ellipse_centres(T, tgt, cam, n_rim=64):
+    """Oracle of what a centroid measures: the centre of each dot's image, from a conic fitted
+    (numpy least squares) to n_rim points of the dot's rim projected by cv2.projectPoints."""
+    r = 0.5 * tgt.dot_diameter_m
+    a = np.linspace(0, 2 * np.pi, n_rim, endpoint=False)
+    out = []
+    for c in np.asarray(tgt.points_m, dtype=float):
+        rim = c + r * np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1)
+        uv = _cv_project(T, rim, cam)
+        m, sc = uv.mean(axis=0), uv.std()
+        x, y = ((uv - m) / sc).T  # normalised for a well-conditioned fit
+        D = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1)
+        A, B, C, Dx, Ey, _ = np.linalg.svd(D)[2][-1]  # A x^2 + B xy + C y^2 + D x + E y + F = 0
+        centre = np.linalg.solve([[2 * A, B], [B, 2 * C]], [-Dx, -Ey])  # the gradient's zero
+        out.append(m + sc * centre)
+    return np.array(out)
+
+
 def test_exact_points_give_the_exact_pose(cam, tgt) -> None:
+    # the points from OpenCV's projection, not from the estimator's model
     est = PoseEstimator(cam, tgt, correct_ellipse_bias=False)
+    pts = np.asarray(tgt.points_m, dtype=float)
     rng = np.random.default_rng(3)
     for _ in range(20):
         T = random_pose(rng, tilt_deg=40.0, roll_deg=170.0)
-        res = est.estimate(est.project(T))
+        res = est.estimate(_cv_project(T, pts, cam))
         assert res.ok
         dt, dr = pose_errors(res.cMo, T)
         assert dt < 1e-9 and dr < 1e-9  # m, rad
@@ -37,10 +79,8 @@ def test_exact_points_give_the_exact_pose(cam, tgt) -> None:
 def test_warm_start_and_fallback(cam, tgt) -> None:
     est = PoseEstimator(cam, tgt)
     T = compact_to_matrix([0.01, 0.02, 0.5, 0.2, -0.1, 0.05])
-    # ellipse-centre image points, as a detector measures them
-    from smvs_cli.vision.pose import projected_discs
-
-    ec, _, _ = projected_discs(T, est.points, est.radius_m, est.K)
+    # what a detector measures: the centres of the dots' images (independent oracle above)
+    ec = _ellipse_centres(T, tgt, cam)
     cold = est.estimate(ec)
     warm = est.estimate(ec, previous=compact_to_matrix([0.012, 0.018, 0.51, 0.21, -0.1, 0.04]))
     bad_guess = est.estimate(ec, previous=compact_to_matrix([0.3, -0.2, 2.0, 2.5, 1.0, 3.0]))
@@ -48,9 +88,13 @@ def test_warm_start_and_fallback(cam, tgt) -> None:
         assert r.ok
         dt, dr = pose_errors(r.cMo, T)
         assert dt < 1e-7 and dr < 1e-6  # m, rad: the bias correction inverts the ellipse shift
-    # without the correction the same points give a biased pose
+    # taken as projections of the dots' centres, the same points give a biased pose: OpenCV's
+    # PnP and the estimator without the correction agree on it
     raw = PoseEstimator(cam, tgt, correct_ellipse_bias=False).estimate(ec)
-    assert pose_errors(raw.cMo, T)[1] > 5e-5  # rad
+    biased = _cv_pnp(ec, tgt, cam)
+    assert pose_errors(biased, T)[1] > 5e-5  # rad
+    dt, dr = pose_errors(raw.cMo, biased)
+    assert dt < 1e-9 and dr < 1e-8  # m, rad
 
 
 def test_a_displaced_point_is_a_loss(cam, tgt) -> None:
