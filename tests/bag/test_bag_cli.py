@@ -1,6 +1,7 @@
 """``smvs bag``, ``smvs analyze``, ``smvs simulate --log``: outputs and bad input (exit 2)."""
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -156,29 +157,21 @@ def test_analyze_metrics_match_the_simulator(
     assert all((out / n).stat().st_size > 10_000 for n in names)
 
 
-def test_simulate_log_writes_a_readable_bag(tmp_path: Path) -> None:
+def test_simulate_log_writes_a_readable_bag(tmp_path: Path, monkeypatch) -> None:
     bag = tmp_path / "sim.mcap"
-    res = runner.invoke(
-        app,
-        [
-            "simulate",
-            "tracking",
-            "--duration",
-            "0.05",
-            "--controller",
-            "cont-vel",
-            "--log",
-            str(bag),
-            "--summary-json",
-            "-",
-        ],
-    )
+    args = ["simulate", "tracking", "--duration", "0.05", "--controller", "cont-vel"]
+    args += ["--log", str(bag), "--summary-json", "-"]
+    # the command line as the shell hands it to the installed script
+    monkeypatch.setattr(sys, "argv", ["/usr/local/bin/smvs", *args])
+    res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     info = runner.invoke(app, ["bag", "info", str(bag), "--json"])
     run = json.loads(info.stdout)["run"]
     assert run["config"]["task"]["controller"] == "cont-vel"
     assert run["summary"]["steps"] == 50
-    assert "simulate" in run["command_line"] or run["command_line"].startswith("smvs")
+    assert run["command_line"] == (
+        f"smvs simulate tracking --duration 0.05 --controller cont-vel --log {bag} --summary-json -"
+    )
 
 
 def test_bench_bag_reports_enqueue_cost_and_rate() -> None:
