@@ -19,6 +19,7 @@ def _accounted(r: dict) -> bool:
     return r["replies"] + r["lost"] == r["cycles"]
 
 
+@pytest.mark.slow
 def test_threads_runs_all_three_modes_against_the_emulator():
     # one block of 1.5 s each: a real echo, a real server, a real real-time run
     res = bench_threads(duration_s=1.5, blocks=1)

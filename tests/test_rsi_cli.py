@@ -62,7 +62,9 @@ def test_krc_files_agree_with_the_yaml(tmp_path):
     assert root.findtext("CONFIG/ONLYSEND") == "FALSE"
     send = [e.get("TAG") for e in root.iter("ELEMENT") if e.get("INDX") == "INTERNAL"]
     assert send == ["DEF_" + s for s in cfg.protocol.send]
-    recv = list(root.find("RECEIVE").iter("ELEMENT"))
+    receive = root.find("RECEIVE")
+    assert receive is not None
+    recv = list(receive.iter("ELEMENT"))
     assert [e.get("TAG") for e in recv] == ["Stop"] + [f"AK.A{i}" for i in range(1, 7)]
     assert {e.get("HOLDON") for e in recv} == {"1"}
     krl = (tmp_path / "krc" / "smvs_rsi.src").read_text()
@@ -117,6 +119,7 @@ def test_unknown_config_key_exit_2(tmp_path):
     assert r.exit_code == 2 and "vel_scal" in r.output
 
 
+@pytest.mark.slow
 def test_emulate_command_against_a_server(robot):
     sock = udp_socket()
     server = RsiServer(rsi_config(), robot, sock=sock).start()
@@ -144,6 +147,7 @@ def test_emulate_command_against_a_server(robot):
     assert rsi_threads_alive() == []
 
 
+@pytest.mark.slow
 def test_check_command_against_the_emulator(robot, tmp_path):
     probe = udp_socket()
     port = probe.getsockname()[1]
@@ -190,6 +194,7 @@ def test_check_command_against_the_emulator(robot, tmp_path):
     assert rsi_threads_alive() == []
 
 
+@pytest.mark.slow
 def test_bench_commands_run(robot):
     r = runner.invoke(app, ["hil", "bench", "fuzz", "--count", "400", "--summary-json", "-"])
     assert r.exit_code == 0, r.output

@@ -155,6 +155,7 @@ def ramp(n_answered, sentype="ImFree", step_deg=0.01):
     return reply
 
 
+@pytest.mark.slow
 def test_timeout_stop_after_consecutive_losses_with_holdon_1(robot):
     cfg = rsi_config(protocol={"timeout_cycles": 30, "holdon": 1})
     emu, res, resp = run_against(cfg, robot, ramp(50))
@@ -177,6 +178,7 @@ def test_timeout_stop_after_consecutive_losses_with_holdon_1(robot):
     assert res["q_setpoint_final_deg"][5] - res["q0_deg"][5] == pytest.approx(held, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_holdon_0_resets_the_correction_on_a_loss(robot):
     cfg = rsi_config(protocol={"timeout_cycles": 10, "holdon": 0})
     emu, res, resp = run_against(cfg, robot, ramp(40, step_deg=0.02))
@@ -189,6 +191,7 @@ def test_holdon_0_resets_the_correction_on_a_loss(robot):
     assert res["max_step_deg"] == pytest.approx(ak6[-11], abs=1e-9)  # deg: the jump HOLDON=0 makes
 
 
+@pytest.mark.slow
 def test_late_and_wrong_type_replies_count_as_lost(robot):
     cfg = rsi_config(protocol={"timeout_cycles": 15})
     _, res, _ = run_against(cfg, robot, ramp(1000), delay_s=0.0065)  # later than one cycle
@@ -200,6 +203,7 @@ def test_late_and_wrong_type_replies_count_as_lost(robot):
     assert res["wrong_type"] == 15 and res["late"] == 0
 
 
+@pytest.mark.slow
 def test_malformed_replies_count_as_lost(robot):
     cfg = rsi_config(protocol={"timeout_cycles": 12})
     emu, res, resp = run_against(
@@ -210,6 +214,7 @@ def test_malformed_replies_count_as_lost(robot):
     assert res["malformed"] == 12 and res["late"] == 0
 
 
+@pytest.mark.slow
 def test_axiscorrmon_stops_rsi(robot):
     cfg = rsi_config()
     big = cfg.krc.axiscorrmon_max_deg[2] + 1.0
@@ -225,6 +230,7 @@ def test_axiscorrmon_stops_rsi(robot):
     assert res["ak_final_deg"] == [0.0] * 6  # the offending correction was never applied
 
 
+@pytest.mark.slow
 def test_axiscorr_clamps_and_stop_flag_stops(robot):
     cfg = rsi_config()
     up = cfg.krc.axiscorr_upper_deg[0]
@@ -241,6 +247,7 @@ def test_axiscorr_clamps_and_stop_flag_stops(robot):
     assert np.array(emu.trace_ak_deg)[:, 0].max() == pytest.approx(up, abs=1e-12)  # deg
 
 
+@pytest.mark.slow
 def test_fault_injection_counts(robot):
     cfg = rsi_config()
     faults = Faults(drop=0.1, duplicate=0.1, corrupt=0.1)
@@ -312,6 +319,7 @@ def _still(n, ipoc):
     return build_sen("ImFree", ipoc, [0.0] * 6)  # zero correction: AIPos stays q0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "send",
     [
@@ -335,6 +343,7 @@ def test_emulator_sends_exactly_the_send_list_in_its_order(robot, send):
             assert list(frame.espos.values()) == list(ext)
 
 
+@pytest.mark.slow
 def test_kroshu_layout_read_by_position_gives_aipos_as_aipos(robot):
     cfg = load_rsi("kroshu")
     assert list(cfg.protocol.send) == KROSHU_SEND
@@ -359,6 +368,7 @@ def test_kroshu_layout_read_by_position_gives_aipos_as_aipos(robot):
         assert [frame.delay, frame.ipoc] == [int(delay[0]), int(ipoc[0])]
 
 
+@pytest.mark.slow
 def test_kroshu_layout_runs_against_the_server(robot):
     cfg = load_rsi("kroshu")
     a = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.01])  # rad/s^2 on A6
@@ -372,6 +382,7 @@ def test_kroshu_layout_runs_against_the_server(robot):
     st = server.latest_state()
     assert st.cycle == res["sent"] == 250  # every datagram read and integrated
     # the server took its start position from AIPos (4 decimals of deg on the wire)
+    assert st.q_start_rad is not None
     np.testing.assert_allclose(st.q_start_rad, cfg.emulator.q0_rad, atol=1e-6)  # rad
     t = (st.cycle - 1) * 0.004  # s: IPOC time since the first datagram (answered AK = 0)
     np.testing.assert_allclose(st.ak_rad, 0.5 * a * t**2, rtol=1e-9, atol=1e-12)  # rad
@@ -380,6 +391,7 @@ def test_kroshu_layout_runs_against_the_server(robot):
     assert res["replies"] >= 0.9 * res["cycles"]
 
 
+@pytest.mark.slow
 def test_emulate_command_with_the_kroshu_config(robot):
     sock = udp_socket()
     server = RsiServer(load_rsi("kroshu"), robot, sock=sock).start()

@@ -13,6 +13,8 @@ from rsi_helpers import DT, rsi_config, rsi_threads_alive, run_loopback, skip_if
 
 from smvs_cli.rsi.emulator import Faults
 
+pytestmark = pytest.mark.slow  # real time: the emulator's 4 ms clock, 2-10 s per run
+
 
 @pytest.fixture(autouse=True)
 def _no_leaked_threads():
@@ -56,7 +58,7 @@ def test_constant_acceleration_for_10_s_gives_the_double_integral(robot):
     st = server.latest_state()
     # every datagram sent reached the server (loopback), each integrated exactly once, over
     # the IPOC time since the first datagram (answered with AK = 0): 9.996 s
-    assert st.cycle == res["sent"] == 2500
+    assert st.cycle == res["sent"] == 2500 and st.ipoc is not None
     t = (st.ipoc - server.trace[0][0]) * 1e-3  # s
     np.testing.assert_allclose(st.ak_rad, 0.5 * a * t**2, rtol=1e-9, atol=1e-12)  # rad
     np.testing.assert_allclose(st.qd_rad_s, a * t, rtol=1e-9, atol=1e-12)  # rad/s
@@ -105,7 +107,9 @@ def test_velocity_and_position_limits_are_never_exceeded(robot, a5_room_deg):
         assert q[-1, 4] == pytest.approx(robot.q_max_rad[4] - margin, abs=1e-6)  # rad
         assert np.all(np.abs(ak[-1, [0, 1, 2, 3, 5]]) < cap[[0, 1, 2, 3, 5]])  # rad
     else:
-        m = re.fullmatch(r"joint limit: A([12346]) at its correction cap of 3 deg", st.stop_reason)
+        m = re.fullmatch(
+            r"joint limit: A([12346]) at its correction cap of 3 deg", str(st.stop_reason)
+        )
         assert m is not None, st.stop_reason
         axis = int(m.group(1)) - 1
         assert np.abs(ak[-1, axis]) == pytest.approx(cap[axis], abs=1e-6)  # rad
@@ -124,7 +128,7 @@ def test_stale_command_ends_in_a_smooth_stop(robot):
 
     server, _emu, res = run_loopback(cfg, robot, 2.5, control=control, expect_stale=True)
     st = server.latest_state()
-    assert st.mode == "stopped" and "stale" in st.stop_reason
+    assert st.mode == "stopped" and "stale" in str(st.stop_reason)
     assert not res["stopped"]
     ak, v, dt = _velocity(server)
     acc = _acceleration(v, dt)

@@ -1,5 +1,7 @@
 """The RSI server's cycle function and its integrator, without sockets."""
 
+from typing import Any
+
 import numpy as np
 import pytest
 from rsi_helpers import DT, rsi_config
@@ -20,8 +22,11 @@ def test_locks_onto_the_first_peer_and_records_the_start(robot):
     s = RsiServer(rsi_config(), robot, controller="10.0.0.2")
     assert s.latest_state().mode == "waiting"
     reply = s.process(rob(100), PEER, 0.0)
+    assert reply is not None
     assert parse_sen(reply).ipoc == 100 and parse_sen(reply).ak_deg == (0.0,) * 6
-    np.testing.assert_allclose(s.latest_state().q_start_rad, np.deg2rad(Q0_DEG), atol=1e-9)
+    q_start = s.latest_state().q_start_rad
+    assert q_start is not None
+    np.testing.assert_allclose(q_start, np.deg2rad(Q0_DEG), atol=1e-9)
     assert s.process(rob(104), ("10.0.0.3", 49152), 0.0) is None  # another controller
     assert s.process(rob(104), ("10.0.0.2", 49153), 0.0) is None  # the locked one's port only
     assert s.process(rob(104, delay=3), PEER, 0.0) is not None
@@ -62,7 +67,7 @@ def test_duplicate_and_old_ipoc_are_not_integrated_twice(robot):
 def test_first_datagram_without_axes_is_refused(robot):
     s = RsiServer(rsi_config(), robot, controller="any")
     assert s.process(b"<Rob><IPOC>5</IPOC></Rob>", PEER, 0.0) is None
-    assert s.counts["malformed"] == 1 and "start position" in s.last_error
+    assert s.counts["malformed"] == 1 and "start position" in str(s.last_error)
     assert s.process(rob(9), PEER, 0.0) is not None
 
 
@@ -81,7 +86,7 @@ def test_stale_command_latches_a_stop_until_cleared(robot):
         s.process(rob(ipoc), PEER, now)
         ipoc, now = ipoc + 4, now + DT
     st = s.latest_state()
-    assert st.mode == "stopped" and "stale" in st.stop_reason
+    assert st.mode == "stopped" and "stale" in str(st.stop_reason)
     assert st.qd_rad_s == (0.0,) * 6
     s.set_command("vel", [0, 0, 0, 0, 0, 0.2], stamp=now)  # fresh, but the stop is latched
     s.process(rob(ipoc), PEER, now)
@@ -105,8 +110,8 @@ def test_request_stop_and_set_command_validation(robot):
     assert s.latest_state().stop_reason == "operator"
 
 
-def _integ(**kw):
-    args = {
+def _integ(**kw: Any) -> CorrectionIntegrator:
+    args: dict[str, Any] = {
         "dt_s": DT,
         "lo_rad": [-1.0] * 6,
         "hi_rad": [1.0] * 6,
@@ -125,7 +130,7 @@ def test_jerk_is_integrated_three_times_exactly():
     j = np.array([1.0, -2.0, 0.5, 0.0, 3.0, -1.0])  # rad/s^3
     n = 250
     for _ in range(n):
-        integ.step("jerk", j)
+        integ.step("jerk", j.tolist())
     t = n * DT  # s
     np.testing.assert_allclose(integ.p, j * t**3 / 6, rtol=1e-9, atol=1e-15)  # rad
     np.testing.assert_allclose(integ.v, j * t**2 / 2, rtol=1e-9, atol=1e-15)  # rad/s
@@ -136,7 +141,7 @@ def test_velocity_command_is_integrated_once_with_bounded_acceleration():
     integ = _integ(a_max=[5.0] * 6)
     v = np.full(6, 0.1)  # rad/s
     for _ in range(500):
-        integ.step("vel", v)
+        integ.step("vel", v.tolist())
     np.testing.assert_allclose(integ.v, v, atol=1e-12)  # rad/s
     # ramp of 0.1 / 5 = 0.02 s at 5 rad/s^2 then constant: p = v (t - t_ramp / 2)
     np.testing.assert_allclose(integ.p, v * (500 * DT - 0.01), atol=1e-9)  # rad

@@ -20,7 +20,7 @@ from smvs_cli.sim import SimResult
 runner = CliRunner()
 
 
-def _one_line_error(res, code: int = 2) -> str:  # type: ignore[no-untyped-def]
+def _one_line_error(res, code: int = 2) -> str:
     assert res.exit_code == code, res.output
     err = res.stderr.strip()
     assert err.startswith("error:")
@@ -106,6 +106,7 @@ def test_recover_a_truncated_bag(short_run: SimResult, tmp_path: Path) -> None:
     assert rep["topics"]["/smvs/run"] == 1
 
 
+@pytest.mark.slow
 def test_analyze_metrics_match_the_simulator(
     short_run: SimResult, short_bag: Path, tmp_path: Path
 ) -> None:
@@ -190,6 +191,7 @@ def test_shipped_msg_files_are_packaged() -> None:
     assert {f"{n}.msg" for n in schema.PROJECT_TYPES} <= files
 
 
+@pytest.mark.slow
 def test_a_killed_runs_bag_with_one_topic_behind_analyzes_its_common_prefix(
     short_bag: Path, tmp_path: Path
 ) -> None:
@@ -209,6 +211,7 @@ def test_a_killed_runs_bag_with_one_topic_behind_analyzes_its_common_prefix(
         sids: dict[int, int] = {}
         cids: dict[int, int] = {}
         for i, (sch, ch, m) in enumerate(msgs):
+            assert sch is not None
             if sch.id not in sids:
                 sids[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
             if ch.id not in cids:

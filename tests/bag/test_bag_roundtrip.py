@@ -1,6 +1,7 @@
 """A bag opens with rosbags' AnyReader and with the mcap reader, and carries its own types."""
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -28,7 +29,8 @@ def test_mcap_reader_decodes_every_message_from_the_bag_definitions(short_bag: P
             store.register(get_types_from_msg(s.data.decode(), s.name))
         counts: dict[str, int] = {}
         for schema, channel, message in reader.iter_messages():
-            msg = store.deserialize_cdr(message.data, schema.name)
+            assert schema is not None
+            msg: Any = store.deserialize_cdr(message.data, schema.name)
             stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             assert stamp_ns == message.log_time
             counts[channel.topic] = counts.get(channel.topic, 0) + 1

@@ -7,6 +7,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -47,6 +48,7 @@ def _stamps(path: Path) -> list[int]:
         return [t for _, t, _ in r.messages()]
 
 
+@pytest.mark.slow
 def test_sigkill_during_logging_loses_at_most_about_a_second(tmp_path: Path) -> None:
     bag = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
@@ -121,7 +123,8 @@ def test_put_deferred_builds_on_the_writer_thread(tmp_path: Path) -> None:
         for k in range(20):
             w.put_deferred(ch, k * 10, schema.joint_state, k * 10, np.full(6, k), np.zeros(6))
     with AnyReader([bag]) as r:
-        got = [r.deserialize(raw, c.msgtype).position[0] for c, _, raw in r.messages()]
+        msgs: list[Any] = [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages()]
+        got = [m.position[0] for m in msgs]
     assert got == list(range(20))
 
 

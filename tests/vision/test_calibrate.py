@@ -51,6 +51,7 @@ def _assert_close_to(cam, truth) -> None:
     assert abs(cam.v0_px - truth.v0_px) < 0.5  # px
 
 
+@pytest.mark.slow
 def test_calibrate_recovers_the_camera(views, truth, tmp_path) -> None:
     out, summ = tmp_path / "cam.yml", tmp_path / "summary.json"
     cme = [0.0, 0.07, -0.05, 0.0, 0.0, -1.5707963267948966]
@@ -130,6 +131,7 @@ def test_identical_views_are_refused(views, tmp_path) -> None:
     _refused(same, tmp_path, "1 usable views", "9 repeating an earlier view")
 
 
+@pytest.mark.slow
 def test_fronto_parallel_views_are_refused(truth, tmp_path) -> None:
     flat = _render_views(truth, Board(), tmp_path / "flat", 8, 5, tilt_deg=(0.0, 0.0))
     _refused(flat, tmp_path, "degenerate views", "spread")
@@ -147,6 +149,7 @@ def test_images_without_the_board_are_listed_not_fatal(views, truth, tmp_path) -
     _assert_close_to(load_camera(tmp_path / "c.yml"), truth)
 
 
+@pytest.mark.slow
 def test_circle_grid(truth, tmp_path) -> None:
     board = Board(7, 5, 0.03, circles=True)
     folder = _render_views(truth, board, tmp_path / "circ", 12, 11)

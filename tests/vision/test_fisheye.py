@@ -62,8 +62,8 @@ def test_projection_and_back_projection_agree(fisheye) -> None:
     # the equidistant image of a point at 38.7 deg off axis (x/z = 0.8) is r = f theta(1 + ...)
     th = np.arctan(0.8)
     r = 420.0 * th * (1 + sum(k * th ** (2 * i + 2) for i, k in enumerate(D4)))
-    pinhole = project_points([[0.8, 0, 1]], np.zeros(3), np.zeros(3), K, np.zeros(5))
-    fe = project_points([[0.8, 0, 1]], np.zeros(3), np.zeros(3), K, np.array(D4), True)
+    pinhole = project_points(np.array([[0.8, 0, 1]]), np.zeros(3), np.zeros(3), K, np.zeros(5))
+    fe = project_points(np.array([[0.8, 0, 1]]), np.zeros(3), np.zeros(3), K, np.array(D4), True)
     assert fe[0, 0] - 321 == pytest.approx(r, abs=1e-9)  # px
     assert pinhole[0, 0] - fe[0, 0] > 40  # px: the two models differ by tens of px there
 

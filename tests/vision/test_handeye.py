@@ -50,6 +50,7 @@ def cMe_true():
     return compact_to_matrix(np.array(load_camera("webcam").cMe))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", METHODS)
 def test_handeye_recovers_cMe(method, cMe_true) -> None:
     q, cMo = synthetic_pairs(cMe_true)
@@ -108,6 +109,7 @@ def _write_yaml(path, q, cMo, unit="rad"):
     path.write_text(yaml.safe_dump(data))
 
 
+@pytest.mark.slow
 def test_cli_yaml_and_csv(tmp_path, cMe_true) -> None:
     q, cMo = synthetic_pairs(cMe_true, seed=4)
     y = tmp_path / "pairs.yaml"

@@ -25,7 +25,8 @@ def test_render_then_detect(tmp_path) -> None:
     pose = [0.01, -0.02, 0.55, -0.2, 0.1, 0.05]
     res = run("vision", "render", "--target-pose", *pose, "--out", out, "--noise", 2, "--seed", 3)
     assert res.exit_code == 0, res.output
-    assert cv2.imread(str(out), cv2.IMREAD_UNCHANGED).shape == (480, 640)
+    img = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
+    assert img is not None and img.shape == (480, 640)
     res = run("vision", "detect", out, "--json")
     assert res.exit_code == 0, res.output
     (row,) = json.loads(res.stdout)

@@ -150,6 +150,7 @@ def test_accuracy_study_reports_the_distribution(cam, tgt) -> None:
     assert main(["--poses", "2", "--seed", "3"]) == 0
 
 
+@pytest.mark.slow
 def test_accuracy_with_lens_distortion(cam, tgt) -> None:
     """With OpenCV distortion the dots' images are predicted through the distortion too."""
     import dataclasses

@@ -27,7 +27,7 @@ def test_dots_are_exact_projected_ellipses(cam, tgt) -> None:
     pts = np.asarray(tgt.points_m)
     ec, cp, areas = projected_discs(T, pts, tgt.dot_diameter_m / 2, camera_matrix(cam))
     for k in range(4):
-        c, s = _weighted_centroid(img, opt.screen_level, *ec[k], half=40)
+        c, s = _weighted_centroid(img, opt.screen_level, ec[k][0], ec[k][1], half=40)
         contrast = opt.screen_level - opt.dot_level
         # the area centroid of the anti-aliased dot is the ellipse centre, not the projected
         # disc centre (they differ here by > 0.1 px)
@@ -76,8 +76,8 @@ def test_blur_keeps_centroids_and_brightness_scales(cam, tgt) -> None:
     K = camera_matrix(cam)
     ec, _, _ = projected_discs(T, np.asarray(tgt.points_m), tgt.dot_diameter_m / 2, K)
     for k in range(4):
-        c1, _ = _weighted_centroid(sharp, 210.0, *ec[k], half=30)
-        c2, _ = _weighted_centroid(blurred, 210.0, *ec[k], half=30)
+        c1, _ = _weighted_centroid(sharp, 210.0, ec[k][0], ec[k][1], half=30)
+        c2, _ = _weighted_centroid(blurred, 210.0, ec[k][0], ec[k][1], half=30)
         assert np.linalg.norm(c1 - c2) < 0.01  # px
     assert np.abs(blurred - sharp).max() > 20  # grey levels: the blur did something
     bright = render_target(cam, tgt, T, RenderOptions(gain=1.5, offset=10))
@@ -106,7 +106,7 @@ def test_distortion_moves_the_dots_as_opencv_projects_them(cam, tgt) -> None:
     )
     pin_uv, _ = cv2.projectPoints(pts, rvec, T[:3, 3], camera_matrix(dcam), np.zeros(5))
     for k in range(4):
-        c, _ = _weighted_centroid(img, 210.0, *dist_uv[k, 0], half=30)
+        c, _ = _weighted_centroid(img, 210.0, dist_uv[k, 0, 0], dist_uv[k, 0, 1], half=30)
         assert np.linalg.norm(c - dist_uv[k, 0]) < 0.3  # px: distorted ellipse, centre bias
         assert np.linalg.norm(c - pin_uv[k, 0]) > 2.0  # px: the distortion is really applied
 

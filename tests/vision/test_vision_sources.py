@@ -38,7 +38,7 @@ def test_folder_and_video_sources(tmp_path, cam, tgt) -> None:
     assert all(np.array_equal(g.image, f) for g, f in zip(got, frames, strict=True))
     video = tmp_path / "v.avi"
     w = cv2.VideoWriter(
-        str(video), cv2.VideoWriter_fourcc(*"FFV1"), 10, (cam.width_px, cam.height_px), False
+        str(video), cv2.VideoWriter.fourcc(*"FFV1"), 10, (cam.width_px, cam.height_px), False
     )
     assert w.isOpened()
     for f in frames:
