@@ -1,6 +1,7 @@
 """``smvs bag``, ``smvs analyze``, ``smvs simulate --log``: outputs and bad input (exit 2)."""
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from smvs_cli.sim import SimResult
 runner = CliRunner()
 
 
-def _one_line_error(res, code: int = 2) -> str:  # type: ignore[no-untyped-def]
+def _one_line_error(res, code: int = 2) -> str:
     assert res.exit_code == code, res.output
     err = res.stderr.strip()
     assert err.startswith("error:")
@@ -105,6 +106,7 @@ def test_recover_a_truncated_bag(short_run: SimResult, tmp_path: Path) -> None:
     assert rep["topics"]["/smvs/run"] == 1
 
 
+@pytest.mark.slow
 def test_analyze_metrics_match_the_simulator(
     short_run: SimResult, short_bag: Path, tmp_path: Path
 ) -> None:
@@ -156,29 +158,21 @@ def test_analyze_metrics_match_the_simulator(
     assert all((out / n).stat().st_size > 10_000 for n in names)
 
 
-def test_simulate_log_writes_a_readable_bag(tmp_path: Path) -> None:
+def test_simulate_log_writes_a_readable_bag(tmp_path: Path, monkeypatch) -> None:
     bag = tmp_path / "sim.mcap"
-    res = runner.invoke(
-        app,
-        [
-            "simulate",
-            "tracking",
-            "--duration",
-            "0.05",
-            "--controller",
-            "cont-vel",
-            "--log",
-            str(bag),
-            "--summary-json",
-            "-",
-        ],
-    )
+    args = ["simulate", "tracking", "--duration", "0.05", "--controller", "cont-vel"]
+    args += ["--log", str(bag), "--summary-json", "-"]
+    # the command line as the shell hands it to the installed script
+    monkeypatch.setattr(sys, "argv", ["/usr/local/bin/smvs", *args])
+    res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     info = runner.invoke(app, ["bag", "info", str(bag), "--json"])
     run = json.loads(info.stdout)["run"]
     assert run["config"]["task"]["controller"] == "cont-vel"
     assert run["summary"]["steps"] == 50
-    assert "simulate" in run["command_line"] or run["command_line"].startswith("smvs")
+    assert run["command_line"] == (
+        f"smvs simulate tracking --duration 0.05 --controller cont-vel --log {bag} --summary-json -"
+    )
 
 
 def test_bench_bag_reports_enqueue_cost_and_rate() -> None:
@@ -197,6 +191,7 @@ def test_shipped_msg_files_are_packaged() -> None:
     assert {f"{n}.msg" for n in schema.PROJECT_TYPES} <= files
 
 
+@pytest.mark.slow
 def test_a_killed_runs_bag_with_one_topic_behind_analyzes_its_common_prefix(
     short_bag: Path, tmp_path: Path
 ) -> None:
@@ -216,6 +211,7 @@ def test_a_killed_runs_bag_with_one_topic_behind_analyzes_its_common_prefix(
         sids: dict[int, int] = {}
         cids: dict[int, int] = {}
         for i, (sch, ch, m) in enumerate(msgs):
+            assert sch is not None
             if sch.id not in sids:
                 sids[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
             if ch.id not in cids:
