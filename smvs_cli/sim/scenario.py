@@ -16,7 +16,7 @@ from ..config import (
     load_target,
 )
 from ..core.control import LAWS, Gains, Law
-from ..core.robot import RobotModel
+from ..core.robot import RobotModel, fk
 from ..core.spatial import Array, compact_to_matrix, inv_se3
 from ..core.trajectory import (
     CircleTrajectory,
@@ -26,7 +26,7 @@ from ..core.trajectory import (
 )
 from ..core.uncertainty import perturb_cMe, perturb_dh
 
-__all__ = ["Scenario", "build_scenario", "make_trajectory"]
+__all__ = ["Scenario", "build_scenario", "camera_poses", "desired_camera_pose", "make_trajectory"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -108,3 +108,8 @@ def desired_camera_pose(sc: Scenario, t: Array) -> tuple[Array, Array]:
     """F_M_C*(t) = F_M_O(t) (c*M_o)^-1 and its inverse, shape (..., 4, 4)."""
     F_M_Cstar = sc.trajectory.pose(t) @ inv_se3(sc.cstar_M_o)
     return F_M_Cstar, inv_se3(F_M_Cstar)
+
+
+def camera_poses(sc: Scenario, q: Array) -> Array:
+    """The true camera pose F_M_C = F_M_E (cMe)^-1 at joint angles q (..., 6): (..., 4, 4)."""
+    return fk(sc.true_robot, q) @ inv_se3(sc.cMe_true)

@@ -7,6 +7,11 @@ exactly to the executed joint quantities (Sec 3.3).
 Measurements: s of the true camera pose; e = s - s_ref (s_ref = 0); ed and edd are the exact
 time derivatives of e along the current state, by central differences of s along the
 polynomial q(tau) = q + qd tau + qdd tau^2 / 2 at t + tau (no lag, no sampling noise).
+
+The step itself (measurement, Jacobian map, law, plant) is the compiled loop of
+:mod:`smvs_cli.sim.kernel`, held to :mod:`smvs_cli.core` by the kernel's parity tests; this
+module only prepares the batch, the initial state, the records and the summary, whose metrics
+are :mod:`smvs_cli.core.metrics` (the same functions as the bag analysis).
 """
 
 from __future__ import annotations
@@ -17,29 +22,32 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from typing import Protocol
 
 import numpy as np
 
 from ..config import TaskConfig
-from ..core.control import COMMAND_KIND, jacobian_map, robot_level
-from ..core.features import interaction_matrix
-from ..core.metrics import path_deviation
-from ..core.robot import chain_flange, chain_frames, fk, fk_chain, flange_jacobian
+from ..core.control import COMMAND_KIND, robot_level
+from ..core.features import interaction_matrix, pbvs_features
+from ..core.metrics import ErrorExtrema, error_summary, errors_label, path_deviation, sliding_band
+from ..core.robot import fk_chain, flange_jacobian
 from ..core.spatial import Array, inv_se3, thetau_from_rotation, twist_transform
-from ..core.uncertainty import (
-    commanded_for,
-    executed,
-    perturb_jacobian,
-    perturb_q,
-    perturb_rate,
-)
+from ..core.uncertainty import commanded_for
 from ..errors import InputError
-from .scenario import Scenario, build_scenario, desired_camera_pose
+from .scenario import Scenario, build_scenario, camera_poses, desired_camera_pose
 
-__all__ = ["SimResult", "simulate"]
+__all__ = [
+    "RecordBlock",
+    "RecordSink",
+    "RunHeader",
+    "SimResult",
+    "kernel_needs_compile",
+    "simulate",
+]
 
 FD_STEP_S = 5e-4  # central-difference step for the measured derivatives (s)
 CHUNK = 1000  # steps per block of precomputed target poses and metric updates
+SINK_BLOCK_S = 1.0  # with a sink: simulated time per block at most (s), about a bag's loss
 
 
 @dataclasses.dataclass
@@ -71,35 +79,75 @@ class SimResult:
 
     def camera_poses(self, i: int) -> Array:
         """True F_M_C of scenario i at the recorded samples, shape (N, 4, 4)."""
-        sc = self.scenarios[i]
-        return fk(sc.true_robot, self.q_rad[i]) @ inv_se3(sc.cMe_true)
+        return camera_poses(self.scenarios[i], self.q_rad[i])
 
     def target_poses(self, i: int) -> Array:
         return self.scenarios[i].trajectory.pose(self.t_s)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunHeader:
+    """What a sink knows before the first block: the scenarios, the number of steps and the
+    recording stride (one sample every ``stride`` steps, ``records`` samples in all)."""
+
+    scenarios: list[Scenario]
+    steps: int
+    stride: int
+    records: int
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordBlock:
+    """Recorded samples ``first`` .. ``first + n - 1`` of every scenario, as the run goes.
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (n,)
+    q_rad, qd_rad_s, qdd_rad_s2, e, ed, edd, phi, command : ndarray, shape (B, n, 6)
+        Views of the run's records: valid during the sink's call; copy to keep them.
+    """
+
+    first: int
+    t_s: Array
+    q_rad: Array
+    qd_rad_s: Array
+    qdd_rad_s2: Array
+    e: Array
+    ed: Array
+    edd: Array
+    phi: Array
+    command: Array
+
+
+class RecordSink(Protocol):
+    """Receives the recorded samples while the simulation runs (e.g. a bag being written)."""
+
+    def start(self, header: RunHeader) -> None: ...
+
+    def block(self, block: RecordBlock) -> None: ...
 
 
 def _stack(arrs: Sequence[Array]) -> Array:
     return np.stack([np.asarray(a, dtype=float) for a in arrs])
 
 
+@dataclasses.dataclass
 class _Kinematics:
-    """s(q, t) for a batch of robots and cameras: FK, camera pose, PBVS features."""
+    """The chain constants of a batch of robots and cameras, as the kernel takes them."""
 
-    def __init__(self, robots: Sequence[object], eMc: Array) -> None:
-        self.C = _stack([r.link_constants for r in robots])  # type: ignore[attr-defined]
-        self.offset = _stack([r.offset_rad for r in robots])  # type: ignore[attr-defined]
-        self.T_F_0 = _stack([r.T_F_0 for r in robots])  # type: ignore[attr-defined]
-        self.eMc = eMc  # (B, 4, 4)
+    C: Array  # (B, 6, 4, 4) link constants
+    T_F_0: Array  # (B, 4, 4)
+    offset: Array  # (B, 6)
+    eMc: Array  # (B, 4, 4)
 
-    def features(self, q: Array, Tstar_inv: Array) -> Array:
-        """q (B, P, 6), Tstar_inv (B, P, 4, 4) -> s (B, P, 6)."""
-        T = chain_flange(self.C[:, None], self.T_F_0[:, None], self.offset[:, None], q)
-        X = Tstar_inv @ (T @ self.eMc[:, None])
-        return np.concatenate([X[..., :3, 3], thetau_from_rotation(X[..., :3, :3])], axis=-1)
-
-    def chain(self, q: Array) -> Array:
-        """DH frames (B, 7, 4, 4) at q (B, 6)."""
-        return chain_frames(self.C, self.T_F_0, self.offset, q)
+    @classmethod
+    def of(cls, robots: Sequence[object], eMc: Array) -> _Kinematics:
+        return cls(
+            C=_stack([r.link_constants for r in robots]),  # type: ignore[attr-defined]
+            T_F_0=_stack([r.T_F_0 for r in robots]),  # type: ignore[attr-defined]
+            offset=_stack([r.offset_rad for r in robots]),  # type: ignore[attr-defined]
+            eMc=eMc,
+        )
 
 
 def _refine_q0(sc: Scenario, q0: Array, iters: int = 20) -> Array:
@@ -180,10 +228,10 @@ class _Batch:
             lam=f([p.dls_lambda for p in jp]),
             eps=f([p.adjsat_epsilon for p in jp]),
             tol=f([p.svd_tol for p in jp]),
-            true_kin=_Kinematics(
+            true_kin=_Kinematics.of(
                 [sc.true_robot for sc in scs], _stack([inv_se3(sc.cMe_true) for sc in scs])
             ),
-            model_kin=_Kinematics(
+            model_kin=_Kinematics.of(
                 [sc.model_robot for sc in scs], _stack([inv_se3(sc.cMe_model) for sc in scs])
             ),
             cVe_model=_stack([twist_transform(sc.cMe_model) for sc in scs]),
@@ -197,115 +245,25 @@ class _Batch:
 
 MAP_CODES = {"pinv": 0, "transpose": 1, "dls": 2, "adjsat": 3, "svd": 4}
 REC_KEYS = ("q", "qd", "qdd", "e", "ed", "edd", "phi", "u")
+REC_FIELDS = ("q_rad", "qd_rad_s", "qdd_rad_s2", "e", "ed", "edd", "phi", "command")
 
 
-def _measure(bt: _Batch, q: Array, qd: Array, qdd: Array, Ti: Array) -> tuple[Array, ...]:
-    """e, ed, edd (exact, along the state polynomial) and, for the continuous laws, de/dt at
-    frozen q and d(ed)/dt at frozen q and qd; all (B, 6). ``Ti``: (B, 3, 4, 4)."""
-    h = bt.h
-    dq1 = qd * h
-    dq2 = 0.5 * qdd * h * h
-    # points: 0 centre, 1/2 the state polynomial at t +- h, 3/4 (q, t +- h),
-    # 5/6 (q +- qd h, t +- h), 7/8 (q +- qd h, t)
-    qp = np.stack(
-        [q, q + dq1 + dq2, q - dq1 + dq2, q, q, q + dq1, q - dq1, q + dq1, q - dq1], axis=1
-    )
-    s = bt.true_kin.features(qp, Ti[:, [0, 1, 2, 1, 2, 1, 2, 0, 0]])
-    e = s[:, 0]
-    ed = (s[:, 1] - s[:, 2]) / (2 * h)
-    edd = (s[:, 1] - 2 * e + s[:, 2]) / (h * h)
-    dsdt = (s[:, 3] - s[:, 4]) / (2 * h)
-    c2 = s[:, 3] - 2 * e + s[:, 4]
-    a2 = s[:, 5] - 2 * e + s[:, 6]
-    b2 = s[:, 7] - 2 * e + s[:, 8]
-    return e, ed, edd, dsdt, 0.5 * (a2 - b2 + c2) / (h * h)
+def kernel_needs_compile() -> bool:
+    """True when the compiled step loop is neither loaded in this process nor in numba's
+    cache (its index under ``__pycache__``, or ``NUMBA_CACHE_DIR``, is missing, stale or of
+    another numba or CPU): the first call will then compile it (about 15 s)."""
+    from .kernel import run_chunk
 
-
-def _model_jacobian(bt: _Batch, qm: Array, Ti0: Array) -> tuple[Array, Array]:
-    """J_s of the controller's model at qm (B, 6), and the model's s."""
-    frames = bt.model_kin.chain(qm)
-    X = Ti0 @ (frames[:, 6] @ bt.model_kin.eMc)
-    s_m = np.concatenate([X[:, :3, 3], thetau_from_rotation(X[:, :3, :3])], axis=-1)
-    J = interaction_matrix(s_m, X) @ (bt.cVe_model @ flange_jacobian(frames))
-    if bt.je.any():
-        J = perturb_jacobian(J, bt.je)
-    return J, s_m
-
-
-def _model_jdot_qd(bt: _Batch, qm: Array, qd: Array, Ti: Array, s_m: Array) -> Array:
-    """J-dot qd of the controller's model: 0.5 (A'' + B'' - C'') at (qm, t)."""
-    dq = qd * bt.h
-    qp = np.stack([qm + dq, qm - dq, qm + dq, qm - dq, qm, qm], axis=1)
-    s = bt.model_kin.features(qp, Ti[:, [1, 2, 0, 0, 1, 2]])
-    num = (s[:, 0] + s[:, 1]) + (s[:, 2] + s[:, 3]) - (s[:, 4] + s[:, 5]) - 2 * s_m
-    return 0.5 * num / (bt.h * bt.h)
-
-
-def _numpy_chunk(
-    bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
-) -> None:
-    """Reference implementation of one block of steps, from ``smvs_cli.core``."""
-    q, qd, qdd, xc = state
-    col = lambda a: a[:, None]  # noqa: E731
-    sliding = col(bt.law == 0)
-    is_cvel, is_cacc = col(bt.law == 1), col(bt.law == 2)
-    for j in range(n):
-        Ti = Tblk[:, j]
-        e, ed, edd, dsdt, ff_acc = _measure(bt, q, qd, qdd, Ti)
-        phi = e + col(bt.c1) * ed + col(bt.c2) * edd
-        qm = perturb_q(q, bt.qe)
-        J, s_m = _model_jacobian(bt, qm, Ti[:, 0])
-        M = np.empty_like(J)
-        for code in np.unique(bt.mapk):
-            idx = np.flatnonzero(bt.mapk == code)
-            kind = next(k for k, v in MAP_CODES.items() if v == code)
-            i0 = idx[0]
-            M[idx] = jacobian_map(J[idx], kind, bt.lam[i0], bt.eps[i0], bt.tol[i0])
-        v = sliding * np.sign(phi) * col(bt.smc_scale)
-        v = np.where(is_cvel, e / col(bt.ka) + perturb_rate(dsdt, bt.te), v)
-        if is_cacc.any():
-            jd = _model_jdot_qd(bt, qm, qd, Ti, s_m)
-            ff = perturb_rate(ff_acc, bt.te)
-            rhs = e / col(bt.kj2) + col(bt.kj1 / bt.kj2) * ed + jd + ff
-            v = np.where(is_cacc, rhs, v)
-        u = -(M @ v[..., None])[..., 0]
-        for key, val in zip(REC_KEYS, (q, qd, qdd, e, ed, edd, phi, u), strict=True):
-            buf[key][:, j] = val
-        if j == last:
-            break
-        q, qd, qdd, xc = _plant_step(bt, q, qd, qdd, xc, u)
-    state[:] = [q, qd, qdd, xc]
-
-
-def _plant_step(
-    bt: _Batch, q: Array, qd: Array, qdd: Array, xc: Array, u: Array
-) -> tuple[Array, Array, Array, Array]:
-    """Hold the command u over Ts and integrate exactly; ce acts at the robot's level.
-
-    Where the robot's level is below the law's order, the command is first integrated to
-    ``xc`` (the commanded velocity or acceleration) and the robot executes that with the
-    error; the executed signal is taken linear over the step."""
-    ts = bt.ts
-    o = bt.order[:, None]
-    integ = (bt.level < bt.order)[:, None]
-    x = executed(u, bt.ce)
-    a = np.where(o == 2, x, qdd)
-    jk = np.where(o == 3, x, 0.0)
-    q_new = np.where(o == 1, q + ts * x, q + ts * qd + 0.5 * ts * ts * a + ts**3 / 6 * jk)
-    qd_new = np.where(o == 1, x, qd + ts * a + 0.5 * ts * ts * jk)
-    qdd_new = np.where(o == 1, (x - qd) / ts, a + ts * jk)
-    if integ.any():
-        xc_new = xc + ts * u
-        v0, v1 = executed(xc, bt.ce), executed(xc_new, bt.ce)
-        vel = (bt.level == 1)[:, None]
-        q_i = np.where(vel, q + 0.5 * ts * (v0 + v1), q + ts * qd + ts * ts * (v0 / 3 + v1 / 6))
-        qd_i = np.where(vel, v1, qd + 0.5 * ts * (v0 + v1))
-        qdd_i = np.where(vel, (v1 - v0) / ts, v1)
-        q_new = np.where(integ, q_i, q_new)
-        qd_new = np.where(integ, qd_i, qd_new)
-        qdd_new = np.where(integ, qdd_i, qdd_new)
-        xc = np.where(integ, xc_new, xc)
-    return q_new, qd_new, qdd_new, xc
+    if getattr(run_chunk, "signatures", None):
+        return False  # compiled or loaded already
+    try:
+        cache = run_chunk._cache  # numba's FunctionCache of a cache=True dispatcher
+        # {(signature, codegen magic, bytecode hashes): data file}, {} if missing or stale
+        index = cache._cache_file._load_index()
+        magic = run_chunk.targetctx.codegen().magic_tuple()
+    except Exception:  # another numba's internals: say nothing rather than something wrong
+        return False
+    return not any(key[1] == magic for key in index)
 
 
 class _NumbaRunner:
@@ -344,127 +302,196 @@ class _NumbaRunner:
             self.pool.shutdown()
 
 
-def simulate(
-    configs: Sequence[TaskConfig | Scenario],
-    progress: Callable[[int, int], None] | None = None,
-    max_records: int = 20000,
-    backend: str = "numba",
-) -> SimResult:
-    """Run all scenarios as one batch. All must share ``ts_s`` and ``duration_s``.
-
-    ``progress(done_steps, total_steps)`` is called once per block of steps.
-    ``max_records`` bounds the recorded samples per scenario (metrics use every step).
-    ``backend``: ``numba`` (compiled step loop) or ``numpy`` (the reference, from core).
-    """
-    if backend not in ("numba", "numpy"):
-        raise InputError(f"unknown simulator backend {backend!r} (numba or numpy)")
+def _scenarios(configs: Sequence[TaskConfig | Scenario]) -> list[Scenario]:
+    """The batch's scenarios; all must share one sampling time and duration."""
     scs = [c if isinstance(c, Scenario) else build_scenario(c) for c in configs]
     if not scs:
         raise InputError("no scenario to simulate")
-    ts = scs[0].cfg.ts_s
-    dur = scs[0].cfg.duration_s
     for sc in scs[1:]:
-        if sc.cfg.ts_s != ts or sc.cfg.duration_s != dur:
+        if sc.cfg.ts_s != scs[0].cfg.ts_s or sc.cfg.duration_s != scs[0].cfg.duration_s:
             raise InputError("a batch needs one sampling time and duration for all scenarios")
-    n_steps = round(dur / ts)
-    B = len(scs)
-    bt = _Batch.build(scs, ts)
-    chunk_fn = _NumbaRunner(B) if backend == "numba" else _numpy_chunk
+    return scs
 
-    # ---------------------------------------------------------------- initial state
+
+def _sliding_start(
+    sc: Scenario, q: Array, Ti0: Array, e0: Array, ed0: Array, edd0: Array
+) -> tuple[Array, Array]:
+    """(qd, qdd) at q that put scenario ``sc`` on its sliding surface at t = 0 (conventions
+    §5), with the true Jacobian; ``ed0``, ``edd0``: the error's rates at rest (the target's
+    motion, zero for a static target)."""
+    frames = fk_chain(sc.true_robot, q)
+    X = Ti0 @ frames[6] @ inv_se3(sc.cMe_true)
+    J = interaction_matrix(e0, X) @ twist_transform(sc.cMe_true) @ flange_jacobian(frames)
+    Jp = np.linalg.pinv(J)
+    qd, qdd = np.zeros(6), np.zeros(6)
+    if sc.law.surface_order == 1:
+        # ed(0) = -e(0)/Ka, with ed = J qd + de/dt
+        qd = Jp @ (-e0 / sc.gains.ka - ed0)
+    else:
+        # qd(0) = 0 and edd(0) = -(e + Kj1 ed)/Kj2, with edd = J qdd + drift
+        qdd = Jp @ (-(e0 + sc.gains.kj1 * ed0) / sc.gains.kj2 - edd0)
+    return qd, qdd
+
+
+def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
+    """[q, qd, qdd, xc] at t = 0, (B, 6) each: q(0) (refined where asked), at rest or on the
+    sliding surface (conventions §5), and the robot's commanded velocity or acceleration
+    ``xc`` where a law's command is integrated before the robot.
+
+    e(0) and J come from core; the target's motion at rest (de/dt, d2e/dt2 at q(0)) from the
+    kernel's measurement of step 0 (the one implementation of the derivative scheme). That
+    first call also compiles the kernel, or loads it from the cache, before the clock."""
+    scs = bt.scs
+    B = len(scs)
     q = _stack([np.asarray(sc.cfg.q0_rad, dtype=float) for sc in scs])
     for i, sc in enumerate(scs):
         if sc.cfg.refine_q0:
             q[i] = _refine_q0(sc, q[i])
     qd = np.zeros((B, 6))
     qdd = np.zeros((B, 6))
-    # On the sliding surface at t = 0 where asked (conventions §5), with the true Jacobian.
-    Ti0 = bt.target_block(0, 1)[:, 0]
-    # at rest, ed0 = de/dt and edd0 = the drift term (both zero for a static target)
-    e0, ed0, edd0, *_ = _measure(bt, q, qd, qdd, Ti0)
+    at_rest = {k: np.zeros((B, 1, 6)) for k in REC_KEYS}
+    runner(bt, bt.target_block(0, 1), 1, 0, [q.copy(), qd.copy(), qdd.copy(), qd.copy()], at_rest)
     for i, sc in enumerate(scs):
         if sc.cfg.initial_state != "sliding" or sc.law.surface_order == 0:
             continue
-        frames = fk_chain(sc.true_robot, q[i])
-        X = Ti0[i, 0] @ frames[6] @ inv_se3(sc.cMe_true)
-        J = interaction_matrix(e0[i], X) @ twist_transform(sc.cMe_true) @ flange_jacobian(frames)
-        Jp = np.linalg.pinv(J)
-        if sc.law.surface_order == 1:
-            # ed(0) = -e(0)/Ka, with ed = J qd + de/dt
-            qd[i] = Jp @ (-e0[i] / sc.gains.ka - ed0[i])
-        else:
-            # qd(0) = 0 and edd(0) = -(e + Kj1 ed)/Kj2, with edd = J qdd + drift
-            edd_goal = -(e0[i] + sc.gains.kj1 * ed0[i]) / sc.gains.kj2
-            qdd[i] = Jp @ (edd_goal - edd0[i])
-    # the robot's commanded velocity or acceleration where a law's command is integrated first
+        F_M_Cstar, Tstar_inv = desired_camera_pose(sc, np.array(0.0))
+        e0 = pbvs_features(camera_poses(sc, q[i]), F_M_Cstar)[0]
+        ed0, edd0 = at_rest["ed"][i, 0], at_rest["edd"][i, 0]
+        qd[i], qdd[i] = _sliding_start(sc, q[i], Tstar_inv, e0, ed0, edd0)
     xc = np.where((bt.level == 1)[:, None], qd, qdd)
-    xc = commanded_for(xc, bt.ce)
-    state = [q, qd, qdd, xc]
+    return [q, qd, qdd, commanded_for(xc, bt.ce)]
 
-    # ---------------------------------------------------------------- records and metrics
-    stride = max(1, -(-(n_steps + 1) // max_records))
-    n_rec = (n_steps // stride) + 1
-    rec = {k: np.zeros((B, n_rec, 6)) for k in REC_KEYS}
-    buf = {k: np.zeros((B, CHUNK, 6)) for k in REC_KEYS}
-    e_norm_max = np.zeros(B)
-    e_t_max = np.zeros(B)
-    e_r_max = np.zeros(B)
-    qd_abs_max = np.zeros(B)
-    qd_ratio_max = np.zeros(B)
-    qd_lim = _stack([sc.true_robot.qd_max_rad_s for sc in scs])
-    u_plus = np.array([sc.u_plus for sc in scs])
-    thr = 2.0 * ts * u_plus
-    reach_k = np.full(B, -1)
-    phi_sm_max = np.zeros(B)
 
-    def flush(k0: int, n: int) -> None:
+class _Records:
+    """The decimated records and the running metrics of every step; hands each block of new
+    records to the sink."""
+
+    def __init__(self, bt: _Batch, n_steps: int, max_records: int, sink: RecordSink | None):
+        B = len(bt.scs)
+        self.stride = max(1, -(-(n_steps + 1) // max_records))
+        n_rec = (n_steps // self.stride) + 1
+        self.t_s = np.arange(n_rec) * self.stride * bt.ts
+        self.rec = {k: np.zeros((B, n_rec, 6)) for k in REC_KEYS}
+        self.buf = {k: np.zeros((B, CHUNK, 6)) for k in REC_KEYS}
+        u_plus = np.array([sc.u_plus for sc in bt.scs])
+        qd_lim = _stack([sc.true_robot.qd_max_rad_s for sc in bt.scs])
+        self.extrema = ErrorExtrema(sliding_band(bt.ts, u_plus), qd_lim)
+        self.sink = sink
+        self.sink_s = 0.0  # time spent in the sink (not the simulator's)
+        if sink is not None:
+            t0 = time.perf_counter()
+            sink.start(RunHeader(list(bt.scs), n_steps, self.stride, n_rec))
+            self.sink_s += time.perf_counter() - t0
+
+    def take(self, k0: int, n: int) -> None:
         """Metrics and decimated records from buffer rows [0, n) = steps k0 .. k0+n-1."""
-        e = buf["e"][:, :n]
-        en = np.sqrt(np.einsum("bki,bki->bk", e, e))
-        np.maximum(e_norm_max, en.max(axis=1), out=e_norm_max)
-        np.maximum(e_t_max, np.abs(e[..., :3]).max(axis=(1, 2)), out=e_t_max)
-        np.maximum(e_r_max, np.abs(e[..., 3:]).max(axis=(1, 2)), out=e_r_max)
-        qdb = np.abs(buf["qd"][:, :n])
-        np.maximum(qd_abs_max, qdb.max(axis=(1, 2)), out=qd_abs_max)
-        np.maximum(qd_ratio_max, (qdb / qd_lim[:, None]).max(axis=(1, 2)), out=qd_ratio_max)
-        pa = np.abs(buf["phi"][:, :n]).max(axis=2)  # (B, n)
-        inside = pa <= thr[:, None]
-        for b in range(B):
-            if reach_k[b] < 0:
-                hit = np.flatnonzero(inside[b])
-                if hit.size:
-                    reach_k[b] = k0 + hit[0]
-                    phi_sm_max[b] = max(phi_sm_max[b], pa[b, hit[0] :].max())
-            else:
-                phi_sm_max[b] = max(phi_sm_max[b], pa[b].max())
-        sel = np.arange((-k0) % stride, n, stride)
-        if sel.size:
-            dst = (k0 + sel) // stride
-            for key in REC_KEYS:
-                rec[key][:, dst] = buf[key][:, sel]
+        buf = self.buf
+        self.extrema.update(buf["e"][:, :n], buf["phi"][:, :n], buf["qd"][:, :n])
+        sel = np.arange((-k0) % self.stride, n, self.stride)
+        if not sel.size:
+            return
+        dst = (k0 + sel) // self.stride
+        for key in REC_KEYS:
+            self.rec[key][:, dst] = buf[key][:, sel]
+        if self.sink is not None:
+            t0 = time.perf_counter()
+            i0, i1 = int(dst[0]), int(dst[-1]) + 1
+            views = {f: self.rec[k][:, i0:i1] for k, f in zip(REC_KEYS, REC_FIELDS, strict=True)}
+            self.sink.block(RecordBlock(first=i0, t_s=self.t_s[i0:i1], **views))
+            self.sink_s += time.perf_counter() - t0
 
-    # ---------------------------------------------------------------- the loop
-    if isinstance(chunk_fn, _NumbaRunner):  # compile (or load the cache) before the clock
-        chunk_fn(bt, bt.target_block(0, 1), 1, 0, [x.copy() for x in state], buf)
+
+def _run(
+    bt: _Batch,
+    runner: _NumbaRunner,
+    state: list[Array],
+    records: _Records,
+    n_steps: int,
+    progress: Callable[[int, int], None] | None,
+) -> float:
+    """All steps, a block at a time; returns the simulator's wall time (s), without the
+    sink's."""
+    block = CHUNK
+    if records.sink is not None:
+        block = max(1, min(CHUNK, round(SINK_BLOCK_S / bt.ts)))
     wall0 = time.perf_counter()
     k = 0
-    try:
-        while k <= n_steps:
-            k1 = min(k + CHUNK, n_steps + 1)
-            chunk_fn(bt, bt.target_block(k, k1), k1 - k, n_steps - k, state, buf)
-            flush(k, k1 - k)
-            k = k1
-            if progress is not None:
-                progress(min(k, n_steps), n_steps)
-    finally:
-        if isinstance(chunk_fn, _NumbaRunner):
-            chunk_fn.close()
-    wall = time.perf_counter() - wall0
+    while k <= n_steps:
+        k1 = min(k + block, n_steps + 1)
+        runner(bt, bt.target_block(k, k1), k1 - k, n_steps - k, state, records.buf)
+        records.take(k, k1 - k)
+        k = k1
+        if progress is not None:
+            progress(min(k, n_steps), n_steps)
+    return time.perf_counter() - wall0 - records.sink_s
 
-    t_rec = np.arange(n_rec) * stride * ts
+
+def _summary(
+    result: SimResult, b: int, extrema: ErrorExtrema, wall: float
+) -> dict[str, float | int | str | None]:
+    """The summary metrics of scenario b (the keys of core.metrics.METRIC_KEYS, plus the
+    joint-speed limit ratio and the backend)."""
+    sc = result.scenarios[b]
+    ts, n_steps = sc.cfg.ts_s, result.steps
+    sliding = sc.law.sliding
+    reach = extrema.reach[b]
+    return {
+        "task": sc.cfg.task,
+        "controller": sc.law.name,
+        "jacobian": sc.cfg.jacobian,
+        "command_kind": COMMAND_KIND[sc.law.order],
+        "ts": ts,
+        "duration": sc.cfg.duration_s,
+        "steps": n_steps,
+        "u_plus": sc.u_plus if sliding else None,
+        "errors": errors_label(sc.cfg.errors.nonzero()),
+        **error_summary(
+            extrema,
+            b,
+            result.e[b, 0],
+            result.e[b, -1],
+            ts * sc.u_plus if sliding else None,
+            float(reach * ts) if reach >= 0 else None,
+        ),
+        "qd_limit_ratio_max": float(extrema.qd_ratio_max[b]),
+        "path_deviation_max_m": path_deviation(result.camera_poses(b)[:, :3, 3]),
+        "wall_s": wall,
+        "steps_per_s": n_steps / wall if wall > 0 else None,
+        "backend": "numba",
+    }
+
+
+def simulate(
+    configs: Sequence[TaskConfig | Scenario],
+    progress: Callable[[int, int], None] | None = None,
+    max_records: int = 20000,
+    sink: RecordSink | None = None,
+    on_compile: Callable[[], None] | None = None,
+) -> SimResult:
+    """Run all scenarios as one batch. All must share ``ts_s`` and ``duration_s``.
+
+    ``progress(done_steps, total_steps)`` is called once per block of steps.
+    ``max_records`` bounds the recorded samples per scenario (metrics use every step).
+    ``sink``: gets the run's header, then every block of new records (at most
+    ``SINK_BLOCK_S`` of simulated time each) as soon as it is simulated, before ``progress``.
+    ``on_compile()`` is called before the kernel is compiled, when it is not in numba's cache.
+    """
+    scs = _scenarios(configs)
+    n_steps = round(scs[0].cfg.duration_s / scs[0].cfg.ts_s)
+    bt = _Batch.build(scs, scs[0].cfg.ts_s)
+    runner = _NumbaRunner(len(scs))
+    try:
+        if on_compile is not None and kernel_needs_compile():
+            on_compile()
+        state = _initial_state(bt, runner)
+        records = _Records(bt, n_steps, max_records, sink)
+        wall = _run(bt, runner, state, records, n_steps, progress)
+    finally:
+        runner.close()
+    rec = records.rec
     result = SimResult(
         scenarios=scs,
-        t_s=t_rec,
+        t_s=records.t_s,
         q_rad=rec["q"],
         qd_rad_s=rec["qd"],
         qdd_rad_s2=rec["qdd"],
@@ -476,41 +503,7 @@ def simulate(
         metrics=[],
         wall_s=wall,
         steps=n_steps,
-        stride=stride,
+        stride=records.stride,
     )
-    for b, sc in enumerate(scs):
-        p = result.camera_poses(b)[:, :3, 3]
-        e_last = rec["e"][b, -1]
-        m: dict[str, float | int | str | None] = {
-            "task": sc.cfg.task,
-            "controller": sc.law.name,
-            "jacobian": sc.cfg.jacobian,
-            "command_kind": COMMAND_KIND[sc.law.order],
-            "ts": ts,
-            "duration": dur,
-            "steps": n_steps,
-            "u_plus": sc.u_plus if sc.law.sliding else None,
-            "errors": ",".join(f"{k}={v:g}" for k, v in sc.cfg.errors.nonzero().items()) or None,
-            "e_norm_initial": float(np.linalg.norm(rec["e"][b, 0])),
-            "e_norm_max": float(e_norm_max[b]),
-            "e_norm_final": float(np.linalg.norm(e_last)),
-            "e_t_max_m": float(e_t_max[b]),
-            "e_r_max_rad": float(e_r_max[b]),
-            "e_t_final_max_m": float(np.abs(e_last[:3]).max()),
-            "e_r_final_max_rad": float(np.abs(e_last[3:]).max()),
-            "chattering_band": ts * sc.u_plus if sc.law.sliding else None,
-            "reaching_time_s": (
-                float(reach_k[b] * ts) if sc.law.sliding and reach_k[b] >= 0 else None
-            ),
-            "phi_abs_max_sm": (
-                float(phi_sm_max[b]) if sc.law.sliding and reach_k[b] >= 0 else None
-            ),
-            "qd_abs_max": float(qd_abs_max[b]),
-            "qd_limit_ratio_max": float(qd_ratio_max[b]),
-            "path_deviation_max_m": path_deviation(p),
-            "wall_s": wall,
-            "steps_per_s": n_steps / wall if wall > 0 else None,
-            "backend": backend,
-        }
-        result.metrics.append(m)
+    result.metrics = [_summary(result, b, records.extrema, wall) for b in range(len(scs))]
     return result
