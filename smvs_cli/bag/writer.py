@@ -6,7 +6,9 @@ arguments that build the message on the writer thread. The writer thread seriali
 message to CDR with rosbags' typestore, adds it to the MCAP writer, and calls the writer's
 public ``flush()`` about once a second, which closes the chunk in progress and writes it
 out. A process killed with SIGKILL therefore loses at most about a second of messages;
-``smvs bag recover`` rebuilds the index of such a file.
+``smvs bag recover`` rebuilds the index of such a file. A producer that runs faster than real
+time (the offline simulator) calls :meth:`BagWriter.flush` itself, at its own pace, and waits
+until what it handed over is in the file.
 
 An error on the writer thread (a message that does not serialize, a full disk) stops the
 writer, which still finishes the file cleanly (summary and index) with everything accepted so
@@ -31,6 +33,7 @@ __all__ = ["BagWriteError", "BagWriter"]
 
 _STOP = object()
 _REGISTER = object()
+_FLUSH = object()
 
 
 class BagWriteError(OSError):
@@ -115,6 +118,20 @@ class BagWriter:
             self._check()
         self._queue.put((channel, t_ns, build, args))
 
+    def flush(self, wait: bool = True) -> None:
+        """Write out everything enqueued so far (the writer thread closes the MCAP chunk in
+        progress and flushes the file); ``wait``: block until it has. Readable after a
+        SIGKILL from then on (through ``smvs bag recover``)."""
+        self._check()
+        done = threading.Event()
+        self._queue.put((_FLUSH, done))
+        if not wait:
+            return
+        while not done.wait(0.05):
+            if not self._thread.is_alive():
+                break
+        self._check()
+
     def backlog(self) -> int:
         """Messages waiting in the queue (approximate)."""
         return self._queue.qsize()
@@ -181,7 +198,12 @@ class BagWriter:
                     break
                 if item is not None:
                     t0 = time.perf_counter()
-                    if item[0] is _REGISTER:
+                    if item[0] is _FLUSH:
+                        self._mcap.flush()
+                        self.flushes += 1
+                        next_flush = time.monotonic() + self.flush_interval_s
+                        item[1].set()
+                    elif item[0] is _REGISTER:
                         _, topic, msgtype, done, box = item
                         try:
                             box.append(self._register(topic, msgtype))
