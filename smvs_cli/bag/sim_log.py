@@ -1,4 +1,5 @@
-"""Log a simulated run (one scenario of a :class:`~smvs_cli.sim.SimResult`) to a bag.
+"""Log a simulated run (one scenario of a :class:`~smvs_cli.sim.SimResult`) to a bag: while it
+runs (:func:`simulate_to_bag`, ``smvs simulate --log``) or after (:func:`write_sim_bag`).
 
 Timestamps are simulated time (the run record says ``clock: sim`` and the wall-clock start,
 ``wall_start_ns``, for aligning with other recordings). s = e because s_ref = 0 in the
@@ -13,6 +14,7 @@ import json
 import shlex
 import sys
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +24,13 @@ from .. import __version__
 from ..core.control import COMMAND_KIND
 from ..core.plain import to_plain
 from ..core.spatial import Array, inv_se3
+from ..errors import InputError
 from ..outputs import atomic_path
+from ..sim.scenario import camera_poses
 from . import schema
 from .writer import BagWriter
 
-__all__ = ["project_points", "scenario_config", "write_sim_bag"]
+__all__ = ["SimBagLog", "project_points", "scenario_config", "simulate_to_bag", "write_sim_bag"]
 
 BACKLOG_LIMIT = 20000  # offline producer: bound the queue (memory), the writer drains it
 
@@ -66,50 +70,44 @@ def _json(obj: Any) -> str:
     return json.dumps(to_plain(obj), allow_nan=False)
 
 
-def write_sim_bag(
-    path: str | Path,
-    result: Any,
-    index: int = 0,
-    command_line: str | None = None,
-    flush_interval_s: float = 1.0,
-) -> int:
-    """Write scenario ``index`` of ``result`` to the bag ``path``; returns the message count."""
-    sc = result.scenarios[index]
-    t_ns = np.round(np.asarray(result.t_s) * 1e9).astype(np.int64)
-    q, qd, qdd = result.q_rad[index], result.qd_rad_s[index], result.qdd_rad_s2[index]
-    e, ed, edd = result.e[index], result.ed[index], result.edd[index]
-    phi, cmd = result.phi[index], result.command[index]
-    order = sc.law.order
-    integral = {1: q, 2: qd, 3: qdd}[order]
-    kind = COMMAND_KIND[order]
-    F_M_C = result.camera_poses(index)
-    F_M_O = result.target_poses(index)
-    cam_q = schema.quaternion_from_rotation(F_M_C[:, :3, :3])
-    tgt_q = schema.quaternion_from_rotation(F_M_O[:, :3, :3])
-    cam = sc.camera
-    u, v = project_points(
-        F_M_C, F_M_O, sc.target.points_m, cam.fx_px, cam.fy_px, cam.u0_px, cam.v0_px
-    )
-    zero6 = np.zeros(6)
-    u_plus = float(sc.u_plus) if sc.law.sliding else 0.0
-    cmdline = command_line if command_line is not None else shlex.join(["smvs", *sys.argv[1:]])
+def _command_line(command_line: str | None) -> str:
+    return command_line if command_line is not None else shlex.join(["smvs", *sys.argv[1:]])
 
-    run_cfg = {**scenario_config(result, index), "clock": "sim", "wall_start_ns": time.time_ns()}
-    # written as NAME.part, renamed to NAME when the bag is complete
-    with atomic_path(path) as part, BagWriter(part, flush_interval_s=flush_interval_s) as w:
-        ch = {topic: w.add_topic(topic, msgtype) for topic, msgtype in schema.TOPICS.items()}
-        w.put(
-            ch["/smvs/run"],
-            int(t_ns[0]),
-            schema.run_info(
-                int(t_ns[0]),
-                __version__,
-                cmdline,
-                sc.label,
-                _json(run_cfg),
-                _json(result.metrics[index]),
-            ),
+
+class _ScenarioTopics:
+    """The topics of one simulated scenario in a bag, and the messages of its samples."""
+
+    def __init__(self, w: BagWriter, sc: Any) -> None:
+        self.w = w
+        self.sc = sc
+        self.ch = {topic: w.add_topic(topic, msgtype) for topic, msgtype in schema.TOPICS.items()}
+        self.kind = COMMAND_KIND[sc.law.order]
+        self.u_plus = float(sc.u_plus) if sc.law.sliding else 0.0
+
+    def run_record(self, t_ns: int, command_line: str, config: Any, summary: Any) -> None:
+        msg = schema.run_info(
+            t_ns, __version__, command_line, self.sc.label, _json(config), _json(summary)
         )
+        self.w.put(self.ch["/smvs/run"], t_ns, msg)
+
+    def samples(self, t_s: Array, rec: Any, index: int) -> None:
+        """The five messages of every sample of ``rec`` (a SimResult or a RecordBlock, whose
+        scenario ``index`` is this one) at the instants ``t_s``."""
+        sc, w, ch = self.sc, self.w, self.ch
+        t_ns = np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+        q, qd, qdd = rec.q_rad[index], rec.qd_rad_s[index], rec.qdd_rad_s2[index]
+        e, ed, edd = rec.e[index], rec.ed[index], rec.edd[index]
+        phi, cmd = rec.phi[index], rec.command[index]
+        integral = {1: q, 2: qd, 3: qdd}[sc.law.order]
+        F_M_C = camera_poses(sc, q)
+        F_M_O = sc.trajectory.pose(np.asarray(t_s))
+        cam_q = schema.quaternion_from_rotation(F_M_C[:, :3, :3])
+        tgt_q = schema.quaternion_from_rotation(F_M_O[:, :3, :3])
+        cam = sc.camera
+        u, v = project_points(
+            F_M_C, F_M_O, sc.target.points_m, cam.fx_px, cam.fy_px, cam.u0_px, cam.v0_px
+        )
+        zero6 = np.zeros(6)
         for k in range(len(t_ns)):
             t = int(t_ns[k])
             w.put(ch["/joint_states"], t, schema.joint_state(t, q[k], qd[k]))
@@ -120,7 +118,7 @@ def write_sim_bag(
                     t,
                     controller=sc.law.name,
                     jacobian=sc.cfg.jacobian,
-                    command_kind=kind,
+                    command_kind=self.kind,
                     s=e[k],
                     s_ref=zero6,
                     e=e[k],
@@ -130,7 +128,7 @@ def write_sim_bag(
                     command=cmd[k],
                     command_integral=integral[k],
                     qdd=qdd[k],
-                    u_plus=u_plus,
+                    u_plus=self.u_plus,
                 ),
             )
             w.put(ch["/camera/pose"], t, schema.pose_stamped(t, F_M_C[k, :3, 3], cam_q[k]))
@@ -138,4 +136,109 @@ def write_sim_bag(
             w.put(ch["/camera/points"], t, schema.image_points(t, u[k], v[k]))
             if k % 1000 == 999:
                 w.wait_backlog(BACKLOG_LIMIT)
-    return 1 + 5 * len(t_ns)
+
+
+def write_sim_bag(
+    path: str | Path,
+    result: Any,
+    index: int = 0,
+    command_line: str | None = None,
+    flush_interval_s: float = 1.0,
+) -> int:
+    """Write scenario ``index`` of a finished ``result`` to the bag ``path``; returns the
+    message count. (:func:`simulate_to_bag` writes while the simulation runs.)"""
+    run_cfg = {**scenario_config(result, index), "clock": "sim", "wall_start_ns": time.time_ns()}
+    t0 = int(np.round(result.t_s[0] * 1e9))
+    # written as NAME.part, renamed to NAME when the bag is complete
+    with atomic_path(path) as part, BagWriter(part, flush_interval_s=flush_interval_s) as w:
+        topics = _ScenarioTopics(w, result.scenarios[index])
+        topics.run_record(t0, _command_line(command_line), run_cfg, result.metrics[index])
+        topics.samples(result.t_s, result, index)
+    return 1 + 5 * len(result.t_s)
+
+
+class SimBagLog:
+    """A simulator sink (:class:`~smvs_cli.sim.simulator.RecordSink`) that writes scenario
+    ``index`` to the bag writer ``w`` while the simulation runs.
+
+    At the start, a run record with the configuration and an empty summary (what a killed
+    run's recovered bag knows of its task); then the samples of every block, the file flushed
+    (an MCAP chunk finished) and waited for whenever ``flush_every_s`` of simulated time has
+    been handed over, so that the simulation never runs more than about that ahead of the
+    file; :meth:`finish` adds the run record with the summary. The readers take the last run
+    record that has a summary (as for a real-time run's bag).
+    """
+
+    def __init__(
+        self,
+        w: BagWriter,
+        index: int = 0,
+        command_line: str | None = None,
+        flush_every_s: float = 1.0,
+    ) -> None:
+        if not flush_every_s > 0:
+            raise InputError(f"flush interval must be > 0 s, got {flush_every_s}")
+        self.w = w
+        self.index = index
+        self.command_line = _command_line(command_line)
+        self.flush_every_s = float(flush_every_s)
+        self.flushes = 0
+        self._topics: _ScenarioTopics | None = None
+        self._run_cfg: dict[str, Any] = {}
+        self._flush_samples = 1
+        self._flushed = 0  # samples handed over up to the last flush
+
+    def start(self, header: Any) -> None:
+        sc = header.scenarios[self.index]
+        self._run_cfg = {
+            **scenario_config(header, self.index),
+            "clock": "sim",
+            "wall_start_ns": time.time_ns(),
+        }
+        self._topics = _ScenarioTopics(self.w, sc)
+        self._topics.run_record(0, self.command_line, self._run_cfg, {})
+        self._flush_samples = max(1, round(self.flush_every_s / (header.stride * sc.cfg.ts_s)))
+
+    def block(self, block: Any) -> None:
+        if self._topics is None:
+            raise RuntimeError("SimBagLog.block before start")
+        self._topics.samples(block.t_s, block, self.index)
+        done = block.first + len(block.t_s)
+        if done - self._flushed >= self._flush_samples:
+            self.w.flush(wait=True)
+            self.flushes += 1
+            self._flushed = done
+
+    def finish(self, result: Any) -> None:
+        """The closing run record, with ``result``'s summary of this scenario."""
+        if self._topics is None:
+            raise RuntimeError("SimBagLog.finish before start")
+        t0 = int(np.round(result.t_s[0] * 1e9))
+        self._topics.run_record(t0, self.command_line, self._run_cfg, result.metrics[self.index])
+
+
+def simulate_to_bag(
+    path: str | Path,
+    configs: Sequence[Any],
+    index: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+    on_compile: Callable[[], None] | None = None,
+    command_line: str | None = None,
+    max_records: int = 20000,
+    flush_every_s: float = 1.0,
+) -> Any:
+    """Simulate ``configs`` (:func:`smvs_cli.sim.simulate`) and write scenario ``index`` to
+    the bag ``path`` as it runs (:class:`SimBagLog`); returns the SimResult.
+
+    The bag is written as ``NAME.part`` and renamed to NAME when complete; an exception
+    removes it; a process killed meanwhile leaves ``NAME.part`` with all but about
+    ``flush_every_s`` of the simulated time, for ``smvs bag recover``."""
+    from ..sim.simulator import simulate
+
+    with atomic_path(path) as part, BagWriter(part) as w:
+        log = SimBagLog(w, index, command_line, flush_every_s)
+        result = simulate(
+            configs, progress=progress, max_records=max_records, sink=log, on_compile=on_compile
+        )
+        log.finish(result)
+    return result

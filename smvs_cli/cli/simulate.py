@@ -26,7 +26,7 @@ from ..config import (
 from ..core.uncertainty import ERROR_KEYS
 from ..errors import InputError
 from .checks import number
-from .common import user_errors, with_progress, write_json
+from .common import err_console, user_errors, with_progress, write_json
 
 Controller = Enum("Controller", {c.replace("-", "_"): c for c in CONTROLLERS}, type=str)  # type: ignore[misc]
 Jacobian = Enum("Jacobian", {j: j for j in JACOBIANS}, type=str)  # type: ignore[misc]
@@ -165,7 +165,6 @@ def simulate_cmd(
     Example: smvs simulate tracking --controller smc-jerk --error ce=0.2 --summary-json -
     """
     from ..outputs import check_output
-    from ..sim import simulate
 
     with user_errors():
         # outputs first: nothing runs (and nothing is replaced) when one of them is refused
@@ -184,22 +183,36 @@ def simulate_cmd(
             error,
             ce_level.value if ce_level else None,
         )
-        n = round(cfg.duration_s / cfg.ts_s)
-        prog, update = with_progress(summary_json != "-", f"{cfg.task} {cfg.controller}", n)
-        if prog is not None:
-            with prog:
-                result = simulate([cfg], progress=update)
-        else:
-            result = simulate([cfg])
-        summary = result.metrics[0]
-        if log is not None:
-            from ..bag.sim_log import write_sim_bag
-
-            write_sim_bag(log, result, 0)
+        summary = run_simulation(cfg, log, quiet=summary_json == "-")
     if summary_json is not None:
         write_json(summary, summary_json)
     if summary_json != "-":
         print_summary(summary)
+
+
+COMPILE_NOTICE = "compiling the simulator (once, about 15 s)"
+
+
+def run_simulation(cfg: TaskConfig, log: Path | None, quiet: bool) -> Mapping[str, object]:
+    """Simulate ``cfg`` (streamed to the bag ``log`` if given) and return its summary; a
+    progress bar and the compile notice on stderr unless ``quiet`` (JSON on stdout)."""
+    from ..sim import simulate
+
+    notice = None if quiet else (lambda: err_console.print(COMPILE_NOTICE, highlight=False))
+    n = round(cfg.duration_s / cfg.ts_s)
+    prog, update = with_progress(not quiet, f"{cfg.task} {cfg.controller}", n)
+
+    def run() -> Mapping[str, object]:
+        if log is None:
+            return simulate([cfg], progress=update, on_compile=notice).metrics[0]
+        from ..bag.sim_log import simulate_to_bag
+
+        return simulate_to_bag(log, [cfg], 0, progress=update, on_compile=notice).metrics[0]
+
+    if prog is None:
+        return run()
+    with prog:
+        return run()
 
 
 def print_summary(summary: Mapping[str, object]) -> None:
