@@ -1,9 +1,16 @@
-"""Pure metrics of logged runs."""
+"""The summary metrics (core.metrics), shared by the simulator and the bag analysis."""
+
+import itertools
+import math
 
 import numpy as np
 import pytest
 
 from smvs_cli.analysis.metrics import diff_norm, path_deviation, reaching_index, run_metrics
+from smvs_cli.bag.sim_log import scenario_config
+from smvs_cli.config import ErrorsConfig, load_task, replace_task
+from smvs_cli.core.metrics import METRIC_KEYS, ErrorExtrema, errors_label
+from smvs_cli.sim import simulate
 
 
 def test_path_deviation_of_a_bent_path_is_the_bend_height() -> None:
@@ -49,3 +56,78 @@ def test_run_metrics_names_and_values() -> None:
     assert m["qd_abs_max"] == pytest.approx(0.3)
     assert m["command_kind"] == "acceleration"
     assert m["path_deviation_max_m"] is None
+
+
+# ---------------------------------------------------------------- core.metrics, shared
+
+
+def _oracle(e, phi, qd, band):
+    """Plain-Python extrema of one run (lists of 6-vectors), without numpy."""
+    rows = [[float(x) for x in r] for r in e]
+    pa = [max(abs(float(x)) for x in r) for r in phi]
+    reach = next((k for k, p in enumerate(pa) if p <= band), None)
+    return {
+        "e_norm_max": max(math.sqrt(sum(x * x for x in r)) for r in rows),
+        "e_t_max": max(abs(x) for r in rows for x in r[:3]),
+        "e_r_max": max(abs(x) for r in rows for x in r[3:]),
+        "qd_abs_max": max(abs(float(x)) for r in qd for x in r),
+        "reach": reach,
+        "phi_sm_max": max(pa[reach:]) if reach is not None else None,
+    }
+
+
+@pytest.mark.parametrize("cuts", [[], [1], [37, 38, 200], [299]])
+def test_error_extrema_over_blocks_equal_a_plain_loop(rng, cuts) -> None:
+    """The simulator feeds blocks of steps, the analysis one block: same numbers, equal to a
+    loop over the samples; the reaching sample may fall in any block."""
+    n = 300
+    e = rng.normal(size=(n, 6)) * 1e-3
+    phi = np.abs(rng.normal(size=(n, 6))) * np.linspace(1.0, 1e-4, n)[:, None]
+    qd = rng.normal(size=(n, 6))
+    band = 2e-3 * 0.5
+    acc = ErrorExtrema(np.array([band]))
+    for a, b in itertools.pairwise([0, *cuts, n]):
+        acc.update(e[None, a:b], phi[None, a:b], qd[None, a:b])
+    want = _oracle(e, phi, qd, band)
+    assert acc.samples == n
+    assert acc.e_norm_max[0] == pytest.approx(want["e_norm_max"], rel=1e-15)  # m-rad norm
+    assert acc.e_t_max[0] == want["e_t_max"] and acc.e_r_max[0] == want["e_r_max"]
+    assert acc.qd_abs_max[0] == want["qd_abs_max"]
+    assert want["reach"] is not None and acc.reach[0] == want["reach"]
+    assert acc.phi_sm_max[0] == want["phi_sm_max"]
+    assert reaching_index(phi, 1e-3, 0.5) == want["reach"]
+
+
+def test_error_extrema_of_a_batch_and_the_speed_limit_ratio() -> None:
+    e = np.zeros((2, 4, 6))
+    phi = np.ones((2, 4, 6))
+    phi[1, 2:] = 1e-6  # run 1 slides from sample 2 on; run 0 never
+    qd = np.zeros((2, 4, 6))
+    qd[0, 1, 5] = -3.0  # rad/s, against a limit of 6 rad/s
+    qd[1, 3, 0] = 0.5  # rad/s, against a limit of 1 rad/s
+    limit = np.array([[6.0] * 6, [1.0] * 6])
+    acc = ErrorExtrema(np.array([1e-3, 1e-3]), limit)
+    acc.update(e, phi, qd)
+    assert list(acc.reach) == [-1, 2]
+    assert acc.phi_sm_max[1] == 1e-6 and acc.phi_sm_max[0] == 0.0
+    assert list(acc.qd_ratio_max) == [0.5, 0.5] and list(acc.qd_abs_max) == [3.0, 0.5]
+
+
+def test_errors_label_lists_the_nonzero_errors() -> None:
+    assert errors_label({"ce": 0.2, "te": 0.0, "qe": 0.175}) == "ce=0.2,qe=0.175"
+    assert errors_label({"ce": 0.0}) is None
+
+
+def test_analysis_of_the_logged_samples_equals_the_simulators_summary() -> None:
+    """Every step recorded (0.4 s, smc-acc with ce): the bag analysis' metrics and the
+    simulator's summary, from one implementation, agree to the last bit."""
+    cfg = replace_task(load_task("tracking"), duration_s=0.4, errors=ErrorsConfig(ce=0.2))
+    res = simulate([cfg])
+    assert res.stride == 1
+    config = scenario_config(res, 0)
+    cam = res.camera_poses(0)[:, :3, 3]
+    m = run_metrics(res.t_s, res.e[0], res.phi[0], res.qd_rad_s[0], cam, config)
+    sim = res.metrics[0]
+    same = [k for k in METRIC_KEYS if k not in ("steps", "wall_s", "steps_per_s")]
+    assert {k: m[k] for k in same} == {k: sim[k] for k in same}
+    assert sim["reaching_time_s"] == 0.0 and sim["errors"] == "ce=0.2"
