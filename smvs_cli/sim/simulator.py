@@ -257,10 +257,11 @@ def kernel_needs_compile() -> bool:
     if getattr(run_chunk, "signatures", None):
         return False  # compiled or loaded already
     try:
-        cache = run_chunk._cache  # numba's FunctionCache of a cache=True dispatcher
+        # numba's FunctionCache of a cache=True dispatcher, and its index:
         # {(signature, codegen magic, bytecode hashes): data file}, {} if missing or stale
+        cache = run_chunk._cache  # type: ignore[attr-defined]
         index = cache._cache_file._load_index()
-        magic = run_chunk.targetctx.codegen().magic_tuple()
+        magic = run_chunk.targetctx.codegen().magic_tuple()  # type: ignore[attr-defined]
     except Exception:  # another numba's internals: say nothing rather than something wrong
         return False
     return not any(key[1] == magic for key in index)
