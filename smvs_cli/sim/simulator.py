@@ -367,7 +367,7 @@ class _Records:
     """The decimated records and the running metrics of every step; hands each block of new
     records to the sink."""
 
-    def __init__(self, bt: _Batch, n_steps: int, max_records: int, sink: RecordSink | None):
+    def __init__(self, bt: _Batch, n_steps: int, max_records: int, sink: RecordSink | None) -> None:
         B = len(bt.scs)
         self.stride = max(1, -(-(n_steps + 1) // max_records))
         n_rec = (n_steps // self.stride) + 1
@@ -378,11 +378,9 @@ class _Records:
         qd_lim = _stack([sc.true_robot.qd_max_rad_s for sc in bt.scs])
         self.extrema = ErrorExtrema(sliding_band(bt.ts, u_plus), qd_lim)
         self.sink = sink
-        self.sink_s = 0.0  # time spent in the sink (not the simulator's)
-        if sink is not None:
-            t0 = time.perf_counter()
+        self.sink_s = 0.0  # time spent in the sink's blocks (not the simulator's)
+        if sink is not None:  # (before the clock starts)
             sink.start(RunHeader(list(bt.scs), n_steps, self.stride, n_rec))
-            self.sink_s += time.perf_counter() - t0
 
     def take(self, k0: int, n: int) -> None:
         """Metrics and decimated records from buffer rows [0, n) = steps k0 .. k0+n-1."""
