@@ -34,6 +34,7 @@ __all__ = ["BagWriteError", "BagWriter"]
 _STOP = object()
 _REGISTER = object()
 _FLUSH = object()
+_CONTROL = (_FLUSH, _REGISTER)  # queue items that are not messages
 
 
 class BagWriteError(OSError):
@@ -179,6 +180,21 @@ class BagWriter:
         self._seq[cid] = 0
         return cid
 
+    def _control(self, item: tuple[Any, ...]) -> bool:
+        """A producer's flush (True) or topic registration (False)."""
+        if item[0] is _FLUSH:
+            self._mcap.flush()
+            self.flushes += 1
+            item[1].set()
+            return True
+        _, topic, msgtype, done, box = item
+        try:
+            box.append(self._register(topic, msgtype))
+        except Exception as exc:  # reported to add_topic's caller
+            box.append(exc)
+        done.set()
+        return False
+
     def _run(self) -> None:
         store = typestore()
         serialize = store.serialize_cdr
@@ -198,18 +214,9 @@ class BagWriter:
                     break
                 if item is not None:
                     t0 = time.perf_counter()
-                    if item[0] is _FLUSH:
-                        self._mcap.flush()
-                        self.flushes += 1
-                        next_flush = time.monotonic() + self.flush_interval_s
-                        item[1].set()
-                    elif item[0] is _REGISTER:
-                        _, topic, msgtype, done, box = item
-                        try:
-                            box.append(self._register(topic, msgtype))
-                        except Exception as exc:  # reported to add_topic's caller
-                            box.append(exc)
-                        done.set()
+                    if item[0] in _CONTROL:
+                        if self._control(item):  # flushed: the next one a period later
+                            next_flush = time.monotonic() + self.flush_interval_s
                     else:
                         if len(item) == 4:
                             cid, t_ns, build, args = item
