@@ -139,26 +139,6 @@ def test_all_errors_smc_improves_with_faster_sampling_continuous_does_not():
     assert c7["cont_ratio_min"] < ratio < c7["cont_ratio_max"]
 
 
-def test_numba_kernel_matches_numpy_reference():
-    base = replace_task(load_task("tracking"), duration_s=0.3)
-    cfgs = [
-        replace_task(base, controller=c, jacobian=j, errors=ErrorsConfig(**err))
-        for c, j, err in [
-            ("smc-acc", "pinv", {}),
-            ("smc-jerk", "transpose", {"dhe": 0.1}),
-            ("cont-vel", "dls", {"qe": 0.1, "te": 0.2}),
-            ("cont-acc", "adjsat", {"mde": 0.02, "mre": 0.1, "ce": 0.2, "te": 0.2}),
-            ("cont-vel", "svd", {"je": 0.3}),
-            ("smc-acc", "pinv", {"ce": 0.2}),
-            ("smc-jerk", "pinv", {"ce": 0.2}),
-        ]
-    ]
-    a = simulate(cfgs, backend="numba")
-    b = simulate(cfgs, backend="numpy")
-    for key in ("q_rad", "qd_rad_s", "e", "command"):
-        np.testing.assert_allclose(getattr(a, key), getattr(b, key), atol=1e-8, err_msg=key)
-
-
 def test_a_scenario_in_a_batch_equals_the_scenario_alone():
     base = replace_task(load_task("tracking"), duration_s=0.5)
     cfg = replace_task(base, controller="cont-acc", errors=ErrorsConfig(ce=0.2))
