@@ -159,6 +159,16 @@ def simulate_cmd(
     force: Annotated[
         bool, typer.Option("--force", help="Replace an existing --log or --summary-json file.")
     ] = False,
+    realtime_model: Annotated[
+        bool,
+        typer.Option(
+            "--realtime-model",
+            help="Simulate the real-time loop of smvs run instead (configs/realtime/TASK: RSI "
+            "server every 4 ms, vision and control every 0.1 s, IIR filter, backward "
+            "difference), on simulated time; takes --controller smc-acc|cont-vel, --duration "
+            "and --error je=X only.",
+        ),
+    ] = False,
 ) -> None:
     """Simulate a task offline at a fixed step and print a summary of the run.
 
@@ -172,18 +182,23 @@ def simulate_cmd(
             check_output(log, "--log", force, ".mcap")
         if summary_json is not None and summary_json != "-":
             check_output(summary_json, "--summary-json", force)
-        cfg = build_task(
-            task.value,
-            config,
-            controller.value if controller else None,
-            jacobian.value if jacobian else None,
-            ts,
-            duration,
-            gain,
-            error,
-            ce_level.value if ce_level else None,
-        )
-        summary = run_simulation(cfg, log, quiet=summary_json == "-")
+        if realtime_model:
+            others = {"config": config, "jacobian": jacobian, "ts": ts, "gain": gain}
+            others |= {"ce-level": ce_level, "log": log}
+            summary = _realtime_model(task, controller, duration, error, others)
+        else:
+            cfg = build_task(
+                task.value,
+                config,
+                controller.value if controller else None,
+                jacobian.value if jacobian else None,
+                ts,
+                duration,
+                gain,
+                error,
+                ce_level.value if ce_level else None,
+            )
+            summary = run_simulation(cfg, log, quiet=summary_json == "-")
     if summary_json is not None:
         write_json(summary, summary_json)
     if summary_json != "-":
@@ -191,6 +206,25 @@ def simulate_cmd(
 
 
 COMPILE_NOTICE = "compiling the simulator (once, about 15 s)"
+
+
+def _realtime_model(
+    task: Task,
+    controller: Controller | None,
+    duration: float | None,
+    error: list[str] | None,
+    others: Mapping[str, object],
+) -> Mapping[str, object]:
+    """``--realtime-model``: the runner's loop on simulated time (smvs_cli.sim.realtime); the
+    options of the fixed-step simulator that it does not take are refused by name."""
+    from ..config import ErrorsConfig
+    from ..sim.realtime import model_run
+
+    for name, value in others.items():
+        if value is not None:
+            raise InputError(f"--{name}: not with --realtime-model")
+    law = controller.value if controller else None
+    return model_run(task.value, law, duration, parse_errors(error, ErrorsConfig()))
 
 
 def run_simulation(cfg: TaskConfig, log: Path | None, quiet: bool) -> Mapping[str, object]:
