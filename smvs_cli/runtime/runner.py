@@ -43,13 +43,11 @@ from ..config import (
     CameraConfig,
     ConfigError,
     TargetConfig,
-    from_mapping,
     load_camera,
     load_robot,
     load_target,
-    load_yaml,
-    resolve_config_path,
 )
+from ..config.realtime import CircleConfig, RealtimeConfig, load_realtime
 from ..core.control import LAWS as CONTROL_LAWS
 from ..core.control import Gains, jacobian_map, sliding_variable, smc_command
 from ..core.features import interaction_matrix, pbvs_features
@@ -81,68 +79,6 @@ __all__ = [
 ]
 
 BACKENDS = ("sim", "rsi")
-LAWS = ("smc-acc", "cont-vel")
-
-
-@dataclasses.dataclass(frozen=True)
-class CircleConfig:
-    radius_m: float = 0.085
-    omega_rad_s: float = 0.1
-    alpha_rad_s2: float = 1.0
-    direction: float = 1.0  # +1 counter-clockwise, -1 clockwise about the screen's normal
-
-
-@dataclasses.dataclass(frozen=True)
-class RealtimeConfig:
-    task: str
-    camera: str
-    target: str
-    rsi: str
-    period_s: float
-    duration_s: float
-    controller: str
-    ka: float
-    u_plus: float
-    iir_pole: float
-    je: float
-    cstar_M_o: tuple[float, ...]
-    s0: tuple[float, ...]
-    circle: CircleConfig | None = None
-    # End the run when no RSI datagram was answered for this long (s). 0.2 s = 50 cycles: twice
-    # the longest stalls a shared PC shows (about 100 ms, hil/README.md "Measured"), half the
-    # KR C4's own Timeout (100 cycles = 0.4 s), which stops RSI anyway. Meanwhile the controller
-    # holds AK (HOLDON=1), so a shorter silence moves nothing; what must not happen is control
-    # going on blindly against a controller that has gone.
-    controller_silence_s: float = 0.2
-    # How long to wait for the controller's first datagram with --backend rsi (s); the
-    # emulator of --backend sim gets min(this, 20 s).
-    controller_wait_s: float = 120.0
-    # SCHED_FIFO priorities of the vision and control threads, below the RSI thread's
-    # (rsi server.sched_fifo_priority, 80); 0 = do not try. Refused -> a warning, normal priority.
-    vision_priority: int = 70
-    control_priority: int = 60
-    # A live camera that gives no new frame for this long is a lost target (s): 5 periods.
-    camera_timeout_s: float = 0.5
-
-
-def load_realtime(name_or_path: str | Path) -> RealtimeConfig:
-    path = resolve_config_path(name_or_path, "realtime")
-    cfg = from_mapping(RealtimeConfig, load_yaml(path), f"{path}:")
-    if cfg.controller not in LAWS:
-        raise ConfigError(f"{path}: controller: {cfg.controller!r} is not one of {LAWS}")
-    for key in ("period_s", "duration_s", "ka", "u_plus", "controller_silence_s",
-                "controller_wait_s", "camera_timeout_s"):  # fmt: skip
-        if not getattr(cfg, key) > 0:
-            raise ConfigError(f"{path}: {key}: must be > 0, got {getattr(cfg, key)}")
-    if not 0.0 <= cfg.iir_pole < 1.0:
-        raise ConfigError(f"{path}: iir_pole: must be in [0, 1), got {cfg.iir_pole}")
-    for key in ("vision_priority", "control_priority"):
-        if not 0 <= getattr(cfg, key) <= 99:
-            raise ConfigError(f"{path}: {key}: expected 0..99, got {getattr(cfg, key)}")
-    for key in ("cstar_M_o", "s0"):
-        if len(getattr(cfg, key)) != 6:
-            raise ConfigError(f"{path}: {key}: expected 6 values")
-    return cfg
 
 
 @dataclasses.dataclass(frozen=True)
