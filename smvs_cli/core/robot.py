@@ -7,6 +7,8 @@ All functions broadcast over leading axes of ``q`` (shape (..., 6)); the DH para
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -14,7 +16,10 @@ from numpy.typing import ArrayLike
 from .spatial import Array, trans
 
 __all__ = [
+    "DHSpec",
+    "LimitsSpec",
     "RobotModel",
+    "RobotSpec",
     "chain_flange",
     "chain_frames",
     "fk",
@@ -22,6 +27,46 @@ __all__ = [
     "flange_jacobian",
     "joint_to_dh_theta",
 ]
+
+
+class DHSpec(Protocol):
+    """Standard DH parameters, six of each (``smvs_cli.config.DHConfig``)."""
+
+    @property
+    def d_m(self) -> Sequence[float]: ...
+    @property
+    def a_m(self) -> Sequence[float]: ...
+    @property
+    def alpha_rad(self) -> Sequence[float]: ...
+    @property
+    def offset_rad(self) -> Sequence[float]: ...
+
+
+class LimitsSpec(Protocol):
+    """Joint limits in degrees (``smvs_cli.config.LimitsConfig``)."""
+
+    @property
+    def q_min_deg(self) -> Sequence[float]: ...
+    @property
+    def q_max_deg(self) -> Sequence[float]: ...
+    @property
+    def qd_max_deg_s(self) -> Sequence[float]: ...
+    @property
+    def qdd_max_deg_s2(self) -> Sequence[float]: ...
+
+
+class RobotSpec(Protocol):
+    """What :meth:`RobotModel.from_config` reads: the shape of ``smvs_cli.config.RobotConfig``
+    (core reads no files, so it names the shape, not the config module)."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def dh(self) -> DHSpec: ...
+    @property
+    def base_height_m(self) -> float: ...
+    @property
+    def limits(self) -> LimitsSpec: ...
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -49,17 +94,16 @@ class RobotModel:
     qdd_max_rad_s2: Array
 
     @classmethod
-    def from_config(cls, cfg: object) -> RobotModel:
-        """From a :class:`smvs_cli.config.RobotConfig`."""
-        dh = cfg.dh  # type: ignore[attr-defined]
-        lim = cfg.limits  # type: ignore[attr-defined]
+    def from_config(cls, cfg: RobotSpec) -> RobotModel:
+        """From a :class:`smvs_cli.config.RobotConfig` (any object of its shape)."""
+        dh, lim = cfg.dh, cfg.limits
         return cls(
-            name=cfg.name,  # type: ignore[attr-defined]
+            name=cfg.name,
             d_m=np.array(dh.d_m, dtype=float),
             a_m=np.array(dh.a_m, dtype=float),
             alpha_rad=np.array(dh.alpha_rad, dtype=float),
             offset_rad=np.array(dh.offset_rad, dtype=float),
-            T_F_0=trans(0.0, 0.0, cfg.base_height_m),  # type: ignore[attr-defined]
+            T_F_0=trans(0.0, 0.0, cfg.base_height_m),
             q_min_rad=np.deg2rad(lim.q_min_deg),
             q_max_rad=np.deg2rad(lim.q_max_deg),
             qd_max_rad_s=np.deg2rad(lim.qd_max_deg_s),
