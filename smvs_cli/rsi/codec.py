@@ -25,6 +25,7 @@ import dataclasses
 import math
 import re
 from collections.abc import Mapping, Sequence
+from operator import mul
 from types import MappingProxyType
 from typing import Any
 from xml.etree import ElementTree as ET
@@ -223,6 +224,25 @@ _FAST_FIELD = {b"RIst": "rist", b"RSol": "rsol", b"AIPos": "aipos_rad", b"ASPos"
 _FAST_EXT = {b"EIPos": "eipos", b"ESPos": "espos"}
 
 
+def _fast_ext(fields: dict[str, Any], name: bytes, vals: Sequence[bytes]) -> bool:
+    """EIPos / ESPos into ``fields``; False: not for the fast path (twice, out of range)."""
+    key = _FAST_EXT[name]
+    ext = tuple(map(float, vals))
+    if key in fields or not all(map(math.isfinite, ext)):
+        return False
+    fields[key] = MappingProxyType(dict(zip(EXT, ext, strict=True)))
+    return True
+
+
+def _fast_delay(fields: dict[str, Any], text: bytes) -> bool:
+    """Delay into ``fields``; False: not for the fast path (twice, out of range)."""
+    delay = int(text) if text else None  # D="": no value (parse_rob's docstring)
+    if "delay" in fields or (delay is not None and delay > MAX_IPOC):
+        return False
+    fields["delay"] = delay
+    return True
+
+
 def _parse_rob_fast(data: bytes) -> RobFrame | None:
     m = _FAST_ROOT.fullmatch(data)
     if m is None:
@@ -236,37 +256,22 @@ def _parse_rob_fast(data: bytes) -> RobFrame | None:
         e = match(body, pos)
         if e is None:
             return None
+        pos = e.end()
         g = e.groups()
         if g[0] is not None:
             name, vals, scale = g[0], g[1:7], _CART_SCALE
         elif g[7] is not None:
             name, vals, scale = g[7], g[8:14], _AXIS_SCALE
-        elif g[14] is not None:
-            key = _FAST_EXT[g[14]]
-            if key in fields:
+        else:  # EIPos / ESPos, or Delay
+            ext = g[14]
+            if not (_fast_ext(fields, ext, g[15:21]) if ext else _fast_delay(fields, g[21])):
                 return None
-            ext = tuple(map(float, g[15:21]))
-            if not all(map(math.isfinite, ext)):
-                return None
-            fields[key] = MappingProxyType(dict(zip(EXT, ext, strict=True)))
-            pos = e.end()
-            continue
-        else:
-            if "delay" in fields:
-                return None
-            fields["delay"] = int(g[21]) if g[21] else None  # D="": no value (docstring)
-            if fields["delay"] is not None and fields["delay"] > MAX_IPOC:
-                return None
-            pos = e.end()
             continue
         key = _FAST_FIELD[name]
-        if key in fields:
-            return None
-        out = tuple(float(v) * s for v, s in zip(vals, scale, strict=True))
-        if not all(map(math.isfinite, out)):
+        out = tuple(map(mul, map(float, vals), scale))  # six of each (the regex)
+        if key in fields or not all(map(math.isfinite, out)):
             return None
         fields[key] = out
-        pos = e.end()
     if ipoc > MAX_IPOC:
         return None
     return RobFrame(ipoc=ipoc, type=m.group(1).decode("ascii"), **fields)
