@@ -7,10 +7,11 @@ correction inside its cap and never stepping more than the bound, every datagram
 import dataclasses
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from smvs_cli.rsi.codec import build_rob, parse_rob, parse_sen
+from smvs_cli.rsi.codec import build_rob, build_sen, parse_rob, parse_sen
 from smvs_cli.rsi.config import load_rsi
 from smvs_cli.rsi.fuzz import PEER, TOKENS, fuzz_server, mutated_datagrams
 from smvs_cli.rsi.server import RsiServer
@@ -143,3 +144,60 @@ def test_hypothesis_mutated_datagrams(robot, data):
 @given(data=st.binary(max_size=3000))
 def test_hypothesis_random_bytes(robot, data):
     _check_one(_server(robot), data, 1.0)
+
+
+# --------------------------------------------------------------------------- the checker
+
+
+def _faulty_server(rewrite):
+    class Faulty(RsiServer):
+        def process(self, data, addr, now):
+            reply = super().process(data, addr, now)
+            return None if reply is None else rewrite(reply)
+
+    return Faulty
+
+
+def _bad_ak(reply):
+    s = parse_sen(reply)
+    return build_sen(s.type, s.ipoc, (CFG.server.max_correction_deg[0] + 0.01, *s.ak_deg[1:]))
+
+
+@pytest.mark.parametrize(
+    ("rewrite", "needle"),
+    [
+        (lambda r: r.replace(b'Type="ImFree"', b'Type="Other"'), "reply Type 'Other'"),
+        (lambda r: r.replace(b"<IPOC>", b"<IPOC>9"), "for datagram IPOC"),
+        (lambda r: r[:-3], "invalid reply"),
+        (_bad_ak, "beyond the cap"),
+    ],
+    ids=["type", "ipoc", "truncated", "cap"],
+)
+def test_the_checker_catches_a_faulty_server(robot, monkeypatch, rewrite, needle):
+    """fuzz_server's checks are independent of the server: a reply spoiled after process()
+    is reported (so a clean run means something)."""
+    from smvs_cli.rsi import fuzz
+
+    monkeypatch.setattr(fuzz, "RsiServer", _faulty_server(rewrite))
+    res = fuzz_server(CFG, robot, mutated_datagrams(300, seed=3, q0_deg=Q0_DEG), seed=3)
+    assert res["invalid_replies"] == res["replies"] > 0
+    assert needle in res["first_problem"]
+
+
+def test_the_checker_catches_a_correction_step_beyond_the_bound(robot, monkeypatch):
+    """Every other reply's A1 correction moved by 2 max_step_deg: the step check reports it."""
+    from smvs_cli.rsi import fuzz
+
+    seen = []
+
+    def jump(reply):
+        s = parse_sen(reply)
+        seen.append(s.ipoc)
+        bump = 2 * CFG.server.max_step_deg * (len(seen) % 2)
+        return build_sen(s.type, s.ipoc, (s.ak_deg[0] + bump, *s.ak_deg[1:]))
+
+    monkeypatch.setattr(fuzz, "RsiServer", _faulty_server(jump))
+    datagrams = ((build_rob(1000 + 4 * k, aipos_deg=Q0_DEG.tolist()), PEER) for k in range(20))
+    res = fuzz_server(CFG, robot, datagrams, seed=1)
+    assert res["replies"] == 20 and res["invalid_replies"] >= 9
+    assert res["first_problem"].startswith("correction step")

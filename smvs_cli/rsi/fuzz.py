@@ -11,6 +11,7 @@ limit over the IPOC advance since the previous reply, and every datagram account
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Iterable, Iterator
 from typing import Any
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..core.robot import RobotModel
-from .codec import RsiProtocolError, build_rob, parse_rob, parse_sen
+from .codec import RsiProtocolError, SenFrame, build_rob, parse_rob, parse_sen
 from .config import RsiConfig
 from .server import RsiServer
 
@@ -80,48 +81,91 @@ def valid_rob(ipoc: int, rng: np.random.Generator, q0_deg: np.ndarray) -> bytes:
     )
 
 
+def _token(rng: np.random.Generator, lo: int = 0, hi: int = len(TOKENS)) -> bytes:
+    return TOKENS[int(rng.integers(lo, hi))]
+
+
+def _flip_bits(b: bytearray, data: bytes, rng: np.random.Generator) -> bytes | bytearray:
+    for _ in range(int(rng.integers(1, 4))):
+        i = int(rng.integers(0, len(b)))
+        b[i] ^= 1 << int(rng.integers(0, 8))
+    return b
+
+
+def _truncate(b: bytearray, data: bytes, rng: np.random.Generator) -> bytes | bytearray:
+    del b[int(rng.integers(0, len(b))) :]
+    return b
+
+
+def _inject_token(b: bytearray, data: bytes, rng: np.random.Generator) -> bytes | bytearray:
+    i = int(rng.integers(0, len(b) + 1))
+    b[i:i] = _token(rng)
+    return b
+
+
+def _token_for_piece(b: bytearray, data: bytes, rng: np.random.Generator) -> bytes | bytearray:
+    i = int(rng.integers(0, len(b)))
+    j = min(len(b), i + int(rng.integers(1, 12)))
+    b[i:j] = _token(rng)
+    return b
+
+
+def _duplicate_piece(b: bytearray, data: bytes, rng: np.random.Generator) -> bytes | bytearray:
+    i = int(rng.integers(0, len(b)))
+    j = min(len(b), i + int(rng.integers(1, 60)))
+    b[j:j] = b[i:j]
+    return b
+
+
+def _swap_halves(b: bytearray, data: bytes, rng: np.random.Generator) -> bytes | bytearray:
+    i = int(rng.integers(1, len(b)))
+    return b[i:] + b[:i]
+
+
+def _oversize(b: bytearray, data: bytes, rng: np.random.Generator) -> bytes | bytearray:
+    b[5:5] = b" " * int(rng.integers(2048, 5000))
+    return b
+
+
+def _random_bytes(b: bytearray, data: bytes, rng: np.random.Generator) -> bytes | bytearray:
+    return rng.integers(0, 256, int(rng.integers(0, 400)), dtype=np.uint8).tobytes()
+
+
+def _strange_number(b: bytearray, data: bytes, rng: np.random.Generator) -> bytes | bytearray:
+    i = data.find(b'="', int(rng.integers(0, len(data))))
+    if i >= 0:
+        j = data.find(b'"', i + 2)
+        b[i + 2 : j] = _token(rng, 8, 14)  # nan, inf, -inf, 1e999, -0, a huge integer
+    return b
+
+
+def _several(b: bytearray, data: bytes, rng: np.random.Generator) -> bytes | bytearray:
+    out = data
+    for _ in range(int(rng.integers(2, 5))):
+        out = mutate(out, rng)
+    return out
+
+
+_MUTATIONS = (
+    _flip_bits,
+    _truncate,
+    _inject_token,
+    _token_for_piece,
+    _duplicate_piece,
+    _swap_halves,
+    _oversize,
+    _random_bytes,
+    _strange_number,
+    _several,
+)
+
+
 def mutate(data: bytes, rng: np.random.Generator) -> bytes:
     """One random mutation of ``data`` (may, rarely, leave it valid)."""
-    b = bytearray(data)
-    n = len(b)
-    if n < 2:
-        return data + TOKENS[int(rng.integers(0, len(TOKENS)))]
-    op = int(rng.integers(0, 10))
-    if op == 0:  # bit flips
-        for _ in range(int(rng.integers(1, 4))):
-            i = int(rng.integers(0, n))
-            b[i] ^= 1 << int(rng.integers(0, 8))
-    elif op == 1:  # truncation
-        del b[int(rng.integers(0, n)) :]
-    elif op == 2:  # injected token
-        i = int(rng.integers(0, n + 1))
-        b[i:i] = TOKENS[int(rng.integers(0, len(TOKENS)))]
-    elif op == 3:  # a token replaces a piece
-        i = int(rng.integers(0, n))
-        j = min(n, i + int(rng.integers(1, 12)))
-        b[i:j] = TOKENS[int(rng.integers(0, len(TOKENS)))]
-    elif op == 4:  # duplicated piece
-        i = int(rng.integers(0, n))
-        j = min(n, i + int(rng.integers(1, 60)))
-        b[j:j] = b[i:j]
-    elif op == 5:  # swapped halves
-        i = int(rng.integers(1, n))
-        b = b[i:] + b[:i]
-    elif op == 6:  # oversized
-        b[5:5] = b" " * int(rng.integers(2048, 5000))
-    elif op == 7:  # random bytes
-        b = bytearray(rng.integers(0, 256, int(rng.integers(0, 400)), dtype=np.uint8).tobytes())
-    elif op == 8:  # a number replaced by a strange one
-        i = data.find(b'="', int(rng.integers(0, n)))
-        if i >= 0:
-            j = data.find(b'"', i + 2)
-            b[i + 2 : j] = TOKENS[int(rng.integers(8, 14))]
-    else:  # several mutations at once
-        out = data
-        for _ in range(int(rng.integers(2, 5))):
-            out = mutate(out, rng)
-        return out
-    return bytes(b)
+    if len(data) < 2:
+        return data + _token(rng)
+    op = int(rng.integers(0, len(_MUTATIONS)))
+    return bytes(_MUTATIONS[op](bytearray(data), data, rng))
 
 
 def mutated_datagrams(
@@ -140,6 +184,72 @@ def mutated_datagrams(
         yield data, (OTHER if r > 0.95 else PEER)
 
 
+@dataclasses.dataclass
+class _ReplyCheck:
+    """The fuzz checker's bounds, and what it remembers of the previous valid reply."""
+
+    sentype: str
+    max_bytes: int
+    cap: np.ndarray  # rad per axis
+    step: float  # rad per configured cycle
+    v_max: np.ndarray  # rad/s per axis
+    cycle_ms: int
+    rounding: float = 1e-6 * np.pi / 180  # rad: the wire's 6 decimals of a degree
+    last_ak: np.ndarray | None = None
+    last_ipoc: int = -1
+    max_step_deg: float = 0.0
+
+    def problem(self, data: bytes, reply: bytes) -> str | None:
+        """What is wrong with ``reply`` to ``data``, or None; remembers the reply."""
+        try:
+            sen = parse_sen(reply)
+            rob = parse_rob(data, self.max_bytes)
+        except RsiProtocolError as exc:
+            return f"invalid reply: {exc}"
+        ak = np.deg2rad(sen.ak_deg)
+        problem = self._frame_problem(sen, rob.ipoc, ak)
+        if problem is None and self.last_ak is not None:
+            problem = self._step_problem(sen.ipoc, ak, self.last_ak)
+        self.last_ak, self.last_ipoc = ak, sen.ipoc
+        return problem
+
+    def _frame_problem(self, sen: SenFrame, rob_ipoc: int, ak: np.ndarray) -> str | None:
+        if sen.type != self.sentype:
+            return f"reply Type {sen.type!r}"
+        if sen.ipoc != rob_ipoc:
+            return f"reply IPOC {sen.ipoc} for datagram IPOC {rob_ipoc}"
+        if sen.ipoc <= self.last_ipoc:
+            return f"reply IPOC {sen.ipoc} not after the previous reply's {self.last_ipoc}"
+        if np.any(np.abs(ak) > self.cap):
+            return f"correction {sen.ak_deg} beyond the cap"
+        return None
+
+    def _step_problem(self, ipoc: int, ak: np.ndarray, last_ak: np.ndarray) -> str | None:
+        adv_ms = ipoc - self.last_ipoc
+        d = np.abs(ak - last_ak)
+        per_cycle = float(np.rad2deg(d).max()) * self.cycle_ms / adv_ms
+        self.max_step_deg = max(self.max_step_deg, per_cycle)
+        if np.any(d > self.step * adv_ms / self.cycle_ms + self.rounding):
+            return f"correction step {np.rad2deg(d).max()} deg in {adv_ms} ms"
+        if np.any(d > self.v_max * adv_ms * 1e-3 + self.rounding):
+            return f"correction faster than v_max: {np.rad2deg(d).max()} deg in {adv_ms} ms"
+        return None
+
+
+def _drive(
+    server: RsiServer, rng: np.random.Generator, fed: int, now: float, cfg: RsiConfig, a_max: Any
+) -> float:
+    """Every 50 datagrams a fresh command of random kind and size, then a zero one; the
+    clock one cycle on."""
+    if fed % 50 == 1:
+        kind = ("acc", "jerk", "vel")[int(rng.integers(0, 3))]
+        server.set_command(kind, rng.normal(0.0, 1.0, 6) * a_max, stamp=now)
+    now += cfg.protocol.cycle_s
+    if fed % 50 == 0:
+        server.set_command("acc", np.zeros(6), stamp=now)
+    return now
+
+
 def fuzz_server(
     cfg: RsiConfig,
     robot: RobotModel,
@@ -149,12 +259,14 @@ def fuzz_server(
     """Feed ``datagrams`` to a fresh server's cycle function; count what came out."""
     server = RsiServer(cfg, robot)
     rng = np.random.default_rng(seed)
-    cap = np.deg2rad(cfg.server.max_correction_deg) + 1e-12
-    step = np.deg2rad(cfg.server.max_step_deg)  # rad per configured cycle
-    v_max = robot.qd_max_rad_s * cfg.server.vel_scale
-    rounding = 1e-6 * np.pi / 180  # rad: the wire's 6 decimals of a degree
-    cycle_ms = round(cfg.protocol.cycle_s * 1000)
-    a_max = robot.qdd_max_rad_s2
+    check = _ReplyCheck(
+        sentype=cfg.protocol.sentype,
+        max_bytes=cfg.protocol.max_datagram_bytes,
+        cap=np.deg2rad(cfg.server.max_correction_deg) + 1e-12,
+        step=float(np.deg2rad(cfg.server.max_step_deg)),
+        v_max=robot.qd_max_rad_s * cfg.server.vel_scale,
+        cycle_ms=round(cfg.protocol.cycle_s * 1000),
+    )
     out: dict[str, Any] = {
         "fed": 0,
         "replies": 0,
@@ -163,18 +275,11 @@ def fuzz_server(
         "first_problem": None,
         "max_step_deg": 0.0,
     }
-    last_ak: np.ndarray | None = None
-    last_ipoc = -1
     now = time.monotonic()
     t0 = time.perf_counter()
     for data, addr in datagrams:
         out["fed"] += 1
-        if out["fed"] % 50 == 1:  # a fresh command of random kind and size
-            kind = ("acc", "jerk", "vel")[int(rng.integers(0, 3))]
-            server.set_command(kind, rng.normal(0.0, 1.0, 6) * a_max, stamp=now)
-        now += cfg.protocol.cycle_s
-        if out["fed"] % 50 == 0:
-            server.set_command("acc", np.zeros(6), stamp=now)
+        now = _drive(server, rng, out["fed"], now, cfg, robot.qdd_max_rad_s2)
         try:
             reply = server.process(data, addr, now)
         except Exception as exc:  # the thing that must never happen
@@ -184,37 +289,11 @@ def fuzz_server(
         if reply is None:
             continue
         out["replies"] += 1
-        problem = None
-        try:
-            sen = parse_sen(reply)
-            rob = parse_rob(data, cfg.protocol.max_datagram_bytes)
-            ak = np.deg2rad(sen.ak_deg)
-            if sen.type != cfg.protocol.sentype:
-                problem = f"reply Type {sen.type!r}"
-            elif sen.ipoc != rob.ipoc:
-                problem = f"reply IPOC {sen.ipoc} for datagram IPOC {rob.ipoc}"
-            elif sen.ipoc <= last_ipoc:
-                problem = f"reply IPOC {sen.ipoc} not after the previous reply's {last_ipoc}"
-            elif np.any(np.abs(ak) > cap):
-                problem = f"correction {sen.ak_deg} beyond the cap"
-            elif last_ak is not None:
-                adv_ms = sen.ipoc - last_ipoc
-                d = np.abs(ak - last_ak)
-                if np.any(d > step * adv_ms / cycle_ms + rounding):
-                    problem = f"correction step {np.rad2deg(d).max()} deg in {adv_ms} ms"
-                elif np.any(d > v_max * adv_ms * 1e-3 + rounding):
-                    problem = (
-                        f"correction faster than v_max: {np.rad2deg(d).max()} deg in {adv_ms} ms"
-                    )
-                per_cycle = float(np.rad2deg(d).max()) * cycle_ms / adv_ms
-                out["max_step_deg"] = max(out["max_step_deg"], per_cycle)
-            last_ak = ak
-            last_ipoc = sen.ipoc
-        except RsiProtocolError as exc:
-            problem = f"invalid reply: {exc}"
+        problem = check.problem(data, reply)
         if problem is not None:
             out["invalid_replies"] += 1
             out["first_problem"] = out["first_problem"] or problem
+    out["max_step_deg"] = check.max_step_deg
     out["seconds"] = time.perf_counter() - t0
     c = server.counts
     out.update({k: v for k, v in c.items() if k != "replies"})
