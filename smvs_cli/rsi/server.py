@@ -396,14 +396,10 @@ class RsiServer:
         return min(adv, self._max_adv_ms) * 1e-3
 
     def _cycle(self, data: bytes, addr: Any, now: float) -> bytes | None:
+        """Rules 1-5 of the module docstring for one datagram; the reply or None."""
         c = self.counts
         c["datagrams"] += 1
-        peer = self._peer
-        if peer is not None:
-            if addr != peer:
-                c["dropped"] += 1
-                return None
-        elif self._controller_host is not None and addr[0] != self._controller_host:
+        if not self._sender_allowed(addr):
             c["dropped"] += 1
             return None
         try:
@@ -414,38 +410,62 @@ class RsiServer:
             return None
         q = frame.aipos_rad if frame.aipos_rad is not None else frame.aspos_rad
         ipoc = frame.ipoc
-        if peer is None:
-            if q is None:
-                c["malformed"] += 1
-                self.last_error = "first datagram has no AIPos: cannot record the start position"
-                return None
-            self._peer = addr
-            self._q_start = q
-            self._integ = self._make_integrator(np.asarray(q))
-            self._last_ipoc = ipoc
-            self._lead, self._t_lead = ipoc - now * 1e3, now
-            self._rise_ms = float(self._max_adv_ms)
-            self._t_lock = now
-            self._prev_peer = (ipoc, now)
-            dt = 0.0
-        else:
-            prev = self._prev_peer
-            if prev is not None:
-                self.peer_gap.append(now - prev[1])
-                self.peer_advance.append(ipoc - prev[0])
-            self._prev_peer = (ipoc, now)
-            step = self._admit(ipoc, now)
-            if step is None:
-                return None
-            dt = step
+        locked = self._peer is not None
+        dt = self._next_step(ipoc, now) if locked else self._lock(addr, q, ipoc, now)
+        if dt is None:
+            return None
         self._t_answer = now
         c["cycles"] += 1
         if frame.delay is not None and frame.delay > self.delay_max:
             self.delay_max = frame.delay
         if q is None:
             q = self._state.q_rad
-
         cmd = self._command
+        latched = self._latch(cmd, now)
+        p = self._integrate(cmd, latched, dt)
+        mode = self._mode(cmd, latched)
+        send_stop = self._send_stop
+        reply = build_sen(self._sentype, ipoc, [x * _R2D for x in p], send_stop, self._with_stop)
+        if send_stop:
+            self._final_sent = True
+        self._pending = (ipoc, q, mode, now)
+        return reply
+
+    def _sender_allowed(self, addr: Any) -> bool:
+        """Rule 1: the locked peer only; before the lock, the configured controller host."""
+        peer = self._peer
+        if peer is not None:
+            return bool(addr == peer)
+        return self._controller_host is None or addr[0] == self._controller_host
+
+    def _lock(self, addr: Any, q: tuple[float, ...] | None, ipoc: int, now: float) -> float | None:
+        """Rule 3: the first datagram locks the peer and records the start position; step 0,
+        or None (counted malformed) without AIPos."""
+        if q is None:
+            self.counts["malformed"] += 1
+            self.last_error = "first datagram has no AIPos: cannot record the start position"
+            return None
+        self._peer = addr
+        self._q_start = q
+        self._integ = self._make_integrator(np.asarray(q))
+        self._last_ipoc = ipoc
+        self._lead, self._t_lead = ipoc - now * 1e3, now
+        self._rise_ms = float(self._max_adv_ms)
+        self._t_lock = now
+        self._prev_peer = (ipoc, now)
+        return 0.0
+
+    def _next_step(self, ipoc: int, now: float) -> float | None:
+        """A datagram of the locked peer: its gap statistics, then rule 2 (:meth:`_admit`)."""
+        prev = self._prev_peer
+        if prev is not None:
+            self.peer_gap.append(now - prev[1])
+            self.peer_advance.append(ipoc - prev[0])
+        self._prev_peer = (ipoc, now)
+        return self._admit(ipoc, now)
+
+    def _latch(self, cmd: Command | None, now: float) -> tuple[str, str] | None:
+        """Rule 4: a stop request or a stale command latches a safe stop; the latch."""
         if self._latched is None:
             stop_req = self._stop_request
             if stop_req is not None:
@@ -455,32 +475,32 @@ class RsiServer:
                     "stale",
                     f"stale command (older than {self._stale_s * 1e3:.0f} ms)",
                 )
-        latched = self._latched
+        return self._latched
+
+    def _integrate(
+        self, cmd: Command | None, latched: tuple[str, str] | None, dt: float
+    ) -> list[float]:
+        """Rule 4: the correction after this step (the precomputed one if its inputs hold)."""
         integ = self._integ
         pre, self._precomputed = self._precomputed, None
         if pre is not None and pre[0] is cmd and pre[1] == latched and dt == self._dt:
             integ.p, integ.v, integ.a = pre[2], pre[3], pre[4]
-            p = integ.p
-        elif latched is not None or cmd is None:
-            p = integ.stop_step(dt)
-        else:
-            p = integ.step(cmd.kind, cmd.value, dt)
-        if latched is None:
-            if cmd is None:
-                mode = "idle"
-            else:
-                mode = "command"
-                axis = integ.at_bound()
-                if axis is not None:
-                    self._latched = ("joint_limit", self._limit_reason(axis))
-        else:
-            mode = "stopped" if integ.at_rest else "stopping"
-        send_stop = self._send_stop
-        reply = build_sen(self._sentype, ipoc, [x * _R2D for x in p], send_stop, self._with_stop)
-        if send_stop:
-            self._final_sent = True
-        self._pending = (ipoc, q, mode, now)
-        return reply
+            return integ.p
+        if latched is not None or cmd is None:
+            return integ.stop_step(dt)
+        return integ.step(cmd.kind, cmd.value, dt)
+
+    def _mode(self, cmd: Command | None, latched: tuple[str, str] | None) -> str:
+        """The state's mode after the step; an axis at its bound latches a joint-limit stop."""
+        integ = self._integ
+        if latched is not None:
+            return "stopped" if integ.at_rest else "stopping"
+        if cmd is None:
+            return "idle"
+        axis = integ.at_bound()
+        if axis is not None:
+            self._latched = ("joint_limit", self._limit_reason(axis))
+        return "command"
 
     def _limit_reason(self, axis: int) -> str:
         integ = self._integ
