@@ -316,13 +316,77 @@ def _run_record(reader: Any, path: Path) -> dict[str, Any]:
 
 
 POSE_TOPICS = ("/camera/pose", "/target/pose", "/camera/points")
+SERVO_FIELDS = ("s", "e", "ed", "edd", "phi", "command", "command_integral", "qdd")
 
 
-def read_bag(path: str | Path, poses: bool = True) -> BagData:
-    """Read an smvs bag into arrays. Raises ValueError (naming the file) on anything that is
-    not a readable smvs bag. ``poses=False`` skips the pose and image-point topics (faster;
-    their arrays are then empty)."""
-    path = Path(path)
+@dataclasses.dataclass
+class _Samples:
+    """The messages of one bag as read, per topic, in log order."""
+
+    js_t: list[int] = dataclasses.field(default_factory=list)
+    js: list[tuple[Array, Array]] = dataclasses.field(default_factory=list)
+    sv_t: list[int] = dataclasses.field(default_factory=list)
+    sv: dict[str, list[Array]] = dataclasses.field(
+        default_factory=lambda: {k: [] for k in SERVO_FIELDS}
+    )
+    pose_vals: dict[str, list[tuple[float, ...]]] = dataclasses.field(
+        default_factory=lambda: {"/camera/pose": [], "/target/pose": []}
+    )
+    pu: list[Array] = dataclasses.field(default_factory=list)
+    pv: list[Array] = dataclasses.field(default_factory=list)
+
+    def add(self, topic: str, t_ns: int, m: Any) -> None:
+        if topic == "/joint_states":
+            self.js_t.append(t_ns)
+            self.js.append((m.position, m.velocity))
+        elif topic == "/servo/state":
+            self.sv_t.append(t_ns)
+            for k, lst in self.sv.items():
+                lst.append(getattr(m, k))
+        elif topic in self.pose_vals:
+            p, o = m.pose.position, m.pose.orientation
+            self.pose_vals[topic].append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
+        elif topic == "/camera/points":
+            self.pu.append(m.u)
+            self.pv.append(m.v)
+
+    def common_prefix(self, path: Path) -> tuple[int, str | None]:
+        """Keep the samples every logged topic has; (their number, the note on what was left
+        out or None). A killed run's recovered bag may end with one topic a sample ahead of
+        another (the writer flushed between them)."""
+        if not self.sv_t:
+            raise InputError(f"{path}: no /servo/state messages")
+        counts = {"/servo/state": len(self.sv_t), "/joint_states": len(self.js_t)}
+        counts.update({t: len(v) for t, v in self.pose_vals.items() if v})
+        if self.pu:
+            counts["/camera/points"] = len(self.pu)
+        n = min(counts.values())
+        if n == 0:
+            raise InputError(f"{path}: no /joint_states messages")
+        note = None
+        if max(counts.values()) != n:
+            extra = ", ".join(f"{t} {c}" for t, c in counts.items() if c != n)
+            note = (
+                f"{path}: read the first {n} samples of every topic; left out the rest of {extra}"
+            )
+        self.sv_t, self.js_t, self.js = self.sv_t[:n], self.js_t[:n], self.js[:n]
+        self.pu, self.pv = self.pu[:n], self.pv[:n]
+        self.sv = {k: v[:n] for k, v in self.sv.items()}
+        self.pose_vals = {t: v[:n] for t, v in self.pose_vals.items()}
+        return n, note
+
+
+def _pose_arrays(vals_list: list[tuple[float, ...]], n: int, topic: str, path: Path) -> Any:
+    vals = np.array(vals_list, dtype=np.float64).reshape(-1, 7)
+    if len(vals) not in (0, n):
+        raise InputError(f"{path}: {len(vals)} {topic} messages but {n} /servo/state")
+    if not len(vals):
+        return np.zeros((0, 3)), np.zeros((0, 3, 3))
+    return vals[:, :3], rotation_from_quaternion(vals[:, 3:])
+
+
+def _read_samples(path: Path, poses: bool) -> tuple[dict[str, Any], _Samples]:
+    """The run record and the messages of the bag ``path``."""
     with _FastReader(path) as r:
         topics = {c.topic for c in r.connections}
         missing = [t for t in REQUIRED_TOPICS if t not in topics]
@@ -332,75 +396,37 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
                 f"(has: {', '.join(sorted(topics)) or 'none'})"
             )
         run = _run_record(r, path)
-        js_t: list[int] = []
-        js: list[tuple[Array, Array]] = []
-        sv: dict[str, list[Array]] = {
-            k: [] for k in ("s", "e", "ed", "edd", "phi", "command", "command_integral", "qdd")
-        }
-        sv_t: list[int] = []
-        pose_vals: dict[str, list[tuple[float, ...]]] = {"/camera/pose": [], "/target/pose": []}
-        pu: list[Array] = []
-        pv: list[Array] = []
+        samples = _Samples()
         skip = {"/smvs/run", *(() if poses else POSE_TOPICS)}
         wanted = [c for c in r.connections if c.topic in TOPICS and c.topic not in skip]
+        add = samples.add
         for conn, t_ns, raw in r.messages(connections=wanted):
-            m = r.deserialize(raw, conn.msgtype)
-            topic = conn.topic
-            if topic == "/joint_states":
-                js_t.append(t_ns)
-                js.append((m.position, m.velocity))
-            elif topic == "/servo/state":
-                sv_t.append(t_ns)
-                for k, lst in sv.items():
-                    lst.append(getattr(m, k))
-            elif topic in pose_vals:
-                p, o = m.pose.position, m.pose.orientation
-                pose_vals[topic].append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
-            elif topic == "/camera/points":
-                pu.append(m.u)
-                pv.append(m.v)
-    if not sv_t:
-        raise InputError(f"{path}: no /servo/state messages")
-    # A killed run's recovered bag may end with one topic a sample ahead of another (the writer
-    # flushed between them): keep the common prefix and say what was left out.
-    counts = {"/servo/state": len(sv_t), "/joint_states": len(js_t)}
-    counts.update({t: len(v) for t, v in pose_vals.items() if v})
-    if pu:
-        counts["/camera/points"] = len(pu)
-    n = min(counts.values())
-    if n == 0:
-        raise InputError(f"{path}: no /joint_states messages")
-    cut = None
-    if max(counts.values()) != n:
-        extra = ", ".join(f"{t} {c}" for t, c in counts.items() if c != n)
-        cut = f"{path}: read the first {n} samples of every topic; left out the rest of {extra}"
-    sv_t, js_t, js, pu, pv = sv_t[:n], js_t[:n], js[:n], pu[:n], pv[:n]
-    sv = {k: v[:n] for k, v in sv.items()}
-    pose_vals = {t: v[:n] for t, v in pose_vals.items()}
-    q = np.array([a for a, _ in js], dtype=float).reshape(n, 6)
-    qd = np.array([b for _, b in js], dtype=float).reshape(n, 6)
-    arr = {k: np.array(v, dtype=float).reshape(n, 6) for k, v in sv.items()}
+            add(conn.topic, t_ns, r.deserialize(raw, conn.msgtype))
+    return run, samples
 
-    def pose_arrays(topic: str) -> tuple[Array, Array]:
-        vals = np.array(pose_vals[topic], dtype=np.float64).reshape(-1, 7)
-        if len(vals) not in (0, n):
-            raise InputError(f"{path}: {len(vals)} {topic} messages but {n} /servo/state")
-        if not len(vals):
-            return np.zeros((0, 3)), np.zeros((0, 3, 3))
-        return vals[:, :3], rotation_from_quaternion(vals[:, 3:])
 
-    cam_p, cam_R = pose_arrays("/camera/pose")
-    tgt_p, tgt_R = pose_arrays("/target/pose")
-    u = np.array(pu, dtype=float) if pu else np.zeros((0, 0))
-    v = np.array(pv, dtype=float) if pv else np.zeros((0, 0))
+def read_bag(path: str | Path, poses: bool = True) -> BagData:
+    """Read an smvs bag into arrays. Raises ValueError (naming the file) on anything that is
+    not a readable smvs bag. ``poses=False`` skips the pose and image-point topics (faster;
+    their arrays are then empty)."""
+    path = Path(path)
+    run, sm = _read_samples(path, poses)
+    n, note = sm.common_prefix(path)
+    q = np.array([a for a, _ in sm.js], dtype=float).reshape(n, 6)
+    qd = np.array([b for _, b in sm.js], dtype=float).reshape(n, 6)
+    arr = {k: np.array(v, dtype=float).reshape(n, 6) for k, v in sm.sv.items()}
+    cam_p, cam_R = _pose_arrays(sm.pose_vals["/camera/pose"], n, "/camera/pose", path)
+    tgt_p, tgt_R = _pose_arrays(sm.pose_vals["/target/pose"], n, "/target/pose", path)
+    u = np.array(sm.pu, dtype=float) if sm.pu else np.zeros((0, 0))
+    v = np.array(sm.pv, dtype=float) if sm.pv else np.zeros((0, 0))
     # time axes from 0 s: a simulated run's first stamp is 0, a real-time run's is the system
     # time of its first sample (subtracted in integers, before the float conversion)
-    t0_ns = min(sv_t[0], js_t[0])
+    t0_ns = min(sm.sv_t[0], sm.js_t[0])
     return BagData(
         path=path,
         run=run,
         t0_ns=int(t0_ns),
-        t_s=(np.array(sv_t, dtype=np.int64) - t0_ns) * 1e-9,
+        t_s=(np.array(sm.sv_t, dtype=np.int64) - t0_ns) * 1e-9,
         q_rad=q,
         qd_rad_s=qd,
         qdd_rad_s2=arr["qdd"],
@@ -417,7 +443,7 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
         target_R=tgt_R,
         points_u_px=u,
         points_v_px=v,
-        cut=cut,
+        cut=note,
     )
 
 
@@ -455,31 +481,11 @@ def _utc(t_ns: int) -> str:
     return t.isoformat(timespec="milliseconds")
 
 
-def recover_bag(
-    path: str | Path, out: str | Path | None = None, force: bool = False
-) -> dict[str, Any]:
-    """Rewrite the readable part of ``path`` (e.g. from a killed run: no summary, maybe a
-    truncated last chunk) as a complete, indexed MCAP file ``out``.
-
-    ``out`` defaults to ``<stem>.recovered.mcap`` next to the input; the input is never
-    modified, nor is an existing ``out`` replaced unless ``force``. The new file is written
-    beside ``out`` and renamed into place when complete; a failure leaves nothing behind.
-    """
+def _read_records(src: Path) -> tuple[str, dict[int, Any], dict[int, Any], list[Any], str]:
+    """Header profile, schemas, channels and messages of ``src`` in file order, up to a
+    damaged record; and how the reading ended."""
     from mcap.records import Channel, Header, Message, Schema
     from mcap.stream_reader import StreamReader
-    from mcap.writer import CompressionType, Writer
-
-    from ..outputs import atomic_path, check_output
-
-    src = Path(path)
-    _check_file(src)
-    with open(src, "rb") as f:
-        if f.read(8) != MCAP_MAGIC:
-            raise InputError(f"{src}: not an MCAP bag (no MCAP magic at the start)")
-    dst = Path(out) if out is not None else src.with_name(f"{src.stem}.recovered.mcap")
-    if dst.resolve() == src.resolve():
-        raise InputError(f"{dst}: the output must differ from the input")
-    check_output(dst, "--out", force, ".mcap")
 
     profile = ""
     schemas: dict[int, Schema] = {}
@@ -500,29 +506,65 @@ def recover_bag(
                     messages.append(rec)
         except Exception as exc:  # truncated or corrupt tail: keep what came before
             stop_reason = f"stopped at a damaged record ({type(exc).__name__})"
-    if profile != "ros2":
-        raise InputError(f"{src}: not a ROS 2 bag (MCAP profile {profile!r}, expected 'ros2')")
+    return profile, schemas, channels, messages, stop_reason
+
+
+def _write_records(
+    f: Any, profile: str, schemas: dict[int, Any], channels: dict[int, Any], messages: list[Any]
+) -> tuple[Counter[str], int]:
+    """Write a complete, indexed MCAP file to ``f``; (messages per topic, messages dropped
+    for a channel whose schema was lost)."""
+    from mcap.writer import CompressionType, Writer
 
     counts: Counter[str] = Counter()
+    w = Writer(f, compression=CompressionType.ZSTD)
+    w.start(profile=profile, library="smvs bag recover")
+    sid = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
+    cid = {}
+    for old, c in channels.items():
+        if c.schema_id and c.schema_id not in sid:
+            continue  # a channel whose schema was lost cannot be decoded
+        cid[old] = w.register_channel(
+            c.topic, c.message_encoding, sid.get(c.schema_id, 0), dict(c.metadata)
+        )
+    dropped = 0
+    for m in messages:
+        if m.channel_id not in cid:
+            dropped += 1
+            continue
+        w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+        counts[channels[m.channel_id].topic] += 1
+    w.finish()
+    return counts, dropped
+
+
+def recover_bag(
+    path: str | Path, out: str | Path | None = None, force: bool = False
+) -> dict[str, Any]:
+    """Rewrite the readable part of ``path`` (e.g. from a killed run: no summary, maybe a
+    truncated last chunk) as a complete, indexed MCAP file ``out``.
+
+    ``out`` defaults to ``<stem>.recovered.mcap`` next to the input; the input is never
+    modified, nor is an existing ``out`` replaced unless ``force``. The new file is written
+    beside ``out`` and renamed into place when complete; a failure leaves nothing behind.
+    """
+    from ..outputs import atomic_path, check_output
+
+    src = Path(path)
+    _check_file(src)
+    with open(src, "rb") as f:
+        if f.read(8) != MCAP_MAGIC:
+            raise InputError(f"{src}: not an MCAP bag (no MCAP magic at the start)")
+    dst = Path(out) if out is not None else src.with_name(f"{src.stem}.recovered.mcap")
+    if dst.resolve() == src.resolve():
+        raise InputError(f"{dst}: the output must differ from the input")
+    check_output(dst, "--out", force, ".mcap")
+
+    profile, schemas, channels, messages, stop_reason = _read_records(src)
+    if profile != "ros2":
+        raise InputError(f"{src}: not a ROS 2 bag (MCAP profile {profile!r}, expected 'ros2')")
     with atomic_path(dst) as tmp, open(tmp, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile=profile, library="smvs bag recover")
-        sid = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
-        cid = {}
-        for old, c in channels.items():
-            if c.schema_id and c.schema_id not in sid:
-                continue  # a channel whose schema was lost cannot be decoded
-            cid[old] = w.register_channel(
-                c.topic, c.message_encoding, sid.get(c.schema_id, 0), dict(c.metadata)
-            )
-        dropped = 0
-        for m in messages:
-            if m.channel_id not in cid:
-                dropped += 1
-                continue
-            w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
-            counts[channels[m.channel_id].topic] += 1
-        w.finish()
+        counts, dropped = _write_records(f, profile, schemas, channels, messages)
     times = [m.log_time for m in messages]
     return {
         "input": str(src),
