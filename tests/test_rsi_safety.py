@@ -415,3 +415,117 @@ def test_the_stop_is_repeated_until_the_controller_goes_quiet(robot):
         ctrl.close()
     assert stops.count(True) == 3 and stops[-3:] == [True, True, True]
     assert not closer.is_alive()
+
+
+# ----------------------------------------------------------------------------- the KR C4 side
+
+
+def _krc(robot, n_cycles=1000, **protocol):
+    from smvs_cli.rsi.emulator import KrcModel
+
+    cfg = rsi_config(protocol=protocol) if protocol else rsi_config()
+    return cfg, KrcModel(cfg, robot, np.asarray(Q0_DEG), n_cycles)
+
+
+def _sen(model, state, ak_deg, sentype="ImFree", dipoc=0, stop=False):
+    """A reply to the state's cycle (IPOC shifted by ``dipoc`` ms)."""
+    from smvs_cli.rsi.codec import build_sen
+
+    return build_sen(sentype, model.ipoc(state.k) + dipoc, ak_deg, stop)
+
+
+def test_the_krc_step_is_pure_and_follows_the_servo_lag(robot):
+    """No socket, no clock: the same state and reply give the same next state and <Rob>,
+    the input state untouched. ASPos = q0 + AK; AIPos approaches it as
+    q0 + AK (1 - (1 - alpha)^n), alpha = 1 - exp(-cycle / servo_lag) (closed form)."""
+    from smvs_cli.rsi.codec import parse_rob
+
+    cfg, m = _krc(robot)
+    state, rob0 = m.first()
+    f0 = parse_rob(rob0)
+    assert f0.ipoc == cfg.emulator.ipoc_start and f0.delay == 0
+    assert np.allclose(np.rad2deg(f0.aipos_rad), Q0_DEG, atol=1e-4)  # deg (4 decimals)
+    ak = np.array([1.0, -2.0, 0.5, 0.0, 3.0, -1.0])  # deg
+    alpha = 1.0 - np.exp(-cfg.protocol.cycle_s / cfg.emulator.servo_lag_s)
+    for n in range(1, 40):
+        reply = m.judge(state, _sen(m, state, ak))
+        before = (state.k, state.ak.copy(), state.q_act.copy())
+        nxt, rob = m.step(state, reply)
+        again, rob_again = m.step(state, reply)
+        assert rob == rob_again and np.array_equal(nxt.q_act, again.q_act)
+        assert state.k == before[0] and nxt.k == before[0] + 1
+        assert np.array_equal(state.ak, before[1]) and np.array_equal(state.q_act, before[2])
+        f = parse_rob(rob)
+        assert f.ipoc == cfg.emulator.ipoc_start + n * 4 and f.delay == 0  # ms
+        assert np.allclose(np.rad2deg(f.aspos_rad), np.asarray(Q0_DEG) + ak, atol=1e-4)  # deg
+        want = np.asarray(Q0_DEG) + ak * (1.0 - (1.0 - alpha) ** n)
+        assert np.allclose(nxt.q_act, want, atol=1e-9)  # deg
+        state = nxt
+
+
+@pytest.mark.parametrize(("holdon", "after_loss"), [(1, "held"), (0, "zero")])
+def test_the_krc_step_holds_or_resets_ak_on_a_loss_and_times_out(robot, holdon, after_loss):
+    from smvs_cli.rsi.codec import parse_rob
+
+    _, m = _krc(robot, holdon=holdon, timeout_cycles=5)  # >= server.max_advance_cycles
+    state, _ = m.first()
+    ak = [2.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    state, rob = m.step(state, m.judge(state, _sen(m, state, ak)))
+    for lost in (1, 2, 3, 4):
+        state, rob = m.step(state, None)
+        assert parse_rob(rob).delay == lost  # Delay: the losses in a row
+        assert state.ak.tolist() == (ak if after_loss == "held" else [0.0] * 6)
+        assert not state.stopped
+    state, rob = m.step(state, None)
+    assert rob is None and state.stopped
+    assert state.stop_reason == "timeout: 5 consecutive replies lost (Timeout = 5)"
+
+
+def test_the_krc_step_clamps_to_axiscorr_and_stops_on_axiscorrmon(robot):
+    cfg, m = _krc(robot)
+    krc = cfg.krc
+    state, _ = m.first()
+    over = [krc.axiscorr_upper_deg[0] + 1.0, krc.axiscorr_lower_deg[1] - 1.0, 0, 0, 0, 0]
+    reply = m.judge(state, _sen(m, state, over))
+    assert reply.stop_reason is None and reply.requested == tuple(over)
+    state, rob = m.step(state, reply)
+    assert rob is not None
+    assert state.ak[:2].tolist() == [krc.axiscorr_upper_deg[0], krc.axiscorr_lower_deg[1]]
+    beyond = [0, 0, krc.axiscorrmon_max_deg[2] + 0.5, 0, 0, 0]
+    reply = m.judge(state, _sen(m, state, beyond))
+    after, rob = m.step(state, reply)
+    assert rob is None and after.stopped and "AXISCORRMON" in after.stop_reason
+    assert "A3" in after.stop_reason
+    assert np.array_equal(after.ak, state.ak)  # not applied
+    after, rob = m.step(state, m.judge(state, _sen(m, state, [0.0] * 6, stop=True)))
+    assert rob is None and after.stop_reason.startswith("Stop requested")
+
+
+@pytest.mark.parametrize(
+    ("make", "count"),
+    [
+        (lambda m, s: _sen(m, s, [0.0] * 6, sentype="Other"), "wrong_type"),
+        (lambda m, s: _sen(m, s, [0.0] * 6, dipoc=-4), "late"),
+        (lambda m, s: _sen(m, s, [0.0] * 6, dipoc=4), "wrong_ipoc"),
+        (lambda m, s: _sen(m, s, [0.0] * 6)[:-5], "malformed"),
+    ],
+)
+def test_the_krc_judges_a_wrong_reply_as_a_loss(robot, make, count):
+    _, m = _krc(robot)
+    state, _ = m.first()
+    state, _ = m.step(state, None)  # cycle 1
+    assert m.judge(state, make(m, state)) == count
+
+
+def test_the_krc_run_ends_after_its_last_cycle(robot):
+    _, m = _krc(robot, n_cycles=3)
+    state, _ = m.first()
+
+    def ok(s):
+        return m.judge(s, _sen(m, s, [0.0] * 6))
+
+    state, rob1 = m.step(state, ok(state))
+    state, rob2 = m.step(state, ok(state))
+    state, rob3 = m.step(state, ok(state))
+    assert rob1 is not None and rob2 is not None and rob3 is None and not state.stopped
+    assert state.k == 2

@@ -47,12 +47,12 @@ import numpy as np
 from ..core.robot import RobotModel, fk
 from ..core.spatial import matrix_to_compact
 from ..errors import InputError
-from .codec import RsiProtocolError, SenFrame, build_rob, parse_sen
+from .codec import RsiProtocolError, build_rob, parse_sen
 from .config import RsiConfig
 from .server import enable_realtime
 from .stats import percentiles_ms
 
-__all__ = ["Emulator", "Faults", "kuka_abc_deg", "rist_mm_deg"]
+__all__ = ["Accepted", "Emulator", "Faults", "KrcModel", "KrcState", "kuka_abc_deg", "rist_mm_deg"]
 
 # Linux: SO_TIMESTAMPNS = SCM_TIMESTAMPNS = 35 (asm-generic/socket.h); Python does not export it
 _SO_TIMESTAMPNS = 35 if sys.platform == "linux" else -1
@@ -258,25 +258,53 @@ _COUNTS = (
 )
 
 
-@dataclasses.dataclass
-class _Reply:
-    """What the receive phase of one cycle found."""
+@dataclasses.dataclass(frozen=True)
+class KrcState:
+    """The emulated controller between two events (angles in deg; arrays never mutated).
 
-    ak: np.ndarray  # the correction to apply if accepted (deg, clamped by AXISCORR)
-    accepted: tuple[float, ...] | None = None  # the accepted reply's requested AK (deg)
-    stop_reason: str | None = None  # the accepted reply stops RSI (AXISCORRMON, <Stop>)
-    prepared: bytes | None = None  # the next cycle's <Rob>, built as soon as its inputs are known
+    ``k``: the cycle whose ``<Rob>`` was built last; ``ak``: the applied correction AK;
+    ``q_sp`` / ``q_act``: ASPos / AIPos of cycle ``k``; ``consecutive``: replies lost in a
+    row; ``stopped`` / ``stop_reason``: RSI has ended; ``max_*``: the applied correction's
+    largest step (deg), velocity (deg/s) and acceleration (deg/s^2) so far.
+    """
+
+    k: int
+    ak: np.ndarray
+    ak_prev: np.ndarray
+    ak_prev2: np.ndarray
+    q_sp: np.ndarray
+    q_act: np.ndarray
+    consecutive: int = 0
+    max_consecutive: int = 0
+    stopped: bool = False
+    stop_reason: str | None = None
+    max_step: float = 0.0
+    max_vel: float = 0.0
+    max_acc: float = 0.0
 
 
-class _Run:
-    """The state of one emulator run, and its cycle in three phases: :meth:`_transmit` (fault
-    injection and sending), :meth:`_receive` (replies until the next cycle starts) and
-    :meth:`_end_cycle` (accept or count the loss, Timeout, the correction's statistics)."""
+@dataclasses.dataclass(frozen=True)
+class Accepted:
+    """A reply the controller accepts for its cycle: the requested AK (deg), the AK applied
+    (clamped by AXISCORR), and why it ends RSI (AXISCORRMON, ``<Stop>1</Stop>``) or None."""
 
-    def __init__(self, emu: Emulator, sock: socket.socket) -> None:
-        cfg = emu.cfg
+    requested: tuple[float, ...]
+    ak: np.ndarray
+    stop_reason: str | None = None
+
+
+class KrcModel:
+    """The KR C4's side of RSI as pure steps (no socket, no clock), the way
+    :meth:`~smvs_cli.rsi.server.RsiServer.process` is the server's: :meth:`first` (cycle 0's
+    state and ``<Rob>``), :meth:`judge` (what a reply that arrived in time for the state's
+    cycle is), :meth:`step` (the cycle's outcome, accepted reply or loss, -> the next state
+    and the ``<Rob>`` to send, None once RSI has stopped or the run is over).
+    ``step`` = :meth:`end_cycle` then :meth:`advance`. :class:`Emulator` runs it on a clock and
+    a socket."""
+
+    def __init__(self, cfg: RsiConfig, robot: RobotModel, q0_deg: np.ndarray, n_cycles: int):
         pro, em, krc = cfg.protocol, cfg.emulator, cfg.krc
-        self.emu, self.sock, self.cfg, self.pro = emu, sock, cfg, pro
+        self.pro, self.robot, self.n_cycles = pro, robot, n_cycles
         self.dt = pro.cycle_s
         self.ipoc_start = em.ipoc_start
         self.ipoc_step = round(self.dt * 1000)
@@ -284,32 +312,139 @@ class _Run:
         self.lower = np.asarray(krc.axiscorr_lower_deg)
         self.upper = np.asarray(krc.axiscorr_upper_deg)
         self.mon = np.asarray(krc.axiscorrmon_max_deg)
-        self.rng = np.random.default_rng(em.seed)
+        self.ext = list(em.external_axes)
+        self.q0 = np.asarray(q0_deg, dtype=float)
+
+    def ipoc(self, k: int) -> int:
+        return self.ipoc_start + k * self.ipoc_step
+
+    def first(self) -> tuple[KrcState, bytes]:
+        """At rest at q0 with AK = 0, and cycle 0's ``<Rob>``."""
+        zero = np.zeros(6)
+        q0 = self.q0.copy()
+        state = KrcState(k=-1, ak=zero, ak_prev=zero, ak_prev2=zero, q_sp=q0, q_act=q0)
+        return self.advance(state)
+
+    def advance(self, state: KrcState) -> tuple[KrcState, bytes]:
+        """The servo one cycle on under the applied AK (ASPos = q0 + AK; AIPos follows with the
+        first-order lag), and that cycle's ``<Rob>`` (Delay: the losses in a row)."""
+        k = state.k + 1
+        q_sp = self.q0 + state.ak
+        q_act = state.q_act + self.alpha * (q_sp - state.q_act)
+        rob = build_rob(
+            self.ipoc(k),
+            send=self.pro.send,
+            rist_mm_deg=rist_mm_deg(self.robot, np.deg2rad(q_act)),
+            rsol_mm_deg=rist_mm_deg(self.robot, np.deg2rad(q_sp)),
+            aipos_deg=q_act.tolist(),
+            aspos_deg=q_sp.tolist(),
+            eipos=self.ext,
+            espos=self.ext,
+            delay=state.consecutive,
+        )
+        return dataclasses.replace(state, k=k, q_sp=q_sp, q_act=q_act), rob
+
+    def judge(self, state: KrcState, datagram: bytes) -> Accepted | str:
+        """A datagram that arrived in time for cycle ``state.k``: the reply accepted, or the
+        count it falls under (malformed, wrong_type, late: an older IPOC, wrong_ipoc)."""
+        try:
+            sen = parse_sen(datagram, self.pro.max_datagram_bytes)
+        except RsiProtocolError:
+            return "malformed"
+        if sen.type != self.pro.sentype:
+            return "wrong_type"
+        ipoc = self.ipoc(state.k)
+        if sen.ipoc < ipoc:
+            return "late"
+        if sen.ipoc != ipoc:
+            return "wrong_ipoc"
+        requested = np.asarray(sen.ak_deg)
+        over = np.abs(requested) > self.mon
+        stop = None
+        if np.any(over):
+            axis = int(np.argmax(over)) + 1
+            stop = f"AXISCORRMON: correction of A{axis} beyond its maximum"
+        elif sen.stop:
+            stop = "Stop requested by the sensor (<Stop>1</Stop>)"
+        return Accepted(sen.ak_deg, np.clip(requested, self.lower, self.upper), stop)  # AXISCORR
+
+    @staticmethod
+    def echo(state: KrcState) -> Accepted:
+        """Benchmark baseline: a bare echo accepted with the correction unchanged."""
+        return Accepted(tuple(state.ak.tolist()), state.ak)
+
+    def end_cycle(self, state: KrcState, reply: Accepted | None) -> KrcState:
+        """Cycle ``state.k`` ends with ``reply`` accepted, or lost (None: HOLDON, Timeout);
+        the applied correction's statistics."""
+        pro = self.pro
+        if reply is not None:
+            ak_new, consecutive, worst = reply.ak, 0, state.max_consecutive
+            stop_reason = reply.stop_reason
+        else:
+            consecutive = state.consecutive + 1
+            worst = max(state.max_consecutive, consecutive)
+            ak_new = state.ak.copy() if pro.holdon == 1 else np.zeros(6)
+            stop_reason = None
+            if consecutive >= pro.timeout_cycles:
+                stop_reason = (
+                    f"timeout: {consecutive} consecutive replies lost "
+                    f"(Timeout = {pro.timeout_cycles})"
+                )
+        new = dataclasses.replace(state, consecutive=consecutive, max_consecutive=worst)
+        if stop_reason is not None:
+            return dataclasses.replace(new, stopped=True, stop_reason=stop_reason)
+        return self._moved(new, ak_new)
+
+    def _moved(self, state: KrcState, ak: np.ndarray) -> KrcState:
+        dt = self.dt
+        step = float(np.abs(ak - state.ak).max())
+        acc = float(np.abs(ak - 2 * state.ak + state.ak_prev).max()) / dt**2
+        return dataclasses.replace(
+            state,
+            ak=ak,
+            ak_prev=state.ak,
+            ak_prev2=state.ak_prev,
+            max_step=max(state.max_step, step),
+            max_vel=max(state.max_vel, step / dt),
+            max_acc=max(state.max_acc, acc),
+        )
+
+    def running(self, state: KrcState) -> bool:
+        """Another cycle follows ``state``'s: RSI runs and the run is not over."""
+        return not state.stopped and state.k + 1 < self.n_cycles
+
+    def step(self, state: KrcState, reply: Accepted | None) -> tuple[KrcState, bytes | None]:
+        """The pure KR C4 step: cycle ``state.k``'s outcome -> the next state and the ``<Rob>``
+        to send next (None: RSI stopped or the run is over)."""
+        state = self.end_cycle(state, reply)
+        if not self.running(state):
+            return state, None
+        return self.advance(state)
+
+
+class _Run:
+    """One emulator run: :class:`KrcModel` on a clock and a socket. Each cycle
+    :meth:`_transmit` (fault injection and sending) then :meth:`_receive` (replies until the
+    next cycle starts, judged by the model; the next ``<Rob>`` is built as soon as a reply is
+    accepted, so that it leaves right at its deadline)."""
+
+    def __init__(self, emu: Emulator, sock: socket.socket) -> None:
+        cfg = emu.cfg
+        self.emu, self.sock, self.cfg, self.pro = emu, sock, cfg, cfg.protocol
+        self.model = KrcModel(cfg, emu.robot, emu.q0_deg, emu.n_cycles)
+        self.dt = cfg.protocol.cycle_s
+        self.rng = np.random.default_rng(cfg.emulator.seed)
         self.faults = emu.faults
         self.dest = emu.server
-        self.ext = list(em.external_axes)
-        self.q0 = emu.q0_deg
-        self.ak = np.zeros(6)  # applied correction (deg)
-        self.ak_prev = self.ak.copy()
-        self.ak_prev2 = self.ak.copy()
-        self.q_sp = self.q0.copy()
-        self.q_act = self.q0.copy()
         self.counts = dict.fromkeys(_COUNTS, 0)
-        self.consecutive = 0
-        self.max_consecutive = 0
-        self.stopped = False
-        self.stop_reason: str | None = None
         self.rtts: list[float] = []
         self.send_delays: list[float] = []  # own clock quality: send time - deadline
-        self.max_step = 0.0
-        self.max_vel = 0.0
-        self.max_acc = 0.0
         self.pending: list[tuple[float, int, bytes]] = []  # (send time, seq, data)
         self.seq = 0
         self.held: bytes | None = None
         self.perf = time.perf_counter
         self.kernel_stamps = False
-        self.realtime = False
+        self.realtime: str | bool = False
         self.t0 = 0.0
 
     # ------------------------------------------------------------------ the run
@@ -327,45 +462,27 @@ class _Run:
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(cfg.server.switch_interval_s)
         self.t0 = self.perf() + 0.002
-        k = 0
-        # The next cycle's datagram is built as soon as its inputs are known (when this
-        # cycle's reply is accepted), so that it leaves right at its deadline.
-        prepared: bytes | None = None
+        model = self.model
+        state, first = model.first()
+        data: bytes | None = first
         try:
-            while k < emu.n_cycles and not emu._exit.is_set():
-                data = prepared if prepared is not None else self._prepare(k, self.ak)
-                t_sent, data = self._transmit(k, data)
-                reply = self._receive(k, data, t_sent)
-                prepared = reply.prepared
-                self._end_cycle(reply)
-                k += 1
-                if self.stopped:
+            while not emu._exit.is_set():
+                if data is None:  # the last cycle's reply was lost: its successor's <Rob>
+                    state, data = model.advance(state)
+                t_sent, sent = self._transmit(state.k, data)
+                state, data = self._receive(state, sent, t_sent)
+                if emu.record:
+                    emu.trace_ak_deg.append(state.ak.tolist())
+                    emu.trace_q_deg.append(state.q_act.tolist())
+                if data is None and not model.running(state):
                     break
         finally:
             if sys.getswitchinterval() == cfg.server.switch_interval_s:
                 sys.setswitchinterval(old_switch)
             emu.rtt_s = np.asarray(self.rtts)
             emu.send_delay_s = np.asarray(self.send_delays)
+            self.state = state
         return self._summary()
-
-    def _prepare(self, k: int, ak_applied: np.ndarray, delay: int | None = None) -> bytes:
-        """Servo step to cycle ``k`` under the correction ``ak_applied``, and its <Rob>.
-
-        ``delay``: the Delay value (default: the consecutive losses so far)."""
-        self.q_sp = self.q0 + ak_applied
-        self.q_act = self.q_act + self.alpha * (self.q_sp - self.q_act)
-        robot = self.emu.robot
-        return build_rob(
-            self.ipoc_start + k * self.ipoc_step,
-            send=self.pro.send,
-            rist_mm_deg=rist_mm_deg(robot, np.deg2rad(self.q_act)),
-            rsol_mm_deg=rist_mm_deg(robot, np.deg2rad(self.q_sp)),
-            aipos_deg=self.q_act.tolist(),
-            aspos_deg=self.q_sp.tolist(),
-            eipos=self.ext,
-            espos=self.ext,
-            delay=self.consecutive if delay is None else delay,
-        )
 
     def _send(self, data: bytes) -> None:
         self.counts["send_errors"] += self.emu._send(self.sock, data, self.dest)
@@ -411,12 +528,16 @@ class _Run:
         self.held = hold_next
         return t_sent, data
 
-    def _receive(self, k: int, data: bytes, t_sent: float) -> _Reply:
-        """Replies to cycle ``k`` until the next cycle starts (delayed datagrams go out
-        meanwhile); at the deadline, what is queued is judged by its kernel arrival time."""
+    def _receive(
+        self, state: KrcState, sent: bytes, t_sent: float
+    ) -> tuple[KrcState, bytes | None]:
+        """Replies to cycle ``state.k`` until the next cycle starts (delayed datagrams go out
+        meanwhile); at the deadline, what is queued is judged by its kernel arrival time.
+        Returns the state after the cycle and the next ``<Rob>`` if it was built already (a
+        reply accepted), else None."""
         perf, pending = self.perf, self.pending
-        t_next = self.t0 + (k + 1) * self.dt
-        reply = _Reply(ak=self.ak)
+        t_next = self.t0 + (state.k + 1) * self.dt
+        cycle = _Cycle(state)
         while True:
             now = perf()
             while pending and pending[0][0] <= now:
@@ -438,107 +559,53 @@ class _Run:
                 if t_rx > t_next:
                     self.counts["late"] += 1  # arrived after this cycle ended
                     continue
-                self._judge(k, datagram, data, t_rx - t_sent, reply)
+                self._judge(cycle, datagram, sent, t_rx - t_sent)
             if final:
-                return reply
+                return self._end(cycle)
 
-    def _judge(self, k: int, datagram: bytes, sent: bytes, rtt: float, reply: _Reply) -> None:
-        """One datagram that arrived in time for cycle ``k``: accept it into ``reply`` or count
+    def _judge(self, cycle: _Cycle, datagram: bytes, sent: bytes, rtt: float) -> None:
+        """One datagram that arrived in time: accept it (the model steps on at once) or count
         why not."""
         if self.emu.echo_ok and datagram == sent:
-            if reply.accepted is None:  # a bare echo: the correction unchanged
-                reply.accepted = tuple(self.ak.tolist())
-                self.rtts.append(rtt)
-                self._prepare_next(k, reply)
+            if cycle.accepted is None:  # a bare echo: the correction unchanged
+                self._accept(cycle, KrcModel.echo(cycle.state), rtt)
             return
-        try:
-            sen = parse_sen(datagram, self.pro.max_datagram_bytes)
-        except RsiProtocolError:
-            self.counts["malformed"] += 1
-            return
-        rejected = self._rejection(k, sen, reply)
-        if rejected is not None:
-            self.counts[rejected] += 1
-            return
-        reply.accepted = sen.ak_deg
+        verdict = self.model.judge(cycle.state, datagram)
+        if isinstance(verdict, str):
+            self.counts[verdict] += 1
+        elif cycle.accepted is not None:
+            self.counts["duplicate_replies"] += 1
+        else:
+            self._accept(cycle, verdict, rtt)
+
+    def _accept(self, cycle: _Cycle, reply: Accepted, rtt: float) -> None:
+        cycle.accepted = reply
         self.rtts.append(rtt)
-        requested = np.asarray(reply.accepted)
-        reply.ak = np.clip(requested, self.lower, self.upper)  # AXISCORR
-        over = np.abs(requested) > self.mon
-        if np.any(over):
-            axis = int(np.argmax(over)) + 1
-            reply.stop_reason = f"AXISCORRMON: correction of A{axis} beyond its maximum"
-        elif sen.stop:
-            reply.stop_reason = "Stop requested by the sensor (<Stop>1</Stop>)"
-        else:
-            self._prepare_next(k, reply)
+        cycle.after = self.model.step(cycle.state, reply)
 
-    def _rejection(self, k: int, sen: SenFrame, reply: _Reply) -> str | None:
-        """The count a well-formed reply to cycle ``k`` falls under if not accepted, else None."""
-        if sen.type != self.pro.sentype:
-            return "wrong_type"
-        ipoc = self.ipoc_start + k * self.ipoc_step
-        if sen.ipoc < ipoc:
-            return "late"
-        if sen.ipoc != ipoc:
-            return "wrong_ipoc"
-        if reply.accepted is not None:
-            return "duplicate_replies"
-        return None
-
-    def _prepare_next(self, k: int, reply: _Reply) -> None:
-        if k + 1 < self.emu.n_cycles:
-            reply.prepared = self._prepare(k + 1, reply.ak, 0)
-
-    def _end_cycle(self, reply: _Reply) -> None:
-        """Accept the reply or count the loss (HOLDON, Timeout); the correction's statistics."""
-        pro, counts = self.pro, self.counts
-        if reply.accepted is not None:
-            counts["replies"] += 1
-            self.consecutive = 0
-            ak_new = reply.ak
-            if reply.stop_reason is not None:
-                self.stopped = True
-                self.stop_reason = reply.stop_reason
-        else:
-            counts["lost"] += 1
-            self.consecutive += 1
-            self.max_consecutive = max(self.max_consecutive, self.consecutive)
-            ak_new = self.ak.copy() if pro.holdon == 1 else np.zeros(6)
-            if self.consecutive >= pro.timeout_cycles:
-                self.stopped = True
-                self.stop_reason = (
-                    f"timeout: {self.consecutive} consecutive replies lost "
-                    f"(Timeout = {pro.timeout_cycles})"
-                )
-        if not self.stopped:
-            dt = self.dt
-            self.ak_prev2, self.ak_prev, self.ak = self.ak_prev, self.ak, ak_new
-            step = float(np.abs(self.ak - self.ak_prev).max())
-            self.max_step = max(self.max_step, step)
-            self.max_vel = max(self.max_vel, step / dt)
-            acc = float(np.abs(self.ak - 2 * self.ak_prev + self.ak_prev2).max()) / dt**2
-            self.max_acc = max(self.max_acc, acc)
-        if self.emu.record:
-            self.emu.trace_ak_deg.append(self.ak.tolist())
-            self.emu.trace_q_deg.append(self.q_act.tolist())
+    def _end(self, cycle: _Cycle) -> tuple[KrcState, bytes | None]:
+        if cycle.after is not None:
+            self.counts["replies"] += 1
+            return cycle.after
+        self.counts["lost"] += 1
+        return self.model.end_cycle(cycle.state, None), None
 
     def _summary(self) -> dict[str, Any]:
-        pro = self.pro
+        pro, st = self.pro, self.state
         return {
             **self.counts,
-            "max_consecutive_lost": self.max_consecutive,
-            "stopped": self.stopped,
-            "stop_reason": self.stop_reason,
+            "max_consecutive_lost": st.max_consecutive,
+            "stopped": st.stopped,
+            "stop_reason": st.stop_reason,
             "rtt_ms": percentiles_ms(np.asarray(self.rtts)),
             "send_delay_ms": percentiles_ms(np.asarray(self.send_delays)),
-            "q_final_deg": self.q_act.tolist(),
-            "q_setpoint_final_deg": self.q_sp.tolist(),
-            "ak_final_deg": self.ak.tolist(),
-            "q0_deg": self.q0.tolist(),
-            "max_step_deg": self.max_step,
-            "max_vel_deg_s": self.max_vel,
-            "max_acc_deg_s2": self.max_acc,
+            "q_final_deg": st.q_act.tolist(),
+            "q_setpoint_final_deg": st.q_sp.tolist(),
+            "ak_final_deg": st.ak.tolist(),
+            "q0_deg": self.model.q0.tolist(),
+            "max_step_deg": st.max_step,
+            "max_vel_deg_s": st.max_vel,
+            "max_acc_deg_s2": st.max_acc,
             "holdon": pro.holdon,
             "timeout_cycles": pro.timeout_cycles,
             "sentype": pro.sentype,
@@ -546,3 +613,13 @@ class _Run:
             "kernel_rx_stamps": self.kernel_stamps,
             "faults": dataclasses.asdict(self.faults),
         }
+
+
+@dataclasses.dataclass
+class _Cycle:
+    """The receive phase of one cycle: the state it started from, the reply accepted and
+    the model's step on it (the next state and ``<Rob>``)."""
+
+    state: KrcState
+    accepted: Accepted | None = None
+    after: tuple[KrcState, bytes | None] | None = None
