@@ -169,6 +169,11 @@ def test_nan_set_in_code_is_refused_like_one_from_yaml():
         replace_task(base, errors=ErrorsConfig(qe=math.nan))
 
 
+def test_a_list_set_in_code_is_checked_like_a_tuple():
+    with pytest.raises(ConfigError, match=r"option q0_rad: expected 6 values, got 2"):
+        replace_task(load_task("tracking"), q0_rad=[0.0, 0.0])
+
+
 def test_unknown_key_names_the_nearest_valid_one(tmp_path):
     p = tmp_path / "r.yaml"
     p.write_text("server:\n  max_step_degs: 0.1\n")

@@ -186,7 +186,7 @@ class Spec:
             return f"expected {lo}..{hi if hi is not None else ''} values, got {n}"
         return None
 
-    def _sequence(self, value: tuple[Any, ...], key: Key) -> None:
+    def _sequence(self, value: tuple[Any, ...] | list[Any], key: Key) -> None:
         problem = self._length_problem(len(value))
         if problem is None and self.unique:
             twice = sorted({str(v) for v in value if value.count(v) > 1})
@@ -213,7 +213,7 @@ class Spec:
 
     def apply(self, value: Any, key: Key) -> None:
         """Raise :class:`ConfigError` naming ``key`` if ``value`` is not valid."""
-        if isinstance(value, tuple):
+        if isinstance(value, tuple | list):  # a list: set in code, not read from YAML
             self._sequence(value, key)
         elif isinstance(value, Mapping):
             self._mapping(value, key)
