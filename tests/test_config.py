@@ -137,11 +137,11 @@ def test_the_defaults_are_valid(instance):
 @pytest.mark.parametrize(
     ("key", "ok", "bad"),
     [
-        ("ce", 0.9, 1.0),  # relative: the factor 1 - x must stay > 0
-        ("ce", -0.9, -1.0),
-        ("te", 0.4, 1.0),
+        ("ce", 9.99, 10.0),  # relative: -1 < x < 10
+        ("ce", -0.99, -1.0),
+        ("te", 0.4, 10.0),
         ("dhe", 0.2, -1.0),
-        ("je", 0.3, 1.0),
+        ("je", 0.3, 10.5),
         ("mde", 0.05, 1.01),  # m
         ("mde", -1.0, -1.01),
         ("mre", 0.35, 3.15),  # rad, beyond pi
@@ -204,7 +204,7 @@ def _realtime(tmp_path, **changes):
         ({"circle.omega_rad_s": -0.1}, r"circle\.omega_rad_s: expected 0 <"),
         ({"circle.direction": 0.5}, r"circle\.direction: must be one of 1\.0, -1\.0, got 0\.5"),
         ({"circle.radiu_m": 0.1}, r"circle: unknown key 'radiu_m' \(did you mean 'radius_m'"),
-        ({"je": 1.0}, r"je: expected -1 < value < 1, got 1\.0"),
+        ({"je": 10.0}, r"je: expected -1 < value < 10, got 10\.0"),
         ({"iir_pole": 1.0}, r"iir_pole: expected 0 <= value < 1, got 1\.0"),
         ({"controller": "smc-jerk"}, r"controller: must be one of smc-acc, cont-vel"),
         ({"vision_priority": 100}, r"vision_priority: expected 0 <= value <= 99, got 100"),

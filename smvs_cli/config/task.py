@@ -52,10 +52,11 @@ CIRCLE_OMEGA = Spec(gt=0.0, le=100.0, unit="rad/s", doc="top angular speed")
 CIRCLE_ALPHA = Spec(gt=0.0, le=1e4, unit="rad/s^2", doc="angular acceleration to the top")
 # Modeling errors (conventions §6). The relative ones, ce (59)/(60), te (61), dhe (63) and je
 # (65), scale a quantity by 1 + x p_i with every pattern entry p_i = +-1 (SIGMA, the DH and J
-# patterns): at |x| = 1 the executed joint velocity, a link length or a Jacobian entry
-# vanishes on some axis and beyond it changes sign, a different robot rather than a model
-# error. The paper uses 0.1..0.4.
-RELATIVE_ERROR = Spec(gt=-1.0, lt=1.0, doc="relative error, 1 = 100 %")
+# patterns). -1 < x < 10 is the range the CLI has always accepted (--error): at x = -1 the
+# factor vanishes on the axes with p_i = +1, and 10 (1000 %) is far beyond any model error;
+# between 1 and 10 the quantity changes sign on the axes with p_i = -1 (a stress case, not
+# a calibration error). The paper uses 0.1..0.4.
+RELATIVE_ERROR = Spec(gt=-1.0, lt=10.0, doc="relative error, 1 = 100 %")
 
 
 Pose = Annotated[tuple[float, ...], POSE]
