@@ -1,0 +1,92 @@
+"""The project's vocabulary: one :class:`~enum.StrEnum` per concept, used by every layer.
+
+Config files, the command line, the simulator's kernel codes, the real-time runner and the
+bags all name laws, Jacobian maps, tasks, ``ce`` levels, run backends and stop kinds by these
+values. A member *is* its string (``LawName.smc_acc == "smc-acc"``), so YAML, JSON and bag
+metadata keep the plain names while the code gets one definition and a type.
+
+``code`` of a member is its position in the class, the integer the compiled kernel uses; it is
+derived here, never written by hand elsewhere.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+__all__ = [
+    "CeLevel",
+    "JacobianMap",
+    "LawName",
+    "RunBackend",
+    "StopKind",
+    "Task",
+    "code",
+    "names",
+]
+
+
+class LawName(StrEnum):
+    """The control laws of conventions §4 (see :data:`smvs_cli.core.control.LAWS`)."""
+
+    smc_vel = "smc-vel"
+    smc_acc = "smc-acc"
+    smc_jerk = "smc-jerk"
+    cont_vel = "cont-vel"
+    cont_acc = "cont-acc"
+
+
+class JacobianMap(StrEnum):
+    """The maps M of the feature Jacobian J_s (:func:`smvs_cli.core.control.jacobian_map`)."""
+
+    pinv = "pinv"
+    transpose = "transpose"
+    dls = "dls"
+    adjsat = "adjsat"
+    svd = "svd"
+
+
+class Task(StrEnum):
+    """The paper's experiments: positioning (Sec 9, Sec 11.2) and tracking (Sec 10, 11.3)."""
+
+    positioning = "positioning"
+    tracking = "tracking"
+
+
+class CeLevel(StrEnum):
+    """Where the control-action error ``ce`` acts (conventions §6): on the robot's own
+    velocity or acceleration input, or on the law's commanded signal."""
+
+    robot = "robot"
+    command = "command"
+
+
+class RunBackend(StrEnum):
+    """What ``smvs run`` talks to: the project's KR C4 emulator or the robot's controller."""
+
+    sim = "sim"
+    rsi = "rsi"
+
+
+class StopKind(StrEnum):
+    """Why a real-time run ended (the run summary's ``stop_kind``)."""
+
+    completed = "completed"
+    target_lost = "target_lost"
+    joint_limit = "joint_limit"
+    stale_command = "stale_command"
+    no_controller = "no_controller"
+    controller_silent = "controller_silent"
+    controller_stopped = "controller_stopped"
+    sigint = "sigint"
+    sigterm = "sigterm"
+    internal_error = "internal_error"
+
+
+def names(kind: type[StrEnum]) -> tuple[str, ...]:
+    """The values of ``kind`` in order, as plain strings (for messages and choices)."""
+    return tuple(m.value for m in kind)
+
+
+def code(member: StrEnum) -> int:
+    """The integer code of ``member``: its position in its class (the kernel's codes)."""
+    return list(type(member)).index(member)
