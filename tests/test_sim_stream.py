@@ -17,7 +17,7 @@ import pytest
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
-from smvs_cli.bag.reader import read_bag, recover_bag
+from smvs_cli.bag.reader import bag_info, read_bag, recover_bag
 from smvs_cli.bag.sim_log import SimBagLog, simulate_to_bag, write_sim_bag
 from smvs_cli.bag.writer import BagWriter
 from smvs_cli.cli.main import app
@@ -194,10 +194,8 @@ def test_sigkill_mid_run_recovers_every_reported_sample(tmp_path: Path) -> None:
     assert int(lines[-1]) == 3000
     part = tmp_path / "killed.mcap.part"
     assert part.exists() and not bag.exists()
-    # (bag recover takes .mcap files: the .part is renamed for it)
-    killed = tmp_path / "renamed.mcap"
-    part.rename(killed)
-    rep = recover_bag(killed)
+    rep = recover_bag(part)
+    assert rep["output"] == str(tmp_path / "killed.recovered.mcap")
     assert rep["topics"]["/smvs/run"] == 1  # the start record: configuration, no summary
     assert {n for t, n in rep["topics"].items() if t != "/smvs/run"} == {3000}
     b = read_bag(rep["output"])
@@ -231,16 +229,17 @@ def test_sigkill_of_smvs_simulate_log_leaves_a_recoverable_part(tmp_path: Path) 
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == -signal.SIGKILL and not bag.exists()
-    killed = tmp_path / "killed.mcap"
-    part.rename(killed)
-    rep = recover_bag(killed)
-    counts = {n for t, n in rep["topics"].items() if t != "/smvs/run"}
-    b = read_bag(rep["output"])
+    res = runner.invoke(app, ["bag", "recover", str(part)])  # as the .part's notice says
+    assert res.exit_code == 0, res.output
+    assert part.exists()  # recover never changes its input
+    out = tmp_path / "cli.recovered.mcap"
+    counts = {t["count"] for t in bag_info(out)["topics"] if t["topic"] != "/smvs/run"}
+    b = read_bag(out)
     n = b.t_s.size
     interval = b.config["record_interval_s"]  # 4 ms: 60 s are decimated to 20000 samples
     assert n * interval >= 1.0 and max(counts) - n <= 1  # a flushed second, whole samples
     np.testing.assert_allclose(np.diff(b.t_s), interval, atol=1e-12)  # s: no gap
-    res = runner.invoke(app, ["analyze", rep["output"], "--out", str(tmp_path / "fig")])
+    res = runner.invoke(app, ["analyze", str(out), "--out", str(tmp_path / "fig")])
     assert res.exit_code == 0, res.output
 
 

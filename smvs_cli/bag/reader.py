@@ -133,13 +133,28 @@ def _open_error(path: Path, exc: BaseException) -> InputError:
     return InputError(f"{path}: cannot read the bag: {cut(reason)}{hint}")
 
 
-def _check_file(path: Path) -> None:
+PART_SUFFIX = ".mcap.part"  # what a killed writer leaves (smvs_cli/outputs.py)
+
+
+def _check_file(path: Path, part_ok: bool = False) -> None:
+    """``path`` is an existing ``.mcap`` file (or, with ``part_ok``, a killed writer's
+    ``.mcap.part``)."""
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
     if path.is_dir():
         raise InputError(f"{path}: is a directory, expected an .mcap file")
-    if path.suffix != ".mcap":
-        raise InputError(f"{path}: expected an .mcap file")
+    if path.suffix == ".mcap" or (part_ok and path.name.endswith(PART_SUFFIX)):
+        return
+    what = "an .mcap file (or a killed run's .mcap.part)" if part_ok else "an .mcap file"
+    raise InputError(f"{path}: expected {what}")
+
+
+def recovered_name(src: Path) -> Path:
+    """The default output of :func:`recover_bag`: ``run.mcap`` and ``run.mcap.part`` both
+    give ``run.recovered.mcap`` beside the input."""
+    name = src.name
+    stem = name[: -len(PART_SUFFIX)] if name.endswith(PART_SUFFIX) else src.stem
+    return src.with_name(f"{stem}.recovered.mcap")
 
 
 class _Reader:
@@ -544,18 +559,19 @@ def recover_bag(
     """Rewrite the readable part of ``path`` (e.g. from a killed run: no summary, maybe a
     truncated last chunk) as a complete, indexed MCAP file ``out``.
 
-    ``out`` defaults to ``<stem>.recovered.mcap`` next to the input; the input is never
+    ``path`` may be a killed writer's ``NAME.mcap.part``. ``out`` defaults to
+    ``NAME.recovered.mcap`` next to the input (:func:`recovered_name`); the input is never
     modified, nor is an existing ``out`` replaced unless ``force``. The new file is written
     beside ``out`` and renamed into place when complete; a failure leaves nothing behind.
     """
     from ..outputs import atomic_path, check_output
 
     src = Path(path)
-    _check_file(src)
+    _check_file(src, part_ok=True)
     with open(src, "rb") as f:
         if f.read(8) != MCAP_MAGIC:
             raise InputError(f"{src}: not an MCAP bag (no MCAP magic at the start)")
-    dst = Path(out) if out is not None else src.with_name(f"{src.stem}.recovered.mcap")
+    dst = Path(out) if out is not None else recovered_name(src)
     if dst.resolve() == src.resolve():
         raise InputError(f"{dst}: the output must differ from the input")
     check_output(dst, "--out", force, ".mcap")
