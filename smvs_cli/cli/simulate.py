@@ -6,16 +6,12 @@ import dataclasses
 import math
 import re
 from collections.abc import Mapping
-from enum import Enum
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from ..config import (
-    CE_LEVELS,
-    CONTROLLERS,
-    JACOBIANS,
     ErrorsConfig,
     TaskConfig,
     check_errors,
@@ -24,20 +20,14 @@ from ..config import (
     show,
 )
 from ..core.uncertainty import ERROR_KEYS
+from ..core.vocab import CeLevel, JacobianMap, LawName, Task
 from ..errors import InputError
 from .checks import number
 from .common import err_console, user_errors, with_progress, write_json
 
-Controller = Enum("Controller", {c.replace("-", "_"): c for c in CONTROLLERS}, type=str)  # type: ignore[misc]
-Jacobian = Enum("Jacobian", {j: j for j in JACOBIANS}, type=str)  # type: ignore[misc]
-
-
-CeLevel = Enum("CeLevel", {c: c for c in CE_LEVELS}, type=str)  # type: ignore[misc]
-
-
-class Task(str, Enum):
-    positioning = "positioning"
-    tracking = "tracking"
+# the command line's choices are the vocabulary's enums (smvs_cli/core/vocab.py)
+Controller = LawName
+Jacobian = JacobianMap
 
 
 # a plain decimal number: Python's float() also takes "1_0", "nan", "inf", "infinity"

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Annotated, Any
 
+from ..core.vocab import CeLevel, JacobianMap, LawName, Task, names
 from .files import load_yaml, resolve_config_path
 from .schema import Key, Spec, from_mapping, nonempty, validate
 
@@ -30,11 +31,12 @@ __all__ = [
     "validate_task",
 ]
 
-CONTROLLERS = ("smc-acc", "smc-jerk", "smc-vel", "cont-vel", "cont-acc")
-JACOBIANS = ("pinv", "transpose", "dls", "adjsat", "svd")
-TASKS = ("positioning", "tracking")
+# the choices, from the one vocabulary (smvs_cli/core/vocab.py)
+CONTROLLERS = names(LawName)
+JACOBIANS = names(JacobianMap)
+TASKS = names(Task)
 TRAJECTORIES = ("static", "ellipse", "circle")
-CE_LEVELS = ("robot", "command")
+CE_LEVELS = names(CeLevel)
 INITIAL_STATES = ("rest", "sliding")
 
 # ----------------------------------------------------------------------------- shared specs

@@ -28,9 +28,9 @@ __all__ = [
 class LawName(StrEnum):
     """The control laws of conventions §4 (see :data:`smvs_cli.core.control.LAWS`)."""
 
-    smc_vel = "smc-vel"
     smc_acc = "smc-acc"
     smc_jerk = "smc-jerk"
+    smc_vel = "smc-vel"
     cont_vel = "cont-vel"
     cont_acc = "cont-acc"
 

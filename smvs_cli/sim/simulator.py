@@ -33,6 +33,7 @@ from ..core.metrics import ErrorExtrema, error_summary, errors_label, path_devia
 from ..core.robot import fk_chain, flange_jacobian
 from ..core.spatial import Array, inv_se3, thetau_from_rotation, twist_transform
 from ..core.uncertainty import commanded_for
+from ..core.vocab import JacobianMap, code
 from ..errors import InputError
 from .scenario import Scenario, build_scenario, camera_poses, desired_camera_pose
 
@@ -243,7 +244,7 @@ class _Batch:
         return _stack([desired_camera_pose(sc, t)[1] for sc in self.scs])
 
 
-MAP_CODES = {"pinv": 0, "transpose": 1, "dls": 2, "adjsat": 3, "svd": 4}
+MAP_CODES = {m.value: code(m) for m in JacobianMap}  # the kernel's integer codes
 REC_KEYS = ("q", "qd", "qdd", "e", "ed", "edd", "phi", "u")
 REC_FIELDS = ("q_rad", "qd_rad_s", "qdd_rad_s2", "e", "ed", "edd", "phi", "command")
 
