@@ -306,8 +306,11 @@ def choose_markers(
         S = d.cov
         C = cov[ordered]
         s_dev = float(np.max(np.sqrt(((C - S) ** 2).sum(axis=(1, 2)) / (S**2).sum(axis=(1, 2)))))
-        s = max(err / p.max_reproj_px, a_dev / p.area_tolerance, s_dev / p.shape_tolerance)
-        return (s if np.isfinite(s) else np.inf), a_dev, s_dev
+        # a disc not imaged as an ellipse (nan) or a non-finite error explains nothing
+        a_dev, s_dev = (x if np.isfinite(x) else np.inf for x in (a_dev, s_dev))
+        e = err if np.isfinite(err) else np.inf
+        s = max(e / p.max_reproj_px, a_dev / p.area_tolerance, s_dev / p.shape_tolerance)
+        return s, a_dev, s_dev
 
     for oq in opt_quads:
         img = np.ascontiguousarray(ideal[oq])

@@ -125,15 +125,18 @@ def test_true_quadruple_among_random_distractors(cam, tgt) -> None:
 
 
 def test_a_missing_marker_is_never_replaced_by_a_distractor(cam, tgt) -> None:
-    """Three true dots and distractors, one of them near the hidden dot's place (5..30 px off,
-    its size): every choice holds a distractor, so each must be refused."""
+    """Three true dots and distractors, one of them of the hidden dot's size 1..3 diameters from
+    its place (closer, it would cover the hidden dot's place: an occluder of the dot's size and
+    shape, which no geometry tells from the dot): every choice holds a distractor, so each
+    must be refused."""
     rng = np.random.default_rng(1)
-    for case in range(200):
+    for case in range(300):
         T = random_pose(rng)
         true = [_noisy(rng, b) for b in disc_blobs(cam, tgt, T)]
         hidden = int(rng.integers(4))
         h = true[hidden]
-        d, phi = rng.uniform(5.0, 30.0), rng.uniform(0, 2 * np.pi)  # px, rad
+        diameter = 2 * np.sqrt(h.area_px / np.pi)  # px
+        d, phi = rng.uniform(1.0, 3.0) * diameter, rng.uniform(0, 2 * np.pi)  # px, rad
         near = Blob(h.u + d * np.cos(phi), h.v + d * np.sin(phi), h.area_px, h.cov_px2)
         kept = [b for i, b in enumerate(true) if i != hidden]
         areas = [b.area_px for b in true]
