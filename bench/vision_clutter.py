@@ -30,6 +30,7 @@ Then the cost of the selection: PnP solves (counted) and time, on the clutter fr
 number of candidates), on a first detection with 4, 8 and 12 candidates (full search and
 selection timed in turn), and on synthetic worst cases of 8 and 12 equal-size candidates (the
 true square plus distractors near it); medians of repeated calls, on this shared machine.
+Last, a hidden marker replaced by a blob of its size d px from its place (``displaced_marker``).
 """
 
 from __future__ import annotations
@@ -385,6 +386,37 @@ def worst_case_cost(cam, tgt, seed: int, repeats: int = 5) -> dict[str, Any]:
     return out
 
 
+def displaced_marker(cam, tgt, seed: int, n: int = 1000) -> dict[str, dict[str, int]]:
+    """A marker hidden and a blob of its size and shape at distance d (px, random direction)
+    from its place, the other three true: over n poses per d, how often the selection accepts
+    the blob (every acceptance is a wrong choice) and how often that pose is off by more than
+    1 mm or 2 mrad. Candidates: the exact dot images (``PoseEstimator.discs``), no noise."""
+    rng = np.random.default_rng([seed, 97])
+    est = PoseEstimator(cam, tgt)
+    out: dict[str, dict[str, int]] = {}
+    for d in (2.0, 5.0, 8.0, 10.0, 15.0, 20.0):
+        acc = wrong = 0
+        for _ in range(n):
+            T = sample_pose(rng)
+            di = est.discs(T)
+            cands = [
+                Dot(u, v, a, 0.0, 0.0, 210.0, 40.0, (c[0, 0], c[1, 1], c[0, 1]))
+                for (u, v), a, c in zip(di.centers, di.areas, di.cov, strict=True)
+            ]
+            k, phi = int(rng.integers(4)), rng.uniform(0, 2 * np.pi)
+            h = cands[k]
+            cands[k] = Dot(
+                h.u + d * np.cos(phi), h.v + d * np.sin(phi), h.area_px, 0, 0, 0, 0, h.cov_px2
+            )
+            ch = choose_markers(cands, cam, tgt, estimator=est)
+            if ch.selection is not None:
+                acc += 1
+                dt, dr = _errors(ch.selection.cMo, T)
+                wrong += dt > WRONG_M or dr > WRONG_RAD
+        out[f"{d:g}"] = {"poses": n, "accepted": acc, "wrong_pose": wrong}
+    return out
+
+
 def first_detection_ms(cam, tgt, seed: int, repeats: int = 15) -> dict[str, dict[str, float]]:
     """Median time of a first detection with 4, 8 and 12 candidate dots: a frame at 0.5 m
     (noise 2) with 0, 4, 8 dark discs of the dots' size on the screen, 4 radii from the dots
@@ -530,11 +562,20 @@ def main(argv: list[str] | None = None) -> int:
     results.append(run_scene("light", args.frames, args.seed, cam, tgt, invert=True))
     cost = worst_case_cost(cam, tgt, args.seed)
     fs = first_detection_ms(cam, tgt, args.seed)
+    moved = displaced_marker(cam, tgt, args.seed)
     if args.json:
-        doc = {"scenes": results, "cost": cost, "first_detection": fs}
+        doc = {"scenes": results, "cost": cost, "first_detection": fs, "displaced": moved}
         sys.stdout.write(json.dumps(doc, indent=1) + "\n")
     else:
         sys.stdout.write(report(results, cost, fs))
+        sys.stdout.write(
+            "\nhidden marker, a blob of its size d px from its place (accepted / wrong pose of"
+            " poses):\n"
+            + "".join(
+                f"- d = {d} px: {m['accepted']} / {m['wrong_pose']} of {m['poses']}\n"
+                for d, m in moved.items()
+            )
+        )
     return 0
 
 
