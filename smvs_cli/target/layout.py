@@ -40,10 +40,15 @@ __all__ = [
 
 
 class _CircleLike(Protocol):
-    radius_m: float
-    omega_rad_s: float
-    alpha_rad_s2: float
-    direction: float
+    # read-only members: a frozen dataclass (the real-time config's CircleConfig) fits
+    @property
+    def radius_m(self) -> float: ...
+    @property
+    def omega_rad_s(self) -> float: ...
+    @property
+    def alpha_rad_s2(self) -> float: ...
+    @property
+    def direction(self) -> float: ...
 
 
 @dataclasses.dataclass(frozen=True)

@@ -22,7 +22,7 @@ import threading
 import time
 import urllib.request
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Any
+from typing import Any, TypeGuard
 
 from ..errors import InputError
 from .page import render_page
@@ -69,6 +69,11 @@ def _percentile(sorted_vals: list[float], q: float) -> float:
     lo = math.floor(pos)
     hi = min(lo + 1, len(sorted_vals) - 1)
     return sorted_vals[lo] + (sorted_vals[hi] - sorted_vals[lo]) * (pos - lo)
+
+
+def _positive_int(v: object) -> TypeGuard[int]:
+    """An int > 0 (a JSON true is no count)."""
+    return isinstance(v, int) and not isinstance(v, bool) and v > 0
 
 
 def summarize_frames(sessions: dict[str, list[float]]) -> FrameSummary:
@@ -160,6 +165,10 @@ class _HTTPServer(ThreadingHTTPServer):
     target: TargetServer
 
 
+class _HTTPServer6(_HTTPServer):
+    address_family = socket.AF_INET6
+
+
 class TargetServer:
     """Serves the page for ``page_config`` (``PageConfig.to_json()``) on ``bind``:``port``
     (0: any free port) in a thread of its own. A context manager: ``with TargetServer(...) as
@@ -182,9 +191,7 @@ class TargetServer:
         self._last: list[float] | None = None
         self._overflow = 0
         self._calibration: dict[str, Any] | None = None
-        cls = type("_Server", (_HTTPServer,), {})
-        if addr.version == 6:
-            cls.address_family = socket.AF_INET6
+        cls = _HTTPServer6 if addr.version == 6 else _HTTPServer
         try:
             self._httpd = cls((bind, port), _Handler)
         except OSError as exc:
@@ -192,15 +199,21 @@ class TargetServer:
         self._httpd.target = self
         self._thread: threading.Thread | None = None
 
+    def _host_port(self) -> tuple[str, int]:
+        host, port = self._httpd.server_address[:2]
+        # typeshed allows bytes; an AF_INET(6) socket's getsockname() gives the host as text
+        assert isinstance(host, str), host
+        return host, port
+
     @property
     def loopback(self) -> bool:
         """Only this machine can reach the server."""
-        return ipaddress.ip_address(self._httpd.server_address[0]).is_loopback
+        return ipaddress.ip_address(self._host_port()[0]).is_loopback
 
     @property
     def url(self) -> str:
-        host, port = self._httpd.server_address[:2]
-        h = f"[{host}]" if ":" in str(host) else str(host)
+        host, port = self._host_port()
+        h = f"[{host}]" if ":" in host else host
         return f"http://{h}:{port}/"
 
     def start_thread(self) -> TargetServer:
@@ -276,7 +289,7 @@ class TargetServer:
         w, h = body.get("width_px"), body.get("height_px")
         if isinstance(mmpx, bool) or not isinstance(mmpx, int | float) or not mmpx > 0:
             raise InputError("mm_per_px: expected a number > 0")
-        if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (w, h)):
+        if not (_positive_int(w) and _positive_int(h)):
             raise InputError("width_px, height_px: expected integers > 0")
         cal = {"mm_per_px": float(mmpx), "width_px": w, "height_px": h,
                "width_mm": round(w * mmpx, 1), "height_mm": round(h * mmpx, 1)}  # fmt: skip

@@ -28,7 +28,7 @@ import math
 import re
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -171,7 +171,8 @@ def _read_gray(path: Path) -> NDArray[np.uint8]:
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if img is None:
         raise OSError(f"{path}: cannot read the image")
-    return img
+    # OpenCV's stubs type imread as any MatLike; IMREAD_GRAYSCALE gives 8-bit
+    return cast("NDArray[np.uint8]", img)
 
 
 def _tilt_deg(R: Array) -> float:
@@ -195,7 +196,7 @@ def calibrate(
             (
                 views[j].name
                 for j in used
-                if np.sqrt(np.mean(np.sum((views[j].corners - v.corners) ** 2, axis=1)))  # type: ignore[operator]
+                if np.sqrt(np.mean(np.sum((views[j].corners - v.corners) ** 2, axis=1)))
                 < DUPLICATE_RMS_PX
             ),
             None,
@@ -217,7 +218,10 @@ def calibrate(
     imgs = [views[k].corners.astype(np.float32).reshape(-1, 1, 2) for k in used]  # type: ignore[union-attr]
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
     try:
-        out = cv2.calibrateCameraExtended(
+        # opencv-python's cv2/__init__.pyi types cameraMatrix and distCoeffs of
+        # calibrateCameraExtended as MatLike, not MatLike | None as for calibrateCamera; OpenCV
+        # takes None for these output arrays (the stub is wrong)
+        out = cv2.calibrateCameraExtended(  # type: ignore[call-overload]
             objs, imgs, image_size, None, None, flags=0, criteria=crit
         )
     except cv2.error as exc:

@@ -49,7 +49,7 @@ def ik(robot: RobotModel, T: Array, q: Array) -> Array | None:
         if np.linalg.norm(e) < 1e-13:
             break
         dq = np.linalg.lstsq(flange_jacobian(fr), e, rcond=None)[0]
-        q = q + dq * min(1.0, 0.1 / np.linalg.norm(dq))
+        q = q + dq * min(1.0, 0.1 / float(np.linalg.norm(dq)))
     ok = np.linalg.norm(e) < 1e-10 and np.all((q > robot.q_min_rad) & (q < robot.q_max_rad))
     return q if ok else None
 
@@ -66,7 +66,8 @@ def synthetic_pairs(
     rng = np.random.default_rng(seed)
     eMc = inv_se3(cMe)
     F_M_O = fk(robot, Q0) @ eMc @ compact_to_matrix([0, 0, 0.5, 0, 0, 0])
-    qs, cMos = [], []
+    qs: list[Array] = []
+    cMos: list[Array] = []
     while len(qs) < n:
         phi, tilt = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(TILT_DEG[0], TILT_DEG[1]))
         R = thetau_to_rotation(tilt * np.array([np.cos(phi), np.sin(phi), 0.0]))
