@@ -2,6 +2,7 @@
 
 import dataclasses
 import types
+from typing import cast
 
 import numpy as np
 import pytest
@@ -134,7 +135,7 @@ class _Server:
 def test_control_loop_cont_vel_uses_the_filtered_joint_rate_not_the_current_qd(robot) -> None:
     # The runner's cont-vel with a measurement whose ed is exactly J_w qd_f (the features moved
     # only because of the joints): de/dt = 0, so u = -J_w^+ e / Ka, whatever the server's qd.
-    from smvs_cli.runtime.runner import ControlLoop, Measurement, load_realtime
+    from smvs_cli.runtime.runner import ControlLoop, Measurement, VisionLoop, load_realtime
 
     cfg = dataclasses.replace(load_realtime("tracking"), controller="cont-vel", je=0.3)
     q = np.asarray(load_rsi("default").emulator.q0_rad)
@@ -151,7 +152,8 @@ def test_control_loop_cont_vel_uses_the_filtered_joint_rate_not_the_current_qd(r
                     qd_f=qd_f)  # fmt: skip
     for qd_now in (z, 5.0 * qd_f, -qd_f):
         server = _Server(q, qd_now)
-        loop = ControlLoop(cfg, server, robot, types.SimpleNamespace(latest=m), cVe, lambda t: 0)
+        vision = cast("VisionLoop", types.SimpleNamespace(latest=m))  # all the loop reads
+        loop = ControlLoop(cfg, server, robot, vision, cVe, lambda t: 0)
         loop.step(0, 0.0)
         kind, u = server.commands[-1]
         assert kind == "vel"

@@ -159,7 +159,8 @@ def test_the_grabber_keeps_only_the_newest_frame_and_counts_the_rest():
     src.q.put(Frame(img, 0.0, 0))
     first = feed.open()  # returns once the first frame is there
     assert first.index == 0
-    assert feed.take().index == 0  # the first frame, not yet taken by a vision step
+    got = feed.take()  # the first frame, not yet taken by a vision step
+    assert got is not None and got.index == 0
     assert feed.take() is None  # nothing newer: the vision step skips, never reuses it
     src.q.put(Frame(img, 0.0, 0))
     _wait(lambda: feed.captured == 2)
@@ -170,7 +171,8 @@ def test_the_grabber_keeps_only_the_newest_frame_and_counts_the_rest():
         src.q.put(Frame(img + i, 0.0, i))
     _wait(lambda: feed.captured == 5)
     c = feed.take()
-    assert c.index == 4 and int(c.image[0, 0]) == 3  # the newest one (grabber numbering)
+    assert c is not None  # the newest one (grabber numbering)
+    assert c.index == 4 and int(c.image[0, 0]) == 3
     assert c.mono_s >= t_put  # s: stamped when the device handed it over
     assert feed.overwritten == 2 and feed.no_new_frame == 2  # two replaced; two empty takes
     src.q.put(None)  # the device stops
@@ -304,12 +306,14 @@ def test_a_video_file_replays_through_the_runner(tmp_path):
     s = run_realtime(cfg, "sim", duration_s=1.5, save_frames=frames)
     skip_if_machine_stalled(s)
     cam = load_camera(cfg.camera)
-    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0,
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 10.0,
                         (cam.width_px, cam.height_px), False)  # fmt: skip
     if not w.isOpened():
         pytest.skip("OpenCV's MJPG writer does not open here")
     for p in sorted(frames.glob("frame_*.png")):
-        w.write(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE))
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        assert img is not None, p
+        w.write(img)
     w.release()
 
     sv = run_realtime(cfg, "sim", duration_s=10.0, log=bag, camera=f"video:{video}")
@@ -325,7 +329,7 @@ def test_a_video_file_replays_through_the_runner(tmp_path):
     with VideoFileSource(video, cam) as src:
         for f in src:
             res = tracker.process(f.image)
-            assert res.ok, res.reason
+            assert res.ok and res.cMo is not None, res.reason
             sv_, _ = pbvs_features(inv_se3(res.cMo), inv_se3(cstar_M_o))
             e_off[f.index] = np.array(filt.update(sv_)[1])
     assert len(e_off) == sv["frames_read"] and set(e_run) <= set(e_off)

@@ -15,6 +15,7 @@ import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -128,7 +129,7 @@ def _rsi_run_config(tmp_path: Path, **changes):
 
 def _fake_controller(port: int, seconds: float, done: threading.Event) -> None:
     """A controller that answers RSI for ``seconds`` and then falls silent (stays alive)."""
-    q0 = np.rad2deg([2.67, -1.80, 2.14, 0.79, -1.44, -0.97])
+    q0 = np.rad2deg([2.67, -1.80, 2.14, 0.79, -1.44, -0.97]).tolist()  # deg
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.settimeout(0.004)
         t_end = time.monotonic() + seconds
@@ -144,7 +145,9 @@ def _fake_controller(port: int, seconds: float, done: threading.Event) -> None:
 
 def test_a_silent_controller_ends_the_run_with_its_own_reason(tmp_path):
     cfg, rsi = _rsi_run_config(tmp_path, controller_wait_s=10.0)
-    port = int(re.search(r"bind_port: (\d+)", rsi.read_text()).group(1))
+    bound = re.search(r"bind_port: (\d+)", rsi.read_text())
+    assert bound is not None
+    port = int(bound.group(1))
     done = threading.Event()
     ctl = threading.Thread(target=_fake_controller, args=(port, 1.5, done), daemon=True)
     ctl.start()
@@ -333,7 +336,8 @@ def test_a_signal_stops_the_run_safely_and_keeps_its_records(tmp_path, sig):
     with AnyReader([bag]) as reader:
         conns = [c for c in reader.connections if c.topic == "/smvs/run"]
         for conn, _t, raw in reader.messages(connections=conns):
-            runs.append(json.loads(reader.deserialize(raw, conn.msgtype).summary_json))
+            msg: Any = reader.deserialize(raw, conn.msgtype)  # rosbags types it as object
+            runs.append(json.loads(msg.summary_json))
     assert runs[0] == {} and runs[-1]["stop_kind"] == name.lower()
 
 
@@ -478,5 +482,6 @@ def test_a_good_frame_after_lost_ones_differences_over_the_gap():
         vs, _ = steps.vision_step(vs, steps.Observation(0.1 * j, q, F_M_C, None, "lost"), cstar_M_o)
     vs, m = steps.vision_step(vs, _good(0.5, 5, q, F_M_C), cstar_M_o)
     gap = 0.5 - 0.2  # s
+    assert m.qd_f is not None
     np.testing.assert_allclose(m.ed, 0.6 * (m.s - m_old.s) / gap, atol=1e-12)  # 1/s
     np.testing.assert_allclose(m.qd_f, 0.6 * (m.q_rad - m_old.q_rad) / gap, atol=1e-12)  # rad/s

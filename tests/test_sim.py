@@ -6,6 +6,7 @@ the claim allows. Bounds that are no claim's are given here, with their reason.
 """
 
 import dataclasses
+from collections.abc import Mapping
 
 import numpy as np
 import pytest
@@ -16,9 +17,16 @@ from smvs_cli.sim import simulate
 from smvs_cli.sim.bench import error_case_batch
 
 
-def th(cid):
+def th(cid: str) -> dict[str, float]:
     """The thresholds of claim ``cid`` (SI units) from data/reference/paper_claims.yaml."""
     return paper().claims[cid].thresholds
+
+
+def num(metrics: Mapping[str, object], key: str) -> float:
+    """A numeric metric of one scenario (the metrics also hold texts and None)."""
+    v = metrics[key]
+    assert isinstance(v, int | float) and not isinstance(v, bool), (key, v)
+    return float(v)
 
 
 def runs(task, pairs, **changes):
@@ -103,15 +111,15 @@ def test_robust_to_each_modeling_error(order):
     SMC J^T has a larger error than SMC J+."""
     c6 = th("C6")
     res = simulate(error_case_batch(load_task("tracking"), order))
-    ideal = res.metrics[0]["e_norm_max"]
+    ideal = num(res.metrics[0], "e_norm_max")
     for i, case in enumerate(paper().error_cases):
-        smc, smc_t, cont = res.metrics[3 * i : 3 * i + 3]
-        assert smc["e_norm_max"] < c6["smc_e_norm_max"], case  # m-rad norm
+        smc, smc_t, cont = (num(m, "e_norm_max") for m in res.metrics[3 * i : 3 * i + 3])
+        assert smc < c6["smc_e_norm_max"], case  # m-rad norm
         # C6's "approximately remains the same", which reproduce reports but does not judge
-        assert smc["e_norm_max"] < 1.5 * ideal, case
-        assert smc_t["e_norm_max"] > smc["e_norm_max"], case
+        assert smc < 1.5 * ideal, case
+        assert smc_t > smc, case
         if i > 0:  # the first case is the ideal one
-            assert cont["e_norm_max"] >= c6["cont_over_smc_min"] * smc["e_norm_max"], case
+            assert cont >= c6["cont_over_smc_min"] * smc, case
 
 
 def test_ce_at_the_command_level_is_the_harsher_reading():
@@ -121,9 +129,10 @@ def test_ce_at_the_command_level_is_the_harsher_reading():
     base = replace_task(load_task("tracking"), errors=ErrorsConfig(ce=0.2))
     res = simulate([base, replace_task(base, ce_level="command")])
     robot, command = res.metrics
-    assert robot["e_norm_max"] < 1.5 * 2.1e-4  # m-rad: the ideal case's 0.21 mm
-    assert command["e_norm_max"] > 3 * robot["e_norm_max"]  # measured 1.23 mm
-    assert command["phi_abs_max_sm"] > 5 * command["chattering_band"]  # sliding partly lost
+    assert num(robot, "e_norm_max") < 1.5 * 2.1e-4  # m-rad: the ideal case's 0.21 mm
+    assert num(command, "e_norm_max") > 3 * num(robot, "e_norm_max")  # measured 1.23 mm
+    # sliding partly lost: |phi| leaves the chattering band (both in phi's units)
+    assert num(command, "phi_abs_max_sm") > 5 * num(command, "chattering_band")
 
 
 def test_all_errors_smc_improves_with_faster_sampling_continuous_does_not():

@@ -88,7 +88,7 @@ def test_static_target_is_centred_and_does_not_move():
 def test_tracking_path_is_centred_on_the_screen_and_fits():
     cfg = page_for("tracking")
     rt = load_realtime("tracking")
-    assert cfg.circle is not None
+    assert cfg.circle is not None and rt.circle is not None
     assert cfg.circle.direction == rt.circle.direction == -1.0
     t = np.linspace(0.0, rt.duration_s, 3001)
     d = dot_positions_m(cfg, t).reshape(-1, 2)
@@ -113,9 +113,10 @@ def test_a_path_that_does_not_fit_the_screen_is_refused(tmp_path):
 
 
 def test_a_bad_circle_is_refused():
-    rt = load_realtime("tracking")
     import dataclasses
 
+    rt = load_realtime("tracking")
+    assert rt.circle is not None
     bad = dataclasses.replace(rt.circle, alpha_rad_s2=0.0)
     with pytest.raises(ConfigError, match="alpha_rad_s2"):
         build_page_config("tracking", load_target("screen_square"), bad, 30.0, None)
@@ -425,6 +426,7 @@ def test_calibration_bar_matches_the_ruler_length(tmp_path):
     import cv2
 
     img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+    assert img is not None, png
     row = img[SIZE[1] // 2]  # the bar lies across the centre row
     dark = np.flatnonzero(row < 128)
     length = dark.max() - dark.min() + 1
