@@ -173,6 +173,14 @@ def _ended(b: BagData, kind: str, reason: str) -> BagData:
     return dataclasses.replace(b, run=run)
 
 
+def _e_with(t: np.ndarray, et: float, er: float) -> np.ndarray:
+    """e over ``t`` (s): zero but for one translation sample ``et`` (m) and one rotation
+    sample ``-er`` (rad): the run's max |e_T,i| is ``et``, its max |e_R,i| is ``er``."""
+    e = np.zeros((len(t), 6))
+    e[len(t) // 2, 2], e[len(t) // 3, 5] = et, -er  # m, rad
+    return e
+
+
 def test_a_run_ended_by_target_loss_is_drawn_up_to_its_stop_and_said_so(
     report: dict[str, Any], drawn: list[Any], tmp_path: Path
 ) -> None:
@@ -191,28 +199,38 @@ def test_a_run_ended_by_target_loss_is_drawn_up_to_its_stop_and_said_so(
     (c9,) = rt.evaluate_claims(roles, ["fig18"])
     assert "did not run to its end: ended early" in c9["verdict"]
     assert c9["runs"][rt.CONT_JE.key]["status"] == "ended early"
-    # the verdict still follows the numbers up to the stop: m, rad against 10 mm, 20 mrad
-    smc, cont = bags[rt.TRK_JE.key].e, lost.e
-    smc_in = np.abs(smc[:, :3]).max() < 0.010 and np.abs(smc[:, 3:]).max() < 0.020
-    cont_out = np.abs(cont[:, :3]).max() >= 0.010 or np.abs(cont[:, 3:]).max() >= 0.020
-    assert c9["pass"] is bool(smc_in and cont_out)
+    # the continuous half needs a completed run: it fails, and so C9, whatever the numbers
+    assert "continuous half fails" in c9["verdict"] and "up to its stop" in c9["verdict"]
+    assert c9["pass"] is False
+    # which are still measured, up to the stop: the largest |e| component of the bag (m, rad)
+    run = "tracking cont-vel, je = 0.3"
+    assert c9["measured"][f"{run}: max |e_T,i| (m)"] == float(np.abs(lost.e[:, :3]).max())
+    assert c9["measured"][f"{run}: max |e_R,i| (rad)"] == float(np.abs(lost.e[:, 3:]).max())
 
 
+@pytest.mark.parametrize(("smc_t_m", "ok"), [(9e-3, None), (11e-3, False)])
 def test_a_run_the_controller_stopped_is_not_measured_not_failed(
-    report: dict[str, Any],
+    smc_t_m: float, ok: bool | None
 ) -> None:
-    bags = report["bags"]
+    """C9 with its continuous run not measured: not measured when the SMC half passes
+    (9 mm), failed when it fails on its own (11 mm against 10 mm)."""
+    t = np.arange(0.0, 30.0, 0.1)  # s
     why = "RSI stopped by the controller: timeout"
-    roles = {x.key: bags[x.key] for x in rt.EXPERIMENTS}
-    roles[rt.POS.key] = _ended(bags[rt.POS.key], "controller_stopped", why)
-    roles[rt.CONT_JE.key] = _ended(bags[rt.CONT_JE.key], "controller_silent", why)
+    roles = {
+        rt.POS.key: _ended(_bag(t, _e_with(t, 1e-3, 1e-3), task="positioning"),
+                           "controller_stopped", why),
+        rt.TRK.key: _bag(t, _e_with(t, 3e-3, 2e-3)),
+        rt.TRK_JE.key: _bag(t, _e_with(t, smc_t_m, 5e-3), je=0.3),
+        rt.CONT.key: _bag(t, _e_with(t, 2e-3, 1e-3), controller="cont-vel"),
+        rt.CONT_JE.key: _ended(_bag(t, _e_with(t, 8e-3, 0.047), controller="cont-vel", je=0.3),
+                               "controller_silent", why),
+    }  # fmt: skip
     c8, c9 = rt.evaluate_claims(roles, ["fig14", "fig18"])
     assert c8["pass"] is None and c8["measured"] == {} and why in c8["verdict"]
     assert c9["runs"][rt.CONT_JE.key]["status"] == "not measured"
     assert "continuous half not measured" in c9["verdict"]
-    assert c9["pass"] in (None, False)  # None unless the SMC half failed on its own
-    smc_in = "SMC half passes" in c9["verdict"]
-    assert (c9["pass"] is None) == smc_in
+    assert c9["pass"] is ok
+    assert c9["verdict"].startswith("SMC half passes" if ok is None else "SMC half fails")
     md = claims_markdown([c8, c9])
     assert "| not measured |" in md and "Not measured: C8" in md
 
@@ -271,19 +289,13 @@ def test_c8_judges_the_last_second_against_5_mm_and_2_mrad(
 def test_c9_pass_follows_the_numbers_and_the_ends(
     smc_t_m: float, cont_t_m: float, cont_r_rad: float, cont_kind: str, ok: bool | None
 ) -> None:
-    t = np.arange(0.0, 30.0, 0.1)
-
-    def e_with(et: float, er: float) -> np.ndarray:
-        e = np.zeros((len(t), 6))
-        e[len(t) // 2, 2], e[len(t) // 3, 5] = et, -er  # m, rad
-        return e
-
+    t = np.arange(0.0, 30.0, 0.1)  # s
     roles = {
-        rt.TRK.key: _bag(t, e_with(3e-3, 2e-3)),
-        rt.TRK_JE.key: _bag(t, e_with(smc_t_m, 5e-3), je=0.3),
-        rt.CONT.key: _bag(t, e_with(2e-3, 1e-3), controller="cont-vel"),
+        rt.TRK.key: _bag(t, _e_with(t, 3e-3, 2e-3)),
+        rt.TRK_JE.key: _bag(t, _e_with(t, smc_t_m, 5e-3), je=0.3),
+        rt.CONT.key: _bag(t, _e_with(t, 2e-3, 1e-3), controller="cont-vel"),
         rt.CONT_JE.key: _bag(
-            t, e_with(cont_t_m, cont_r_rad), cont_kind, "tracking", "cont-vel", 0.3
+            t, _e_with(t, cont_t_m, cont_r_rad), cont_kind, "tracking", "cont-vel", 0.3
         ),
     }
     (c9,) = rt.evaluate_claims(roles, ["fig18"])

@@ -8,7 +8,7 @@ from rsi_helpers import skip_if_machine_stalled
 from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
-from smvs_cli.config import load_robot
+from smvs_cli.config import load_robot, load_target
 from smvs_cli.core.robot import RobotModel
 from smvs_cli.rsi.config import load_rsi
 from smvs_cli.runtime.runner import load_realtime, run_realtime
@@ -47,10 +47,13 @@ def test_a_lost_target_brings_the_robot_to_a_safe_stop():
     # the printed s(0) shifted so far that the screen is out of view at the start
     cfg = dataclasses.replace(load_realtime("positioning"), s0=(0.4, 0.0, 0.0, 0.0, 0.0, 0.0))
     s = run_realtime(cfg, "sim", duration_s=3.0)
-    assert s["stop_reason"].startswith("target lost")
+    # the tracker's reason: not one of the target's dots in the image
+    n_dots = len(load_target(cfg.target).points_m)
+    assert s["stop_reason"] == f"target lost: found 0 dots, expected {n_dots}"
     assert s["stop_kind"] == "target_lost" and s["exit_code"] == ExitCode.TARGET_LOST
-    # frames: the tolerated lost ones and the one that stopped, and no command from a frame
-    assert s["vision_lost"] >= cfg.lost_frames_max + 1
+    # frames: every one processed was lost, at least the tolerated ones and the one that
+    # stopped; no command from a frame
+    assert s["vision_lost"] == s["vision_frames_processed"] >= cfg.lost_frames_max + 1
     assert s["frames_used"] == 0 and "e_norm_initial" not in s
     assert s["emulator"]["max_vel_deg_s"] == 0.0  # deg/s: never seen, so nothing moved
     # the safe stop was ours (the sensor's Stop), not the controller's RSI timeout

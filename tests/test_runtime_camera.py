@@ -243,10 +243,12 @@ def test_a_live_camera_runs_through_the_grabber_and_reports_frame_age(tmp_path):
     assert s["frame_age_ms"]["max"] == pytest.approx(ages_ms.max(), abs=1e-6)  # ms
     assert s["frames_late"] == int((ages_ms > TS * 1e3).sum())
     assert all(m.source == "fake:30fps" and m.late == (m.age_s > TS) for m in info)
-    # the newest frame each period: the frames used are ever newer (a command computed from
-    # the same frame as the one before would be the only way an index repeats)
+    # the newest frame each period: a command's frame is never older than the one before;
+    # the same index again is exactly a held command (no new frame: the measurement held)
     pairs = list(itertools.pairwise(info))
-    assert all(b.index > a.index or b.late for a, b in pairs)
+    assert all(b.index >= a.index for a, b in pairs)
+    assert sum(b.index == a.index for a, b in pairs) == s["commands_held"]
+    assert len({m.index for m in info}) == s["frames_used"]
     gaps = sum(b.index - a.index - 1 for a, b in pairs if b.index > a.index)
     # frames: a skipped index was replaced in the grabber, or processed and not used
     assert gaps <= s["frames_overwritten"] + s["frames_dropped"]

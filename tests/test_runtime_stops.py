@@ -26,6 +26,7 @@ from smvs_cli.cli.common import EXIT_USAGE
 from smvs_cli.cli.main import app
 from smvs_cli.config import config_dir
 from smvs_cli.rsi.codec import build_rob
+from smvs_cli.rsi.config import load_rsi
 from smvs_cli.runtime import runner, steps
 from smvs_cli.runtime.runner import (
     cycles_per_second,
@@ -223,22 +224,34 @@ def test_a_refused_priority_is_a_warning_and_normal_scheduling(monkeypatch):
     assert "SCHED_FIFO 70 refused (Operation not permitted)" in info["warning"]
 
 
-def test_thread_priorities_are_reported_from_inside_each_thread():
+@pytest.mark.parametrize("refused", [False, True])
+def test_thread_priorities_are_reported_from_inside_each_thread(monkeypatch, refused):
+    if refused:  # as on a machine without the right to real-time scheduling
+
+        def refuse(*args):
+            raise PermissionError(1, "Operation not permitted")
+
+        monkeypatch.setattr(os, "sched_setscheduler", refuse)
     before = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=1.0)
     # the run's signal handlers were there only during the run
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
     th = s["threads"]
     assert set(th) == {"rsi", "vision", "control"}
-    for name, want in (("vision", 70), ("control", 60)):
+    # conventions §7: RSI above vision above control (the RSI one from the rsi config)
+    wants = (("rsi", load_rsi("default").server.sched_fifo_priority), ("vision", 70),
+             ("control", 60))  # fmt: skip
+    assert [w for _n, w in wants] == [80, 70, 60]
+    for name, want in wants:
         info = th[name]
         assert info["requested"] == want
+        if refused:  # never reported as granted
+            assert info["warning"] is not None, info
         if info["warning"] is None:  # granted: what the thread itself read back
             assert (info["policy"], info["priority"]) == ("SCHED_FIFO", want)
-        else:
-            assert info["policy"] == "SCHED_OTHER" and "refused" in info["warning"]
-    if th["rsi"]["policy"] == "SCHED_FIFO":
-        assert th["rsi"]["priority"] > th["vision"]["priority"] or th["vision"]["warning"]
+        else:  # refused: normal scheduling, and the warning says so
+            assert (info["policy"], info["priority"]) == ("SCHED_OTHER", 0), info
+            assert f"SCHED_FIFO {want} refused" in info["warning"]
 
 
 def test_priorities_not_below_the_rsi_thread_are_bad_input(tmp_path):
@@ -398,7 +411,6 @@ def _steps_setup(law: str, k: int):
     from smvs_cli.config import load_camera, load_robot
     from smvs_cli.core.robot import RobotModel, fk
     from smvs_cli.core.spatial import compact_to_matrix, inv_se3, twist_transform
-    from smvs_cli.rsi.config import load_rsi
 
     cfg = dataclasses.replace(load_realtime("tracking"), controller=law, je=0.3, lost_frames_max=k)
     robot = RobotModel.from_config(load_robot())
