@@ -46,6 +46,7 @@ def test_every_claim_names_figures_that_exist() -> None:
         assert set(c.figures) <= set(rt.FIGURES)
 
 
+@pytest.mark.slow
 def test_reproduce_tracking_subset(tmp_path: Path) -> None:
     """Fig 7 and 8 (4 tracking runs, 10 s at 1 ms, one batch): figures, bags, C4 and C5."""
     out = tmp_path / "rep"

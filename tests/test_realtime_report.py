@@ -42,6 +42,7 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return {"out": out, "rep": rep, "bags": {Path(p).stem: read_bag(p) for p in rep["bags"]}}
 
 
+@pytest.mark.slow
 def test_realtime_report_writes_fig14_to_18_and_claims_c8_c9(report: dict[str, Any]) -> None:
     out, rep = report["out"], report["rep"]
     assert sorted(p.name for p in out.glob("fig*.png")) == [f"{f}.png" for f in RT_FIGS]
@@ -71,6 +72,7 @@ def test_realtime_report_writes_fig14_to_18_and_claims_c8_c9(report: dict[str, A
             assert st["logged_s"] == pytest.approx(DURATION_S, abs=0.25)  # s: Ts = 0.1 s grid
 
 
+@pytest.mark.slow
 def test_existing_outputs_are_refused_without_force(report: dict[str, Any]) -> None:
     out = report["out"]
     before = (out / "claims.md").stat().st_mtime_ns
@@ -115,6 +117,7 @@ def _line(fig: Any, label: str, axis: int | None = None) -> Any:
     return line
 
 
+@pytest.mark.slow
 def test_fig15_straight_segment_joins_the_first_and_last_camera_positions(
     report: dict[str, Any], drawn: list[Any], tmp_path: Path
 ) -> None:
@@ -131,6 +134,7 @@ def test_fig15_straight_segment_joins_the_first_and_last_camera_positions(
     np.testing.assert_allclose(v, b.points_v_px[:, 0], atol=1e-9)  # px
 
 
+@pytest.mark.slow
 def test_fig17_draws_the_logged_camera_path_and_the_object_circle(
     report: dict[str, Any], drawn: list[Any], tmp_path: Path
 ) -> None:
@@ -148,6 +152,7 @@ def test_fig17_draws_the_logged_camera_path_and_the_object_circle(
     assert float(np.hypot(ox, oy).max()) > 0.005  # m: the object moved along its circle
 
 
+@pytest.mark.slow
 def test_fig18_columns_are_the_four_runs_with_rows_sharing_a_scale(
     report: dict[str, Any], drawn: list[Any], tmp_path: Path
 ) -> None:
@@ -181,6 +186,7 @@ def _e_with(t: np.ndarray, et: float, er: float) -> np.ndarray:
     return e
 
 
+@pytest.mark.slow
 def test_a_run_ended_by_target_loss_is_drawn_up_to_its_stop_and_said_so(
     report: dict[str, Any], drawn: list[Any], tmp_path: Path
 ) -> None:
@@ -312,6 +318,7 @@ def test_thresholds_come_from_paper_claims_yaml() -> None:
     assert (th["C9"]["cont_e_t_max_m"], th["C9"]["cont_e_r_max_rad"]) == (0.015, 0.047)
 
 
+@pytest.mark.slow
 def test_analyze_draws_the_sec11_figures_from_realtime_bags(
     report: dict[str, Any], tmp_path: Path
 ) -> None:

@@ -15,6 +15,7 @@ from smvs_cli.runtime.runner import load_realtime, run_realtime
 from smvs_cli.runtime.stops import ExitCode
 
 
+@pytest.mark.slow
 def test_positioning_in_real_time_converges_and_logs(tmp_path):
     bag = tmp_path / "run.mcap"
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0, log=bag)
@@ -43,6 +44,7 @@ def test_positioning_in_real_time_converges_and_logs(tmp_path):
     assert counts["/servo/state"] == counts["/camera/pose"] == counts["/joint_states"] >= 25
 
 
+@pytest.mark.slow
 def test_a_lost_target_brings_the_robot_to_a_safe_stop():
     # the printed s(0) shifted so far that the screen is out of view at the start
     cfg = dataclasses.replace(load_realtime("positioning"), s0=(0.4, 0.0, 0.0, 0.0, 0.0, 0.0))
@@ -92,6 +94,7 @@ def test_run_rejects_a_bad_lost_frame_count(tmp_path, value, words):
         load_realtime(bad)
 
 
+@pytest.mark.slow
 def test_tolerated_lost_frames_do_not_stop_the_run_and_the_bag_stays_whole(tmp_path, monkeypatch):
     from smvs_cli.vision.tracking import FrameResult, TargetTracker
 

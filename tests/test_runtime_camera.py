@@ -220,6 +220,7 @@ class _LiveSource(FrameSource):
         return Frame(self.image, 0.0, self.i - 1)
 
 
+@pytest.mark.slow
 def test_a_live_camera_runs_through_the_grabber_and_reports_frame_age(tmp_path):
     cfg = load_realtime("positioning")
     feed = DeviceFeed(_LiveSource(_frame_at_rest(), fps=30.0), "fake:30fps")
@@ -254,6 +255,7 @@ def test_a_live_camera_runs_through_the_grabber_and_reports_frame_age(tmp_path):
     assert gaps <= s["frames_overwritten"] + s["frames_dropped"]
 
 
+@pytest.mark.slow
 def test_a_camera_that_stops_delivering_is_a_lost_target():
     cfg = load_realtime("positioning")  # camera_timeout_s 0.5 s
     feed = DeviceFeed(_LiveSource(_frame_at_rest(), fps=30.0, frames=30), "fake")
@@ -265,6 +267,7 @@ def test_a_camera_that_stops_delivering_is_a_lost_target():
     assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
 
 
+@pytest.mark.slow
 def test_saved_frames_replayed_from_a_folder_give_the_same_measured_error(tmp_path):
     """A synthetic run's frames (--save-frames) replayed with --camera folder:DIR: the same
     PNG pixels (lossless) through the same tracker and filter in the same order, so the
@@ -298,6 +301,7 @@ def test_saved_frames_replayed_from_a_folder_give_the_same_measured_error(tmp_pa
     assert float(np.abs(ea[common[0]] - ea[common[-1]]).max()) > 1e-3  # m, rad
 
 
+@pytest.mark.slow
 def test_a_video_file_replays_through_the_runner(tmp_path):
     """MJPG is lossy: the video's e is compared with the same frames decoded and measured
     offline (the runner's path: tracker, PBVS features, IIR filter), to float64 rounding."""
@@ -339,6 +343,7 @@ def test_a_video_file_replays_through_the_runner(tmp_path):
     assert diff <= 1e-12  # m, rad
 
 
+@pytest.mark.slow
 def test_the_target_page_starts_at_the_control_threads_first_step():
     from smvs_cli.target.layout import build_page_config
     from smvs_cli.target.server import TargetServer
@@ -358,6 +363,7 @@ def test_the_target_page_starts_at_the_control_threads_first_step():
     assert s["wall_start_ns"] < tp["t0_unix_ns"] < s["wall_start_ns"] + 30e9  # ns
 
 
+@pytest.mark.slow
 def test_a_replay_is_paced_at_ts(tmp_path):
     """One frame per vision step: a 10-frame folder lasts 10 periods."""
     import cv2

@@ -67,6 +67,7 @@ def _state(**kw):
     return SimpleNamespace(**{**base, **kw})
 
 
+@pytest.mark.slow
 def test_a_joint_reaching_its_cap_ends_the_run_with_exit_4_naming_the_joint(tmp_path):
     # the server's correction cap at 0.3 deg per axis: positioning reaches it in well under 3 s
     text = (config_dir() / "rsi" / "default.yaml").read_text()
@@ -144,6 +145,7 @@ def _fake_controller(port: int, seconds: float, done: threading.Event) -> None:
         done.wait(10.0)
 
 
+@pytest.mark.slow
 def test_a_silent_controller_ends_the_run_with_its_own_reason(tmp_path):
     cfg, rsi = _rsi_run_config(tmp_path, controller_wait_s=10.0)
     bound = re.search(r"bind_port: (\d+)", rsi.read_text())
@@ -165,6 +167,7 @@ def test_a_silent_controller_ends_the_run_with_its_own_reason(tmp_path):
     assert s["duration_run_s"] < 5.0  # s
 
 
+@pytest.mark.slow
 def test_no_first_datagram_exits_5_with_its_own_reason(tmp_path):
     cfg_path = tmp_path / "rt.yaml"
     rsi = _rsi_config_at(tmp_path, _free_port())
@@ -184,6 +187,7 @@ def test_no_first_datagram_exits_5_with_its_own_reason(tmp_path):
     assert "run stopped (no_controller)" in res.output
 
 
+@pytest.mark.slow
 def test_an_emulator_that_stops_rsi_ends_the_run_as_stopped_by_the_controller():
     # every <Rob> dropped: the emulated controller's RSI times out after 100 cycles
     s = run_realtime(
@@ -194,6 +198,7 @@ def test_an_emulator_that_stops_rsi_ends_the_run_as_stopped_by_the_controller():
     assert s["stop_reason"].startswith("RSI stopped by the controller: timeout")
 
 
+@pytest.mark.slow
 def test_a_failing_thread_is_an_internal_error_and_the_robot_is_stopped(monkeypatch):
     real = steps.jacobian_map
 
@@ -225,6 +230,7 @@ def test_a_refused_priority_is_a_warning_and_normal_scheduling(monkeypatch):
 
 
 @pytest.mark.parametrize("refused", [False, True])
+@pytest.mark.slow
 def test_thread_priorities_are_reported_from_inside_each_thread(monkeypatch, refused):
     if refused:  # as on a machine without the right to real-time scheduling
 
@@ -308,6 +314,7 @@ def _bag_has(path: Path, topic: str) -> bool:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.slow
 def test_a_signal_stops_the_run_safely_and_keeps_its_records(tmp_path, sig):
     bag, summary = tmp_path / "run.mcap", tmp_path / "s.json"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -357,6 +364,7 @@ def test_a_signal_stops_the_run_safely_and_keeps_its_records(tmp_path, sig):
 # ---------------------------------------------------------------------- bag time, start-up
 
 
+@pytest.mark.slow
 def test_a_real_time_bag_is_stamped_with_system_time_and_analyzed_from_0(tmp_path):
     from smvs_cli.analysis.analyze import analyze
     from smvs_cli.bag.reader import bag_info, read_bag
@@ -380,6 +388,7 @@ def test_a_real_time_bag_is_stamped_with_system_time_and_analyzed_from_0(tmp_pat
     assert m["label"] and (tmp_path / "fig" / "rt-run.png").exists()
 
 
+@pytest.mark.slow
 def test_a_fresh_process_loses_no_more_cycles_in_its_first_second(tmp_path):
     """Everything slow (imports, the tracker, the bag) is done before the server answers
     its first datagram: the first second is answered like the later ones."""

@@ -106,6 +106,7 @@ def test_sliding_mode_matches_its_continuous_equivalent_positioning(positioning)
 
 
 @pytest.mark.parametrize("order", ["acc", "jerk"])
+@pytest.mark.slow
 def test_robust_to_each_modeling_error(order):
     """Fig 10/11 (C6): SMC J+ stays below 1 mm in every case; the continuous law grows >= 10x;
     SMC J^T has a larger error than SMC J+."""
@@ -135,6 +136,7 @@ def test_ce_at_the_command_level_is_the_harsher_reading():
     assert num(command, "phi_abs_max_sm") > 5 * num(command, "chattering_band")
 
 
+@pytest.mark.slow
 def test_all_errors_smc_improves_with_faster_sampling_continuous_does_not():
     """Fig 12 (C7): Ts 1 ms -> 0.1 ms cuts the SMC jerk error, not the continuous one."""
     c7 = th("C7")

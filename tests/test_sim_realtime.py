@@ -101,6 +101,7 @@ def test_lost_frames_are_tolerated_up_to_the_config_and_one_more_stops(law, monk
     assert lost["duration_run_s"] == pytest.approx(4.9)  # s: the last command from a frame
 
 
+@pytest.mark.slow
 def test_c9_structure_under_je_0_3():
     # 30 s tracking, the runs of C9 (docs/realtime-loop.md, "The offline model")
     out = {}

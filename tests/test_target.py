@@ -393,6 +393,7 @@ def test_static_dots_in_a_screenshot_at_their_physical_spacing(tmp_path):
 
 
 @needs_chromium
+@pytest.mark.slow
 def test_screenshots_at_known_times_advance_the_phase_as_the_trapezoid_says(tmp_path):
     cfg = page_for("tracking")
     pitch = cfg.pitch_mm[0]
@@ -435,6 +436,7 @@ def test_calibration_bar_matches_the_ruler_length(tmp_path):
 
 
 @needs_chromium
+@pytest.mark.slow
 def test_live_page_follows_the_posted_t0_and_reports_its_frames(tmp_path):
     cfg = page_for("tracking")
     with TargetServer(cfg.to_json(), "127.0.0.1", 0) as srv:
