@@ -67,9 +67,9 @@ def test_realtime_report_writes_fig14_to_18_and_claims_c8_c9(report: dict[str, A
     for x in rt.EXPERIMENTS:
         st = rep["realtime"][x.key]
         assert st["planned_s"] == DURATION_S
-        assert st["status"] in ("completed", "ended early")
-        if st["status"] == "completed":
-            assert st["logged_s"] == pytest.approx(DURATION_S, abs=0.25)  # s: Ts = 0.1 s grid
+        # every run went to its end (a stalled machine skipped the fixture)
+        assert st["status"] == "completed", st
+        assert st["logged_s"] == pytest.approx(DURATION_S, abs=0.25)  # s: Ts = 0.1 s grid
 
 
 @pytest.mark.slow
