@@ -159,7 +159,8 @@ def test_the_grabber_keeps_only_the_newest_frame_and_counts_the_rest():
     src.q.put(Frame(img, 0.0, 0))
     first = feed.open()  # returns once the first frame is there
     assert first.index == 0
-    assert feed.take().index == 0  # the first frame, not yet taken by a vision step
+    got = feed.take()  # the first frame, not yet taken by a vision step
+    assert got is not None and got.index == 0
     assert feed.take() is None  # nothing newer: the vision step skips, never reuses it
     src.q.put(Frame(img, 0.0, 0))
     _wait(lambda: feed.captured == 2)
@@ -170,7 +171,8 @@ def test_the_grabber_keeps_only_the_newest_frame_and_counts_the_rest():
         src.q.put(Frame(img + i, 0.0, i))
     _wait(lambda: feed.captured == 5)
     c = feed.take()
-    assert c.index == 4 and int(c.image[0, 0]) == 3  # the newest one (grabber numbering)
+    assert c is not None  # the newest one (grabber numbering)
+    assert c.index == 4 and int(c.image[0, 0]) == 3
     assert c.mono_s >= t_put  # s: stamped when the device handed it over
     assert feed.overwritten == 2 and feed.no_new_frame == 2  # two replaced; two empty takes
     src.q.put(None)  # the device stops
@@ -218,6 +220,7 @@ class _LiveSource(FrameSource):
         return Frame(self.image, 0.0, self.i - 1)
 
 
+@pytest.mark.slow
 def test_a_live_camera_runs_through_the_grabber_and_reports_frame_age(tmp_path):
     cfg = load_realtime("positioning")
     feed = DeviceFeed(_LiveSource(_frame_at_rest(), fps=30.0), "fake:30fps")
@@ -241,15 +244,18 @@ def test_a_live_camera_runs_through_the_grabber_and_reports_frame_age(tmp_path):
     assert s["frame_age_ms"]["max"] == pytest.approx(ages_ms.max(), abs=1e-6)  # ms
     assert s["frames_late"] == int((ages_ms > TS * 1e3).sum())
     assert all(m.source == "fake:30fps" and m.late == (m.age_s > TS) for m in info)
-    # the newest frame each period: the frames used are ever newer (a command computed from
-    # the same frame as the one before would be the only way an index repeats)
+    # the newest frame each period: a command's frame is never older than the one before;
+    # the same index again is exactly a held command (no new frame: the measurement held)
     pairs = list(itertools.pairwise(info))
-    assert all(b.index > a.index or b.late for a, b in pairs)
+    assert all(b.index >= a.index for a, b in pairs)
+    assert sum(b.index == a.index for a, b in pairs) == s["commands_held"]
+    assert len({m.index for m in info}) == s["frames_used"]
     gaps = sum(b.index - a.index - 1 for a, b in pairs if b.index > a.index)
     # frames: a skipped index was replaced in the grabber, or processed and not used
     assert gaps <= s["frames_overwritten"] + s["frames_dropped"]
 
 
+@pytest.mark.slow
 def test_a_camera_that_stops_delivering_is_a_lost_target():
     cfg = load_realtime("positioning")  # camera_timeout_s 0.5 s
     feed = DeviceFeed(_LiveSource(_frame_at_rest(), fps=30.0, frames=30), "fake")
@@ -261,6 +267,7 @@ def test_a_camera_that_stops_delivering_is_a_lost_target():
     assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
 
 
+@pytest.mark.slow
 def test_saved_frames_replayed_from_a_folder_give_the_same_measured_error(tmp_path):
     """A synthetic run's frames (--save-frames) replayed with --camera folder:DIR: the same
     PNG pixels (lossless) through the same tracker and filter in the same order, so the
@@ -294,6 +301,7 @@ def test_saved_frames_replayed_from_a_folder_give_the_same_measured_error(tmp_pa
     assert float(np.abs(ea[common[0]] - ea[common[-1]]).max()) > 1e-3  # m, rad
 
 
+@pytest.mark.slow
 def test_a_video_file_replays_through_the_runner(tmp_path):
     """MJPG is lossy: the video's e is compared with the same frames decoded and measured
     offline (the runner's path: tracker, PBVS features, IIR filter), to float64 rounding."""
@@ -304,12 +312,14 @@ def test_a_video_file_replays_through_the_runner(tmp_path):
     s = run_realtime(cfg, "sim", duration_s=1.5, save_frames=frames)
     skip_if_machine_stalled(s)
     cam = load_camera(cfg.camera)
-    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0,
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 10.0,
                         (cam.width_px, cam.height_px), False)  # fmt: skip
     if not w.isOpened():
         pytest.skip("OpenCV's MJPG writer does not open here")
     for p in sorted(frames.glob("frame_*.png")):
-        w.write(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE))
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        assert img is not None, p
+        w.write(img)
     w.release()
 
     sv = run_realtime(cfg, "sim", duration_s=10.0, log=bag, camera=f"video:{video}")
@@ -325,7 +335,7 @@ def test_a_video_file_replays_through_the_runner(tmp_path):
     with VideoFileSource(video, cam) as src:
         for f in src:
             res = tracker.process(f.image)
-            assert res.ok, res.reason
+            assert res.ok and res.cMo is not None, res.reason
             sv_, _ = pbvs_features(inv_se3(res.cMo), inv_se3(cstar_M_o))
             e_off[f.index] = np.array(filt.update(sv_)[1])
     assert len(e_off) == sv["frames_read"] and set(e_run) <= set(e_off)
@@ -333,6 +343,7 @@ def test_a_video_file_replays_through_the_runner(tmp_path):
     assert diff <= 1e-12  # m, rad
 
 
+@pytest.mark.slow
 def test_the_target_page_starts_at_the_control_threads_first_step():
     from smvs_cli.target.layout import build_page_config
     from smvs_cli.target.server import TargetServer
@@ -352,6 +363,7 @@ def test_the_target_page_starts_at_the_control_threads_first_step():
     assert s["wall_start_ns"] < tp["t0_unix_ns"] < s["wall_start_ns"] + 30e9  # ns
 
 
+@pytest.mark.slow
 def test_a_replay_is_paced_at_ts(tmp_path):
     """One frame per vision step: a 10-frame folder lasts 10 periods."""
     import cv2

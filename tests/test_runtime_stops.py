@@ -15,6 +15,7 @@ import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ from smvs_cli.cli.common import EXIT_USAGE
 from smvs_cli.cli.main import app
 from smvs_cli.config import config_dir
 from smvs_cli.rsi.codec import build_rob
+from smvs_cli.rsi.config import load_rsi
 from smvs_cli.runtime import runner, steps
 from smvs_cli.runtime.runner import (
     cycles_per_second,
@@ -65,6 +67,7 @@ def _state(**kw):
     return SimpleNamespace(**{**base, **kw})
 
 
+@pytest.mark.slow
 def test_a_joint_reaching_its_cap_ends_the_run_with_exit_4_naming_the_joint(tmp_path):
     # the server's correction cap at 0.3 deg per axis: positioning reaches it in well under 3 s
     text = (config_dir() / "rsi" / "default.yaml").read_text()
@@ -128,7 +131,7 @@ def _rsi_run_config(tmp_path: Path, **changes):
 
 def _fake_controller(port: int, seconds: float, done: threading.Event) -> None:
     """A controller that answers RSI for ``seconds`` and then falls silent (stays alive)."""
-    q0 = np.rad2deg([2.67, -1.80, 2.14, 0.79, -1.44, -0.97])
+    q0 = np.rad2deg([2.67, -1.80, 2.14, 0.79, -1.44, -0.97]).tolist()  # deg
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.settimeout(0.004)
         t_end = time.monotonic() + seconds
@@ -142,9 +145,12 @@ def _fake_controller(port: int, seconds: float, done: threading.Event) -> None:
         done.wait(10.0)
 
 
+@pytest.mark.slow
 def test_a_silent_controller_ends_the_run_with_its_own_reason(tmp_path):
     cfg, rsi = _rsi_run_config(tmp_path, controller_wait_s=10.0)
-    port = int(re.search(r"bind_port: (\d+)", rsi.read_text()).group(1))
+    bound = re.search(r"bind_port: (\d+)", rsi.read_text())
+    assert bound is not None
+    port = int(bound.group(1))
     done = threading.Event()
     ctl = threading.Thread(target=_fake_controller, args=(port, 1.5, done), daemon=True)
     ctl.start()
@@ -161,6 +167,7 @@ def test_a_silent_controller_ends_the_run_with_its_own_reason(tmp_path):
     assert s["duration_run_s"] < 5.0  # s
 
 
+@pytest.mark.slow
 def test_no_first_datagram_exits_5_with_its_own_reason(tmp_path):
     cfg_path = tmp_path / "rt.yaml"
     rsi = _rsi_config_at(tmp_path, _free_port())
@@ -180,6 +187,7 @@ def test_no_first_datagram_exits_5_with_its_own_reason(tmp_path):
     assert "run stopped (no_controller)" in res.output
 
 
+@pytest.mark.slow
 def test_an_emulator_that_stops_rsi_ends_the_run_as_stopped_by_the_controller():
     # every <Rob> dropped: the emulated controller's RSI times out after 100 cycles
     s = run_realtime(
@@ -190,6 +198,7 @@ def test_an_emulator_that_stops_rsi_ends_the_run_as_stopped_by_the_controller():
     assert s["stop_reason"].startswith("RSI stopped by the controller: timeout")
 
 
+@pytest.mark.slow
 def test_a_failing_thread_is_an_internal_error_and_the_robot_is_stopped(monkeypatch):
     real = steps.jacobian_map
 
@@ -220,22 +229,35 @@ def test_a_refused_priority_is_a_warning_and_normal_scheduling(monkeypatch):
     assert "SCHED_FIFO 70 refused (Operation not permitted)" in info["warning"]
 
 
-def test_thread_priorities_are_reported_from_inside_each_thread():
+@pytest.mark.parametrize("refused", [False, True])
+@pytest.mark.slow
+def test_thread_priorities_are_reported_from_inside_each_thread(monkeypatch, refused):
+    if refused:  # as on a machine without the right to real-time scheduling
+
+        def refuse(*args):
+            raise PermissionError(1, "Operation not permitted")
+
+        monkeypatch.setattr(os, "sched_setscheduler", refuse)
     before = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=1.0)
     # the run's signal handlers were there only during the run
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
     th = s["threads"]
     assert set(th) == {"rsi", "vision", "control"}
-    for name, want in (("vision", 70), ("control", 60)):
+    # conventions §7: RSI above vision above control (the RSI one from the rsi config)
+    wants = (("rsi", load_rsi("default").server.sched_fifo_priority), ("vision", 70),
+             ("control", 60))  # fmt: skip
+    assert [w for _n, w in wants] == [80, 70, 60]
+    for name, want in wants:
         info = th[name]
         assert info["requested"] == want
+        if refused:  # never reported as granted
+            assert info["warning"] is not None, info
         if info["warning"] is None:  # granted: what the thread itself read back
             assert (info["policy"], info["priority"]) == ("SCHED_FIFO", want)
-        else:
-            assert info["policy"] == "SCHED_OTHER" and "refused" in info["warning"]
-    if th["rsi"]["policy"] == "SCHED_FIFO":
-        assert th["rsi"]["priority"] > th["vision"]["priority"] or th["vision"]["warning"]
+        else:  # refused: normal scheduling, and the warning says so
+            assert (info["policy"], info["priority"]) == ("SCHED_OTHER", 0), info
+            assert f"SCHED_FIFO {want} refused" in info["warning"]
 
 
 def test_priorities_not_below_the_rsi_thread_are_bad_input(tmp_path):
@@ -292,6 +314,7 @@ def _bag_has(path: Path, topic: str) -> bool:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.slow
 def test_a_signal_stops_the_run_safely_and_keeps_its_records(tmp_path, sig):
     bag, summary = tmp_path / "run.mcap", tmp_path / "s.json"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -333,13 +356,15 @@ def test_a_signal_stops_the_run_safely_and_keeps_its_records(tmp_path, sig):
     with AnyReader([bag]) as reader:
         conns = [c for c in reader.connections if c.topic == "/smvs/run"]
         for conn, _t, raw in reader.messages(connections=conns):
-            runs.append(json.loads(reader.deserialize(raw, conn.msgtype).summary_json))
+            msg: Any = reader.deserialize(raw, conn.msgtype)  # rosbags types it as object
+            runs.append(json.loads(msg.summary_json))
     assert runs[0] == {} and runs[-1]["stop_kind"] == name.lower()
 
 
 # ---------------------------------------------------------------------- bag time, start-up
 
 
+@pytest.mark.slow
 def test_a_real_time_bag_is_stamped_with_system_time_and_analyzed_from_0(tmp_path):
     from smvs_cli.analysis.analyze import analyze
     from smvs_cli.bag.reader import bag_info, read_bag
@@ -363,6 +388,7 @@ def test_a_real_time_bag_is_stamped_with_system_time_and_analyzed_from_0(tmp_pat
     assert m["label"] and (tmp_path / "fig" / "rt-run.png").exists()
 
 
+@pytest.mark.slow
 def test_a_fresh_process_loses_no_more_cycles_in_its_first_second(tmp_path):
     """Everything slow (imports, the tracker, the bag) is done before the server answers
     its first datagram: the first second is answered like the later ones."""
@@ -394,7 +420,6 @@ def _steps_setup(law: str, k: int):
     from smvs_cli.config import load_camera, load_robot
     from smvs_cli.core.robot import RobotModel, fk
     from smvs_cli.core.spatial import compact_to_matrix, inv_se3, twist_transform
-    from smvs_cli.rsi.config import load_rsi
 
     cfg = dataclasses.replace(load_realtime("tracking"), controller=law, je=0.3, lost_frames_max=k)
     robot = RobotModel.from_config(load_robot())
@@ -478,5 +503,6 @@ def test_a_good_frame_after_lost_ones_differences_over_the_gap():
         vs, _ = steps.vision_step(vs, steps.Observation(0.1 * j, q, F_M_C, None, "lost"), cstar_M_o)
     vs, m = steps.vision_step(vs, _good(0.5, 5, q, F_M_C), cstar_M_o)
     gap = 0.5 - 0.2  # s
+    assert m.qd_f is not None
     np.testing.assert_allclose(m.ed, 0.6 * (m.s - m_old.s) / gap, atol=1e-12)  # 1/s
     np.testing.assert_allclose(m.qd_f, 0.6 * (m.q_rad - m_old.q_rad) / gap, atol=1e-12)  # rad/s
