@@ -22,10 +22,12 @@ from .spatial import Array
 
 __all__ = [
     "LAWS",
+    "RANK_RTOL",
     "Gains",
     "Law",
     "adjugate",
     "continuous_command",
+    "det_from_svd",
     "jacobian_map",
     "robot_level",
     "sliding_variable",
@@ -86,6 +88,43 @@ def adjugate(A: Array) -> Array:
     return sign[..., None, None] * (V * prods[..., None, :]) @ np.swapaxes(U, -1, -2)
 
 
+RANK_RTOL = 6 * float(np.finfo(float).eps)
+"""Numerical rank of a 6x6 J: singular values at or below ``RANK_RTOL`` times the largest
+count as zero (numpy.linalg.matrix_rank's tolerance, max(m, n) eps)."""
+
+
+def _numerical_singular_values(sv: Array) -> Array:
+    """Singular values (..., n) with those at or below RANK_RTOL times the largest set to
+    exactly 0."""
+    cut = RANK_RTOL * sv.max(axis=-1, keepdims=True)
+    return np.where(sv > cut, sv, 0.0)
+
+
+def det_from_svd(U: Array, S: Array, Vt: Array) -> Array:
+    """det(J) of J = U diag(S) Vt: the product of the singular values times the sign of
+    det(U Vt); exactly 0 at numerical rank < n (see :data:`RANK_RTOL`), never a rounding-noise
+    value of either sign as an LU determinant of a singular matrix gives."""
+    sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    return sign * np.prod(_numerical_singular_values(S), axis=-1)
+
+
+def _adjsat(J: Array, epsilon: float) -> Array:
+    """(49) from one SVD J = U diag(S) V^T: J^T adj(J J^T) = V diag(S_i prod_{j!=i} S_j^2) U^T
+    (J J^T = U diag(S^2) U^T) and det(J J^T) = det(J)^2."""
+    U, S, Vt = np.linalg.svd(J)
+    Sn = _numerical_singular_values(S)
+    det_jjt = det_from_svd(U, S, Vt) ** 2
+    with np.errstate(divide="ignore"):
+        inv_det = np.where(det_jjt != 0.0, 1.0 / np.where(det_jjt != 0.0, det_jjt, 1.0), np.inf)
+    sat = np.clip(inv_det, -epsilon, epsilon)
+    n = S.shape[-1]
+    w = np.empty_like(Sn)
+    for i in range(n):
+        w[..., i] = Sn[..., i] * np.prod(np.delete(Sn, i, axis=-1) ** 2, axis=-1)
+    V = np.swapaxes(Vt, -1, -2)
+    return (V * (w * sat[..., None])[..., None, :]) @ np.swapaxes(U, -1, -2)
+
+
 def jacobian_map(
     J: Array,
     kind: str,
@@ -98,6 +137,15 @@ def jacobian_map(
     ``pinv``: Moore-Penrose; ``transpose``: J^T; ``dls``: (48) J^T (J J^T + lambda^2 I)^-1;
     ``adjsat``: (49) J^T adj(J J^T) sat(det(J J^T)^-1, epsilon); ``svd``: truncated-SVD
     pseudoinverse, singular values below ``svd_tol`` times the largest set to zero.
+
+    adj-sat (49) with J = U diag(S) V^T is M = V diag(S_i prod_{j!=i} S_j^2) U^T
+    sat(1 / prod S_j^2, epsilon): J^+ where det(J J^T) >= 1/epsilon, epsilon det(J J^T) J^+
+    below (same direction, shrunk). Near rank 5 it tends to the rank-one epsilon S_6
+    (S_1 ... S_5)^2 v_6 u_6^T, which vanishes with S_6: **at rank 5 (and below) M = 0**,
+    because adj(J J^T) then spans the left null space of J, which J^T maps to zero; the
+    saturation only bounds 1/det. The law then commands nothing (zero joint velocity,
+    acceleration or jerk). The rank is the numerical rank (:data:`RANK_RTOL`), so a
+    rank-deficient J gives exactly 0, not a rounding-noise determinant's sign and size.
     """
     Jt = np.swapaxes(J, -1, -2)
     if kind == "transpose":
@@ -106,16 +154,11 @@ def jacobian_map(
         return np.linalg.pinv(J)
     if kind == "svd":
         return np.linalg.pinv(J, rcond=svd_tol)
-    JJt = J @ Jt
     if kind == "dls":
         n = J.shape[-2]
-        return Jt @ np.linalg.inv(JJt + dls_lambda**2 * np.eye(n))
+        return Jt @ np.linalg.inv(J @ Jt + dls_lambda**2 * np.eye(n))
     if kind == "adjsat":
-        det = np.linalg.det(JJt)
-        with np.errstate(divide="ignore"):
-            inv_det = np.where(det != 0.0, 1.0 / det, np.inf)
-        sat = np.clip(inv_det, -adjsat_epsilon, adjsat_epsilon)
-        return Jt @ adjugate(JJt) * sat[..., None, None]
+        return _adjsat(J, adjsat_epsilon)
     raise InputError(f"unknown Jacobian map {kind!r}")
 
 

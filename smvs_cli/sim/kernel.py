@@ -17,6 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ..core.control import RANK_RTOL
 from ..core.uncertainty import JE_PATTERN, SIGMA
 
 # codes shared with simulator.py
@@ -223,13 +224,19 @@ def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
     for i in range(6):
         smax = max(smax, S[i])
     if kind in (MAP_PINV, MAP_SVD):
-        cut = (6 * 2.220446049250313e-16 if kind == MAP_PINV else tol) * smax
+        cut = (RANK_RTOL if kind == MAP_PINV else tol) * smax
         for i in range(6):
             w[i] = 1.0 / S[i] if S[i] > cut else 0.0
     elif kind == MAP_DLS:
         for i in range(6):
             w[i] = S[i] / (S[i] * S[i] + lam * lam)
     else:  # adjsat: J^T adj(J J^T) sat(det(J J^T)^-1, eps) = V diag(S_i prod_{j!=i} S_j^2) U^T sat
+        # at numerical rank < 6 the zero singular values are exactly 0, so det = 0 and M = 0
+        # (core.control.jacobian_map); det(J J^T) = det(J)^2 needs no sign
+        cut = RANK_RTOL * smax
+        for i in range(6):
+            if S[i] <= cut:
+                S[i] = 0.0
         det = 1.0
         for i in range(6):
             det *= S[i] * S[i]
