@@ -165,8 +165,39 @@ def _flange_jacobian(frames, J):
 
 
 @njit(cache=True)
+def _jacobi_rotate(U, V, p, r):
+    """One Jacobi rotation orthogonalizing columns p and r of U (and applied to V); False
+    when they are orthogonal already (to 1e-15 relative)."""
+    n = 6
+    alpha = 0.0
+    beta = 0.0
+    gamma = 0.0
+    for i in range(n):
+        alpha += U[i, p] * U[i, p]
+        beta += U[i, r] * U[i, r]
+        gamma += U[i, p] * U[i, r]
+    if gamma == 0.0 or abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
+        return False
+    zeta = (beta - alpha) / (2.0 * gamma)
+    t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+    c = 1.0 / math.sqrt(1.0 + t * t)
+    s = c * t
+    for i in range(n):
+        up = U[i, p]
+        ur = U[i, r]
+        U[i, p] = c * up - s * ur
+        U[i, r] = s * up + c * ur
+        vp = V[i, p]
+        vr = V[i, r]
+        V[i, p] = c * vp - s * vr
+        V[i, r] = s * vp + c * vr
+    return True
+
+
+@njit(cache=True)
 def _svd6(A, U, S, V):
-    """One-sided Jacobi SVD of a 6x6 matrix: A = U diag(S) V^T."""
+    """One-sided Jacobi SVD of a 6x6 matrix: A = U diag(S) V^T (S unsorted, V a rotation;
+    a column of U whose S is 0 stays 0)."""
     n = 6
     U[:, :] = A
     for i in range(n):
@@ -176,29 +207,8 @@ def _svd6(A, U, S, V):
         rotated = False
         for p in range(n - 1):
             for r in range(p + 1, n):
-                alpha = 0.0
-                beta = 0.0
-                gamma = 0.0
-                for i in range(n):
-                    alpha += U[i, p] * U[i, p]
-                    beta += U[i, r] * U[i, r]
-                    gamma += U[i, p] * U[i, r]
-                if gamma == 0.0 or abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
-                    continue
-                rotated = True
-                zeta = (beta - alpha) / (2.0 * gamma)
-                t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-                c = 1.0 / math.sqrt(1.0 + t * t)
-                s = c * t
-                for i in range(n):
-                    up = U[i, p]
-                    ur = U[i, r]
-                    U[i, p] = c * up - s * ur
-                    U[i, r] = s * up + c * ur
-                    vp = V[i, p]
-                    vr = V[i, r]
-                    V[i, p] = c * vp - s * vr
-                    V[i, r] = s * vp + c * vr
+                if _jacobi_rotate(U, V, p, r):
+                    rotated = True
         if not rotated:
             break
     for j in range(n):
@@ -213,13 +223,30 @@ def _svd6(A, U, S, V):
 
 
 @njit(cache=True)
-def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
-    if kind == MAP_TRANSPOSE:
-        for i in range(6):
-            for j in range(6):
-                M[i, j] = J[j, i]
-        return
-    _svd6(J, U, S, V)
+def _adjsat_weights(S, smax, eps, w):
+    """(49) on the singular values: w_i = S_i prod_{j!=i} S_j^2 sat(1 / prod S_j^2, eps).
+
+    At numerical rank < 6 the zero singular values are exactly 0, so det = 0 and M = 0
+    (core.control.jacobian_map); det(J J^T) = det(J)^2 needs no sign."""
+    cut = RANK_RTOL * smax
+    for i in range(6):
+        if S[i] <= cut:
+            S[i] = 0.0
+    det = 1.0
+    for i in range(6):
+        det *= S[i] * S[i]
+    sat = eps if det == 0.0 else min(1.0 / det, eps)
+    for i in range(6):
+        prod = 1.0
+        for j in range(6):
+            if j != i:
+                prod *= S[j] * S[j]
+        w[i] = S[i] * prod * sat
+
+
+@njit(cache=True)
+def _map_weights(kind, lam, eps, tol, S, w):
+    """The map as weights on the singular values: M = V diag(w) U^T (not ``transpose``)."""
     smax = 0.0
     for i in range(6):
         smax = max(smax, S[i])
@@ -230,23 +257,20 @@ def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
     elif kind == MAP_DLS:
         for i in range(6):
             w[i] = S[i] / (S[i] * S[i] + lam * lam)
-    else:  # adjsat: J^T adj(J J^T) sat(det(J J^T)^-1, eps) = V diag(S_i prod_{j!=i} S_j^2) U^T sat
-        # at numerical rank < 6 the zero singular values are exactly 0, so det = 0 and M = 0
-        # (core.control.jacobian_map); det(J J^T) = det(J)^2 needs no sign
-        cut = RANK_RTOL * smax
+    else:
+        _adjsat_weights(S, smax, eps, w)
+
+
+@njit(cache=True)
+def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
+    """M of J (core.control.jacobian_map): J^T, or V diag(w) U^T from one Jacobi SVD."""
+    if kind == MAP_TRANSPOSE:
         for i in range(6):
-            if S[i] <= cut:
-                S[i] = 0.0
-        det = 1.0
-        for i in range(6):
-            det *= S[i] * S[i]
-        sat = eps if det == 0.0 else min(1.0 / det, eps)
-        for i in range(6):
-            prod = 1.0
             for j in range(6):
-                if j != i:
-                    prod *= S[j] * S[j]
-            w[i] = S[i] * prod * sat
+                M[i, j] = J[j, i]
+        return
+    _svd6(J, U, S, V)
+    _map_weights(kind, lam, eps, tol, S, w)
     for i in range(6):
         for j in range(6):
             acc = 0.0
@@ -255,19 +279,188 @@ def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
             M[i, j] = acc
 
 
+# ------------------------------------------------------------------ the stages of one step
+# kin: (C, T0, off, eMc) of one robot; w4: four 4x4 work matrices.
+
+
+@njit(cache=True)
+def _s_kin(kin, q, Tinv, s, w4):
+    _s_at(kin[0], kin[1], kin[2], kin[3], q, Tinv, s, w4[0], w4[1], w4[2], w4[3])
+
+
+@njit(cache=True)
+def _measure(kin, q, qd, qdd, h, Ti, c1, c2, e, ed, edd, phi, sp, sm, qp, w4):
+    """Exact e, ed, edd along the state polynomial q + qd tau + qdd tau^2 / 2 (central
+    differences at t +- h) and phi = e + c1 ed + c2 edd. ``Ti``: (3, 4, 4) inverse desired
+    camera poses at t, t + h, t - h."""
+    h2 = h * h
+    _s_kin(kin, q, Ti[0], e, w4)
+    for i in range(6):
+        qp[i] = q[i] + qd[i] * h + 0.5 * qdd[i] * h2
+    _s_kin(kin, qp, Ti[1], sp, w4)
+    for i in range(6):
+        qp[i] = q[i] - qd[i] * h + 0.5 * qdd[i] * h2
+    _s_kin(kin, qp, Ti[2], sm, w4)
+    for i in range(6):
+        ed[i] = (sp[i] - sm[i]) / (2.0 * h)
+        edd[i] = (sp[i] - 2.0 * e[i] + sm[i]) / h2
+        phi[i] = e[i] + c1 * ed[i] + c2 * edd[i]
+
+
+@njit(cache=True)
+def _target_rate(kin, q, h, Ti, e, dsdt, ffa, sp, sm, w4):
+    """The target's motion at frozen q: dsdt = ds/dt and ffa = h^2 d2s/dt2 (C+- = s(q, t +- h))."""
+    _s_kin(kin, q, Ti[1], sp, w4)
+    _s_kin(kin, q, Ti[2], sm, w4)
+    for i in range(6):
+        dsdt[i] = (sp[i] - sm[i]) / (2.0 * h)
+        ffa[i] = sp[i] - 2.0 * e[i] + sm[i]
+
+
+@njit(cache=True)
+def _target_accel(kin, q, qd, h, Ti, ffa, sa, sb, qp, w4):
+    """ffa (h^2 C'' from :func:`_target_rate`) -> d(ed)/dt at frozen q and qd,
+    0.5 (A'' - B'' + C'')."""
+    h2 = h * h
+    for i in range(6):
+        qp[i] = q[i] + qd[i] * h
+    _s_kin(kin, qp, Ti[1], sa, w4)
+    _s_kin(kin, qp, Ti[0], sb, w4)
+    for i in range(6):
+        ffa[i] += sa[i] - sb[i]
+    for i in range(6):
+        qp[i] = q[i] - qd[i] * h
+    _s_kin(kin, qp, Ti[2], sa, w4)
+    _s_kin(kin, qp, Ti[0], sb, w4)
+    for i in range(6):
+        ffa[i] = 0.5 * (ffa[i] + sa[i] - sb[i]) / h2
+
+
+@njit(cache=True)
+def _model_jacobian(kin, cVe, qm, T0i, je, J, smod, frames, eJe, Ls, Lt, tmp6, w4):
+    """The controller's J_s = L_s cVe eJe at qm (with (65) when je != 0) and its s, smod.
+    ``Ls`` must be zero off its two diagonal 3x3 blocks."""
+    _frames(kin[0], kin[1], kin[2], qm, frames, w4[0])
+    _flange_jacobian(frames, eJe)
+    _features(frames[6], kin[3], T0i, smod, w4[3], w4[1])
+    for r in range(3):
+        for c in range(3):
+            Ls[r, c] = w4[3][r, c]
+    _l_thetau(smod[3:], Lt)
+    for r in range(3):
+        for c in range(3):
+            Ls[3 + r, 3 + c] = Lt[r, c]
+    _mm(cVe, eJe, tmp6)
+    _mm(Ls, tmp6, J)
+    if je != 0.0:
+        for r in range(6):
+            for c in range(6):
+                J[r, c] += je * JE_PATTERN[r, c] * abs(J[r, c])
+
+
+@njit(cache=True)
+def _model_jdot_qd(kin, qm, qd, h, Ti, smod, jd, sa, sb, sc, qp, w4):
+    """J-dot qd of the model at (qm, t): 0.5 (A'' + B'' - C'')."""
+    h2 = h * h
+    for i in range(6):
+        jd[i] = 0.0
+    for sgn in (1.0, -1.0):
+        for i in range(6):
+            qp[i] = qm[i] + sgn * qd[i] * h
+        _s_kin(kin, qp, Ti[1] if sgn > 0 else Ti[2], sa, w4)
+        _s_kin(kin, qp, Ti[0], sb, w4)
+        _s_kin(kin, qm, Ti[1] if sgn > 0 else Ti[2], sc, w4)
+        for i in range(6):
+            jd[i] += sa[i] + sb[i] - sc[i]
+    for i in range(6):
+        jd[i] = 0.5 * (jd[i] - 2.0 * smod[i]) / h2
+
+
+@njit(cache=True)
+def _law(lw, smc_scale, ka, kj1, kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u):
+    """u = -M v, v of the law (conventions §4): sign(phi) u+ / k (SMC), e / Ka + (61)
+    de/dt (cont-vel), e / Kj2 + Kj1 / Kj2 ed + jd + (61) d(ed)/dt (cont-acc)."""
+    if lw == LAW_SMC:
+        for i in range(6):
+            sg = 1.0 if phi[i] > 0 else (-1.0 if phi[i] < 0 else 0.0)
+            v[i] = sg * smc_scale
+    elif lw == LAW_CVEL:
+        for i in range(6):
+            v[i] = e[i] / ka + dsdt[i] + te * SIGMA[i] * abs(dsdt[i])
+    else:
+        for i in range(6):
+            v[i] = e[i] / kj2 + (kj1 / kj2) * ed[i] + jd[i] + ffa[i] + te * SIGMA[i] * abs(ffa[i])
+    for i in range(6):
+        acc = 0.0
+        for k in range(6):
+            acc += M[i, k] * v[k]
+        u[i] = -acc
+
+
+@njit(cache=True)
+def _record(out, b, j, q, qd, qdd, e, ed, edd, phi, u):
+    out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u = out
+    for i in range(6):
+        out_q[b, j, i] = q[i]
+        out_qd[b, j, i] = qd[i]
+        out_qdd[b, j, i] = qdd[i]
+        out_e[b, j, i] = e[i]
+        out_ed[b, j, i] = ed[i]
+        out_edd[b, j, i] = edd[i]
+        out_phi[b, j, i] = phi[i]
+        out_u[b, j, i] = u[i]
+
+
+@njit(cache=True)
+def _plant(o, lv, ts, ce, u, q, qd, qdd, xc):
+    """The command u (law order ``o``) held over Ts; the robot executes its level's (``lv``)
+    signal with the error, executed = commanded + ce sigma |commanded| (59)/(60). Below the
+    law's order the command is integrated to ``xc`` first (Sec 3.3), the executed signal taken
+    linear over the step. Updates q, qd, qdd, xc (6,) in place."""
+    for i in range(6):
+        g = ce * SIGMA[i]
+        if lv < o:
+            a0 = xc[i]
+            a1 = a0 + ts * u[i]
+            xc[i] = a1
+            v0 = a0 + g * abs(a0)
+            v1 = a1 + g * abs(a1)
+            if lv == 1:
+                q[i] += ts * 0.5 * (v0 + v1)
+                qdd[i] = (v1 - v0) / ts
+                qd[i] = v1
+            else:
+                q[i] += ts * qd[i] + ts * ts * (v0 / 3.0 + v1 / 6.0)
+                qd[i] += ts * 0.5 * (v0 + v1)
+                qdd[i] = v1
+            continue
+        x = u[i] + g * abs(u[i])
+        if o == 1:
+            qdd[i] = (x - qd[i]) / ts
+            qd[i] = x
+            q[i] += ts * x
+        elif o == 2:
+            q[i] += ts * qd[i] + 0.5 * ts * ts * x
+            qd[i] += ts * x
+            qdd[i] = x
+        else:
+            q[i] += ts * qd[i] + 0.5 * ts * ts * qdd[i] + ts**3 / 6.0 * x
+            qd[i] += ts * qdd[i] + 0.5 * ts * ts * x
+            qdd[i] += ts * x
+
+
 @njit(cache=True)
 def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
-    """Advance scenario b by ``n`` steps; see :func:`run_chunk`."""
+    """Advance scenario b by ``n`` steps; see :func:`run_chunk`. Each step: measure (true
+    robot), model J_s, map M, law u, record, plant."""
     Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem = kin
     order, level, law, c1, c2, smc_scale, ka, kj1, kj2 = laws
     ce, te, qe, je = errs
     mapk, lam, eps, tol = maps
     q, qd, qdd, xc = state
-    out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u = out
-    w4a = np.empty((4, 4))
-    w4b = np.empty((4, 4))
-    w4c = np.empty((4, 4))
-    w4d = np.empty((4, 4))
+    kt = (Ct[b], T0t[b], off[b], eMct[b])
+    km = (Cm[b], T0m[b], off[b], eMcm[b])
+    w4 = (np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)))
     frames = np.empty((7, 4, 4))
     eJe = np.empty((6, 6))
     Ls = np.zeros((6, 6))
@@ -276,169 +469,31 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
     M = np.empty((6, 6))
     U = np.empty((6, 6))
     V = np.empty((6, 6))
-    S = np.empty(6)
-    w = np.empty(6)
-    qp = np.empty(6)
-    s0 = np.empty(6)
-    sp = np.empty(6)
-    sm = np.empty(6)
-    sa = np.empty(6)
-    sb = np.empty(6)
-    e = np.empty(6)
-    ed = np.empty(6)
-    edd = np.empty(6)
-    phi = np.empty(6)
-    v = np.empty(6)
-    u = np.empty(6)
-    dsdt = np.empty(6)
-    ffa = np.empty(6)
-    jd = np.empty(6)
-    qm = np.empty(6)
-    smod = np.empty(6)
     Lt = np.empty((3, 3))
-    h2 = h * h
-    Ctb, T0tb, offb, eMctb = Ct[b], T0t[b], off[b], eMct[b]
-    Cmb, T0mb, eMcmb = Cm[b], T0m[b], eMcm[b]
+    vec = np.empty((18, 6))  # the 6-vectors below, one row each
+    S, w, qp, sp, sm, sa, sb = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6]
+    e, ed, edd, phi, v, u = vec[7], vec[8], vec[9], vec[10], vec[11], vec[12]
+    dsdt, ffa, jd, qm, smod = vec[13], vec[14], vec[15], vec[16], vec[17]
+    qb, qdb, qddb, xcb = q[b], qd[b], qdd[b], xc[b]
+    lw = law[b]
     for j in range(n):
-        T0i = Tinv[b, j, 0]
-        Tpi = Tinv[b, j, 1]
-        Tmi = Tinv[b, j, 2]
-        # ---- measurement: exact e, ed, edd along the state polynomial
-        _s_at(Ctb, T0tb, offb, eMctb, q[b], T0i, s0, w4a, w4b, w4c, w4d)
-        for i in range(6):
-            qp[i] = q[b, i] + qd[b, i] * h + 0.5 * qdd[b, i] * h2
-        _s_at(Ctb, T0tb, offb, eMctb, qp, Tpi, sp, w4a, w4b, w4c, w4d)
-        for i in range(6):
-            qp[i] = q[b, i] - qd[b, i] * h + 0.5 * qdd[b, i] * h2
-        _s_at(Ctb, T0tb, offb, eMctb, qp, Tmi, sm, w4a, w4b, w4c, w4d)
-        for i in range(6):
-            e[i] = s0[i]
-            ed[i] = (sp[i] - sm[i]) / (2.0 * h)
-            edd[i] = (sp[i] - 2.0 * s0[i] + sm[i]) / h2
-            phi[i] = e[i] + c1[b] * ed[i] + c2[b] * edd[i]
-        lw = law[b]
+        Ti = Tinv[b, j]
+        _measure(kt, qb, qdb, qddb, h, Ti, c1[b], c2[b], e, ed, edd, phi, sp, sm, qp, w4)
         if lw != LAW_SMC:
-            # target motion at frozen q: C+- = s(q, t +- h)
-            _s_at(Ctb, T0tb, offb, eMctb, q[b], Tpi, sp, w4a, w4b, w4c, w4d)
-            _s_at(Ctb, T0tb, offb, eMctb, q[b], Tmi, sm, w4a, w4b, w4c, w4d)
-            for i in range(6):
-                dsdt[i] = (sp[i] - sm[i]) / (2.0 * h)
-                ffa[i] = sp[i] - 2.0 * s0[i] + sm[i]  # h^2 C''
+            _target_rate(kt, qb, h, Ti, e, dsdt, ffa, sp, sm, w4)
         if lw == LAW_CACC:
-            # d(ed)/dt at frozen q, qd = 0.5 (A'' - B'' + C'')
-            for i in range(6):
-                qp[i] = q[b, i] + qd[b, i] * h
-            _s_at(Ctb, T0tb, offb, eMctb, qp, Tpi, sa, w4a, w4b, w4c, w4d)
-            _s_at(Ctb, T0tb, offb, eMctb, qp, T0i, sb, w4a, w4b, w4c, w4d)
-            for i in range(6):
-                ffa[i] += sa[i] - sb[i]
-            for i in range(6):
-                qp[i] = q[b, i] - qd[b, i] * h
-            _s_at(Ctb, T0tb, offb, eMctb, qp, Tmi, sa, w4a, w4b, w4c, w4d)
-            _s_at(Ctb, T0tb, offb, eMctb, qp, T0i, sb, w4a, w4b, w4c, w4d)
-            for i in range(6):
-                ffa[i] = 0.5 * (ffa[i] + sa[i] - sb[i]) / h2
-        # ---- the controller's model: J_s = L_s cVe eJe at q + qe sigma
+            _target_accel(kt, qb, qdb, h, Ti, ffa, sa, sb, qp, w4)
         for i in range(6):
-            qm[i] = q[b, i] + qe[b] * SIGMA[i]
-        _frames(Cmb, T0mb, offb, qm, frames, w4a)
-        _flange_jacobian(frames, eJe)
-        _features(frames[6], eMcmb, T0i, smod, w4d, w4b)
-        for r in range(3):
-            for c in range(3):
-                Ls[r, c] = w4d[r, c]
-        _l_thetau(smod[3:], Lt)
-        for r in range(3):
-            for c in range(3):
-                Ls[3 + r, 3 + c] = Lt[r, c]
-        _mm(cVem[b], eJe, tmp6)
-        _mm(Ls, tmp6, J)
-        if je[b] != 0.0:
-            for r in range(6):
-                for c in range(6):
-                    J[r, c] += je[b] * JE_PATTERN[r, c] * abs(J[r, c])
+            qm[i] = qb[i] + qe[b] * SIGMA[i]
+        _model_jacobian(km, cVem[b], qm, Ti[0], je[b], J, smod, frames, eJe, Ls, Lt, tmp6, w4)
         _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w)
-        # ---- the law
-        if lw == LAW_SMC:
-            for i in range(6):
-                sg = 1.0 if phi[i] > 0 else (-1.0 if phi[i] < 0 else 0.0)
-                v[i] = sg * smc_scale[b]
-        elif lw == LAW_CVEL:
-            for i in range(6):
-                v[i] = e[i] / ka[b] + dsdt[i] + te[b] * SIGMA[i] * abs(dsdt[i])
-        else:
-            # J-dot qd of the model: 0.5 (A'' + B'' - C'') with the model kinematics
-            for i in range(6):
-                jd[i] = 0.0
-            for sgn in (1.0, -1.0):
-                for i in range(6):
-                    qp[i] = qm[i] + sgn * qd[b, i] * h
-                _s_at(Cmb, T0mb, offb, eMcmb, qp, Tpi if sgn > 0 else Tmi, sa,
-                      w4a, w4b, w4c, w4d)  # fmt: skip
-                _s_at(Cmb, T0mb, offb, eMcmb, qp, T0i, sb, w4a, w4b, w4c, w4d)
-                _s_at(Cmb, T0mb, offb, eMcmb, qm, Tpi if sgn > 0 else Tmi, sp,
-                      w4a, w4b, w4c, w4d)  # fmt: skip
-                for i in range(6):
-                    jd[i] += sa[i] + sb[i] - sp[i]
-            for i in range(6):
-                jd[i] = 0.5 * (jd[i] - 2.0 * smod[i]) / h2
-                v[i] = (
-                    e[i] / kj2[b]
-                    + (kj1[b] / kj2[b]) * ed[i]
-                    + jd[i]
-                    + ffa[i]
-                    + te[b] * SIGMA[i] * abs(ffa[i])
-                )
-        for i in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += M[i, k] * v[k]
-            u[i] = -acc
-        for i in range(6):
-            out_q[b, j, i] = q[b, i]
-            out_qd[b, j, i] = qd[b, i]
-            out_qdd[b, j, i] = qdd[b, i]
-            out_e[b, j, i] = e[i]
-            out_ed[b, j, i] = ed[i]
-            out_edd[b, j, i] = edd[i]
-            out_phi[b, j, i] = phi[i]
-            out_u[b, j, i] = u[i]
+        if lw == LAW_CACC:
+            _model_jdot_qd(km, qm, qdb, h, Ti, smod, jd, sa, sb, sp, qp, w4)
+        _law(lw, smc_scale[b], ka[b], kj1[b], kj2[b], te[b], M, e, ed, phi, dsdt, ffa, jd, v, u)
+        _record(out, b, j, qb, qdb, qddb, e, ed, edd, phi, u)
         if j == last:
             break
-        # ---- the plant: the command held over Ts; the robot executes its level's signal
-        # with the error, executed = commanded + ce sigma |commanded|
-        o = order[b]
-        lv = level[b]
-        for i in range(6):
-            g = ce[b] * SIGMA[i]
-            if lv < o:  # integrate the command to the robot's level first (Sec 3.3)
-                a0 = xc[b, i]
-                a1 = a0 + ts * u[i]
-                xc[b, i] = a1
-                v0 = a0 + g * abs(a0)
-                v1 = a1 + g * abs(a1)
-                if lv == 1:
-                    q[b, i] += ts * 0.5 * (v0 + v1)
-                    qdd[b, i] = (v1 - v0) / ts
-                    qd[b, i] = v1
-                else:
-                    q[b, i] += ts * qd[b, i] + ts * ts * (v0 / 3.0 + v1 / 6.0)
-                    qd[b, i] += ts * 0.5 * (v0 + v1)
-                    qdd[b, i] = v1
-                continue
-            x = u[i] + g * abs(u[i])
-            if o == 1:
-                qdd[b, i] = (x - qd[b, i]) / ts
-                qd[b, i] = x
-                q[b, i] += ts * x
-            elif o == 2:
-                q[b, i] += ts * qd[b, i] + 0.5 * ts * ts * x
-                qd[b, i] += ts * x
-                qdd[b, i] = x
-            else:
-                q[b, i] += ts * qd[b, i] + 0.5 * ts * ts * qdd[b, i] + ts**3 / 6.0 * x
-                qd[b, i] += ts * qdd[b, i] + 0.5 * ts * ts * x
-                qdd[b, i] += ts * x
+        _plant(order[b], level[b], ts, ce[b], u, qb, qdb, qddb, xcb)
 
 
 @njit(cache=True, nogil=True)
