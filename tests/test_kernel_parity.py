@@ -385,7 +385,7 @@ def test_measure_stage_equals_core_and_the_analytic_rate(q, qd, qdd, seed, c):
     Ti, _ = target_poses(seed)
     h = FD_H_S
     e, ed, edd, phi, sp, sm, qp = (np.empty(6) for _ in range(7))
-    kn._measure(KIN_T, q, qd, qdd, h, Ti, c[0], c[1], e, ed, edd, phi, sp, sm, qp, w4())
+    kn._measure(KIN_T, q, qd, qdd, h, *Ti, c[0], c[1], e, ed, edd, phi, sp, sm, qp, w4())
     s0 = core_s(q, Ti[0])
     s_p = core_s(q + qd * h + 0.5 * qdd * h * h, Ti[1])
     s_m = core_s(q - qd * h + 0.5 * qdd * h * h, Ti[2])
@@ -415,11 +415,11 @@ def test_target_motion_stages_equal_core(q, qd, seed):
     h = FD_H_S
     e = core_s(q, Ti[0])
     dsdt, ffa, sa, sb, qp = (np.empty(6) for _ in range(5))
-    kn._target_rate(KIN_T, q, h, Ti, e, dsdt, ffa, sa, sb, w4())
+    kn._target_rate(KIN_T, q, h, *Ti, e, dsdt, ffa, sa, sb, w4())
     c_p, c_m = core_s(q, Ti[1]), core_s(q, Ti[2])
     np.testing.assert_allclose(dsdt, (c_p - c_m) / (2 * h), rtol=0, atol=1e-10)  # per s
     np.testing.assert_allclose(ffa, c_p - 2 * e + c_m, rtol=0, atol=1e-13)  # m, rad
-    kn._target_accel(KIN_T, q, qd, h, Ti, ffa, sa, sb, qp, w4())
+    kn._target_accel(KIN_T, q, qd, h, *Ti, ffa, sa, sb, qp, w4())
     a2 = core_s(q + qd * h, Ti[1]) - 2 * e + core_s(q - qd * h, Ti[2])
     b2 = core_s(q + qd * h, Ti[0]) - 2 * e + core_s(q - qd * h, Ti[0])
     expected = 0.5 * (a2 - b2 + (c_p - 2 * e + c_m)) / h**2  # conventions §4, d(ed)/dt
@@ -467,7 +467,7 @@ def test_model_jdot_qd_stage_equals_core_and_the_jacobian_rate(q, qd, seed):
     h = FD_H_S
     smod = core_s(q, Ti[0])
     jd, sa, sb, sc, qp = (np.empty(6) for _ in range(5))
-    kn._model_jdot_qd(KIN_T, q, qd, h, Ti, smod, jd, sa, sb, sc, qp, w4())
+    kn._model_jdot_qd(KIN_T, q, qd, h, *Ti, smod, jd, sa, sb, sc, qp, w4())
     A = core_s(q + qd * h, Ti[1]) + core_s(q - qd * h, Ti[2])
     B = core_s(q + qd * h, Ti[0]) + core_s(q - qd * h, Ti[0])
     Cc = core_s(q, Ti[1]) + core_s(q, Ti[2])
@@ -640,11 +640,11 @@ def test_the_stages_make_the_step_loop(ce_level):
         J, M = np.empty((6, 6)), np.empty((6, 6))
         for j in range(steps):
             Ti = Tinv[b, j]
-            kn._measure(kt, q, qd, qdd, h, Ti, 0.4, 0.0, e, ed, edd, phi, sp, sm, qp, w4())
+            kn._measure(kt, q, qd, qdd, h, *Ti, 0.4, 0.0, e, ed, edd, phi, sp, sm, qp, w4())
             if code[b] != kn.LAW_SMC:
-                kn._target_rate(kt, q, h, Ti, e, dsdt, ffa, sp, sm, w4())
+                kn._target_rate(kt, q, h, *Ti, e, dsdt, ffa, sp, sm, w4())
             if code[b] == kn.LAW_CACC:
-                kn._target_accel(kt, q, qd, h, Ti, ffa, sa, sb, qp, w4())
+                kn._target_accel(kt, q, qd, h, *Ti, ffa, sa, sb, qp, w4())
             qm = q + 0.05 * SIGMA
             kn._model_jacobian(
                 km, kin[7][b], qm, Ti[0], 0.1, J, smod, np.empty((7, 4, 4)), np.empty((6, 6)),
@@ -652,7 +652,7 @@ def test_the_stages_make_the_step_loop(ce_level):
             )  # fmt: skip
             M = kernel_map(J, sorted(MAPS, key=MAPS.get)[b])
             if code[b] == kn.LAW_CACC:
-                kn._model_jdot_qd(km, qm, qd, h, Ti, smod, jd, sa, sb, np.empty(6), qp, w4())
+                kn._model_jdot_qd(km, qm, qd, h, *Ti, smod, jd, sa, sb, np.empty(6), qp, w4())
             kn._law(code[b], 0.5, 0.4, 1.9, 0.4, 0.2, M, e, ed, phi, dsdt, ffa, jd, v, u)
             for rec, val in zip(out, (q, qd, qdd, e, ed, edd, phi, u), strict=True):
                 np.testing.assert_array_equal(rec[b, j], val)

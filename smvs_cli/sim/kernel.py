@@ -115,7 +115,7 @@ def _features(T_F_E, eMc, Tinv, s, X, tmp):
     _thetau(X[:3, :3], s[3:])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _s_at(C, T0, off, eMc, q, Tinv, s, w4a, w4b, w4c, w4d):
     _flange(C, T0, off, q, w4a, w4b, w4c)
     _features(w4a, eMc, Tinv, s, w4d, w4b)
@@ -164,7 +164,7 @@ def _flange_jacobian(frames, J):
             J[3 + r, i] = R6[0, r] * z[0] + R6[1, r] * z[1] + R6[2, r] * z[2]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _jacobi_rotate(U, V, p, r):
     """One Jacobi rotation orthogonalizing columns p and r of U (and applied to V); False
     when they are orthogonal already (to 1e-15 relative)."""
@@ -222,7 +222,7 @@ def _svd6(A, U, S, V):
                 U[i, j] /= nrm
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _adjsat_weights(S, smax, eps, w):
     """(49) on the singular values: w_i = S_i prod_{j!=i} S_j^2 sat(1 / prod S_j^2, eps).
 
@@ -244,7 +244,7 @@ def _adjsat_weights(S, smax, eps, w):
         w[i] = S[i] * prod * sat
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _map_weights(kind, lam, eps, tol, S, w):
     """The map as weights on the singular values: M = V diag(w) U^T (not ``transpose``)."""
     smax = 0.0
@@ -283,60 +283,60 @@ def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
 # kin: (C, T0, off, eMc) of one robot; w4: four 4x4 work matrices.
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _s_kin(kin, q, Tinv, s, w4):
     _s_at(kin[0], kin[1], kin[2], kin[3], q, Tinv, s, w4[0], w4[1], w4[2], w4[3])
 
 
-@njit(cache=True)
-def _measure(kin, q, qd, qdd, h, Ti, c1, c2, e, ed, edd, phi, sp, sm, qp, w4):
+@njit(cache=True, inline="always")
+def _measure(kin, q, qd, qdd, h, T0i, Tpi, Tmi, c1, c2, e, ed, edd, phi, sp, sm, qp, w4):
     """Exact e, ed, edd along the state polynomial q + qd tau + qdd tau^2 / 2 (central
-    differences at t +- h) and phi = e + c1 ed + c2 edd. ``Ti``: (3, 4, 4) inverse desired
-    camera poses at t, t + h, t - h."""
+    differences at t +- h) and phi = e + c1 ed + c2 edd. ``T0i``, ``Tpi``, ``Tmi``: inverse
+    desired camera poses at t, t + h, t - h."""
     h2 = h * h
-    _s_kin(kin, q, Ti[0], e, w4)
+    _s_kin(kin, q, T0i, e, w4)
     for i in range(6):
         qp[i] = q[i] + qd[i] * h + 0.5 * qdd[i] * h2
-    _s_kin(kin, qp, Ti[1], sp, w4)
+    _s_kin(kin, qp, Tpi, sp, w4)
     for i in range(6):
         qp[i] = q[i] - qd[i] * h + 0.5 * qdd[i] * h2
-    _s_kin(kin, qp, Ti[2], sm, w4)
+    _s_kin(kin, qp, Tmi, sm, w4)
     for i in range(6):
         ed[i] = (sp[i] - sm[i]) / (2.0 * h)
         edd[i] = (sp[i] - 2.0 * e[i] + sm[i]) / h2
         phi[i] = e[i] + c1 * ed[i] + c2 * edd[i]
 
 
-@njit(cache=True)
-def _target_rate(kin, q, h, Ti, e, dsdt, ffa, sp, sm, w4):
+@njit(cache=True, inline="always")
+def _target_rate(kin, q, h, T0i, Tpi, Tmi, e, dsdt, ffa, sp, sm, w4):
     """The target's motion at frozen q: dsdt = ds/dt and ffa = h^2 d2s/dt2 (C+- = s(q, t +- h))."""
-    _s_kin(kin, q, Ti[1], sp, w4)
-    _s_kin(kin, q, Ti[2], sm, w4)
+    _s_kin(kin, q, Tpi, sp, w4)
+    _s_kin(kin, q, Tmi, sm, w4)
     for i in range(6):
         dsdt[i] = (sp[i] - sm[i]) / (2.0 * h)
         ffa[i] = sp[i] - 2.0 * e[i] + sm[i]
 
 
-@njit(cache=True)
-def _target_accel(kin, q, qd, h, Ti, ffa, sa, sb, qp, w4):
+@njit(cache=True, inline="always")
+def _target_accel(kin, q, qd, h, T0i, Tpi, Tmi, ffa, sa, sb, qp, w4):
     """ffa (h^2 C'' from :func:`_target_rate`) -> d(ed)/dt at frozen q and qd,
     0.5 (A'' - B'' + C'')."""
     h2 = h * h
     for i in range(6):
         qp[i] = q[i] + qd[i] * h
-    _s_kin(kin, qp, Ti[1], sa, w4)
-    _s_kin(kin, qp, Ti[0], sb, w4)
+    _s_kin(kin, qp, Tpi, sa, w4)
+    _s_kin(kin, qp, T0i, sb, w4)
     for i in range(6):
         ffa[i] += sa[i] - sb[i]
     for i in range(6):
         qp[i] = q[i] - qd[i] * h
-    _s_kin(kin, qp, Ti[2], sa, w4)
-    _s_kin(kin, qp, Ti[0], sb, w4)
+    _s_kin(kin, qp, Tmi, sa, w4)
+    _s_kin(kin, qp, T0i, sb, w4)
     for i in range(6):
         ffa[i] = 0.5 * (ffa[i] + sa[i] - sb[i]) / h2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _model_jacobian(kin, cVe, qm, T0i, je, J, smod, frames, eJe, Ls, Lt, tmp6, w4):
     """The controller's J_s = L_s cVe eJe at qm (with (65) when je != 0) and its s, smod.
     ``Ls`` must be zero off its two diagonal 3x3 blocks."""
@@ -358,8 +358,8 @@ def _model_jacobian(kin, cVe, qm, T0i, je, J, smod, frames, eJe, Ls, Lt, tmp6, w
                 J[r, c] += je * JE_PATTERN[r, c] * abs(J[r, c])
 
 
-@njit(cache=True)
-def _model_jdot_qd(kin, qm, qd, h, Ti, smod, jd, sa, sb, sc, qp, w4):
+@njit(cache=True, inline="always")
+def _model_jdot_qd(kin, qm, qd, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sc, qp, w4):
     """J-dot qd of the model at (qm, t): 0.5 (A'' + B'' - C'')."""
     h2 = h * h
     for i in range(6):
@@ -367,16 +367,16 @@ def _model_jdot_qd(kin, qm, qd, h, Ti, smod, jd, sa, sb, sc, qp, w4):
     for sgn in (1.0, -1.0):
         for i in range(6):
             qp[i] = qm[i] + sgn * qd[i] * h
-        _s_kin(kin, qp, Ti[1] if sgn > 0 else Ti[2], sa, w4)
-        _s_kin(kin, qp, Ti[0], sb, w4)
-        _s_kin(kin, qm, Ti[1] if sgn > 0 else Ti[2], sc, w4)
+        _s_kin(kin, qp, Tpi if sgn > 0 else Tmi, sa, w4)
+        _s_kin(kin, qp, T0i, sb, w4)
+        _s_kin(kin, qm, Tpi if sgn > 0 else Tmi, sc, w4)
         for i in range(6):
             jd[i] += sa[i] + sb[i] - sc[i]
     for i in range(6):
         jd[i] = 0.5 * (jd[i] - 2.0 * smod[i]) / h2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _law(lw, smc_scale, ka, kj1, kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u):
     """u = -M v, v of the law (conventions §4): sign(phi) u+ / k (SMC), e / Ka + (61)
     de/dt (cont-vel), e / Kj2 + Kj1 / Kj2 ed + jd + (61) d(ed)/dt (cont-acc)."""
@@ -397,7 +397,7 @@ def _law(lw, smc_scale, ka, kj1, kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u):
         u[i] = -acc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _record(out, b, j, q, qd, qdd, e, ed, edd, phi, u):
     out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u = out
     for i in range(6):
@@ -411,7 +411,7 @@ def _record(out, b, j, q, qd, qdd, e, ed, edd, phi, u):
         out_u[b, j, i] = u[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _plant(o, lv, ts, ce, u, q, qd, qdd, xc):
     """The command u (law order ``o``) held over Ts; the robot executes its level's (``lv``)
     signal with the error, executed = commanded + ce sigma |commanded| (59)/(60). Below the
@@ -470,25 +470,39 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
     U = np.empty((6, 6))
     V = np.empty((6, 6))
     Lt = np.empty((3, 3))
-    vec = np.empty((18, 6))  # the 6-vectors below, one row each
-    S, w, qp, sp, sm, sa, sb = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6]
-    e, ed, edd, phi, v, u = vec[7], vec[8], vec[9], vec[10], vec[11], vec[12]
-    dsdt, ffa, jd, qm, smod = vec[13], vec[14], vec[15], vec[16], vec[17]
+    S = np.empty(6)
+    w = np.empty(6)
+    qp = np.empty(6)
+    sp = np.empty(6)
+    sm = np.empty(6)
+    sa = np.empty(6)
+    sb = np.empty(6)
+    e = np.empty(6)
+    ed = np.empty(6)
+    edd = np.empty(6)
+    phi = np.empty(6)
+    v = np.empty(6)
+    u = np.empty(6)
+    dsdt = np.empty(6)
+    ffa = np.empty(6)
+    jd = np.empty(6)
+    qm = np.empty(6)
+    smod = np.empty(6)
     qb, qdb, qddb, xcb = q[b], qd[b], qdd[b], xc[b]
     lw = law[b]
     for j in range(n):
-        Ti = Tinv[b, j]
-        _measure(kt, qb, qdb, qddb, h, Ti, c1[b], c2[b], e, ed, edd, phi, sp, sm, qp, w4)
+        T0i, Tpi, Tmi = Tinv[b, j, 0], Tinv[b, j, 1], Tinv[b, j, 2]
+        _measure(kt, qb, qdb, qddb, h, T0i, Tpi, Tmi, c1[b], c2[b], e, ed, edd, phi, sp, sm, qp, w4)
         if lw != LAW_SMC:
-            _target_rate(kt, qb, h, Ti, e, dsdt, ffa, sp, sm, w4)
+            _target_rate(kt, qb, h, T0i, Tpi, Tmi, e, dsdt, ffa, sp, sm, w4)
         if lw == LAW_CACC:
-            _target_accel(kt, qb, qdb, h, Ti, ffa, sa, sb, qp, w4)
+            _target_accel(kt, qb, qdb, h, T0i, Tpi, Tmi, ffa, sa, sb, qp, w4)
         for i in range(6):
             qm[i] = qb[i] + qe[b] * SIGMA[i]
-        _model_jacobian(km, cVem[b], qm, Ti[0], je[b], J, smod, frames, eJe, Ls, Lt, tmp6, w4)
+        _model_jacobian(km, cVem[b], qm, T0i, je[b], J, smod, frames, eJe, Ls, Lt, tmp6, w4)
         _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w)
         if lw == LAW_CACC:
-            _model_jdot_qd(km, qm, qdb, h, Ti, smod, jd, sa, sb, sp, qp, w4)
+            _model_jdot_qd(km, qm, qdb, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sp, qp, w4)
         _law(lw, smc_scale[b], ka[b], kj1[b], kj2[b], te[b], M, e, ed, phi, dsdt, ffa, jd, v, u)
         _record(out, b, j, qb, qdb, qddb, e, ed, edd, phi, u)
         if j == last:
