@@ -315,6 +315,12 @@ def test_adjsat_at_rank_5_is_exactly_zero_not_a_noise_determinant():
         np.testing.assert_array_equal(jacobian_map(J, "adjsat"), np.zeros((6, 6)))
         np.testing.assert_array_equal(kernel_map(J, "adjsat"), np.zeros((6, 6)))
     assert lu_signs >= {-1.0, 1.0}  # the noise the SVD determinant removes is really there
+    # batched, as the numpy reference calls it: rank-5 and regular J side by side
+    J5 = np.ascontiguousarray(orthogonal(rng) @ np.diag(S) @ orthogonal(rng).T)
+    J6 = jacobian_with(1, [1.0, 0.9, 0.8, 0.7, 0.6, 0.5])
+    Mb = jacobian_map(np.stack([J5, J6]), "adjsat")
+    np.testing.assert_array_equal(Mb[0], np.zeros((6, 6)))
+    np.testing.assert_allclose(Mb[1], np.linalg.inv(J6), rtol=0, atol=1e-13)  # unsaturated
 
 
 @FEW

@@ -6,6 +6,13 @@ The same maths as ``core``: standard-DH chain, flange Jacobian, PBVS features an
 Jacobian maps (all from one Jacobi SVD, so that singular J is handled as the maps define it),
 the laws of conventions §4 and the exact hold-and-integrate plant.
 
+One step is a sequence of stages, each an njit function callable on its own (from Python
+too) and held to ``core`` by ``tests/test_kernel_parity.py``: :func:`_measure`,
+:func:`_target_rate` / :func:`_target_accel` (continuous laws), :func:`_model_jacobian`,
+:func:`_jacobian_map`, :func:`_model_jdot_qd` (cont-acc), :func:`_law`, :func:`_record`,
+:func:`_plant`. The stages (and ``_s_at``) are inlined into the loop (``inline="always"``):
+as separate calls they made the step about 25 % slower.
+
 Why numba: one step is ~150 small-matrix operations; as numpy calls each costs microseconds
 of interpreter overhead (about 350 us a step), compiled it costs about 10 us.
 """
@@ -226,8 +233,9 @@ def _svd6(A, U, S, V):
 def _adjsat_weights(S, smax, eps, w):
     """(49) on the singular values: w_i = S_i prod_{j!=i} S_j^2 sat(1 / prod S_j^2, eps).
 
-    At numerical rank < 6 the zero singular values are exactly 0, so det = 0 and M = 0
-    (core.control.jacobian_map); det(J J^T) = det(J)^2 needs no sign."""
+    The singular values at or below RANK_RTOL times the largest are set to 0 in S, so at
+    numerical rank < 6 det = 0 and M = 0 (core.control.jacobian_map); det(J J^T) = det(J)^2
+    needs no sign."""
     cut = RANK_RTOL * smax
     for i in range(6):
         if S[i] <= cut:
