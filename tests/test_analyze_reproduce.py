@@ -215,7 +215,7 @@ def _drop(*keys: str) -> Callable[[dict[str, Any]], None]:
         ),
         (
             _set("error_cases", "b", value={"ce": 20.0}),
-            "error_cases.b.ce: relative error out of range",
+            "error_cases.b ce: expected -1 < value < 10, got 20",
         ),
         (_set("error_cases", "c", value={"tee": 0.4}), "error_cases.c: unknown key 'tee'"),
         (_set("all_errors", "je", value=0.3), "all_errors.je: the simulated cases"),
