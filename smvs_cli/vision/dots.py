@@ -102,16 +102,22 @@ class DotDetection:
     full_search: bool
 
 
+# (r0, r1, c0, c1): the rows r0..r1 - 1 and columns c0..c1 - 1 of a frame, px
+Window = tuple[int, int, int, int]
+# a blob: its outer contour and bounding box x, y, width, height (px, in the window)
+Blob = tuple[NDArray[Any], int, int, int, int]
+
+
 def measure_dot(
     frame: Image, r0: int, r1: int, c0: int, c1: int, p: DotParams
 ) -> tuple[Dot | None, str]:
     """Measure the one dot expected in ``frame[r0:r1, c0:c1]`` (clipped to the image)."""
     import cv2
 
-    h, w = frame.shape
-    r0, r1, c0, c1 = max(r0, 0), min(r1, h), max(c0, 0), min(c1, w)
-    if r1 - r0 < 5 or c1 - c0 < 5:
+    win = _clip_window(frame.shape, r0, r1, c0, c1)
+    if win is None:
         return None, "window outside the image"
+    r0, r1, c0, c1 = win
     crop = frame[r0:r1, c0:c1]
     border = np.concatenate([crop[0], crop[-1], crop[1:-1, 0], crop[1:-1, -1]])
     B = float(border.mean())
@@ -119,42 +125,116 @@ def measure_dot(
     contrast = B - D
     if contrast < p.min_contrast:
         return None, "no contrast"
-    thr = 0.5 * (B + D)
-    _, binary = cv2.threshold(crop, thr, 1, cv2.THRESH_BINARY_INV)  # 1 where darker than thr
+    _, binary = cv2.threshold(crop, 0.5 * (B + D), 1, cv2.THRESH_BINARY_INV)  # 1: darker
+    blob, why = _single_blob(binary, p.min_area_px)
+    if blob is None:
+        return None, why
+    why = _edge_reason(blob, win, frame.shape)
+    if why:
+        return None, why
+    # the ROI reaches the outer edge of the background ring
+    comp, (ya, yb, xa, xb) = _blob_pixels(blob, binary, p.mask_dilate_px + p.ring_px)
+    shape, why = _blob_shape(comp, p)
+    if shape is None:
+        return None, why
+    a, b, cov = shape
+    sub = crop[ya:yb, xa:xb].astype(np.float32)
+    mask = cv2.dilate(comp, _disc_kernel(p.mask_dilate_px))  # the weight mask
+    ring_mean, why = _ring_background(sub, mask, border, D, p)
+    if ring_mean is None:
+        return None, why
+    B = ring_mean  # the local background replaces the window border's mean
+    centroid = _weighted_centroid(sub, mask, B)
+    if centroid is None:
+        return None, "no dot"
+    cu, cv_, total = centroid
+    level = _interior_level(sub, comp, D)
+    depth = B - level
+    if depth < p.min_contrast:
+        return None, "no contrast"
+    return Dot(cu + xa + c0, cv_ + ya + r0, total / depth, a, b, B, level, cov), ""
+
+
+def _clip_window(shape: tuple[int, ...], r0: int, r1: int, c0: int, c1: int) -> Window | None:
+    """The window clipped to an image of ``shape`` (h, w); None when less than 5 x 5 px
+    remain."""
+    h, w = shape
+    r0, r1, c0, c1 = max(r0, 0), min(r1, h), max(c0, 0), min(c1, w)
+    if r1 - r0 < 5 or c1 - c0 < 5:
+        return None
+    return r0, r1, c0, c1
+
+
+def _single_blob(binary: NDArray[Any], min_area_px: float) -> tuple[Blob | None, str]:
+    """The one blob (outer contour, 8-connected) of at least ``min_area_px`` pixels in
+    ``binary`` (1 = darker than the mid level), or None and why not."""
+    import cv2
+
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    blobs = []
+    blobs: list[Blob] = []
     for cnt in contours:
         x, y, bw, bh = cv2.boundingRect(cnt)
-        if bw * bh >= p.min_area_px:  # smaller boxes hold fewer pixels: specks
+        if bw * bh >= min_area_px:  # smaller boxes hold fewer pixels: specks
             blobs.append((cnt, x, y, bw, bh))
     if len(blobs) > 1:  # count pixels only when it decides
-        counts = []
-        for cnt, x, y, bw, bh in blobs:
-            m = np.zeros((bh, bw), np.uint8)
-            cv2.drawContours(m, [cnt], -1, 1, thickness=-1, offset=(-x, -y))
-            counts.append(cv2.countNonZero(cv2.bitwise_and(m, binary[y : y + bh, x : x + bw])))
-        blobs = [b_ for b_, n in zip(blobs, counts, strict=True) if n >= p.min_area_px]
+        blobs = [b_ for b_ in blobs if _blob_pixel_count(binary, b_) >= min_area_px]
     if not blobs:
         return None, "no dot"
     if len(blobs) > 1:
         return None, f"ambiguous: {len(blobs)} blobs in one window"
-    cnt, x, y, bw, bh = blobs[0]
-    ch, cw = crop.shape
-    if x == 0 or y == 0 or x + bw == cw or y + bh == ch:
-        at_image = (
-            (x == 0 and c0 == 0)
-            or (y == 0 and r0 == 0)
-            or (x + bw == cw and c1 == w)
-            or (y + bh == ch and r1 == h)
-        )
-        return None, "dot cut by the image edge" if at_image else "dot at the window edge"
-    d = p.mask_dilate_px
-    e = d + p.ring_px  # the ROI reaches the outer edge of the background ring
+    return blobs[0], ""
+
+
+def _blob_pixel_count(binary: NDArray[Any], blob: Blob) -> int:
+    """Pixels set in ``binary`` inside the blob's outer contour (holes do not count)."""
+    import cv2
+
+    cnt, x, y, bw, bh = blob
+    m = np.zeros((bh, bw), np.uint8)
+    cv2.drawContours(m, [cnt], -1, 1, thickness=-1, offset=(-x, -y))
+    return int(cv2.countNonZero(cv2.bitwise_and(m, binary[y : y + bh, x : x + bw])))
+
+
+def _edge_reason(blob: Blob, win: Window, image_shape: tuple[int, ...]) -> str:
+    """Why the blob cannot be measured because it touches the border of the window ``win`` (a
+    dot cut by the image edge is rejected, never measured); "" when it does not."""
+    _, x, y, bw, bh = blob
+    r0, r1, c0, c1 = win
+    ch, cw = r1 - r0, c1 - c0
+    if not (x == 0 or y == 0 or x + bw == cw or y + bh == ch):
+        return ""
+    h, w = image_shape
+    at_image = (
+        (x == 0 and c0 == 0)
+        or (y == 0 and r0 == 0)
+        or (x + bw == cw and c1 == w)
+        or (y + bh == ch and r1 == h)
+    )
+    return "dot cut by the image edge" if at_image else "dot at the window edge"
+
+
+def _blob_pixels(blob: Blob, binary: NDArray[Any], e: int) -> tuple[NDArray[Any], Window]:
+    """The blob's own pixels (1; holes stay holes) in its box grown by ``e`` px (clipped to the
+    window), and that box (ya, yb, xa, xb) in the window."""
+    import cv2
+
+    cnt, x, y, bw, bh = blob
+    ch, cw = binary.shape
     ya, yb = max(y - e, 0), min(y + bh + e, ch)
     xa, xb = max(x - e, 0), min(x + bw + e, cw)
     comp = np.zeros((yb - ya, xb - xa), np.uint8)
     cv2.drawContours(comp, [cnt], -1, 1, thickness=-1, offset=(-xa, -ya))
-    comp &= binary[ya:yb, xa:xb]  # the blob's own pixels (holes stay holes)
+    comp &= binary[ya:yb, xa:xb]
+    return comp, (ya, yb, xa, xb)
+
+
+def _blob_shape(
+    comp: NDArray[Any], p: DotParams
+) -> tuple[tuple[float, float, tuple[float, float, float]] | None, str]:
+    """Semi-axes a >= b (px) of the blob's second-moment ellipse and its covariance (sxx, syy,
+    sxy) px^2, or None and why the blob is no dot (area, elongation, fill)."""
+    import cv2
+
     mo = cv2.moments(comp, binaryImage=True)
     area = mo["m00"]
     if not p.min_area_px <= area <= p.max_area_px:
@@ -168,14 +248,26 @@ def measure_dot(
     fill = area / (np.pi * a * b) if b > 0 else np.inf
     if abs(fill - 1.0) > p.fill_tolerance:
         return None, f"blob is not an ellipse (fill {fill:.2f})"
-    # local background: the ring from d to d + ring_px around the blob must be uniform (an
-    # occluder, shadow or edge beside the dot would bias the weights), its median is B
-    mask = cv2.dilate(comp, _disc_kernel(d))
+    return (a, b, (sxx, syy, sxy)), ""
+
+
+def _ring_background(
+    sub: NDArray[Any],
+    mask: NDArray[Any],
+    border: NDArray[Any],
+    D: float,
+    p: DotParams,
+) -> tuple[float | None, str]:
+    """The local background B: the mean of the ring ``ring_px`` wide around the weight mask,
+    which must be uniform (an occluder, shadow or edge beside the dot would bias the weights);
+    or None and why not. ``border``: the window's border pixels (their noise); ``D``: the dot
+    level."""
+    import cv2
+
     ring = cv2.subtract(cv2.dilate(mask, _disc_kernel(p.ring_px)), mask)
     n_ring = cv2.countNonZero(ring)
     if n_ring < 8:
         return None, "no background around the dot"
-    sub = crop[ya:yb, xa:xb].astype(np.float32)
     B = cv2.mean(sub, mask=ring)[0]
     tol = p.ring_tolerance * (B - D)
     n_off = n_ring - _count_within(sub, ring, B, tol)
@@ -186,21 +278,32 @@ def measure_dot(
             n_off = n_ring - _count_within(sub, ring, B, 4.5 * sigma)
         if n_off > 0.02 * n_ring:
             return None, "background around the dot is not uniform"
-    # intensity-weighted centroid on the dilated blob, background-subtracted
+    return B, ""
+
+
+def _weighted_centroid(
+    sub: NDArray[Any], mask: NDArray[Any], B: float
+) -> tuple[float, float, float] | None:
+    """Centroid (u, v) px in ``sub`` weighted by w = B - I on ``mask`` (no clipping of w), and
+    sum(w); None when sum(w) <= 0."""
+    import cv2
+
     wimg = np.float32(B) - sub
     wimg[mask == 0] = 0.0
     mw = cv2.moments(wimg)
     total = mw["m00"]
     if total <= 0:
-        return None, "no dot"
-    u = mw["m10"] / total + xa + c0
-    v = mw["m01"] / total + ya + r0
+        return None
+    return mw["m10"] / total, mw["m01"] / total, total
+
+
+def _interior_level(sub: NDArray[Any], comp: NDArray[Any], D: float) -> float:
+    """Mean grey level of the blob eroded by 3x3 (its interior, clear of the rim); ``D`` when
+    nothing is left."""
+    import cv2
+
     inner = cv2.erode(comp, _box3())
-    level = cv2.mean(sub, mask=inner)[0] if cv2.countNonZero(inner) else D
-    depth = B - level
-    if depth < p.min_contrast:
-        return None, "no contrast"
-    return Dot(u, v, total / depth, a, b, B, level, (sxx, syy, sxy)), ""
+    return float(cv2.mean(sub, mask=inner)[0]) if cv2.countNonZero(inner) else D
 
 
 @functools.lru_cache(maxsize=8)
@@ -330,28 +433,12 @@ class DotTracker:
         return DotDetection(True, pts, self._dots, "", False)
 
     def _full_search(self, frame: Image, order_guess: Array | None) -> DotDetection:
-        import cv2
-
         p = self.params
         self.full_searches += 1
         lo, hi = int(frame.min()), int(frame.max())
         if hi - lo < p.min_contrast:
             return self._lost(f"no contrast in the frame (grey {lo}..{hi})", True)
-        _, binary = cv2.threshold(frame, 0, 1, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
-        n, _, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
-        h, w = frame.shape
-        cands = []
-        for i in range(1, n):
-            x, y, bw, bh, area = (int(v) for v in stats[i])
-            if not p.min_area_px <= area <= p.max_area_px:
-                continue
-            if x == 0 or y == 0 or x + bw == w or y + bh == h:
-                continue
-            if min(bw, bh) < p.min_axis_ratio * 0.5 * max(bw, bh):
-                continue
-            if not 0.3 <= area / (bw * bh) <= 1.0:
-                continue
-            cands.append((x, y, bw, bh))
+        cands = _candidate_boxes(frame, p)
         if len(cands) > p.max_candidates:
             return self._lost(f"{len(cands)} dark blobs: too many to be the target", True)
         found: list[Dot] = []
@@ -381,6 +468,30 @@ class DotTracker:
         self._dots = tuple(found[i] for i in perm)
         self._prev, self._prev2 = pts, None
         return DotDetection(True, pts, self._dots, "", True)
+
+
+def _candidate_boxes(frame: Image, p: DotParams) -> list[tuple[int, int, int, int]]:
+    """Boxes (x, y, width, height) px of the dark connected components (8-connected, below the
+    frame's Otsu threshold) that may be dots: area in [``min_area_px``, ``max_area_px``], clear
+    of the image border, not too elongated a box and filling 30 .. 100 % of it."""
+    import cv2
+
+    _, binary = cv2.threshold(frame, 0, 1, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    h, w = frame.shape
+    cands = []
+    for i in range(1, n):
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        if not p.min_area_px <= area <= p.max_area_px:
+            continue
+        if x == 0 or y == 0 or x + bw == w or y + bh == h:
+            continue
+        if min(bw, bh) < p.min_axis_ratio * 0.5 * max(bw, bh):
+            continue
+        if not 0.3 <= area / (bw * bh) <= 1.0:
+            continue
+        cands.append((x, y, bw, bh))
+    return cands
 
 
 def _has_duplicates(pts: Array, dots: list[Dot]) -> bool:
