@@ -26,9 +26,12 @@ from numba import njit
 
 from ..core.control import RANK_RTOL
 from ..core.uncertainty import JE_PATTERN, SIGMA
+from ..core.vocab import JacobianMap, code
 
-# codes shared with simulator.py
-MAP_PINV, MAP_TRANSPOSE, MAP_DLS, MAP_ADJSAT, MAP_SVD = 0, 1, 2, 3, 4
+# integer codes (compile-time constants here), from the one vocabulary; simulator.py builds
+# the batch's code arrays from the same names
+MAP_PINV, MAP_TRANSPOSE, MAP_DLS, MAP_ADJSAT, MAP_SVD = (code(m) for m in JacobianMap)
+# the law's branch in the kernel: every SMC law shares one (its order picks the integrator)
 LAW_SMC, LAW_CVEL, LAW_CACC = 0, 1, 2
 
 

@@ -27,13 +27,13 @@ from typing import Protocol
 import numpy as np
 
 from ..config import TaskConfig
-from ..core.control import COMMAND_KIND, robot_level
+from ..core.control import COMMAND_KIND, Law, robot_level
 from ..core.features import interaction_matrix, pbvs_features
 from ..core.metrics import ErrorExtrema, error_summary, errors_label, path_deviation, sliding_band
 from ..core.robot import fk_chain, flange_jacobian
 from ..core.spatial import Array, inv_se3, thetau_from_rotation, twist_transform
 from ..core.uncertainty import commanded_for
-from ..core.vocab import JacobianMap, code
+from ..core.vocab import JacobianMap, LawName, code
 from ..errors import InputError
 from .scenario import Scenario, build_scenario, camera_poses, desired_camera_pose
 
@@ -207,7 +207,7 @@ class _Batch:
         k_smc = np.where(order == 1, 1.0, np.where(order == 2, ka, kj2))
         err = [sc.cfg.errors for sc in scs]
         jp = [sc.cfg.jacobian_params for sc in scs]
-        law = [0 if sc.law.sliding else (1 if sc.law.name == "cont-vel" else 2) for sc in scs]
+        law = [_law_code(sc.law) for sc in scs]
         return cls(
             scs=scs,
             ts=ts,
@@ -245,6 +245,17 @@ class _Batch:
 
 
 MAP_CODES = {m.value: code(m) for m in JacobianMap}  # the kernel's integer codes
+
+
+def _law_code(law: Law) -> int:
+    """The kernel's branch for ``law``: one for every SMC law, one per continuous law."""
+    from . import kernel  # numba: imported when a simulation runs, not at start-up
+
+    if law.sliding:
+        return kernel.LAW_SMC
+    return kernel.LAW_CVEL if law.name == LawName.cont_vel else kernel.LAW_CACC
+
+
 REC_KEYS = ("q", "qd", "qdd", "e", "ed", "edd", "phi", "u")
 REC_FIELDS = ("q_rad", "qd_rad_s", "qdd_rad_s2", "e", "ed", "edd", "phi", "command")
 
