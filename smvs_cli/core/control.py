@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import InputError
 from .spatial import Array
+from .vocab import CeLevel, LawName
 
 __all__ = [
     "LAWS",
@@ -37,20 +38,25 @@ __all__ = [
 
 @dataclasses.dataclass(frozen=True)
 class Law:
-    name: str
+    name: LawName
     order: int  # 1: velocity, 2: acceleration, 3: jerk (the commanded signal)
     sliding: bool  # discontinuous (SMC) or continuous
     surface_order: int  # order of the error dynamics phi: 0 (e), 1 (e + Ka ed), 2
-    equivalent: str  # the law it is compared with
+    equivalent: LawName  # the law it is compared with
 
 
+_L = LawName
 LAWS: dict[str, Law] = {
-    "smc-vel": Law("smc-vel", 1, True, 0, "cont-vel"),
-    "smc-acc": Law("smc-acc", 2, True, 1, "cont-vel"),
-    "smc-jerk": Law("smc-jerk", 3, True, 2, "cont-acc"),
-    "cont-vel": Law("cont-vel", 1, False, 1, "smc-acc"),
-    "cont-acc": Law("cont-acc", 2, False, 2, "smc-jerk"),
+    law.name: law
+    for law in (
+        Law(_L.smc_vel, 1, True, 0, _L.cont_vel),
+        Law(_L.smc_acc, 2, True, 1, _L.cont_vel),
+        Law(_L.smc_jerk, 3, True, 2, _L.cont_acc),
+        Law(_L.cont_vel, 1, False, 1, _L.smc_acc),
+        Law(_L.cont_acc, 2, False, 2, _L.smc_jerk),
+    )
 }
+assert set(LAWS) == set(LawName), "every law of the vocabulary has its entry"
 
 COMMAND_KIND = {1: "velocity", 2: "acceleration", 3: "jerk"}
 
@@ -63,7 +69,7 @@ def robot_level(law: Law, ce_level: str) -> int:
     acceleration for smc-jerk and cont-acc. A lower level than the law's order means the
     commanded signal is integrated once before the robot (Sec 3.3).
     """
-    if ce_level == "command":
+    if ce_level == CeLevel.command:
         return law.order
     return max(1, law.surface_order)
 
