@@ -18,10 +18,12 @@ from ..errors import InputError
 
 __all__ = [
     "FRAME_F",
+    "IMAGE_TOPICS",
     "JOINT_NAMES",
     "PROJECT_TYPES",
     "REALTIME_TOPICS",
     "TOPICS",
+    "compressed_image",
     "example_message",
     "msgdef",
     "pose_stamped",
@@ -48,6 +50,11 @@ REALTIME_TOPICS: dict[str, str] = {
     **TOPICS,
     "/camera/frame_info": "smvs_msgs/msg/FrameInfo",
 }
+
+
+# smvs run --log-images: the camera frames the vision loop used, stamped with their capture time
+IMAGE_TOPICS: dict[str, str] = {"/camera/image": "sensor_msgs/msg/CompressedImage"}
+JPEG_QUALITY = 90  # of --log-images and the Foxglove stream's frames
 
 
 def msg_text(name: str) -> str:
@@ -213,6 +220,30 @@ def frame_info(
     )
 
 
+def compressed_image(
+    t_ns: int, image: Array, quality: int = JPEG_QUALITY, frame_id: str = "camera"
+) -> Any:
+    """``sensor_msgs/msg/CompressedImage`` (format ``jpeg``) of an 8-bit gray or BGR image."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", np.asarray(image), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError(f"cannot encode a {np.asarray(image).shape} image as JPEG")
+    return typestore().types["sensor_msgs/msg/CompressedImage"](
+        header=header(t_ns, frame_id), format="jpeg", data=np.asarray(buf, dtype=np.uint8).ravel()
+    )
+
+
+def decode_image(msg: Any) -> Array:
+    """The 8-bit gray image of a ``CompressedImage`` (any format OpenCV reads)."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(bytes(msg.data), dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ValueError(f"cannot decode a {msg.format!r} image of {len(msg.data)} bytes")
+    return np.asarray(img)
+
+
 def run_info(
     t_ns: int, version: str, command_line: str, label: str, config_json: str, summary_json: str
 ) -> Any:
@@ -240,6 +271,8 @@ def example_message(msgtype: str) -> Any:
         return frame_info(0, 0, 0, 0.0, False, "")
     if msgtype == "smvs_msgs/msg/RunInfo":
         return run_info(0, "", "", "", "{}", "{}")
+    if msgtype == "sensor_msgs/msg/CompressedImage":
+        return compressed_image(0, np.zeros((8, 8), dtype=np.uint8))
     if msgtype == "smvs_msgs/msg/ServoState":
         return servo_state(
             0,

@@ -88,6 +88,44 @@ def run_cmd(
             show_default=False,
         ),
     ] = None,
+    live: Annotated[
+        bool | None,
+        typer.Option(
+            "--live/--no-live",
+            help="Show the run while it goes (phase, time, error, sliding variable, command, "
+            "RSI cycles and losses, frame age, the stop reason) on stderr: a live panel on a "
+            "terminal, one plain line per second otherwise. Default: on when stderr is a "
+            "terminal.",
+            show_default=False,
+        ),
+    ] = None,
+    foxglove: Annotated[
+        bool,
+        typer.Option(
+            "--foxglove",
+            help="Stream the run's topics live over the Foxglove WebSocket protocol at "
+            "--foxglove-address (the bag's schemas and CDR, plus the camera frame with the dots "
+            "drawn and the camera path). Needs the optional extra foxglove (foxglove-sdk). "
+            "Layout: configs/foxglove/smvs_live.json.",
+        ),
+    ] = False,
+    foxglove_address: Annotated[
+        str | None,
+        typer.Option(
+            metavar="HOST:PORT",
+            help="Where --foxglove serves (implies --foxglove; default 127.0.0.1:8765, the "
+            "Foxglove app's default).",
+            show_default=False,
+        ),
+    ] = None,
+    log_images: Annotated[
+        bool,
+        typer.Option(
+            "--log-images",
+            help="Put every camera frame the vision thread used in the --log bag "
+            "(/camera/image, sensor_msgs/CompressedImage, JPEG); --camera bag:FILE replays them.",
+        ),
+    ] = False,
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
 ) -> None:
     """Run the task in real time: RSI server (4 ms), vision and control threads (Ts = 0.1 s).
@@ -112,14 +150,19 @@ def run_cmd(
         cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
         if backend is Backend.model:
             given = {"--log": log, "--camera": camera, "--camera-fps": camera_fps,
-                     "--save-frames": save_frames, "--target-url": target_url}  # fmt: skip
+                     "--save-frames": save_frames, "--target-url": target_url,
+                     "--foxglove": foxglove or foxglove_address, "--log-images": log_images or None,
+                     "--live": live or None}  # fmt: skip
             summary = _run_model(cfg, duration, model_noise, given)
         else:
             if model_noise is not None:
                 raise InputError("--model-noise: only with --backend model")
+            if log_images and log is None:
+                raise InputError("--log-images: needs --log FILE.mcap (the frames go in it)")
             summary = run_realtime(
                 cfg, backend.value, duration, log, camera=camera, camera_fps=camera_fps,
                 save_frames=save_frames, force=force, target_url=target_url,
+                log_images=log_images, watchers=_watchers(live, foxglove, foxglove_address),
             )  # fmt: skip
     if summary_json is not None:
         write_json(summary, summary_json)
@@ -139,6 +182,28 @@ def run_cmd(
     err_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if code:
         raise typer.Exit(code=code)
+
+
+def _watchers(live: bool | None, foxglove: bool, address: str | None) -> list[Any]:
+    """The live view (``--live``, by default on a terminal) and the Foxglove stream."""
+    out: list[Any] = []
+    if foxglove or address is not None:
+        from ..runtime.foxglove import DEFAULT_ADDRESS, FoxgloveStream
+
+        # the address is checked here, before any work
+        out.append(FoxgloveStream(DEFAULT_ADDRESS if address is None else address))
+    if live is None:
+        live = err_console.is_terminal
+    if live:
+        import sys
+
+        from ..runtime.live import LiveView
+
+        if err_console.is_terminal:
+            out.append(LiveView(console=err_console))
+        else:
+            out.append(LiveView(stream=sys.stderr))
+    return out
 
 
 def _run_model(

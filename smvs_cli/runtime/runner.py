@@ -277,6 +277,11 @@ class _Run:
     samples: list[tuple[float, int]] = dataclasses.field(default_factory=list)
     wall_start_ns: int = 0
     wall_offset_ns: int = 0  # time.time_ns() - time.monotonic_ns() at the start
+    # what the watchers (:mod:`.live`, :mod:`.foxglove`) read, swapped by the main thread:
+    # starting | waiting (for the controller) | running | stopping (bringing to rest) | stopped
+    phase: str = "starting"
+    stop: Stop | None = None  # set with phase "stopping"
+    log_images: bool = False  # --log-images: every frame the vision loop used, in the bag
 
     def wall_ns(self, mono_s: float) -> int:
         """A monotonic time (s) as system time (ns since the epoch)."""
@@ -302,6 +307,8 @@ def run_realtime(
     force: bool = False,
     target_url: str | None = None,
     feed: Any = None,
+    log_images: bool = False,
+    watchers: Sequence[Any] = (),
 ) -> dict[str, Any]:
     """Run the task in real time; returns the summary, whose ``stop_kind``, ``stop_reason``
     and ``exit_code`` say how the run ended (:mod:`smvs_cli.runtime.stops`). ``backend``:
@@ -315,36 +322,55 @@ def run_realtime(
     ``feed``: an unopened feed object instead (tests: a fake device). ``save_frames``: write
     every frame the vision loop used to that folder (refused when not empty unless ``force``).
     ``target_url``: the ``smvs target show`` server, checked at start-up and started at the
-    control loop's first step.
+    control loop's first step. ``log_images``: the frames the vision loop used go in the bag
+    (``/camera/image``, ``sensor_msgs/msg/CompressedImage``, JPEG; needs ``log``).
+    ``watchers``: objects with ``attach(run)`` (called before the RSI server starts) and
+    ``detach(summary)`` (after the shut-down): the live view and the Foxglove stream, which
+    read the hand-over slots from threads of their own (:mod:`.live`).
 
     Bad input raises ValueError (ConfigError) before anything starts. Once the RSI server
     runs, every end (also SIGINT/SIGTERM in the main thread, a thread that raised) brings the
     joints to rest before RSI is stopped, closes the bag and returns the summary.
     """
+    if log_images and log is None:
+        raise InputError("--log-images: needs --log FILE.mcap (the frames go in that bag)")
     run = _prepare(
-        cfg, backend, duration_s, log, camera, camera_fps, save_frames, force, target_url, feed
-    )
+        cfg, backend, duration_s, log, camera, camera_fps, save_frames, force, target_url, feed,
+        log_images,
+    )  # fmt: skip
     run.emulator_args = tuple(emulator_args)
     stop: Stop | None = None
+    summary: dict[str, Any] = {}
+    attached: list[Any] = []
     with StopSignals() as signals:  # a second signal during the shut-down changes nothing
         try:
+            for w in watchers:  # a port that cannot be bound is bad input: raised
+                w.attach(run)
+                attached.append(w)
             _start_rsi(run)  # an address that cannot be bound is bad input: raised
+            run.phase = "waiting"
             try:
                 stop = _wait_for_controller(run, signals)
                 if stop is None:
                     _start_threads(run)
+                    run.phase = "running"
                     stop = _supervise(run, signals, progress)
             except Exception as exc:  # the robot is still brought to rest below
                 stop = Stop(StopKind.internal_error, f"internal error: {exc!r}")
             finally:
+                run.stop = stop
+                run.phase = "stopping"
                 summary = _shut_down(run, stop)
                 if stop is not None and stop.kind is StopKind.completed and signals.stop:
                     # a signal during the shut-down is reported, not lost
                     summary.update(_stop_fields(signals.stop))
                     _write_run_record(run, summary)
+                run.phase = "stopped"
         finally:
             _close_camera(run)
             _close_bag(run)
+            for w in reversed(attached):
+                w.detach(to_plain(summary))
     return to_plain(summary)
 
 
@@ -362,6 +388,7 @@ def _prepare(
     force: bool = False,
     target_url: str | None = None,
     feed: Any = None,
+    log_images: bool = False,
 ) -> _Run:
     """Everything slow, before the RSI server answers its first datagram: configuration,
     imports (OpenCV, the tracker, mcap and rosbags), a first rendered frame and detection, the
@@ -405,6 +432,7 @@ def _prepare(
             cfg=cfg, backend=backend, duration=duration, rsi_cfg=rsi_cfg, robot=robot,
             camera=camera, target=target, server=RsiServer(rsi_cfg, robot, sock=sock),
             feed=feed, tracker=tracker, saver=saver, target_url=target_url,
+            log_images=log_images,
         )  # fmt: skip
         run.wall_start_ns = time.time_ns()
         run.wall_offset_ns = run.wall_start_ns - time.monotonic_ns()
@@ -532,8 +560,8 @@ def _open_bag(run: _Run, log: Path) -> None:
     cfg = run.cfg
     run.schema = schema
     run.writer = BagWriter(log)
-    topics = schema.REALTIME_TOPICS.items()
-    run.ch = {topic: run.writer.add_topic(topic, t) for topic, t in topics}
+    topics = {**schema.REALTIME_TOPICS, **(schema.IMAGE_TOPICS if run.log_images else {})}
+    run.ch = {topic: run.writer.add_topic(topic, t) for topic, t in topics.items()}
     label = f"{cfg.controller} pinv real-time ({run.backend})"
     run.run_cfg = {
         # the keys of a simulated run's record, so that bag tools read both alike
@@ -554,6 +582,8 @@ def _open_bag(run: _Run, log: Path) -> None:
         "clock": "system",  # stamps: ns since the epoch (time.time_ns at the measurement)
         "wall_start_ns": run.wall_start_ns,
     }  # fmt: skip
+    if run.log_images:
+        run.run_cfg["log_images"] = {"topic": "/camera/image", "format": "jpeg"}
     _write_run_record(run, {})  # a killed run's recovered bag still knows its task
 
 
@@ -677,12 +707,17 @@ class VisionLoop:
         wall_ns: Callable[[float], int],
         timeout_s: float,
         saver: Any = None,
+        image_log: Callable[[Any, int], None] | None = None,
     ) -> None:
         self.feed, self.tracker, self.server = feed, tracker, server
+        self.image_log = image_log  # --log-images: (frame, capture system time) -> enqueued
         self.robot, self.eMc, self.cstar_M_o, self.traj = robot, eMc, cstar_M_o, traj
         self.wall_ns, self.timeout_s, self.saver = wall_ns, timeout_s, saver
         self.state = vision_state(filt.dt_s, filt.pole)
         self.latest: Measurement | None = None  # one reference, swapped by step
+        # the frame of ``latest`` with it, one reference: (Captured, Measurement), for the
+        # watchers (the Foxglove stream's image); swapped after ``latest``
+        self.latest_frame: tuple[Any, Measurement] | None = None
         self.frames = 0  # frames processed
         self.lost = 0
         self.no_new_frame = 0  # steps without a frame newer than the last one (live device)
@@ -712,8 +747,12 @@ class VisionLoop:
             t, q, F_M_C, res.cMo if ok else None, res.reason, res.points_px if ok else None,
             F_M_O, time.monotonic(), wall, cap.mono_s, cap.index, k, seq,
         ))  # fmt: skip
+        if self.latest is not None:
+            self.latest_frame = (cap, self.latest)
         if self.saver is not None:  # after the swap: the control loop has it already
             self.saver.save(cap, k, t, wall)
+        if self.image_log is not None:  # an enqueue: encoded on the bag writer's thread
+            self.image_log(cap, wall)
 
     def _take(self, k: int, t: float, q: Array, F_M_C: Array, mono: float) -> Any:
         """A live or replayed feed's newest frame, or None (then ended, or a lost measurement
@@ -777,6 +816,8 @@ class ControlLoop:
         self._last_seq = -1
         self.t0_unix_ns: int | None = None
         self.target_lost: str | None = None
+        # the last step, one reference swapped after the command went out, for the watchers
+        self.latest: ControlRecord | None = None
 
     def step(self, k: int, t: float) -> None:
         if self.t0_unix_ns is None:
@@ -795,6 +836,8 @@ class ControlLoop:
         self.held += int(not cmd.fresh)
         if m.ok:
             self._account(t, m, st, q, cmd)
+        age = self.ages_s[-1] if m.ok and self.ages_s else None
+        self.latest = ControlRecord(k, t, m, st, cmd, age)
 
     def _account(self, t: float, m: Measurement, st: Any, q: Array, cmd: Command) -> None:
         """Frame age, late and used frames, the error, and the bag's records of one command
@@ -814,25 +857,58 @@ class ControlLoop:
 
     def _write(self, m: Measurement, st: Any, q: Array, cmd: Command, age: float,
                late: bool) -> None:  # fmt: skip
-        cfg, writer, ch, schema = self.cfg, self.writer, self.ch, self.schema
-        t_ns = m.wall_ns  # system time of the frame
-        t_q = self.wall_ns(st.stamp)  # system time of the joint angles
-        pts = np.asarray(m.points_px)
-        phi = cmd.phi if cmd.phi is not None else np.zeros(6)
-        writer.put(ch["/camera/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_C))
-        writer.put(ch["/target/pose"], t_ns, _pose_msg(schema, t_ns, m.F_M_O))
-        writer.put(ch["/camera/points"], t_ns, schema.image_points(t_ns, pts[:, 0], pts[:, 1]))
-        writer.put(ch["/joint_states"], t_q, schema.joint_state(t_q, q, np.asarray(st.qd_rad_s)))
-        writer.put(ch["/servo/state"], t_ns, schema.servo_state(
+        writer, ch = self.writer, self.ch
+        for topic, t_ns, msg in step_messages(self.cfg, self.schema, self.wall_ns, self.source,
+                                              m, st, q, cmd, age, late):  # fmt: skip
+            writer.put(ch[topic], t_ns, msg)
+
+
+def step_messages(
+    cfg: RealtimeConfig,
+    schema: Any,
+    wall_ns: Callable[[float], int],
+    source: str,
+    m: Measurement,
+    st: Any,
+    q: Array,
+    cmd: Command,
+    age: float,
+    late: bool,
+) -> list[tuple[str, int, Any]]:
+    """The bag's records of one control step from a good measurement, (topic, stamp, message)
+    in the bag's order; the Foxglove stream sends the same (:mod:`.foxglove`)."""
+    t_ns = m.wall_ns  # system time of the frame
+    t_q = wall_ns(st.stamp)  # system time of the joint angles
+    pts = np.asarray(m.points_px)
+    phi = cmd.phi if cmd.phi is not None else np.zeros(6)
+    return [
+        ("/camera/pose", t_ns, _pose_msg(schema, t_ns, m.F_M_C)),
+        ("/target/pose", t_ns, _pose_msg(schema, t_ns, m.F_M_O)),
+        ("/camera/points", t_ns, schema.image_points(t_ns, pts[:, 0], pts[:, 1])),
+        ("/joint_states", t_q, schema.joint_state(t_q, q, np.asarray(st.qd_rad_s))),
+        ("/servo/state", t_ns, schema.servo_state(
             t_ns, controller=cfg.controller, jacobian="pinv", command_kind=COMMAND_KINDS[cmd.kind],
             s=m.s, s_ref=np.zeros(6), e=m.e, ed=m.ed, edd=np.zeros(6), phi=phi,
             command=cmd.u, command_integral=np.asarray(st.qd_rad_s), qdd=np.zeros(6),
             u_plus=cfg.u_plus if cfg.controller == "smc-acc" else 0.0,
-        ))  # fmt: skip
-        writer.put(ch["/camera/frame_info"], t_ns, schema.frame_info(
-            t_ns, index=m.index, vision_step=m.k, age_s=age, late=bool(late),
-            source=self.source,
-        ))  # fmt: skip
+        )),
+        ("/camera/frame_info", t_ns, schema.frame_info(
+            t_ns, index=m.index, vision_step=m.k, age_s=age, late=bool(late), source=source,
+        )),
+    ]  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlRecord:
+    """One control step as the watchers see it: the measurement it used, the server's state it
+    read, the command it handed over, the age of the frame (s; None without a good one)."""
+
+    k: int
+    t_s: float
+    m: Measurement
+    st: Any  # rsi.server.RsiState
+    cmd: Command
+    age_s: float | None
 
 
 def control_params(cfg: RealtimeConfig, robot: RobotModel, cVe: Array) -> ControlParams:
@@ -852,7 +928,7 @@ def _start_threads(run: _Run) -> None:
     run.vision = VisionLoop(
         run.feed, run.tracker, FeatureFilter(ts, cfg.iir_pole), server, robot, eMc,
         compact_to_matrix(np.asarray(cfg.cstar_M_o)), traj, run.wall_ns,
-        cfg.camera_timeout_s, run.saver,
+        cfg.camera_timeout_s, run.saver, _image_logger(run) if run.log_images else None,
     )  # fmt: skip
     run.control = ControlLoop(
         cfg, server, robot, run.vision, twist_transform(cMe), run.wall_ns,
@@ -867,6 +943,17 @@ def _start_threads(run: _Run) -> None:
     run.t0 = t0
     for th in run.threads:
         th.start()
+
+
+def _image_logger(run: _Run) -> Callable[[Any, int], None]:
+    """--log-images: each frame the vision loop used, enqueued with the function that
+    encodes it (JPEG) on the bag writer's thread; the vision thread pays for the enqueue."""
+    writer, ch, schema = run.writer, run.ch["/camera/image"], run.schema
+
+    def log(cap: Any, wall_ns: int) -> None:
+        writer.put_deferred(ch, wall_ns, schema.compressed_image, wall_ns, cap.image)
+
+    return log
 
 
 def server_stop(st: Any, target_lost: str | None) -> Stop:

@@ -1,0 +1,416 @@
+"""``smvs run --live``: what a run is doing while the robot moves, read from the hand-over slots.
+
+:class:`LiveTap` samples a running :func:`~smvs_cli.runtime.runner.run_realtime` the way its
+own threads hand values over: it reads one reference each (the server's
+:meth:`~smvs_cli.rsi.server.RsiServer.latest_state`, the control loop's ``latest`` record,
+the vision loop's counters) and the server's statistics rings past the point it read last
+time. It takes no lock, sets nothing and calls nothing that waits, so the RSI, vision and
+control threads never wait for it; what it costs them is the GIL it holds while it computes,
+a few hundred microseconds a few times a second, under the RSI server's switch interval
+(hil/README.md, "Watching a run": the RSI loss measured with and without it).
+
+:class:`LiveView` is a watcher of ``run_realtime`` (``attach``/``detach``) with a thread of
+its own: on a terminal a rich panel refreshed four times a second, off a terminal one plain
+line a second. A terminal that stops reading (a paused ssh session) stops only that thread.
+
+The RSI numbers are the server's view of the controller's clock. ``lost`` is what the
+controller counts lost: the cycles it sent that got no answer (gaps in its IPOC) and the
+``late`` replies, to datagrams that reached the server more than one cycle after their slot
+(measured from the earliest arrival so far on the controller's 4 ms grid). The longest loss
+run is the larger of the longest IPOC gap and the longest run of consecutive late replies;
+the reply latency p99 that of the last ``LATENCY_WINDOW`` replies. Against the emulator these
+are its own ``lost`` and ``max_consecutive_lost`` (tests/test_live.py).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import threading
+import time
+from typing import Any, TextIO
+
+import numpy as np
+
+__all__ = ["LiveSample", "LiveTap", "LiveView", "RsiTally", "plain_line", "render"]
+
+REFRESH_S = 0.25  # the terminal view's refresh period (s)
+PLAIN_S = 1.0  # off a terminal: one line per second
+LATENCY_WINDOW = 2500  # replies in the latency p99: the last 10 s at 4 ms
+HISTORY = 40  # ||e|| values in the sparkline (one per control step: 4 s at Ts = 0.1 s)
+PHASES = {
+    "starting": "starting",
+    "waiting": "waiting for the controller",
+    "running": "running",
+    "stopping": "bringing to rest",
+    "stopped": "stopped",
+}
+
+
+def ring_tail(ring: Any, start: int) -> tuple[np.ndarray, int]:
+    """The samples a :class:`~smvs_cli.rsi.stats.Ring` got since ``start`` (its ``total``
+    then), and its total now. The writer stores a sample before it counts it, so everything
+    below the total read first is complete; older samples the ring has overwritten are gone."""
+    n = ring.total
+    buf = ring._buf  # the preallocated array: read a slice, never the whole ring
+    cap = buf.shape[0]
+    start = max(start, n - cap)
+    if start >= n:
+        return np.zeros(0), n
+    lo, hi = start % cap, n % cap or cap
+    if lo < hi:
+        return buf[lo:hi].copy(), n
+    return np.concatenate([buf[lo:], buf[:hi]]), n
+
+
+class RsiTally:
+    """Lost, late and the longest loss run, updated from the server's rings since the last
+    call (module docstring); O(new samples) per call."""
+
+    def __init__(self, cycle_s: float) -> None:
+        self.cycle_s = cycle_s
+        self.cycle_ms = cycle_s * 1e3
+        self.unanswered = 0  # cycles in IPOC gaps
+        self.late = 0
+        self.longest_gap = 0
+        self.longest_late_run = 0
+        self._late_run = 0
+        self._n_adv = 0
+        self._n_inter = 0
+        self._n_lat = 0
+        self._k = 0  # replies after the first one seen so far
+        self._t = 0.0  # receive time of the last of them from the first (s)
+        self._base = 0.0  # earliest arrival - slot so far (s); the first reply's is 0
+        self._lat: collections.deque[np.ndarray] = collections.deque()
+        self._lat_n = 0
+
+    @property
+    def lost(self) -> int:
+        """What the controller counts lost: unanswered and late."""
+        return self.unanswered + self.late
+
+    @property
+    def longest_run(self) -> int:
+        return max(self.longest_gap, self.longest_late_run)
+
+    def update_advance(self, adv_ms: np.ndarray) -> None:
+        """IPOC advances (ms) of consecutive datagrams of the controller."""
+        adv = np.asarray(adv_ms, dtype=float)
+        if adv.size == 0:
+            return
+        gaps = np.maximum(np.rint(adv / self.cycle_ms) - 1.0, 0.0)
+        self.unanswered += int(gaps.sum())
+        self.longest_gap = max(self.longest_gap, int(gaps.max()))
+
+    def update_interarrival(self, dt_s: np.ndarray) -> None:
+        """Receive-time differences (s) of consecutive replies."""
+        x = np.asarray(dt_s, dtype=float)
+        if x.size == 0:
+            return
+        t = self._t + np.cumsum(x)
+        k = self._k + np.arange(1, x.size + 1)
+        off = t - k * self.cycle_s
+        base = np.minimum.accumulate(np.concatenate([[self._base], off]))[1:]
+        late = off - base > self.cycle_s
+        self.late += int(late.sum())
+        run = self._late_run
+        for flag in late:  # a run can only end where a reply was on time: short loops
+            run = run + 1 if flag else 0
+            self.longest_late_run = max(self.longest_late_run, run)
+        self._late_run = run
+        self._t, self._k, self._base = float(t[-1]), int(k[-1]), float(base[-1])
+
+    def update_latency(self, lat_s: np.ndarray) -> None:
+        if np.asarray(lat_s).size:
+            self._lat.append(np.asarray(lat_s, dtype=float))
+            self._lat_n += len(lat_s)
+            while self._lat_n - len(self._lat[0]) >= LATENCY_WINDOW:
+                self._lat_n -= len(self._lat.popleft())
+
+    def latency_p99_ms(self) -> float | None:
+        if not self._lat:
+            return None
+        x = np.concatenate(list(self._lat))[-LATENCY_WINDOW:]
+        return float(np.percentile(x, 99.0) * 1e3)
+
+    def read(self, server: Any) -> None:
+        """What the server's rings got since the last call."""
+        adv, self._n_adv = ring_tail(server.peer_advance, self._n_adv)
+        inter, self._n_inter = ring_tail(server.interarrival, self._n_inter)
+        lat, self._n_lat = ring_tail(server.latency, self._n_lat)
+        self.update_advance(adv)
+        self.update_interarrival(inter)
+        self.update_latency(lat)
+
+
+@dataclasses.dataclass(frozen=True)
+class LiveSample:
+    """What the view shows at one instant (lengths in m, angles in rad, times in s)."""
+
+    phase: str
+    elapsed_s: float
+    duration_s: float
+    e_norm: float | None = None
+    e_history: tuple[float, ...] = ()
+    e_t_max_m: float | None = None
+    e_r_max_rad: float | None = None
+    phi_max: float | None = None
+    phi_band: float = 0.0  # Ts u+
+    command_kind: str = ""
+    command_ratio: float | None = None  # max_i |u_i| / limit_i
+    rsi_cycles: int = 0
+    rsi_lost: int = 0  # unanswered + late
+    rsi_late: int = 0
+    rsi_longest_run: int = 0
+    rsi_latency_p99_ms: float | None = None
+    frame_age_ms: float | None = None
+    frames_lost: int = 0
+    frames_late: int = 0
+    stop_kind: str | None = None
+    stop_reason: str | None = None
+    exit_code: int | None = None
+
+
+class LiveTap:
+    """Reads a run's hand-over slots (module docstring); :meth:`sample` from one thread."""
+
+    def __init__(self, run: Any) -> None:
+        self.run = run
+        self.tally = RsiTally(run.rsi_cfg.protocol.cycle_s)
+        srv, robot = run.rsi_cfg.server, run.robot
+        self.limits = {
+            "acc": np.asarray(robot.qdd_max_rad_s2) * srv.acc_scale,
+            "vel": np.asarray(robot.qd_max_rad_s) * srv.vel_scale,
+        }
+        self.t_attach = time.monotonic()
+        self.history: collections.deque[float] = collections.deque(maxlen=HISTORY)
+        self._k = -1
+        self._last: dict[str, Any] = {}
+
+    def sample(self, summary: dict[str, Any] | None = None) -> LiveSample:
+        run = self.run
+        now = time.monotonic()
+        phase = run.phase
+        running = run.t0 > 0 and phase in ("running", "stopping", "stopped")
+        elapsed = min(now - run.t0, run.duration) if running else now - self.t_attach
+        if phase == "stopped" and summary:
+            elapsed = float(summary.get("duration_run_s", elapsed) or 0.0)
+        self.tally.read(run.server)
+        st = run.server.latest_state()
+        rec = run.control.latest if run.control is not None else None
+        if rec is not None and rec.k != self._k:
+            self._k = rec.k
+            self._take(rec)
+        cfg = run.cfg
+        stop = run.stop
+        t = self.tally
+        vision, control = run.vision, run.control
+        return LiveSample(
+            phase=phase,
+            elapsed_s=max(elapsed, 0.0),
+            duration_s=run.duration,
+            e_history=tuple(self.history),
+            phi_band=cfg.period_s * cfg.u_plus,
+            rsi_cycles=st.cycle,
+            rsi_lost=t.lost,
+            rsi_late=t.late,
+            rsi_longest_run=t.longest_run,
+            rsi_latency_p99_ms=t.latency_p99_ms(),
+            frames_lost=vision.lost if vision is not None else 0,
+            frames_late=control.late if control is not None else 0,
+            stop_kind=(summary or {}).get("stop_kind") or (stop.kind.value if stop else None),
+            stop_reason=(summary or {}).get("stop_reason") or (stop.reason if stop else None),
+            exit_code=(summary or {}).get("exit_code"),
+            **self._last,
+        )
+
+    def _take(self, rec: Any) -> None:
+        """A new control step: its error, sliding variable, command and frame age."""
+        last = self._last
+        m, cmd = rec.m, rec.cmd
+        if m.ok:
+            e = np.asarray(m.e)
+            last["e_norm"] = float(np.linalg.norm(e))
+            last["e_t_max_m"] = float(np.abs(e[:3]).max())
+            last["e_r_max_rad"] = float(np.abs(e[3:]).max())
+            self.history.append(last["e_norm"])
+        if cmd.phi is not None:
+            last["phi_max"] = float(np.abs(cmd.phi).max())
+        lim = self.limits.get(cmd.kind)
+        if lim is not None:
+            last["command_kind"] = cmd.kind
+            last["command_ratio"] = float(np.max(np.abs(cmd.u) / lim))
+        if rec.age_s is not None:
+            last["frame_age_ms"] = rec.age_s * 1e3
+
+
+# ---------------------------------------------------------------------- formatting
+
+_BARS = "▁▂▃▄▅▆▇█"
+
+
+def sparkline(values: tuple[float, ...]) -> str:
+    """Unicode bars of ``values`` scaled from 0 to their maximum."""
+    if not values:
+        return ""
+    top = max(values)
+    if not top > 0:
+        return _BARS[0] * len(values)
+    return "".join(_BARS[min(int(v / top * (len(_BARS) - 1) + 0.5), len(_BARS) - 1)]
+                   for v in values)  # fmt: skip
+
+
+def _f(x: float | None, fmt: str, unit: str = "") -> str:
+    return "-" if x is None else f"{x:{fmt}}{unit}"
+
+
+def _phase_text(s: LiveSample) -> str:
+    text = PHASES.get(s.phase, s.phase)
+    if s.phase == "stopped" and s.stop_kind:
+        text += f" ({s.stop_kind}, exit {s.exit_code})" if s.exit_code is not None else ""
+    return text
+
+
+def _times(s: LiveSample) -> str:
+    if s.phase in ("starting", "waiting"):
+        return f"{s.elapsed_s:.1f} s waiting"
+    if s.phase == "stopped":
+        return f"ran {s.elapsed_s:.1f} s of {s.duration_s:g} s"
+    left = max(s.duration_s - s.elapsed_s, 0.0)
+    return f"{s.elapsed_s:5.1f} s of {s.duration_s:g} s ({left:.1f} s left)"
+
+
+def _phi(s: LiveSample) -> str:
+    if s.phi_max is None:
+        return "-"
+    inside = "inside" if s.phi_max <= s.phi_band else "outside"
+    return f"{s.phi_max:.2e} (band Ts u+ {s.phi_band:.2e}: {inside})"
+
+
+def _command(s: LiveSample) -> str:
+    if s.command_ratio is None:
+        return "-"
+    what = {"acc": "acceleration", "vel": "velocity"}.get(s.command_kind, s.command_kind)
+    return f"{100 * s.command_ratio:.1f} % of the {what} limit"
+
+
+def _rsi(s: LiveSample) -> str:
+    return (f"{s.rsi_cycles} cycles, {s.rsi_lost} lost ({s.rsi_late} late), longest loss run "
+            f"{s.rsi_longest_run}, reply p99 {_f(s.rsi_latency_p99_ms, '.2f', ' ms')}")  # fmt: skip
+
+
+def _frames(s: LiveSample) -> str:
+    return (f"age {_f(s.frame_age_ms, '.0f', ' ms')}, {s.frames_lost} lost, "
+            f"{s.frames_late} late")  # fmt: skip
+
+
+def rows(s: LiveSample) -> list[tuple[str, str]]:
+    """The view's (label, value) rows."""
+    out = [
+        ("phase", _phase_text(s)),
+        ("time", _times(s)),
+        ("||e||", f"{_f(s.e_norm, '.4f')}  {sparkline(s.e_history)}"),
+        ("max |e_T,i|", _f(s.e_t_max_m, ".4f", " m")),
+        ("max |e_R,i|", _f(s.e_r_max_rad, ".4f", " rad")),
+        ("max |phi_i|", _phi(s)),
+        ("command", _command(s)),
+        ("RSI", _rsi(s)),
+        ("frames", _frames(s)),
+    ]
+    if s.stop_reason:
+        out.append(("stop", s.stop_reason))
+    return out
+
+
+def render(s: LiveSample) -> Any:
+    """The rich panel of one sample."""
+    from rich.panel import Panel
+    from rich.table import Table
+
+    tab = Table.grid(padding=(0, 2))
+    tab.add_column(style="bold", no_wrap=True)
+    tab.add_column()
+    for label, value in rows(s):
+        tab.add_row(label, value)
+    colour = {"running": "green", "stopping": "yellow", "stopped": "blue"}.get(s.phase, "white")
+    if s.phase == "stopped" and s.exit_code:
+        colour = "red"
+    return Panel(tab, title=f"smvs run: {PHASES.get(s.phase, s.phase)}", border_style=colour,
+                 expand=False)  # fmt: skip
+
+
+def plain_line(s: LiveSample) -> str:
+    """One line of a sample (off a terminal)."""
+    parts = [
+        f"[{_phase_text(s)}] t {s.elapsed_s:.1f}/{s.duration_s:g} s",
+        f"|e| {_f(s.e_norm, '.4f')}",
+        f"eT {_f(s.e_t_max_m, '.4f', ' m')}",
+        f"eR {_f(s.e_r_max_rad, '.4f', ' rad')}",
+        f"phi {_f(s.phi_max, '.2e')}/{s.phi_band:.2e}",
+        f"u {_f(None if s.command_ratio is None else 100 * s.command_ratio, '.1f', '%')}",
+        f"rsi {s.rsi_cycles} cyc {s.rsi_lost} lost ({s.rsi_late} late) run {s.rsi_longest_run} "
+        f"p99 {_f(s.rsi_latency_p99_ms, '.2f', ' ms')}",
+        f"frame age {_f(s.frame_age_ms, '.0f', ' ms')} lost {s.frames_lost}",
+    ]
+    if s.stop_reason:
+        parts.append(f"stop: {s.stop_reason}")
+    return " | ".join(parts)
+
+
+# ---------------------------------------------------------------------- the watcher
+
+
+class LiveView:
+    """The watcher of ``smvs run --live``: a rich panel on a terminal ``console``, else one
+    :func:`plain_line` per second on ``stream`` (the module docstring)."""
+
+    def __init__(self, console: Any = None, stream: TextIO | None = None) -> None:
+        if console is None and stream is None:
+            raise ValueError("LiveView needs a rich console or a text stream")
+        self.console, self.stream = console, stream
+        self.tap: LiveTap | None = None
+        self.samples = 0  # samples shown (tests)
+        self.final: LiveSample | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._live: Any = None
+
+    def attach(self, run: Any) -> None:
+        self.tap = LiveTap(run)
+        if self.console is not None:
+            from rich.live import Live
+
+            self._live = Live(console=self.console, auto_refresh=False, transient=False,
+                              redirect_stdout=False, redirect_stderr=False)  # fmt: skip
+            self._live.start()
+        self._thread = threading.Thread(target=self._loop, name="live-view", daemon=True)
+        self._thread.start()
+
+    def _show(self, s: LiveSample) -> None:
+        self.samples += 1
+        if self._live is not None:
+            self._live.update(render(s), refresh=True)
+        else:
+            assert self.stream is not None
+            self.stream.write(plain_line(s) + "\n")
+            self.stream.flush()
+
+    def _loop(self) -> None:
+        assert self.tap is not None
+        period = REFRESH_S if self._live is not None else PLAIN_S
+        while not self._stop.wait(period):
+            self._show(self.tap.sample())
+
+    def detach(self, summary: dict[str, Any]) -> None:
+        """The run has ended: one last sample with its stop reason, and the view closes."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if self.tap is None:
+            return
+        try:
+            self.final = self.tap.sample(summary)
+            self._show(self.final)
+        finally:
+            if self._live is not None:
+                self._live.stop()
