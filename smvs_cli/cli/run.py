@@ -55,7 +55,8 @@ def run_cmd(
         typer.Option(
             help="synthetic (default with --backend sim: frames rendered from the robot's "
             "joints), webcam:N or a device path (/dev/video0; a grabber thread keeps the newest "
-            "frame), video:FILE or folder:DIR (replayed one frame per Ts). --backend rsi needs "
+            "frame), video:FILE, folder:DIR or bag:FILE.mcap (--log-images; replayed one frame "
+            "per Ts). --backend rsi needs "
             "it; --camera synthetic there is a dry run against the real robot.",
             show_default=False,
         ),

@@ -9,9 +9,11 @@ Three kinds of feed, one interface for :class:`~smvs_cli.runtime.runner.VisionLo
   capture time (one reference swap), so the vision thread never works on a frame that sat in
   the driver's buffer; frames replaced before the vision thread took them are counted
   (``overwritten``: expected when the camera runs faster than 1/Ts).
-- :class:`ReplayFeed` (``video:FILE``, ``folder:DIR``): the next frame of the file or folder
-  at each vision step, i.e. paced at Ts; never skips one (a replay gives the same frames in
-  the same order, whatever the machine's load), ends the run when the frames end.
+- :class:`ReplayFeed` (``video:FILE``, ``folder:DIR``, ``bag:FILE.mcap``): the next frame of
+  the file, folder or bag (the ``/camera/image`` frames of ``smvs run --log-images``,
+  :class:`BagImageSource`) at each vision step, i.e. paced at Ts; never skips one (a replay
+  gives the same frames in the same order, whatever the machine's load), ends the run when
+  the frames end.
 
 Capture times are ``time.monotonic()`` (s): for a device when the driver handed the frame
 over, for a replay when it was read, for the synthetic camera when the joints were read.
@@ -35,6 +37,7 @@ from ..vision.sources import FRAMES_CSV  # the sidecar of --save-frames
 from .sched import set_thread_priority
 
 __all__ = [
+    "BagImageSource",
     "Captured",
     "DeviceFeed",
     "FrameSaver",
@@ -68,7 +71,7 @@ class CameraSpec:
 
 def parse_camera(spec: str) -> CameraSpec:
     """``synthetic``, ``webcam:N``, a device path (``/dev/video0``), ``video:FILE``,
-    ``folder:DIR``; ValueError naming ``--camera`` otherwise."""
+    ``folder:DIR``, ``bag:FILE.mcap``; InputError naming ``--camera`` otherwise."""
     s = spec.strip()
     if s == "synthetic":
         return CameraSpec("synthetic", s)
@@ -81,19 +84,19 @@ def parse_camera(spec: str) -> CameraSpec:
         if not Path(s).exists():
             raise OSError(f"--camera {spec}: no such device")
         return CameraSpec("device", s, device=s)
-    for kind in ("video", "folder"):
+    for kind in ("video", "folder", "bag"):
         if s.startswith(f"{kind}:"):
             p = Path(s.split(":", 1)[1])
             if not str(p) or str(p) == ".":
                 raise InputError(f"--camera {spec}: expected {kind}:PATH")
-            if kind == "video" and not p.is_file():
-                raise OSError(f"--camera {spec}: no such video file {p}")
+            if kind in ("video", "bag") and not p.is_file():
+                raise OSError(f"--camera {spec}: no such {kind} file {p}")
             if kind == "folder" and not p.is_dir():
                 raise OSError(f"--camera {spec}: no such folder {p}")
             return CameraSpec(kind, s, path=p)
     raise InputError(
         f"--camera {spec}: expected synthetic, webcam:N, a device path (/dev/videoN), "
-        "video:FILE or folder:DIR"
+        "video:FILE, folder:DIR or bag:FILE.mcap"
     )
 
 
@@ -275,9 +278,71 @@ def open_feed(
         assert spec.path is not None
         if spec.kind == "video":
             return ReplayFeed(VideoFileSource(spec.path, camera), spec.spec)
+        if spec.kind == "bag":
+            return ReplayFeed(BagImageSource(spec.path, camera, period_s), spec.spec)
         return ReplayFeed(ImageFilesSource.folder(spec.path, camera, period_s), spec.spec)
     except (OSError, ValueError) as exc:
         raise type(exc)(f"--camera {spec.spec}: {exc}") from None
+
+
+IMAGE_TOPIC = "/camera/image"
+
+
+class BagImageSource:
+    """The ``/camera/image`` frames of a bag (``smvs run --log-images``) in log-time order, as
+    8-bit gray images of the camera config's size; read one at a time (the vision thread
+    decodes a frame per step, as a folder replay reads a file per step). ``t_s``: from the
+    first frame's stamp; ``index``: the frame's number in the bag."""
+
+    def __init__(self, path: Path, camera: CameraConfig, dt_s: float = 0.1) -> None:
+        from mcap.reader import make_reader
+
+        from ..bag.schema import typestore
+
+        self.path, self.camera, self.dt_s = Path(path), camera, dt_s
+        self.name = str(path)
+        self._store = typestore()
+        self._f = open(self.path, "rb")  # noqa: SIM115 - closed by close()
+        try:
+            reader = make_reader(self._f)
+            summary = reader.get_summary()
+            chans = [] if summary is None else list(summary.channels.values())
+            if not any(c.topic == IMAGE_TOPIC for c in chans):
+                raise OSError(
+                    f"{self.path}: no {IMAGE_TOPIC} topic (record the run with --log-images; a "
+                    "killed run's bag: smvs bag recover first)"
+                )
+            self._it = reader.iter_messages(topics=[IMAGE_TOPIC], log_time_order=True)
+        except BaseException:
+            self._f.close()
+            raise
+        self.index = 0
+        self._t0: int | None = None
+
+    def read(self) -> Any:
+        from ..bag.schema import decode_image
+        from ..vision.sources import Frame
+
+        item = next(self._it, None)
+        if item is None:
+            return None
+        _schema, _channel, message = item
+        msg = self._store.deserialize_cdr(message.data, "sensor_msgs/msg/CompressedImage")
+        img = decode_image(msg)
+        h, w = img.shape[:2]
+        if (w, h) != (self.camera.width_px, self.camera.height_px):
+            raise InputError(
+                f"--camera bag:{self.path}: frame {self.index} is {w}x{h} px, the camera "
+                f"config says {self.camera.width_px}x{self.camera.height_px}"
+            )
+        t_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self._t0 = t_ns if self._t0 is None else self._t0
+        f = Frame(img, (t_ns - self._t0) * 1e-9, self.index, f"{self.path.name} #{self.index}")
+        self.index += 1
+        return f
+
+    def close(self) -> None:
+        self._f.close()
 
 
 def check_save_dir(path: Path, force: bool) -> None:

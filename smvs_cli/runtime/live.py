@@ -47,11 +47,12 @@ PHASES = {
 }
 
 
-def ring_tail(ring: Any, start: int) -> tuple[np.ndarray, int]:
-    """The samples a :class:`~smvs_cli.rsi.stats.Ring` got since ``start`` (its ``total``
-    then), and its total now. The writer stores a sample before it counts it, so everything
-    below the total read first is complete; older samples the ring has overwritten are gone."""
-    n = ring.total
+def ring_tail(ring: Any, start: int, end: int | None = None) -> tuple[np.ndarray, int]:
+    """The samples a :class:`~smvs_cli.rsi.stats.Ring` got from number ``start`` (its
+    ``total`` then) to ``end`` (default: its total now), and that end. The writer stores a
+    sample before it counts it, so everything below the total read first is complete; older
+    samples the ring has overwritten are gone."""
+    n = ring.total if end is None else end
     buf = ring._buf  # the preallocated array: read a slice, never the whole ring
     cap = buf.shape[0]
     start = max(start, n - cap)
@@ -64,8 +65,9 @@ def ring_tail(ring: Any, start: int) -> tuple[np.ndarray, int]:
 
 
 class RsiTally:
-    """Lost, late and the longest loss run, updated from the server's rings since the last
-    call (module docstring); O(new samples) per call."""
+    """Lost, late and the longest loss run from the controller's datagrams as the server
+    took them (module docstring), updated from the server's rings since the last call:
+    O(new samples) per call."""
 
     def __init__(self, cycle_s: float) -> None:
         self.cycle_s = cycle_s
@@ -75,12 +77,11 @@ class RsiTally:
         self.longest_gap = 0
         self.longest_late_run = 0
         self._late_run = 0
-        self._n_adv = 0
-        self._n_inter = 0
+        self._n_peer = 0
         self._n_lat = 0
-        self._k = 0  # replies after the first one seen so far
-        self._t = 0.0  # receive time of the last of them from the first (s)
-        self._base = 0.0  # earliest arrival - slot so far (s); the first reply's is 0
+        self._t = 0.0  # receive time of the last datagram from the first one (s)
+        self._ipoc = 0.0  # its IPOC from the first one's (ms)
+        self._base = 0.0  # earliest (receive time - IPOC) so far (s); the first one's is 0
         self._lat: collections.deque[np.ndarray] = collections.deque()
         self._lat_n = 0
 
@@ -93,32 +94,31 @@ class RsiTally:
     def longest_run(self) -> int:
         return max(self.longest_gap, self.longest_late_run)
 
-    def update_advance(self, adv_ms: np.ndarray) -> None:
-        """IPOC advances (ms) of consecutive datagrams of the controller."""
-        adv = np.asarray(adv_ms, dtype=float)
-        if adv.size == 0:
+    def update(self, gap_s: np.ndarray, adv_ms: np.ndarray) -> None:
+        """Consecutive datagrams of the controller: their receive-time differences (s) and
+        IPOC advances (ms). A datagram is late when it was taken more than one cycle after
+        its IPOC's slot, measured from the earliest one so far; one that does not advance the
+        IPOC (stale, a duplicate) is not a cycle and counts for nothing."""
+        gap, adv = np.asarray(gap_s, dtype=float), np.asarray(adv_ms, dtype=float)
+        if gap.size == 0:
             return
-        gaps = np.maximum(np.rint(adv / self.cycle_ms) - 1.0, 0.0)
+        new = adv > 0
+        gaps = np.where(new, np.maximum(np.rint(adv / self.cycle_ms) - 1.0, 0.0), 0.0)
         self.unanswered += int(gaps.sum())
         self.longest_gap = max(self.longest_gap, int(gaps.max()))
-
-    def update_interarrival(self, dt_s: np.ndarray) -> None:
-        """Receive-time differences (s) of consecutive replies."""
-        x = np.asarray(dt_s, dtype=float)
-        if x.size == 0:
-            return
-        t = self._t + np.cumsum(x)
-        k = self._k + np.arange(1, x.size + 1)
-        off = t - k * self.cycle_s
+        t = self._t + np.cumsum(gap)
+        ipoc = self._ipoc + np.cumsum(adv)
+        off = t - ipoc * 1e-3
         base = np.minimum.accumulate(np.concatenate([[self._base], off]))[1:]
-        late = off - base > self.cycle_s
+        late = new & (off - base > self.cycle_s)
         self.late += int(late.sum())
         run = self._late_run
-        for flag in late:  # a run can only end where a reply was on time: short loops
-            run = run + 1 if flag else 0
-            self.longest_late_run = max(self.longest_late_run, run)
+        for is_new, flag in zip(new, late, strict=True):
+            if is_new:  # a run ends where a cycle was on time
+                run = run + 1 if flag else 0
+                self.longest_late_run = max(self.longest_late_run, run)
         self._late_run = run
-        self._t, self._k, self._base = float(t[-1]), int(k[-1]), float(base[-1])
+        self._t, self._ipoc, self._base = float(t[-1]), float(ipoc[-1]), float(base[-1])
 
     def update_latency(self, lat_s: np.ndarray) -> None:
         if np.asarray(lat_s).size:
@@ -134,12 +134,13 @@ class RsiTally:
         return float(np.percentile(x, 99.0) * 1e3)
 
     def read(self, server: Any) -> None:
-        """What the server's rings got since the last call."""
-        adv, self._n_adv = ring_tail(server.peer_advance, self._n_adv)
-        inter, self._n_inter = ring_tail(server.interarrival, self._n_inter)
+        """What the server's rings got since the last call. The server appends a datagram's
+        gap, then its advance: the advances' total, read first, is complete in both."""
+        n = server.peer_advance.total
+        adv, _ = ring_tail(server.peer_advance, self._n_peer, n)
+        gap, self._n_peer = ring_tail(server.peer_gap, self._n_peer, n)
         lat, self._n_lat = ring_tail(server.latency, self._n_lat)
-        self.update_advance(adv)
-        self.update_interarrival(inter)
+        self.update(gap, adv)
         self.update_latency(lat)
 
 
