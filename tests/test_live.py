@@ -31,8 +31,9 @@ def _stalled_controller() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     190 ms (datagrams 25..47, slots 100..188 ms, are all taken at 190 ms + 0.01 ms each in
     turn: those more than a cycle after their slot, 25..46, are late: 22 in a row), and
     never gets datagrams 60, 61, 62 (3 cycles unanswered in a row); datagram 80 comes
-    twice (a duplicate: no cycle). Returns the receive times of the datagrams it got (s),
-    their IPOC advances (ms) and the latencies of its replies (s)."""
+    twice (a duplicate: no cycle); every reply takes 0.2 ms but that to 90, 4.5 ms (late).
+    Returns the receive times of the datagrams it got (s), their IPOC advances (ms) and the
+    latencies of the replies to those after the first that advanced the IPOC (s)."""
     ks, t = [], []
     for k in range(100):
         if k in (60, 61, 62):
@@ -43,32 +44,35 @@ def _stalled_controller() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             ks.append(k)
             t.append(t[-1] + 0.0001)
     adv = np.diff(np.array(ks) * 4.0)
-    return np.array(t), adv, np.full(len(ks), 0.0002)
+    lat = [0.0045 if k == 90 else 0.0002 for k, a in zip(ks[1:], adv, strict=True) if a > 0]
+    return np.array(t), adv, np.array(lat)
 
 
 def test_tally_counts_late_replies_and_unanswered_cycles_of_a_known_stall():
     t, adv, lat = _stalled_controller()
     tally = RsiTally(CYCLE_S)
-    tally.update(np.diff(t), adv)
-    tally.update_latency(lat)
-    assert tally.late == 22  # datagrams 25..46 (by construction)
+    tally.update(np.diff(t), adv, lat)
+    assert tally.late == 23  # datagrams 25..46 and 90 (by construction)
     assert tally.unanswered == 3  # 60, 61, 62
-    assert tally.lost == 25
+    assert tally.lost == 26
     assert tally.longest_run == 22
-    assert tally.latency_p99_ms() == pytest.approx(0.2, abs=1e-9)  # ms
+    # ms: 95 replies of 0.2 ms and one of 4.5 ms; the 99th percentile (linear) lies at 0.99
+    # of the way through the 96 sorted ones, position 94.05: 0.05 of the way to 4.5 ms
+    assert tally.latency_p99_ms() == pytest.approx(0.2 + 0.05 * 4.3, abs=1e-9)
 
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.integers(min_value=1, max_value=40), min_size=1, max_size=12))
 def test_tally_read_in_pieces_gives_what_it_gives_at_once(cuts):
-    t, adv, _lat = _stalled_controller()
+    t, adv, lat = _stalled_controller()
     dt = np.diff(t)
     whole = RsiTally(CYCLE_S)
-    whole.update(dt, adv)
+    whole.update(dt, adv, lat)
     pieces = RsiTally(CYCLE_S)
-    edges = np.cumsum(cuts)
+    edges = np.minimum(np.cumsum(cuts), len(dt))
+    n_new = np.concatenate([[0], np.cumsum(adv > 0)])  # replies before each datagram
     for a, b in zip([0, *edges], [*edges, len(dt)], strict=True):
-        pieces.update(dt[a:b], adv[a:b])
+        pieces.update(dt[a:b], adv[a:b], lat[n_new[a] : n_new[b]])
     assert (pieces.late, pieces.unanswered, pieces.longest_run) == (
         whole.late,
         whole.unanswered,

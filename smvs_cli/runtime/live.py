@@ -16,9 +16,10 @@ line a second. A terminal that stops reading (a paused ssh session) stops only t
 The RSI numbers are the server's view of the controller's clock. ``lost`` is what the
 controller counts lost: the cycles it sent that got no answer (gaps in its IPOC) and the
 ``late`` replies, to datagrams that reached the server more than one cycle after their slot
-(measured from the earliest arrival so far on the controller's 4 ms grid). The longest loss
-run is the larger of the longest IPOC gap and the longest run of consecutive late replies;
-the reply latency p99 that of the last ``LATENCY_WINDOW`` replies. Against the emulator these
+(measured from the earliest arrival so far on the controller's 4 ms grid, plus the time the
+server took to reply). The longest loss run is the larger of the longest IPOC gap and the
+longest run of consecutive late replies; the reply latency p99 that of the last
+``LATENCY_WINDOW`` replies. Against the emulator these
 are its own ``lost`` and ``max_consecutive_lost`` (tests/test_live.py).
 """
 
@@ -94,15 +95,18 @@ class RsiTally:
     def longest_run(self) -> int:
         return max(self.longest_gap, self.longest_late_run)
 
-    def update(self, gap_s: np.ndarray, adv_ms: np.ndarray) -> None:
-        """Consecutive datagrams of the controller: their receive-time differences (s) and
-        IPOC advances (ms). A datagram is late when it was taken more than one cycle after
-        its IPOC's slot, measured from the earliest one so far; one that does not advance the
-        IPOC (stale, a duplicate) is not a cycle and counts for nothing."""
+    def update(self, gap_s: np.ndarray, adv_ms: np.ndarray, lat_s: np.ndarray) -> None:
+        """Consecutive datagrams of the controller: their receive-time differences (s), IPOC
+        advances (ms), and the reply latencies (receive to send, s) of those that advanced
+        the IPOC, in order. A reply is late when it went out more than one cycle after its
+        IPOC's slot, measured from the earliest receive so far; a datagram that does not
+        advance the IPOC (stale, a duplicate) is not a cycle and counts for nothing."""
         gap, adv = np.asarray(gap_s, dtype=float), np.asarray(adv_ms, dtype=float)
         if gap.size == 0:
             return
         new = adv > 0
+        lat = np.zeros(gap.size)
+        lat[new] = np.asarray(lat_s, dtype=float)
         gaps = np.where(new, np.maximum(np.rint(adv / self.cycle_ms) - 1.0, 0.0), 0.0)
         self.unanswered += int(gaps.sum())
         self.longest_gap = max(self.longest_gap, int(gaps.max()))
@@ -110,7 +114,7 @@ class RsiTally:
         ipoc = self._ipoc + np.cumsum(adv)
         off = t - ipoc * 1e-3
         base = np.minimum.accumulate(np.concatenate([[self._base], off]))[1:]
-        late = new & (off - base > self.cycle_s)
+        late = new & (off - base + lat > self.cycle_s)
         self.late += int(late.sum())
         run = self._late_run
         for is_new, flag in zip(new, late, strict=True):
@@ -119,6 +123,7 @@ class RsiTally:
                 self.longest_late_run = max(self.longest_late_run, run)
         self._late_run = run
         self._t, self._ipoc, self._base = float(t[-1]), float(ipoc[-1]), float(base[-1])
+        self.update_latency(lat[new])
 
     def update_latency(self, lat_s: np.ndarray) -> None:
         if np.asarray(lat_s).size:
@@ -134,14 +139,22 @@ class RsiTally:
         return float(np.percentile(x, 99.0) * 1e3)
 
     def read(self, server: Any) -> None:
-        """What the server's rings got since the last call. The server appends a datagram's
-        gap, then its advance: the advances' total, read first, is complete in both."""
-        n = server.peer_advance.total
-        adv, _ = ring_tail(server.peer_advance, self._n_peer, n)
-        gap, self._n_peer = ring_tail(server.peer_gap, self._n_peer, n)
-        lat, self._n_lat = ring_tail(server.latency, self._n_lat)
-        self.update(gap, adv)
-        self.update_latency(lat)
+        """What the server's rings got since the last call. Per datagram of the controller
+        the server appends its gap, then its advance, and after the reply (to one that
+        advanced the IPOC) its latency, the first datagram's included: the datagrams read are
+        those whose reply latency is there too."""
+        n_adv, n_lat = server.peer_advance.total, server.latency.total
+        adv, _ = ring_tail(server.peer_advance, self._n_peer, n_adv)
+        gap, _ = ring_tail(server.peer_gap, self._n_peer, n_adv)
+        if self._n_lat == 0 and n_lat:
+            self._n_lat = 1  # the first datagram's reply: no gap, no advance
+        answered = np.cumsum(adv > 0)
+        m = int(np.searchsorted(answered, n_lat - self._n_lat, side="right"))
+        k = int(answered[m - 1]) if m else 0
+        lat, _ = ring_tail(server.latency, self._n_lat, self._n_lat + k)
+        self.update(gap[:m], adv[:m], lat)
+        self._n_peer += m
+        self._n_lat += k
 
 
 @dataclasses.dataclass(frozen=True)
