@@ -79,6 +79,7 @@ class FoxgloveStream:
         self.error: str | None = None
         self._server: Any = None
         self._channels: dict[str, Any] = {}
+        self.started = threading.Event()  # set when the server listens (``port`` is known)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._path: list[Any] = []  # the /camera/pose messages sent so far
@@ -114,6 +115,7 @@ class FoxgloveStream:
         self._warm_up()
         self._thread = threading.Thread(target=self._loop, name="foxglove", daemon=True)
         self._thread.start()
+        self.started.set()
 
     def _warm_up(self) -> None:
         """Before the RSI server answers: what the stream's thread will call, once (rosbags
