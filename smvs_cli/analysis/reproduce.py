@@ -397,8 +397,18 @@ def reproduce(
 
     paths = {k: v for r in runs for k, v in r["paths"].items()}
     need_poses = {x.key for fid in ("fig02", "fig06") if fid in fig_ids for x in FIGURES[fid][1]}
-    bags = {k: read_bag(p, poses=k in need_poses) for k, p in paths.items()}
-    rt_bags = {k: read_bag(p) for k, p in rt_run["paths"].items()}
+    # (key, path, with poses): the real-time bags with all their topics
+    to_read = [*((k, p, k in need_poses) for k, p in paths.items()),
+               *((k, p, True) for k, p in rt_run["paths"].items())]  # fmt: skip
+    read: dict[str, BagData] = {}
+    for i, (k, p, poses) in enumerate(to_read):
+        if progress:
+            progress(i, len(to_read), "reading bags")
+        read[k] = read_bag(p, poses=poses)
+    if progress and to_read:
+        progress(len(to_read), len(to_read), "reading bags")
+    bags = {k: read[k] for k in paths}
+    rt_bags = {k: read[k] for k in rt_run["paths"]}
     rt_runs = rt.group_repeats(rt_exps, rt_bags, realtime_repeats)
     figs = _make_figures(fig_ids, bags, {k: v[0] for k, v in rt_runs.items()}, out, progress)
     claims = evaluate_claims(bags, fig_ids) + rt.evaluate_repeated(rt_runs, fig_ids)

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 import typer
 
 from ..errors import InputError
-from .common import err_console, progress_bar, user_errors, write_json
+from .common import err_console, user_errors, write_json
 
 
 def reproduce_cmd(
@@ -66,7 +66,7 @@ def reproduce_cmd(
         check_outputs(planned_outputs(out, fig_ids, n_repeats), force)
         if summary_json not in (None, "-"):
             check_outputs([Path(summary_json)], force, "--summary-json")
-        prog = progress_bar(summary_json != "-")
+        prog = _progress() if summary_json != "-" and err_console.is_terminal else None
         cmdline = shlex.join(["smvs", *sys.argv[1:]])
         kw: dict[str, Any] = {
             "command_line": cmdline,
@@ -96,6 +96,42 @@ def reproduce_cmd(
         raise typer.Exit(code=1)
     if any(c["pass"] is None for c in rep["claims"]):
         err_console.print("[yellow]some claims were not measured[/] (see claims.md)")
+
+
+UNITS = {"simulating": "scenarios", "figures": "figures", "reading bags": "bags"}
+
+
+def _progress() -> Any:
+    """The bars of ``smvs reproduce`` on stderr: done of total, rate, elapsed and ETA (a
+    real-time run counts percent of its duration)."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        ProgressColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+    from rich.text import Text
+
+    class Rate(ProgressColumn):
+        def render(self, task: Any) -> Text:
+            unit = UNITS.get(task.description, "%")
+            speed = task.finished_speed or task.speed
+            return Text("" if speed is None else f"{speed:.2f} {unit}/s", style="cyan")
+
+    return Progress(
+        TextColumn("[progress.description]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        Rate(),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=True,
+    )
 
 
 def print_claims(rep: dict[str, Any]) -> None:
