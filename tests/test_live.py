@@ -125,8 +125,9 @@ def test_live_lines_during_a_run_end_with_what_the_summary_says(tmp_path):
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0, watchers=[view])
     skip_if_machine_stalled(s)
     lines = out.getvalue().splitlines()
-    assert len(lines) >= 3  # one a second (3 s), and the last one
-    assert lines[0].startswith(("[running]", "[waiting for the controller]"))
+    assert len(lines) >= 4  # one at the start, one a second (3 s), and the last one
+    assert lines[0].startswith("[starting]")  # drawn before the RSI server starts
+    assert any(line.startswith("[running]") for line in lines[1:-1])
     f = view.final
     assert f is not None and f.phase == "stopped" and lines[-1] == plain_line(f)
     assert f.stop_reason == s["stop_reason"] == "ran the full 3 s"

@@ -196,6 +196,9 @@ class LiveTap:
             "acc": np.asarray(robot.qdd_max_rad_s2) * srv.acc_scale,
             "vel": np.asarray(robot.qd_max_rad_s) * srv.vel_scale,
         }
+        # numpy's first percentile took 16 ms here (its lazy set-up): done now, before the
+        # RSI server answers; in the run it cost 15 to 27 late cycles in the first second
+        np.percentile(np.zeros(2), 99.0)
         self.t_attach = time.monotonic()
         self.history: collections.deque[float] = collections.deque(maxlen=HISTORY)
         self._k = -1
@@ -336,21 +339,26 @@ def rows(s: LiveSample) -> list[tuple[str, str]]:
     return out
 
 
-def render(s: LiveSample) -> Any:
-    """The rich panel of one sample."""
-    from rich.panel import Panel
-    from rich.table import Table
+def panel_lines(s: LiveSample) -> list[str]:
+    """The view as a box of text lines: the rows of :func:`rows` under a title."""
+    body = [f"{label:<12} {value}" for label, value in rows(s)]
+    title = f" smvs run: {PHASES.get(s.phase, s.phase)} "
+    width = max(len(title) + 4, *(len(line) for line in body))
+    left = (width + 2 - len(title)) // 2
+    top = "╭" + "─" * left + title + "─" * (width + 2 - left - len(title)) + "╮"
+    return [top, *(f"│ {line:<{width}} │" for line in body), "╰" + "─" * (width + 2) + "╯"]
 
-    tab = Table.grid(padding=(0, 2))
-    tab.add_column(style="bold", no_wrap=True)
-    tab.add_column()
-    for label, value in rows(s):
-        tab.add_row(label, value)
+
+def render(s: LiveSample) -> Any:
+    """The rich renderable of one sample: :func:`panel_lines` in the phase's colour. Plain
+    text, not a rich Table: a table's layout took 6.4 ms a refresh here, holding the GIL,
+    this 0.3 ms."""
+    from rich.text import Text
+
     colour = {"running": "green", "stopping": "yellow", "stopped": "blue"}.get(s.phase, "white")
     if s.phase == "stopped" and s.exit_code:
         colour = "red"
-    return Panel(tab, title=f"smvs run: {PHASES.get(s.phase, s.phase)}", border_style=colour,
-                 expand=False)  # fmt: skip
+    return Text("\n".join(panel_lines(s)), style=colour, no_wrap=True, overflow="crop")
 
 
 def plain_line(s: LiveSample) -> str:
@@ -397,6 +405,9 @@ class LiveView:
             self._live = Live(console=self.console, auto_refresh=False, transient=False,
                               redirect_stdout=False, redirect_stderr=False)  # fmt: skip
             self._live.start()
+        # drawn once now, before the RSI server answers: the first rendering imports and
+        # builds what rich needs (tens of ms holding the GIL), never during the run
+        self._show(self.tap.sample())
         self._thread = threading.Thread(target=self._loop, name="live-view", daemon=True)
         self._thread.start()
 
