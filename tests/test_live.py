@@ -204,3 +204,22 @@ def test_bag_camera_spec_and_its_errors(tmp_path):
         parse_camera(f"bag:{tmp_path / 'none.mcap'}")
     with pytest.raises(InputError, match="--log-images: needs --log"):
         run_realtime(load_realtime("positioning"), "sim", duration_s=1.0, log_images=True)
+
+
+def test_run_options_of_the_view_stream_and_frames_are_checked_first(tmp_path):
+    from typer.testing import CliRunner
+
+    from smvs_cli.cli.main import app
+
+    runner = CliRunner()
+    cases = [
+        (["--log-images"], "--log-images: needs --log"),
+        (["--foxglove-address", "8765"], "--foxglove-address 8765: expected HOST:PORT"),
+        (["--backend", "model", "--foxglove"], "--foxglove: not with --backend model"),
+        (["--backend", "model", "--live"], "--live: not with --backend model"),
+        (["--camera", "bag:nothing.mcap"], "no such bag file"),
+    ]
+    for args, message in cases:
+        r = runner.invoke(app, ["run", "positioning", "--duration", "1", *args])
+        assert r.exit_code == 2, (args, r.output)
+        assert message in r.output, (args, r.output)

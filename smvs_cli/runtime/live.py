@@ -38,7 +38,7 @@ __all__ = ["LiveSample", "LiveTap", "LiveView", "RsiTally", "plain_line", "rende
 REFRESH_S = 0.25  # the terminal view's refresh period (s)
 PLAIN_S = 1.0  # off a terminal: one line per second
 LATENCY_WINDOW = 2500  # replies in the latency p99: the last 10 s at 4 ms
-HISTORY = 40  # ||e|| values in the sparkline (one per control step: 4 s at Ts = 0.1 s)
+HISTORY = 40  # ||e|| values in the sparkline, one per refresh (10 s on a terminal)
 PHASES = {
     "starting": "starting",
     "waiting": "waiting for the controller",
