@@ -224,3 +224,17 @@ def test_bad_addresses_are_input_errors():
         with pytest.raises(InputError, match="--foxglove-address"):
             parse_address(bad)
     assert parse_address("0.0.0.0:0") == ("0.0.0.0", 0)
+
+
+def test_a_port_in_use_is_refused_naming_the_option():
+    import types
+
+    run = types.SimpleNamespace(feed=types.SimpleNamespace(spec="synthetic"), control=None,
+                                vision=None)  # fmt: skip
+    first = FoxgloveStream("127.0.0.1:0")
+    first.attach(run)
+    try:
+        with pytest.raises(OSError, match=f"--foxglove-address 127.0.0.1:{first.port}"):
+            FoxgloveStream(f"127.0.0.1:{first.port}").attach(run)
+    finally:
+        first.detach({})

@@ -344,9 +344,15 @@ def run_realtime(
     attached: list[Any] = []
     with StopSignals() as signals:  # a second signal during the shut-down changes nothing
         try:
-            for w in watchers:  # a port that cannot be bound is bad input: raised
-                w.attach(run)
-                attached.append(w)
+            try:
+                for w in watchers:  # a port that cannot be bound is bad input: raised
+                    w.attach(run)
+                    attached.append(w)
+            except BaseException:
+                run.server.close()  # never started: nothing moved
+                if run.sock is not None:
+                    run.sock.close()
+                raise
             _start_rsi(run)  # an address that cannot be bound is bad input: raised
             run.phase = "waiting"
             try:
