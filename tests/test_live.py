@@ -1,5 +1,6 @@
 """The live view of ``smvs run`` (runtime/live.py), --log-images and the bag replay source."""
 
+import dataclasses
 import io
 
 import numpy as np
@@ -114,6 +115,8 @@ def test_the_view_names_every_quantity_and_the_stop():
     assert text["stop"] == "target lost: 3 dots"
     line = plain_line(s)
     assert "|e| 0.0629" in line and line.endswith("stop: target lost: 3 dots")
+    cont = dict(rows(dataclasses.replace(s, phi_band=0.0)))
+    assert cont["max |phi_i|"] == "2.00e-02 (continuous law: no band)"
 
 
 # ---------------------------------------------------------------------- a run

@@ -169,7 +169,7 @@ class LiveSample:
     e_t_max_m: float | None = None
     e_r_max_rad: float | None = None
     phi_max: float | None = None
-    phi_band: float = 0.0  # Ts u+
+    phi_band: float = 0.0  # Ts u+ (0: a continuous law)
     command_kind: str = ""
     command_ratio: float | None = None  # max_i |u_i| / limit_i
     rsi_cycles: int = 0
@@ -227,7 +227,8 @@ class LiveTap:
             elapsed_s=max(elapsed, 0.0),
             duration_s=run.duration,
             e_history=tuple(self.history),
-            phi_band=cfg.period_s * cfg.u_plus,
+            # the band of the sliding-mode law; a continuous law has none (its bag's u+ is 0)
+            phi_band=cfg.period_s * cfg.u_plus if cfg.controller == "smc-acc" else 0.0,
             rsi_cycles=st.cycle,
             rsi_lost=t.lost,
             rsi_late=t.late,
@@ -300,6 +301,8 @@ def _times(s: LiveSample) -> str:
 def _phi(s: LiveSample) -> str:
     if s.phi_max is None:
         return "-"
+    if not s.phi_band > 0:
+        return f"{s.phi_max:.2e} (continuous law: no band)"
     inside = "inside" if s.phi_max <= s.phi_band else "outside"
     return f"{s.phi_max:.2e} (band Ts u+ {s.phi_band:.2e}: {inside})"
 
@@ -368,7 +371,7 @@ def plain_line(s: LiveSample) -> str:
         f"|e| {_f(s.e_norm, '.4f')}",
         f"eT {_f(s.e_t_max_m, '.4f', ' m')}",
         f"eR {_f(s.e_r_max_rad, '.4f', ' rad')}",
-        f"phi {_f(s.phi_max, '.2e')}/{s.phi_band:.2e}",
+        f"phi {_f(s.phi_max, '.2e')}/{_f(s.phi_band or None, '.2e')}",  # band - : continuous
         f"u {_f(None if s.command_ratio is None else 100 * s.command_ratio, '.1f', '%')}",
         f"rsi {s.rsi_cycles} cyc {s.rsi_lost} lost ({s.rsi_late} late) run {s.rsi_longest_run} "
         f"p99 {_f(s.rsi_latency_p99_ms, '.2f', ' ms')}",
