@@ -20,7 +20,9 @@ The work of the vision and control threads is done by the pure steps of :mod:`.s
 shells, and the offline model (:mod:`smvs_cli.sim.realtime`) calls the same steps.
 
 Threads hand over the latest value by swapping one reference to an immutable object: no lock
-on any hot path. With ``backend="sim"`` the KR C4 emulator runs in a process of its own, with
+on any hot path. The watchers of a run (``smvs run --live``: :mod:`.live`; ``--foxglove``:
+:mod:`.foxglove`) read the same references from threads of their own and never block these.
+With ``backend="sim"`` the KR C4 emulator runs in a process of its own, with
 its own 4 ms clock (``smvs hil emulate``), and the code path is the one of a real cell.
 """
 
