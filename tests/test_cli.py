@@ -149,3 +149,50 @@ def test_a_bug_is_not_reported_as_bad_input(monkeypatch):
 def test_bad_input_is_an_input_error_with_exit_2():
     res = run("simulate", "tracking", "--ts", "-1")
     assert res.exit_code == 2 and "--ts" in res.output and "Traceback" not in res.output
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (["simulate"], ("smvs simulate", "Missing argument 'task'", "positioning, tracking")),
+        (["simulate", "tracking", "--foo"], ("No such option: --foo",)),
+        (["simulate", "tracking", "--controller", "x"], ("'--controller'", "'x'", "smc-acc")),
+        (["run", "positioning", "--duration", "abc"], ("'--duration'", "'abc'")),
+        (["run", "positioning", "--duration=1e"], ("'--duration'", "'1e'")),
+        (["hil", "bench", "nope"], ("smvs hil bench", "'what'", "'nope'", "latency")),
+        (["vision", "render", "--out", "x.png"], ("Missing option '--target-pose'",)),
+        (["vision"], ("smvs vision", "Missing command")),
+        (["nosuch"], ("No such command 'nosuch'",)),
+        (["--foo"], ("No such option: --foo",)),
+        (["run", "positioning", "--duration", "[/x]"], ("'[/x]'",)),
+    ],
+)
+def test_typer_usage_errors_are_one_line_on_stderr(args, needles):
+    res = run(*args)
+    assert res.exit_code == 2, res.output
+    assert res.stdout == "", res.stdout
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: smvs"), res.stderr
+    assert "╭" not in res.stderr and "Traceback" not in res.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+    assert lines[0].endswith(" --help`"), lines[0]  # says where the help is
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "panel"),
+    [
+        ([], 2, "Commands"),
+        (["hil"], 2, "Commands"),
+        (["bag"], 2, "Commands"),
+        (["simulate", "--help"], 0, "Options"),
+        (["vision", "render", "--help"], 0, "Options"),
+    ],
+)
+def test_help_is_still_typers_help(args, code, panel):
+    """--help, and a group called bare (no_args_is_help: click exits 2), print typer's help
+    on stdout, not the one-line error."""
+    res = run(*args)
+    assert res.exit_code == code, res.output
+    assert res.stderr == "" and "error:" not in res.stdout
+    assert "Usage: smvs" in res.stdout and panel in res.stdout and len(res.stdout.splitlines()) > 10

@@ -2,18 +2,90 @@
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
+
 import typer
+from typer.core import TyperGroup
 
 from .. import __version__
+from ..config import show
 from . import bag, hil, robot, target, vision
 from .analyze import analyze_cmd
 from .bench import bench_cmd
+from .common import fail
 from .reproduce import reproduce_cmd
 from .run import run_cmd
 from .simulate import simulate_cmd
 
+try:  # typer >= 0.22 carries its own copy of click
+    from typer._click.exceptions import BadParameter, UsageError
+except ImportError:  # pragma: no cover - older typer: click itself
+    from click.exceptions import BadParameter, UsageError  # type: ignore[no-redef]
+
+
+def _given(argv: Sequence[str], opts: Sequence[str]) -> str | None:
+    """The last value the command line gave to one of ``opts`` (``--opt V`` or ``--opt=V``)."""
+    value = None
+    for i, tok in enumerate(argv):
+        if tok == "--":
+            break
+        if tok in opts and i + 1 < len(argv):
+            value = argv[i + 1]
+        for o in opts:
+            if o.startswith("--") and tok.startswith(o + "="):
+                value = tok[len(o) + 1 :]
+    return value
+
+
+def usage_line(exc: Any, argv: Sequence[str]) -> str:
+    """Typer's usage error (missing argument, unknown option, bad choice or number) as one
+    line: the command, the message with its whitespace folded, the value the command line
+    gave a bad option, and where the help is."""
+    msg = " ".join(exc.format_message().split()).replace(": Value error, ", ": ").rstrip(".")
+    param = getattr(exc, "param", None)
+    if type(exc) is BadParameter and param is not None and getattr(param, "opts", None):
+        value = _given(argv, [o for o in param.opts if o.startswith("-")])
+        if value is not None and show(value, 80) not in msg:
+            msg = f"{msg} (got {show(value, 80)})"
+    ctx = getattr(exc, "ctx", None)
+    where = ctx.command_path if ctx is not None else "smvs"
+    return f"{where}: {msg}; see `{where} --help`"
+
+
+class OneLineUsageGroup(TyperGroup):
+    """The root group: typer's usage errors become one line on stderr and exit 2 (instead of
+    the usage box); ``--help`` and a group called without a command (its help) are unchanged."""
+
+    _argv: tuple[str, ...] = ()
+
+    def main(self, args: Sequence[str] | None = None, *a: Any, **kw: Any) -> Any:
+        self._argv = tuple(sys.argv[1:] if args is None else args)
+        return super().main(args, *a, **kw)
+
+    @contextmanager
+    def _one_line(self) -> Iterator[None]:
+        try:
+            yield
+        except UsageError as exc:
+            if type(exc).__name__ == "NoArgsIsHelpError":  # the help text, as typer shows it
+                raise
+            fail(usage_line(exc, self._argv))
+
+    def make_context(self, *a: Any, **kw: Any) -> Any:
+        with self._one_line():
+            return super().make_context(*a, **kw)
+
+    def invoke(self, ctx: Any) -> Any:
+        with self._one_line():
+            return super().invoke(ctx)
+
+
 app = typer.Typer(
     name="smvs",
+    cls=OneLineUsageGroup,
     help="Sliding-mode visual servoing experiment runner for the KUKA KR6 R900 sixx: "
     "simulate the paper's tasks, run in real time over KUKA RSI, log rosbags, analyze.",
     no_args_is_help=True,
