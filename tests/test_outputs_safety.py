@@ -105,3 +105,35 @@ def test_krc_files_keep_a_hand_edited_program(tmp_path):
     assert run("hil", "krc-files", "--out", out, "--force").exit_code == 0
     assert b"edited at the cell" not in src.read_bytes()
     assert sorted(p.name for p in out.iterdir()) == sorted(before)  # no .part left
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("bench", "sim", "--duration", "0.002"),
+        ("bench", "bag", "--messages", "20"),
+        ("hil", "bench", "fuzz", "--count", "20"),
+        ("hil", "bench", "latency", "--duration", "0.1"),
+        ("hil", "emulate", "--server", "127.0.0.1:49999", "--duration", "0.1"),
+        ("hil", "check", "--duration", "0.1"),
+    ],
+)
+def test_bench_and_hil_summary_json_refuse_an_existing_file_before_any_work(tmp_path, args):
+    keep = tmp_path / "keep.json"
+    keep.write_bytes(b'{"precious": 1}\n')
+    before = snapshot(tmp_path)
+    one_line_error(run(*args, "--summary-json", keep), "--summary-json", "keep.json", "--force")
+    one_line_error(run(*args, "--summary-json", tmp_path / "no" / "s.json"), "no such folder")
+    one_line_error(run(*args, "--summary-json", tmp_path), "is a folder")
+    assert snapshot(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == [
+        "keep.json"
+    ]
+
+
+def test_bench_bag_summary_json_replaces_only_with_force(tmp_path):
+    keep = tmp_path / "keep.json"
+    keep.write_bytes(b'{"precious": 1}\n')
+    res = run("bench", "bag", "--messages", "20", "--summary-json", keep, "--force")
+    assert res.exit_code == 0, res.output
+    assert json.loads(keep.read_text())["messages"] == 20
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.json"]  # no .part left

@@ -8,9 +8,8 @@ import typer
 
 from ..config import show
 from ..errors import InputError
-from ..outputs import check_output
 from .checks import check_number, integer, number
-from .common import user_errors, write_json
+from .common import check_json_output, user_errors, write_json
 
 MAX_REPEATS = 1000
 
@@ -33,14 +32,18 @@ def bench_cmd(
         float | None,
         typer.Option(help="bag: pace the producer at this rate (Hz).", parser=number("--rate")),
     ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace an existing --summary-json file.")
+    ] = False,
 ) -> None:
     """sim: single-scenario steps/s and 18-scenario batch scenario-steps/s,
     run alternately (side by side), medians over --repeats. bag: the bag writer's enqueue
     cost per message (median, p99) and its sustained messages/s."""
     if what == "bag":
-        bench_bag_cmd(messages, rate, summary_json)
+        bench_bag_cmd(messages, rate, summary_json, force)
         return
     with user_errors():
+        check_json_output(summary_json, force)  # before any work
         if what != "sim":
             raise InputError(f"unknown benchmark {show(what)} (available: sim, bag)")
         check_number("--ts", ts, low=0.0, low_open=True, high=1.0, unit="s")
@@ -51,8 +54,6 @@ def bench_cmd(
             )
         if not 1 <= repeats <= MAX_REPEATS:
             raise InputError(f"--repeats: must be in 1..{MAX_REPEATS}, got {repeats}")
-        if summary_json is not None and summary_json != "-":
-            check_output(summary_json, "--summary-json", True)
         from ..sim.bench import bench_simulator
 
         res = bench_simulator(duration, ts, repeats)
@@ -67,17 +68,18 @@ def bench_cmd(
         )
 
 
-def bench_bag_cmd(messages: int, rate: float | None, summary_json: str | None) -> None:
+def bench_bag_cmd(
+    messages: int, rate: float | None, summary_json: str | None, force: bool = False
+) -> None:
     """Bag writer: enqueue cost per message (median, p99) and sustained messages/s."""
     with user_errors():
+        check_json_output(summary_json, force)
         from ..bag.bench import MAX_MESSAGES, bench_bag
 
         if rate is not None:  # (>= 1 Hz: a slower pace would take hours)
             check_number("--rate", rate, low=1.0, high=1e7, unit="Hz")
         if not 1 <= messages <= MAX_MESSAGES:
             raise InputError(f"--messages: must be in 1..{MAX_MESSAGES}, got {messages}")
-        if summary_json is not None and summary_json != "-":
-            check_output(summary_json, "--summary-json", True)
         res = bench_bag(messages, rate)
     if summary_json is not None:
         write_json(res, summary_json)

@@ -49,6 +49,16 @@ def to_json(obj: Any) -> str:
     return json.dumps(to_plain(obj), indent=2)
 
 
+def check_json_output(dest: str | Path | None, force: bool, what: str = "--summary-json") -> None:
+    """Refuse, before any work, a JSON output file that exists (unless ``force``), a folder or
+    a missing folder (:func:`~smvs_cli.outputs.check_output`); ``None`` and ``-`` (stdout)
+    pass."""
+    from ..outputs import check_output
+
+    if dest is not None and str(dest) != "-":
+        check_output(dest, what, force)
+
+
 def write_json(obj: Any, dest: str | Path, what: str = "--summary-json") -> None:
     """Write JSON to a file (through ``NAME.part``, renamed when complete), or to stdout when
     ``dest`` is ``-``. A failure is one line naming ``what`` and the path, exit 2."""

@@ -10,7 +10,14 @@ import typer
 
 from ..errors import InputError
 from .checks import check_number, integer, number
-from .common import err_console, fail, user_errors, with_progress, write_json
+from .common import (
+    check_json_output,
+    err_console,
+    fail,
+    user_errors,
+    with_progress,
+    write_json,
+)
 
 app = typer.Typer(
     help="KUKA RSI (Ethernet): KR C4 emulator, connection check, controller-side files.",
@@ -23,6 +30,7 @@ ConfigOpt = Annotated[
 SummaryOpt = Annotated[
     str | None, typer.Option("--summary-json", help="Write the summary as JSON to FILE or -.")
 ]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Replace an existing --summary-json file.")]
 
 
 class Motion(str, Enum):
@@ -93,11 +101,14 @@ def emulate_cmd(
         float, typer.Option(help="Probability to corrupt a datagram.", parser=number("--corrupt"))
     ] = 0.0,
     summary_json: SummaryOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Emulate a KR C4 talking RSI to SERVER: strict 4 ms clock, Timeout, HOLDON, AXISCORR."""
     with user_errors():
         from ..rsi.config import parse_host_port
         from ..rsi.emulator import Emulator, Faults
+
+        check_json_output(summary_json, force)  # outputs first: refused before any work
 
         addr = parse_host_port(server, "--server", allow_port_zero=False)
         _check_duration(duration)
@@ -155,6 +166,7 @@ def check_cmd(
         Motion, typer.Option(help="none: zero correction; sine: small sine on A6.")
     ] = (Motion.none),
     summary_json: SummaryOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Answer the controller (or `smvs hil emulate`) and report latency, jitter, Delay, loss."""
     with user_errors():
@@ -162,6 +174,8 @@ def check_cmd(
 
         from ..rsi.check import run_check
         from ..rsi.config import parse_host_port, validate_rsi
+
+        check_json_output(summary_json, force)
 
         _check_duration(duration)
         cfg, robot = _load(config)
@@ -304,11 +318,14 @@ def bench_cmd(
         str, typer.Option(help="threads: real-time config of the full run (configs/realtime).")
     ] = "positioning",
     summary_json: SummaryOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Benchmarks: reply latency vs a bare UDP echo, or beside the real-time run's threads,
     side by side; or the fuzz run."""
     with user_errors():
         from ..rsi.bench import BenchError, bench_fuzz, bench_latency, bench_threads
+
+        check_json_output(summary_json, force)
 
         if what is not Bench.fuzz:
             _check_duration(duration)
