@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +56,6 @@ __all__ = [
 ]
 
 DIST_LENGTHS = (4, 5, 8, 12, 14)
-_DIST_LENGTHS = DIST_LENGTHS
 MAX_IMAGE_SIDE_PX = 10000  # px; the renderer holds several float arrays of the frame
 DISTORTION_MODELS = ("plumb_bob", "equidistant")
 ROS_MODELS = {"plumb_bob": (5,), "rational_polynomial": (8,), "equidistant": (4,)}
@@ -159,6 +159,17 @@ def check_camera(
     def name(key: str) -> str:
         return names.get(key) or key
 
+    _check_pinhole(cfg, w, name)
+    _check_distortion(cfg, w, name)
+    if len(cfg.cMe) != 6:
+        raise ConfigError(f"{w}: cMe: expected 6 values, got {len(cfg.cMe)}")
+    if not all(math.isfinite(v) for v in cfg.cMe):
+        raise ConfigError(f"{w}: cMe: values must be finite, got {list(cfg.cMe)}")
+    return cfg
+
+
+def _check_pinhole(cfg: CameraConfig, w: str, name: Callable[[str], str]) -> None:
+    """Focal lengths, image size and principal point (``name``: the file's key of a field)."""
     for key in ("fx_px", "fy_px", "u0_px", "v0_px"):
         val = getattr(cfg, key)
         if not math.isfinite(val):
@@ -178,6 +189,10 @@ def check_camera(
             f"{w}: {pp}: principal point ({cfg.u0_px}, {cfg.v0_px}) outside the "
             f"{cfg.width_px}x{cfg.height_px} image"
         )
+
+
+def _check_distortion(cfg: CameraConfig, w: str, name: Callable[[str], str]) -> None:
+    """The lens model, the number of coefficients for it, and their finiteness."""
     if cfg.distortion_model not in DISTORTION_MODELS:
         raise ConfigError(
             f"{w}: distortion_model: unknown model {cfg.distortion_model!r} (one of "
@@ -194,11 +209,6 @@ def check_camera(
         )
     if not all(math.isfinite(v) for v in cfg.distortion):
         raise ConfigError(f"{w}: distortion: values must be finite, got {list(cfg.distortion)}")
-    if len(cfg.cMe) != 6:
-        raise ConfigError(f"{w}: cMe: expected 6 values, got {len(cfg.cMe)}")
-    if not all(math.isfinite(v) for v in cfg.cMe):
-        raise ConfigError(f"{w}: cMe: values must be finite, got {list(cfg.cMe)}")
-    return cfg
 
 
 def _intrinsics_from_K(
@@ -331,13 +341,25 @@ def _size_from_principal_point(path: Path, key: str, kk: str, c: float) -> int:
     return round(side)
 
 
-def load_opencv_calibration(path: str | Path, name: str | None = None) -> CameraConfig:
-    """Read an OpenCV calibration file (``cv2.FileStorage``) into a ``CameraConfig``."""
+@dataclasses.dataclass
+class _FsCamera:
+    """What an OpenCV calibration file holds, with the key each value was read under."""
+
+    kk: str
+    K: Array
+    dk: str
+    dist: Array
+    wk: str
+    width: int | None
+    hk: str
+    height: int | None
+    cMe: Array
+    fisheye: bool
+
+
+def _fs_open(path: Path) -> Any:
     import cv2
 
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such calibration file")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as exc:  # OpenCV's parser errors surface as either
@@ -345,48 +367,70 @@ def load_opencv_calibration(path: str | Path, name: str | None = None) -> Camera
         lines = [ln.strip() for ln in str(cause).splitlines() if ln.strip()]
         msg = lines[-1] if lines else "parse error"
         raise ConfigError(f"{path}: not a readable OpenCV calibration file ({msg})") from None
+    return fs
+
+
+def _fs_fisheye(path: Path, fs: Any) -> bool:
+    fk, fnode = _fs_node(fs, "fisheye_model")
+    if fnode is None:
+        return False
+    flag = _fs_int(path, fk, fnode)
+    if flag not in (0, 1):
+        raise ConfigError(f"{path}: {fk}: expected 0 or 1, got {flag}")
+    return flag == 1
+
+
+def _fs_read(path: Path, fs: Any) -> _FsCamera:
+    if not fs.isOpened():
+        raise ConfigError(f"{path}: not a readable OpenCV calibration file")
+    fisheye = _fs_fisheye(path, fs)
+    kk, K_node = _fs_node(fs, "camera_matrix", "Camera_Matrix")
+    if K_node is None:
+        raise ConfigError(f"{path}: camera_matrix: missing")
+    K = _check_K(path, kk, _fs_mat(path, kk, K_node))
+    dk, d_node = _fs_node(fs, "distortion_coefficients", "Distortion_Coefficients")
+    lengths = (4,) if fisheye else DIST_LENGTHS
+    if d_node is None:
+        dist = np.zeros(4 if fisheye else 5)
+    else:
+        dist = _check_dist(path, dk, _fs_mat(path, dk, d_node), lengths)
+    wk, w_node = _fs_node(fs, "image_width", "image_Width")
+    hk, h_node = _fs_node(fs, "image_height", "image_Height")
+    width = _fs_int(path, wk, w_node) if w_node is not None else None
+    height = _fs_int(path, hk, h_node) if h_node is not None else None
+    ck, c_node = _fs_node(fs, "cMe")
+    cMe = np.zeros(6)
+    if c_node is not None:
+        cMe = _fs_mat(path, ck, c_node).ravel()
+        if cMe.size != 6:
+            raise ConfigError(f"{path}: cMe: expected 6 values, got {cMe.size}")
+    return _FsCamera(kk, K, dk, dist, wk, width, hk, height, cMe, fisheye)
+
+
+def load_opencv_calibration(path: str | Path, name: str | None = None) -> CameraConfig:
+    """Read an OpenCV calibration file (``cv2.FileStorage``) into a ``CameraConfig``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such calibration file")
+    fs = _fs_open(path)
     try:
-        if not fs.isOpened():
-            raise ConfigError(f"{path}: not a readable OpenCV calibration file")
-        fk, fnode = _fs_node(fs, "fisheye_model")
-        fisheye = False
-        if fnode is not None:
-            flag = _fs_int(path, fk, fnode)
-            if flag not in (0, 1):
-                raise ConfigError(f"{path}: {fk}: expected 0 or 1, got {flag}")
-            fisheye = flag == 1
-        kk, K_node = _fs_node(fs, "camera_matrix", "Camera_Matrix")
-        if K_node is None:
-            raise ConfigError(f"{path}: camera_matrix: missing")
-        K = _check_K(path, kk, _fs_mat(path, kk, K_node))
-        dk, d_node = _fs_node(fs, "distortion_coefficients", "Distortion_Coefficients")
-        lengths = (4,) if fisheye else DIST_LENGTHS
-        if d_node is None:
-            dist = np.zeros(4 if fisheye else 5)
-        else:
-            dist = _check_dist(path, dk, _fs_mat(path, dk, d_node), lengths)
-        wk, w_node = _fs_node(fs, "image_width", "image_Width")
-        hk, h_node = _fs_node(fs, "image_height", "image_Height")
-        width = _fs_int(path, wk, w_node) if w_node is not None else None
-        height = _fs_int(path, hk, h_node) if h_node is not None else None
-        ck, c_node = _fs_node(fs, "cMe")
-        cMe = np.zeros(6)
-        if c_node is not None:
-            cMe = _fs_mat(path, ck, c_node).ravel()
-            if cMe.size != 6:
-                raise ConfigError(f"{path}: cMe: expected 6 values, got {cMe.size}")
+        c = _fs_read(path, fs)
     finally:
         fs.release()
-    if not np.all(np.isfinite(K)):
-        raise ConfigError(f"{path}: {kk}: values must be finite")
+    if not np.all(np.isfinite(c.K)):
+        raise ConfigError(f"{path}: {c.kk}: values must be finite")
     # without image_width/height: the principal point is taken as the image centre
+    width = c.width
     if width is None:
-        width = _size_from_principal_point(path, wk, kk, K[0, 2])
+        width = _size_from_principal_point(path, c.wk, c.kk, c.K[0, 2])
+    height = c.height
     if height is None:
-        height = _size_from_principal_point(path, hk, kk, K[1, 2])
-    keys = {"width_px": wk, "height_px": hk, "distortion": dk}
-    model = "equidistant" if fisheye else "plumb_bob"
-    return _intrinsics_from_K(path, kk, K, dist, width, height, name or path.stem, cMe, keys, model)
+        height = _size_from_principal_point(path, c.hk, c.kk, c.K[1, 2])
+    keys = {"width_px": c.wk, "height_px": c.hk, "distortion": c.dk}
+    model = "equidistant" if c.fisheye else "plumb_bob"
+    return _intrinsics_from_K(
+        path, c.kk, c.K, c.dist, width, height, name or path.stem, c.cMe, keys, model
+    )
 
 
 # ----------------------------------------------------------------------------- ROS
@@ -394,7 +438,18 @@ def load_opencv_calibration(path: str | Path, name: str | None = None) -> Camera
 
 def _ros_mat(path: Path, data: dict[str, Any], key: str, shape: tuple[int, int] | None) -> Array:
     """A {rows, cols, data} matrix of ``shape``, or (``shape`` None) a 1xN or Nx1 vector."""
-    node = data[key]
+    rows, cols, vals = _ros_mat_fields(path, key, data[key])
+    if shape is None and 1 not in (rows, cols):
+        raise ConfigError(f"{path}: {key}: expected 1xN or Nx1, got rows: {rows}, cols: {cols}")
+    if shape is not None and (rows, cols) != shape:
+        raise ConfigError(
+            f"{path}: {key}: expected {shape[0]}x{shape[1]}, got rows: {rows}, cols: {cols}"
+        )
+    return _reshape(path, key, rows, cols, vals)
+
+
+def _ros_mat_fields(path: Path, key: str, node: Any) -> tuple[int, int, list[float]]:
+    """rows, cols (integers) and data (finite numbers) of a {rows, cols, data} mapping."""
     if not isinstance(node, dict):
         raise ConfigError(f"{path}: {key}: expected a mapping with rows, cols, data")
     unknown = sorted(set(node) - {"rows", "cols", "data"})
@@ -414,24 +469,11 @@ def _ros_mat(path: Path, data: dict[str, Any], key: str, shape: tuple[int, int] 
             raise ConfigError(f"{path}: {key}.data[{i}]: expected a number, got {v!r}")
         if not math.isfinite(float(v)):
             raise ConfigError(f"{path}: {key}.data[{i}]: must be finite, got {v!r}")
-    if shape is None and 1 not in (rows, cols):
-        raise ConfigError(f"{path}: {key}: expected 1xN or Nx1, got rows: {rows}, cols: {cols}")
-    if shape is not None and (rows, cols) != shape:
-        raise ConfigError(
-            f"{path}: {key}: expected {shape[0]}x{shape[1]}, got rows: {rows}, cols: {cols}"
-        )
-    return _reshape(path, key, rows, cols, [float(v) for v in vals])
+    return rows, cols, [float(v) for v in vals]
 
 
-def load_ros_camera_info(
-    path: str | Path, data: dict[str, Any] | None = None, name: str | None = None
-) -> CameraConfig:
-    """Read a ROS camera_info YAML (camera_calibration_parsers) into a ``CameraConfig``."""
-    from ..config import load_yaml
-
-    path = Path(path)
-    if data is None:
-        data = load_yaml(path)
+def _check_ros_keys(path: Path, data: dict[str, Any]) -> None:
+    """Only camera_info keys; image_width, image_height (integers) and camera_matrix there."""
     unknown = sorted(set(data) - set(ROS_KEYS))
     if unknown:
         raise ConfigError(
@@ -445,7 +487,11 @@ def load_ros_camera_info(
         v = data[key]
         if isinstance(v, bool) or not isinstance(v, int):
             raise ConfigError(f"{path}: {key}: expected an integer, got {v!r}")
-    K = _ros_mat(path, data, "camera_matrix", (3, 3))
+
+
+def _ros_distortion(path: Path, data: dict[str, Any]) -> tuple[str, Array]:
+    """The distortion model (``fisheye`` read as ``equidistant``) and its coefficients
+    (zeros when the file has none)."""
     model = data.get("distortion_model", "plumb_bob")
     if model == "fisheye":  # some drivers' name for it
         model = "equidistant"
@@ -454,7 +500,6 @@ def load_ros_camera_info(
             f"{path}: distortion_model: unknown model {model!r} (one of {', '.join(ROS_MODELS)})"
         )
     dist = np.zeros(ROS_MODELS[model][0])
-    dk = "distortion_coefficients"
     if "distortion_coefficients" in data:
         d = _ros_mat(path, data, "distortion_coefficients", None)
         if d.size not in ROS_MODELS[model]:
@@ -463,6 +508,22 @@ def load_ros_camera_info(
                 f"got {d.size}"
             )
         dist = d.ravel()
+    return model, dist
+
+
+def load_ros_camera_info(
+    path: str | Path, data: dict[str, Any] | None = None, name: str | None = None
+) -> CameraConfig:
+    """Read a ROS camera_info YAML (camera_calibration_parsers) into a ``CameraConfig``."""
+    from ..config import load_yaml
+
+    path = Path(path)
+    if data is None:
+        data = load_yaml(path)
+    _check_ros_keys(path, data)
+    K = _ros_mat(path, data, "camera_matrix", (3, 3))
+    model, dist = _ros_distortion(path, data)
+    dk = "distortion_coefficients"
     if "rectification_matrix" in data:
         _ros_mat(path, data, "rectification_matrix", (3, 3))
     if "projection_matrix" in data:

@@ -289,53 +289,13 @@ def load_pairs(path: str | Path, q_unit: str | None = None) -> tuple[Array, Arra
     CSV: a header with q1..q6 and x, y, z, alpha, gamma, theta (cMo, compact notation, m/rad).
     ``q_unit`` (the --q-unit option) gives the joint unit; it must agree with the file's.
     """
-    from ..config import load_yaml
-
     path = Path(path)
     if not path.is_file():
         raise OSError(f"{path}: no such pairs file")
-    qs: list[Array] = []
-    poses: list[Array] = []
     if path.suffix.lower() == ".csv":
-        unit = q_unit or "rad"
-        try:
-            with path.open(newline="") as f:
-                reader = csv.DictReader(f)
-                cols = [c.strip() for c in (reader.fieldnames or [])]
-                missing = [c for c in CSV_COLUMNS if c not in cols]
-                if missing:
-                    raise InputError(
-                        f"{path}: missing column {missing[0]!r} (need {', '.join(CSV_COLUMNS)})"
-                    )
-                for k, raw in enumerate(reader, start=2):
-                    row = {(a or "").strip(): b for a, b in raw.items()}
-                    try:
-                        vals = [float(row[c]) for c in CSV_COLUMNS]
-                    except (TypeError, ValueError):
-                        raise InputError(f"{path}: line {k}: expected numbers") from None
-                    if not all(math.isfinite(v) for v in vals):
-                        raise InputError(f"{path}: line {k}: values must be finite")
-                    qs.append(np.array(vals[:6]))
-                    poses.append(np.array(vals[6:]))
-        except UnicodeDecodeError:
-            raise InputError(f"{path}: not a text CSV file") from None
+        qs, poses, unit = _pairs_csv(path, q_unit)
     else:
-        data = load_yaml(path)
-        unknown = sorted(set(data) - {"q_unit", "pairs"})
-        if unknown:
-            raise InputError(f"{path}: unknown key {unknown[0]!r} (expected q_unit, pairs)")
-        file_unit = data.get("q_unit")
-        if file_unit is not None and q_unit is not None and file_unit != q_unit:
-            raise InputError(f"{path}: q_unit: {file_unit!r} but --q-unit {q_unit}")
-        unit = file_unit or q_unit or "rad"
-        pairs = data.get("pairs")
-        if not isinstance(pairs, list):
-            raise InputError(f"{path}: pairs: expected a list of {{q, cMo}}")
-        for i, p in enumerate(pairs):
-            if not isinstance(p, dict) or set(p) != {"q", "cMo"}:
-                raise InputError(f"{path}: pairs[{i}]: expected a mapping with q and cMo")
-            qs.append(_numbers(path, f"pairs[{i}].q", p["q"], 6))
-            poses.append(_numbers(path, f"pairs[{i}].cMo", p["cMo"], 6))
+        qs, poses, unit = _pairs_yaml(path, q_unit)
     scale = _q_scale(path, unit, "q_unit")
     if not qs:
         raise InputError(f"{path}: no pairs")
@@ -345,6 +305,60 @@ def load_pairs(path: str | Path, q_unit: str | None = None) -> tuple[Array, Arra
         k = int(np.flatnonzero(cMo[:, 2, 3] <= 0)[0])
         raise InputError(f"{path}: pair {k}: the target is behind the camera (cMo z <= 0)")
     return q, cMo
+
+
+def _pairs_csv(path: Path, q_unit: str | None) -> tuple[list[Array], list[Array], str]:
+    """The joint positions and cMo poses of a CSV pairs file, and the joint unit."""
+    qs: list[Array] = []
+    poses: list[Array] = []
+    try:
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            cols = [c.strip() for c in (reader.fieldnames or [])]
+            missing = [c for c in CSV_COLUMNS if c not in cols]
+            if missing:
+                raise InputError(
+                    f"{path}: missing column {missing[0]!r} (need {', '.join(CSV_COLUMNS)})"
+                )
+            for k, raw in enumerate(reader, start=2):
+                row = {(a or "").strip(): b for a, b in raw.items()}
+                try:
+                    vals = [float(row[c]) for c in CSV_COLUMNS]
+                except (TypeError, ValueError):
+                    raise InputError(f"{path}: line {k}: expected numbers") from None
+                if not all(math.isfinite(v) for v in vals):
+                    raise InputError(f"{path}: line {k}: values must be finite")
+                qs.append(np.array(vals[:6]))
+                poses.append(np.array(vals[6:]))
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text CSV file") from None
+    return qs, poses, q_unit or "rad"
+
+
+def _pairs_yaml(path: Path, q_unit: str | None) -> tuple[list[Array], list[Array], str]:
+    """The joint positions and cMo poses of a YAML pairs file, and the joint unit (the file's
+    ``q_unit``, which must agree with --q-unit)."""
+    from ..config import load_yaml
+
+    data = load_yaml(path)
+    unknown = sorted(set(data) - {"q_unit", "pairs"})
+    if unknown:
+        raise InputError(f"{path}: unknown key {unknown[0]!r} (expected q_unit, pairs)")
+    file_unit = data.get("q_unit")
+    if file_unit is not None and q_unit is not None and file_unit != q_unit:
+        raise InputError(f"{path}: q_unit: {file_unit!r} but --q-unit {q_unit}")
+    unit = file_unit or q_unit or "rad"
+    pairs = data.get("pairs")
+    if not isinstance(pairs, list):
+        raise InputError(f"{path}: pairs: expected a list of {{q, cMo}}")
+    qs: list[Array] = []
+    poses: list[Array] = []
+    for i, p in enumerate(pairs):
+        if not isinstance(p, dict) or set(p) != {"q", "cMo"}:
+            raise InputError(f"{path}: pairs[{i}]: expected a mapping with q and cMo")
+        qs.append(_numbers(path, f"pairs[{i}].q", p["q"], 6))
+        poses.append(_numbers(path, f"pairs[{i}].cMo", p["cMo"], 6))
+    return qs, poses, unit
 
 
 MAX_REST_SPEED_RAD_S = 0.01

@@ -325,48 +325,17 @@ class PoseEstimator:
             raise InputError(f"expected {self.points.shape[0]} image points, got {uv.shape[0]}")
         if not np.all(np.isfinite(uv)):
             return PoseResult(np.eye(4), float("inf"), False, "non-finite image points")
-        correct = self.correct_ellipse_bias
-        prev_pose: Array | None = None
-        prev_delta: Array | None = None
-        if isinstance(previous, PoseResult):
-            prev_pose = previous.cMo
-            prev_delta = previous.discs.offsets if previous.discs is not None else None
-        elif previous is not None:
-            prev_pose = np.asarray(previous, dtype=float)
+        prev_pose, prev_delta = _previous(previous)
         cMo: Array | None = None
         discs: DiscImages | None = None
         uv_c = uv
         if prev_pose is not None:
-            if correct and prev_delta is None:
-                prev_delta = self.discs(prev_pose).offsets
-            if correct and prev_delta is not None:
-                uv_c = uv - prev_delta
-            cand = self._refine(*self._vecs(prev_pose), uv_c)
-            if cand[2, 3] > 0 and self._rms(cand, uv_c) <= self.max_reproj_px:
-                cMo = cand
-                if correct:
-                    discs = self.discs(cMo)
-                    new = discs.offsets
-                    if new is not None and (
-                        prev_delta is None or np.abs(new - prev_delta).max() > 1e-3  # px
-                    ):
-                        uv_c = uv - new
-                        cMo = self._refine(*self._vecs(cMo), uv_c)
-                        discs = None
-            else:
-                uv_c = uv
+            cMo, discs, uv_c = self._warm_start(uv, prev_pose, prev_delta)
         if cMo is None:
             sols = [s for s in self._initial(uv) if s[2, 3] > 0]
             if not sols:
                 return PoseResult(np.eye(4), float("inf"), False, "no solution in front")
-            cMo = min(sols, key=lambda s: self._rms(s, uv))
-            if correct:
-                for _ in range(2):
-                    delta = self.discs(cMo).offsets
-                    if delta is None:
-                        break
-                    uv_c = uv - delta
-                    cMo = self._refine(*self._vecs(cMo), uv_c)
+            cMo, uv_c = self._cold_start(uv, sols)
         if discs is None:
             discs = self.discs(cMo)
         err = self._rms(cMo, uv_c)
@@ -377,3 +346,55 @@ class PoseEstimator:
                 cMo, err, False, f"reprojection error {err:.3f} px > {self.max_reproj_px} px", discs
             )
         return PoseResult(cMo, err, True, "", discs)
+
+    def _warm_start(
+        self, uv: Array, prev_pose: Array, prev_delta: Array | None
+    ) -> tuple[Array | None, DiscImages | None, Array]:
+        """LM from the previous pose (with its ellipse-centre offsets, refined once more when
+        they moved by more than 1e-3 px): (cMo, the dots' images at it if computed, the
+        corrected points), or (None, None, uv) when it lands behind the camera or above the
+        reprojection threshold."""
+        correct = self.correct_ellipse_bias
+        uv_c = uv
+        if correct and prev_delta is None:
+            prev_delta = self.discs(prev_pose).offsets
+        if correct and prev_delta is not None:
+            uv_c = uv - prev_delta
+        cMo = self._refine(*self._vecs(prev_pose), uv_c)
+        if not (cMo[2, 3] > 0 and self._rms(cMo, uv_c) <= self.max_reproj_px):
+            return None, None, uv
+        discs: DiscImages | None = None
+        if correct:
+            discs = self.discs(cMo)
+            new = discs.offsets
+            if new is not None and (
+                prev_delta is None or np.abs(new - prev_delta).max() > 1e-3  # px
+            ):
+                uv_c = uv - new
+                cMo = self._refine(*self._vecs(cMo), uv_c)
+                discs = None
+        return cMo, discs, uv_c
+
+    def _cold_start(self, uv: Array, sols: list[Array]) -> tuple[Array, Array]:
+        """The solution of lowest reprojection error, then two passes of the ellipse-centre
+        correction: (cMo, the corrected points)."""
+        cMo = min(sols, key=lambda s: self._rms(s, uv))
+        uv_c = uv
+        if self.correct_ellipse_bias:
+            for _ in range(2):
+                delta = self.discs(cMo).offsets
+                if delta is None:
+                    break
+                uv_c = uv - delta
+                cMo = self._refine(*self._vecs(cMo), uv_c)
+        return cMo, uv_c
+
+
+def _previous(previous: Array | PoseResult | None) -> tuple[Array | None, Array | None]:
+    """The warm start's pose and ellipse-centre offsets (those of a ``PoseResult``)."""
+    if isinstance(previous, PoseResult):
+        delta = previous.discs.offsets if previous.discs is not None else None
+        return previous.cMo, delta
+    if previous is not None:
+        return np.asarray(previous, dtype=float), None
+    return None, None
