@@ -248,6 +248,25 @@ def test_bad_camera_files(here: Path, text: str, needles: tuple[str, ...]) -> No
     assert "cam.yaml" in line and "cannot convert" not in line and len(line) < 400
 
 
+@pytest.mark.parametrize("model", ["[]", "{a: 1}", "[plumb_bob]"])
+def test_ros_distortion_model_that_is_not_a_name(here: Path, model: str) -> None:
+    """A list as distortion_model was a TypeError (unhashable type) and a traceback."""
+    text = (
+        "image_width: 640\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, data: "
+        f"[500, 0, 320, 0, 500, 240, 0, 0, 1]}}\ndistortion_model: {model}\n"
+    )
+    (here / "ros.yaml").write_text(text)
+    refused(
+        here,
+        *RENDER,
+        "--out",
+        "x.png",
+        "--camera",
+        "ros.yaml",
+        needles=("ros.yaml", "distortion_model"),
+    )
+
+
 # ----------------------------------------------------------------------------- options
 
 

@@ -495,9 +495,10 @@ def _ros_distortion(path: Path, data: dict[str, Any]) -> tuple[str, Array]:
     model = data.get("distortion_model", "plumb_bob")
     if model == "fisheye":  # some drivers' name for it
         model = "equidistant"
-    if model not in ROS_MODELS:
+    if not isinstance(model, str) or model not in ROS_MODELS:  # (a list is not hashable)
         raise ConfigError(
-            f"{path}: distortion_model: unknown model {model!r} (one of {', '.join(ROS_MODELS)})"
+            f"{path}: distortion_model: unknown model {show(model, 60)} (one of "
+            f"{', '.join(ROS_MODELS)})"
         )
     dist = np.zeros(ROS_MODELS[model][0])
     if "distortion_coefficients" in data:
