@@ -137,3 +137,36 @@ def test_bench_bag_summary_json_replaces_only_with_force(tmp_path):
     assert res.exit_code == 0, res.output
     assert json.loads(keep.read_text())["messages"] == 20
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.json"]  # no .part left
+
+
+RENDER = ("vision", "render", "--target-pose", 0, 0, 0.5, 0, 0, 0)
+
+
+def test_render_refuses_an_existing_image_and_replaces_it_only_with_force(tmp_path):
+    keep = tmp_path / "keep.png"
+    keep.write_bytes(b"not rendered here")
+    one_line_error(run(*RENDER, "--out", keep), "keep.png", "exists", "--force")
+    assert keep.read_bytes() == b"not rendered here"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.png"]  # no .part.png left
+    res = run(*RENDER, "--out", keep, "--force")
+    assert res.exit_code == 0, res.output
+    assert keep.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.png"]
+
+
+@pytest.mark.parametrize("option", ["--out", "--summary-json"])
+def test_calibrate_and_handeye_refuse_existing_outputs_without_force(tmp_path, option):
+    """Their output check got --force's value in the option's place: every existing file
+    was taken as replaceable (and then refused only by the missing views or pairs)."""
+    keep = tmp_path / ("keep.yaml" if option == "--out" else "keep.json")
+    keep.write_bytes(b"precious: 1\n")
+    png = tmp_path / "a.png"
+    assert run(*RENDER, "--out", png).exit_code == 0
+    pairs = tmp_path / "pairs.yaml"
+    pairs.write_text("pairs:\n- {q: [0, 0, 0, 0, 0, 0], cMo: [0, 0, 0.5, 0, 0, 0]}\n")
+    outs = {"--out": keep} if option == "--out" else {"--out": tmp_path / "new.yaml", option: keep}
+    flat = [str(a) for kv in outs.items() for a in kv]
+    before = snapshot(tmp_path)
+    one_line_error(run("vision", "calibrate", png, *flat, "--no-progress"), "keep.", "--force")
+    one_line_error(run("vision", "handeye", pairs, *flat), "keep.", "--force")
+    assert snapshot(tmp_path) == before

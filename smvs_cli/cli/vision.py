@@ -15,6 +15,7 @@ from .common import to_json, user_errors, with_progress
 app = typer.Typer(help="Synthetic camera, dot tracking and pose estimation (OpenCV).")
 
 MAX_BENCH_FRAMES = 2000
+MAX_CME = 1e3  # m, rad: as --target-pose
 
 CameraOpt = Annotated[
     str,
@@ -54,13 +55,16 @@ def render_cmd(
     offset: Annotated[
         float, typer.Option(help="Brightness offset, grey levels.", parser=number("--offset"))
     ] = 0.0,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing --out.")] = False,
 ) -> None:
     """Render what the camera sees of the target at a pose; write an 8-bit grayscale image.
 
     Negative values need no `--`: `--target-pose 0 0 0.5 -0.2 0 0` works.
     """
+    from ..outputs import atomic_path, check_output
     from ..vision.api import render_to_file
     from ..vision.render import MAX_BLUR_PX, MAX_GAIN, MAX_NOISE, MAX_OFFSET, RenderOptions
+    from ..vision.sources import IMAGE_SUFFIXES
 
     with user_errors():
         if seed is not None and not 0 <= seed < 2**63:
@@ -70,8 +74,18 @@ def render_cmd(
         check_number("--gain", gain, low=-MAX_GAIN, high=MAX_GAIN)
         check_number("--offset", offset, low=-MAX_OFFSET, high=MAX_OFFSET, unit="grey levels")
         opts = RenderOptions(noise_sigma=noise, blur_sigma_px=blur, gain=gain, offset=offset)
-        path = render_to_file(target_pose, out, camera, target, opts, seed)
-    typer.echo(str(path))
+        check_output(out, "--out", force=True)  # a folder, a missing folder
+        if out.suffix.lower() not in IMAGE_SUFFIXES:
+            raise InputError(
+                f"{out}: unknown image format {out.suffix!r} (use {', '.join(IMAGE_SUFFIXES)})"
+            )
+        # written beside (STEM.part.SUFFIX: OpenCV picks the format by the suffix) and renamed
+        # when complete; an existing --out is refused after render_to_file's own checks of the
+        # pose, camera and target (their messages come first), before it is replaced
+        with atomic_path(out, keep_suffix=True) as tmp:
+            render_to_file(target_pose, tmp, camera, target, opts, seed)
+            check_output(out, "--out", force)
+    typer.echo(str(out))
 
 
 @app.command("detect")
@@ -202,13 +216,13 @@ def _write_summary(summary: object, dest: Path | None, force: bool) -> None:
 
 
 def _precheck_outputs(out: Path, summary_json: Path | None, force: bool) -> None:
-    from ..vision.calibrate import check_output
+    from ..outputs import check_output
 
-    check_output(out, force, "--out")
+    check_output(out, "--out", force)
     if summary_json is not None and str(summary_json) != "-":
         if summary_json.resolve() == out.resolve():
             raise InputError(f"--summary-json {summary_json}: the same file as --out")
-        check_output(summary_json, force, "--summary-json")
+        check_output(summary_json, "--summary-json", force)
 
 
 @app.command("calibrate")
@@ -224,7 +238,10 @@ def calibrate_cmd(
         str, typer.Option(help="Inner corners (circles) per row x per column, e.g. 9x6.")
     ] = "9x6",
     square_mm: Annotated[
-        float, typer.Option("--square-mm", help="Square size (circle spacing), mm.")
+        float,
+        typer.Option(
+            "--square-mm", help="Square size (circle spacing), mm.", parser=number("--square-mm")
+        ),
     ] = 25.0,
     circles: Annotated[
         bool, typer.Option("--circles", help="A symmetric grid of dark circles.")
@@ -235,6 +252,7 @@ def calibrate_cmd(
             "--cme",
             help="cMe to store (flange pose in the camera frame, X Y Z A B C, m/rad); "
             "default zeros (run `smvs vision handeye` for it).",
+            parser=number("--cme"),
         ),
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
@@ -268,8 +286,10 @@ def calibrate_cmd(
 
     with user_errors():
         cols, rows = parse_pattern(pattern)
-        if not (square_mm > 0 and square_mm < 1e4):
-            raise InputError(f"--square-mm: must be > 0 (mm), got {square_mm}")
+        check_number("--square-mm", square_mm, low=0.0, low_open=True, high=1e4, unit="mm")
+        for i, v in enumerate(cme or ()):
+            unit = "m" if i < 3 else "rad"
+            check_number(f"--cme {'XYZABC'[i]}", v, low=-MAX_CME, high=MAX_CME, unit=unit)
         if out.suffix.lower() not in (".yml", ".yaml", ".xml"):
             raise InputError(f"--out {out}: use a .yaml, .yml or .xml file")
         _precheck_outputs(out, summary_json, force)
