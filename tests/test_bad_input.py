@@ -809,3 +809,45 @@ def test_property_camera_yaml(folder: Path, text: bytes) -> None:
     assert code == 2
     assert "cam.yaml" in line or "nosuch.png: no such image file" in line, line
     cfg.unlink()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("--square-mm", "1_0"), "--square-mm"),  # was read as 10 mm
+        (("--square-mm", "inf"), "--square-mm"),
+        (("--cme", "nan", "0", "0", "0", "0", "0"), "--cme X"),  # was stored in the file
+        (("--cme", "0", "0", "0", "0", "0", "1e400"), "--cme C"),
+    ],
+)
+def test_calibrate_numbers(here: Path, rendered_png: Path, args: tuple, needle: str) -> None:
+    shutil.copy(rendered_png, here / "a.png")
+    refused(here, "vision", "calibrate", "a.png", "--out", "c.yaml", *args, needles=(needle,))
+
+
+def test_handeye_csv_with_a_field_over_the_csv_limit(here: Path) -> None:
+    """A 200 kB field was csv.Error (field larger than field limit) and a traceback."""
+    head = "q1,q2,q3,q4,q5,q6,x,y,z,alpha,gamma,theta\n"
+    (here / "p.csv").write_text(head + "1" * 200_000 + ",0" * 11 + "\n")
+    refused(here, "vision", "handeye", "p.csv", "--out", "c.yaml", needles=("p.csv", "CSV"))
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (("threads", "--realtime", "nosuch"), ("--realtime", "nosuch")),
+        (("threads", "--config", "rsi.yaml"), ("rsi.yaml", "alias")),
+        (("fuzz", "--count", str(10**8)), ("--count",)),
+        (("threads", "--blocks", "1000"), ("--blocks",)),
+    ],
+)
+def test_hil_bench_checks_every_input_before_it_runs(here: Path, args: tuple, needles) -> None:
+    """bench threads read --realtime and --config only when its runs had started."""
+    (here / "rsi.yaml").write_text("a: &x 1\nb: *x\n")
+    refused(here, "hil", "bench", *args, "--duration", "0.1", needles=needles)
+
+
+@pytest.mark.parametrize("port", ["0.0", "1_0", "nan", "5e3"])
+def test_target_show_port_is_a_plain_integer(here: Path, port: str) -> None:
+    """typer's int took 0.0 and 1_0 (as 0 and 10)."""
+    refused(here, "target", "show", "--port", port, "--bind", "x", needles=("--port",))

@@ -53,6 +53,8 @@ def _load(config: str) -> tuple[Any, Any]:
 
 
 MAX_DURATION_S = 7 * 86400.0
+MAX_FUZZ_COUNT = 10_000_000  # datagrams: about an hour
+MAX_BLOCKS = 100  # bench threads: blocks per mode
 
 
 def _check_duration(duration: float) -> None:
@@ -329,11 +331,18 @@ def bench_cmd(
 
         if what is not Bench.fuzz:
             _check_duration(duration)
-        if count < 1:
-            raise InputError(f"--count: must be >= 1, got {count}")
-        if blocks < 1:
-            raise InputError(f"--blocks: must be >= 1, got {blocks}")
+        if not 1 <= count <= MAX_FUZZ_COUNT:
+            raise InputError(f"--count: must be in 1..{MAX_FUZZ_COUNT}, got {count}")
+        if not 1 <= blocks <= MAX_BLOCKS:
+            raise InputError(f"--blocks: must be in 1..{MAX_BLOCKS}, got {blocks}")
+        cfg, robot = _load(config)  # every config before any work (threads: minutes of it)
         if what is Bench.threads:
+            from ..runtime.runner import load_realtime
+
+            try:
+                load_realtime(realtime)
+            except InputError as exc:
+                raise InputError(f"--realtime: {exc}") from None
             try:
                 res = bench_threads(
                     config,
@@ -346,7 +355,6 @@ def bench_cmd(
                 fail(str(exc), code=1)
             _emit(res, summary_json, _threads_lines(res))
             return
-        cfg, robot = _load(config)
         if what is Bench.latency:
             res = bench_latency(cfg, robot, duration)
             lines = [

@@ -12,6 +12,7 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
+from .checks import integer
 from .common import UsageError, err_console, user_errors
 from .simulate import Task
 
@@ -54,7 +55,9 @@ def show_cmd(
         str | None,
         typer.Option(help="Target: shipped name or YAML (default: the real-time config's)."),
     ] = None,
-    port: Annotated[int, typer.Option(help="TCP port; 0 picks a free one.")] = 8765,
+    port: Annotated[
+        int, typer.Option(help="TCP port; 0 picks a free one.", parser=integer("--port"))
+    ] = 8765,
     bind: Annotated[str, typer.Option(help="Address to serve on.")] = "127.0.0.1",
     calibrate: Annotated[
         bool, typer.Option("--calibrate", help="Open with the calibration bar.")

@@ -332,6 +332,8 @@ def _pairs_csv(path: Path, q_unit: str | None) -> tuple[list[Array], list[Array]
                 poses.append(np.array(vals[6:]))
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text CSV file") from None
+    except csv.Error as exc:  # a field over the csv module's limit (128 KiB), a NUL byte
+        raise InputError(f"{path}: not a readable CSV file ({exc})") from None
     return qs, poses, q_unit or "rad"
 
 
