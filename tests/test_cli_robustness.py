@@ -1,0 +1,1066 @@
+"""Every command of the CLI survives bad input and never destroys data.
+
+The commands are enumerated from the typer app itself; each must be registered in ``SPECS``
+with a valid base command line and its slots (the options and arguments, each with a generator
+of values), or ``test_every_command_is_registered`` fails. Per slot, hypothesis generates
+values (numbers: nan, inf, 0, negatives, huge, 1e400, ``1_0``, text; paths: missing, a
+folder, /proc, markup; files: random bytes, truncated, wrong types, YAML alias bombs,
+non-string keys, huge sizes; deeply nested YAML is left to test_bad_input.py, 0.5 s a case)
+with an oracle that says whether the value is valid, and runs the command in process, in a
+fresh folder holding some files:
+
+- bad input: exit 2, exactly one line on stderr (``error: ...``) that names the option or the
+  file, no traceback, nothing on stdout;
+- valid input: exit 0 (or, for a command that really moves, it reaches its work: see below);
+- every file that was in the folder before is byte-identical after, and no ``.part`` is left.
+
+Commands that really move or take long (``GUARDED``: run, reproduce, hil emulate/check/bench,
+target show, simulate, bench, vision bench) run only their input-checking path: the function
+that starts the work is replaced by one that raises ``WorkStarted``. Bad input must be refused
+before it (that is what is checked); valid input must get there. Commands that end on a refusal
+of their base line (calibrate: no board in the image; handeye: too few pairs) are checked to
+end on exactly that refusal when the generated value is valid.
+
+Deterministic: a fixed hypothesis profile (derandomize, a fixed number of examples per slot,
+no database).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import importlib
+import math
+import os
+import re
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_bad_input import ALIAS_BOMB, ERROR_BOUNDS, SPECIAL, _png_header, number_of
+from typer.main import get_command
+from typer.testing import CliRunner
+
+from smvs_cli.cli.main import app
+from smvs_cli.config import config_dir
+
+runner = CliRunner()
+
+EXAMPLES_PER_SLOT = 6
+PROFILE = settings(
+    derandomize=True,
+    max_examples=EXAMPLES_PER_SLOT,
+    deadline=None,
+    database=None,
+    suppress_health_check=list(HealthCheck),
+)
+
+
+class WorkStarted(Exception):  # noqa: N818 - a signal, not an error
+    """Raised in place of the work of a guarded command: its input was accepted."""
+
+
+# the function that starts the work of each guarded command (module or class, attribute)
+GUARDED: dict[tuple[str, ...], tuple[tuple[str, str], ...]] = {
+    ("simulate",): (("smvs_cli.sim", "simulate"),),
+    ("bench",): (("smvs_cli.sim.bench", "bench_simulator"), ("smvs_cli.bag.bench", "bench_bag")),
+    ("run",): (("smvs_cli.runtime.runner", "_start_rsi"),),
+    ("reproduce",): (("smvs_cli.analysis.reproduce", "reproduce"),),
+    ("hil", "emulate"): (("smvs_cli.rsi.emulator:Emulator", "run"),),
+    ("hil", "check"): (("smvs_cli.rsi.check", "run_check"),),
+    ("hil", "bench"): tuple(
+        ("smvs_cli.rsi.bench", f) for f in ("bench_latency", "bench_fuzz", "bench_threads")
+    ),
+    ("target", "show"): (("smvs_cli.target.server:TargetServer", "start_thread"),),
+    ("vision", "bench"): (("smvs_cli.vision.bench", "run_vision_bench"),),
+}
+
+
+# ----------------------------------------------------------------------------- cases
+
+
+@dataclasses.dataclass(frozen=True)
+class Fixtures:
+    """Files made once per module: a short simulated run's bag, a rendered image."""
+
+    bag: bytes
+    png: bytes
+
+
+FileData = bytes | Callable[[Fixtures], bytes]  # a function of the fixtures: cut from them
+
+
+@dataclasses.dataclass(frozen=True)
+class Part:
+    """One generated change to a base command line: ``key`` (an option, or ``#N`` for the
+    N-th argument) gets ``tokens`` (None: the key is left out); ``ok`` is the oracle's
+    verdict; a refusal must name one of ``names``; ``files`` are written first."""
+
+    key: str
+    tokens: tuple[str, ...] | None
+    ok: bool
+    names: tuple[str, ...]
+    files: tuple[tuple[str, FileData], ...] = ()
+    what: str = ""
+
+
+Slot = Callable[[], st.SearchStrategy[Part]]
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """A valid base command line (``args``: arguments; ``options``: option -> tokens) and its
+    slots. ``base_error``: the base line itself ends on this refusal (then a valid value must
+    end on it too); ``dashdash``: the arguments follow ``--`` (negative numbers)."""
+
+    name: str
+    args: tuple[str, ...]
+    options: tuple[tuple[str, tuple[str, ...]], ...]
+    slots: tuple[tuple[str, Slot], ...]
+    base_error: str | None = None
+    dashdash: bool = False
+
+
+def argv_of(command: tuple[str, ...], v: Variant, part: Part) -> list[str]:
+    args = list(v.args)
+    options = dict(v.options)
+    if not part.key:  # the base line
+        pass
+    elif part.key.startswith("#"):
+        i = int(part.key[1:])
+        if part.tokens is None:
+            del args[i:]
+        else:
+            args[i : i + 1] = part.tokens
+    elif part.tokens is None:
+        options.pop(part.key, None)
+    else:
+        options[part.key] = part.tokens
+    flat = [tok for opt, toks in options.items() for tok in (opt, *toks)]
+    return [*command, *flat, *(["--"] if v.dashdash else []), *args]
+
+
+# ----------------------------------------------------------------------------- values
+
+SPECIAL_NUMBERS = st.sampled_from([*SPECIAL, "1e400", "1" + "0" * 400, "-1e-400", "5", "0.5", "10"])
+NUMBERS = st.one_of(  # the special spellings half of the time
+    SPECIAL_NUMBERS,
+    SPECIAL_NUMBERS,
+    SPECIAL_NUMBERS,
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.floats(min_value=-1e6, max_value=1e6).map(lambda v: f"{v:g}"),
+    st.integers(min_value=-(10**20), max_value=10**20).map(str),
+    st.text(max_size=5),
+)
+INTEGER = re.compile(r"[+-]?\d{1,30}")
+
+
+def num(
+    opt: str,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    integer: bool = False,
+    names: tuple[str, ...] = (),
+    only_bad: bool = False,
+) -> Slot:
+    """A number option (or argument ``#N``) whose valid values are the finite decimal numbers
+    (integers) in [lo, hi] (lo_open: > lo, hi_open: < hi). ``only_bad``: the invalid ones only
+    (a valid port would be bound)."""
+
+    def verdict(text: str) -> bool:
+        if integer:
+            if not INTEGER.fullmatch(text.strip()):
+                return False
+            v: float | None = int(text)
+        else:
+            v = number_of(text)
+        if v is None:
+            return False
+        return (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+
+    values = NUMBERS.filter(lambda t: not verdict(t)) if only_bad else NUMBERS
+    return lambda: values.map(
+        lambda t: Part(opt, (t,), verdict(t), (opt, *names), what=f"{opt} {t!r}")
+    )
+
+
+def pose_item(opt: str, i: int, base: tuple[str, ...], bound: float) -> Slot:
+    """The i-th value of a six-value option (``--target-pose``, ``--cme``): valid when a finite
+    decimal number within +-bound."""
+
+    def part(t: str) -> Part:
+        v = number_of(t)
+        toks = (*base[:i], t, *base[i + 1 :])
+        return Part(opt, toks, v is not None and abs(v) <= bound, (opt,), what=f"{opt}[{i}] {t!r}")
+
+    return lambda: NUMBERS.map(part)
+
+
+BAD_WORDS = ["x", "", " ", "[/x]", "[red]x", "NONE", "\u0663", "a" * 300, "--", "-1"]
+
+
+def choice(opt: str, valid: tuple[str, ...], also_bad: tuple[str, ...] = (), label: str = ""):
+    """One of ``valid`` (ok), or a word that is none of them; ``label``: how a refusal names
+    an argument (``#N``)."""
+    bad = [w for w in [*BAD_WORDS, *also_bad, *(v.upper() for v in valid)] if w not in valid]
+    if opt.startswith("#"):
+        bad.remove("--")  # as an argument: the end of the options, not a value
+
+    def part(w: str, ok: bool) -> Part:
+        # an argument that looks like an option is refused as one
+        names = (opt, label, w if opt.startswith("#") and w.startswith("-") else "")
+        return Part(opt, (w,), ok, names, what=f"{opt} {w!r}")
+
+    return lambda: st.one_of(
+        st.sampled_from(valid).map(lambda w: part(w, True)),
+        st.sampled_from(bad).map(lambda w: part(w, False)),
+    )
+
+
+def words(opt: str, valid: tuple[str, ...], bad: tuple[str, ...], names: tuple[str, ...] = ()):
+    """A text option: one of ``valid`` or of ``bad``."""
+    gens = [
+        st.sampled_from(bad).map(
+            lambda w: Part(opt, (w,), False, (opt, *names), what=f"{opt} {w!r}")
+        )
+    ]
+    if valid:
+        gens.append(
+            st.sampled_from(valid).map(lambda w: Part(opt, (w,), True, (opt,), what=f"{opt} {w!r}"))
+        )
+    return lambda: st.one_of(*gens)
+
+
+def left_out(key: str, *names: str) -> Slot:
+    """A required option or argument left out (``#N``: the arguments from N on)."""
+    return lambda: st.just(Part(key, None, False, (key, *names), what=f"without {key}"))
+
+
+def unknown_option() -> Slot:
+    return lambda: st.sampled_from(["--nosuch", "--[/x]", "-Z"]).map(
+        lambda o: Part(o, (), False, (o,), what=f"unknown option {o}")
+    )
+
+
+# ----------------------------------------------------------------------------- files
+
+
+def shipped(kind: str, name: str) -> bytes:
+    return (config_dir() / kind / f"{name}.yaml").read_bytes()
+
+
+def _mutated_yaml(ref: bytes, draw: st.DrawFn) -> bytes:
+    """``ref`` with one top-level value replaced by one of a type no key takes there: a
+    mapping for a scalar or a list, a list of lists for a mapping."""
+    data = yaml.safe_load(ref)
+    key = draw(st.sampled_from(sorted(data)))
+    data[key] = [[]] if isinstance(data[key], dict) else {"zz": [1]}
+    return yaml.safe_dump(data).encode()
+
+
+@st.composite
+def bad_yaml_file(draw: st.DrawFn, ref: bytes) -> tuple[bytes, str]:
+    """A config file that no loader may accept, and what is wrong with it."""
+    kind = draw(
+        st.sampled_from(
+            [
+                *("binary", "alias", "alias_bomb", "int_key", "unknown_key", "mutated"),
+                *("huge", "nan_text", "not_mapping"),
+            ]
+        )
+    )
+    if kind == "binary":  # not UTF-8: a 0xff byte somewhere
+        raw = draw(st.binary(max_size=40))
+        pos = draw(st.integers(0, len(raw)))
+        return raw[:pos] + b"\xff" + raw[pos:], kind
+    if kind == "alias":
+        return ref + b"\nzz_a: &a 1\nzz_b: *a\n", kind
+    if kind == "alias_bomb":
+        return ALIAS_BOMB.encode(), kind
+    if kind == "int_key":
+        return ref + draw(st.sampled_from([b"\n1: x\n", b"\n? [1]\n: x\n", b"\nnull: 2\n"])), kind
+    if kind == "unknown_key":
+        return ref + b"\nzz_unknown_key: 1\n", kind
+    if kind == "mutated":
+        return _mutated_yaml(ref, draw), kind
+    if kind == "huge":  # over the 4 MiB a config file may have
+        return ref + b"\n#" + b"x" * (4 << 20) + b"\n", kind
+    if kind == "nan_text":
+        return draw(st.sampled_from([b"", b"- 1\n- 2\n", b"just text\n", b"{a: 1"])), kind
+    return draw(st.sampled_from([b"[1, 2]\n", b"42\n", b"~\n"])), kind
+
+
+MISSING_PATHS = ("nosuch.yaml", "[/x].yaml", "/proc/smvs-nosuch/x.yaml", "sub")
+
+
+def config_file(opt: str, ref: bytes, name: str = "cfg.yaml", shipped_name: str = "") -> Slot:
+    """A config option: the reference file or its shipped name (ok), a bad file, a missing
+    path, a folder."""
+    valid = [Part(opt, (name,), True, (opt,), ((name, ref),), f"{opt} valid file")]
+    if shipped_name:
+        valid.append(Part(opt, (shipped_name,), True, (opt,), what=f"{opt} {shipped_name}"))
+
+    def bad_file(fk: tuple[bytes, str]) -> Part:
+        return Part(opt, (name,), False, (name,), ((name, fk[0]),), f"{opt} {fk[1]} file")
+
+    def missing(p: str) -> Part:
+        return Part(opt, (p,), False, (Path(p).name, p), what=f"{opt} {p}")
+
+    return lambda: st.one_of(
+        st.sampled_from(valid),
+        bad_yaml_file(ref).map(bad_file),
+        st.sampled_from(MISSING_PATHS).map(missing),
+    )
+
+
+@st.composite
+def bad_binary(draw: st.DrawFn, ref: str, truncate: bool, magic: bytes) -> tuple[FileData, str]:
+    """Bytes no reader may accept in place of the fixture ``ref`` (``bag``, ``png``, or ``""``
+    for none), and what is wrong with them."""
+    kinds = ["random", "empty", "text", "magic_junk", "huge_length"]
+    if truncate and ref:
+        kinds.append("truncated")
+    kind = draw(st.sampled_from(kinds))
+    if kind == "random":
+        return draw(st.binary(min_size=1, max_size=200)), kind
+    if kind == "empty":
+        return b"", kind
+    if kind == "text":
+        return b"a: 1\n", kind
+    if kind == "magic_junk":
+        return magic + draw(st.binary(max_size=100)), kind
+    if kind == "huge_length":  # the magic, then a record that says it is 2**62 bytes long
+        return magic + b"\x01" + (2**62).to_bytes(8, "little") + b"\0" * 16, kind
+    frac = draw(st.floats(0.0, 1.0, exclude_max=True))
+
+    def cut(fx: Fixtures) -> bytes:
+        data: bytes = getattr(fx, ref)
+        return data[: int(frac * len(data))]
+
+    return cut, f"truncated at {frac:.4f} of its length"
+
+
+def data_file(
+    key: str,
+    ref: str,
+    name: str,
+    magic: bytes,
+    *,
+    truncate: bool = True,
+    extra: Callable[[], st.SearchStrategy[tuple[FileData, str]]] | None = None,
+) -> Slot:
+    """A bag, image or CSV input (option or argument): the fixture ``ref`` (ok; none for
+    ``""``), random bytes, empty, text, the magic then junk, a huge record length, truncated
+    (``truncate``); a missing path, a folder."""
+    suffix = Path(name).suffix
+
+    def bad_file(fk: tuple[FileData, str]) -> Part:
+        return Part(key, (name,), False, (name,), ((name, fk[0]),), f"{key} {fk[1]}")
+
+    def missing(p: str) -> Part:
+        return Part(key, (p,), False, (Path(p).name, p), what=f"{key} {p}")
+
+    gens = [
+        bad_binary(ref, truncate, magic).map(bad_file),
+        st.sampled_from(
+            [f"nosuch{suffix}", f"[/x]{suffix}", f"/proc/smvs-nosuch/x{suffix}", "/proc/x", "sub"]
+        ).map(missing),
+    ]
+    if ref:
+        valid = Part(key, (name,), True, (key,), ((name, lambda fx: getattr(fx, ref)),), "valid")
+        gens.append(st.just(valid))
+    if extra is not None:
+        gens.append(extra().map(bad_file))
+    return lambda: st.one_of(*gens)
+
+
+def out_file(opt: str, suffix: str, *, stdout: bool = False, checked_suffix: bool = False) -> Slot:
+    """An output: a new file (ok), ``-`` (stdout, ok when allowed); refused: a file that
+    exists (the folder's ``keep`` files), a folder, a missing folder, /proc, markup."""
+    valid = [f"new{suffix}", *(["-"] if stdout else [])]
+    bad = [
+        f"keep{suffix}" if suffix in (".json", ".mcap", ".png", ".yaml") else "keep.json",
+        "sub",
+        f"nodir/x{suffix}",
+        f"[/x]/x{suffix}",
+        f"/proc/smvs-nosuch/x{suffix}",
+        "/proc/version",
+        ".",
+    ]
+    if checked_suffix:
+        bad.append("new.txt")
+    return lambda: st.one_of(
+        st.sampled_from(valid).map(lambda p: Part(opt, (p,), True, (opt,), what=f"{opt} {p}")),
+        st.sampled_from(bad).map(
+            lambda p: Part(opt, (p,), False, (opt, Path(p).name), what=f"{opt} {p}")
+        ),
+    )
+
+
+def out_dir(opt: str, valid: tuple[str, ...] = ("newdir",)) -> Slot:
+    """An output folder: a new one (ok); refused: a file, /proc."""
+    bad = ("keep.yaml", "/proc/version", "/proc/smvs-nosuch/d")
+    gens = [
+        st.sampled_from(bad).map(
+            lambda p: Part(opt, (p,), False, (opt, Path(p).name), what=f"{opt} {p}")
+        )
+    ]
+    if valid:
+        gens.append(
+            st.sampled_from(valid).map(lambda p: Part(opt, (p,), True, (opt,), what=f"{opt} {p}"))
+        )
+    return lambda: st.one_of(*gens)
+
+
+# ----------------------------------------------------------------------------- the folder
+
+
+@pytest.fixture(scope="module")
+def fixtures(tmp_path_factory: pytest.TempPathFactory) -> Fixtures:
+    d = tmp_path_factory.mktemp("fixtures")
+    res = runner.invoke(
+        app, ["simulate", "tracking", "--duration", "0.05", "--log", str(d / "b.mcap")]
+    )
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(
+        app,
+        ["vision", "render", "--target-pose", *P0, "--out", str(d / "a.png")],
+    )
+    assert res.exit_code == 0, res.output
+    return Fixtures((d / "b.mcap").read_bytes(), (d / "a.png").read_bytes())
+
+
+# three pairs: valid values, refused as too few (the base line of handeye ends there)
+PAIRS = (
+    b"q_unit: rad\npairs:\n- {q: [0, 0, 0, 0, 0, 0], cMo: [0, 0, 0.5, 0, 0, 0]}\n"
+    b"- {q: [0.1, 0, 0, 0, 0, 0], cMo: [0, 0, 0.5, 0.1, 0, 0]}\n"
+    b"- {q: [0.2, 0, 0, 0, 0, 0], cMo: [0, 0, 0.5, 0, 0.1, 0]}\n"
+)
+
+
+def prepare(folder: Path, fx: Fixtures, files: tuple[tuple[str, FileData], ...]) -> None:
+    """The files every case finds (keep.*: precious; the inputs of the base lines)."""
+    (folder / "keep.yaml").write_bytes(b"precious: 1\n")
+    (folder / "keep.json").write_bytes(b'{"precious": true}\n')
+    (folder / "keep.mcap").write_bytes(fx.bag)
+    (folder / "keep.png").write_bytes(fx.png)
+    (folder / "pairs.yaml").write_bytes(PAIRS)
+    (folder / "sub").mkdir()
+    (folder / "sub" / "inner.txt").write_bytes(b"inner\n")
+    for name, data in files:
+        (folder / name).write_bytes(data if isinstance(data, bytes) else data(fx))
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
+
+
+@contextlib.contextmanager
+def inside(folder: Path) -> Iterator[None]:
+    cwd = os.getcwd()
+    os.chdir(folder)
+    try:
+        yield
+    finally:
+        os.chdir(cwd)
+
+
+# ----------------------------------------------------------------------------- the commands
+
+P0 = ("0", "0", "0.5", "0", "0", "0")
+CONTROLLERS = ("smc-acc", "smc-jerk", "smc-vel", "cont-vel", "cont-acc")
+JACOBIANS = ("pinv", "transpose", "dls", "adjsat", "svd")
+TASK = shipped("tasks", "positioning")
+ROBOT = shipped("robot", "kr6r900sixx")
+RSI = shipped("rsi", "default")
+CAMERA = shipped("camera", "webcam")
+TARGET = shipped("target", "screen_square")
+REALTIME = shipped("realtime", "positioning")
+SCREEN = shipped("screen", "monitor_24in")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+CSV_HEADER = b"q1,q2,q3,q4,q5,q6,x,y,z,alpha,gamma,theta\n"
+
+
+def long_csv_field() -> st.SearchStrategy[tuple[FileData, str]]:
+    """A CSV whose first field is longer than the csv module's field limit (128 KiB)."""
+    return st.just((CSV_HEADER + b"1" * 200_000 + b",0" * 11 + b"\n", "a 200 kB field"))
+
+
+def huge_png() -> st.SearchStrategy[tuple[FileData, str]]:
+    """A PNG whose header says 20000 x 20000 px (or 1 x 10**9)."""
+    return st.sampled_from([(20000, 20000), (1, 10**9), (0, 5)]).map(
+        lambda wh: (_png_header(*wh), f"PNG header {wh[0]}x{wh[1]}")
+    )
+
+
+def error_item() -> Slot:
+    """--error KEY=VALUE: valid for a known key and a finite decimal number within its bound
+    (conventions §6)."""
+
+    def part(kv: tuple[str, str]) -> Part:
+        key, val = kv
+        v = number_of(val)
+        bound = ERROR_BOUNDS.get(key)
+        ok = bound is not None and v is not None
+        if ok:
+            ok = -1 < v < bound if bound == 10 else abs(v) <= bound
+        return Part("--error", (f"{key}={val}",), ok, ("--error",), what=f"--error {key}={val}")
+
+    keys = st.sampled_from([*sorted(ERROR_BOUNDS), "xe", "", "CE"])
+    return lambda: st.one_of(
+        st.tuples(keys, NUMBERS).map(part),
+        st.sampled_from(["ce", "=", "ce=", "=1"]).map(
+            lambda t: Part("--error", (t,), False, ("--error",), what=f"--error {t!r}")
+        ),
+    )
+
+
+def camera_file(opt: str = "--camera") -> Slot:
+    """A camera: ours, plus OpenCV and ROS files that are wrong."""
+    opencv_bad = (
+        b"%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+        b"   data: [ 1., 0., 320., 0., 1.,"
+    )
+    ros_bad = (
+        b"image_width: 640\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, data: [500, 0, "
+        b"320, 0, 500, 240, 0, 0, 1]}\ndistortion_model: [x]\n"
+    )
+    base = config_file(opt, CAMERA, "cam.yaml", "webcam")
+    return lambda: st.one_of(
+        base(),
+        st.sampled_from([("cv.yml", opencv_bad), ("ros.yaml", ros_bad), ("cv.xml", b"<x")]).map(
+            lambda f: Part(opt, (f[0],), False, (f[0],), (f,), f"{opt} bad {f[0]}")
+        ),
+    )
+
+
+SIM = Variant(
+    "positioning",
+    ("positioning",),
+    (("--ts", ("0.001",)), ("--duration", ("0.01",))),
+    (
+        ("task", choice("#0", ("positioning",), label="'task'")),
+        ("config", config_file("--config", TASK, "task.yaml", "positioning")),
+        ("controller", choice("--controller", CONTROLLERS)),
+        ("jacobian", choice("--jacobian", JACOBIANS)),
+        ("ce-level", choice("--ce-level", ("robot", "command"))),
+        # steps = duration / ts <= 5e7 (the config's check: names duration_s/ts_s)
+        ("ts", num("--ts", 0.01 / 5e7, 0.01, names=("ts_s",))),
+        ("duration", num("--duration", 0.001, 5e4, names=("duration_s",))),
+        ("gain", num("--gain", 0.0, lo_open=True)),
+        ("error", error_item()),
+        ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+        ("log", out_file("--log", ".mcap", checked_suffix=True)),
+        ("no task", left_out("#0", "Missing argument")),
+        ("unknown", unknown_option()),
+    ),
+)
+
+BENCH = (
+    Variant(
+        "sim",
+        ("sim",),
+        (("--duration", ("0.01",)),),
+        (
+            ("what", choice("#0", ("sim", "bag"), label="unknown benchmark")),
+            ("duration", num("--duration", 1e-3, 1e5)),
+            ("ts", num("--ts", 0.0, 0.01, lo_open=True)),
+            ("repeats", num("--repeats", 1, 1000, integer=True)),
+            ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+            ("unknown", unknown_option()),
+        ),
+    ),
+    Variant(
+        "bag",
+        ("bag",),
+        (("--messages", ("10",)),),
+        (
+            ("messages", num("--messages", 1, 10_000_000, integer=True)),
+            ("rate", num("--rate", 1.0, 1e7)),
+            ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+        ),
+    ),
+)
+
+ANALYZE = Variant(
+    "bag",
+    ("keep.mcap",),
+    (("--summary-json", ("-",)),),
+    (
+        ("bag", data_file("#0", "bag", "b.mcap", MCAP_MAGIC)),
+        ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+        ("out", out_dir("--out", valid=())),
+        ("format", choice("--format", ("png", "pdf", "svg"))),
+        ("no bag", left_out("#0", "Missing argument")),
+    ),
+)
+
+REPRODUCE = (
+    Variant(
+        "simulated",
+        (),
+        (("--out", ("rep",)), ("--only", ("fig02",))),
+        (
+            ("out", out_dir("--out")),
+            ("only", words("--only", ("fig02", "fig02,fig03"), ("fig99", "", "[/x]", "fig14"))),
+            ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+            ("realtime-duration", num("--realtime-duration", math.inf)),  # only with --realtime
+        ),
+    ),
+    Variant(
+        "realtime",
+        (),
+        (("--out", ("rep",)), ("--only", ("fig14",)), ("--realtime", ())),
+        (("realtime-duration", num("--realtime-duration", 0.0, 1e5, lo_open=True)),),
+    ),
+)
+
+RUN = Variant(
+    "sim",
+    ("positioning",),
+    (("--duration", ("0.5",)),),
+    (
+        ("task", choice("#0", ("positioning", "tracking"), label="'task'")),
+        ("config", config_file("--config", REALTIME, "rt.yaml", "positioning")),
+        ("backend", choice("--backend", ("sim",), ("rsi",))),
+        ("controller", choice("--controller", ("smc-acc", "cont-vel"))),
+        ("duration", num("--duration", 0.0, 7 * 86400.0, lo_open=True)),
+        ("je", num("--je", -1.0, 10.0, lo_open=True, hi_open=True)),  # as --error je
+        ("camera-fps", num("--camera-fps", math.inf)),  # only for a device
+        (
+            "camera",
+            words(
+                "--camera",
+                ("synthetic",),
+                ("webcam:x", "video:nosuch.avi", "folder:nosuch", "[/x]", "", "keep.yaml"),
+            ),
+        ),
+        ("log", out_file("--log", ".mcap")),
+        ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+        ("save-frames", out_dir("--save-frames")),
+        ("target-url", words("--target-url", (), ("x", "[/x]", "http://[::1", "ftp://x"))),
+        ("unknown", unknown_option()),
+    ),
+)
+
+FK = Variant(
+    "six",
+    P0,
+    (),
+    (
+        *((f"A{i + 1}", num(f"#{i}", names=("Q",))) for i in range(6)),
+        ("robot", config_file("--robot", ROBOT, "robot.yaml", "kr6r900sixx")),
+        ("five", left_out("#5", "6 joint angles")),
+    ),
+    dashdash=True,
+)
+
+ROBOT_INFO = Variant(
+    "info",
+    (),
+    (),
+    (("robot", config_file("--robot", ROBOT, "robot.yaml", "kr6r900sixx")),),
+)
+
+SERVERS = ("127.0.0.1:0", "127.0.0.1:65536", "[/x]:1", "::1:5", "256.1.1.1:5", ":", "", "x:1")
+EMULATE = Variant(
+    "emulate",
+    (),
+    (("--server", ("127.0.0.1:49152",)), ("--duration", ("0.1",))),
+    (
+        ("server", words("--server", ("127.0.0.1:49152", "localhost:1"), SERVERS)),
+        ("config", config_file("--config", RSI, "rsi.yaml", "default")),
+        ("duration", num("--duration", 0.0, 7 * 86400.0, lo_open=True)),
+        *((o, num(f"--{o}", 0.0, 1.0)) for o in ("drop", "delay-prob", "duplicate", "reorder")),
+        ("corrupt", num("--corrupt", 0.0, 1.0)),
+        ("delay-ms", num("--delay-ms", 0.0, 1000.0)),
+        ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+        ("no server", left_out("--server", "Missing option")),
+    ),
+)
+
+CHECK = Variant(
+    "check",
+    (),
+    (("--duration", ("0.1",)),),
+    (
+        ("bind", words("--bind", ("127.0.0.1:49153", "127.0.0.1:0"), SERVERS[1:])),
+        ("controller", words("--controller", ("127.0.0.1", "any"), ("x", "[/x]", "256.1.1.1", ""))),
+        ("config", config_file("--config", RSI, "rsi.yaml", "default")),
+        ("duration", num("--duration", 0.0, 7 * 86400.0, lo_open=True)),
+        ("motion", choice("--motion", ("none", "sine"))),
+        ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+    ),
+)
+
+KRC = Variant(
+    "krc",
+    (),
+    (("--out", ("krc",)),),
+    (
+        ("out", out_dir("--out", ("krc", "nodir/krc"))),
+        ("config", config_file("--config", RSI, "rsi.yaml", "default")),
+        ("no out", left_out("--out", "Missing option")),
+    ),
+)
+
+HIL_BENCH = (
+    Variant(
+        "latency",
+        ("latency",),
+        (("--duration", ("0.1",)),),
+        (
+            ("what", choice("#0", ("latency", "fuzz", "threads"), label="'what'")),
+            ("duration", num("--duration", 0.0, 7 * 86400.0, lo_open=True)),
+            ("config", config_file("--config", RSI, "rsi.yaml", "default")),
+            ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+        ),
+    ),
+    Variant(
+        "fuzz",
+        ("fuzz",),
+        (("--count", ("10",)),),
+        (("count", num("--count", 1, 10_000_000, integer=True)),),
+    ),
+    Variant(
+        "threads",
+        ("threads",),
+        (("--duration", ("0.1",)),),
+        (
+            ("blocks", num("--blocks", 1, 100, integer=True)),
+            (
+                "realtime",
+                words("--realtime", ("positioning", "tracking"), ("nosuch", "keep.yaml", "[/x]")),
+            ),
+            ("config", config_file("--config", RSI, "rsi.yaml", "default")),
+        ),
+    ),
+)
+
+RENDER = Variant(
+    "render",
+    (),
+    (("--target-pose", P0), ("--out", ("new.png",))),
+    (
+        *((f"pose{i}", pose_item("--target-pose", i, P0, 1e3)) for i in range(6)),
+        ("out", out_file("--out", ".png", checked_suffix=True)),
+        ("camera", camera_file()),
+        ("target", config_file("--target", TARGET, "tgt.yaml", "screen_square")),
+        ("noise", num("--noise", 0.0, 1e4)),
+        ("blur", num("--blur", 0.0, 100.0)),
+        ("gain", num("--gain", -1e4, 1e4)),
+        ("offset", num("--offset", -1e4, 1e4)),
+        ("seed", num("--seed", 0, 2**63 - 1, integer=True)),
+        ("no pose", left_out("--target-pose", "Missing option")),
+    ),
+)
+
+DETECT = Variant(
+    "detect",
+    ("keep.png",),
+    (),
+    (
+        ("image", data_file("#0", "png", "img.png", PNG_MAGIC, extra=huge_png)),
+        ("camera", camera_file()),
+        ("target", config_file("--target", TARGET, "tgt.yaml", "screen_square")),
+        ("max-frames", num("--max-frames", 1, integer=True)),
+        ("max-reproj", num("--max-reproj", 0.0, lo_open=True)),
+        ("no source", left_out("#0", "Missing argument")),
+    ),
+)
+
+VISION_BENCH = Variant(
+    "bench",
+    (),
+    (("--frames", ("2",)), ("--repeats", ("1",))),
+    (
+        ("frames", num("--frames", 2, 2000, integer=True)),
+        ("repeats", num("--repeats", 1, 1000, integer=True)),
+        ("camera", camera_file()),
+        ("target", config_file("--target", TARGET, "tgt.yaml", "screen_square")),
+    ),
+)
+
+CALIBRATE = Variant(
+    "calibrate",
+    ("keep.png",),
+    (("--out", ("calib.yaml",)), ("--no-progress", ())),
+    (
+        ("image", data_file("#0", "png", "img.png", PNG_MAGIC, extra=huge_png)),
+        ("out", out_file("--out", ".yaml", checked_suffix=True)),
+        (
+            "pattern",
+            words(
+                "--pattern", ("9x6", "4x3"), ("9", "x", "6x6", "2x5", "101x3", "[/x]", "", "9x6x")
+            ),
+        ),
+        ("square-mm", num("--square-mm", 0.0, 1e4, lo_open=True)),
+        *((f"cme{i}", pose_item("--cme", i, ("0",) * 6, 1e3)) for i in range(6)),
+        ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+    ),
+    base_error="usable views",
+)
+
+HANDEYE = Variant(
+    "handeye",
+    ("pairs.yaml",),
+    (("--out", ("he.yaml",)),),
+    (
+        ("pairs", config_file("#0", PAIRS, "p.yaml")),
+        (
+            "pairs csv",
+            data_file("#0", "", "p.csv", CSV_HEADER, extra=long_csv_field),
+        ),
+        ("out", out_file("--out", ".yaml", checked_suffix=True)),
+        ("camera", camera_file()),
+        ("robot", config_file("--robot", ROBOT, "robot.yaml", "kr6r900sixx")),
+        ("method", choice("--method", ("tsai", "park", "horaud", "andreff", "daniilidis"))),
+        ("q-unit", choice("--q-unit", ("rad",))),
+        ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+    ),
+    base_error="need at least 5",
+)
+
+BAG_INFO = Variant(
+    "info", ("keep.mcap",), (), (("bag", data_file("#0", "bag", "b.mcap", MCAP_MAGIC)),)
+)
+
+BAG_RECOVER = Variant(
+    "recover",
+    ("keep.mcap",),
+    (("--out", ("rec.mcap",)),),
+    (
+        ("bag", data_file("#0", "bag", "b.mcap", MCAP_MAGIC, truncate=False)),
+        ("out", out_file("--out", ".mcap")),
+    ),
+)
+
+TARGET_SHOW = Variant(
+    "show",
+    (),
+    (("--port", ("0",)),),
+    (
+        ("task", choice("--task", ("positioning", "tracking"))),
+        ("config", config_file("--config", REALTIME, "rt.yaml", "positioning")),
+        ("screen", config_file("--screen", SCREEN, "screen.yaml", "monitor_24in")),
+        ("target", config_file("--target", TARGET, "tgt.yaml", "screen_square")),
+        ("port", num("--port", 0, 65535, integer=True, only_bad=True)),  # no port is bound
+        ("bind", words("--bind", ("127.0.0.1",), ("x", "256.0.0.0", "[/x]", "", "::1::"))),
+    ),
+)
+
+SPECS: dict[tuple[str, ...], tuple[Variant, ...]] = {
+    ("simulate",): (SIM,),
+    ("bench",): BENCH,
+    ("analyze",): (ANALYZE,),
+    ("reproduce",): REPRODUCE,
+    ("run",): (RUN,),
+    ("robot", "fk"): (FK,),
+    ("robot", "info"): (ROBOT_INFO,),
+    ("hil", "emulate"): (EMULATE,),
+    ("hil", "check"): (CHECK,),
+    ("hil", "krc-files"): (KRC,),
+    ("hil", "bench"): HIL_BENCH,
+    ("vision", "render"): (RENDER,),
+    ("vision", "detect"): (DETECT,),
+    ("vision", "bench"): (VISION_BENCH,),
+    ("vision", "calibrate"): (CALIBRATE,),
+    ("vision", "handeye"): (HANDEYE,),
+    ("bag", "info"): (BAG_INFO,),
+    ("bag", "recover"): (BAG_RECOVER,),
+    ("target", "show"): (TARGET_SHOW,),
+}
+
+
+def leaf_commands() -> set[tuple[str, ...]]:
+    """Every command of the app (the leaves of its groups)."""
+
+    def walk(cmd: object, path: tuple[str, ...]) -> Iterator[tuple[str, ...]]:
+        subs = getattr(cmd, "commands", None)
+        if not subs:
+            yield path
+            return
+        for name, sub in subs.items():
+            yield from walk(sub, (*path, name))
+
+    return set(walk(get_command(app), ()))
+
+
+def test_every_command_is_registered() -> None:
+    """A new command needs its generators here (and GUARDED entries if it moves)."""
+    leaves = leaf_commands()
+    assert len(leaves) >= 19
+    assert leaves == set(SPECS), (
+        f"not registered: {sorted(leaves - set(SPECS))}; gone: {sorted(set(SPECS) - leaves)}"
+    )
+    assert set(GUARDED) <= leaves
+
+
+SLOTS = [
+    pytest.param(cmd, v, name, slot, id=f"{' '.join(cmd)}:{v.name}:{name}")
+    for cmd, variants in SPECS.items()
+    for v in variants
+    for name, slot in v.slots
+]
+
+
+def guard(monkeypatch: pytest.MonkeyPatch, command: tuple[str, ...]) -> None:
+    def started(*args: object, **kwargs: object) -> None:
+        raise WorkStarted
+
+    for target, attr in GUARDED.get(command, ()):
+        mod, _, cls = target.partition(":")
+        obj = importlib.import_module(mod)
+        monkeypatch.setattr(getattr(obj, cls) if cls else obj, attr, started)
+
+
+def check_case(
+    command: tuple[str, ...], v: Variant, part: Part, fx: Fixtures, known_bug: str = ""
+) -> tuple[int | str, str]:
+    """Run one case in a fresh folder; assert the contract. Returns (outcome, stderr).
+    ``known_bug``: the slot's bug in another area's file (``KNOWN_BUGS``): bad input that
+    reaches the work is then tolerated (everything else is still checked)."""
+    argv = argv_of(command, v, part)
+    shown = f"smvs {' '.join(argv)!r:.300} ({part.what})"
+    with tempfile.TemporaryDirectory() as d:
+        folder = Path(d)
+        prepare(folder, fx, part.files)
+        before = snapshot(folder)
+        with inside(folder):
+            res = runner.invoke(app, argv)
+        after = snapshot(folder)
+        parts_left = [p for p in folder.rglob("*") if ".part" in p.name]
+    out, err = res.stdout, res.stderr
+    assert "Traceback" not in out + err, f"{shown}\n{out}{err}"
+    for name, data in before.items():
+        assert after.get(name) == data, f"{shown}: {name} changed or removed"
+    assert not parts_left, f"{shown}: left {parts_left}"
+    if isinstance(res.exception, WorkStarted):
+        assert command in GUARDED
+        if not known_bug:
+            assert part.ok and v.base_error is None, f"{shown}: bad input reached the work"
+        return "work", err
+    assert res.exception is None or isinstance(res.exception, SystemExit), (
+        f"{shown}: {res.exception!r}\n{out}{err}"
+    )
+    lines = err.splitlines()
+    if res.exit_code == 0:
+        assert part.ok and v.base_error is None, f"{shown}: exit 0 for bad input\n{out}{err}"
+        assert command not in GUARDED, f"{shown}: exit 0 without reaching the work"
+        return 0, err
+    assert res.exit_code == 2, f"{shown}: exit {res.exit_code}\n{out}{err}"
+    assert len(lines) == 1 and lines[0].startswith("error: "), f"{shown}: stderr\n{err}"
+    assert out == "", f"{shown}: refused but wrote to stdout\n{out}"
+    if part.ok:
+        assert v.base_error is not None, f"{shown}: valid input refused: {lines[0]}"
+        assert v.base_error in lines[0], f"{shown}: expected the base refusal: {lines[0]}"
+    else:
+        assert any(n in lines[0] for n in part.names if n), (
+            f"{shown}: the line names none of {part.names}: {lines[0]}"
+        )
+    return 2, err
+
+
+@pytest.mark.parametrize(("command", "variant", "name", "slot"), SLOTS)
+def test_bad_input_is_one_line_and_nothing_is_destroyed(
+    command: tuple[str, ...],
+    variant: Variant,
+    name: str,
+    slot: Slot,
+    fixtures: Fixtures,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    guard(monkeypatch, command)
+    bug = KNOWN_BUGS.get((command, variant.name, name))
+
+    @PROFILE
+    @given(part=slot())
+    def run_case(part: Part) -> None:
+        check_case(command, variant, part, fixtures, bug[0] if bug else "")
+
+    run_case()
+
+
+# Bugs the test found in files of other areas (not changed here): their slot tolerates bad
+# input reaching the work; the case below shows each, expected to fail (strict: when fixed,
+# it passes, and the entry must go).
+KNOWN_BUGS: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]] = {
+    (("run",), "sim", "je"): (
+        "cli/run.py: --je is not checked (nan, inf, -5, 1e300, 1_0 start a run)",
+        Part("--je", ("nan",), False, ("--je",)),
+    ),
+    (("run",), "sim", "duration"): (
+        "cli/run.py: --duration takes inf, 1e300 (no upper bound) and 1_0 (typer's float)",
+        Part("--duration", ("inf",), False, ("--duration",)),
+    ),
+    (("reproduce",), "realtime", "realtime-duration"): (
+        "cli/reproduce.py: --realtime-duration is not checked before the experiments run",
+        Part("--realtime-duration", ("nan",), False, ("--realtime-duration",)),
+    ),
+    (("reproduce",), "simulated", "out"): (
+        "cli/reproduce.py: an --out that is a file is refused only after the experiments ran",
+        Part("--out", ("keep.yaml",), False, ("--out",)),
+    ),
+    (("reproduce",), "simulated", "summary-json"): (
+        "cli/reproduce.py: --summary-json in a missing folder is refused only at the end",
+        Part("--summary-json", ("nodir/x.json",), False, ("--summary-json",)),
+    ),
+}
+
+
+@pytest.mark.parametrize(
+    ("key", "part"),
+    [
+        pytest.param(
+            k, p, id=f"{' '.join(k[0])}:{k[2]}", marks=pytest.mark.xfail(strict=True, reason=r)
+        )
+        for k, (r, p) in KNOWN_BUGS.items()
+    ],
+)
+def test_known_bugs_of_other_areas(
+    key: tuple[tuple[str, ...], str, str],
+    part: Part,
+    fixtures: Fixtures,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    command, vname, _ = key
+    (variant,) = [v for v in SPECS[command] if v.name == vname]
+    guard(monkeypatch, command)
+    check_case(command, variant, part, fixtures)
+
+
+def test_the_base_lines_are_valid(fixtures: Fixtures, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each variant's base line as it is: exit 0, the work reached, or its base refusal (so a
+    refusal in the generated cases is the generated value's)."""
+    for command, variants in SPECS.items():
+        with monkeypatch.context() as m:
+            guard(m, command)
+            for v in variants:
+                outcome, err = check_case(command, v, Part("", (), True, ()), fixtures)
+                expected = 2 if v.base_error else "work" if command in GUARDED else 0
+                assert outcome == expected, (command, v.name, err)
+
+
+def test_the_number_oracle_gives_both_verdicts() -> None:
+    """Not vacuous: the generated numbers are valid and bad for a range option."""
+    seen = {True: 0, False: 0}
+
+    @settings(PROFILE, max_examples=200)
+    @given(part=num("--x", 0.0, 1.0)())
+    def count(part: Part) -> None:
+        seen[part.ok] += 1
+
+    count()
+    assert seen[True] >= 10 and seen[False] >= 100, seen
