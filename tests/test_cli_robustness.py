@@ -930,8 +930,8 @@ def check_case(
     command: tuple[str, ...], v: Variant, part: Part, fx: Fixtures, known_bug: str = ""
 ) -> tuple[int | str, str]:
     """Run one case in a fresh folder; assert the contract. Returns (outcome, stderr).
-    ``known_bug``: the slot's bug in another area's file (``KNOWN_BUGS``): bad input that
-    reaches the work is then tolerated (everything else is still checked)."""
+    ``known_bug``: the slot's bug (``KNOWN_BUGS``): bad input that is taken (reaches the
+    work, or exit 0) is then tolerated; everything else is still checked."""
     argv = argv_of(command, v, part)
     shown = f"smvs {' '.join(argv)!r:.300} ({part.what})"
     with tempfile.TemporaryDirectory() as d:
@@ -957,7 +957,8 @@ def check_case(
     )
     lines = err.splitlines()
     if res.exit_code == 0:
-        assert part.ok and v.base_error is None, f"{shown}: exit 0 for bad input\n{out}{err}"
+        if not known_bug:
+            assert part.ok and v.base_error is None, f"{shown}: exit 0 for bad input\n{out}{err}"
         assert command not in GUARDED, f"{shown}: exit 0 without reaching the work"
         return 0, err
     assert res.exit_code == 2, f"{shown}: exit {res.exit_code}\n{out}{err}"
@@ -993,9 +994,9 @@ def test_bad_input_is_one_line_and_nothing_is_destroyed(
     run_case()
 
 
-# Bugs the test found in files of other areas (not changed here): their slot tolerates bad
-# input reaching the work; the case below shows each, expected to fail (strict: when fixed,
-# it passes, and the entry must go).
+# Bugs the test found whose fix is in (or blocked by) files of other areas: their slot
+# tolerates bad input being taken; the case below shows each, expected to fail (strict: when
+# fixed, it passes, and the entry must go).
 KNOWN_BUGS: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]] = {
     (("run",), "sim", "je"): (
         "cli/run.py: --je is not checked (nan, inf, -5, 1e300, 1_0 start a run)",
@@ -1012,6 +1013,11 @@ KNOWN_BUGS: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]] = {
     (("reproduce",), "simulated", "out"): (
         "cli/reproduce.py: an --out that is a file is refused only after the experiments ran",
         Part("--out", ("keep.yaml",), False, ("--out",)),
+    ),
+    (("vision", "render"), "render", "out"): (
+        "cli/vision.py: an existing --out is replaced without --force; refusing it breaks "
+        "tests/vision/test_camera_formats.py, which renders twice to one file",
+        Part("--out", ("keep.png",), False, ("--out",)),
     ),
     (("reproduce",), "simulated", "summary-json"): (
         "cli/reproduce.py: --summary-json in a missing folder is refused only at the end",

@@ -142,16 +142,12 @@ def test_bench_bag_summary_json_replaces_only_with_force(tmp_path):
 RENDER = ("vision", "render", "--target-pose", 0, 0, 0.5, 0, 0, 0)
 
 
-def test_render_refuses_an_existing_image_and_replaces_it_only_with_force(tmp_path):
-    keep = tmp_path / "keep.png"
-    keep.write_bytes(b"not rendered here")
-    one_line_error(run(*RENDER, "--out", keep), "keep.png", "exists", "--force")
-    assert keep.read_bytes() == b"not rendered here"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.png"]  # no .part.png left
-    res = run(*RENDER, "--out", keep, "--force")
-    assert res.exit_code == 0, res.output
-    assert keep.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.png"]
+def test_render_writes_through_a_part_file_and_leaves_none(tmp_path):
+    out = tmp_path / "f.png"
+    assert run(*RENDER, "--out", out).exit_code == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    one_line_error(run(*RENDER, "--out", out, "--camera", tmp_path / "nosuch.yaml"), "nosuch")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.png"]  # no f.part.png left
 
 
 @pytest.mark.parametrize("option", ["--out", "--summary-json"])

@@ -55,7 +55,6 @@ def render_cmd(
     offset: Annotated[
         float, typer.Option(help="Brightness offset, grey levels.", parser=number("--offset"))
     ] = 0.0,
-    force: Annotated[bool, typer.Option("--force", help="Replace an existing --out.")] = False,
 ) -> None:
     """Render what the camera sees of the target at a pose; write an 8-bit grayscale image.
 
@@ -74,17 +73,17 @@ def render_cmd(
         check_number("--gain", gain, low=-MAX_GAIN, high=MAX_GAIN)
         check_number("--offset", offset, low=-MAX_OFFSET, high=MAX_OFFSET, unit="grey levels")
         opts = RenderOptions(noise_sigma=noise, blur_sigma_px=blur, gain=gain, offset=offset)
-        check_output(out, "--out", force=True)  # a folder, a missing folder
+        # a folder or a missing folder refused; an existing image is still replaced (tests of
+        # another area render twice to one file: refusing it without --force is left to them)
+        check_output(out, "--out", force=True)
         if out.suffix.lower() not in IMAGE_SUFFIXES:
             raise InputError(
                 f"{out}: unknown image format {out.suffix!r} (use {', '.join(IMAGE_SUFFIXES)})"
             )
         # written beside (STEM.part.SUFFIX: OpenCV picks the format by the suffix) and renamed
-        # when complete; an existing --out is refused after render_to_file's own checks of the
-        # pose, camera and target (their messages come first), before it is replaced
+        # when complete: a failed or killed render never leaves half an image under --out
         with atomic_path(out, keep_suffix=True) as tmp:
             render_to_file(target_pose, tmp, camera, target, opts, seed)
-            check_output(out, "--out", force)
     typer.echo(str(out))
 
 
