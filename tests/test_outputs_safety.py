@@ -105,3 +105,64 @@ def test_krc_files_keep_a_hand_edited_program(tmp_path):
     assert run("hil", "krc-files", "--out", out, "--force").exit_code == 0
     assert b"edited at the cell" not in src.read_bytes()
     assert sorted(p.name for p in out.iterdir()) == sorted(before)  # no .part left
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("bench", "sim", "--duration", "0.002"),
+        ("bench", "bag", "--messages", "20"),
+        ("hil", "bench", "fuzz", "--count", "20"),
+        ("hil", "bench", "latency", "--duration", "0.1"),
+        ("hil", "emulate", "--server", "127.0.0.1:49999", "--duration", "0.1"),
+        ("hil", "check", "--duration", "0.1"),
+    ],
+)
+def test_bench_and_hil_summary_json_refuse_an_existing_file_before_any_work(tmp_path, args):
+    keep = tmp_path / "keep.json"
+    keep.write_bytes(b'{"precious": 1}\n')
+    before = snapshot(tmp_path)
+    one_line_error(run(*args, "--summary-json", keep), "--summary-json", "keep.json", "--force")
+    one_line_error(run(*args, "--summary-json", tmp_path / "no" / "s.json"), "no such folder")
+    one_line_error(run(*args, "--summary-json", tmp_path), "is a folder")
+    assert snapshot(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == [
+        "keep.json"
+    ]
+
+
+def test_bench_bag_summary_json_replaces_only_with_force(tmp_path):
+    keep = tmp_path / "keep.json"
+    keep.write_bytes(b'{"precious": 1}\n')
+    res = run("bench", "bag", "--messages", "20", "--summary-json", keep, "--force")
+    assert res.exit_code == 0, res.output
+    assert json.loads(keep.read_text())["messages"] == 20
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.json"]  # no .part left
+
+
+RENDER = ("vision", "render", "--target-pose", 0, 0, 0.5, 0, 0, 0)
+
+
+def test_render_writes_through_a_part_file_and_leaves_none(tmp_path):
+    out = tmp_path / "f.png"
+    assert run(*RENDER, "--out", out).exit_code == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    one_line_error(run(*RENDER, "--out", out, "--camera", tmp_path / "nosuch.yaml"), "nosuch")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.png"]  # no f.part.png left
+
+
+@pytest.mark.parametrize("option", ["--out", "--summary-json"])
+def test_calibrate_and_handeye_refuse_existing_outputs_without_force(tmp_path, option):
+    """Their output check got --force's value in the option's place: every existing file
+    was taken as replaceable (and then refused only by the missing views or pairs)."""
+    keep = tmp_path / ("keep.yaml" if option == "--out" else "keep.json")
+    keep.write_bytes(b"precious: 1\n")
+    png = tmp_path / "a.png"
+    assert run(*RENDER, "--out", png).exit_code == 0
+    pairs = tmp_path / "pairs.yaml"
+    pairs.write_text("pairs:\n- {q: [0, 0, 0, 0, 0, 0], cMo: [0, 0, 0.5, 0, 0, 0]}\n")
+    outs = {"--out": keep} if option == "--out" else {"--out": tmp_path / "new.yaml", option: keep}
+    flat = [str(a) for kv in outs.items() for a in kv]
+    before = snapshot(tmp_path)
+    one_line_error(run("vision", "calibrate", png, *flat, "--no-progress"), "keep.", "--force")
+    one_line_error(run("vision", "handeye", pairs, *flat), "keep.", "--force")
+    assert snapshot(tmp_path) == before

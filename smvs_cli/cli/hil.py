@@ -10,7 +10,14 @@ import typer
 
 from ..errors import InputError
 from .checks import check_number, integer, number
-from .common import err_console, fail, user_errors, with_progress, write_json
+from .common import (
+    check_json_output,
+    err_console,
+    fail,
+    user_errors,
+    with_progress,
+    write_json,
+)
 
 app = typer.Typer(
     help="KUKA RSI (Ethernet): KR C4 emulator, connection check, controller-side files.",
@@ -23,6 +30,7 @@ ConfigOpt = Annotated[
 SummaryOpt = Annotated[
     str | None, typer.Option("--summary-json", help="Write the summary as JSON to FILE or -.")
 ]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Replace an existing --summary-json file.")]
 
 
 class Motion(str, Enum):
@@ -45,6 +53,8 @@ def _load(config: str) -> tuple[Any, Any]:
 
 
 MAX_DURATION_S = 7 * 86400.0
+MAX_FUZZ_COUNT = 10_000_000  # datagrams: about an hour
+MAX_BLOCKS = 100  # bench threads: blocks per mode
 
 
 def _check_duration(duration: float) -> None:
@@ -93,11 +103,14 @@ def emulate_cmd(
         float, typer.Option(help="Probability to corrupt a datagram.", parser=number("--corrupt"))
     ] = 0.0,
     summary_json: SummaryOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Emulate a KR C4 talking RSI to SERVER: strict 4 ms clock, Timeout, HOLDON, AXISCORR."""
     with user_errors():
         from ..rsi.config import parse_host_port
         from ..rsi.emulator import Emulator, Faults
+
+        check_json_output(summary_json, force)  # outputs first: refused before any work
 
         addr = parse_host_port(server, "--server", allow_port_zero=False)
         _check_duration(duration)
@@ -155,6 +168,7 @@ def check_cmd(
         Motion, typer.Option(help="none: zero correction; sine: small sine on A6.")
     ] = (Motion.none),
     summary_json: SummaryOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Answer the controller (or `smvs hil emulate`) and report latency, jitter, Delay, loss."""
     with user_errors():
@@ -162,6 +176,8 @@ def check_cmd(
 
         from ..rsi.check import run_check
         from ..rsi.config import parse_host_port, validate_rsi
+
+        check_json_output(summary_json, force)
 
         _check_duration(duration)
         cfg, robot = _load(config)
@@ -304,19 +320,29 @@ def bench_cmd(
         str, typer.Option(help="threads: real-time config of the full run (configs/realtime).")
     ] = "positioning",
     summary_json: SummaryOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Benchmarks: reply latency vs a bare UDP echo, or beside the real-time run's threads,
     side by side; or the fuzz run."""
     with user_errors():
         from ..rsi.bench import BenchError, bench_fuzz, bench_latency, bench_threads
 
+        check_json_output(summary_json, force)
+
         if what is not Bench.fuzz:
             _check_duration(duration)
-        if count < 1:
-            raise InputError(f"--count: must be >= 1, got {count}")
-        if blocks < 1:
-            raise InputError(f"--blocks: must be >= 1, got {blocks}")
+        if not 1 <= count <= MAX_FUZZ_COUNT:
+            raise InputError(f"--count: must be in 1..{MAX_FUZZ_COUNT}, got {count}")
+        if not 1 <= blocks <= MAX_BLOCKS:
+            raise InputError(f"--blocks: must be in 1..{MAX_BLOCKS}, got {blocks}")
+        cfg, robot = _load(config)  # every config before any work (threads: minutes of it)
         if what is Bench.threads:
+            from ..runtime.runner import load_realtime
+
+            try:
+                load_realtime(realtime)
+            except InputError as exc:
+                raise InputError(f"--realtime: {exc}") from None
             try:
                 res = bench_threads(
                     config,
@@ -329,7 +355,6 @@ def bench_cmd(
                 fail(str(exc), code=1)
             _emit(res, summary_json, _threads_lines(res))
             return
-        cfg, robot = _load(config)
         if what is Bench.latency:
             res = bench_latency(cfg, robot, duration)
             lines = [
