@@ -83,7 +83,9 @@ def test_run_rejects_non_positive_values(tmp_path, key):
         load_realtime(bad)
 
 
-@pytest.mark.parametrize(("value", "words"), [("-1", "0 <= value <= 10"), ("11", "0 <= value <= 10"), ("1.5", "")])
+@pytest.mark.parametrize(
+    ("value", "words"), [("-1", "0 <= value <= 10"), ("11", "0 <= value <= 10"), ("1.5", "")]
+)
 def test_run_rejects_a_bad_lost_frame_count(tmp_path, value, words):
     from smvs_cli.config import ConfigError, config_dir
 
