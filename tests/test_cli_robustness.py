@@ -66,7 +66,7 @@ class WorkStarted(Exception):  # noqa: N818 - a signal, not an error
 
 # the function that starts the work of each guarded command (module or class, attribute)
 GUARDED: dict[tuple[str, ...], tuple[tuple[str, str], ...]] = {
-    ("simulate",): (("smvs_cli.sim", "simulate"),),
+    ("simulate",): (("smvs_cli.sim", "simulate"), ("smvs_cli.bag.sim_log", "simulate_to_bag")),
     ("bench",): (("smvs_cli.sim.bench", "bench_simulator"), ("smvs_cli.bag.bench", "bench_bag")),
     ("run",): (("smvs_cli.runtime.runner", "_start_rsi"),),
     ("reproduce",): (("smvs_cli.analysis.reproduce", "reproduce"),),
@@ -994,48 +994,49 @@ def test_bad_input_is_one_line_and_nothing_is_destroyed(
     run_case()
 
 
-# Bugs the test found whose fix is in (or blocked by) files of other areas: their slot
-# tolerates bad input being taken; the case below shows each, expected to fail (strict: when
-# fixed, it passes, and the entry must go).
-KNOWN_BUGS: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]] = {
+# Bugs the test found whose fix first lay in other areas; fixed, each stays a regression case
+# (and a slot whose bug is open again can be listed in KNOWN_BUGS, a strict xfail below).
+KNOWN_BUGS: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]] = {}
+FIXED_BUGS: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]] = {
     (("run",), "sim", "je"): (
-        "cli/run.py: --je is not checked (nan, inf, -5, 1e300, 1_0 start a run)",
+        "cli/run.py: --je was not checked (nan, inf, -5, 1e300, 1_0 started a run)",
         Part("--je", ("nan",), False, ("--je",)),
     ),
     (("run",), "sim", "duration"): (
-        "cli/run.py: --duration takes inf, 1e300 (no upper bound) and 1_0 (typer's float)",
+        "cli/run.py: --duration took inf, 1e300 (no upper bound) and 1_0 (typer's float)",
         Part("--duration", ("inf",), False, ("--duration",)),
     ),
     (("reproduce",), "realtime", "realtime-duration"): (
-        "cli/reproduce.py: --realtime-duration is not checked before the experiments run",
+        "cli/reproduce.py: --realtime-duration was not checked before the experiments ran",
         Part("--realtime-duration", ("nan",), False, ("--realtime-duration",)),
     ),
     (("reproduce",), "simulated", "out"): (
-        "cli/reproduce.py: an --out that is a file is refused only after the experiments ran",
+        "cli/reproduce.py: an --out that is a file was refused only after the experiments ran",
         Part("--out", ("keep.yaml",), False, ("--out",)),
     ),
     (("vision", "render"), "render", "out"): (
-        "cli/vision.py: an existing --out is replaced without --force; refusing it breaks "
-        "tests/vision/test_camera_formats.py, which renders twice to one file",
+        "cli/vision.py: an existing --out was replaced without --force",
         Part("--out", ("keep.png",), False, ("--out",)),
     ),
     (("reproduce",), "simulated", "summary-json"): (
-        "cli/reproduce.py: --summary-json in a missing folder is refused only at the end",
+        "cli/reproduce.py: --summary-json in a missing folder was refused only at the end",
         Part("--summary-json", ("nodir/x.json",), False, ("--summary-json",)),
     ),
 }
 
 
+def _bug_params(
+    bugs: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]], xfail: bool
+) -> list[object]:
+    marks = lambda r: [pytest.mark.xfail(strict=True, reason=r)] if xfail else []  # noqa: E731
+    return [pytest.param(k, p, id=f"{' '.join(k[0])}:{k[2]}", marks=marks(r))
+            for k, (r, p) in bugs.items()]  # fmt: skip
+
+
 @pytest.mark.parametrize(
-    ("key", "part"),
-    [
-        pytest.param(
-            k, p, id=f"{' '.join(k[0])}:{k[2]}", marks=pytest.mark.xfail(strict=True, reason=r)
-        )
-        for k, (r, p) in KNOWN_BUGS.items()
-    ],
+    ("key", "part"), _bug_params(KNOWN_BUGS, True) + _bug_params(FIXED_BUGS, False)
 )
-def test_known_bugs_of_other_areas(
+def test_the_bugs_found_so_far(
     key: tuple[tuple[str, ...], str, str],
     part: Part,
     fixtures: Fixtures,

@@ -146,7 +146,11 @@ def test_render_writes_through_a_part_file_and_leaves_none(tmp_path):
     out = tmp_path / "f.png"
     assert run(*RENDER, "--out", out).exit_code == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    one_line_error(run(*RENDER, "--out", out, "--camera", tmp_path / "nosuch.yaml"), "nosuch")
+    first = out.read_bytes()
+    one_line_error(run(*RENDER, "--out", out), "f.png", "--force")  # kept without --force
+    bad = run(*RENDER, "--out", out, "--force", "--camera", tmp_path / "nosuch.yaml")
+    one_line_error(bad, "nosuch")
+    assert out.read_bytes() == first  # a failed render replaces nothing
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.png"]  # no f.part.png left
 
 

@@ -10,7 +10,8 @@ from typing import Annotated, Any
 import typer
 
 from ..errors import InputError
-from .common import err_console, user_errors, write_json
+from .checks import check_number, number
+from .common import check_json_output, err_console, user_errors, write_json
 
 
 def reproduce_cmd(
@@ -34,7 +35,10 @@ def reproduce_cmd(
     ] = False,
     realtime_duration: Annotated[
         float | None,
-        typer.Option(help="Seconds each real-time run lasts (shorter for a quick check)."),
+        typer.Option(
+            help="Seconds each real-time run lasts (shorter for a quick check).",
+            parser=number("--realtime-duration"),
+        ),
     ] = None,
     repeats: Annotated[
         int | None,
@@ -57,6 +61,11 @@ def reproduce_cmd(
 
         if realtime_duration is not None and not realtime:
             raise InputError("--realtime-duration: only with --realtime")
+        if realtime_duration is not None:  # at most an hour a run: longer is a typo
+            check_number("--realtime-duration", realtime_duration, low=0.0, low_open=True,
+                         high=3600.0, unit="s")  # fmt: skip
+        if out.exists() and not out.is_dir():
+            raise InputError(f"--out {out}: is a file, expected a folder (made if missing)")
         if repeats is not None and not realtime:
             raise InputError("--repeats: only with --realtime")
         n_repeats = rt.REPEATS if repeats is None else repeats
@@ -64,8 +73,12 @@ def reproduce_cmd(
             raise InputError(f"--repeats: must be >= 1, got {n_repeats}")
         fig_ids = select_figures(only, realtime=realtime)  # bad ids fail before any work
         check_outputs(planned_outputs(out, fig_ids, n_repeats), force)
-        if summary_json not in (None, "-"):
-            check_outputs([Path(summary_json)], force, "--summary-json")
+        check_json_output(summary_json, force)
+        # the folder made now: one that cannot be (a read-only place, /proc) fails before work
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--out {out}: cannot make the folder: {exc.strerror}") from None
         prog = _progress() if summary_json != "-" and err_console.is_terminal else None
         cmdline = shlex.join(["smvs", *sys.argv[1:]])
         kw: dict[str, Any] = {

@@ -11,8 +11,11 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from ..errors import InputError
+from .checks import check_number, number
 from .common import err_console, user_errors, write_json
 from .simulate import Task
+
+MAX_RUN_S = 7 * 86400.0  # s: --duration's upper bound (a week; longer is a typo)
 
 if TYPE_CHECKING:
     from ..runtime.runner import RealtimeConfig
@@ -44,8 +47,13 @@ def run_cmd(
         ),
     ] = Backend.sim,
     controller: Annotated[RunLaw | None, typer.Option(help="smc-acc or cont-vel.")] = None,
-    duration: Annotated[float | None, typer.Option(help="Run time in seconds.")] = None,
-    je: Annotated[float | None, typer.Option(help="Signed Jacobian error (65), e.g. 0.3.")] = None,
+    duration: Annotated[
+        float | None, typer.Option(help="Run time in seconds.", parser=number("--duration"))
+    ] = None,
+    je: Annotated[
+        float | None,
+        typer.Option(help="Signed Jacobian error (65), e.g. 0.3.", parser=number("--je")),
+    ] = None,
     log: Annotated[Path | None, typer.Option(help="Write the run as a ROS 2 bag (MCAP).")] = None,
     summary_json: Annotated[
         str | None, typer.Option(help="Write the summary as JSON to FILE, or - for stdout.")
@@ -142,6 +150,10 @@ def run_cmd(
 
     with user_errors():
         _check_outputs(log, summary_json, force)
+        if duration is not None:  # a week: longer is a typo, not an experiment
+            check_number("--duration", duration, low=0.0, low_open=True, high=MAX_RUN_S, unit="s")
+        if je is not None:  # the range of the task's relative errors (--error je=X)
+            check_number("--je", je, low=-1.0, low_open=True, high=10.0)
         cfg = load_realtime(config if config is not None else task.value)
         changes: dict[str, object] = {}
         if controller is not None:

@@ -55,6 +55,7 @@ def render_cmd(
     offset: Annotated[
         float, typer.Option(help="Brightness offset, grey levels.", parser=number("--offset"))
     ] = 0.0,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing --out.")] = False,
 ) -> None:
     """Render what the camera sees of the target at a pose; write an 8-bit grayscale image.
 
@@ -73,9 +74,7 @@ def render_cmd(
         check_number("--gain", gain, low=-MAX_GAIN, high=MAX_GAIN)
         check_number("--offset", offset, low=-MAX_OFFSET, high=MAX_OFFSET, unit="grey levels")
         opts = RenderOptions(noise_sigma=noise, blur_sigma_px=blur, gain=gain, offset=offset)
-        # a folder or a missing folder refused; an existing image is still replaced (tests of
-        # another area render twice to one file: refusing it without --force is left to them)
-        check_output(out, "--out", force=True)
+        check_output(out, "--out", force)
         if out.suffix.lower() not in IMAGE_SUFFIXES:
             raise InputError(
                 f"{out}: unknown image format {out.suffix!r} (use {', '.join(IMAGE_SUFFIXES)})"

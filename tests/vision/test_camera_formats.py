@@ -124,9 +124,9 @@ def test_every_format_gives_the_same_camera(tmp_path, dist) -> None:
 
 def test_rendering_and_detection_take_every_format(tmp_path) -> None:
     files = _all_formats(tmp_path, D5)
-    png = tmp_path / "f.png"
     pose = ["0.01", "-0.02", "0.55", "-0.2", "0.1", "0.05"]
     for kind in ("ros", "opencv24_tutorial"):
+        png = tmp_path / f"{kind}.png"
         res = runner.invoke(
             app,
             [
