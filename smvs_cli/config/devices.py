@@ -89,6 +89,10 @@ class TargetConfig:
         0.3,
         0.3,
     )
+    # dark dots on a light screen, light dots on a dark one, or decided by the first detection
+    polarity: Annotated[
+        str, Spec(choices=("dark", "light", "auto"), doc="the dots against the screen")
+    ] = "dark"
 
 
 def load_robot(name_or_path: str | Path = "kr6r900sixx") -> RobotConfig:

@@ -53,9 +53,20 @@ from numpy.typing import NDArray
 from ..core.spatial import Array
 from ..errors import InputError
 
-__all__ = ["Dot", "DotDetection", "DotParams", "DotTracker", "measure_dot", "order_dots"]
+__all__ = [
+    "POLARITIES",
+    "Dot",
+    "DotDetection",
+    "DotParams",
+    "DotTracker",
+    "measure_dot",
+    "order_dots",
+]
 
 Image = NDArray[np.uint8]
+# the dots' polarity: dark on a light screen, light on a dark one, or decided by the first
+# detection
+POLARITIES = ("dark", "light", "auto")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -365,8 +376,15 @@ class DotTracker:
     """Tracks the target's dots frame to frame. ``reference_xy`` (n, 2): the target points' x, y
     (m), which fix the order convention (the target facing the camera upright)."""
 
-    def __init__(self, reference_xy: Array, params: DotParams | None = None) -> None:
+    def __init__(
+        self, reference_xy: Array, params: DotParams | None = None, polarity: str = "dark"
+    ) -> None:
         self.params = params or DotParams()
+        if polarity not in POLARITIES:
+            raise InputError(f"polarity: expected one of {', '.join(POLARITIES)}, got {polarity!r}")
+        self.polarity = polarity  # as configured
+        # the dots' polarity in use: "auto" is decided by the first detection, then kept
+        self.active_polarity: str | None = None if polarity == "auto" else polarity
         self.reference_xy = np.asarray(reference_xy, dtype=float).reshape(-1, 2)
         if self.reference_xy.shape[0] != self.params.n_dots:
             raise InputError(
@@ -392,20 +410,69 @@ class DotTracker:
         self.reset()
         return DotDetection(False, None, dots, reason, full)
 
-    def update(self, frame: NDArray[np.generic], order_guess: Array | None = None) -> DotDetection:
+    def update(
+        self,
+        frame: NDArray[np.generic],
+        order_guess: Array | None = None,
+        polarity: str | None = None,
+    ) -> DotDetection:
         """Dots in ``frame`` (uint8, 2-D). ``order_guess`` (n, 2) px: where the target points are
-        expected, used for the order on a first detection instead of the convention."""
-        frame = _as_gray(frame)
+        expected, used for the order on a first detection instead of the convention.
+        ``polarity`` ("dark" or "light"): the dots' polarity to look for in this frame, by
+        default the active one (with "auto" undecided: dark, then light when the full search
+        finds nothing usable in dark, which then decides)."""
+        gray = _as_gray(frame)
         self.frames += 1
         if self._dots is None or self._prev is None:
-            return self._full_search(frame, order_guess)
-        return self._track(frame)
+            return self._search_polarities(gray, order_guess, polarity)
+        return self._track(_oriented(gray, polarity or self.active_polarity or "dark"))
 
-    def search(self, frame: NDArray[np.generic], order_guess: Array | None = None) -> DotDetection:
+    def search(
+        self,
+        frame: NDArray[np.generic],
+        order_guess: Array | None = None,
+        polarity: str | None = None,
+    ) -> DotDetection:
         """A full-frame search of ``frame`` again (the same frame as the last :meth:`update`,
         whose windows failed), the order from ``order_guess`` (n, 2) px; not a new frame."""
         self.reset()
-        return self._full_search(_as_gray(frame), order_guess)
+        return self._search_polarities(_as_gray(frame), order_guess, polarity)
+
+    def decide_polarity(self, polarity: str) -> None:
+        """Keep ``polarity`` ("dark" or "light") from now on (an "auto" tracker's first good
+        detection decides it)."""
+        if polarity not in ("dark", "light"):
+            raise ValueError(f"polarity {polarity!r}: dark or light")
+        self.active_polarity = polarity
+
+    def _search_polarities(
+        self, gray: Image, order_guess: Array | None, polarity: str | None
+    ) -> DotDetection:
+        pol = polarity or self.active_polarity
+        if pol is not None:
+            return self._full_search(_oriented(gray, pol), order_guess)
+        det = self._full_search(gray, order_guess)  # "auto", undecided: dark first
+        if det.ok or len(det.dots) >= self.params.n_dots:
+            if det.ok:
+                self.decide_polarity("dark")
+            return det
+        light = self._full_search(_oriented(gray, "light"), order_guess)
+        if light.ok:
+            self.decide_polarity("light")
+            return light
+        if len(light.dots) > len(det.dots):
+            return dataclasses.replace(light, reason=f"light dots: {light.reason}")
+        return det
+
+    def adopt(self, dots: tuple[Dot, ...] | list[Dot]) -> DotDetection:
+        """Track ``dots`` (in target order: chosen among a full search's candidates) from now
+        on, as if the full search had found exactly them."""
+        self._dots = tuple(dots)
+        if len(self._dots) != self.params.n_dots:
+            raise ValueError(f"adopt: {len(self._dots)} dots, expected {self.params.n_dots}")
+        pts = np.array([[d.u, d.v] for d in self._dots])
+        self._prev, self._prev2 = pts, None
+        return DotDetection(True, pts, self._dots, "", True)
 
     def _track(self, frame: Image) -> DotDetection:
         p = self.params
@@ -438,13 +505,15 @@ class DotTracker:
         lo, hi = int(frame.min()), int(frame.max())
         if hi - lo < p.min_contrast:
             return self._lost(f"no contrast in the frame (grey {lo}..{hi})", True)
-        cands = _candidate_boxes(frame, p)
+        cands, labels = _candidate_boxes(frame, p)
         if len(cands) > p.max_candidates:
             return self._lost(f"{len(cands)} dark blobs: too many to be the target", True)
         found: list[Dot] = []
         m = p.search_margin_px // 2 + p.mask_dilate_px + 2
-        for x, y, bw, bh in cands:
-            d, _ = measure_dot(frame, y - m, y + bh + m, x - m, x + bw + m, p)
+        for x, y, bw, bh, label in cands:
+            win = (y - m, y + bh + m, x - m, x + bw + m)
+            src = _clear_neighbours(frame, labels, label, win, p)
+            d, _ = measure_dot(src, *win, p)
             if d is not None:
                 found.append(d)
         if len(found) != p.n_dots:
@@ -455,7 +524,9 @@ class DotTracker:
         areas = np.array([d.area_px for d in found])
         if areas.max() > p.max_area_spread * areas.min():
             return self._lost(
-                f"dot areas {areas.min():.0f}..{areas.max():.0f} px^2 too different", True
+                f"dot areas {areas.min():.0f}..{areas.max():.0f} px^2 too different",
+                True,
+                tuple(found),
             )
         if order_guess is None:
             ref = self.reference_xy  # the target upright, facing the camera: u ~ x, v ~ y
@@ -470,14 +541,17 @@ class DotTracker:
         return DotDetection(True, pts, self._dots, "", True)
 
 
-def _candidate_boxes(frame: Image, p: DotParams) -> list[tuple[int, int, int, int]]:
-    """Boxes (x, y, width, height) px of the dark connected components (8-connected, below the
-    frame's Otsu threshold) that may be dots: area in [``min_area_px``, ``max_area_px``], clear
-    of the image border, not too elongated a box and filling 30 .. 100 % of it."""
+def _candidate_boxes(
+    frame: Image, p: DotParams
+) -> tuple[list[tuple[int, int, int, int, int]], NDArray[np.int32]]:
+    """Boxes (x, y, width, height) px and component labels of the dark connected components
+    (8-connected, below the frame's Otsu threshold) that may be dots: area in [``min_area_px``,
+    ``max_area_px``], clear of the image border, not too elongated a box and filling 30 .. 100 %
+    of it; and the label image of all dark components (0: light)."""
     import cv2
 
     _, binary = cv2.threshold(frame, 0, 1, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
     h, w = frame.shape
     cands = []
     for i in range(1, n):
@@ -490,8 +564,41 @@ def _candidate_boxes(frame: Image, p: DotParams) -> list[tuple[int, int, int, in
             continue
         if not 0.3 <= area / (bw * bh) <= 1.0:
             continue
-        cands.append((x, y, bw, bh))
-    return cands
+        cands.append((x, y, bw, bh, i))
+    return cands, labels
+
+
+def _clear_neighbours(
+    frame: Image, labels: NDArray[np.int32], label: int, win: Window, p: DotParams
+) -> Image:
+    """The frame to measure candidate ``label`` in, in the window ``win`` (r0, r1, c0, c1):
+    other dark components in the window that stay clear of the candidate's own component
+    dilated by ``mask_dilate_px + ring_px + 1`` (beyond its weight mask and background ring) are
+    painted over, dilated by 2 px, with the median of the window's light pixels, in a copy. A
+    dark object next to a dot then does not veto it; one that touches or nears it leaves the
+    window as it is, and ``measure_dot``'s ring and blob checks see it (a partial occlusion)."""
+    import cv2
+
+    clipped = _clip_window(frame.shape, *win)
+    if clipped is None:
+        return frame
+    r0, r1, c0, c1 = clipped
+    lab = labels[r0:r1, c0:c1]
+    other = ((lab != 0) & (lab != label)).astype(np.uint8)
+    if not other.any():
+        return frame  # the usual case: the frame itself, untouched
+    own = (lab == label).astype(np.uint8)
+    near = cv2.dilate(own, _disc_kernel(p.mask_dilate_px + p.ring_px + 1))
+    if cv2.countNonZero(cv2.bitwise_and(near, other)):
+        return frame  # touching or close: the checks decide
+    crop = frame[r0:r1, c0:c1]
+    light = crop[lab == 0]
+    if light.size == 0:
+        return frame
+    paint = cv2.dilate(other, _disc_kernel(2)).astype(bool)
+    out = frame.copy()
+    out[r0:r1, c0:c1][paint] = np.uint8(np.median(light))
+    return out
 
 
 def _has_duplicates(pts: Array, dots: list[Dot]) -> bool:
@@ -501,6 +608,16 @@ def _has_duplicates(pts: Array, dots: list[Dot]) -> bool:
             if np.hypot(*(pts[i] - pts[j])) < max(dots[i].b_px, dots[j].b_px):
                 return True
     return False
+
+
+def _oriented(gray: Image, polarity: str) -> Image:
+    """The frame in which the dots are dark: ``gray`` itself for dark dots, 255 - ``gray`` for
+    light ones (exact on 8 bits)."""
+    import cv2
+
+    if polarity == "light":
+        return np.asarray(cv2.bitwise_not(gray), np.uint8)
+    return gray
 
 
 def _as_gray(frame: NDArray[np.generic]) -> Image:

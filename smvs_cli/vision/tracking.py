@@ -22,6 +22,7 @@ pose is recent, the same frame is searched again in full, ordered by that pose's
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +31,7 @@ from ..config import CameraConfig, TargetConfig
 from ..core.spatial import Array, matrix_to_compact
 from .dots import Dot, DotParams, DotTracker
 from .pose import PoseEstimator, PoseResult
+from .select import SelectParams, choose_markers
 
 __all__ = ["FrameResult", "TargetTracker"]
 
@@ -83,11 +85,17 @@ class TargetTracker:
         self.target = target
         pts = np.asarray(target.points_m, dtype=float).reshape(-1, 3)
         params = dot_params or DotParams(n_dots=pts.shape[0])
-        self.dots = DotTracker(pts[:, :2], params)
+        self.dots = DotTracker(pts[:, :2], params, polarity=target.polarity)
         self.pose = PoseEstimator(camera, target, max_reproj_px=max_reproj_px)
         self.area_tolerance = area_tolerance
         self.shape_tolerance = shape_tolerance
         self.reacquire_frames = reacquire_frames
+        self._select_params = SelectParams(
+            max_reproj_px=max_reproj_px,
+            area_tolerance=area_tolerance,
+            shape_tolerance=shape_tolerance,
+            order_margin_rad=params.order_margin_rad,
+        )
         self._last_good: Array | None = None
         self._since_good = 0
         self._warm: PoseResult | None = None
@@ -114,17 +122,57 @@ class TargetTracker:
             if guess is not None:
                 guess_uv = self.pose.project(np.asarray(guess, dtype=float))
         frame = np.asarray(frame)
-        det = self.dots.update(frame, order_guess=guess_uv)
+        if self.dots.active_polarity is not None:
+            res = self._process(frame, guess_uv, None)
+        else:  # "auto", undecided: dark dots, then light ones; the first good pose decides
+            res = self._process(frame, guess_uv, "dark")
+            if res.ok:
+                self.dots.decide_polarity("dark")
+            else:
+                light = self._process(frame, guess_uv, "light")
+                if light.ok:
+                    self.dots.decide_polarity("light")
+                    res = light
+                else:
+                    why = f"dark dots: {res.reason}; light dots: {light.reason}"
+                    res = dataclasses.replace(res, reason=why)
+        if res.ok:
+            self._since_good = 0
+        else:
+            self._warm = None
+            self._since_good += 1
+        return res
+
+    def _process(self, frame: NDArray[Any], guess_uv: Array | None, pol: str | None) -> FrameResult:
+        """One frame with the dots of polarity ``pol`` (None: the tracker's active one)."""
+        det = self.dots.update(frame, order_guess=guess_uv, polarity=pol)
         recent = self._last_good is not None and self._since_good <= self.reacquire_frames
         if not det.ok and not det.full_search and recent:
             assert self._last_good is not None
             self.researches += 1
             first = det.reason
-            det = self.dots.search(frame, self.pose.project(self._last_good))
+            det = self.dots.search(frame, self.pose.project(self._last_good), polarity=pol)
             if not det.ok:
                 det = dataclasses.replace(
                     det, reason=f"{first}; the same frame searched again: {det.reason}"
                 )
+        if not det.ok and det.full_search and len(det.dots) > self.dots.params.n_dots:
+            # more dot-like blobs than markers: the ones the target's geometry explains
+            order = guess_uv
+            if order is None and recent:
+                assert self._last_good is not None
+                order = self.pose.project(self._last_good)
+            choice = choose_markers(
+                det.dots,
+                self.camera,
+                self.target,
+                order_guess=order,
+                params=self._select_params,
+                estimator=self.pose,
+            )
+            if choice.selection is None:
+                return self._lost(None, float("inf"), f"{det.reason}; {choice.reason}", True)
+            det = self.dots.adopt([det.dots[i] for i in choice.selection.indices])
         if not det.ok or det.points is None:
             return self._lost(None, float("inf"), det.reason, det.full_search)
         res = self.pose.estimate(det.points, previous=self._warm)
@@ -137,7 +185,6 @@ class TargetTracker:
             return self._lost(det.points, res.reproj_px, why, det.full_search)
         self._warm = res
         self._last_good = res.cMo
-        self._since_good = 0
         return FrameResult("ok", _ro(det.points), _ro(res.cMo), res.reproj_px, "", det.full_search)
 
     def _check_shapes(self, res: PoseResult, dots: tuple[Dot, ...]) -> str:
@@ -160,8 +207,6 @@ class TargetTracker:
         return ""
 
     def _lost(self, pts: Array | None, err: float, reason: str, full: bool) -> FrameResult:
-        self._warm = None
-        self._since_good += 1
         return FrameResult("lost", None if pts is None else _ro(pts), None, err, reason, full)
 
 

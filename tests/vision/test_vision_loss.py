@@ -108,11 +108,13 @@ def test_extra_dark_blob_near_the_target(cam, tgt, camera) -> None:
     img = camera.render(T)
     uv = TargetTracker(cam, tgt).pose.project(T)
     r = int(0.5 * tgt.dot_diameter_m * cam.fx_px / T[2, 3])
-    # full search: a fifth dot-like blob beside the square is ambiguous
+    # full search: a fifth dot-like blob beside the square (clear of the dots) is not one of
+    # the markers: the target's geometry chooses the four, the pose is right
     extra = img.copy()
     cv2.circle(extra, (int(uv[1, 0] + 60), int(uv[1, 1])), r, 40, -1, cv2.LINE_AA)
     res = TargetTracker(cam, tgt).process(extra)
-    assert not res.ok and "found 5 dots" in res.reason
+    assert res.ok and res.full_search
+    assert_right_or_lost(res, T)
     # tracking: a blob inside a dot's search window is ambiguous
     tr = _tracking(cam, tgt, camera, T)
     near = camera.render(T)
