@@ -237,6 +237,32 @@ def test_page_is_self_contained_and_config_text_cannot_close_its_script():
     assert "http://" not in html and "https://" not in html and "//cdn" not in html
 
 
+def _light_target_file(tmp_path: Path, polarity: str) -> Path:
+    """The shipped screen square with ``polarity`` (a target file in tmp_path)."""
+    doc = yaml.safe_load((config_dir() / "target" / "screen_square.yaml").read_text())
+    f = tmp_path / f"screen_square_{polarity}.yaml"
+    f.write_text(yaml.safe_dump({**doc, "polarity": polarity}))
+    return f
+
+
+def test_a_light_target_page_is_the_mirror_image(tmp_path):
+    light = load_target(_light_target_file(tmp_path, "light"))
+    rt = load_realtime("positioning")
+    cfg = build_page_config(rt.task, light, rt.circle, rt.duration_s, load_screen("monitor_24in"))
+    assert cfg.to_json()["polarity"] == "light"
+    assert page_for("positioning").to_json()["polarity"] == "dark"  # the shipped target
+    with TargetServer(cfg.to_json(), "127.0.0.1", 0) as srv, urllib.request.urlopen(srv.url) as r:
+        html = r.read().decode()
+    assert "body.light { background: #000; }" in html
+    assert 'LIGHT ? "#fff" : "#000"' in html  # the dots' ink
+
+
+def test_a_bad_polarity_is_refused(tmp_path):
+    f = _light_target_file(tmp_path, "grey")
+    with pytest.raises(ConfigError, match="polarity"):
+        load_target(f)
+
+
 def test_server_module_imports_no_numpy_or_opencv():
     code = (
         "import sys, smvs_cli.target, smvs_cli.target.server; "
@@ -343,7 +369,9 @@ def probe(url: str, times: list[float], profile: Path) -> dict:
     return json.loads(m.group(1))
 
 
-def detect(png: Path, pitch_mm: float, tmp_path: Path) -> np.ndarray:
+def detect(
+    png: Path, pitch_mm: float, tmp_path: Path, target: str | Path = "screen_square"
+) -> np.ndarray:
     """The four dots (4, 2) px with the project's detector (``smvs vision detect``'s API),
     seen by a fronto-parallel pinhole camera at Z_M with fx = fy such that one screen px is one
     image px, principal point at the image centre."""
@@ -354,7 +382,7 @@ def detect(png: Path, pitch_mm: float, tmp_path: Path) -> np.ndarray:
            "v0_px": (SIZE[1] - 1) / 2.0, "width_px": SIZE[0], "height_px": SIZE[1]}  # fmt: skip
     cam_file = tmp_path / "screen_camera.yaml"
     cam_file.write_text(yaml.safe_dump(cam))
-    (res,) = detect_sources([png], camera=cam_file, target="screen_square")
+    (res,) = detect_sources([png], camera=cam_file, target=target)
     assert res["status"] == "ok", res
     assert abs(res["pose"][2] - Z_M) < 2e-3  # m: the dots' size and spacing are physical
     return np.asarray(res["dots_px"])
@@ -390,6 +418,36 @@ def test_static_dots_in_a_screenshot_at_their_physical_spacing(tmp_path):
     side = np.hypot(*(dots - np.roll(dots, -1, axis=0)).T)
     print(f"static: sides {side} px, want {170 / pitch:.3f}")
     assert np.abs(side - 170.0 / pitch).max() < 0.25  # px: the 0.17 m square's sides
+
+
+@needs_chromium
+def test_light_dots_on_a_dark_page_found_with_polarity_light_and_auto(tmp_path):
+    import cv2
+
+    from smvs_cli.vision.api import detect_sources
+
+    light = load_target(_light_target_file(tmp_path, "light"))
+    rt = load_realtime("positioning")
+    cfg = build_page_config(rt.task, light, rt.circle, rt.duration_s, load_screen("monitor_24in"))
+    pitch = cfg.pitch_mm[0]
+    with TargetServer(cfg.to_json(), "127.0.0.1", 0) as srv:  # help text shown, dark grey
+        png = screenshot(srv.url, tmp_path / "light.png")
+    img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+    assert np.median(img) == 0  # grey level: a black page
+    want = dot_positions_px(cfg, 0.0, SIZE, cfg.pitch_mm)
+    assert img[round(want[0, 1]), round(want[0, 0])] == 255  # grey level: a white dot
+    for pol in ("light", "auto"):
+        dots = detect(png, pitch, tmp_path, _light_target_file(tmp_path, pol))
+        err = np.hypot(*(dots - want).T)
+        assert err.max() < 0.25, pol  # px, as the dark page's test
+    # a dark target does not see light dots: lost, not a pose
+    f = Z_M / (pitch / 1000.0)
+    cam = {"name": "screen", "fx_px": f, "fy_px": f, "u0_px": (SIZE[0] - 1) / 2.0,
+           "v0_px": (SIZE[1] - 1) / 2.0, "width_px": SIZE[0], "height_px": SIZE[1]}  # fmt: skip
+    cam_file = tmp_path / "screen_camera.yaml"
+    cam_file.write_text(yaml.safe_dump(cam))
+    (res,) = detect_sources([png], camera=cam_file, target="screen_square")
+    assert res["status"] == "lost" and res["pose"] is None
 
 
 @needs_chromium

@@ -93,6 +93,7 @@ class PageConfig:
     screen: ScreenConfig | None
     guess_width_mm: float  # the calibration bar's first guess: target.screen_size_m[0]
     calibrate: bool = False
+    polarity: str = "dark"  # the target's: "light" draws light dots on a dark page
 
     @property
     def pitch_mm(self) -> tuple[float, float] | None:
@@ -114,6 +115,7 @@ class PageConfig:
             else [self.screen.width_px, self.screen.height_px],
             "guess_width_mm": self.guess_width_mm,
             "calibrate": self.calibrate or self.screen is None,
+            "polarity": self.polarity,
         }
 
 
@@ -177,5 +179,8 @@ def build_page_config(
                 f"screen {screen.name!r} ({screen.width_mm:g} x {screen.height_mm:g} mm)"
             )
     return dataclasses.replace(
-        probe, origin_m=(float(origin[0]), float(origin[1])), calibrate=calibrate
+        probe,
+        origin_m=(float(origin[0]), float(origin[1])),
+        calibrate=calibrate,
+        polarity=target.polarity,
     )

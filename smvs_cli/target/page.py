@@ -10,6 +10,10 @@ timestamp is on the performance.now() clock). Query parameters, all optional:
 - ``probe=T1,T2,...``: write the dots' positions at those times as JSON into ``#probe``;
 - ``hud=0``: hide the help text; ``calibrate=1``: open with the calibration bar.
 
+The target's ``polarity``: ``light`` draws white dots (and the calibration bar) on a black
+page with dark grey text, the mirror image of the usual black on white (``dark``; ``auto``
+targets are drawn that way too: the detector decides, the page does not).
+
 Keys: F11 full screen, S start, R reset, C calibration (+/-: bar length, shift: x10, Enter:
 use), H help text on/off.
 """
@@ -32,6 +36,12 @@ canvas { position: fixed; left: 0; top: 0; }
        line-height: 1.45; user-select: none; }
 #hud button, #hud input { color: #b4b4b4; background: #fff; border: 1px solid #d8d8d8;
        font: 13px sans-serif; accent-color: #d0d0d0; }
+/* light dots on a dark page: the mirror image, dark grey text stays below the light dots'
+   threshold as light grey stays above the dark dots' one */
+body.light { background: #000; }
+body.light #hud { color: #4b4b4b; }
+body.light #hud button, body.light #hud input { color: #4b4b4b; background: #000;
+       border-color: #272727; accent-color: #2f2f2f; }
 #calib { display: none; }
 #probe { display: none; }
 </style></head>
@@ -55,6 +65,9 @@ const Q = new URLSearchParams(location.search);
 const FROZEN = Q.has("t") && Q.get("t") !== "" && isFinite(Number(Q.get("t")))
   ? Number(Q.get("t")) : null;
 const SESSION = Math.random().toString(36).slice(2) + Date.now().toString(36);
+const LIGHT = CFG.polarity === "light";  // light dots on a dark page
+const INK = LIGHT ? "#fff" : "#000", PAPER = LIGHT ? "#000" : "#fff";
+if (LIGHT) document.body.classList.add("light");
 const canvas = document.getElementById("screen");
 const g = canvas.getContext("2d");
 const S = {
@@ -109,9 +122,9 @@ function resize() {
 }
 function draw(t) {
   resize();
-  g.fillStyle = "#fff";
+  g.fillStyle = PAPER;
   g.fillRect(0, 0, canvas.width, canvas.height);
-  g.fillStyle = "#000";
+  g.fillStyle = INK;
   if (S.calibrating) {
     const thick = Math.max(4, Math.round(canvas.height / 100));
     const x0 = Math.round(canvas.width / 2 - S.bar_px / 2), y0 = Math.round(canvas.height / 2);

@@ -2,7 +2,9 @@
 
 The scene is a flat screen of ``screen_size_m`` centred on the target origin in the target's
 z = 0 plane, light (``screen_level``), with dark dots (``dot_level``) of ``dot_diameter_m`` at
-the target points, in front of a uniform background (``background_level``).
+the target points, in front of a uniform background (``background_level``). A target of
+``polarity: light`` swaps the two levels: light dots (``screen_level``) on a dark screen
+(``dot_level``); ``dark`` and ``auto`` targets are drawn dark on light.
 
 Rendering is by inverse mapping, exact for any pinhole camera with OpenCV distortion (or the
 cv2.fisheye equidistant model, ``distortion_model: equidistant``): each pixel
@@ -199,6 +201,9 @@ class SyntheticCamera:
         if cMo.shape != (4, 4):
             raise InputError(f"cMo must be a 4x4 transform, got shape {cMo.shape}")
         opt = self.options
+        screen_level, dot_level = opt.screen_level, opt.dot_level
+        if self.target.polarity == "light":  # light dots on a dark screen
+            screen_level, dot_level = dot_level, screen_level
         img = np.full((self.height, self.width), opt.background_level, dtype=float)
         Hn = np.column_stack([cMo[:3, 0], cMo[:3, 1], cMo[:3, 3]])
         if abs(np.linalg.det(Hn)) < 1e-12:  # the plane is seen edge-on: nothing visible
@@ -211,12 +216,12 @@ class SyntheticCamera:
             return f & (np.abs(px) <= half_w) & (np.abs(py) <= half_h)
 
         scr = in_screen(x, y, front)
-        img[scr] = opt.screen_level
+        img[scr] = screen_level
         band = self._band(scr.astype(np.uint8))
         rows, cols = np.nonzero(band)
         if rows.size:
             cov = self._coverage(Hinv, rows.astype(float), cols.astype(float), in_screen)
-            img[rows, cols] = opt.background_level + (opt.screen_level - opt.background_level) * cov
+            img[rows, cols] = opt.background_level + (screen_level - opt.background_level) * cov
         r2 = self._radius**2
         for center in self._points:
             roi = self._dot_roi(cMo, center)
@@ -237,7 +242,7 @@ class SyntheticCamera:
                     Hinv, (rr + r0).astype(float), (cc + c0).astype(float), in_dot
                 )
             sub *= 1.0 - cov
-            sub += opt.dot_level * cov
+            sub += dot_level * cov
         if opt.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), opt.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
         return img

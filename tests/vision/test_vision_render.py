@@ -116,3 +116,31 @@ def test_render_options_are_validated() -> None:
         RenderOptions(noise_sigma=-1)
     with pytest.raises(ValueError):
         RenderOptions(supersample=0)
+
+
+def test_light_polarity_swaps_the_screen_and_dot_levels(cam, tgt) -> None:
+    """On the screen, light dots on a dark screen are S + D - the dark rendering (coverage c:
+    S (1 - c) + D c against D (1 - c) + S c); off the screen the background is the same."""
+    opt = RenderOptions()
+    T = compact_to_matrix([0.01, 0.02, 0.5, 0.2, -0.1, 0.3])
+    dark = SyntheticCamera(cam, tgt, opt).render_float(T)
+    light_tgt = dataclasses.replace(tgt, polarity="light")
+    light = SyntheticCamera(cam, light_tgt, opt).render_float(T)
+    auto = SyntheticCamera(cam, dataclasses.replace(tgt, polarity="auto"), opt).render_float(T)
+    assert np.array_equal(auto, dark)  # auto targets are drawn dark on light
+    S, D, B = opt.screen_level, opt.dot_level, opt.background_level
+    ec, _, areas = projected_discs(
+        T, np.asarray(tgt.points_m), tgt.dot_diameter_m / 2, camera_matrix(cam)
+    )
+    vv, uu = np.mgrid[0 : cam.height_px, 0 : cam.width_px]
+    near = np.zeros(dark.shape, bool)
+    for (u, v), a in zip(ec, areas, strict=True):
+        near |= np.hypot(uu - u, vv - v) < 1.5 * np.sqrt(a / np.pi)  # px: a dot and its rim
+    assert near.sum() > 4 * 2 * 500  # px: four dots of ~18 px radius at 0.5 m
+    # around the dots (on the screen): the mirror image, to rounding (grey levels)
+    assert np.abs(dark[near] + light[near] - (S + D)).max() < 1e-9
+    assert ((light[near] > D + 1.0) == (dark[near] < S - 1.0)).all()
+    # the plain screen is dark where it was light, the background is left alone
+    assert np.array_equal(dark == S, light == D)
+    assert np.array_equal(dark == B, light == B)
+    assert (dark == S).sum() > 0.25 * dark.size  # px: the screen fills much of the frame
