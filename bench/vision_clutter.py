@@ -1,6 +1,8 @@
-"""Clutter near the target: the fraction of first detections found and the pose error, before
-(``TargetTracker.process``, the full search needing exactly 4 dots) and after (the same full
-search's candidate dots given to ``vision.select.choose_markers``).
+"""Clutter near the target: the fraction of first detections found and the pose error of the
+tracker (``TargetTracker.process``: the full search, the markers chosen by the target's
+geometry among its candidates, ``vision.select.choose_markers``, then the pose and its checks),
+the target's polarity honoured. (The numbers before the selection was wired in, from the same
+frames, are in ``smvs_cli/vision/README.md``.)
 
     python bench/vision_clutter.py [--frames N] [--seed S] [--json]
 
@@ -17,19 +19,20 @@ does. Scenes, N seeded frames each:
 - ``glare``: 1-3 bright spots (Gaussian, sigma 3-10 px, +80..+250 grey levels) on the screen,
   half of them within 3 dot radii of a dot;
 - ``mixed``: one of each;
-- ``light``: ``mixed`` on a light-on-dark target (screen 40, dots 210, wall 120); and the same
-  frames inverted (255 - I) before detection: what a polarity option would feed the search.
+- ``light``: ``mixed`` on a light-on-dark target (screen 40, dots 210, wall 120), detected
+  with the target's ``polarity: light`` and ``polarity: auto``.
 
 Per scene: frames with every dot wholly in view and no distractor touching a dot ("clear": a
-detection should find the target), found fraction before / after on them, found on the frames
+detection should find the target), the found fraction on them, found on the frames
 where a distractor touches a dot (a partial occlusion: lost is right), pose errors of the found
 frames (translation |dt| mm, rotation angle mrad: median / p95 / max), wrong poses (found but
-off by more than 1 mm or 2 mrad: must be 0) and the most frequent reasons of the losses after.
+off by more than 1 mm or 2 mrad: must be 0) and the most frequent reasons of the losses.
 
 Then the cost of the selection: PnP solves (counted) and time, on the clutter frames (by the
-number of candidates), on a first detection with 4, 8 and 12 candidates (full search and
-selection timed in turn), and on synthetic worst cases of 8 and 12 equal-size candidates (the
-true square plus distractors near it); medians of repeated calls, on this shared machine.
+number of candidates), on a first detection with 4, 8 and 12 candidates (the tracker's whole
+first detection, and the full search and the selection alone, timed in turn), and on
+synthetic worst cases of 8 and 12 equal-size candidates (the true square plus distractors near
+it); medians of repeated calls, on this shared machine.
 Last, a hidden marker replaced by a blob of its size d px from its place (``displaced_marker``).
 """
 
@@ -37,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import itertools
 import json
 import sys
@@ -223,24 +227,24 @@ def _errors(cMo: np.ndarray, T: np.ndarray) -> tuple[float, float]:
     return dt, dr
 
 
-def before(cam, tgt, img: np.ndarray) -> tuple[np.ndarray | None, str]:
+def detect(tgt, cam, img: np.ndarray) -> tuple[np.ndarray | None, str]:
+    """A first detection by the tracker (``TargetTracker.process``: full search, the markers
+    chosen among its candidates, pose and checks), the target's polarity honoured."""
     res = TargetTracker(cam, tgt).process(img)
     return (res.cMo if res.ok else None), res.reason
 
 
-def after(
-    cam, tgt, img: np.ndarray, est: PoseEstimator, stats: dict
-) -> tuple[Any, str, tuple[Dot, ...]]:
-    """The full search's candidate dots (all it measured, whatever their count), selected."""
-    det = DotTracker(np.asarray(tgt.points_m)[:, :2]).update(img)
+def candidates(cam, tgt, img: np.ndarray, est: PoseEstimator, stats: dict) -> tuple[Dot, ...]:
+    """The full search's candidate dots (all it measured, whatever their count), and the
+    selection's work on them (``stats["select"]``: candidates, PnP solves, seconds)."""
+    pol = "dark" if tgt.polarity == "dark" else "light"  # auto: the light scene's
+    det = DotTracker(np.asarray(tgt.points_m)[:, :2], polarity=pol).update(img)
     cands: tuple[Dot, ...] = det.dots
-    if len(cands) < 4:
-        return None, det.reason, cands
-    t0 = time.perf_counter()
-    ch = choose_markers(cands, cam, tgt, estimator=est)
-    dt = time.perf_counter() - t0
-    stats["select"].append((len(cands), ch.pnp_evaluations, dt))
-    return (None if ch.selection is None else ch.selection.cMo), ch.reason, cands
+    if len(cands) > 4:
+        t0 = time.perf_counter()
+        ch = choose_markers(cands, cam, tgt, estimator=est)
+        stats["select"].append((len(cands), ch.pnp_evaluations, time.perf_counter() - t0))
+    return cands
 
 
 def missing_true_dots(s: Scene, img: np.ndarray, cands: tuple[Dot, ...]) -> list[str]:
@@ -271,60 +275,60 @@ def _dist(a: list[float], scale: float) -> dict[str, float] | None:
     }
 
 
-def run_scene(kind: str, n: int, seed: int, cam, tgt, invert: bool = False) -> dict[str, Any]:
+def run_scene(kind: str, n: int, seed: int, cam, tgt) -> list[dict[str, Any]]:
+    """One scene's frames through the tracker, one result per target polarity tried (dark for
+    the dark scenes; light and auto for the light-on-dark one)."""
     rng = np.random.default_rng([seed, list(SCENES).index(kind)])
+    pols = ("light", "auto") if kind == "light" else ("dark",)
+    tgts = {pol: dataclasses.replace(tgt, polarity=pol) for pol in pols}
     est = PoseEstimator(cam, tgt)
-    stats: dict[str, Any] = {"select": []}
-    rows: collections.Counter[str] = collections.Counter()
-    errs: dict[str, list[tuple[float, float]]] = {"before": [], "after": []}
-    wrong: collections.Counter[str] = collections.Counter()
-    worst: dict[str, tuple[float, float]] = collections.defaultdict(lambda: (0.0, 0.0))
-    reasons: collections.Counter[str] = collections.Counter()
-    vetoes: collections.Counter[str] = collections.Counter()
+    stats: dict[str, dict[str, Any]] = {pol: {"select": []} for pol in pols}
+    rows: dict[str, collections.Counter[str]] = {pol: collections.Counter() for pol in pols}
+    errs: dict[str, list[tuple[float, float]]] = {pol: [] for pol in pols}
+    worst: dict[str, dict[str, tuple[float, float]]] = {pol: {} for pol in pols}
+    reasons: dict[str, collections.Counter[str]] = {pol: collections.Counter() for pol in pols}
+    vetoes: dict[str, collections.Counter[str]] = {pol: collections.Counter() for pol in pols}
     for _ in range(n):
         s, img = make_scene(kind, cam, tgt, rng)
-        if invert:
-            img = 255 - img
         if not s.in_view():
-            rows["out_of_view"] += 1
+            for pol in pols:
+                rows[pol]["out_of_view"] += 1
             continue
         clear = not s.touching
         cat = "clear" if clear else "touching"
-        rows[cat] += 1
-        for name in ("before", "after"):
-            if name == "before":
-                cMo, why = before(cam, tgt, img)
-            else:
-                cMo, why, cands = after(cam, tgt, img, est, stats)
-                missing = missing_true_dots(s, img, cands)
-                if clear and not missing:
-                    rows["clear_all_true_candidates"] += 1
-                    rows["after_found_clear_all_true"] += cMo is not None
-                if clear:
-                    vetoes.update(_reason_class(w) for w in missing)
+        for pol in pols:
+            r = rows[pol]
+            r[cat] += 1
+            cMo, why = detect(tgts[pol], cam, img)
+            if clear:
+                cands = candidates(cam, tgts[pol], img, est, stats[pol])
+                missing = missing_true_dots(s, 255 - img if kind == "light" else img, cands)
+                if not missing:
+                    r["clear_all_true_candidates"] += 1
+                    r["found_clear_all_true"] += cMo is not None
+                vetoes[pol].update(_reason_class(w) for w in missing)
             if cMo is None:
-                if name == "after" and clear:
-                    reasons[_reason_class(why)] += 1
+                if clear:
+                    reasons[pol][_reason_class(why)] += 1
                 continue
             dt, dr = _errors(cMo, s.T)
-            rows[f"{name}_found_{cat}"] += 1
+            r[f"found_{cat}"] += 1
             if dt > WRONG_M or dr > WRONG_RAD:
-                wrong[f"{name}_{cat}"] += 1
-                worst[f"{name}_{cat}"] = max(worst[f"{name}_{cat}"], (dt * 1e3, dr * 1e3))
+                r[f"wrong_{cat}"] += 1
+                worst[pol][cat] = max(worst[pol].get(cat, (0.0, 0.0)), (dt * 1e3, dr * 1e3))
             else:
-                errs[name].append((dt, dr))
-    out: dict[str, Any] = {"scene": kind + (" inverted" if invert else ""), "frames": n}
-    out.update(rows)
-    for name in ("before", "after"):
-        e = errs[name]
-        for cat in ("clear", "touching"):
-            out[f"{name}_wrong_{cat}"] = wrong[f"{name}_{cat}"]
-            out[f"{name}_worst_wrong_{cat}_mm_mrad"] = worst.get(f"{name}_{cat}")
-        out[f"{name}_translation_mm"] = _dist([a for a, _ in e], 1e3)
-        out[f"{name}_rotation_mrad"] = _dist([b for _, b in e], 1e3)
-    out["after_loss_reasons_clear"] = dict(reasons.most_common(4))
-    out["true_dots_rejected_clear"] = dict(vetoes.most_common(4))
-    out["select_calls"] = stats["select"]
+                errs[pol].append((dt, dr))
+    out = []
+    for pol in pols:
+        o: dict[str, Any] = {"scene": kind, "polarity": pol, "frames": n}
+        o.update(rows[pol])
+        o["worst_wrong_mm_mrad"] = worst[pol]
+        o["translation_mm"] = _dist([a for a, _ in errs[pol]], 1e3)
+        o["rotation_mrad"] = _dist([b for _, b in errs[pol]], 1e3)
+        o["loss_reasons_clear"] = dict(reasons[pol].most_common(4))
+        o["true_dots_rejected_clear"] = dict(vetoes[pol].most_common(4))
+        o["select_calls"] = stats[pol]["select"]
+        out.append(o)
     return out
 
 
@@ -440,20 +444,27 @@ def first_detection_ms(cam, tgt, seed: int, repeats: int = 15) -> dict[str, dict
             if far and s.blob(u, v, r, rng, DARK.dot_level, True):
                 placed.append((u, v))
         img = s.frame(rng)
-        t_fs, t_sel = [], []
+        t_fs, t_sel, t_fd = [], [], []
+        tr = TargetTracker(cam, tgt)
         for _ in range(repeats):
             t0 = time.perf_counter()
             det = DotTracker(ref).update(img)
             t1 = time.perf_counter()
             ch = choose_markers(det.dots, cam, tgt, estimator=est)
             t2 = time.perf_counter()
+            tr.reset()
+            t3 = time.perf_counter()
+            res = tr.process(img)
+            t4 = time.perf_counter()
             t_fs.append(t1 - t0)
             t_sel.append(t2 - t1)
+            t_fd.append(t4 - t3)
         out[str(len(det.dots))] = {
             "full_search_ms": 1e3 * float(np.median(t_fs)),
             "select_ms": 1e3 * float(np.median(t_sel)),
+            "first_detection_ms": 1e3 * float(np.median(t_fd)),
             "pnp_evaluations": ch.pnp_evaluations,
-            "found": ch.ok,
+            "found": bool(res.ok),
         }
     return out
 
@@ -471,47 +482,40 @@ def _pct(k: int, n: int) -> str:
 
 def report(results: list[dict[str, Any]], cost: dict[str, Any], fs: dict[str, Any]) -> str:
     lines = [
-        "| scene | clear frames | found before | found after | wrong before / after "
-        "| all 4 true dots among the candidates: found after "
-        "| touching frames | found before / after | wrong before / after |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| scene | polarity | clear frames | found | wrong | all 4 true dots among the "
+        "candidates: found | touching frames | found / wrong |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         c, t = r.get("clear", 0), r.get("touching", 0)
         a = r.get("clear_all_true_candidates", 0)
         lines.append(
-            f"| {r['scene']} | {c} | {_pct(r.get('before_found_clear', 0), c)} "
-            f"| {_pct(r.get('after_found_clear', 0), c)} "
-            f"| {r['before_wrong_clear']} / {r['after_wrong_clear']} "
-            f"| {_pct(r.get('after_found_clear_all_true', 0), a)} "
-            f"| {t} "
-            f"| {r.get('before_found_touching', 0)} / {r.get('after_found_touching', 0)} "
-            f"| {r['before_wrong_touching']} / {r['after_wrong_touching']} |"
+            f"| {r['scene']} | {r['polarity']} | {c} | {_pct(r.get('found_clear', 0), c)} "
+            f"| {r.get('wrong_clear', 0)} | {_pct(r.get('found_clear_all_true', 0), a)} | {t} "
+            f"| {r.get('found_touching', 0)} / {r.get('wrong_touching', 0)} |"
         )
     lines += [
         "",
         "pose error of the right poses, median / p95 / max:",
         "",
-        "| scene | transl. mm before | after | rot. mrad before | after |",
-        "|---|---|---|---|---|",
+        "| scene | polarity | translation mm | rotation mrad |",
+        "|---|---|---|---|",
     ]
     for r in results:
         lines.append(
-            f"| {r['scene']} | {_fmt(r['before_translation_mm'])} "
-            f"| {_fmt(r['after_translation_mm'])} | {_fmt(r['before_rotation_mrad'])} "
-            f"| {_fmt(r['after_rotation_mrad'])} |"
+            f"| {r['scene']} | {r['polarity']} | {_fmt(r['translation_mm'])} "
+            f"| {_fmt(r['rotation_mrad'])} |"
         )
     lines += ["", "wrong poses (worst, mm / mrad):"]
     for r in results:
-        w = {k: v for k, v in r.items() if "worst_wrong" in k and v is not None}
-        if w:
-            lines.append(f"- {r['scene']}: {w}")
-    lines += ["", "losses after, clear frames (most frequent reasons):"]
+        if r["worst_wrong_mm_mrad"]:
+            lines.append(f"- {r['scene']} ({r['polarity']}): {r['worst_wrong_mm_mrad']}")
+    lines += ["", "losses, clear frames (most frequent reasons):"]
     for r in results:
-        lines.append(f"- {r['scene']}: {r['after_loss_reasons_clear']}")
-    lines += ["", "true dots rejected by measure_dot, clear frames (dots, by reason):"]
+        lines.append(f"- {r['scene']} ({r['polarity']}): {r['loss_reasons_clear']}")
+    lines += ["", "true dots not among the candidates, clear frames (measure_dot's reason):"]
     for r in results:
-        lines.append(f"- {r['scene']}: {r['true_dots_rejected_clear']}")
+        lines.append(f"- {r['scene']} ({r['polarity']}): {r['true_dots_rejected_clear']}")
     calls = [c for r in results for c in r["select_calls"]]
     lines += [
         "",
@@ -528,11 +532,12 @@ def report(results: list[dict[str, Any]], cost: dict[str, Any], fs: dict[str, An
         )
     lines += [
         "",
-        "| first detection, candidates | full search ms | selection ms | PnP solves | found |",
-        "|---|---|---|---|---|",
+        "| first detection, candidates | TargetTracker.process ms | full search ms "
+        "| selection ms | PnP solves | found |",
+        "|---|---|---|---|---|---|",
         *(
-            f"| {n} | {f['full_search_ms']:.2f} | {f['select_ms']:.2f} | {f['pnp_evaluations']} "
-            f"| {f['found']} |"
+            f"| {n} | {f['first_detection_ms']:.2f} | {f['full_search_ms']:.2f} "
+            f"| {f['select_ms']:.2f} | {f['pnp_evaluations']} | {f['found']} |"
             for n, f in fs.items()
         ),
         "",
@@ -558,8 +563,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.frames < 1:
         ap.error(f"--frames: must be >= 1, got {args.frames}")
     cam, tgt = load_camera("webcam"), load_target("screen_square")
-    results = [run_scene(k, args.frames, args.seed, cam, tgt) for k in SCENES]
-    results.append(run_scene("light", args.frames, args.seed, cam, tgt, invert=True))
+    results = [r for k in SCENES for r in run_scene(k, args.frames, args.seed, cam, tgt)]
     cost = worst_case_cost(cam, tgt, args.seed)
     fs = first_detection_ms(cam, tgt, args.seed)
     moved = displaced_marker(cam, tgt, args.seed)
