@@ -27,8 +27,19 @@ lost when any dot fails, two dots are found in one window, or a dot's area chang
 than ``max_area_change`` from one frame to the next (a partial occlusion).
 
 Full-frame search: Otsu threshold of the frame, connected components prefiltered by area and
-box, then each candidate measured as above in a window around it; exactly ``n_dots`` good dots
-must be found (more is ambiguous, fewer is a loss).
+box, then each candidate measured as above in a window around it. Other dark components in that
+window that stay clear of the candidate's own component dilated by ``mask_dilate_px + ring_px +
+1`` are first painted over (dilated by 2 px, in a copy) with the median of the window's light
+pixels: a dark object next to a dot does not veto it unless it touches or nears it (then the
+window is left as it is and the ring check sees it). Exactly ``n_dots`` good dots are ordered
+and tracked; fewer is a loss; more is a loss whose ``DotDetection.dots`` are all the candidates,
+among which the caller may choose (``tracking.py`` with ``select.choose_markers``) and then
+:meth:`DotTracker.adopt` the chosen ones.
+
+Polarity (``DotTracker(polarity=...)``, the target config's): ``dark`` dots are looked for in
+the frame itself, ``light`` ones in 255 - I (the same code; the dark path is unchanged); ``auto``
+searches dark then light until a detection decides (:meth:`DotTracker.decide_polarity`; the
+target tracker decides on the first good pose), then keeps it.
 
 Order convention on a first detection: the dots are put in cyclic order around their centroid
 (ascending atan2(dv, du), image v pointing down) and matched to the target points as they
@@ -565,7 +576,7 @@ def _candidate_boxes(
         if not 0.3 <= area / (bw * bh) <= 1.0:
             continue
         cands.append((x, y, bw, bh, i))
-    return cands, labels
+    return cands, np.asarray(labels, np.int32)
 
 
 def _clear_neighbours(

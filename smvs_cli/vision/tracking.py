@@ -9,6 +9,13 @@ A partly hidden dot keeps an ellipse-like shape, but not the predicted area and 
 (On clean rendered frames both stay below 0.035, with blur up to 1.5 px; an occluder that
 hides less than ~5 % of a dot can pass the checks.)
 
+A full search that finds more dot-like blobs than markers (clutter: a pen, a cable end, a screw
+head) hands its candidates to ``select.choose_markers`` with this tracker's limits: the four the
+target's geometry explains best, or a loss when no choice is clear; the chosen dots then go
+through the same pose and checks. The target's ``polarity`` (``dark``, ``light``, ``auto``) is
+the dot tracker's; with ``auto`` a first detection tries dark dots, then light ones, and the
+first good pose decides for good.
+
 After a loss the next frame does a full search; if the last good pose is at most
 ``reacquire_frames`` frames old, it orders the dots (its projection is the order guess), so a
 short occlusion does not fall back to the roll convention.
