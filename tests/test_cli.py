@@ -157,14 +157,14 @@ def test_bad_input_is_an_input_error_with_exit_2():
         (["simulate"], ("smvs simulate", "Missing argument 'task'", "positioning, tracking")),
         (["simulate", "tracking", "--foo"], ("No such option: --foo",)),
         (["simulate", "tracking", "--controller", "x"], ("'--controller'", "'x'", "smc-acc")),
-        (["run", "positioning", "--duration", "abc"], ("'--duration'", "'abc'")),
-        (["run", "positioning", "--duration=1e"], ("'--duration'", "'1e'")),
+        (["run", "positioning", "--backend", "abc"], ("'--backend'", "'abc'", "sim")),
+        (["run", "positioning", "--backend=1e"], ("'--backend'", "'1e'")),
         (["hil", "bench", "nope"], ("smvs hil bench", "'what'", "'nope'", "latency")),
         (["vision", "render", "--out", "x.png"], ("Missing option '--target-pose'",)),
         (["vision"], ("smvs vision", "Missing command")),
         (["nosuch"], ("No such command 'nosuch'",)),
         (["--foo"], ("No such option: --foo",)),
-        (["run", "positioning", "--duration", "[/x]"], ("'[/x]'",)),
+        (["run", "positioning", "--backend", "[/x]"], ("'[/x]'",)),
     ],
 )
 def test_typer_usage_errors_are_one_line_on_stderr(args, needles):

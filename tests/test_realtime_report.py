@@ -82,7 +82,10 @@ def test_existing_outputs_are_refused_without_force(report: dict[str, Any]) -> N
         app, ["reproduce", "--realtime", "--only", "fig16", "--out", str(out), "--force",
               "--realtime-duration", "0"],
     )  # fmt: skip
-    assert res.exit_code == 2 and "must be > 0 s" in res.output
+    assert (
+        res.exit_code == 2
+        and "--realtime-duration: must be a finite number in 0..3600 s (> 0)" in res.output
+    )
     assert (out / "claims.md").stat().st_mtime_ns == before
 
 

@@ -100,7 +100,21 @@ def test_calibration_file_with_the_wrong_shape(tmp_path, suffix) -> None:
     cv2.imwrite(str(png), np.full((480, 640), 200, np.uint8))
     _one_line_error(run("vision", "detect", png, "--camera", p), "camera_matrix", "3x3", "2x3")
     _one_line_error(
-        run("vision", "render", "--target-pose", 0, 0, 0.5, 0, 0, 0, "--out", png, "--camera", p),
+        run(
+            "vision",
+            "render",
+            "--target-pose",
+            0,
+            0,
+            0.5,
+            0,
+            0,
+            0,
+            "--out",
+            tmp_path / "r.png",
+            "--camera",
+            p,
+        ),
         "camera_matrix",
     )
 
