@@ -2,17 +2,29 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any
 
-from ..bag.reader import BagData, read_bag
+import numpy as np
+
+from ..bag.reader import IMAGE_TOPIC, BagData, image_count, iter_images, read_bag
+from ..core.spatial import Array
 from ..errors import InputError
 from . import figures as fg
 from .metrics import diff_norm, norm, run_metrics
 
-__all__ = ["FORMATS", "analyze", "bag_metrics", "comparison_panels", "reference_for"]
+__all__ = [
+    "FORMATS",
+    "FrameTrack",
+    "analyze",
+    "bag_metrics",
+    "comparison_panels",
+    "frame_track",
+    "reference_for",
+]
 
 FORMATS = ("png", "pdf", "svg")
 # per-run figure: as Fig 3, 4, 7, 8, 14, 16 (e_T, e_R, qd or qdd, the command, phi) and ||e||
@@ -110,6 +122,111 @@ def comparison_panels(bags: Sequence[BagData]) -> list[fg.Panel]:
     return panels
 
 
+@dataclasses.dataclass(frozen=True)
+class FrameTrack:
+    """The markers detected again in a bag's recorded camera frames (``--log-images``), and
+    the image points the run logged (``/camera/points``) at the same frames.
+
+    Attributes
+    ----------
+    stamps_ns : (M,) int, the frames' capture stamps (ns; the bag's clock)
+    points_px : (M, P, 2) detected (u, v) per frame in target order; NaN where detection failed
+    failed : (frame number in the bag, stamp in ns, why) of each frame without detection
+    first_frame : the first frame (8-bit gray), the figure's background
+    logged_px : (N, P, 2) the logged image points, ``/camera/points``, one row per sample
+    logged_frame : (N,) int, the frame of each logged sample (-1: none with its stamp)
+    """
+
+    stamps_ns: Array
+    points_px: Array
+    failed: list[tuple[int, int, str]]
+    first_frame: Array
+    logged_px: Array
+    logged_frame: Array
+
+    @property
+    def distance_px(self) -> Array:
+        """(N,) the largest distance (px) between a logged marker and the one detected in
+        the same frame, per logged sample; NaN without a frame or a detection."""
+        n = len(self.logged_frame)
+        out = np.full(n, np.nan)
+        have = self.logged_frame >= 0
+        det = self.points_px[self.logged_frame[have]]
+        out[have] = np.max(np.linalg.norm(det - self.logged_px[have], axis=2), axis=1)
+        return out
+
+
+def _recorded_devices(b: BagData) -> tuple[Any, Any]:
+    """The run's camera and target, from the bag's run record (``camera``, ``target``)."""
+    from ..config.devices import CameraConfig, TargetConfig
+    from ..config.schema import from_mapping
+    from ..vision.camera import check_camera
+
+    cfg = b.config
+    where = f"{b.path}: /smvs/run config_json"
+    for key in ("camera", "target"):
+        if not isinstance(cfg.get(key), dict):
+            raise InputError(
+                f"{where}: no {key!r} object to detect the markers in {IMAGE_TOPIC} with "
+                f"(got {cfg.get(key)!r})"
+            )
+    camera = check_camera(from_mapping(CameraConfig, cfg["camera"], f"{where} camera"), where)
+    target = from_mapping(TargetConfig, cfg["target"], f"{where} target")
+    return camera, target
+
+
+def frame_track(b: BagData) -> FrameTrack:
+    """Detect the markers in every recorded frame of ``b`` in log order, with a fresh
+    :class:`~smvs_cli.vision.tracking.TargetTracker` of the run's camera and target (as the
+    run's vision thread did on the frames before their JPEG encoding), and pair each logged
+    ``/camera/points`` sample with the frame of its stamp."""
+    from ..vision.tracking import TargetTracker
+
+    camera, target = _recorded_devices(b)
+    tracker = TargetTracker(camera, target)
+    n_pts = len(target.points_m)
+    stamps: list[int] = []
+    points: list[Array] = []
+    failed: list[tuple[int, int, str]] = []
+    first: Array | None = None
+    for i, (t_ns, img) in enumerate(iter_images(b.path)):
+        h, w = img.shape[:2]
+        if (w, h) != (camera.width_px, camera.height_px):
+            raise InputError(
+                f"{b.path}: {IMAGE_TOPIC} frame #{i} is {w}x{h} px, the recorded camera "
+                f"{camera.width_px}x{camera.height_px}"
+            )
+        first = img if first is None else first
+        res = tracker.process(img)
+        stamps.append(t_ns)
+        if res.ok and res.points_px is not None:
+            points.append(np.asarray(res.points_px, dtype=float).reshape(n_pts, 2))
+        else:
+            points.append(np.full((n_pts, 2), np.nan))
+            failed.append((i, t_ns, res.reason or res.status))
+    if first is None:
+        raise InputError(f"{b.path}: no {IMAGE_TOPIC} frames")
+    st = np.array(stamps, dtype=np.int64)
+    logged = np.zeros((0, n_pts, 2))
+    at = np.zeros(0, dtype=np.int64)
+    if b.points_u_px.size:
+        if b.points_u_px.shape[1] != n_pts:
+            raise InputError(
+                f"{b.path}: /camera/points has {b.points_u_px.shape[1]} points, the recorded "
+                f"target {n_pts}"
+            )
+        logged = np.stack([b.points_u_px, b.points_v_px], axis=2)
+        # the samples' stamps: t_s is (stamp - t0_ns) * 1e-9, exact to far below 1 ns
+        logged_ns = b.t0_ns + np.rint(b.t_s * 1e9).astype(np.int64)
+        pos = {int(t): k for k, t in enumerate(st)}
+        at = np.array([pos.get(int(t), -1) for t in logged_ns], dtype=np.int64)
+    return FrameTrack(st, np.array(points).reshape(-1, n_pts, 2), failed, first, logged, at)
+
+
+def _frames_figure(b: BagData, path: Path, title: str) -> Path:
+    return fg.frames_figure(b, frame_track(b), path, title=title)
+
+
 Plan = list[tuple[Path, Callable[[Path], Path]]]  # (output, figure function of its path)
 
 
@@ -150,6 +267,8 @@ def _run_plan(b: BagData, stem: str, out: Path, fmt: str) -> Plan:
     has_paths = bool(len(b.camera_p_m) and b.points_u_px.size)
     if has_paths:
         plan.append((out / f"{stem}-paths.{fmt}", partial(fg.paths_figure, b, title=title)))
+    if image_count(b.path):
+        plan.append((out / f"{stem}-frames.{fmt}", partial(_frames_figure, b, title=title)))
     if b.clock == "system" and has_paths:
         for fid in rt.figures_for(b):
             plan.append((out / f"{stem}-{fid}.{fmt}", partial(rt.make_figure, fid, [b])))
@@ -185,12 +304,15 @@ def analyze(
 ) -> dict[str, Any]:
     """Read the bags, compute their metrics, and (when ``out_dir`` is given) write per-run
     figures ``<stem>-run.<fmt>``, ``<stem>-paths.<fmt>`` and, for several bags,
-    ``comparison.<fmt>``. A real-time bag (``clock`` system: ``smvs run`` or a real cell)
-    also gets the paper's Sec 11 figures by its task: ``<stem>-fig14`` and ``-fig15``
-    (positioning), ``<stem>-fig16`` and ``-fig17`` (tracking); given the four tracking bags
-    of Fig 18 (smc-acc and cont-vel, each without and with je), ``fig18.<fmt>``, and the
-    claims C8 / C9 their bags allow. Existing outputs are refused (ValueError, nothing
-    written) unless ``force``. Returns ``{"metrics", "figures", "claims", "notes"}``."""
+    ``comparison.<fmt>``. A bag with camera frames (``smvs run --log-images``) also gets
+    ``<stem>-frames.<fmt>``: the markers detected in the frames themselves beside the image
+    points the run logged (:func:`frame_track`). A real-time bag (``clock`` system: ``smvs
+    run`` or a real cell) also gets the paper's Sec 11 figures by its task: ``<stem>-fig14``
+    and ``-fig15`` (positioning), ``<stem>-fig16`` and ``-fig17`` (tracking); given the four
+    tracking bags of Fig 18 (smc-acc and cont-vel, each without and with je),
+    ``fig18.<fmt>``, and the claims C8 / C9 their bags allow. Existing outputs are refused
+    (ValueError, nothing written) unless ``force``. Returns ``{"metrics", "figures",
+    "claims", "notes"}``."""
     from . import realtime as rt
     from .reproduce import check_outputs
 

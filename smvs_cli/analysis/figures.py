@@ -20,6 +20,8 @@ __all__ = [
     "Curve",
     "Panel",
     "columns_figure",
+    "frames_figure",
+    "frames_note",
     "panel_figure",
     "path3d_figure",
     "paths_figure",
@@ -427,3 +429,69 @@ def compared_quantity(b: Any) -> tuple[str, str, str]:
 
 def error_norm_curve(b: Any, **label_kw: Any) -> Curve:
     return Curve(b.t_s, norm(b.e), run_label(b, **label_kw), style_of(b))
+
+
+FAILED_NAMED = 8  # frames without detection named in the note; the rest counted
+
+
+def frames_note(track: Any, t0_ns: int) -> str:
+    """What the frames figure rests on: frames read, detected, paired with logged samples and
+    their largest distance; each frame where detection failed, named by its number in the
+    bag and its time (``t0_ns``: the run's t = 0), up to :data:`FAILED_NAMED` of them."""
+    n = len(track.stamps_ns)
+    d = track.distance_px
+    paired = int(np.sum(np.isfinite(d)))
+    parts = [f"{n} frames, markers detected in {n - len(track.failed)}"]
+    if len(d):
+        worst = f", largest distance {np.nanmax(d):.3f} px" if paired else ""
+        parts.append(f"{paired} of {len(d)} logged samples paired with a detection{worst}")
+    if track.failed:
+        named = [
+            f"#{i} (t = {(t - t0_ns) * 1e-9:.2f} s: {why})"
+            for i, t, why in track.failed[:FAILED_NAMED]
+        ]
+        more = len(track.failed) - FAILED_NAMED
+        tail = f" and {more} more" if more > 0 else ""
+        parts.append(f"detection failed in {len(track.failed)}: {'; '.join(named)}{tail}")
+    return "; ".join(parts)
+
+
+def frames_figure(b: Any, track: Any, path: str | Path, title: str = "") -> Path:
+    """The markers detected in the recorded frames (lines) over the first frame, beside the
+    image points the run logged (circles), each marker in its colour (left); the largest
+    distance between the two per logged sample (right); :func:`frames_note` under them."""
+    plt = _plt()
+    fig = plt.figure(figsize=(10.5, 4.8), layout="constrained")
+    gs = fig.add_gridspec(1, 2, width_ratios=(1.5, 1))
+    ax1 = fig.add_subplot(gs[0, 0])
+    img = track.first_frame
+    H, W = img.shape[:2]
+    ax1.imshow(img, cmap="gray", vmin=0, vmax=255, extent=(0, W, H, 0), alpha=0.6)
+    det, log = track.points_px, track.logged_px
+    for j in range(det.shape[1]):
+        col = f"C{j}"
+        ax1.plot(det[:, j, 0], det[:, j, 1], "-", color=col, linewidth=1.4,
+                 label="detected in the frames" if j == 0 else None)  # fmt: skip
+        if len(log):
+            ax1.plot(log[:, j, 0], log[:, j, 1], "o", color=col, mfc="none", markersize=4,
+                     label="logged (/camera/points)" if j == 0 else None)  # fmt: skip
+    ax1.set_xlim(0, W)
+    ax1.set_ylim(H, 0)
+    ax1.set_aspect("equal")
+    ax1.set_xlabel("u (px)")
+    ax1.set_ylabel("v (px)")
+    ax1.set_title(f"marker paths over the first frame ({W} x {H} px)")
+    ax1.legend(loc="best")
+
+    ax2 = fig.add_subplot(gs[0, 1])
+    d = track.distance_px
+    ok = np.isfinite(d)
+    if np.any(ok):
+        ax2.plot(b.t_s[ok], d[ok], ".-", color="k", linewidth=0.8)
+    ax2.set_ylim(bottom=0)
+    ax2.set_xlabel("t (s)")
+    ax2.set_ylabel("largest |detected - logged| (px)")
+    ax2.set_title("detected vs logged, per logged sample")
+    fig.text(0.01, 0.005, _wrap(frames_note(track, b.t0_ns), 150), fontsize=7.5, va="bottom")
+    fig.get_layout_engine().set(rect=(0, 0.07, 1, 0.93))
+    return _save_with_stop_note(fig, b, title, path)

@@ -13,6 +13,7 @@ import dataclasses
 import functools
 import json
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ from ..core.spatial import Array
 from ..errors import InputError
 from .schema import TOPICS, rotation_from_quaternion
 
-__all__ = ["BagData", "bag_info", "read_bag", "recover_bag"]
+__all__ = ["BagData", "bag_info", "image_count", "iter_images", "read_bag", "recover_bag"]
 
 REQUIRED_TOPICS = ("/smvs/run", "/joint_states", "/servo/state")
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -230,6 +231,7 @@ class _FastReader:
                 )
             )
             self._store = _store_for(defs)
+            self.summary = summary
             self.connections = [
                 _Conn(c.id, c.topic, summary.schemas[c.schema_id].name)
                 for c in summary.channels.values()
@@ -460,6 +462,45 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
         points_v_px=v,
         cut=note,
     )
+
+
+IMAGE_TOPIC = "/camera/image"  # smvs run --log-images
+IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
+
+
+def _image_conns(r: _FastReader) -> list[_Conn]:
+    return [c for c in r.connections if c.topic == IMAGE_TOPIC and c.msgtype == IMAGE_TYPE]
+
+
+def image_count(path: str | Path) -> int:
+    """How many camera frames (``/camera/image``, ``smvs run --log-images``) the bag holds,
+    from its summary; 0 without the topic."""
+    with _FastReader(Path(path)) as r:
+        conns = _image_conns(r)
+        stats = r.summary.statistics
+        if not conns or stats is None:
+            return 0
+        return sum(int(stats.channel_message_counts.get(c.id, 0)) for c in conns)
+
+
+def iter_images(path: str | Path) -> Iterator[tuple[int, Array]]:
+    """The bag's camera frames in log order, one at a time: (header stamp in ns, the 8-bit
+    gray image). The stamp is the frame's capture time, the stamp of the ``/camera/points``
+    and ``/servo/state`` records of the measurement made from it. A frame that does not
+    decode is an InputError naming the file and the frame's number."""
+    from .schema import decode_image
+
+    path = Path(path)
+    with _FastReader(path) as r:
+        for i, (conn, _, raw) in enumerate(r.messages(connections=_image_conns(r))):
+            try:
+                msg = r.deserialize(raw, conn.msgtype)
+                img = decode_image(msg)
+            except Exception as exc:  # rosbags' and our decoders raise their own types
+                raise InputError(
+                    f"{path}: {IMAGE_TOPIC} frame #{i}: cannot decode it: {cut(str(exc))}"
+                ) from None
+            yield msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, img
 
 
 def bag_info(path: str | Path) -> dict[str, Any]:
