@@ -174,3 +174,27 @@ def test_a_bag_without_frames_is_analyzed_as_before(run_bag: Path, tmp_path: Pat
         a = json.dumps(with_frames[key]).replace(str(run_bag), "BAG")
         b = json.dumps(without[key]).replace(str(bare), "BAG")
         assert a == b
+
+
+def test_frames_without_a_usable_camera_record_are_refused_before_anything_is_written(
+    run_bag: Path, tmp_path: Path
+) -> None:
+    from smvs_cli.bag.schema import typestore
+    from smvs_cli.errors import InputError
+
+    store = typestore()
+
+    def data(topic: str, i: int, raw: bytes) -> bytes:
+        if topic != "/smvs/run":
+            return raw
+        m = store.deserialize_cdr(raw, "smvs_msgs/msg/RunInfo")
+        cfg = json.loads(m.config_json)
+        del cfg["camera"]
+        m.config_json = json.dumps(cfg)
+        return bytes(store.serialize_cdr(m, "smvs_msgs/msg/RunInfo"))
+
+    bag = tmp_path / "nocam.mcap"
+    _rewrite(run_bag, bag, lambda t, i: True, data)
+    with pytest.raises(InputError, match=r"nocam\.mcap: /smvs/run config_json: no 'camera'"):
+        analyze([bag], tmp_path / "out")
+    assert not (tmp_path / "out").exists()

@@ -268,6 +268,7 @@ def _run_plan(b: BagData, stem: str, out: Path, fmt: str) -> Plan:
     if has_paths:
         plan.append((out / f"{stem}-paths.{fmt}", partial(fg.paths_figure, b, title=title)))
     if image_count(b.path):
+        _recorded_devices(b)  # a run record it cannot use: refused before anything is written
         plan.append((out / f"{stem}-frames.{fmt}", partial(_frames_figure, b, title=title)))
     if b.clock == "system" and has_paths:
         for fid in rt.figures_for(b):
