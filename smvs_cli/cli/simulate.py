@@ -173,7 +173,8 @@ def simulate_cmd(
         if summary_json is not None and summary_json != "-":
             check_output(summary_json, "--summary-json", force)
         if realtime_model:
-            others = {"config": config, "jacobian": jacobian, "ts": ts, "gain": gain}
+            others: dict[str, object] = {"config": config, "jacobian": jacobian, "ts": ts}
+            others["gain"] = gain
             others |= {"ce-level": ce_level, "log": log}
             summary = _realtime_model(task, controller, duration, error, others)
         else:

@@ -323,13 +323,13 @@ def calibrate_cmd(
     table = Table(title=f"calibration views ({escape(pattern)}, {square_mm:g} mm)")
     for col in ("image", "used", "reproj RMS px", "tilt deg", "note"):
         table.add_column(col, justify="left" if col in ("image", "note") else "right")
-    for v in result.views:
+    for view in result.views:
         table.add_row(
-            escape(Path(v["image"]).name),
-            "yes" if v["used"] else "no",
-            f"{v['rms_px']:.3f}" if "rms_px" in v else "",
-            f"{v['tilt_deg']:.1f}" if "tilt_deg" in v else "",
-            escape(v.get("reason", "")),
+            escape(Path(view["image"]).name),
+            "yes" if view["used"] else "no",
+            f"{view['rms_px']:.3f}" if "rms_px" in view else "",
+            f"{view['tilt_deg']:.1f}" if "tilt_deg" in view else "",
+            escape(view.get("reason", "")),
         )
     con = Console()
     con.print(table)

@@ -49,7 +49,7 @@ class Scenario:
 
     @property
     def label(self) -> str:
-        parts = [self.law.name]
+        parts: list[str] = [self.law.name]
         if self.law.sliding:
             parts.append(self.cfg.jacobian)
         errs = self.cfg.errors.nonzero()
