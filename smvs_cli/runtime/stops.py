@@ -11,8 +11,10 @@ from __future__ import annotations
 import dataclasses
 import signal
 import threading
-from enum import Enum, IntEnum
+from enum import IntEnum
 from types import FrameType, TracebackType
+
+from ..core.vocab import StopKind  # the one vocabulary; re-exported here
 
 __all__ = [
     "EXIT_CODES",
@@ -37,21 +39,6 @@ class ExitCode(IntEnum):
     STALE_COMMAND = 7
     SIGINT = 130  # 128 + SIGINT, as a shell reports an interrupted program
     SIGTERM = 143  # 128 + SIGTERM
-
-
-class StopKind(str, Enum):
-    """Why a run ended (the summary's ``stop_kind``)."""
-
-    completed = "completed"
-    target_lost = "target_lost"
-    joint_limit = "joint_limit"
-    stale_command = "stale_command"
-    no_controller = "no_controller"
-    controller_silent = "controller_silent"
-    controller_stopped = "controller_stopped"
-    sigint = "sigint"
-    sigterm = "sigterm"
-    internal_error = "internal_error"
 
 
 EXIT_CODES: dict[StopKind, ExitCode] = {
