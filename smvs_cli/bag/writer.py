@@ -205,11 +205,7 @@ class BagWriter:
         next_flush = time.monotonic() + self.flush_interval_s
         try:
             while True:
-                wait = next_flush - time.monotonic()
-                try:
-                    item = get(timeout=wait) if wait > 0 else get_nowait(self._queue)
-                except queue.Empty:
-                    item = None
+                item = _next_item(get, self._queue, next_flush - time.monotonic())
                 if item is _STOP:
                     break
                 if item is not None:
@@ -218,14 +214,7 @@ class BagWriter:
                         if self._control(item):  # flushed: the next one a period later
                             next_flush = time.monotonic() + self.flush_interval_s
                     else:
-                        if len(item) == 4:
-                            cid, t_ns, build, args = item
-                            msg = build(*args)
-                        else:
-                            cid, t_ns, msg = item
-                        data = serialize(msg, types[cid])
-                        seq[cid] += 1
-                        add(cid, int(t_ns), bytes(data), int(t_ns), seq[cid])
+                        _write_message(item, serialize, types, seq, add)
                         self.messages_written += 1
                     self.busy_s += time.perf_counter() - t0
                 if time.monotonic() >= next_flush:
@@ -242,6 +231,33 @@ class BagWriter:
                     self._error = exc
             finally:
                 self._stream.close()
+
+
+def _next_item(get: Callable[..., Any], q: queue.SimpleQueue[Any], wait_s: float) -> Any:
+    """The next queued item, waiting at most ``wait_s``; None when none came."""
+    try:
+        return get(timeout=wait_s) if wait_s > 0 else get_nowait(q)
+    except queue.Empty:
+        return None
+
+
+def _write_message(
+    item: tuple[Any, ...],
+    serialize: Callable[[Any, str], Any],
+    types: dict[int, str],
+    seq: dict[int, int],
+    add: Callable[..., None],
+) -> None:
+    """One queued message, ``(channel, stamp, msg)`` or ``(channel, stamp, build, args)``
+    (built here, off the caller's thread), serialized and added with its next sequence."""
+    if len(item) == 4:
+        cid, t_ns, build, args = item
+        msg = build(*args)
+    else:
+        cid, t_ns, msg = item
+    data = serialize(msg, types[cid])
+    seq[cid] += 1
+    add(cid, int(t_ns), bytes(data), int(t_ns), seq[cid])
 
 
 def get_nowait(q: queue.SimpleQueue[Any]) -> Any:

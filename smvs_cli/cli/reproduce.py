@@ -59,18 +59,9 @@ def reproduce_cmd(
         from ..analysis import realtime as rt
         from ..analysis.reproduce import check_outputs, planned_outputs, reproduce, select_figures
 
-        if realtime_duration is not None and not realtime:
-            raise InputError("--realtime-duration: only with --realtime")
-        if realtime_duration is not None:  # at most an hour a run: longer is a typo
-            check_number("--realtime-duration", realtime_duration, low=0.0, low_open=True,
-                         high=3600.0, unit="s")  # fmt: skip
+        n_repeats = _check_realtime_options(realtime, realtime_duration, repeats, rt.REPEATS)
         if out.exists() and not out.is_dir():
             raise InputError(f"--out {out}: is a file, expected a folder (made if missing)")
-        if repeats is not None and not realtime:
-            raise InputError("--repeats: only with --realtime")
-        n_repeats = rt.REPEATS if repeats is None else repeats
-        if n_repeats < 1:
-            raise InputError(f"--repeats: must be >= 1, got {n_repeats}")
         fig_ids = select_figures(only, realtime=realtime)  # bad ids fail before any work
         check_outputs(planned_outputs(out, fig_ids, n_repeats), force)
         check_json_output(summary_json, force)
@@ -112,6 +103,24 @@ def reproduce_cmd(
 
 
 UNITS = {"simulating": "scenarios", "figures": "figures", "reading bags": "bags"}
+
+
+def _check_realtime_options(
+    realtime: bool, duration: float | None, repeats: int | None, default_repeats: int
+) -> int:
+    """``--realtime-duration`` and ``--repeats`` only with ``--realtime`` and in range; the
+    number of repeats."""
+    if duration is not None and not realtime:
+        raise InputError("--realtime-duration: only with --realtime")
+    if duration is not None:  # at most an hour a run: longer is a typo
+        check_number("--realtime-duration", duration, low=0.0, low_open=True, high=3600.0,
+                     unit="s")  # fmt: skip
+    if repeats is not None and not realtime:
+        raise InputError("--repeats: only with --realtime")
+    n_repeats = default_repeats if repeats is None else repeats
+    if n_repeats < 1:
+        raise InputError(f"--repeats: must be >= 1, got {n_repeats}")
+    return n_repeats
 
 
 def _progress() -> Any:

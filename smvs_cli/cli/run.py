@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-from enum import Enum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from ..core.vocab import RealtimeLaw, RunBackend
 from ..errors import InputError
 from .checks import check_number, number
 from .common import err_console, user_errors, write_json
@@ -21,15 +21,9 @@ if TYPE_CHECKING:
     from ..runtime.runner import RealtimeConfig
 
 
-class Backend(str, Enum):
-    sim = "sim"
-    rsi = "rsi"
-    model = "model"
-
-
-class RunLaw(str, Enum):
-    smc_acc = "smc-acc"
-    cont_vel = "cont-vel"
+# the options' choices are the vocabulary's (smvs_cli/core/vocab.py)
+Backend = RunBackend
+RunLaw = RealtimeLaw
 
 
 def run_cmd(
@@ -146,21 +140,11 @@ def run_cmd(
     deceleration when the command goes stale, the target is lost or the run ends. SIGINT and
     SIGTERM end the run the same way (hil/README.md, "Running at the cell").
     """
-    from ..runtime.runner import load_realtime, run_realtime
+    from ..runtime.runner import run_realtime
 
     with user_errors():
         _check_outputs(log, summary_json, force)
-        if duration is not None:  # a week: longer is a typo, not an experiment
-            check_number("--duration", duration, low=0.0, low_open=True, high=MAX_RUN_S, unit="s")
-        if je is not None:  # the range of the task's relative errors (--error je=X)
-            check_number("--je", je, low=-1.0, low_open=True, high=10.0)
-        cfg = load_realtime(config if config is not None else task.value)
-        changes: dict[str, object] = {}
-        if controller is not None:
-            changes["controller"] = controller.value
-        if je is not None:
-            changes["je"] = je
-        cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
+        cfg = _run_config(task, config, controller, duration, je)
         if backend is Backend.model:
             given = {"--log": log, "--camera": camera, "--camera-fps": camera_fps,
                      "--save-frames": save_frames, "--target-url": target_url,
@@ -180,12 +164,45 @@ def run_cmd(
     if summary_json is not None:
         write_json(summary, summary_json)
     if summary_json != "-":
-        keys = ("control_steps", "vision_lost", "e_norm_initial", "e_norm_final",
-                "e_t_final_max_m", "e_r_final_max_rad", "camera", "frame_age_ms",
-                "frames_late", "frames_dropped", "stop_kind", "stop_reason")  # fmt: skip
-        for k in keys:
-            if k in summary or backend is not Backend.model:  # the model has no frame timing
-                typer.echo(f"{k}: {summary.get(k)}")
+        _print_summary(summary, backend)
+    _end(summary)
+
+
+def _run_config(
+    task: Task,
+    config: Path | None,
+    controller: RunLaw | None,
+    duration: float | None,
+    je: float | None,
+) -> RealtimeConfig:
+    """The real-time config of ``task`` (or ``--config``) with the command line's overrides,
+    each number checked first."""
+    from ..runtime.runner import load_realtime
+
+    if duration is not None:  # a week: longer is a typo, not an experiment
+        check_number("--duration", duration, low=0.0, low_open=True, high=MAX_RUN_S, unit="s")
+    if je is not None:  # the range of the task's relative errors (--error je=X)
+        check_number("--je", je, low=-1.0, low_open=True, high=10.0)
+    cfg = load_realtime(config if config is not None else task.value)
+    changes: dict[str, object] = {}
+    if controller is not None:
+        changes["controller"] = controller.value
+    if je is not None:
+        changes["je"] = je
+    return dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
+
+
+def _print_summary(summary: dict[str, Any], backend: Backend) -> None:
+    keys = ("control_steps", "vision_lost", "e_norm_initial", "e_norm_final",
+            "e_t_final_max_m", "e_r_final_max_rad", "camera", "frame_age_ms",
+            "frames_late", "frames_dropped", "stop_kind", "stop_reason")  # fmt: skip
+    for k in keys:
+        if k in summary or backend is not Backend.model:  # the model has no frame timing
+            typer.echo(f"{k}: {summary.get(k)}")
+
+
+def _end(summary: dict[str, Any]) -> None:
+    """The warnings and the one line on stderr that every end of a run gets; its exit code."""
     for w in summary.get("warnings", []):
         err_console.print(f"warning: {w}", markup=False, highlight=False, soft_wrap=True)
     code = int(summary["exit_code"])

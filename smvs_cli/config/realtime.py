@@ -6,7 +6,7 @@ import dataclasses
 from pathlib import Path
 from typing import Annotated
 
-from ..core.vocab import LawName
+from ..core.vocab import RealtimeLaw, names
 from .files import load_yaml, resolve_config_path
 from .schema import Spec, from_mapping
 from .task import (
@@ -22,7 +22,7 @@ from .task import (
 
 __all__ = ["LAWS", "CircleConfig", "RealtimeConfig", "load_realtime"]
 
-LAWS = (LawName.smc_acc.value, LawName.cont_vel.value)  # the real-time runner's two laws
+LAWS = names(RealtimeLaw)  # the real-time runner's two laws
 _Priority = Annotated[int, Spec(ge=0, le=99, doc="SCHED_FIFO priority; 0 = do not try")]
 _Seconds = Annotated[float, Spec(gt=0.0, unit="s")]
 

@@ -17,6 +17,7 @@ __all__ = [
     "CeLevel",
     "JacobianMap",
     "LawName",
+    "RealtimeLaw",
     "RunBackend",
     "StopKind",
     "Task",
@@ -61,10 +62,20 @@ class CeLevel(StrEnum):
 
 
 class RunBackend(StrEnum):
-    """What ``smvs run`` talks to: the project's KR C4 emulator or the robot's controller."""
+    """What ``smvs run`` talks to: the project's KR C4 emulator, the robot's controller, or
+    the offline model of the loop on simulated time (``smvs_cli.sim.realtime``)."""
 
     sim = "sim"
     rsi = "rsi"
+    model = "model"
+
+
+class RealtimeLaw(StrEnum):
+    """The laws the real-time runner runs (Sec 11): a subset of :class:`LawName`, equal to
+    its members (``RealtimeLaw.smc_acc == LawName.smc_acc``)."""
+
+    smc_acc = LawName.smc_acc.value
+    cont_vel = LawName.cont_vel.value
 
 
 class StopKind(StrEnum):

@@ -68,6 +68,7 @@ from ..core.spatial import (
     twist_transform,
 )
 from ..core.trajectory import CircleTrajectory, StaticTrajectory, Trajectory
+from ..core.vocab import RunBackend
 from ..errors import InputError
 from .sched import set_thread_priority, thread_sched
 from .steps import (
@@ -95,7 +96,7 @@ __all__ = [
     "run_realtime",
 ]
 
-BACKENDS = ("sim", "rsi")
+BACKENDS = (RunBackend.sim.value, RunBackend.rsi.value)  # the model runs in sim/realtime.py
 
 
 class _Periodic(threading.Thread):
