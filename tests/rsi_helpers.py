@@ -25,8 +25,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from smvs_cli.results import to_plain
 from smvs_cli.rsi.config import RsiConfig, load_rsi, validate_rsi
-from smvs_cli.rsi.emulator import Emulator, Faults
+from smvs_cli.rsi.emulator import Emulator, EmulatorResult, Faults
 from smvs_cli.rsi.server import RsiServer
 
 DT = 0.004  # s
@@ -55,14 +56,20 @@ STALL_MS = STALL_S * 1e3
 
 @dataclasses.dataclass
 class EmulatorRun:
-    """What the emulator process reports at its end: the summary of ``Emulator.run``, the
+    """What the emulator process reports at its end: the result of ``Emulator.run``, the
     applied correction per cycle (n, 6) deg, and per cycle how late ``<Rob>`` went out after
     its deadline (n,) s (the emulator's own lateness, the stall measure)."""
 
-    result: dict[str, Any]
+    summary: EmulatorResult
     trace_ak_deg: list[list[float]]
     send_delay_s: np.ndarray
     rtt_s: np.ndarray
+
+    @property
+    def result(self) -> dict[str, Any]:
+        """:attr:`summary` as its JSON (``smvs hil emulate --summary-json``), read by key."""
+        out: dict[str, Any] = to_plain(self.summary)
+        return out
 
 
 def _emulator_main(conn: Any, go: Any, args: dict[str, Any]) -> None:
@@ -291,8 +298,8 @@ def run_loopback(
         if close_server:
             server.close(stop_timeout_s=0.5)
         srv_sock.close()
-    res = run.result
-    if res["stopped"] and str(res["stop_reason"]).startswith("timeout"):
+    res = run.summary
+    if res.stopped and str(res.stop_reason).startswith("timeout"):
         skip_if_emulator_stalled(run, "RSI timed out")
     if not expect_stale and server.latest_state().stop_kind == "stale":
         skip_if_emulator_stalled(run, "stale-command stop")
@@ -301,7 +308,7 @@ def run_loopback(
             f"(at worst {emulator_late_ms(run):.1f} ms late); the control loop paused for "
             f"{gap_s * 1e3:.0f} ms at worst"
         )
-    return server, run, res
+    return server, run, run.result
 
 
 def rsi_threads_alive() -> list[str]:

@@ -9,8 +9,11 @@ from rsi_helpers import rsi_threads_alive
 from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
+from smvs_cli.results import to_plain
 from smvs_cli.rsi import bench
 from smvs_cli.rsi.bench import THREAD_MODES, BenchError, bench_threads
+from smvs_cli.rsi.emulator import EmulatorResult, Faults
+from smvs_cli.rsi.stats import Percentiles
 
 runner = CliRunner()
 
@@ -55,13 +58,21 @@ def test_threads_runs_all_three_modes_against_the_emulator():
 
 def _fake_emu(
     cycles: int, lost: int, run: int, late_ms: float, rtt_p999: float, overruns: int = 0
-) -> dict:
-    pct = {"n": cycles - lost, "p50": 0.1, "p99": 0.2, "p999": rtt_p999, "max": 1.0, "mean": 0.1}
-    return {
-        "cycles": cycles, "replies": cycles - lost, "lost": lost, "late": lost,
-        "max_consecutive_lost": run, "overruns": overruns, "send_delay_ms": {"max": late_ms},
-        "rtt_ms": pct,
-    }  # fmt: skip
+) -> EmulatorResult:
+    pct = Percentiles(cycles - lost, 0.1, 0.2, rtt_p999, 1.0, 0.1)  # ms
+    zeros = dict.fromkeys(
+        ("malformed", "wrong_type", "wrong_ipoc", "duplicate_replies", "dropped_tx",
+         "delayed_tx", "duplicated_tx", "reordered_tx", "corrupted_tx", "send_errors"), 0
+    )  # fmt: skip
+    return EmulatorResult(
+        cycles=cycles, replies=cycles - lost, lost=lost, late=lost, sent=cycles, **zeros,
+        overruns=overruns, max_consecutive_lost=run, stopped=False, stop_reason=None,
+        rtt_ms=pct, send_delay_ms=Percentiles(cycles, 0.1, 0.2, 0.3, late_ms, 0.1),
+        q_final_deg=(0.0,) * 6, q_setpoint_final_deg=(0.0,) * 6, ak_final_deg=(0.0,) * 6,
+        q0_deg=(0.0,) * 6, max_step_deg=0.0, max_vel_deg_s=0.0, max_acc_deg_s2=0.0, holdon=1,
+        timeout_cycles=100, sentype="ImFree", realtime=False, kernel_rx_stamps=False,
+        faults=Faults(),
+    )  # fmt: skip
 
 
 @pytest.fixture
@@ -69,7 +80,7 @@ def fake_blocks(monkeypatch):
     """Each block's result is known in advance: lost = 10 * block + mode index."""
     calls: list[str] = []
 
-    def emu(mode: str) -> dict:
+    def emu(mode: str) -> EmulatorResult:
         calls.append(mode)
         b = sum(1 for c in calls if c == mode)  # block number of this mode
         i = THREAD_MODES.index(mode)
@@ -80,7 +91,7 @@ def fake_blocks(monkeypatch):
         return lat, (emu(which), None), "rt", None
 
     def full_block(realtime, rsi_config, block_s):
-        lat = {"n": 5, "p50": 0.1, "p99": 0.2, "p999": 0.3, "max": 0.4, "mean": 0.1}
+        lat = Percentiles(5, 0.1, 0.2, 0.3, 0.4, 0.1)  # ms
         return emu("full"), lat, "rt", "end of run"
 
     monkeypatch.setattr(bench, "_run_block", run_block)
@@ -143,7 +154,7 @@ def test_threads_refuses_a_bad_duration_or_block_count():
     [
         ({"task": "positioning"}, "no emulator and server"),
         ({"emulator": {"cycles": 1}, "server": {"latency_ms": {}}}, "emulator.replies"),
-        ({"emulator": _fake_emu(10, 0, 0, 0.1, 0.1), "server": {}}, "server.latency_ms"),
+        ({"emulator": to_plain(_fake_emu(10, 0, 0, 0.1, 0.1)), "server": {}}, "server.latency_ms"),
     ],
 )
 def test_full_run_without_its_emulator_or_server_summary_fails_clearly(

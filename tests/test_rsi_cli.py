@@ -204,6 +204,6 @@ def test_bench_commands_run(robot):
 
     res = bench_latency(rsi_config(), robot, duration_s=0.8, blocks=1)
     for side in ("echo", "server"):
-        assert res[f"{side}_reply_latency_ms"]["n"] > 0
-        assert res[f"{side}_emulator"]["cycles"] == 100
+        assert getattr(res, f"{side}_reply_latency_ms").n > 0
+        assert getattr(res, f"{side}_emulator").cycles == 100
     assert rsi_threads_alive() == []

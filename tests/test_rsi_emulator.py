@@ -140,7 +140,7 @@ def run_against(cfg, robot, reply, duration_s=2.0, delay_s=0.0, faults=None):
         emu.terminate()
         resp.close()
     assert rsi_threads_alive() == []
-    return run, run.result, resp
+    return run, run.summary, resp
 
 
 def ramp(n_answered, sentype="ImFree", step_deg=0.01):
@@ -159,48 +159,48 @@ def ramp(n_answered, sentype="ImFree", step_deg=0.01):
 def test_timeout_stop_after_consecutive_losses_with_holdon_1(robot):
     cfg = rsi_config(protocol={"timeout_cycles": 30, "holdon": 1})
     emu, res, resp = run_against(cfg, robot, ramp(50))
-    assert res["stopped"] and res["stop_reason"].startswith("timeout")
-    skip_if_reply_path_stalled(cfg, emu, resp, f"{res['replies']} of 50 replies in time")
+    assert res.stopped and res.stop_reason.startswith("timeout")
+    skip_if_reply_path_stalled(cfg, emu, resp, f"{res.replies} of 50 replies in time")
     # the 50 answered cycles were accepted, then 30 silent ones in a row stopped it
-    assert res["replies"] == 50 and res["lost"] == 30 and res["cycles"] == 80
-    assert res["max_consecutive_lost"] == 30
+    assert res.replies == 50 and res.lost == 30 and res.cycles == 80
+    assert res.max_consecutive_lost == 30
     ak6 = np.array(emu.trace_ak_deg)[:, 5]
     np.testing.assert_allclose(ak6[:50], 0.01 * np.arange(1, 51), atol=1e-9)  # deg: the ramp
     # HOLDON=1: the last correction is held through the 30 losses, no jump
     held = ak6[-31]
     assert held == pytest.approx(0.50, abs=1e-9)  # deg
     np.testing.assert_allclose(ak6[-30:], held, atol=1e-12)  # deg
-    assert res["max_step_deg"] == pytest.approx(0.01, abs=1e-9)  # deg: the ramp's step
+    assert res.max_step_deg == pytest.approx(0.01, abs=1e-9)  # deg: the ramp's step
     # Delay counts the consecutive losses, as the controller reports it
     delays = [f.delay for f in resp.rob]
     assert delays[-29:] == list(range(1, 30))
     # the set point is the start plus the held correction
-    assert res["q_setpoint_final_deg"][5] - res["q0_deg"][5] == pytest.approx(held, abs=1e-9)
+    assert res.q_setpoint_final_deg[5] - res.q0_deg[5] == pytest.approx(held, abs=1e-9)
 
 
 @pytest.mark.slow
 def test_holdon_0_resets_the_correction_on_a_loss(robot):
     cfg = rsi_config(protocol={"timeout_cycles": 10, "holdon": 0})
     emu, res, resp = run_against(cfg, robot, ramp(40, step_deg=0.02))
-    assert res["stopped"] and res["max_consecutive_lost"] == 10
-    skip_if_reply_path_stalled(cfg, emu, resp, f"{res['replies']} of 40 replies in time")
-    assert res["replies"] == 40 and res["lost"] == 10
+    assert res.stopped and res.max_consecutive_lost == 10
+    skip_if_reply_path_stalled(cfg, emu, resp, f"{res.replies} of 40 replies in time")
+    assert res.replies == 40 and res.lost == 10
     ak6 = np.array(emu.trace_ak_deg)[:, 5]
     assert ak6[-11] == pytest.approx(0.80, abs=1e-9)  # deg: the last accepted correction
     np.testing.assert_allclose(ak6[-10:], 0.0, atol=1e-12)  # deg: reset to zero
-    assert res["max_step_deg"] == pytest.approx(ak6[-11], abs=1e-9)  # deg: the jump HOLDON=0 makes
+    assert res.max_step_deg == pytest.approx(ak6[-11], abs=1e-9)  # deg: the jump HOLDON=0 makes
 
 
 @pytest.mark.slow
 def test_late_and_wrong_type_replies_count_as_lost(robot):
     cfg = rsi_config(protocol={"timeout_cycles": 15})
     _, res, _ = run_against(cfg, robot, ramp(1000), delay_s=0.0065)  # later than one cycle
-    assert res["stopped"] and res["replies"] == 0 and res["lost"] == 15
-    assert res["late"] >= 1  # they do arrive, but after the next cycle began
+    assert res.stopped and res.replies == 0 and res.lost == 15
+    assert res.late >= 1  # they do arrive, but after the next cycle began
     emu, res, resp = run_against(cfg, robot, ramp(1000, sentype="Other"))
-    assert res["stopped"] and res["replies"] == 0 and res["lost"] == 15
-    skip_if_reply_path_stalled(cfg, emu, resp, f"{res['wrong_type']} of 15 of the wrong type")
-    assert res["wrong_type"] == 15 and res["late"] == 0
+    assert res.stopped and res.replies == 0 and res.lost == 15
+    skip_if_reply_path_stalled(cfg, emu, resp, f"{res.wrong_type} of 15 of the wrong type")
+    assert res.wrong_type == 15 and res.late == 0
 
 
 @pytest.mark.slow
@@ -209,9 +209,9 @@ def test_malformed_replies_count_as_lost(robot):
     emu, res, resp = run_against(
         cfg, robot, lambda n, ipoc: b"<Sen Type='ImFree'><AK A1='0'/></Sen>"
     )
-    assert res["stopped"] and res["replies"] == 0 and res["lost"] == 12
-    skip_if_reply_path_stalled(cfg, emu, resp, f"{res['malformed']} of 12 malformed")
-    assert res["malformed"] == 12 and res["late"] == 0
+    assert res.stopped and res.replies == 0 and res.lost == 12
+    skip_if_reply_path_stalled(cfg, emu, resp, f"{res.malformed} of 12 malformed")
+    assert res.malformed == 12 and res.late == 0
 
 
 @pytest.mark.slow
@@ -223,11 +223,11 @@ def test_axiscorrmon_stops_rsi(robot):
         return build_sen("ImFree", ipoc, [0, 0, big if n >= 5 else 0, 0, 0, 0])
 
     emu, res, resp = run_against(cfg, robot, reply)
-    assert res["stopped"] and "AXISCORRMON" in res["stop_reason"] and "A3" in res["stop_reason"]
-    skip_if_reply_path_stalled(cfg, emu, resp, f"stopped after {res['replies']} replies")
+    assert res.stopped and "AXISCORRMON" in res.stop_reason and "A3" in res.stop_reason
+    skip_if_reply_path_stalled(cfg, emu, resp, f"stopped after {res.replies} replies")
     # it stopped at the first big correction, the sixth reply, in the sixth cycle
-    assert res["replies"] == 6 and res["lost"] == 0 and res["cycles"] == 6
-    assert res["ak_final_deg"] == [0.0] * 6  # the offending correction was never applied
+    assert res.replies == 6 and res.lost == 0 and res.cycles == 6
+    assert res.ak_final_deg == (0.0,) * 6  # the offending correction was never applied
 
 
 @pytest.mark.slow
@@ -241,9 +241,9 @@ def test_axiscorr_clamps_and_stop_flag_stops(robot):
         return build_sen("ImFree", ipoc, [mon - 0.1, 0, 0, 0, 0, 0], stop=n >= 20)
 
     emu, res, resp = run_against(cfg, robot, reply)
-    assert res["stopped"] and "Stop" in res["stop_reason"]
-    skip_if_reply_path_stalled(cfg, emu, resp, f"stopped after {res['replies']} replies")
-    assert res["replies"] == 21 and res["lost"] == 0 and res["cycles"] == 21
+    assert res.stopped and "Stop" in res.stop_reason
+    skip_if_reply_path_stalled(cfg, emu, resp, f"stopped after {res.replies} replies")
+    assert res.replies == 21 and res.lost == 0 and res.cycles == 21
     assert np.array(emu.trace_ak_deg)[:, 0].max() == pytest.approx(up, abs=1e-12)  # deg
 
 
@@ -252,14 +252,14 @@ def test_fault_injection_counts(robot):
     cfg = rsi_config()
     faults = Faults(drop=0.1, duplicate=0.1, corrupt=0.1)
     _, res, resp = run_against(cfg, robot, ramp(10_000, step_deg=0.0), 1.0, faults=faults)
-    assert res["cycles"] == 250 and not res["stopped"]
-    assert 5 < res["dropped_tx"] < 50 and 5 < res["duplicated_tx"] < 50
-    assert 5 < res["corrupted_tx"] < 50
+    assert res.cycles == 250 and not res.stopped
+    assert 5 < res.dropped_tx < 50 and 5 < res.duplicated_tx < 50
+    assert 5 < res.corrupted_tx < 50
     # the responder parsed exactly the uncorrupted datagrams sent
-    assert res["sent"] == res["cycles"] - res["dropped_tx"] + res["duplicated_tx"]
-    assert res["duplicate_replies"] > 0  # a second copy answered: counted, not applied twice
-    assert res["lost"] >= res["dropped_tx"] + res["corrupted_tx"]  # never answered
-    assert len(resp.rob) <= res["sent"] - res["corrupted_tx"] + res["duplicated_tx"]
+    assert res.sent == res.cycles - res.dropped_tx + res.duplicated_tx
+    assert res.duplicate_replies > 0  # a second copy answered: counted, not applied twice
+    assert res.lost >= res.dropped_tx + res.corrupted_tx  # never answered
+    assert len(resp.rob) <= res.sent - res.corrupted_tx + res.duplicated_tx
 
 
 def test_rist_is_fk_with_kuka_zyx_angles(robot):
@@ -333,7 +333,7 @@ def test_emulator_sends_exactly_the_send_list_in_its_order(robot, send):
     ext = (1.5, -2.0, 0.0, 0.0, 300.25, 0.0)  # controller units (deg or mm)
     cfg = rsi_config(protocol={"send": send}, emulator={"external_axes": ext})
     _, res, resp = run_against(cfg, robot, _still, duration_s=0.2)
-    assert res["cycles"] == res["sent"] == len(resp.raw) == 50  # all sent, all received
+    assert res.cycles == res.sent == len(resp.raw) == 50  # all sent, all received
     for data in resp.raw:
         assert [el.tag for el in ET.fromstring(data)] == [*send, "IPOC"]
     for frame in resp.rob:
@@ -348,7 +348,7 @@ def test_kroshu_layout_read_by_position_gives_aipos_as_aipos(robot):
     cfg = load_rsi("kroshu")
     assert list(cfg.protocol.send) == KROSHU_SEND
     _, res, resp = run_against(cfg, robot, _still, duration_s=0.2)
-    assert res["cycles"] == res["sent"] == len(resp.raw) == 50
+    assert res.cycles == res.sent == len(resp.raw) == 50
     q0_deg = np.rad2deg(cfg.emulator.q0_rad)
     for data, frame in zip(resp.raw, resp.rob, strict=True):
         fields = read_by_position(data)
@@ -376,19 +376,20 @@ def test_kroshu_layout_runs_against_the_server(robot):
     def control(t, server):
         server.set_command("acc", a)
 
-    server, _emu, res = run_loopback(cfg, robot, 1.0, control=control)
-    assert res["cycles"] == 250 and not res["stopped"]
+    server, _emu, _ = run_loopback(cfg, robot, 1.0, control=control)
+    res = _emu.summary
+    assert res.cycles == 250 and not res.stopped
     assert server.counts["malformed"] == 0
     st = server.latest_state()
-    assert st.cycle == res["sent"] == 250  # every datagram read and integrated
+    assert st.cycle == res.sent == 250  # every datagram read and integrated
     # the server took its start position from AIPos (4 decimals of deg on the wire)
     assert st.q_start_rad is not None
     np.testing.assert_allclose(st.q_start_rad, cfg.emulator.q0_rad, atol=1e-6)  # rad
     t = (st.cycle - 1) * 0.004  # s: IPOC time since the first datagram (answered AK = 0)
     np.testing.assert_allclose(st.ak_rad, 0.5 * a * t**2, rtol=1e-9, atol=1e-12)  # rad
-    if res["replies"] < 0.9 * res["cycles"]:
-        skip_if_emulator_stalled(_emu, f"{res['replies']} of {res['cycles']} replies in time")
-    assert res["replies"] >= 0.9 * res["cycles"]
+    if res.replies < 0.9 * res.cycles:
+        skip_if_emulator_stalled(_emu, f"{res.replies} of {res.cycles} replies in time")
+    assert res.replies >= 0.9 * res.cycles
 
 
 @pytest.mark.slow

@@ -23,19 +23,19 @@ Q0_DEG = np.rad2deg(np.asarray(CFG.emulator.q0_rad))
 
 
 def _assert_clean(res):
-    assert res["exceptions"] == 0, res["first_problem"]
-    assert res["invalid_replies"] == 0, res["first_problem"]
-    assert res["accounted"] == res["fed"]  # every datagram counted exactly once
-    assert res["replies"] == res["cycles"]
+    assert res.exceptions == 0, res.first_problem
+    assert res.invalid_replies == 0, res.first_problem
+    assert res.accounted == res.fed  # every datagram counted exactly once
+    assert res.replies == res.cycles
 
 
 def test_seeded_mutation_fuzz_10000_datagrams(robot):
     res = fuzz_server(CFG, robot, mutated_datagrams(10_000, seed=7, q0_deg=Q0_DEG), seed=7)
     _assert_clean(res)
-    assert res["fed"] == 10_000
+    assert res.fed == 10_000
     # the mix exercised every path
-    assert res["cycles"] > 3000 and res["malformed"] > 3000 and res["dropped"] > 300
-    assert res["max_step_deg"] <= CFG.server.max_step_deg + 1e-6  # deg
+    assert res.cycles > 3000 and res.malformed > 3000 and res.dropped > 300
+    assert res.max_step_deg <= CFG.server.max_step_deg + 1e-6  # deg
 
 
 # --------------------------------------------------------------------------- hypothesis
@@ -180,8 +180,8 @@ def test_the_checker_catches_a_faulty_server(robot, monkeypatch, rewrite, needle
 
     monkeypatch.setattr(fuzz, "RsiServer", _faulty_server(rewrite))
     res = fuzz_server(CFG, robot, mutated_datagrams(300, seed=3, q0_deg=Q0_DEG), seed=3)
-    assert res["invalid_replies"] == res["replies"] > 0
-    assert needle in res["first_problem"]
+    assert res.invalid_replies == res.replies > 0
+    assert needle in res.first_problem
 
 
 def test_the_checker_catches_a_correction_step_beyond_the_bound(robot, monkeypatch):
@@ -199,5 +199,5 @@ def test_the_checker_catches_a_correction_step_beyond_the_bound(robot, monkeypat
     monkeypatch.setattr(fuzz, "RsiServer", _faulty_server(jump))
     datagrams = ((build_rob(1000 + 4 * k, aipos_deg=Q0_DEG.tolist()), PEER) for k in range(20))
     res = fuzz_server(CFG, robot, datagrams, seed=1)
-    assert res["replies"] == 20 and res["invalid_replies"] >= 9
-    assert res["first_problem"].startswith("correction step")
+    assert res.replies == 20 and res.invalid_replies >= 9
+    assert res.first_problem.startswith("correction step")

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -14,12 +14,38 @@ from ..errors import InputError
 from . import schema
 from .writer import BagWriter
 
-__all__ = ["MAX_MESSAGES", "bench_bag"]
+__all__ = ["MAX_MESSAGES", "BagBench", "bench_bag"]
 
 MAX_MESSAGES = 10_000_000  # three int64 timings each: 240 MB
 
 
-def bench_bag(messages: int = 20000, rate_hz: float | None = None) -> dict[str, Any]:
+@dataclasses.dataclass(frozen=True)
+class BagBench:
+    """``smvs bench bag``: the ``messages`` count and type, the producer's pace (Hz, None: as
+    fast as it can); per message, in microseconds: ``put`` (the enqueue alone: median, p99,
+    max), building the message (median, p99) and ``put_deferred`` (median, p99); the
+    producer's total time (s); the writer's sustained rate (messages / time until the file is
+    closed) and its busy rate (messages / time it was busy; None if never), both in msg/s;
+    its flushes and the file size (bytes)."""
+
+    messages: int
+    message_type: str
+    rate_hz: float | None
+    enqueue_us_median: float
+    enqueue_us_p99: float
+    enqueue_us_max: float
+    build_us_median: float
+    build_us_p99: float
+    deferred_enqueue_us_median: float
+    deferred_enqueue_us_p99: float
+    producer_s: float
+    writer_sustained_msgs_per_s: float
+    writer_busy_msgs_per_s: float | None
+    flushes: int
+    file_bytes: int
+
+
+def bench_bag(messages: int = 20000, rate_hz: float | None = None) -> BagBench:
     """Enqueue ``messages`` ServoState messages (the largest type) and time them.
 
     The producer builds each message and enqueues it; ``put`` (the enqueue alone) is timed per
@@ -84,20 +110,20 @@ def bench_bag(messages: int = 20000, rate_hz: float | None = None) -> dict[str, 
             w2.put_deferred(ch2, k * 1000, schema.joint_state, k * 1000, z, z)
             deferred_ns[k] = time.perf_counter_ns() - t0
         w2.close()
-    return {
-        "messages": messages,
-        "message_type": "smvs_msgs/msg/ServoState",
-        "rate_hz": rate_hz,
-        "enqueue_us_median": float(np.median(put_ns)) / 1e3,
-        "enqueue_us_p99": float(np.percentile(put_ns, 99)) / 1e3,
-        "enqueue_us_max": float(put_ns.max()) / 1e3,
-        "build_us_median": float(np.median(build_ns)) / 1e3,
-        "build_us_p99": float(np.percentile(build_ns, 99)) / 1e3,
-        "deferred_enqueue_us_median": float(np.median(deferred_ns)) / 1e3,
-        "deferred_enqueue_us_p99": float(np.percentile(deferred_ns, 99)) / 1e3,
-        "producer_s": t_enqueued - t_start,
-        "writer_sustained_msgs_per_s": messages / (t_closed - t_start),
-        "writer_busy_msgs_per_s": w.messages_written / w.busy_s if w.busy_s > 0 else None,
-        "flushes": w.flushes,
-        "file_bytes": size,
-    }
+    return BagBench(
+        messages=messages,
+        message_type="smvs_msgs/msg/ServoState",
+        rate_hz=rate_hz,
+        enqueue_us_median=float(np.median(put_ns)) / 1e3,
+        enqueue_us_p99=float(np.percentile(put_ns, 99)) / 1e3,
+        enqueue_us_max=float(put_ns.max()) / 1e3,
+        build_us_median=float(np.median(build_ns)) / 1e3,
+        build_us_p99=float(np.percentile(build_ns, 99)) / 1e3,
+        deferred_enqueue_us_median=float(np.median(deferred_ns)) / 1e3,
+        deferred_enqueue_us_p99=float(np.percentile(deferred_ns, 99)) / 1e3,
+        producer_s=t_enqueued - t_start,
+        writer_sustained_msgs_per_s=messages / (t_closed - t_start),
+        writer_busy_msgs_per_s=w.messages_written / w.busy_s if w.busy_s > 0 else None,
+        flushes=w.flushes,
+        file_bytes=size,
+    )

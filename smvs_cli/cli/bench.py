@@ -61,10 +61,10 @@ def bench_cmd(
         write_json(res, summary_json)
     if summary_json != "-":
         typer.echo(
-            f"single scenario: {res['single_steps_per_s_median']:.0f} steps/s (median of "
-            f"{repeats}); batch of {res['batch_scenarios']}: "
-            f"{res['batch_scenario_steps_per_s_median']:.0f} scenario-steps/s; "
-            f"ratio {res['batch_over_single_ratio']:.1f}"
+            f"single scenario: {res.single_steps_per_s_median:.0f} steps/s (median of "
+            f"{repeats}); batch of {res.batch_scenarios}: "
+            f"{res.batch_scenario_steps_per_s_median:.0f} scenario-steps/s; "
+            f"ratio {res.batch_over_single_ratio:.1f}"
         )
 
 
@@ -85,10 +85,10 @@ def bench_bag_cmd(
         write_json(res, summary_json)
     if summary_json != "-":
         typer.echo(
-            f"bag writer, {res['messages']} ServoState messages: enqueue median "
-            f"{res['enqueue_us_median']:.2f} us, p99 {res['enqueue_us_p99']:.2f} us "
-            f"(build median {res['build_us_median']:.1f} us; put_deferred median "
-            f"{res['deferred_enqueue_us_median']:.2f} us, p99 "
-            f"{res['deferred_enqueue_us_p99']:.2f} us); writer sustained "
-            f"{res['writer_sustained_msgs_per_s']:.0f} msg/s"
+            f"bag writer, {res.messages} ServoState messages: enqueue median "
+            f"{res.enqueue_us_median:.2f} us, p99 {res.enqueue_us_p99:.2f} us "
+            f"(build median {res.build_us_median:.1f} us; put_deferred median "
+            f"{res.deferred_enqueue_us_median:.2f} us, p99 "
+            f"{res.deferred_enqueue_us_p99:.2f} us); writer sustained "
+            f"{res.writer_sustained_msgs_per_s:.0f} msg/s"
         )

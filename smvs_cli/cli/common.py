@@ -13,8 +13,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from ..core.plain import to_plain
 from ..errors import InputError
+from ..results import to_plain
 
 err_console = Console(stderr=True)
 
@@ -46,6 +46,9 @@ def user_errors() -> Iterator[None]:
 
 
 def to_json(obj: Any) -> str:
+    """``obj`` (a result dataclass, dict, numpy values, ...) as indented JSON, through
+    :func:`~smvs_cli.results.to_plain`: the one conversion of every ``--summary-json`` and
+    ``--json``."""
     return json.dumps(to_plain(obj), indent=2)
 
 

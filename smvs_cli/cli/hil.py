@@ -9,6 +9,7 @@ from typing import Annotated, Any
 import typer
 
 from ..errors import InputError
+from ..rsi.stats import Percentiles
 from .checks import check_number, integer, number
 from .common import (
     check_json_output,
@@ -61,13 +62,13 @@ def _check_duration(duration: float) -> None:
     check_number("--duration", duration, low=0.0, low_open=True, high=MAX_DURATION_S, unit="s")
 
 
-def _pct(d: dict[str, Any]) -> str:
-    if not d.get("n"):
+def _pct(d: Percentiles) -> str:
+    if not d.n:
         return "no samples"
-    return f"p50 {d['p50']:.3f}  p99 {d['p99']:.3f}  p99.9 {d['p999']:.3f}  max {d['max']:.3f} ms"
+    return f"p50 {d.p50:.3f}  p99 {d.p99:.3f}  p99.9 {d.p999:.3f}  max {d.max:.3f} ms"
 
 
-def _emit(summary: dict[str, Any], dest: str | None, lines: list[str]) -> None:
+def _emit(summary: object, dest: str | None, lines: list[str]) -> None:
     if dest is not None:
         write_json(summary, dest)
     if dest != "-":
@@ -137,12 +138,12 @@ def emulate_cmd(
         res,
         summary_json,
         [
-            f"cycles {res['cycles']}  replies {res['replies']}  lost {res['lost']} "
-            f"(late {res['late']}, malformed {res['malformed']}, wrong type "
-            f"{res['wrong_type']})  max consecutive lost {res['max_consecutive_lost']}",
-            f"round trip: {_pct(res['rtt_ms'])}",
-            f"stopped: {res['stopped']}" + (f" ({res['stop_reason']})" if res["stopped"] else ""),
-            "q final (deg): " + " ".join(f"{v:.4f}" for v in res["q_final_deg"]),
+            f"cycles {res.cycles}  replies {res.replies}  lost {res.lost} "
+            f"(late {res.late}, malformed {res.malformed}, wrong type "
+            f"{res.wrong_type})  max consecutive lost {res.max_consecutive_lost}",
+            f"round trip: {_pct(res.rtt_ms)}",
+            f"stopped: {res.stopped}" + (f" ({res.stop_reason})" if res.stopped else ""),
+            "q final (deg): " + " ".join(f"{v:.4f}" for v in res.q_final_deg),
         ],
     )
 
@@ -204,15 +205,15 @@ def check_cmd(
         res,
         summary_json,
         [
-            f"listening on {res['bind']} for {res['controller']}: cycles {res['cycles']}  "
-            f"foreign {res['dropped']}  malformed {res['malformed']}  stale "
-            f"{res['out_of_order']}  ahead {res['ahead']}  Delay max {res['delay_max']}",
-            f"reply latency: {_pct(res['latency_ms'])}",
-            f"inter-arrival: {_pct(res['interarrival_ms'])}",
-            f"realtime: {res['realtime']}; stop sent: {res['stop_sent']}",
+            f"listening on {res.bind} for {res.controller}: cycles {res.cycles}  "
+            f"foreign {res.dropped}  malformed {res.malformed}  stale "
+            f"{res.out_of_order}  ahead {res.ahead}  Delay max {res.delay_max}",
+            f"reply latency: {_pct(res.latency_ms)}",
+            f"inter-arrival: {_pct(res.interarrival_ms)}",
+            f"realtime: {res.realtime}; stop sent: {res.stop_sent}",
             *(
-                [f"warning: {res['controller_cycle']['mismatch']}"]
-                if res["controller_cycle"]["mismatch"]
+                [f"warning: {res.controller_cycle.mismatch}"]
+                if res.controller_cycle.mismatch
                 else []
             ),
         ],
@@ -356,25 +357,29 @@ def bench_cmd(
             _emit(res, summary_json, _threads_lines(res))
             return
         if what is Bench.latency:
-            res = bench_latency(cfg, robot, duration)
+            lat = bench_latency(cfg, robot, duration)
             lines = [
-                f"bare echo   reply latency: {_pct(res['echo_reply_latency_ms'])}",
-                f"RSI server  reply latency: {_pct(res['server_reply_latency_ms'])}",
-                f"bare echo   round trip:    {_pct(res['echo_emulator']['rtt_ms'])}  "
-                f"lost {res['echo_emulator']['lost']}/{res['echo_emulator']['cycles']}  "
-                f"(emulator sent up to {res['echo_emulator']['send_delay_max_ms']:.1f} ms late)",
-                f"RSI server  round trip:    {_pct(res['server_emulator']['rtt_ms'])}  "
-                f"lost {res['server_emulator']['lost']}/{res['server_emulator']['cycles']}  "
-                f"(emulator sent up to {res['server_emulator']['send_delay_max_ms']:.1f} ms late)",
+                f"bare echo   reply latency: {_pct(lat.echo_reply_latency_ms)}",
+                f"RSI server  reply latency: {_pct(lat.server_reply_latency_ms)}",
+                f"bare echo   round trip:    {_pct(lat.echo_emulator.rtt_ms)}  "
+                f"lost {lat.echo_emulator.lost}/{lat.echo_emulator.cycles}  "
+                f"(emulator sent up to {lat.echo_emulator.send_delay_max_ms:.1f} ms late)",
+                f"RSI server  round trip:    {_pct(lat.server_emulator.rtt_ms)}  "
+                f"lost {lat.server_emulator.lost}/{lat.server_emulator.cycles}  "
+                f"(emulator sent up to {lat.server_emulator.send_delay_max_ms:.1f} ms late)",
             ]
-        else:
-            res = bench_fuzz(cfg, robot, count)
-            lines = [
-                f"fed {res['fed']} datagrams in {res['seconds']:.1f} s: replies {res['replies']},"
-                f" malformed {res['malformed']}, dropped {res['dropped']}, out of order "
-                f"{res['out_of_order']}; exceptions {res['exceptions']}, invalid replies "
-                f"{res['invalid_replies']}; accounted {res['accounted']}; ok {res['ok']}"
-            ]
-    _emit(res, summary_json, lines)
-    if what is Bench.fuzz and not res["ok"]:
+            _emit(lat, summary_json, lines)
+            return
+        fz = bench_fuzz(cfg, robot, count)
+    _emit(
+        fz,
+        summary_json,
+        [
+            f"fed {fz.fed} datagrams in {fz.seconds:.1f} s: replies {fz.replies},"
+            f" malformed {fz.malformed}, dropped {fz.dropped}, out of order "
+            f"{fz.out_of_order}; exceptions {fz.exceptions}, invalid replies "
+            f"{fz.invalid_replies}; accounted {fz.accounted}; ok {fz.ok}"
+        ],
+    )
+    if not fz.ok:
         raise typer.Exit(code=1)

@@ -31,13 +31,24 @@ import numpy as np
 
 from ..core.robot import RobotModel
 from ..errors import InputError
+from ..results import to_plain
 from .config import RsiConfig
-from .emulator import Emulator
-from .fuzz import fuzz_server, mutated_datagrams
+from .emulator import Emulator, EmulatorResult
+from .fuzz import FuzzResult, fuzz_server, mutated_datagrams
 from .server import RsiServer, enable_realtime
-from .stats import Ring, percentiles_ms
+from .stats import Percentiles, Ring, percentiles_ms
 
-__all__ = ["THREAD_MODES", "BenchError", "bench_fuzz", "bench_latency", "bench_threads"]
+__all__ = [
+    "THREAD_MODES",
+    "BenchError",
+    "EmulatorCounts",
+    "EmulatorTotals",
+    "FuzzBench",
+    "LatencyBench",
+    "bench_fuzz",
+    "bench_latency",
+    "bench_threads",
+]
 
 
 class _Echo:
@@ -83,33 +94,58 @@ def _emulate(
     q.put((res, emu.rtt_s))
 
 
-def _emu_counts(results: list[dict[str, Any]]) -> dict[str, Any]:
-    """Totals of the emulator's counters over runs (``Emulator.run()`` results or their JSON)."""
-    return {
-        "cycles": sum(r["cycles"] for r in results),
-        "replies": sum(r["replies"] for r in results),
-        "lost": sum(r["lost"] for r in results),
-        "late": sum(r["late"] for r in results),
-        "max_consecutive_lost": max(r["max_consecutive_lost"] for r in results),
-        # the emulator's own clock: how late its <Rob> went out (a stalled machine shows here)
-        "overruns": sum(r["overruns"] for r in results),
+@dataclasses.dataclass(frozen=True)
+class EmulatorCounts:
+    """The emulator's counters summed over runs (cycles of ``protocol.cycle_s``): cycles,
+    accepted replies, lost and late ones, the longest run of losses (the maximum), the
+    emulator's own ``overruns`` (its ``<Rob>`` more than a cycle late: a stalled machine shows
+    here), ``lost_on_time`` (lost while the emulator kept its clock: what the server is
+    answerable for) and the emulator's worst send delay (ms)."""
+
+    cycles: int
+    replies: int
+    lost: int
+    late: int
+    max_consecutive_lost: int
+    overruns: int
+    lost_on_time: int
+    send_delay_max_ms: float
+
+
+@dataclasses.dataclass(frozen=True)
+class EmulatorTotals(EmulatorCounts):
+    """:class:`EmulatorCounts`, then the round-trip percentiles over all runs (ms)."""
+
+    rtt_ms: Percentiles
+
+
+def _emu_counts(results: list[EmulatorResult]) -> EmulatorCounts:
+    """Totals of the emulator's counters over runs."""
+    return EmulatorCounts(
+        cycles=sum(r.cycles for r in results),
+        replies=sum(r.replies for r in results),
+        lost=sum(r.lost for r in results),
+        late=sum(r.late for r in results),
+        max_consecutive_lost=max(r.max_consecutive_lost for r in results),
+        overruns=sum(r.overruns for r in results),
         # an overrun (the emulator itself sent more than a cycle late) is lost whatever the
         # server does: the rest are the cycles lost while the emulator kept its clock
-        "lost_on_time": sum(max(0, r["lost"] - r["overruns"]) for r in results),
-        "send_delay_max_ms": max(r["send_delay_ms"]["max"] or 0.0 for r in results),
-    }
+        lost_on_time=sum(max(0, r.lost - r.overruns) for r in results),
+        send_delay_max_ms=max(r.send_delay_ms.max or 0.0 for r in results),
+    )
 
 
-def _emu_totals(results: list[tuple[dict[str, Any], np.ndarray]]) -> dict[str, Any]:
-    return {
-        **_emu_counts([r for r, _ in results]),
-        "rtt_ms": percentiles_ms(np.concatenate([rtt for _, rtt in results])),
-    }
+def _emu_totals(results: list[tuple[EmulatorResult, np.ndarray]]) -> EmulatorTotals:
+    counts = _emu_counts([r for r, _ in results])
+    return EmulatorTotals(
+        **{f.name: getattr(counts, f.name) for f in dataclasses.fields(counts)},
+        rtt_ms=percentiles_ms(np.concatenate([rtt for _, rtt in results])),
+    )
 
 
 def _run_block(
     ctx: Any, cfg: RsiConfig, robot: RobotModel, which: str, block_s: float
-) -> tuple[np.ndarray, tuple[dict[str, Any], np.ndarray], str | None, str | None]:
+) -> tuple[np.ndarray, tuple[EmulatorResult, np.ndarray], str | None, str | None]:
     """One block: the bare echo (``which="echo"``) or the RSI server alone (``"server"``)
     answering the emulator in a child process for ``block_s``. Returns the receive-to-send
     latencies (s), the emulator's (result, round-trip times), the server's real-time status and
@@ -141,9 +177,26 @@ def _run_block(
     return target.latency.values(), res, target.realtime, target.latest_state().stop_reason
 
 
+@dataclasses.dataclass(frozen=True)
+class LatencyBench:
+    """``smvs hil bench latency``: the run's total ``duration_s`` (s, both sides), its
+    ``blocks`` per side, the switch interval (s) and real-time status, the receive-to-send
+    latencies of the bare echo and of the RSI server (ms), and the emulator's totals against
+    each."""
+
+    duration_s: float
+    blocks: int
+    switch_interval_s: float
+    realtime: str
+    echo_reply_latency_ms: Percentiles
+    server_reply_latency_ms: Percentiles
+    echo_emulator: EmulatorTotals
+    server_emulator: EmulatorTotals
+
+
 def bench_latency(
     cfg: RsiConfig, robot: RobotModel, duration_s: float = 20.0, blocks: int = 4
-) -> dict[str, Any]:
+) -> LatencyBench:
     """Echo and RSI server alternately, ``blocks`` blocks each of ``duration_s / (2 blocks)``."""
     if not duration_s > 0 or blocks < 1:
         raise InputError("duration must be > 0 s and blocks >= 1")
@@ -152,7 +205,7 @@ def bench_latency(
     sys.setswitchinterval(cfg.server.switch_interval_s)
     block_s = duration_s / (2 * blocks)
     lat: dict[str, list[np.ndarray]] = {"echo": [], "server": []}
-    emu_res: dict[str, list[tuple[dict[str, Any], np.ndarray]]] = {"echo": [], "server": []}
+    emu_res: dict[str, list[tuple[EmulatorResult, np.ndarray]]] = {"echo": [], "server": []}
     realtime = enable_realtime(0)
     try:
         for _ in range(blocks):
@@ -164,16 +217,16 @@ def bench_latency(
                     realtime = rt
     finally:
         sys.setswitchinterval(old)
-    return {
-        "duration_s": duration_s,
-        "blocks": blocks,
-        "switch_interval_s": cfg.server.switch_interval_s,
-        "realtime": realtime,
-        "echo_reply_latency_ms": percentiles_ms(np.concatenate(lat["echo"])),
-        "server_reply_latency_ms": percentiles_ms(np.concatenate(lat["server"])),
-        "echo_emulator": _emu_totals(emu_res["echo"]),
-        "server_emulator": _emu_totals(emu_res["server"]),
-    }
+    return LatencyBench(
+        duration_s=duration_s,
+        blocks=blocks,
+        switch_interval_s=cfg.server.switch_interval_s,
+        realtime=realtime,
+        echo_reply_latency_ms=percentiles_ms(np.concatenate(lat["echo"])),
+        server_reply_latency_ms=percentiles_ms(np.concatenate(lat["server"])),
+        echo_emulator=_emu_totals(emu_res["echo"]),
+        server_emulator=_emu_totals(emu_res["server"]),
+    )
 
 
 THREAD_MODES = ("echo", "server", "full")
@@ -186,22 +239,22 @@ class BenchError(RuntimeError):
 
 
 def _row(
-    emu: dict[str, Any], reply_latency_ms: dict[str, Any], server_stop: str | None
+    emu: EmulatorResult, reply_latency_ms: Percentiles, server_stop: str | None
 ) -> dict[str, Any]:
     """One block of one mode: the emulator's counters, both latencies (percentiles, ms), and
     why it ended (a block that ended early is shorter: compare per 1000 cycles)."""
     return {
-        **_emu_counts([emu]),
-        "reply_latency_ms": reply_latency_ms,
-        "rtt_ms": emu["rtt_ms"],
-        "emulator_stop_reason": emu.get("stop_reason"),
+        **to_plain(_emu_counts([emu])),
+        "reply_latency_ms": to_plain(reply_latency_ms),
+        "rtt_ms": to_plain(emu.rtt_ms),
+        "emulator_stop_reason": emu.stop_reason,
         "server_stop_reason": server_stop,
     }
 
 
 def _full_block(
     realtime: str, rsi_config: str, block_s: float
-) -> tuple[dict[str, Any], dict[str, Any], str, str | None]:
+) -> tuple[EmulatorResult, Percentiles, str, str | None]:
     """One full real-time run (``sim`` backend) of ``block_s``; reads only its summary's
     ``emulator`` and ``server`` parts: the emulator's result, the server's receive-to-send
     latency percentiles, its real-time status and the stop reason it latched."""
@@ -222,7 +275,12 @@ def _full_block(
     gone += [] if isinstance(srv.get("latency_ms"), dict) else ["server.latency_ms"]
     if gone:
         raise BenchError(f"the real-time run's summary lacks {', '.join(gone)}")
-    return emu, srv["latency_ms"], str(srv.get("realtime")), srv.get("stop_reason")
+    try:
+        emu_res = EmulatorResult.from_plain(emu)
+        latency = Percentiles(**srv["latency_ms"])
+    except (KeyError, TypeError) as exc:
+        raise BenchError(f"the real-time run's summary is not what it reads: {exc}") from None
+    return emu_res, latency, str(srv.get("realtime")), srv.get("stop_reason")
 
 
 def _median(values: list[Any]) -> float | None:
@@ -288,7 +346,7 @@ def bench_threads(
     sys.setswitchinterval(cfg.server.switch_interval_s)
     block_s = duration_s / blocks
     rows: dict[str, list[dict[str, Any]]] = {m: [] for m in THREAD_MODES}
-    emus: dict[str, list[dict[str, Any]]] = {m: [] for m in THREAD_MODES}
+    emus: dict[str, list[EmulatorResult]] = {m: [] for m in THREAD_MODES}
     realtime_status: dict[str, str] = {}
     orders = []
     try:
@@ -299,6 +357,7 @@ def bench_threads(
                 if progress is not None:
                     progress(f"block {b + 1}/{blocks}: {mode} ({block_s:.1f} s)")
                 t = time.monotonic()
+                rt: str | None
                 if mode == "full":
                     emu, reply, rt, stop = _full_block(realtime, config, block_s)
                 else:
@@ -318,7 +377,7 @@ def bench_threads(
             "blocks": r,
             "median": _median_rows(r),
             # lost cycles summed, the longest run of losses and the worst send delay over blocks
-            "total": _emu_counts(emus[m]),
+            "total": to_plain(_emu_counts(emus[m])),
         }
         for m, r in rows.items()
     }
@@ -337,13 +396,19 @@ def bench_threads(
     }
 
 
-def bench_fuzz(cfg: RsiConfig, robot: RobotModel, count: int = 100_000, seed: int = 1) -> dict:
+@dataclasses.dataclass(frozen=True)
+class FuzzBench(FuzzResult):
+    """``smvs hil bench fuzz``: :class:`~smvs_cli.rsi.fuzz.FuzzResult`, then ``ok``: no
+    exception, no invalid reply and every datagram accounted for."""
+
+    ok: bool
+
+
+def bench_fuzz(cfg: RsiConfig, robot: RobotModel, count: int = 100_000, seed: int = 1) -> FuzzBench:
     """Feed ``count`` generated and mutated datagrams to the server's cycle function."""
     if count < 1:
         raise InputError(f"count must be >= 1, got {count}")
     q0 = np.rad2deg(np.asarray(cfg.emulator.q0_rad))
     res = fuzz_server(cfg, robot, mutated_datagrams(count, seed, q0), seed=seed)
-    res["ok"] = (
-        res["exceptions"] == 0 and res["invalid_replies"] == 0 and res["accounted"] == res["fed"]
-    )
-    return res
+    ok = res.exceptions == 0 and res.invalid_replies == 0 and res.accounted == res.fed
+    return FuzzBench(**{f.name: getattr(res, f.name) for f in dataclasses.fields(res)}, ok=ok)

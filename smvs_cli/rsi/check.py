@@ -10,6 +10,7 @@ anyway. At the end the server brings the joints to rest and sends ``<Stop>1</Sto
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -20,11 +21,21 @@ import numpy as np
 from ..core.robot import RobotModel
 from ..errors import InputError
 from .config import RsiConfig
-from .server import RsiServer
+from .server import RsiServer, ServerStats
 
-__all__ = ["MOTIONS", "run_check"]
+__all__ = ["MOTIONS", "CheckResult", "run_check"]
 
 MOTIONS = ("none", "sine")
+
+
+@dataclasses.dataclass(frozen=True)
+class CheckResult(ServerStats):
+    """The server's statistics at the end of the check, then the ``motion`` commanded, the
+    run's ``duration_s`` (s) and the ``bind`` address it listened on (``HOST:PORT``)."""
+
+    motion: str
+    duration_s: float
+    bind: str
 
 
 def run_check(
@@ -36,7 +47,7 @@ def run_check(
     amplitude_deg: float = 1.0,
     period_s: float = 4.0,
     on_tick: Callable[[float, dict[str, Any]], None] | None = None,
-) -> dict[str, Any]:
+) -> CheckResult:
     """Run the server for ``duration_s`` (s) after the first datagram or at most that long
     waiting for one; return its summary."""
     if motion not in MOTIONS:
@@ -72,8 +83,10 @@ def run_check(
             time.sleep(max(0.0, next_tick - time.monotonic()))
     finally:
         server.close()
-    out = server.summary()
-    out["motion"] = motion
-    out["duration_s"] = duration_s
-    out["bind"] = f"{host}:{port}"
-    return out
+    stats = server.stats()
+    return CheckResult(
+        **{f.name: getattr(stats, f.name) for f in dataclasses.fields(stats)},
+        motion=motion,
+        duration_s=duration_s,
+        bind=f"{host}:{port}",
+    )

@@ -50,9 +50,18 @@ from ..errors import InputError
 from .codec import RsiProtocolError, build_rob, parse_sen
 from .config import RsiConfig
 from .server import enable_realtime
-from .stats import percentiles_ms
+from .stats import Percentiles, percentiles_ms
 
-__all__ = ["Accepted", "Emulator", "Faults", "KrcModel", "KrcState", "kuka_abc_deg", "rist_mm_deg"]
+__all__ = [
+    "Accepted",
+    "Emulator",
+    "EmulatorResult",
+    "Faults",
+    "KrcModel",
+    "KrcState",
+    "kuka_abc_deg",
+    "rist_mm_deg",
+]
 
 # Linux: SO_TIMESTAMPNS = SCM_TIMESTAMPNS = 35 (asm-generic/socket.h); Python does not export it
 _SO_TIMESTAMPNS = 35 if sys.platform == "linux" else -1
@@ -92,6 +101,71 @@ class Faults:
                 raise InputError(f"fault probability {f}={p!r}: must be in [0, 1]")
         if not (math.isfinite(self.delay_ms) and 0.0 <= self.delay_ms <= 1000.0):
             raise InputError(f"delay_ms={self.delay_ms!r}: must be in 0..1000 ms")
+
+
+@dataclasses.dataclass(frozen=True)
+class EmulatorResult:
+    """One emulator run (``smvs hil emulate --summary-json``: these fields, in this order).
+
+    Counts (cycles of ``protocol.cycle_s``, datagrams): ``cycles`` run; ``replies`` accepted;
+    ``lost`` cycles without an accepted reply, of which the replies seen were ``late`` (after
+    the cycle ended), ``malformed``, of the ``wrong_type`` or the ``wrong_ipoc``;
+    ``duplicate_replies`` beyond the first accepted; ``sent`` datagrams; the injected faults
+    ``dropped_tx``, ``delayed_tx``, ``duplicated_tx``, ``reordered_tx``, ``corrupted_tx``;
+    ``overruns``: cycles whose ``<Rob>`` left more than a cycle late (the emulator's own
+    clock); ``send_errors``: sends the OS refused. Then the longest run of losses, whether and
+    why RSI stopped, the round-trip and send-delay percentiles (ms), the final joint angles,
+    set points and correction AK (deg), the start q0 (deg), the applied correction's largest
+    step (deg), velocity (deg/s) and acceleration (deg/s^2), the protocol settings, the
+    real-time status, whether kernel receive stamps were used, and the faults injected.
+    """
+
+    cycles: int
+    replies: int
+    lost: int
+    late: int
+    malformed: int
+    wrong_type: int
+    wrong_ipoc: int
+    duplicate_replies: int
+    sent: int
+    dropped_tx: int
+    delayed_tx: int
+    duplicated_tx: int
+    reordered_tx: int
+    corrupted_tx: int
+    overruns: int
+    send_errors: int
+    max_consecutive_lost: int
+    stopped: bool
+    stop_reason: str | None
+    rtt_ms: Percentiles
+    send_delay_ms: Percentiles
+    q_final_deg: tuple[float, ...]
+    q_setpoint_final_deg: tuple[float, ...]
+    ak_final_deg: tuple[float, ...]
+    q0_deg: tuple[float, ...]
+    max_step_deg: float
+    max_vel_deg_s: float
+    max_acc_deg_s2: float
+    holdon: int
+    timeout_cycles: int
+    sentype: str
+    realtime: str | bool
+    kernel_rx_stamps: bool
+    faults: Faults
+
+    @classmethod
+    def from_plain(cls, d: dict[str, Any]) -> EmulatorResult:
+        """The result back from its JSON (``smvs hil emulate --summary-json``): the same
+        fields; a missing or unknown one raises KeyError or TypeError."""
+        kw = dict(d)
+        for k in ("rtt_ms", "send_delay_ms"):
+            kw[k] = Percentiles(**d[k])
+        for k in ("q_final_deg", "q_setpoint_final_deg", "ak_final_deg", "q0_deg"):
+            kw[k] = tuple(d[k])
+        kw["faults"] = Faults(**d["faults"])
+        return cls(**kw)
 
 
 class Emulator:
@@ -147,7 +221,7 @@ class Emulator:
         self.echo_ok = echo_ok
         self.trace_ak_deg: list[list[float]] = []
         self.trace_q_deg: list[list[float]] = []
-        self.result: dict[str, Any] | None = None
+        self.result: EmulatorResult | None = None
         self.rtt_s = np.zeros(0)  # round-trip times of the accepted replies (s)
         self.send_delay_s = np.zeros(0)  # per cycle: when <Rob> went out after its deadline
         self.error: BaseException | None = None
@@ -167,7 +241,7 @@ class Emulator:
         except BaseException as exc:  # reported by join()
             self.error = exc
 
-    def join(self, timeout: float | None = None) -> dict[str, Any]:
+    def join(self, timeout: float | None = None) -> EmulatorResult:
         assert self._thread is not None
         self._thread.join(timeout)
         if self._thread.is_alive():
@@ -186,7 +260,7 @@ class Emulator:
 
     # ------------------------------------------------------------------ the run
 
-    def run(self) -> dict[str, Any]:
+    def run(self) -> EmulatorResult:
         sock = self._sock
         if sock is None:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -202,7 +276,7 @@ class Emulator:
         # truncation: the document can never be well-formed
         return data[: int(rng.integers(1, len(data) - 1))]
 
-    def _loop(self, sock: socket.socket) -> dict[str, Any]:
+    def _loop(self, sock: socket.socket) -> EmulatorResult:
         return _Run(self, sock).execute()
 
     @staticmethod
@@ -449,7 +523,7 @@ class _Run:
 
     # ------------------------------------------------------------------ the run
 
-    def execute(self) -> dict[str, Any]:
+    def execute(self) -> EmulatorResult:
         cfg, emu, sock = self.cfg, self.emu, self.sock
         sock.setblocking(False)
         if _SO_TIMESTAMPNS > 0:
@@ -590,29 +664,29 @@ class _Run:
         self.counts["lost"] += 1
         return self.model.end_cycle(cycle.state, None), None
 
-    def _summary(self) -> dict[str, Any]:
+    def _summary(self) -> EmulatorResult:
         pro, st = self.pro, self.state
-        return {
+        return EmulatorResult(
             **self.counts,
-            "max_consecutive_lost": st.max_consecutive,
-            "stopped": st.stopped,
-            "stop_reason": st.stop_reason,
-            "rtt_ms": percentiles_ms(np.asarray(self.rtts)),
-            "send_delay_ms": percentiles_ms(np.asarray(self.send_delays)),
-            "q_final_deg": st.q_act.tolist(),
-            "q_setpoint_final_deg": st.q_sp.tolist(),
-            "ak_final_deg": st.ak.tolist(),
-            "q0_deg": self.model.q0.tolist(),
-            "max_step_deg": st.max_step,
-            "max_vel_deg_s": st.max_vel,
-            "max_acc_deg_s2": st.max_acc,
-            "holdon": pro.holdon,
-            "timeout_cycles": pro.timeout_cycles,
-            "sentype": pro.sentype,
-            "realtime": self.realtime,
-            "kernel_rx_stamps": self.kernel_stamps,
-            "faults": dataclasses.asdict(self.faults),
-        }
+            max_consecutive_lost=st.max_consecutive,
+            stopped=st.stopped,
+            stop_reason=st.stop_reason,
+            rtt_ms=percentiles_ms(np.asarray(self.rtts)),
+            send_delay_ms=percentiles_ms(np.asarray(self.send_delays)),
+            q_final_deg=tuple(st.q_act.tolist()),
+            q_setpoint_final_deg=tuple(st.q_sp.tolist()),
+            ak_final_deg=tuple(st.ak.tolist()),
+            q0_deg=tuple(self.model.q0.tolist()),
+            max_step_deg=st.max_step,
+            max_vel_deg_s=st.max_vel,
+            max_acc_deg_s2=st.max_acc,
+            holdon=pro.holdon,
+            timeout_cycles=pro.timeout_cycles,
+            sentype=pro.sentype,
+            realtime=self.realtime,
+            kernel_rx_stamps=self.kernel_stamps,
+            faults=self.faults,
+        )
 
 
 @dataclasses.dataclass

@@ -23,7 +23,7 @@ from .codec import RsiProtocolError, SenFrame, build_rob, parse_rob, parse_sen
 from .config import RsiConfig
 from .server import RsiServer
 
-__all__ = ["PEER", "fuzz_server", "mutate", "mutated_datagrams", "valid_rob"]
+__all__ = ["PEER", "FuzzResult", "fuzz_server", "mutate", "mutated_datagrams", "valid_rob"]
 
 PEER = ("127.0.0.1", 50000)
 OTHER = ("127.0.0.1", 50001)
@@ -250,12 +250,40 @@ def _drive(
     return now
 
 
+@dataclasses.dataclass(frozen=True)
+class FuzzResult:
+    """What came out of feeding datagrams to the server's cycle function: datagrams ``fed``,
+    ``replies`` built, ``invalid_replies`` among them, ``exceptions`` raised, the first
+    problem in words (or None), the largest correction step of a reply (deg) and the time
+    taken (s); then the server's counts (datagrams, as in
+    :class:`~smvs_cli.rsi.server.ServerStats`), ``accounted`` (cycles + malformed + dropped +
+    out of order + ahead: every datagram fed, when nothing was lost) and its last error."""
+
+    fed: int
+    replies: int
+    invalid_replies: int
+    exceptions: int
+    first_problem: str | None
+    max_step_deg: float
+    seconds: float
+    datagrams: int
+    cycles: int
+    dropped: int
+    malformed: int
+    out_of_order: int
+    ahead: int
+    resyncs: int
+    send_errors: int
+    accounted: int
+    last_error: str | None
+
+
 def fuzz_server(
     cfg: RsiConfig,
     robot: RobotModel,
     datagrams: Iterable[tuple[bytes, Any]],
     seed: int = 0,
-) -> dict[str, Any]:
+) -> FuzzResult:
     """Feed ``datagrams`` to a fresh server's cycle function; count what came out."""
     server = RsiServer(cfg, robot)
     rng = np.random.default_rng(seed)
@@ -267,36 +295,37 @@ def fuzz_server(
         v_max=robot.qd_max_rad_s * cfg.server.vel_scale,
         cycle_ms=round(cfg.protocol.cycle_s * 1000),
     )
-    out: dict[str, Any] = {
-        "fed": 0,
-        "replies": 0,
-        "invalid_replies": 0,
-        "exceptions": 0,
-        "first_problem": None,
-        "max_step_deg": 0.0,
-    }
+    fed = replies = invalid = exceptions = 0
+    first_problem: str | None = None
     now = time.monotonic()
     t0 = time.perf_counter()
     for data, addr in datagrams:
-        out["fed"] += 1
-        now = _drive(server, rng, out["fed"], now, cfg, robot.qdd_max_rad_s2)
+        fed += 1
+        now = _drive(server, rng, fed, now, cfg, robot.qdd_max_rad_s2)
         try:
             reply = server.process(data, addr, now)
         except Exception as exc:  # the thing that must never happen
-            out["exceptions"] += 1
-            out["first_problem"] = out["first_problem"] or f"{type(exc).__name__}: {exc}"
+            exceptions += 1
+            first_problem = first_problem or f"{type(exc).__name__}: {exc}"
             continue
         if reply is None:
             continue
-        out["replies"] += 1
+        replies += 1
         problem = check.problem(data, reply)
         if problem is not None:
-            out["invalid_replies"] += 1
-            out["first_problem"] = out["first_problem"] or problem
-    out["max_step_deg"] = check.max_step_deg
-    out["seconds"] = time.perf_counter() - t0
+            invalid += 1
+            first_problem = first_problem or problem
+    seconds = time.perf_counter() - t0
     c = server.counts
-    out.update({k: v for k, v in c.items() if k != "replies"})
-    out["accounted"] = c["cycles"] + c["malformed"] + c["dropped"] + c["out_of_order"] + c["ahead"]
-    out["last_error"] = server.last_error
-    return out
+    return FuzzResult(
+        fed=fed,
+        replies=replies,
+        invalid_replies=invalid,
+        exceptions=exceptions,
+        first_problem=first_problem,
+        max_step_deg=check.max_step_deg,
+        seconds=seconds,
+        **{k: v for k, v in c.items() if k != "replies"},
+        accounted=c["cycles"] + c["malformed"] + c["dropped"] + c["out_of_order"] + c["ahead"],
+        last_error=server.last_error,
+    )

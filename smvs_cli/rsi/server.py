@@ -71,12 +71,20 @@ from numpy.typing import ArrayLike
 
 from ..core.robot import RobotModel
 from ..errors import InputError
+from ..results import to_plain
 from .codec import RsiProtocolError, build_sen, parse_rob
 from .config import RsiConfig
 from .motion import KINDS, CorrectionIntegrator
-from .stats import Ring, percentiles_ms
+from .stats import Percentiles, Ring, percentiles_ms
 
-__all__ = ["Command", "RsiServer", "RsiState", "enable_realtime"]
+__all__ = [
+    "Command",
+    "ControllerCycle",
+    "RsiServer",
+    "RsiState",
+    "ServerStats",
+    "enable_realtime",
+]
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +126,58 @@ _SETTLE_CYCLES = 25  # after the lock, cycles in which the clock estimate may st
 _STOP_REPLIES = 25  # <Stop>1</Stop> replies at most, until the controller goes quiet
 _STOP_QUIET_S = 0.05  # that long without a datagram after a Stop: the controller has ended RSI
 _R2D = 180.0 / math.pi
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerCycle:
+    """The controller's cycle as the server sees it: the configured cycle (ms), the median
+    wall time between the peer's datagrams (ms) and median IPOC advance per datagram (ms),
+    None before 20 datagrams; ``mismatch``: in words, when either differs, else None."""
+
+    configured_ms: int
+    wall_ms: float | None
+    ipoc_ms: float | None
+    mismatch: str | None
+
+
+@dataclasses.dataclass(frozen=True)
+class ServerStats:
+    """A snapshot of the server's statistics (``smvs hil check --summary-json``'s first
+    fields, in this order).
+
+    Datagram counts: ``datagrams`` received; ``cycles`` answered (as ``replies`` sent);
+    ``dropped`` from a foreign sender; ``malformed``; ``out_of_order`` (stale IPOC);
+    ``ahead`` (IPOC ahead of the clock); ``resyncs`` of the IPOC clock; ``send_errors``.
+    ``stop_sent``: ``<Stop>1</Stop>`` went out. ``latency_ms``: receive to send (ms);
+    ``interarrival_ms``: between datagrams (ms); ``delay_max``: the largest Delay the
+    controller reported (cycles); the last error, the mode, the latched stop's reason and
+    kind, the controller answered (an address or ``any``), its cycle, the final correction AK
+    and start position (deg), the real-time status and the switch interval (s).
+    """
+
+    datagrams: int
+    cycles: int
+    replies: int
+    dropped: int
+    malformed: int
+    out_of_order: int
+    ahead: int
+    resyncs: int
+    send_errors: int
+    stop_sent: bool
+    latency_ms: Percentiles
+    interarrival_ms: Percentiles
+    delay_max: int
+    last_error: str | None
+    mode: str
+    stop_reason: str | None
+    stop_kind: str | None
+    controller: str
+    controller_cycle: ControllerCycle
+    ak_final_deg: tuple[float, ...]
+    q_start_deg: tuple[float, ...] | None
+    realtime: str
+    switch_interval_s: float
 
 
 def enable_realtime(priority: int) -> str:
@@ -628,46 +688,60 @@ class RsiServer:
 
     # ------------------------------------------------------------------ statistics
 
-    def controller_cycle(self) -> dict[str, Any]:
+    def controller_cycle_stats(self) -> ControllerCycle:
         """The controller's cycle as seen from here: median wall time between its datagrams
         and median IPOC advance per datagram, beside the configured cycle; ``mismatch`` says
         in words when either differs (a stand-in or a controller set up for another cycle: the
         server then integrates no faster than the wall clock and loses replies)."""
-        out: dict[str, Any] = {"configured_ms": self._cycle_ms, "wall_ms": None, "ipoc_ms": None}
-        out["mismatch"] = None
         if len(self.peer_gap) < 20:
-            return out
+            return ControllerCycle(self._cycle_ms, None, None, None)
         wall = float(np.median(self.peer_gap.values()) * 1e3)
         adv = float(np.median(self.peer_advance.values()))
-        out["wall_ms"], out["ipoc_ms"] = wall, adv
         problems = []
         if abs(wall - self._cycle_ms) > 0.25 * self._cycle_ms:
             problems.append(f"the controller sends every {wall:.1f} ms")
         if adv != self._cycle_ms:
             problems.append(f"its IPOC advances {adv:g} ms per datagram")
+        mismatch = None
         if problems:
-            out["mismatch"] = (
+            mismatch = (
                 f"{' and '.join(problems)}, but protocol.cycle_s is {self._cycle_ms} ms: "
                 "set the RSI config's cycle to the controller's"
             )
+        return ControllerCycle(self._cycle_ms, wall, adv, mismatch)
+
+    def controller_cycle(self) -> dict[str, Any]:
+        """:meth:`controller_cycle_stats` as a plain dict (the real-time runner reads it by
+        key)."""
+        out: dict[str, Any] = to_plain(self.controller_cycle_stats())
         return out
 
-    def summary(self) -> dict[str, Any]:
+    def stats(self) -> ServerStats:
+        """A snapshot of the statistics (read while the RSI thread runs: each count is read
+        once, the snapshot is not one instant)."""
         st = self._state
-        return {
+        return ServerStats(
             **self.counts,
-            "stop_sent": self._final_sent,
-            "latency_ms": percentiles_ms(self.latency),
-            "interarrival_ms": percentiles_ms(self.interarrival),
-            "delay_max": self.delay_max,
-            "last_error": self.last_error,
-            "mode": st.mode,
-            "stop_reason": st.stop_reason,
-            "stop_kind": st.stop_kind,
-            "controller": "any" if self._controller_host is None else self._controller_host,
-            "controller_cycle": self.controller_cycle(),
-            "ak_final_deg": np.rad2deg(st.ak_rad).tolist(),
-            "q_start_deg": None if st.q_start_rad is None else np.rad2deg(st.q_start_rad).tolist(),
-            "realtime": self.realtime,
-            "switch_interval_s": self.cfg.server.switch_interval_s,
-        }
+            stop_sent=self._final_sent,
+            latency_ms=percentiles_ms(self.latency),
+            interarrival_ms=percentiles_ms(self.interarrival),
+            delay_max=self.delay_max,
+            last_error=self.last_error,
+            mode=st.mode,
+            stop_reason=st.stop_reason,
+            stop_kind=st.stop_kind,
+            controller="any" if self._controller_host is None else self._controller_host,
+            controller_cycle=self.controller_cycle_stats(),
+            ak_final_deg=tuple(np.rad2deg(st.ak_rad).tolist()),
+            q_start_deg=None
+            if st.q_start_rad is None
+            else tuple(np.rad2deg(st.q_start_rad).tolist()),
+            realtime=self.realtime,
+            switch_interval_s=self.cfg.server.switch_interval_s,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """:meth:`stats` as plain JSON-ready values (the real-time runner's summary holds it
+        as a dict)."""
+        out: dict[str, Any] = to_plain(self.stats())
+        return out

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-__all__ = ["Ring", "percentiles_ms"]
+__all__ = ["Percentiles", "Ring", "percentiles_ms"]
 
 
 class Ring:
@@ -34,17 +36,30 @@ class Ring:
         return self._buf[: len(self)].copy()
 
 
-def percentiles_ms(samples_s: np.ndarray | Ring) -> dict[str, float | int | None]:
-    """``{n, p50, p99, p999, max, mean}`` in milliseconds (None where there are no samples)."""
+@dataclasses.dataclass(frozen=True)
+class Percentiles:
+    """A timing summary, all in milliseconds except ``n`` (the sample count); every
+    statistic is None when there are no samples."""
+
+    n: int
+    p50: float | None
+    p99: float | None
+    p999: float | None
+    max: float | None
+    mean: float | None
+
+
+def percentiles_ms(samples_s: np.ndarray | Ring) -> Percentiles:
+    """``n``, p50, p99, p99.9, max and mean of samples in seconds, in milliseconds."""
     x = samples_s.values() if isinstance(samples_s, Ring) else np.asarray(samples_s, dtype=float)
     if x.size == 0:
-        return {"n": 0, "p50": None, "p99": None, "p999": None, "max": None, "mean": None}
+        return Percentiles(0, None, None, None, None, None)
     p50, p99, p999 = np.percentile(x, [50.0, 99.0, 99.9]) * 1e3
-    return {
-        "n": int(x.size),
-        "p50": float(p50),
-        "p99": float(p99),
-        "p999": float(p999),
-        "max": float(x.max() * 1e3),
-        "mean": float(x.mean() * 1e3),
-    }
+    return Percentiles(
+        n=int(x.size),
+        p50=float(p50),
+        p99=float(p99),
+        p999=float(p999),
+        max=float(x.max() * 1e3),
+        mean=float(x.mean() * 1e3),
+    )

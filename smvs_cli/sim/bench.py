@@ -11,7 +11,27 @@ from ..errors import InputError
 from ..experiments import paper
 from .simulator import simulate
 
-__all__ = ["bench_simulator", "error_case_batch"]
+__all__ = ["SimBench", "bench_simulator", "error_case_batch"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SimBench:
+    """``smvs bench sim``: the task, sampling time ``ts`` (s), simulated ``duration`` (s) and
+    steps per run, the repeats; the single run's steps/s (median and each run), the batch's
+    scenario count, its scenario-steps/s (median and each run), and batch over single (the
+    ratio of the medians)."""
+
+    task: str
+    ts: float
+    duration: float
+    steps: int
+    repeats: int
+    single_steps_per_s_median: float
+    single_steps_per_s_runs: tuple[float, ...]
+    batch_scenarios: int
+    batch_scenario_steps_per_s_median: float
+    batch_scenario_steps_per_s_runs: tuple[float, ...]
+    batch_over_single_ratio: float
 
 
 def error_case_batch(base: TaskConfig, order: str = "acc") -> list[TaskConfig]:
@@ -26,9 +46,7 @@ def error_case_batch(base: TaskConfig, order: str = "acc") -> list[TaskConfig]:
     return out
 
 
-def bench_simulator(
-    duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int = 3
-) -> dict[str, object]:
+def bench_simulator(duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int = 3) -> SimBench:
     """Median over ``repeats`` of: one tracking run (smc-acc, pinv) and the 18-scenario batch,
     run alternately so that both see the same machine load."""
     if not (math.isfinite(ts_s) and ts_s > 0 and math.isfinite(duration_s)):
@@ -48,16 +66,16 @@ def bench_simulator(
         multi.append(rb.steps * len(batch) / rb.wall_s)
     s_med = statistics.median(single)
     m_med = statistics.median(multi)
-    return {
-        "task": "tracking",
-        "ts": ts_s,
-        "duration": duration_s,
-        "steps": round(duration_s / ts_s),
-        "repeats": repeats,
-        "single_steps_per_s_median": s_med,
-        "single_steps_per_s_runs": single,
-        "batch_scenarios": len(batch),
-        "batch_scenario_steps_per_s_median": m_med,
-        "batch_scenario_steps_per_s_runs": multi,
-        "batch_over_single_ratio": m_med / s_med,
-    }
+    return SimBench(
+        task="tracking",
+        ts=ts_s,
+        duration=duration_s,
+        steps=round(duration_s / ts_s),
+        repeats=repeats,
+        single_steps_per_s_median=s_med,
+        single_steps_per_s_runs=tuple(single),
+        batch_scenarios=len(batch),
+        batch_scenario_steps_per_s_median=m_med,
+        batch_scenario_steps_per_s_runs=tuple(multi),
+        batch_over_single_ratio=m_med / s_med,
+    )

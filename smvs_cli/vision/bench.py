@@ -16,6 +16,7 @@ Per stage: median, p99, mean, fps (1 / mean) over all samples, and the median of
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from typing import Any
@@ -25,10 +26,18 @@ import numpy as np
 from ..config import CameraConfig, TargetConfig
 from ..core.trajectory import CircleTrajectory
 from ..errors import InputError
+from ..results import to_plain
 from .render import RenderOptions, SyntheticCamera
 from .tracking import TargetTracker
 
-__all__ = ["BENCH_START_POSE", "bench_frames", "run_vision_bench"]
+__all__ = [
+    "BENCH_START_POSE",
+    "StageTimes",
+    "VisionBench",
+    "bench_frames",
+    "bench_vision",
+    "run_vision_bench",
+]
 
 # target pose in the camera frame at t = 0 (compact, m / rad): 0.5 m ahead, placed so that the
 # first 10 s of the circle stay in the 640x480 image
@@ -45,18 +54,44 @@ def bench_frames(
     return [cam.render(traj.pose(t)) for t in times]
 
 
-def _stats(samples_s: list[float], repeats: int) -> dict[str, float]:
+@dataclasses.dataclass(frozen=True)
+class StageTimes:
+    """One stage's time per frame (ms): median, median of the best pass, p99, mean; ``fps``
+    (1 / mean, frames/s) and ``n``, the samples."""
+
+    median_ms: float
+    best_pass_median_ms: float
+    p99_ms: float
+    mean_ms: float
+    fps: float
+    n: int
+
+
+@dataclasses.dataclass(frozen=True)
+class VisionBench:
+    """``smvs vision bench``: the ``frame`` size (``WIDTHxHEIGHT`` px), the ``frames`` and
+    ``repeats``, the full searches the tracking passes needed after their first frame, and
+    each stage's times (module docstring: the stages, in this order)."""
+
+    frame: str
+    frames: int
+    repeats: int
+    full_searches_after_first_frame: int
+    stages: dict[str, StageTimes]
+
+
+def _stats(samples_s: list[float], repeats: int) -> StageTimes:
     a = np.asarray(samples_s) * 1e3
     passes = np.array_split(a, repeats)  # the samples of each pass, in order
-    return {
-        "median_ms": float(np.median(a)),
+    return StageTimes(
+        median_ms=float(np.median(a)),
         # the least-disturbed pass: a shared machine's load inflates the others
-        "best_pass_median_ms": float(min(np.median(p) for p in passes if p.size)),
-        "p99_ms": float(np.percentile(a, 99)),
-        "mean_ms": float(a.mean()),
-        "fps": float(1e3 / a.mean()),
-        "n": int(a.size),
-    }
+        best_pass_median_ms=float(min(np.median(p) for p in passes if p.size)),
+        p99_ms=float(np.percentile(a, 99)),
+        mean_ms=float(a.mean()),
+        fps=float(1e3 / a.mean()),
+        n=int(a.size),
+    )
 
 
 def run_vision_bench(
@@ -67,6 +102,20 @@ def run_vision_bench(
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
+    """:func:`bench_vision` as plain JSON-ready values (``smvs vision bench`` reads it by key
+    until it reads the attributes)."""
+    out: dict[str, Any] = to_plain(bench_vision(camera, target, n_frames, repeats, seed, progress))
+    return out
+
+
+def bench_vision(
+    camera: CameraConfig,
+    target: TargetConfig,
+    n_frames: int = 100,
+    repeats: int = 5,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> VisionBench:
     """Time the stages over ``n_frames`` rendered frames, ``repeats`` passes each."""
     if n_frames < 2 or repeats < 1:
         raise InputError("the bench needs >= 2 frames and >= 1 repeat")
@@ -123,10 +172,10 @@ def run_vision_bench(
         step += 1
         if progress:
             progress(step, total_steps)
-    return {
-        "frame": f"{camera.width_px}x{camera.height_px}",
-        "frames": n_frames,
-        "repeats": repeats,
-        "full_searches_after_first_frame": tr.full_searches - searches_before,
-        "stages": {k: _stats(v, repeats) for k, v in out.items()},
-    }
+    return VisionBench(
+        frame=f"{camera.width_px}x{camera.height_px}",
+        frames=n_frames,
+        repeats=repeats,
+        full_searches_after_first_frame=tr.full_searches - searches_before,
+        stages={k: _stats(v, repeats) for k, v in out.items()},
+    )
