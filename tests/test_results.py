@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from smvs_cli.results import to_plain
 from smvs_cli.rsi.emulator import EmulatorResult, Faults
@@ -71,7 +72,7 @@ def test_percentiles_in_ms_against_a_sorted_sample():
     }  # fmt: skip
 
 
-def test_emulator_result_comes_back_from_its_json():
+def _fake_result() -> EmulatorResult:
     pct = Percentiles(3, 0.1, 0.2, 0.3, 0.4, 0.15)
     counts = dict.fromkeys(
         ("cycles", "replies", "lost", "late", "malformed", "wrong_type", "wrong_ipoc",
@@ -85,5 +86,17 @@ def test_emulator_result_comes_back_from_its_json():
         max_acc_deg_s2=10.0, holdon=1, timeout_cycles=100, sentype="ImFree",
         realtime="SCHED_FIFO 50", kernel_rx_stamps=True, faults=Faults(drop=0.1),
     )  # fmt: skip
+    return res
+
+
+def test_emulator_result_comes_back_from_its_json():
+    res = _fake_result()
     text = json.dumps(to_plain(res))
     assert EmulatorResult.from_plain(json.loads(text)) == res
+
+
+def test_emulator_result_by_key_is_its_fields_only():
+    res = EmulatorResult.from_plain(json.loads(json.dumps(to_plain(_fake_result()))))
+    assert res["cycles"] == res.cycles == 2 and res["faults"] == Faults(drop=0.1)
+    with pytest.raises(KeyError):
+        res["from_plain"]
