@@ -11,47 +11,44 @@ from typer.testing import CliRunner
 from smvs_cli.cli.main import app
 from smvs_cli.results import to_plain
 from smvs_cli.rsi import bench
-from smvs_cli.rsi.bench import THREAD_MODES, BenchError, bench_threads
+from smvs_cli.rsi.bench import THREAD_MODES, BenchError, BlockRow, EmulatorCounts, bench_threads
 from smvs_cli.rsi.emulator import EmulatorResult, Faults
 from smvs_cli.rsi.stats import Percentiles
 
 runner = CliRunner()
 
 
-def _accounted(r: dict) -> bool:
-    return r["replies"] + r["lost"] == r["cycles"]
+def _accounted(r: BlockRow | EmulatorCounts) -> bool:
+    return r.replies + r.lost == r.cycles
 
 
 @pytest.mark.slow
 def test_threads_runs_all_three_modes_against_the_emulator():
     # one block of 1.5 s each: a real echo, a real server, a real real-time run
     res = bench_threads(duration_s=1.5, blocks=1)
-    assert res["orders"] == [["echo", "server", "full"]]
-    assert set(res["modes"]) == set(THREAD_MODES)
+    assert res.orders == (("echo", "server", "full"),)
+    assert set(res.modes) == set(THREAD_MODES)
     for mode in THREAD_MODES:
-        m = res["modes"][mode]
-        (blk,) = m["blocks"]
-        assert blk["block"] == 1 and blk["position"] == THREAD_MODES.index(mode) + 1
-        assert blk["cycles"] > 0, mode
-        assert _accounted(blk) and _accounted(m["total"]), (mode, blk)
-        assert blk["lost"] >= blk["late"] and blk["max_consecutive_lost"] <= blk["lost"]
-        assert 0 <= blk["lost_on_time"] <= blk["lost"]
+        m = res.modes[mode]
+        (blk,) = m.blocks
+        assert blk.block == 1 and blk.position == THREAD_MODES.index(mode) + 1
+        assert blk.cycles > 0, mode
+        assert _accounted(blk) and _accounted(m.total), (mode, blk)
+        assert blk.lost >= blk.late and blk.max_consecutive_lost <= blk.lost
+        assert 0 <= blk.lost_on_time <= blk.lost
         # one accepted reply, one round trip; every cycle the server answered, one latency
-        assert blk["rtt_ms"]["n"] == blk["replies"], mode
-        assert blk["reply_latency_ms"]["n"] > 0, mode
+        assert blk.rtt_ms.n == blk.replies, mode
+        assert blk.reply_latency_ms.n > 0, mode
         # one block: its total and its median are the block itself
         for k in ("cycles", "replies", "lost", "lost_on_time", "max_consecutive_lost"):
-            assert m["total"][k] == blk[k] == m["median"][k], (mode, k)
-    assert res["modes"]["echo"]["blocks"][0]["cycles"] == 375  # 1.5 s at 4 ms
-    fs = res["full_vs_server"]
-    assert fs["lost"] == [
-        res["modes"]["full"]["total"]["lost"],
-        res["modes"]["server"]["total"]["lost"],
-    ]
-    assert res["realtime"].keys() == {"server", "full"}
+            assert getattr(m.total, k) == getattr(blk, k) == getattr(m.median, k), (mode, k)
+    assert res.modes["echo"].blocks[0].cycles == 375  # 1.5 s at 4 ms
+    fs = res.full_vs_server
+    assert fs.lost == (res.modes["full"].total.lost, res.modes["server"].total.lost)
+    assert res.realtime.keys() == {"server", "full"}
     # why each block ended: the full run always latches a stop (at the latest its end of run)
-    assert isinstance(res["modes"]["full"]["blocks"][0]["server_stop_reason"], str)
-    assert res["modes"]["echo"]["blocks"][0]["server_stop_reason"] is None
+    assert isinstance(res.modes["full"].blocks[0].server_stop_reason, str)
+    assert res.modes["echo"].blocks[0].server_stop_reason is None
     assert rsi_threads_alive() == []
     assert not [t.name for t in threading.enumerate() if t.name in ("vision", "control")]
 
@@ -101,31 +98,31 @@ def fake_blocks(monkeypatch):
 
 def test_threads_rotates_the_order_and_sums_and_medians_over_blocks(fake_blocks):
     res = bench_threads(duration_s=30.0, blocks=3)
-    assert res["block_s"] == 10.0
-    assert res["orders"] == [
-        ["echo", "server", "full"],
-        ["server", "full", "echo"],
-        ["full", "echo", "server"],
-    ]
-    assert fake_blocks == [m for o in res["orders"] for m in o]
+    assert res.block_s == 10.0
+    assert res.orders == (
+        ("echo", "server", "full"),
+        ("server", "full", "echo"),
+        ("full", "echo", "server"),
+    )
+    assert fake_blocks == [m for o in res.orders for m in o]
     for i, mode in enumerate(THREAD_MODES):
-        m = res["modes"][mode]
-        assert [b["lost"] for b in m["blocks"]] == [10 + i, 20 + i, 30 + i]
-        assert [b["position"] for b in m["blocks"]] == [o.index(mode) + 1 for o in res["orders"]]
-        assert m["total"]["lost"] == 60 + 3 * i and m["total"]["cycles"] == 3000
-        assert m["total"]["max_consecutive_lost"] == 3 + i  # the longest run, not a sum
+        m = res.modes[mode]
+        assert [b.lost for b in m.blocks] == [10 + i, 20 + i, 30 + i]
+        assert [b.position for b in m.blocks] == [o.index(mode) + 1 for o in res.orders]
+        assert m.total.lost == 60 + 3 * i and m.total.cycles == 3000
+        assert m.total.max_consecutive_lost == 3 + i  # the longest run, not a sum
         # the emulator's own overruns (1, 2, 3) are lost whatever the server does
-        assert m["total"]["lost_on_time"] == 54 + 3 * i and m["median"]["lost_on_time"] == 18 + i
-        assert m["total"]["send_delay_max_ms"] == 3.0
-        assert m["median"]["lost"] == 20 + i and m["median"]["rtt_ms"]["p999"] == 1.0 + i
-    fs = res["full_vs_server"]
-    assert fs["lost"] == [66, 63] and fs["lost_diff_per_block"] == [1, 1, 1]
-    assert fs["lost_on_time"] == [60, 57]
-    assert fs["lost_ratio"] == pytest.approx(66 / 63)
-    assert fs["rtt_p999_ratio_median"] == pytest.approx(3.0 / 2.0)
-    assert fs["rtt_p99_ratio_median"] == pytest.approx(1.0)  # p99 0.2 ms everywhere
+        assert m.total.lost_on_time == 54 + 3 * i and m.median.lost_on_time == 18 + i
+        assert m.total.send_delay_max_ms == 3.0
+        assert m.median.lost == 20 + i and m.median.rtt_ms.p999 == 1.0 + i
+    fs = res.full_vs_server
+    assert fs.lost == (66, 63) and fs.lost_diff_per_block == (1, 1, 1)
+    assert fs.lost_on_time == (60, 57)
+    assert fs.lost_ratio == pytest.approx(66 / 63)
+    assert fs.rtt_p999_ratio_median == pytest.approx(3.0 / 2.0)
+    assert fs.rtt_p99_ratio_median == pytest.approx(1.0)  # p99 0.2 ms everywhere
     # echo reply latency 0.1 ms, server 0.2 ms in every block
-    assert res["server_vs_echo"]["reply_latency_p999_ratio_median"] == pytest.approx(2.0)
+    assert res.server_vs_echo.reply_latency_p999_ratio_median == pytest.approx(2.0)
 
 
 def test_threads_cli_prints_every_mode_and_block_and_writes_json(fake_blocks):

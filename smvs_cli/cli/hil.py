@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from ..errors import InputError
-from ..rsi.stats import Percentiles
 from .checks import check_number, integer, number
 from .common import (
     check_json_output,
@@ -19,6 +18,10 @@ from .common import (
     with_progress,
     write_json,
 )
+
+if TYPE_CHECKING:  # the CLI imports the RSI modules when a command runs
+    from ..rsi.bench import Comparison, ThreadsBench
+    from ..rsi.stats import Percentiles
 
 app = typer.Typer(
     help="KUKA RSI (Ethernet): KR C4 emulator, connection check, controller-side files.",
@@ -243,45 +246,52 @@ def _f(x: float | None, fmt: str = ".3f") -> str:
     return "-" if x is None else format(x, fmt)
 
 
-def _threads_lines(res: dict[str, Any]) -> list[str]:
+def _threads_lines(res: ThreadsBench) -> list[str]:
     """``bench threads``: one line per mode and block, its median and total, then the ratios."""
-    orders = ", ".join("/".join(o) for o in res["orders"])
+    orders = ", ".join("/".join(o) for o in res.orders)
     lines = [
-        f"{res['blocks']} blocks x {res['block_s']:.1f} s per mode, orders {orders}; "
-        f"RSI thread {res['realtime'].get('server', '?')}",
+        f"{res.blocks} blocks x {res.block_s:.1f} s per mode, orders {orders}; "
+        f"RSI thread {res.realtime.get('server', '?')}",
         f"{'':6}  {'block':6}  {'cycles':>6}  {'lost':>5}  {'on time':>7}  {'run':>3}  "
         f"{'reply p50':>9} {'p99':>6} {'p99.9':>6}  {'rtt p50':>7} {'p99':>6} {'p99.9':>6}  "
         f"{'sent late max':>13}",
     ]
-    for mode, m in res["modes"].items():
-        total = {**m["total"], "reply_latency_ms": {}, "rtt_ms": {}}
-        rows = [(str(r["block"]), r) for r in m["blocks"]]
-        for label, r in [*rows, ("median", m["median"]), ("total", total)]:
-            lat, rtt = r["reply_latency_ms"], r["rtt_ms"]
+    from ..rsi.bench import LatencyMedians
+
+    none = LatencyMedians(None, None, None, None)  # the total has no latencies: shown as -
+    for mode, m in res.modes.items():
+        rows: list[tuple[str, Any, Any, Any]] = [
+            (str(r.block), r, r.reply_latency_ms, r.rtt_ms) for r in m.blocks
+        ]
+        rows.append(("median", m.median, m.median.reply_latency_ms, m.median.rtt_ms))
+        rows.append(("total", m.total, none, none))
+        for label, r, lat, rtt in rows:
             lines.append(
-                f"{mode:6}  {label:6}  {r['cycles']:>6.0f}  {r['lost']:>5.0f}  "
-                f"{r['lost_on_time']:>7.0f}  "
-                f"{r['max_consecutive_lost']:>3.0f}  {_f(lat.get('p50')):>9} "
-                f"{_f(lat.get('p99')):>6} {_f(lat.get('p999')):>6}  {_f(rtt.get('p50')):>7} "
-                f"{_f(rtt.get('p99')):>6} {_f(rtt.get('p999')):>6}  "
-                f"{_f(r['send_delay_max_ms'], '.1f'):>10} ms"
+                f"{mode:6}  {label:6}  {r.cycles:>6.0f}  {r.lost:>5.0f}  "
+                f"{r.lost_on_time:>7.0f}  "
+                f"{r.max_consecutive_lost:>3.0f}  {_f(lat.p50):>9} "
+                f"{_f(lat.p99):>6} {_f(lat.p999):>6}  {_f(rtt.p50):>7} "
+                f"{_f(rtt.p99):>6} {_f(rtt.p999):>6}  "
+                f"{_f(r.send_delay_max_ms, '.1f'):>10} ms"
             )
-        for r in m["blocks"]:  # a block that ended before its time (compare per 1000 cycles)
-            why = r["server_stop_reason"] if mode == "full" else r["emulator_stop_reason"]
+        for b in m.blocks:  # a block that ended before its time (compare per 1000 cycles)
+            why = b.server_stop_reason if mode == "full" else b.emulator_stop_reason
             if why is not None and not why.startswith("end of run"):
-                lines.append(f"{mode:6}  block {r['block']} ended early: {why}")
-    for a, b in (("full", "server"), ("server", "echo")):
-        c = res[f"{a}_vs_{b}"]
+                lines.append(f"{mode:6}  block {b.block} ended early: {why}")
+    for a, b_ in (("full", "server"), ("server", "echo")):
+        c: Comparison = getattr(res, f"{a}_vs_{b_}")
         parts = []
         for k, name in (("lost", "lost"), ("lost_on_time", "on time")):
-            ratio = "" if c[f"{k}_ratio"] is None else f" (x{c[f'{k}_ratio']:.2f})"
-            diffs = " ".join(f"{d:+d}" for d in c[f"{k}_diff_per_block"])
-            parts.append(f"{name} {c[k][0]} vs {c[k][1]}{ratio}, per block {diffs}")
+            r_ = getattr(c, f"{k}_ratio")
+            ratio = "" if r_ is None else f" (x{r_:.2f})"
+            diffs = " ".join(f"{d:+d}" for d in getattr(c, f"{k}_diff_per_block"))
+            both = getattr(c, k)
+            parts.append(f"{name} {both[0]} vs {both[1]}{ratio}, per block {diffs}")
         lines.append(
-            f"{a} vs {b}: {'; '.join(parts)}; latency ratio p99 / p99.9 (median over blocks): "
-            f"reply x{_f(c['reply_latency_p99_ratio_median'], '.2f')} / "
-            f"x{_f(c['reply_latency_p999_ratio_median'], '.2f')}, round trip "
-            f"x{_f(c['rtt_p99_ratio_median'], '.2f')} / x{_f(c['rtt_p999_ratio_median'], '.2f')}"
+            f"{a} vs {b_}: {'; '.join(parts)}; latency ratio p99 / p99.9 (median over blocks): "
+            f"reply x{_f(c.reply_latency_p99_ratio_median, '.2f')} / "
+            f"x{_f(c.reply_latency_p999_ratio_median, '.2f')}, round trip "
+            f"x{_f(c.rtt_p99_ratio_median, '.2f')} / x{_f(c.rtt_p999_ratio_median, '.2f')}"
         )
     lines.append(
         "on time: lost while the emulator kept its clock (not its own overruns); run: longest "

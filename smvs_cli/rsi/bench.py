@@ -31,7 +31,6 @@ import numpy as np
 
 from ..core.robot import RobotModel
 from ..errors import InputError
-from ..results import to_plain
 from .config import RsiConfig
 from .emulator import Emulator, EmulatorResult
 from .fuzz import FuzzResult, fuzz_server, mutated_datagrams
@@ -41,10 +40,16 @@ from .stats import Percentiles, Ring, percentiles_ms
 __all__ = [
     "THREAD_MODES",
     "BenchError",
+    "BlockRow",
+    "Comparison",
     "EmulatorCounts",
     "EmulatorTotals",
     "FuzzBench",
     "LatencyBench",
+    "LatencyMedians",
+    "MedianRow",
+    "ModeStats",
+    "ThreadsBench",
     "bench_fuzz",
     "bench_latency",
     "bench_threads",
@@ -231,25 +236,133 @@ def bench_latency(
 
 THREAD_MODES = ("echo", "server", "full")
 _EMU_KEYS = ("cycles", "replies", "lost", "late", "max_consecutive_lost", "overruns")
-_PCTS = ("p50", "p99", "p999", "max")
 
 
 class BenchError(RuntimeError):
     """A benchmark could not be run or its inputs were not what it reads."""
 
 
+@dataclasses.dataclass(frozen=True)
+class BlockRow:
+    """One block of one mode: its number and position in the block's order, its wall time
+    (s), the emulator's counters (:class:`EmulatorCounts`), both latencies (ms: the server's
+    or echo's receive to send, the emulator's round trip), and why it ended (a block that
+    ended early is shorter: compare per 1000 cycles)."""
+
+    block: int
+    position: int
+    wall_s: float
+    cycles: int
+    replies: int
+    lost: int
+    late: int
+    max_consecutive_lost: int
+    overruns: int
+    lost_on_time: int
+    send_delay_max_ms: float
+    reply_latency_ms: Percentiles
+    rtt_ms: Percentiles
+    emulator_stop_reason: str | None
+    server_stop_reason: str | None
+
+
+@dataclasses.dataclass(frozen=True)
+class LatencyMedians:
+    """Medians over blocks of a latency's percentiles (ms); None when a block had none."""
+
+    p50: float | None
+    p99: float | None
+    p999: float | None
+    max: float | None
+
+
+@dataclasses.dataclass(frozen=True)
+class MedianRow:
+    """The median over blocks of every number of a :class:`BlockRow` (None when a block had
+    none)."""
+
+    cycles: float | None
+    replies: float | None
+    lost: float | None
+    late: float | None
+    max_consecutive_lost: float | None
+    overruns: float | None
+    send_delay_max_ms: float | None
+    lost_on_time: float | None
+    reply_latency_ms: LatencyMedians
+    rtt_ms: LatencyMedians
+
+
+@dataclasses.dataclass(frozen=True)
+class ModeStats:
+    """One mode over its blocks: each block, the medians, and the totals (lost cycles summed,
+    the longest run of losses and the worst send delay over blocks)."""
+
+    blocks: tuple[BlockRow, ...]
+    median: MedianRow
+    total: EmulatorCounts
+
+
+@dataclasses.dataclass(frozen=True)
+class Comparison:
+    """Mode a against mode b: total lost cycles ``[a, b]`` (all, and ``lost_on_time``: while
+    the emulator kept its clock), per 1000 cycles, their ratio a / b (None if b lost none) and
+    per block a - b; the medians over blocks of the per-block ratios a / b of the p99 and p99.9
+    latencies (blocks run side by side)."""
+
+    lost: tuple[int, int]
+    lost_per_1000_cycles: tuple[float, float]
+    lost_ratio: float | None
+    lost_diff_per_block: tuple[int, ...]
+    lost_on_time: tuple[int, int]
+    lost_on_time_per_1000_cycles: tuple[float, float]
+    lost_on_time_ratio: float | None
+    lost_on_time_diff_per_block: tuple[int, ...]
+    reply_latency_p99_ratio_median: float | None
+    reply_latency_p999_ratio_median: float | None
+    rtt_p99_ratio_median: float | None
+    rtt_p999_ratio_median: float | None
+
+
+@dataclasses.dataclass(frozen=True)
+class ThreadsBench:
+    """``smvs hil bench threads``: ``duration_s`` (s) per mode in ``blocks`` blocks of
+    ``block_s`` (s), each block's order of modes, the RSI and real-time configs, the switch
+    interval (s), the real-time status per mode that reported one, every mode's statistics,
+    and the comparisons full vs server and server vs echo."""
+
+    duration_s: float
+    blocks: int
+    block_s: float
+    orders: tuple[tuple[str, ...], ...]
+    rsi_config: str
+    realtime_config: str
+    switch_interval_s: float
+    realtime: dict[str, str]
+    modes: dict[str, ModeStats]
+    full_vs_server: Comparison
+    server_vs_echo: Comparison
+
+
 def _row(
-    emu: EmulatorResult, reply_latency_ms: Percentiles, server_stop: str | None
-) -> dict[str, Any]:
-    """One block of one mode: the emulator's counters, both latencies (percentiles, ms), and
-    why it ended (a block that ended early is shorter: compare per 1000 cycles)."""
-    return {
-        **to_plain(_emu_counts([emu])),
-        "reply_latency_ms": to_plain(reply_latency_ms),
-        "rtt_ms": to_plain(emu.rtt_ms),
-        "emulator_stop_reason": emu.stop_reason,
-        "server_stop_reason": server_stop,
-    }
+    block: int,
+    position: int,
+    wall_s: float,
+    emu: EmulatorResult,
+    reply_latency_ms: Percentiles,
+    server_stop: str | None,
+) -> BlockRow:
+    c = _emu_counts([emu])
+    return BlockRow(
+        block=block,
+        position=position,
+        wall_s=wall_s,
+        **{f.name: getattr(c, f.name) for f in dataclasses.fields(c)},
+        reply_latency_ms=reply_latency_ms,
+        rtt_ms=emu.rtt_ms,
+        emulator_stop_reason=emu.stop_reason,
+        server_stop_reason=server_stop,
+    )
 
 
 def _full_block(
@@ -287,41 +400,54 @@ def _median(values: list[Any]) -> float | None:
     return None if not values or any(v is None for v in values) else float(np.median(values))
 
 
-def _median_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def _latency_medians(lats: list[Percentiles]) -> LatencyMedians:
+    return LatencyMedians(
+        p50=_median([x.p50 for x in lats]),
+        p99=_median([x.p99 for x in lats]),
+        p999=_median([x.p999 for x in lats]),
+        max=_median([x.max for x in lats]),
+    )
+
+
+def _median_rows(rows: list[BlockRow]) -> MedianRow:
     """The median over blocks of every number of a block row."""
-    out: dict[str, Any] = {
-        k: _median([r[k] for r in rows]) for k in (*_EMU_KEYS, "send_delay_max_ms")
-    }
-    out["lost_on_time"] = _median([r["lost_on_time"] for r in rows])
-    for lat in ("reply_latency_ms", "rtt_ms"):
-        out[lat] = {p: _median([r[lat][p] for r in rows]) for p in _PCTS}
-    return out
+    return MedianRow(
+        **{k: _median([getattr(r, k) for r in rows]) for k in _EMU_KEYS},
+        send_delay_max_ms=_median([r.send_delay_max_ms for r in rows]),
+        lost_on_time=_median([r.lost_on_time for r in rows]),
+        reply_latency_ms=_latency_medians([r.reply_latency_ms for r in rows]),
+        rtt_ms=_latency_medians([r.rtt_ms for r in rows]),
+    )
 
 
 def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b == 0 else a / b
 
 
-def _compare(modes: dict[str, Any], a: str, b: str) -> dict[str, Any]:
-    """``a`` against ``b``: total lost cycles (all, and those lost while the emulator kept its
-    clock; per 1000 cycles; per block a - b), and the medians over blocks of the per-block
-    ratios a / b of the p99 and p99.9 latencies (blocks run side by side)."""
-    ta, tb = modes[a]["total"], modes[b]["total"]
-    ba, bb = modes[a]["blocks"], modes[b]["blocks"]
+def _compare(modes: dict[str, ModeStats], a: str, b: str) -> Comparison:
+    """``a`` against ``b`` (:class:`Comparison`)."""
+    ta, tb = modes[a].total, modes[b].total
+    ba, bb = modes[a].blocks, modes[b].blocks
     out: dict[str, Any] = {}
     for k in ("lost", "lost_on_time"):
-        out[k] = [ta[k], tb[k]]
-        out[f"{k}_per_1000_cycles"] = [
-            1e3 * ta[k] / max(1, ta["cycles"]),
-            1e3 * tb[k] / max(1, tb["cycles"]),
-        ]
-        out[f"{k}_ratio"] = _ratio(ta[k], tb[k])
-        out[f"{k}_diff_per_block"] = [x[k] - y[k] for x, y in zip(ba, bb, strict=True)]
+        xa, xb = getattr(ta, k), getattr(tb, k)
+        out[k] = (xa, xb)
+        out[f"{k}_per_1000_cycles"] = (
+            1e3 * xa / max(1, ta.cycles),
+            1e3 * xb / max(1, tb.cycles),
+        )
+        out[f"{k}_ratio"] = _ratio(xa, xb)
+        out[f"{k}_diff_per_block"] = tuple(
+            getattr(x, k) - getattr(y, k) for x, y in zip(ba, bb, strict=True)
+        )
     for lat in ("reply_latency_ms", "rtt_ms"):
         for p in ("p99", "p999"):
-            rs = [_ratio(x[lat][p], y[lat][p]) for x, y in zip(ba, bb, strict=True)]
+            rs = [
+                _ratio(getattr(getattr(x, lat), p), getattr(getattr(y, lat), p))
+                for x, y in zip(ba, bb, strict=True)
+            ]
             out[f"{lat.removesuffix('_ms')}_{p}_ratio_median"] = _median(rs)
-    return out
+    return Comparison(**out)
 
 
 def bench_threads(
@@ -330,7 +456,7 @@ def bench_threads(
     blocks: int = 3,
     realtime: str = "positioning",
     progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
+) -> ThreadsBench:
     """Bare echo, RSI server alone and a full real-time run, ``duration_s`` each, in
     ``blocks`` blocks of ``duration_s / blocks`` whose order rotates (block i starts with mode
     i mod 3). ``config``: the RSI config of all three; ``realtime``: the real-time config."""
@@ -345,14 +471,14 @@ def bench_threads(
     old = sys.getswitchinterval()
     sys.setswitchinterval(cfg.server.switch_interval_s)
     block_s = duration_s / blocks
-    rows: dict[str, list[dict[str, Any]]] = {m: [] for m in THREAD_MODES}
+    rows: dict[str, list[BlockRow]] = {m: [] for m in THREAD_MODES}
     emus: dict[str, list[EmulatorResult]] = {m: [] for m in THREAD_MODES}
     realtime_status: dict[str, str] = {}
     orders = []
     try:
         for b in range(blocks):
             order = THREAD_MODES[b % 3 :] + THREAD_MODES[: b % 3]
-            orders.append(list(order))
+            orders.append(order)
             for pos, mode in enumerate(order):
                 if progress is not None:
                     progress(f"block {b + 1}/{blocks}: {mode} ({block_s:.1f} s)")
@@ -364,36 +490,28 @@ def bench_threads(
                     samples, (emu, _rtt), rt, stop = _run_block(ctx, cfg, robot, mode, block_s)
                     reply = percentiles_ms(samples)
                 emus[mode].append(emu)
-                row = _row(emu, reply, stop)
                 if rt is not None:
                     realtime_status[mode] = rt
-                rows[mode].append(
-                    {"block": b + 1, "position": pos + 1, "wall_s": time.monotonic() - t, **row}
-                )
+                rows[mode].append(_row(b + 1, pos + 1, time.monotonic() - t, emu, reply, stop))
     finally:
         sys.setswitchinterval(old)
     modes = {
-        m: {
-            "blocks": r,
-            "median": _median_rows(r),
-            # lost cycles summed, the longest run of losses and the worst send delay over blocks
-            "total": to_plain(_emu_counts(emus[m])),
-        }
+        m: ModeStats(blocks=tuple(r), median=_median_rows(r), total=_emu_counts(emus[m]))
         for m, r in rows.items()
     }
-    return {
-        "duration_s": duration_s,
-        "blocks": blocks,
-        "block_s": block_s,
-        "orders": orders,
-        "rsi_config": config,
-        "realtime_config": realtime,
-        "switch_interval_s": cfg.server.switch_interval_s,
-        "realtime": realtime_status,
-        "modes": modes,
-        "full_vs_server": _compare(modes, "full", "server"),
-        "server_vs_echo": _compare(modes, "server", "echo"),
-    }
+    return ThreadsBench(
+        duration_s=duration_s,
+        blocks=blocks,
+        block_s=block_s,
+        orders=tuple(orders),
+        rsi_config=config,
+        realtime_config=realtime,
+        switch_interval_s=cfg.server.switch_interval_s,
+        realtime=realtime_status,
+        modes=modes,
+        full_vs_server=_compare(modes, "full", "server"),
+        server_vs_echo=_compare(modes, "server", "echo"),
+    )
 
 
 @dataclasses.dataclass(frozen=True)
