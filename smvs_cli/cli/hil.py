@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -18,6 +18,10 @@ from .common import (
     with_progress,
     write_json,
 )
+
+if TYPE_CHECKING:  # the CLI imports the RSI modules when a command runs
+    from ..rsi.bench import Comparison, ThreadsBench
+    from ..rsi.stats import Percentiles
 
 app = typer.Typer(
     help="KUKA RSI (Ethernet): KR C4 emulator, connection check, controller-side files.",
@@ -61,13 +65,13 @@ def _check_duration(duration: float) -> None:
     check_number("--duration", duration, low=0.0, low_open=True, high=MAX_DURATION_S, unit="s")
 
 
-def _pct(d: dict[str, Any]) -> str:
-    if not d.get("n"):
+def _pct(d: Percentiles) -> str:
+    if not d.n:
         return "no samples"
-    return f"p50 {d['p50']:.3f}  p99 {d['p99']:.3f}  p99.9 {d['p999']:.3f}  max {d['max']:.3f} ms"
+    return f"p50 {d.p50:.3f}  p99 {d.p99:.3f}  p99.9 {d.p999:.3f}  max {d.max:.3f} ms"
 
 
-def _emit(summary: dict[str, Any], dest: str | None, lines: list[str]) -> None:
+def _emit(summary: object, dest: str | None, lines: list[str]) -> None:
     if dest is not None:
         write_json(summary, dest)
     if dest != "-":
@@ -137,12 +141,12 @@ def emulate_cmd(
         res,
         summary_json,
         [
-            f"cycles {res['cycles']}  replies {res['replies']}  lost {res['lost']} "
-            f"(late {res['late']}, malformed {res['malformed']}, wrong type "
-            f"{res['wrong_type']})  max consecutive lost {res['max_consecutive_lost']}",
-            f"round trip: {_pct(res['rtt_ms'])}",
-            f"stopped: {res['stopped']}" + (f" ({res['stop_reason']})" if res["stopped"] else ""),
-            "q final (deg): " + " ".join(f"{v:.4f}" for v in res["q_final_deg"]),
+            f"cycles {res.cycles}  replies {res.replies}  lost {res.lost} "
+            f"(late {res.late}, malformed {res.malformed}, wrong type "
+            f"{res.wrong_type})  max consecutive lost {res.max_consecutive_lost}",
+            f"round trip: {_pct(res.rtt_ms)}",
+            f"stopped: {res.stopped}" + (f" ({res.stop_reason})" if res.stopped else ""),
+            "q final (deg): " + " ".join(f"{v:.4f}" for v in res.q_final_deg),
         ],
     )
 
@@ -204,15 +208,15 @@ def check_cmd(
         res,
         summary_json,
         [
-            f"listening on {res['bind']} for {res['controller']}: cycles {res['cycles']}  "
-            f"foreign {res['dropped']}  malformed {res['malformed']}  stale "
-            f"{res['out_of_order']}  ahead {res['ahead']}  Delay max {res['delay_max']}",
-            f"reply latency: {_pct(res['latency_ms'])}",
-            f"inter-arrival: {_pct(res['interarrival_ms'])}",
-            f"realtime: {res['realtime']}; stop sent: {res['stop_sent']}",
+            f"listening on {res.bind} for {res.controller}: cycles {res.cycles}  "
+            f"foreign {res.dropped}  malformed {res.malformed}  stale "
+            f"{res.out_of_order}  ahead {res.ahead}  Delay max {res.delay_max}",
+            f"reply latency: {_pct(res.latency_ms)}",
+            f"inter-arrival: {_pct(res.interarrival_ms)}",
+            f"realtime: {res.realtime}; stop sent: {res.stop_sent}",
             *(
-                [f"warning: {res['controller_cycle']['mismatch']}"]
-                if res["controller_cycle"]["mismatch"]
+                [f"warning: {res.controller_cycle.mismatch}"]
+                if res.controller_cycle.mismatch
                 else []
             ),
         ],
@@ -242,45 +246,52 @@ def _f(x: float | None, fmt: str = ".3f") -> str:
     return "-" if x is None else format(x, fmt)
 
 
-def _threads_lines(res: dict[str, Any]) -> list[str]:
+def _threads_lines(res: ThreadsBench) -> list[str]:
     """``bench threads``: one line per mode and block, its median and total, then the ratios."""
-    orders = ", ".join("/".join(o) for o in res["orders"])
+    orders = ", ".join("/".join(o) for o in res.orders)
     lines = [
-        f"{res['blocks']} blocks x {res['block_s']:.1f} s per mode, orders {orders}; "
-        f"RSI thread {res['realtime'].get('server', '?')}",
+        f"{res.blocks} blocks x {res.block_s:.1f} s per mode, orders {orders}; "
+        f"RSI thread {res.realtime.get('server', '?')}",
         f"{'':6}  {'block':6}  {'cycles':>6}  {'lost':>5}  {'on time':>7}  {'run':>3}  "
         f"{'reply p50':>9} {'p99':>6} {'p99.9':>6}  {'rtt p50':>7} {'p99':>6} {'p99.9':>6}  "
         f"{'sent late max':>13}",
     ]
-    for mode, m in res["modes"].items():
-        total = {**m["total"], "reply_latency_ms": {}, "rtt_ms": {}}
-        rows = [(str(r["block"]), r) for r in m["blocks"]]
-        for label, r in [*rows, ("median", m["median"]), ("total", total)]:
-            lat, rtt = r["reply_latency_ms"], r["rtt_ms"]
+    from ..rsi.bench import LatencyMedians
+
+    none = LatencyMedians(None, None, None, None)  # the total has no latencies: shown as -
+    for mode, m in res.modes.items():
+        rows: list[tuple[str, Any, Any, Any]] = [
+            (str(r.block), r, r.reply_latency_ms, r.rtt_ms) for r in m.blocks
+        ]
+        rows.append(("median", m.median, m.median.reply_latency_ms, m.median.rtt_ms))
+        rows.append(("total", m.total, none, none))
+        for label, r, lat, rtt in rows:
             lines.append(
-                f"{mode:6}  {label:6}  {r['cycles']:>6.0f}  {r['lost']:>5.0f}  "
-                f"{r['lost_on_time']:>7.0f}  "
-                f"{r['max_consecutive_lost']:>3.0f}  {_f(lat.get('p50')):>9} "
-                f"{_f(lat.get('p99')):>6} {_f(lat.get('p999')):>6}  {_f(rtt.get('p50')):>7} "
-                f"{_f(rtt.get('p99')):>6} {_f(rtt.get('p999')):>6}  "
-                f"{_f(r['send_delay_max_ms'], '.1f'):>10} ms"
+                f"{mode:6}  {label:6}  {r.cycles:>6.0f}  {r.lost:>5.0f}  "
+                f"{r.lost_on_time:>7.0f}  "
+                f"{r.max_consecutive_lost:>3.0f}  {_f(lat.p50):>9} "
+                f"{_f(lat.p99):>6} {_f(lat.p999):>6}  {_f(rtt.p50):>7} "
+                f"{_f(rtt.p99):>6} {_f(rtt.p999):>6}  "
+                f"{_f(r.send_delay_max_ms, '.1f'):>10} ms"
             )
-        for r in m["blocks"]:  # a block that ended before its time (compare per 1000 cycles)
-            why = r["server_stop_reason"] if mode == "full" else r["emulator_stop_reason"]
+        for b in m.blocks:  # a block that ended before its time (compare per 1000 cycles)
+            why = b.server_stop_reason if mode == "full" else b.emulator_stop_reason
             if why is not None and not why.startswith("end of run"):
-                lines.append(f"{mode:6}  block {r['block']} ended early: {why}")
-    for a, b in (("full", "server"), ("server", "echo")):
-        c = res[f"{a}_vs_{b}"]
+                lines.append(f"{mode:6}  block {b.block} ended early: {why}")
+    for a, b_ in (("full", "server"), ("server", "echo")):
+        c: Comparison = getattr(res, f"{a}_vs_{b_}")
         parts = []
         for k, name in (("lost", "lost"), ("lost_on_time", "on time")):
-            ratio = "" if c[f"{k}_ratio"] is None else f" (x{c[f'{k}_ratio']:.2f})"
-            diffs = " ".join(f"{d:+d}" for d in c[f"{k}_diff_per_block"])
-            parts.append(f"{name} {c[k][0]} vs {c[k][1]}{ratio}, per block {diffs}")
+            r_ = getattr(c, f"{k}_ratio")
+            ratio = "" if r_ is None else f" (x{r_:.2f})"
+            diffs = " ".join(f"{d:+d}" for d in getattr(c, f"{k}_diff_per_block"))
+            both = getattr(c, k)
+            parts.append(f"{name} {both[0]} vs {both[1]}{ratio}, per block {diffs}")
         lines.append(
-            f"{a} vs {b}: {'; '.join(parts)}; latency ratio p99 / p99.9 (median over blocks): "
-            f"reply x{_f(c['reply_latency_p99_ratio_median'], '.2f')} / "
-            f"x{_f(c['reply_latency_p999_ratio_median'], '.2f')}, round trip "
-            f"x{_f(c['rtt_p99_ratio_median'], '.2f')} / x{_f(c['rtt_p999_ratio_median'], '.2f')}"
+            f"{a} vs {b_}: {'; '.join(parts)}; latency ratio p99 / p99.9 (median over blocks): "
+            f"reply x{_f(c.reply_latency_p99_ratio_median, '.2f')} / "
+            f"x{_f(c.reply_latency_p999_ratio_median, '.2f')}, round trip "
+            f"x{_f(c.rtt_p99_ratio_median, '.2f')} / x{_f(c.rtt_p999_ratio_median, '.2f')}"
         )
     lines.append(
         "on time: lost while the emulator kept its clock (not its own overruns); run: longest "
@@ -356,25 +367,29 @@ def bench_cmd(
             _emit(res, summary_json, _threads_lines(res))
             return
         if what is Bench.latency:
-            res = bench_latency(cfg, robot, duration)
+            lat = bench_latency(cfg, robot, duration)
             lines = [
-                f"bare echo   reply latency: {_pct(res['echo_reply_latency_ms'])}",
-                f"RSI server  reply latency: {_pct(res['server_reply_latency_ms'])}",
-                f"bare echo   round trip:    {_pct(res['echo_emulator']['rtt_ms'])}  "
-                f"lost {res['echo_emulator']['lost']}/{res['echo_emulator']['cycles']}  "
-                f"(emulator sent up to {res['echo_emulator']['send_delay_max_ms']:.1f} ms late)",
-                f"RSI server  round trip:    {_pct(res['server_emulator']['rtt_ms'])}  "
-                f"lost {res['server_emulator']['lost']}/{res['server_emulator']['cycles']}  "
-                f"(emulator sent up to {res['server_emulator']['send_delay_max_ms']:.1f} ms late)",
+                f"bare echo   reply latency: {_pct(lat.echo_reply_latency_ms)}",
+                f"RSI server  reply latency: {_pct(lat.server_reply_latency_ms)}",
+                f"bare echo   round trip:    {_pct(lat.echo_emulator.rtt_ms)}  "
+                f"lost {lat.echo_emulator.lost}/{lat.echo_emulator.cycles}  "
+                f"(emulator sent up to {lat.echo_emulator.send_delay_max_ms:.1f} ms late)",
+                f"RSI server  round trip:    {_pct(lat.server_emulator.rtt_ms)}  "
+                f"lost {lat.server_emulator.lost}/{lat.server_emulator.cycles}  "
+                f"(emulator sent up to {lat.server_emulator.send_delay_max_ms:.1f} ms late)",
             ]
-        else:
-            res = bench_fuzz(cfg, robot, count)
-            lines = [
-                f"fed {res['fed']} datagrams in {res['seconds']:.1f} s: replies {res['replies']},"
-                f" malformed {res['malformed']}, dropped {res['dropped']}, out of order "
-                f"{res['out_of_order']}; exceptions {res['exceptions']}, invalid replies "
-                f"{res['invalid_replies']}; accounted {res['accounted']}; ok {res['ok']}"
-            ]
-    _emit(res, summary_json, lines)
-    if what is Bench.fuzz and not res["ok"]:
+            _emit(lat, summary_json, lines)
+            return
+        fz = bench_fuzz(cfg, robot, count)
+    _emit(
+        fz,
+        summary_json,
+        [
+            f"fed {fz.fed} datagrams in {fz.seconds:.1f} s: replies {fz.replies},"
+            f" malformed {fz.malformed}, dropped {fz.dropped}, out of order "
+            f"{fz.out_of_order}; exceptions {fz.exceptions}, invalid replies "
+            f"{fz.invalid_replies}; accounted {fz.accounted}; ok {fz.ok}"
+        ],
+    )
+    if not fz.ok:
         raise typer.Exit(code=1)

@@ -32,12 +32,28 @@ import numpy as np
 from ..core.robot import RobotModel
 from ..errors import InputError
 from .config import RsiConfig
-from .emulator import Emulator
-from .fuzz import fuzz_server, mutated_datagrams
+from .emulator import Emulator, EmulatorResult
+from .fuzz import FuzzResult, fuzz_server, mutated_datagrams
 from .server import RsiServer, enable_realtime
-from .stats import Ring, percentiles_ms
+from .stats import Percentiles, Ring, percentiles_ms
 
-__all__ = ["THREAD_MODES", "BenchError", "bench_fuzz", "bench_latency", "bench_threads"]
+__all__ = [
+    "THREAD_MODES",
+    "BenchError",
+    "BlockRow",
+    "Comparison",
+    "EmulatorCounts",
+    "EmulatorTotals",
+    "FuzzBench",
+    "LatencyBench",
+    "LatencyMedians",
+    "MedianRow",
+    "ModeStats",
+    "ThreadsBench",
+    "bench_fuzz",
+    "bench_latency",
+    "bench_threads",
+]
 
 
 class _Echo:
@@ -83,33 +99,58 @@ def _emulate(
     q.put((res, emu.rtt_s))
 
 
-def _emu_counts(results: list[dict[str, Any]]) -> dict[str, Any]:
-    """Totals of the emulator's counters over runs (``Emulator.run()`` results or their JSON)."""
-    return {
-        "cycles": sum(r["cycles"] for r in results),
-        "replies": sum(r["replies"] for r in results),
-        "lost": sum(r["lost"] for r in results),
-        "late": sum(r["late"] for r in results),
-        "max_consecutive_lost": max(r["max_consecutive_lost"] for r in results),
-        # the emulator's own clock: how late its <Rob> went out (a stalled machine shows here)
-        "overruns": sum(r["overruns"] for r in results),
+@dataclasses.dataclass(frozen=True)
+class EmulatorCounts:
+    """The emulator's counters summed over runs (cycles of ``protocol.cycle_s``): cycles,
+    accepted replies, lost and late ones, the longest run of losses (the maximum), the
+    emulator's own ``overruns`` (its ``<Rob>`` more than a cycle late: a stalled machine shows
+    here), ``lost_on_time`` (lost while the emulator kept its clock: what the server is
+    answerable for) and the emulator's worst send delay (ms)."""
+
+    cycles: int
+    replies: int
+    lost: int
+    late: int
+    max_consecutive_lost: int
+    overruns: int
+    lost_on_time: int
+    send_delay_max_ms: float
+
+
+@dataclasses.dataclass(frozen=True)
+class EmulatorTotals(EmulatorCounts):
+    """:class:`EmulatorCounts`, then the round-trip percentiles over all runs (ms)."""
+
+    rtt_ms: Percentiles
+
+
+def _emu_counts(results: list[EmulatorResult]) -> EmulatorCounts:
+    """Totals of the emulator's counters over runs."""
+    return EmulatorCounts(
+        cycles=sum(r.cycles for r in results),
+        replies=sum(r.replies for r in results),
+        lost=sum(r.lost for r in results),
+        late=sum(r.late for r in results),
+        max_consecutive_lost=max(r.max_consecutive_lost for r in results),
+        overruns=sum(r.overruns for r in results),
         # an overrun (the emulator itself sent more than a cycle late) is lost whatever the
         # server does: the rest are the cycles lost while the emulator kept its clock
-        "lost_on_time": sum(max(0, r["lost"] - r["overruns"]) for r in results),
-        "send_delay_max_ms": max(r["send_delay_ms"]["max"] or 0.0 for r in results),
-    }
+        lost_on_time=sum(max(0, r.lost - r.overruns) for r in results),
+        send_delay_max_ms=max(r.send_delay_ms.max or 0.0 for r in results),
+    )
 
 
-def _emu_totals(results: list[tuple[dict[str, Any], np.ndarray]]) -> dict[str, Any]:
-    return {
-        **_emu_counts([r for r, _ in results]),
-        "rtt_ms": percentiles_ms(np.concatenate([rtt for _, rtt in results])),
-    }
+def _emu_totals(results: list[tuple[EmulatorResult, np.ndarray]]) -> EmulatorTotals:
+    counts = _emu_counts([r for r, _ in results])
+    return EmulatorTotals(
+        **{f.name: getattr(counts, f.name) for f in dataclasses.fields(counts)},
+        rtt_ms=percentiles_ms(np.concatenate([rtt for _, rtt in results])),
+    )
 
 
 def _run_block(
     ctx: Any, cfg: RsiConfig, robot: RobotModel, which: str, block_s: float
-) -> tuple[np.ndarray, tuple[dict[str, Any], np.ndarray], str | None, str | None]:
+) -> tuple[np.ndarray, tuple[EmulatorResult, np.ndarray], str | None, str | None]:
     """One block: the bare echo (``which="echo"``) or the RSI server alone (``"server"``)
     answering the emulator in a child process for ``block_s``. Returns the receive-to-send
     latencies (s), the emulator's (result, round-trip times), the server's real-time status and
@@ -141,9 +182,26 @@ def _run_block(
     return target.latency.values(), res, target.realtime, target.latest_state().stop_reason
 
 
+@dataclasses.dataclass(frozen=True)
+class LatencyBench:
+    """``smvs hil bench latency``: the run's total ``duration_s`` (s, both sides), its
+    ``blocks`` per side, the switch interval (s) and real-time status, the receive-to-send
+    latencies of the bare echo and of the RSI server (ms), and the emulator's totals against
+    each."""
+
+    duration_s: float
+    blocks: int
+    switch_interval_s: float
+    realtime: str
+    echo_reply_latency_ms: Percentiles
+    server_reply_latency_ms: Percentiles
+    echo_emulator: EmulatorTotals
+    server_emulator: EmulatorTotals
+
+
 def bench_latency(
     cfg: RsiConfig, robot: RobotModel, duration_s: float = 20.0, blocks: int = 4
-) -> dict[str, Any]:
+) -> LatencyBench:
     """Echo and RSI server alternately, ``blocks`` blocks each of ``duration_s / (2 blocks)``."""
     if not duration_s > 0 or blocks < 1:
         raise InputError("duration must be > 0 s and blocks >= 1")
@@ -152,7 +210,7 @@ def bench_latency(
     sys.setswitchinterval(cfg.server.switch_interval_s)
     block_s = duration_s / (2 * blocks)
     lat: dict[str, list[np.ndarray]] = {"echo": [], "server": []}
-    emu_res: dict[str, list[tuple[dict[str, Any], np.ndarray]]] = {"echo": [], "server": []}
+    emu_res: dict[str, list[tuple[EmulatorResult, np.ndarray]]] = {"echo": [], "server": []}
     realtime = enable_realtime(0)
     try:
         for _ in range(blocks):
@@ -164,44 +222,152 @@ def bench_latency(
                     realtime = rt
     finally:
         sys.setswitchinterval(old)
-    return {
-        "duration_s": duration_s,
-        "blocks": blocks,
-        "switch_interval_s": cfg.server.switch_interval_s,
-        "realtime": realtime,
-        "echo_reply_latency_ms": percentiles_ms(np.concatenate(lat["echo"])),
-        "server_reply_latency_ms": percentiles_ms(np.concatenate(lat["server"])),
-        "echo_emulator": _emu_totals(emu_res["echo"]),
-        "server_emulator": _emu_totals(emu_res["server"]),
-    }
+    return LatencyBench(
+        duration_s=duration_s,
+        blocks=blocks,
+        switch_interval_s=cfg.server.switch_interval_s,
+        realtime=realtime,
+        echo_reply_latency_ms=percentiles_ms(np.concatenate(lat["echo"])),
+        server_reply_latency_ms=percentiles_ms(np.concatenate(lat["server"])),
+        echo_emulator=_emu_totals(emu_res["echo"]),
+        server_emulator=_emu_totals(emu_res["server"]),
+    )
 
 
 THREAD_MODES = ("echo", "server", "full")
 _EMU_KEYS = ("cycles", "replies", "lost", "late", "max_consecutive_lost", "overruns")
-_PCTS = ("p50", "p99", "p999", "max")
 
 
 class BenchError(RuntimeError):
     """A benchmark could not be run or its inputs were not what it reads."""
 
 
+@dataclasses.dataclass(frozen=True)
+class BlockRow:
+    """One block of one mode: its number and position in the block's order, its wall time
+    (s), the emulator's counters (:class:`EmulatorCounts`), both latencies (ms: the server's
+    or echo's receive to send, the emulator's round trip), and why it ended (a block that
+    ended early is shorter: compare per 1000 cycles)."""
+
+    block: int
+    position: int
+    wall_s: float
+    cycles: int
+    replies: int
+    lost: int
+    late: int
+    max_consecutive_lost: int
+    overruns: int
+    lost_on_time: int
+    send_delay_max_ms: float
+    reply_latency_ms: Percentiles
+    rtt_ms: Percentiles
+    emulator_stop_reason: str | None
+    server_stop_reason: str | None
+
+
+@dataclasses.dataclass(frozen=True)
+class LatencyMedians:
+    """Medians over blocks of a latency's percentiles (ms); None when a block had none."""
+
+    p50: float | None
+    p99: float | None
+    p999: float | None
+    max: float | None
+
+
+@dataclasses.dataclass(frozen=True)
+class MedianRow:
+    """The median over blocks of every number of a :class:`BlockRow` (None when a block had
+    none)."""
+
+    cycles: float | None
+    replies: float | None
+    lost: float | None
+    late: float | None
+    max_consecutive_lost: float | None
+    overruns: float | None
+    send_delay_max_ms: float | None
+    lost_on_time: float | None
+    reply_latency_ms: LatencyMedians
+    rtt_ms: LatencyMedians
+
+
+@dataclasses.dataclass(frozen=True)
+class ModeStats:
+    """One mode over its blocks: each block, the medians, and the totals (lost cycles summed,
+    the longest run of losses and the worst send delay over blocks)."""
+
+    blocks: tuple[BlockRow, ...]
+    median: MedianRow
+    total: EmulatorCounts
+
+
+@dataclasses.dataclass(frozen=True)
+class Comparison:
+    """Mode a against mode b: total lost cycles ``[a, b]`` (all, and ``lost_on_time``: while
+    the emulator kept its clock), per 1000 cycles, their ratio a / b (None if b lost none) and
+    per block a - b; the medians over blocks of the per-block ratios a / b of the p99 and p99.9
+    latencies (blocks run side by side)."""
+
+    lost: tuple[int, int]
+    lost_per_1000_cycles: tuple[float, float]
+    lost_ratio: float | None
+    lost_diff_per_block: tuple[int, ...]
+    lost_on_time: tuple[int, int]
+    lost_on_time_per_1000_cycles: tuple[float, float]
+    lost_on_time_ratio: float | None
+    lost_on_time_diff_per_block: tuple[int, ...]
+    reply_latency_p99_ratio_median: float | None
+    reply_latency_p999_ratio_median: float | None
+    rtt_p99_ratio_median: float | None
+    rtt_p999_ratio_median: float | None
+
+
+@dataclasses.dataclass(frozen=True)
+class ThreadsBench:
+    """``smvs hil bench threads``: ``duration_s`` (s) per mode in ``blocks`` blocks of
+    ``block_s`` (s), each block's order of modes, the RSI and real-time configs, the switch
+    interval (s), the real-time status per mode that reported one, every mode's statistics,
+    and the comparisons full vs server and server vs echo."""
+
+    duration_s: float
+    blocks: int
+    block_s: float
+    orders: tuple[tuple[str, ...], ...]
+    rsi_config: str
+    realtime_config: str
+    switch_interval_s: float
+    realtime: dict[str, str]
+    modes: dict[str, ModeStats]
+    full_vs_server: Comparison
+    server_vs_echo: Comparison
+
+
 def _row(
-    emu: dict[str, Any], reply_latency_ms: dict[str, Any], server_stop: str | None
-) -> dict[str, Any]:
-    """One block of one mode: the emulator's counters, both latencies (percentiles, ms), and
-    why it ended (a block that ended early is shorter: compare per 1000 cycles)."""
-    return {
-        **_emu_counts([emu]),
-        "reply_latency_ms": reply_latency_ms,
-        "rtt_ms": emu["rtt_ms"],
-        "emulator_stop_reason": emu.get("stop_reason"),
-        "server_stop_reason": server_stop,
-    }
+    block: int,
+    position: int,
+    wall_s: float,
+    emu: EmulatorResult,
+    reply_latency_ms: Percentiles,
+    server_stop: str | None,
+) -> BlockRow:
+    c = _emu_counts([emu])
+    return BlockRow(
+        block=block,
+        position=position,
+        wall_s=wall_s,
+        **{f.name: getattr(c, f.name) for f in dataclasses.fields(c)},
+        reply_latency_ms=reply_latency_ms,
+        rtt_ms=emu.rtt_ms,
+        emulator_stop_reason=emu.stop_reason,
+        server_stop_reason=server_stop,
+    )
 
 
 def _full_block(
     realtime: str, rsi_config: str, block_s: float
-) -> tuple[dict[str, Any], dict[str, Any], str, str | None]:
+) -> tuple[EmulatorResult, Percentiles, str, str | None]:
     """One full real-time run (``sim`` backend) of ``block_s``; reads only its summary's
     ``emulator`` and ``server`` parts: the emulator's result, the server's receive-to-send
     latency percentiles, its real-time status and the stop reason it latched."""
@@ -222,48 +388,66 @@ def _full_block(
     gone += [] if isinstance(srv.get("latency_ms"), dict) else ["server.latency_ms"]
     if gone:
         raise BenchError(f"the real-time run's summary lacks {', '.join(gone)}")
-    return emu, srv["latency_ms"], str(srv.get("realtime")), srv.get("stop_reason")
+    try:
+        emu_res = EmulatorResult.from_plain(emu)
+        latency = Percentiles(**srv["latency_ms"])
+    except (KeyError, TypeError) as exc:
+        raise BenchError(f"the real-time run's summary is not what it reads: {exc}") from None
+    return emu_res, latency, str(srv.get("realtime")), srv.get("stop_reason")
 
 
 def _median(values: list[Any]) -> float | None:
     return None if not values or any(v is None for v in values) else float(np.median(values))
 
 
-def _median_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def _latency_medians(lats: list[Percentiles]) -> LatencyMedians:
+    return LatencyMedians(
+        p50=_median([x.p50 for x in lats]),
+        p99=_median([x.p99 for x in lats]),
+        p999=_median([x.p999 for x in lats]),
+        max=_median([x.max for x in lats]),
+    )
+
+
+def _median_rows(rows: list[BlockRow]) -> MedianRow:
     """The median over blocks of every number of a block row."""
-    out: dict[str, Any] = {
-        k: _median([r[k] for r in rows]) for k in (*_EMU_KEYS, "send_delay_max_ms")
-    }
-    out["lost_on_time"] = _median([r["lost_on_time"] for r in rows])
-    for lat in ("reply_latency_ms", "rtt_ms"):
-        out[lat] = {p: _median([r[lat][p] for r in rows]) for p in _PCTS}
-    return out
+    return MedianRow(
+        **{k: _median([getattr(r, k) for r in rows]) for k in _EMU_KEYS},
+        send_delay_max_ms=_median([r.send_delay_max_ms for r in rows]),
+        lost_on_time=_median([r.lost_on_time for r in rows]),
+        reply_latency_ms=_latency_medians([r.reply_latency_ms for r in rows]),
+        rtt_ms=_latency_medians([r.rtt_ms for r in rows]),
+    )
 
 
 def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b == 0 else a / b
 
 
-def _compare(modes: dict[str, Any], a: str, b: str) -> dict[str, Any]:
-    """``a`` against ``b``: total lost cycles (all, and those lost while the emulator kept its
-    clock; per 1000 cycles; per block a - b), and the medians over blocks of the per-block
-    ratios a / b of the p99 and p99.9 latencies (blocks run side by side)."""
-    ta, tb = modes[a]["total"], modes[b]["total"]
-    ba, bb = modes[a]["blocks"], modes[b]["blocks"]
+def _compare(modes: dict[str, ModeStats], a: str, b: str) -> Comparison:
+    """``a`` against ``b`` (:class:`Comparison`)."""
+    ta, tb = modes[a].total, modes[b].total
+    ba, bb = modes[a].blocks, modes[b].blocks
     out: dict[str, Any] = {}
     for k in ("lost", "lost_on_time"):
-        out[k] = [ta[k], tb[k]]
-        out[f"{k}_per_1000_cycles"] = [
-            1e3 * ta[k] / max(1, ta["cycles"]),
-            1e3 * tb[k] / max(1, tb["cycles"]),
-        ]
-        out[f"{k}_ratio"] = _ratio(ta[k], tb[k])
-        out[f"{k}_diff_per_block"] = [x[k] - y[k] for x, y in zip(ba, bb, strict=True)]
+        xa, xb = getattr(ta, k), getattr(tb, k)
+        out[k] = (xa, xb)
+        out[f"{k}_per_1000_cycles"] = (
+            1e3 * xa / max(1, ta.cycles),
+            1e3 * xb / max(1, tb.cycles),
+        )
+        out[f"{k}_ratio"] = _ratio(xa, xb)
+        out[f"{k}_diff_per_block"] = tuple(
+            getattr(x, k) - getattr(y, k) for x, y in zip(ba, bb, strict=True)
+        )
     for lat in ("reply_latency_ms", "rtt_ms"):
         for p in ("p99", "p999"):
-            rs = [_ratio(x[lat][p], y[lat][p]) for x, y in zip(ba, bb, strict=True)]
+            rs = [
+                _ratio(getattr(getattr(x, lat), p), getattr(getattr(y, lat), p))
+                for x, y in zip(ba, bb, strict=True)
+            ]
             out[f"{lat.removesuffix('_ms')}_{p}_ratio_median"] = _median(rs)
-    return out
+    return Comparison(**out)
 
 
 def bench_threads(
@@ -272,7 +456,7 @@ def bench_threads(
     blocks: int = 3,
     realtime: str = "positioning",
     progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
+) -> ThreadsBench:
     """Bare echo, RSI server alone and a full real-time run, ``duration_s`` each, in
     ``blocks`` blocks of ``duration_s / blocks`` whose order rotates (block i starts with mode
     i mod 3). ``config``: the RSI config of all three; ``realtime``: the real-time config."""
@@ -287,63 +471,62 @@ def bench_threads(
     old = sys.getswitchinterval()
     sys.setswitchinterval(cfg.server.switch_interval_s)
     block_s = duration_s / blocks
-    rows: dict[str, list[dict[str, Any]]] = {m: [] for m in THREAD_MODES}
-    emus: dict[str, list[dict[str, Any]]] = {m: [] for m in THREAD_MODES}
+    rows: dict[str, list[BlockRow]] = {m: [] for m in THREAD_MODES}
+    emus: dict[str, list[EmulatorResult]] = {m: [] for m in THREAD_MODES}
     realtime_status: dict[str, str] = {}
     orders = []
     try:
         for b in range(blocks):
             order = THREAD_MODES[b % 3 :] + THREAD_MODES[: b % 3]
-            orders.append(list(order))
+            orders.append(order)
             for pos, mode in enumerate(order):
                 if progress is not None:
                     progress(f"block {b + 1}/{blocks}: {mode} ({block_s:.1f} s)")
                 t = time.monotonic()
+                rt: str | None
                 if mode == "full":
                     emu, reply, rt, stop = _full_block(realtime, config, block_s)
                 else:
                     samples, (emu, _rtt), rt, stop = _run_block(ctx, cfg, robot, mode, block_s)
                     reply = percentiles_ms(samples)
                 emus[mode].append(emu)
-                row = _row(emu, reply, stop)
                 if rt is not None:
                     realtime_status[mode] = rt
-                rows[mode].append(
-                    {"block": b + 1, "position": pos + 1, "wall_s": time.monotonic() - t, **row}
-                )
+                rows[mode].append(_row(b + 1, pos + 1, time.monotonic() - t, emu, reply, stop))
     finally:
         sys.setswitchinterval(old)
     modes = {
-        m: {
-            "blocks": r,
-            "median": _median_rows(r),
-            # lost cycles summed, the longest run of losses and the worst send delay over blocks
-            "total": _emu_counts(emus[m]),
-        }
+        m: ModeStats(blocks=tuple(r), median=_median_rows(r), total=_emu_counts(emus[m]))
         for m, r in rows.items()
     }
-    return {
-        "duration_s": duration_s,
-        "blocks": blocks,
-        "block_s": block_s,
-        "orders": orders,
-        "rsi_config": config,
-        "realtime_config": realtime,
-        "switch_interval_s": cfg.server.switch_interval_s,
-        "realtime": realtime_status,
-        "modes": modes,
-        "full_vs_server": _compare(modes, "full", "server"),
-        "server_vs_echo": _compare(modes, "server", "echo"),
-    }
+    return ThreadsBench(
+        duration_s=duration_s,
+        blocks=blocks,
+        block_s=block_s,
+        orders=tuple(orders),
+        rsi_config=config,
+        realtime_config=realtime,
+        switch_interval_s=cfg.server.switch_interval_s,
+        realtime=realtime_status,
+        modes=modes,
+        full_vs_server=_compare(modes, "full", "server"),
+        server_vs_echo=_compare(modes, "server", "echo"),
+    )
 
 
-def bench_fuzz(cfg: RsiConfig, robot: RobotModel, count: int = 100_000, seed: int = 1) -> dict:
+@dataclasses.dataclass(frozen=True)
+class FuzzBench(FuzzResult):
+    """``smvs hil bench fuzz``: :class:`~smvs_cli.rsi.fuzz.FuzzResult`, then ``ok``: no
+    exception, no invalid reply and every datagram accounted for."""
+
+    ok: bool
+
+
+def bench_fuzz(cfg: RsiConfig, robot: RobotModel, count: int = 100_000, seed: int = 1) -> FuzzBench:
     """Feed ``count`` generated and mutated datagrams to the server's cycle function."""
     if count < 1:
         raise InputError(f"count must be >= 1, got {count}")
     q0 = np.rad2deg(np.asarray(cfg.emulator.q0_rad))
     res = fuzz_server(cfg, robot, mutated_datagrams(count, seed, q0), seed=seed)
-    res["ok"] = (
-        res["exceptions"] == 0 and res["invalid_replies"] == 0 and res["accounted"] == res["fed"]
-    )
-    return res
+    ok = res.exceptions == 0 and res.invalid_replies == 0 and res.accounted == res.fed
+    return FuzzBench(**{f.name: getattr(res, f.name) for f in dataclasses.fields(res)}, ok=ok)
