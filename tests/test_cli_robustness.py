@@ -76,7 +76,7 @@ GUARDED: dict[tuple[str, ...], tuple[tuple[str, str], ...]] = {
         ("smvs_cli.rsi.bench", f) for f in ("bench_latency", "bench_fuzz", "bench_threads")
     ),
     ("target", "show"): (("smvs_cli.target.server:TargetServer", "start_thread"),),
-    ("vision", "bench"): (("smvs_cli.vision.bench", "run_vision_bench"),),
+    ("vision", "bench"): (("smvs_cli.vision.bench", "bench_vision"),),
 }
 
 

@@ -375,10 +375,10 @@ def test_a_hostile_peer_on_loopback_does_not_break_the_bounds(robot):
     check_replies(cfg, robot, replies)
     # the controller kept its lock and its cycles: RSI did not time out (unless the machine
     # itself froze: the emulator's own sends were late, no server can answer then)
-    if res["stopped"]:
+    if res.stopped:
         skip_if_emulator_stalled(emu, "RSI timed out")
-    assert not res["stopped"] and res["max_consecutive_lost"] < cfg.protocol.timeout_cycles
-    assert server.latest_state().cycle > 0.5 * res["cycles"]
+    assert not res.stopped and res.max_consecutive_lost < cfg.protocol.timeout_cycles
+    assert server.latest_state().cycle > 0.5 * res.cycles
 
 
 def _ak_attrs(ak_rad):

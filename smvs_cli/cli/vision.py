@@ -159,7 +159,7 @@ def bench_cmd(
 ) -> None:
     """Frames per second and per-frame time (median, p99) of detection, tracking and pose."""
     from ..config import load_target
-    from ..vision.bench import run_vision_bench
+    from ..vision.bench import bench_vision
     from ..vision.camera import load_intrinsics
 
     with user_errors():
@@ -172,29 +172,29 @@ def bench_cmd(
         prog, update = with_progress(progress and not as_json, "vision bench", 2 * repeats)
         if prog is not None:
             with prog:
-                result = run_vision_bench(cam, tgt, frames, repeats, progress=update)
+                result = bench_vision(cam, tgt, frames, repeats, progress=update)
         else:
-            result = run_vision_bench(cam, tgt, frames, repeats)
+            result = bench_vision(cam, tgt, frames, repeats)
     if as_json:
         typer.echo(to_json(result))
         return
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"vision bench, {result['frame']} frames, {frames} x {repeats}")
+    table = Table(title=f"vision bench, {result.frame} frames, {frames} x {repeats}")
     for col in ("stage", "median ms", "best-pass median ms", "p99 ms", "fps", "n"):
         table.add_column(col, justify="right" if col != "stage" else "left")
-    for name, st in result["stages"].items():
+    for name, st in result.stages.items():
         table.add_row(
             name,
-            f"{st['median_ms']:.3f}",
-            f"{st['best_pass_median_ms']:.3f}",
-            f"{st['p99_ms']:.3f}",
-            f"{st['fps']:.0f}",
-            str(st["n"]),
+            f"{st.median_ms:.3f}",
+            f"{st.best_pass_median_ms:.3f}",
+            f"{st.p99_ms:.3f}",
+            f"{st.fps:.0f}",
+            str(st.n),
         )
     Console().print(table)
-    typer.echo(f"full searches after the first frame: {result['full_searches_after_first_frame']}")
+    typer.echo(f"full searches after the first frame: {result.full_searches_after_first_frame}")
 
 
 Pose6 = tuple[float, float, float, float, float, float]

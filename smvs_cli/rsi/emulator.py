@@ -155,14 +155,6 @@ class EmulatorResult:
     kernel_rx_stamps: bool
     faults: Faults
 
-    def __getitem__(self, field: str) -> Any:
-        """Transitional, for callers that still read the result by key (a test of the server's
-        safety): ``res["cycles"]`` is ``res.cycles``; a name that is no field raises KeyError.
-        New code reads the attributes."""
-        if field not in _RESULT_FIELDS:
-            raise KeyError(field)
-        return getattr(self, field)
-
     @classmethod
     def from_plain(cls, d: dict[str, Any]) -> EmulatorResult:
         """The result back from its JSON (``smvs hil emulate --summary-json``): the same

@@ -19,14 +19,12 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 
 from ..config import CameraConfig, TargetConfig
 from ..core.trajectory import CircleTrajectory
 from ..errors import InputError
-from ..results import to_plain
 from .render import RenderOptions, SyntheticCamera
 from .tracking import TargetTracker
 
@@ -36,7 +34,6 @@ __all__ = [
     "VisionBench",
     "bench_frames",
     "bench_vision",
-    "run_vision_bench",
 ]
 
 # target pose in the camera frame at t = 0 (compact, m / rad): 0.5 m ahead, placed so that the
@@ -92,20 +89,6 @@ def _stats(samples_s: list[float], repeats: int) -> StageTimes:
         fps=float(1e3 / a.mean()),
         n=int(a.size),
     )
-
-
-def run_vision_bench(
-    camera: CameraConfig,
-    target: TargetConfig,
-    n_frames: int = 100,
-    repeats: int = 5,
-    seed: int = 0,
-    progress: Callable[[int, int], None] | None = None,
-) -> dict[str, Any]:
-    """:func:`bench_vision` as plain JSON-ready values (``smvs vision bench`` reads it by key
-    until it reads the attributes)."""
-    out: dict[str, Any] = to_plain(bench_vision(camera, target, n_frames, repeats, seed, progress))
-    return out
 
 
 def bench_vision(
