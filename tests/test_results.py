@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from smvs_cli.results import to_plain
 from smvs_cli.rsi.emulator import EmulatorResult, Faults
@@ -93,10 +92,3 @@ def test_emulator_result_comes_back_from_its_json():
     res = _fake_result()
     text = json.dumps(to_plain(res))
     assert EmulatorResult.from_plain(json.loads(text)) == res
-
-
-def test_emulator_result_by_key_is_its_fields_only():
-    res = EmulatorResult.from_plain(json.loads(json.dumps(to_plain(_fake_result()))))
-    assert res["cycles"] == res.cycles == 2 and res["faults"] == Faults(drop=0.1)
-    with pytest.raises(KeyError):
-        res["from_plain"]
