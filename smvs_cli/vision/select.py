@@ -196,51 +196,62 @@ def _homographies(src: Array, dst: Array) -> Array:
     return h.reshape(m, 3, 3)
 
 
-def choose_markers(
-    candidates: Sequence[Candidate],
-    camera: CameraConfig,
-    target: TargetConfig,
-    order_guess: Array | None = None,
-    params: SelectParams | None = None,
-    estimator: PoseEstimator | None = None,
-) -> Choice:
-    """The candidates that are the target's four markers, in target order, or a refusal.
+@dataclasses.dataclass(frozen=True)
+class _Blobs:
+    """The candidates' measurements: centroids ``uv`` (n, 2) px, the same on the ideal pinhole
+    image ``ideal`` (n, 2) px, areas ``area`` (n,) px^2 and covariances ``cov`` (n, 2, 2) px^2."""
 
-    ``order_guess`` (4, 2) px: where the target points are expected (a recent pose's projection)
-    orders the dots instead of the convention. ``estimator``: the tracker's own (same camera,
-    target and reprojection limit), or one is made from ``camera`` and ``target``.
-    """
-    import cv2
+    uv: Array
+    ideal: Array
+    area: Array
+    cov: Array
 
-    p = params or SelectParams()
+
+@dataclasses.dataclass(frozen=True)
+class _Stage:
+    """What the selection works with: the parameters, the target's points (4, 3) m, their cyclic
+    order ``tidx`` and distinct shifts, the candidates' measurements, K and the estimator."""
+
+    p: SelectParams
+    pts_m: Array
+    tidx: Array
+    shifts: tuple[int, ...]
+    blobs: _Blobs
+    K: Array
+    est: PoseEstimator
+
+
+def _planar_points(target: TargetConfig) -> Array:
+    """The target's points (4, 3) m, or InputError if there are not 4 of them at z = 0."""
     pts_m = np.asarray(target.points_m, dtype=float).reshape(-1, 3)
     if pts_m.shape[0] != 4 or np.any(np.abs(pts_m[:, 2]) > 1e-12):
         raise InputError(
             f"target {target.name!r}: marker selection needs 4 coplanar points (z = 0), "
             f"got {pts_m.shape[0]} points"
         )
-    n = len(candidates)
-    if n < 4:
-        return Choice(None, f"{n} candidate dots, the target has 4", 0, 0, 0, 0)
-    if n > p.max_candidates:
-        return Choice(
-            None, f"{n} candidate dots: more than {p.max_candidates} to choose from", 0, 0, 0, 0
-        )
-    est = estimator or PoseEstimator(camera, target, max_reproj_px=p.max_reproj_px)
-    K = camera_matrix(camera)
+    return pts_m
+
+
+def _measure(candidates: Sequence[Candidate], camera: CameraConfig, K: Array) -> _Blobs:
+    """The candidates' measurements, the centroids also undistorted onto the ideal pinhole image
+    (PnP and the homography work there)."""
     uv = np.array([[c.u, c.v] for c in candidates], dtype=float)
     area = np.array([c.area_px for c in candidates], dtype=float)
     cov = np.array(
         [[[c.cov_px2[0], c.cov_px2[2]], [c.cov_px2[2], c.cov_px2[1]]] for c in candidates]
     )
-    if has_distortion(camera):  # PnP and the homography on the ideal pinhole image
+    if has_distortion(camera):
         nrm = normalize_points(uv, K, dist_coeffs(camera), is_fisheye(camera))
         ideal = nrm * K[[0, 1], [0, 1]] + K[:2, 2]
     else:
         ideal = uv
+    return _Blobs(uv, ideal, area, cov)
 
-    # 1. convexity of every quadruple in cyclic order
-    quads = np.array(list(itertools.combinations(range(n), 4)), dtype=np.intp)
+
+def _convex_quadruples(ideal: Array, min_turn: float) -> tuple[Array, int]:
+    """Step 1: every quadruple of the n points ``ideal`` (n, 2) px in cyclic order (ascending
+    atan2 about its centroid), the strictly convex ones (m, 4) and how many there were."""
+    quads = np.array(list(itertools.combinations(range(len(ideal)), 4)), dtype=np.intp)
     q = ideal[quads]  # (m, 4, 2)
     c = q.mean(axis=1, keepdims=True)
     ang = np.arctan2(q[..., 1] - c[..., 1], q[..., 0] - c[..., 0])
@@ -252,116 +263,107 @@ def choose_markers(
     cross = e[..., 0] * e2[..., 1] - e[..., 1] * e2[..., 0]
     lens = np.hypot(e[..., 0], e[..., 1]) * np.hypot(e2[..., 0], e2[..., 1])
     with np.errstate(divide="ignore", invalid="ignore"):
-        convex = np.all(cross > p.min_turn * lens, axis=1)
-    n_quads = len(quads)
-    quads, q = quads[convex], q[convex]
-    n_convex = len(quads)
+        convex = np.all(cross > min_turn * lens, axis=1)
+    return quads[convex], len(quads)
 
-    # the options: the cyclic assignments of each quadruple its symmetry leaves distinct
-    tidx, shifts = _cyclic_target(pts_m)
-    symmetric = len(shifts) < 4  # then the order is the convention's (or the guess's)
+
+def _area_consistent(st: _Stage, quads: Array, dot_diameter_m: float) -> Array:
+    """Step 2: the options (m, 4), the cyclic assignments of each quadruple its symmetry leaves
+    distinct (column k the candidate matched to target point tidx[k]), whose dot areas agree
+    with the homography's prediction within ``prune_area_tolerance``."""
     opt_quads = np.concatenate(
-        [quads[:, [(k + s) % 4 for k in range(4)]] for s in shifts], axis=0
+        [quads[:, [(k + s) % 4 for k in range(4)]] for s in st.shifts], axis=0
     ).reshape(-1, 4)
-    # opt_quads[:, k] is the candidate matched to target point tidx[k]
-    # 2. the dots' areas the homography predicts
-    src = np.broadcast_to(pts_m[tidx, :2], (len(opt_quads), 4, 2))
-    H = _homographies(src, ideal[opt_quads])
-    r2 = (0.5 * target.dot_diameter_m) ** 2
+    src = np.broadcast_to(st.pts_m[st.tidx, :2], (len(opt_quads), 4, 2))
+    H = _homographies(src, st.blobs.ideal[opt_quads])
+    r2 = (0.5 * dot_diameter_m) ** 2
     w = H[:, 2, 0, None] * src[..., 0] + H[:, 2, 1, None] * src[..., 1] + H[:, 2, 2, None]
     with np.errstate(invalid="ignore", divide="ignore"):
         pred = np.pi * r2 * np.abs(np.linalg.det(H))[:, None] / np.abs(w) ** 3
-        dev = np.abs(area[opt_quads] / pred - 1.0)
-        consistent = np.all(dev <= p.prune_area_tolerance, axis=1) & np.all(w > 0, axis=1)
-    opt_quads = opt_quads[consistent]
-    n_consistent = len(opt_quads)
-    if n_consistent > p.max_pnp:
-        return Choice(
-            None,
-            f"{n_consistent} quadruples of candidates fit the target's shape and dot sizes: "
-            f"more than {p.max_pnp} to evaluate",
-            n_quads,
-            n_convex,
-            n_consistent,
-            0,
-        )
-    if n_consistent == 0:
-        why = (
-            "no four candidates form a convex quadrilateral"
-            if n_convex == 0
-            else ("no four candidates have the dot sizes the target's shape predicts")
-        )
-        return Choice(None, why, n_quads, n_convex, 0, 0)
+        dev = np.abs(st.blobs.area[opt_quads] / pred - 1.0)
+        consistent = np.all(dev <= st.p.prune_area_tolerance, axis=1) & np.all(w > 0, axis=1)
+    return opt_quads[consistent]
 
-    # 3. PnP on each remaining option
-    obj = np.ascontiguousarray(pts_m[tidx])
+
+def _score(st: _Stage, cMo: Array, ordered: Array, err: float) -> tuple[float, float, float]:
+    """Score s, area and shape deviations of the candidates ``ordered`` (one per target point)
+    against the exact dot images at ``cMo``, the reprojection error ``err`` px."""
+    p = st.p
+    d = st.est.discs(cMo)
+    a_dev = float(np.max(np.abs(st.blobs.area[ordered] / d.areas - 1.0)))
+    S = d.cov
+    C = st.blobs.cov[ordered]
+    s_dev = float(np.max(np.sqrt(((C - S) ** 2).sum(axis=(1, 2)) / (S**2).sum(axis=(1, 2)))))
+    # a disc not imaged as an ellipse (nan) or a non-finite error explains nothing
+    a_dev, s_dev = (x if np.isfinite(x) else np.inf for x in (a_dev, s_dev))
+    e = err if np.isfinite(err) else np.inf
+    s = max(e / p.max_reproj_px, a_dev / p.area_tolerance, s_dev / p.shape_tolerance)
+    return s, a_dev, s_dev
+
+
+def _ippe_lm(obj: Array, img: Array, K: Array) -> tuple[float, Array] | None:
+    """Step 3's pose: the reprojection error px and cMo of the better (in front, least error)
+    IPPE solution refined by LM, None if none is in front."""
+    import cv2
+
     zero = np.zeros(5)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-12)
-    options: list[_Option] = []
-    n_pnp = 0
-
-    def score_of(cMo: Array, ordered: Array, err: float) -> tuple[float, float, float]:
-        d = est.discs(cMo)
-        a_dev = float(np.max(np.abs(area[ordered] / d.areas - 1.0)))
-        S = d.cov
-        C = cov[ordered]
-        s_dev = float(np.max(np.sqrt(((C - S) ** 2).sum(axis=(1, 2)) / (S**2).sum(axis=(1, 2)))))
-        # a disc not imaged as an ellipse (nan) or a non-finite error explains nothing
-        a_dev, s_dev = (x if np.isfinite(x) else np.inf for x in (a_dev, s_dev))
-        e = err if np.isfinite(err) else np.inf
-        s = max(e / p.max_reproj_px, a_dev / p.area_tolerance, s_dev / p.shape_tolerance)
-        return s, a_dev, s_dev
-
-    for oq in opt_quads:
-        img = np.ascontiguousarray(ideal[oq])
-        n_pnp += 1
-        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, zero, flags=cv2.SOLVEPNP_IPPE)
-        best: tuple[float, Array] | None = None
-        for rv, tv in zip(rvecs, tvecs, strict=True):
-            proj, _ = cv2.projectPoints(obj, rv, tv, K, zero)
+    _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, zero, flags=cv2.SOLVEPNP_IPPE)
+    best: tuple[float, Array] | None = None
+    for rv, tv in zip(rvecs, tvecs, strict=True):
+        proj, _ = cv2.projectPoints(obj, rv, tv, K, zero)
+        err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+        if tv.ravel()[2] > 0 and (best is None or err < best[0]):
+            rv2, tv2 = cv2.solvePnPRefineLM(obj, img, K, zero, rv.copy(), tv.copy(), crit)
+            proj, _ = cv2.projectPoints(obj, rv2, tv2, K, zero)
             err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
-            if tv.ravel()[2] > 0 and (best is None or err < best[0]):
-                rv2, tv2 = cv2.solvePnPRefineLM(obj, img, K, zero, rv.copy(), tv.copy(), crit)
-                proj, _ = cv2.projectPoints(obj, rv2, tv2, K, zero)
-                err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
-                best = (err, homogeneous(cv2.Rodrigues(rv2)[0], tv2.ravel()))
+            best = (err, homogeneous(cv2.Rodrigues(rv2)[0], tv2.ravel()))
+    return best
+
+
+def _evaluate(st: _Stage, opt_quads: Array) -> list[_Option]:
+    """Step 3: each option scored at its IPPE/LM pose (one PnP evaluation each); inf when no
+    pose has the target in front."""
+    obj = np.ascontiguousarray(st.pts_m[st.tidx])
+    options: list[_Option] = []
+    for oq in opt_quads:
+        best = _ippe_lm(obj, np.ascontiguousarray(st.blobs.ideal[oq]), st.K)
+        quad = tuple(int(i) for i in oq)
         if best is None or best[1][2, 3] <= 0:
-            options.append(_Option(tuple(int(i) for i in oq), np.inf))
+            options.append(_Option(quad, np.inf))
             continue
-        s, a_dev, s_dev = score_of(best[1], oq, best[0])
-        options.append(_Option(tuple(int(i) for i in oq), s, a_dev, s_dev))
+        s, a_dev, s_dev = _score(st, best[1], oq, best[0])
+        options.append(_Option(quad, s, a_dev, s_dev))
+    return options
 
-    # 4. the tracker's pose for the promising options, points in target order
-    gated = [o for o in options if o.score <= p.refine_gate]
-    if len(gated) > p.max_refine:
-        return Choice(
-            None,
-            f"ambiguous: {len(gated)} quadruples fit the target (more than {p.max_refine})",
-            n_quads,
-            n_convex,
-            n_consistent,
-            n_pnp,
-        )
+
+def _refine(st: _Stage, o: _Option, order_guess: Array | None) -> None:
+    """Step 4 for one option: its points in target order (the convention's, or the guess's, for
+    a symmetric target), the tracker's pose of them and the score again; one PnP evaluation."""
+    p = st.p
     inv = np.empty(4, dtype=np.intp)
-    inv[tidx] = np.arange(4)  # target point j is at position inv[j] of an option
-    for o in gated:
-        ordered = np.array(o.quad, dtype=np.intp)[inv]  # candidate index per target point
-        if symmetric:
-            ref = pts_m[:, :2] if order_guess is None else np.asarray(order_guess, float)
-            perm, why = order_dots(uv[ordered], ref.reshape(-1, 2), p.order_margin_rad)
-            if perm is None:
-                o.order_reason = why
-            else:
-                ordered = ordered[perm]
-        n_pnp += 1
-        res = est.estimate(uv[ordered])
-        o.quad, o.pose, o.refined = tuple(int(i) for i in ordered), res, True
-        if not res.ok:
-            o.score = max(o.score, res.reproj_px / p.max_reproj_px, 1.0 + 1e-9)
-            continue
-        o.score, o.area_dev, o.shape_dev = score_of(res.cMo, ordered, res.reproj_px)
+    inv[st.tidx] = np.arange(4)  # target point j is at position inv[j] of an option
+    ordered = np.array(o.quad, dtype=np.intp)[inv]  # candidate index per target point
+    if len(st.shifts) < 4:  # symmetric: the order is the convention's (or the guess's)
+        ref = st.pts_m[:, :2] if order_guess is None else np.asarray(order_guess, float)
+        perm, why = order_dots(st.blobs.uv[ordered], ref.reshape(-1, 2), p.order_margin_rad)
+        if perm is None:
+            o.order_reason = why
+        else:
+            ordered = ordered[perm]
+    res = st.est.estimate(st.blobs.uv[ordered])
+    o.quad, o.pose, o.refined = tuple(int(i) for i in ordered), res, True
+    if not res.ok:
+        o.score = max(o.score, res.reproj_px / p.max_reproj_px, 1.0 + 1e-9)
+        return
+    o.score, o.area_dev, o.shape_dev = _score(st, res.cMo, ordered, res.reproj_px)
 
-    counts = (n_quads, n_convex, n_consistent, n_pnp)
+
+def _decide(
+    options: list[_Option], uv: Array, p: SelectParams, counts: tuple[int, int, int, int]
+) -> Choice:
+    """The best option if it was refined, fits (score <= 1), every other one does not and is at
+    least ``ambiguity_margin`` times worse, and its order is not in doubt; else the refusal."""
     options.sort(key=lambda o: o.score)
     top = options[0]
     runner = options[1].score if len(options) > 1 else np.inf
@@ -390,3 +392,71 @@ def choose_markers(
         runner_up_score=float(runner),
     )
     return Choice(sel, "", *counts)
+
+
+def _pruned_refusal(p: SelectParams, n_quads: int, n_convex: int, n_consistent: int) -> str:
+    """Why the pruning (steps 1, 2) leaves nothing to evaluate, or too much; "" if neither."""
+    if n_consistent > p.max_pnp:
+        return (
+            f"{n_consistent} quadruples of candidates fit the target's shape and dot sizes: "
+            f"more than {p.max_pnp} to evaluate"
+        )
+    if n_consistent == 0:
+        if n_convex == 0:
+            return "no four candidates form a convex quadrilateral"
+        return "no four candidates have the dot sizes the target's shape predicts"
+    return ""
+
+
+def choose_markers(
+    candidates: Sequence[Candidate],
+    camera: CameraConfig,
+    target: TargetConfig,
+    order_guess: Array | None = None,
+    params: SelectParams | None = None,
+    estimator: PoseEstimator | None = None,
+) -> Choice:
+    """The candidates that are the target's four markers, in target order, or a refusal.
+
+    ``order_guess`` (4, 2) px: where the target points are expected (a recent pose's projection)
+    orders the dots instead of the convention. ``estimator``: the tracker's own (same camera,
+    target and reprojection limit), or one is made from ``camera`` and ``target``.
+    """
+    p = params or SelectParams()
+    pts_m = _planar_points(target)
+    n = len(candidates)
+    if n < 4:
+        return Choice(None, f"{n} candidate dots, the target has 4", 0, 0, 0, 0)
+    if n > p.max_candidates:
+        return Choice(
+            None, f"{n} candidate dots: more than {p.max_candidates} to choose from", 0, 0, 0, 0
+        )
+    est = estimator or PoseEstimator(camera, target, max_reproj_px=p.max_reproj_px)
+    K = camera_matrix(camera)
+    tidx, shifts = _cyclic_target(pts_m)
+    st = _Stage(p, pts_m, tidx, shifts, _measure(candidates, camera, K), K, est)
+
+    quads, n_quads = _convex_quadruples(st.blobs.ideal, p.min_turn)  # 1.
+    n_convex = len(quads)
+    opt_quads = _area_consistent(st, quads, target.dot_diameter_m)  # 2.
+    n_consistent = len(opt_quads)
+    why = _pruned_refusal(p, n_quads, n_convex, n_consistent)
+    if why:
+        return Choice(None, why, n_quads, n_convex, n_consistent, 0)
+
+    options = _evaluate(st, opt_quads)  # 3.
+    n_pnp = len(options)
+    gated = [o for o in options if o.score <= p.refine_gate]
+    if len(gated) > p.max_refine:
+        return Choice(
+            None,
+            f"ambiguous: {len(gated)} quadruples fit the target (more than {p.max_refine})",
+            n_quads,
+            n_convex,
+            n_consistent,
+            n_pnp,
+        )
+    for o in gated:  # 4.
+        _refine(st, o, order_guess)
+    counts = (n_quads, n_convex, n_consistent, n_pnp + len(gated))
+    return _decide(options, st.blobs.uv, p, counts)
