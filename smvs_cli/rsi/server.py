@@ -266,8 +266,14 @@ class RsiServer:
         self._t_prev_recv: float | None = None
         self._precomputed: tuple[Any, ...] | None = None
         self._pending: tuple[Any, ...] = (None, None, "waiting", 0.0)
-        # statistics
-        cap = srv.stats_capacity
+        self._init_statistics(srv.stats_capacity, record)
+        self._thread: threading.Thread | None = None
+        self._exit = threading.Event()
+        self._old_switch: float | None = None
+        self._set_switch: float | None = None
+
+    def _init_statistics(self, cap: int, record: bool) -> None:
+        """The public statistics: rings of ``cap`` samples, the counts, the reply trace."""
         self.latency = Ring(cap)
         self.interarrival = Ring(cap)
         self.peer_gap = Ring(cap)  # wall time between consecutive datagrams of the peer (s)
@@ -289,10 +295,6 @@ class RsiServer:
         self.record = record
         self.trace: list[tuple[int, tuple[float, ...]]] = []  # (IPOC, AK sent in rad)
         self.trace_t: list[float] = []  # monotonic time of each of those replies (s)
-        self._thread: threading.Thread | None = None
-        self._exit = threading.Event()
-        self._old_switch: float | None = None
-        self._set_switch: float | None = None
 
     def _make_integrator(self, q_start: np.ndarray) -> CorrectionIntegrator:
         lo = np.maximum(self._q_lo - q_start, -self._max_corr)

@@ -461,7 +461,7 @@ def _plant(o, lv, ts, ce, u, q, qd, qdd, xc):
 
 
 @njit(cache=True)
-def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
+def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):  # noqa: PLR0915 (numba: the batch arrays unpacked into locals, then the stage calls)
     """Advance scenario b by ``n`` steps; see :func:`run_chunk`. Each step: measure (true
     robot), model J_s, map M, law u, record, plant."""
     Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem = kin

@@ -215,7 +215,7 @@ def test_fisheye_is_read_as_fisheye_never_as_plumb_bob(tmp_path) -> None:
         load_camera(odd)
 
 
-def _bad_files(tmp_path):
+def _bad_files(tmp_path):  # noqa: PLR0915 (a table of bad files, one case per stanza)
     """(file, fragments of the message) for each bad file."""
     bad = []
     p = tmp_path / "ros_rows2.yaml"
