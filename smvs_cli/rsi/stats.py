@@ -35,6 +35,23 @@ class Ring:
         """The retained samples (the most recent ``capacity``), a copy."""
         return self._buf[: len(self)].copy()
 
+    def since(self, start: int, end: int | None = None) -> tuple[np.ndarray, int]:
+        """The samples numbered ``start`` (the ``total`` a reader saw before) up to ``end``
+        (default: the total now), in order, and that end: what a reader on another thread has
+        not seen yet, in O(new samples). The writer stores a sample before it counts it, so
+        everything below the total read first is complete; samples the ring has overwritten
+        are gone."""
+        n = self._n if end is None else end
+        buf = self._buf
+        cap = buf.shape[0]
+        start = max(start, n - cap)
+        if start >= n:
+            return np.zeros(0), n
+        lo, hi = start % cap, n % cap or cap
+        if lo < hi:
+            return buf[lo:hi].copy(), n
+        return np.concatenate([buf[lo:], buf[:hi]]), n
+
 
 @dataclasses.dataclass(frozen=True)
 class Percentiles:

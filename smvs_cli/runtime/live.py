@@ -49,20 +49,10 @@ PHASES = {
 
 
 def ring_tail(ring: Any, start: int, end: int | None = None) -> tuple[np.ndarray, int]:
-    """The samples a :class:`~smvs_cli.rsi.stats.Ring` got from number ``start`` (its
-    ``total`` then) to ``end`` (default: its total now), and that end. The writer stores a
-    sample before it counts it, so everything below the total read first is complete; older
-    samples the ring has overwritten are gone."""
-    n = ring.total if end is None else end
-    buf = ring._buf  # the preallocated array: read a slice, never the whole ring
-    cap = buf.shape[0]
-    start = max(start, n - cap)
-    if start >= n:
-        return np.zeros(0), n
-    lo, hi = start % cap, n % cap or cap
-    if lo < hi:
-        return buf[lo:hi].copy(), n
-    return np.concatenate([buf[lo:], buf[:hi]]), n
+    """The samples a :class:`~smvs_cli.rsi.stats.Ring` got from number ``start`` to ``end``
+    (:meth:`~smvs_cli.rsi.stats.Ring.since`), and that end."""
+    out: tuple[np.ndarray, int] = ring.since(start, end)
+    return out
 
 
 class RsiTally:
