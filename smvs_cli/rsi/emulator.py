@@ -227,6 +227,9 @@ class Emulator:
         self.result: EmulatorResult | None = None
         self.rtt_s = np.zeros(0)  # round-trip times of the accepted replies (s)
         self.send_delay_s = np.zeros(0)  # per cycle: when <Rob> went out after its deadline
+        # the IPOC of the cycle whose <Rob> went out last (at its deadline; None before the
+        # first): read by other threads, e.g. a test's peer that sends relative to it
+        self.cycle_ipoc: int | None = None
         self.error: BaseException | None = None
         self._exit = threading.Event()
         self._thread: threading.Thread | None = None
@@ -599,6 +602,7 @@ class _Run:
         for d in send_now:
             self._send(d)
         t_sent = self.perf()
+        self.emu.cycle_ipoc = self.model.ipoc(k)
         self.send_delays.append(t_sent - t_k)
         if self.held is not None:  # last cycle's datagram, now behind this one
             self._send(self.held)
