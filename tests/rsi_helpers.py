@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from smvs_cli.results import to_plain
+from smvs_cli.rsi.codec import build_rob
 from smvs_cli.rsi.config import RsiConfig, load_rsi, validate_rsi
 from smvs_cli.rsi.emulator import Emulator, EmulatorResult, Faults
 from smvs_cli.rsi.server import RsiServer
@@ -54,16 +55,56 @@ STALL_MS = STALL_S * 1e3
 # ----------------------------------------------------------------- the emulator in a process
 
 
+@dataclasses.dataclass(frozen=True)
+class Hostile:
+    """A hostile peer on the emulator's own socket (the controller's address and port), run
+    as a thread in the emulator process: every ``period_s`` (s), relative to the IPOC of the
+    ``<Rob>`` the emulator sent last (``Emulator.cycle_ipoc``), one ``<Rob>`` per offset of
+    ``ipoc_offsets`` (ms) with AIPos = ASPos = ``q_deg`` (deg), then ``malformed``."""
+
+    ipoc_offsets: tuple[int, ...]
+    q_deg: tuple[float, ...]
+    malformed: bytes = b"<Rob><IPOC>1"
+    period_s: float = 0.001
+
+
+def _hostile_peer(
+    emu: Emulator, sock: socket.socket, spec: Hostile, stop: threading.Event, out: dict
+) -> None:
+    """The :class:`Hostile` thread: sends from ``sock`` until ``stop``; counts in ``out``
+    the datagrams sent and those the OS refused (``sent``, ``send_errors``), or the error
+    that ended it (``error``)."""
+    dest = emu.server
+    try:
+        while not stop.is_set():
+            ipoc = emu.cycle_ipoc
+            if ipoc is not None:
+                burst = [build_rob(ipoc + d, aipos_deg=spec.q_deg, aspos_deg=spec.q_deg)
+                         for d in spec.ipoc_offsets]  # fmt: skip
+                for data in [*burst, spec.malformed]:
+                    try:
+                        sock.sendto(data, dest)
+                        out["sent"] += 1
+                    except OSError:  # e.g. a full send buffer of the non-blocking socket
+                        out["send_errors"] += 1
+            time.sleep(spec.period_s)
+    except BaseException as exc:  # reported by the emulator process, failing the test
+        out["error"] = f"{type(exc).__name__}: {exc}"
+
+
 @dataclasses.dataclass
 class EmulatorRun:
     """What the emulator process reports at its end: the result of ``Emulator.run``, the
     applied correction per cycle (n, 6) deg, and per cycle how late ``<Rob>`` went out after
-    its deadline (n,) s (the emulator's own lateness, the stall measure)."""
+    its deadline (n,) s (the emulator's own lateness, the stall measure); with a
+    :class:`Hostile` peer, the datagrams it sent and those the OS refused."""
 
     summary: EmulatorResult
     trace_ak_deg: list[list[float]]
     send_delay_s: np.ndarray
     rtt_s: np.ndarray
+    hostile_sent: int = 0
+    hostile_send_errors: int = 0
 
     @property
     def result(self) -> dict[str, Any]:
@@ -74,31 +115,59 @@ class EmulatorRun:
 
 def _emulator_main(conn: Any, go: Any, args: dict[str, Any]) -> None:
     """Entry point of the emulator process (``spawn``: a fresh interpreter, its own GIL):
-    build the emulator, say so, run when ``go`` is set, report."""
+    build the emulator, say so, run when ``go`` is set, report. With a :class:`Hostile`
+    peer, the emulator gets a socket of this process (bound as its own would be) that the
+    peer's thread sends from during the run."""
+    spec: Hostile | None = args["hostile"]
+    sock: socket.socket | None = None
     try:
+        if spec is not None:
+            sock = udp_socket()
         emu = Emulator(
             args["cfg"],
             args["robot"],
             args["server"],
             duration_s=args["duration_s"],
             faults=args["faults"],
+            sock=sock,
             q0_rad=args["q0_rad"],
             record=True,
         )
         conn.send({"ready": True})
         go.wait()
-        res = emu.run()
+        peer: dict[str, Any] = {"sent": 0, "send_errors": 0}
+        stop = threading.Event()
+        th: threading.Thread | None = None
+        if spec is not None and sock is not None:
+            th = threading.Thread(
+                target=_hostile_peer, args=(emu, sock, spec, stop, peer), daemon=True
+            )
+            th.start()
+        try:
+            res = emu.run()
+        finally:
+            stop.set()
+            if th is not None:
+                th.join(2.0)
+        if th is not None and th.is_alive():
+            raise RuntimeError("the hostile peer did not stop in 2 s")
+        if "error" in peer:
+            raise RuntimeError(f"the hostile peer failed: {peer['error']}")
         conn.send(
             {
                 "result": res,
                 "trace_ak_deg": emu.trace_ak_deg,
                 "send_delay_s": emu.send_delay_s.tolist(),
                 "rtt_s": emu.rtt_s.tolist(),
+                "hostile_sent": peer["sent"],
+                "hostile_send_errors": peer["send_errors"],
             }
         )
     except BaseException as exc:  # reported to the test by EmulatorProcess.join
         conn.send({"error": f"{type(exc).__name__}: {exc}"})
     finally:
+        if sock is not None:
+            sock.close()
         conn.close()
 
 
@@ -106,8 +175,9 @@ class EmulatorProcess:
     """A KR C4 emulator run in a ``spawn`` child process, talking RSI to ``server``.
 
     Parameters as :class:`Emulator` (its UDP socket is the child's own, bound to an ephemeral
-    port on 127.0.0.1). The constructor returns once the child is ready; the run (its clock)
-    begins at :meth:`start`; :meth:`join` returns the :class:`EmulatorRun`."""
+    port on 127.0.0.1), and ``hostile``: a :class:`Hostile` peer sending from that socket in
+    the child during the run. The constructor returns once the child is ready; the run (its
+    clock) begins at :meth:`start`; :meth:`join` returns the :class:`EmulatorRun`."""
 
     def __init__(
         self,
@@ -117,6 +187,7 @@ class EmulatorProcess:
         duration_s: float,
         faults: Faults | None = None,
         q0_rad: Any = None,
+        hostile: Hostile | None = None,
     ) -> None:
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe(duplex=False)
@@ -128,6 +199,7 @@ class EmulatorProcess:
             "duration_s": duration_s,
             "faults": faults,
             "q0_rad": None if q0_rad is None else np.asarray(q0_rad, dtype=float).tolist(),
+            "hostile": hostile,
         }
         self._proc = ctx.Process(
             target=_emulator_main, args=(child, self._go, args), name="krc-emulator", daemon=True
@@ -180,6 +252,8 @@ class EmulatorProcess:
             m["trace_ak_deg"],
             np.asarray(m["send_delay_s"]),
             np.asarray(m["rtt_s"]),
+            m["hostile_sent"],
+            m["hostile_send_errors"],
         )
 
     def terminate(self) -> None:

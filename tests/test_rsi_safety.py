@@ -22,12 +22,18 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from rsi_helpers import DT, rsi_config, skip_if_emulator_stalled, udp_socket
+from rsi_helpers import (
+    DT,
+    EmulatorProcess,
+    Hostile,
+    rsi_config,
+    skip_if_emulator_stalled,
+    udp_socket,
+)
 
 from smvs_cli.config import ConfigError
 from smvs_cli.rsi.codec import build_rob, parse_sen
 from smvs_cli.rsi.config import validate_rsi
-from smvs_cli.rsi.emulator import Emulator
 from smvs_cli.rsi.server import RsiServer
 
 CTRL = ("127.0.0.1", 49500)
@@ -319,53 +325,59 @@ def test_hostile_interleavings_never_break_the_bounds(robot, events):
 # ----------------------------------------------------------------------------- loopback
 
 
+def _foreign_peer(server, dest, sock, stop, sent):
+    """Until ``stop``: every 1 ms a ``<Rob>`` one cycle ahead of the server's latest IPOC,
+    from ``sock`` (another address than the controller's) to the server at ``dest``; counted
+    in ``sent["foreign"]``."""
+    while not stop.is_set():
+        ipoc = server.latest_state().ipoc
+        if ipoc is not None:
+            sock.sendto(rob(ipoc + 4), dest)
+            sent["foreign"] += 1
+        time.sleep(0.001)
+
+
 def test_a_hostile_peer_on_loopback_does_not_break_the_bounds(robot):
-    """The real thread and the emulator, plus a hostile sender that uses the emulator's own
-    socket (the controller's address and port) and a foreign one on 127.0.0.2."""
+    """The real thread and the emulator in its own process, plus a hostile sender that uses
+    the emulator's own socket (the controller's address and port: a thread of the emulator
+    process, sending relative to the emulator's latest IPOC) and a foreign one on 127.0.0.2
+    (here, relative to the server's latest IPOC)."""
     cfg = rsi_config()
-    srv_sock, emu_sock = udp_socket(), udp_socket()
+    srv_sock = udp_socket()
     foreign = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     foreign.bind(("127.0.0.2", 0))
     server = RsiServer(cfg, robot, sock=srv_sock, record=True)
-    emu = Emulator(cfg, robot, srv_sock.getsockname(), duration_s=2.0, sock=emu_sock)
+    # stale, duplicate, far ahead (ms from the emulator's latest IPOC), then a malformed one
+    hostile = Hostile((-1_000_000, -4, 0, 400, 1_000_000, 10**9), tuple(Q0_DEG))
     stop = threading.Event()
-    sent = {"hostile": 0}
-
-    def hostile():
-        dest = srv_sock.getsockname()
-        k = 0
-        while not stop.is_set():
-            ipoc = server.latest_state().ipoc
-            if ipoc is not None:
-                k += 1
-                for d in (-1_000_000, -4, 0, 400, 1_000_000, 10**9):  # stale, dup, far ahead
-                    emu_sock.sendto(rob(ipoc + d), dest)
-                foreign.sendto(rob(ipoc + 4), dest)
-                emu_sock.sendto(b"<Rob><IPOC>1", dest)
-                sent["hostile"] += 8
-            time.sleep(0.001)
-
-    th = threading.Thread(target=hostile, daemon=True)
+    sent = {"foreign": 0}
+    peer = (server, srv_sock.getsockname(), foreign, stop, sent)
+    th = threading.Thread(target=_foreign_peer, args=peer, daemon=True)
+    emu: EmulatorProcess | None = None
     try:
         server.set_command("vel", [0.5, 0, 0, 0, 0, -0.5])
         server.start()
+        emu = EmulatorProcess(cfg, robot, srv_sock.getsockname(), 2.0, hostile=hostile)
         emu.start()
         th.start()
         t0 = time.monotonic()
-        while emu._thread is not None and emu._thread.is_alive():
+        while emu.running():
             if time.monotonic() - t0 > 30.0:
                 raise TimeoutError("loopback run did not finish in time")
             server.set_command("vel", [0.5, 0, 0, 0, 0, -0.5])
             time.sleep(0.02)
-        res = emu.join(timeout=5.0)
+        run = emu.join(timeout_s=10.0)
     finally:
         stop.set()
-        th.join(2.0)
-        emu.stop()
+        if th.is_alive():
+            th.join(2.0)
+        if emu is not None:
+            emu.terminate()
         server.close(stop_timeout_s=0.5)
-        for sk in (srv_sock, emu_sock, foreign):
+        for sk in (srv_sock, foreign):
             sk.close()
-    assert sent["hostile"] > 1000
+    res = run.summary
+    assert run.hostile_sent > 1000 and sent["foreign"] > 0, (run.hostile_send_errors, sent)
     c = server.counts
     assert c["dropped"] > 0 and c["out_of_order"] > 0 and c["ahead"] > 0 and c["malformed"] > 0
     replies = [
@@ -376,7 +388,7 @@ def test_a_hostile_peer_on_loopback_does_not_break_the_bounds(robot):
     # the controller kept its lock and its cycles: RSI did not time out (unless the machine
     # itself froze: the emulator's own sends were late, no server can answer then)
     if res.stopped:
-        skip_if_emulator_stalled(emu, "RSI timed out")
+        skip_if_emulator_stalled(run, "RSI timed out")
     assert not res.stopped and res.max_consecutive_lost < cfg.protocol.timeout_cycles
     assert server.latest_state().cycle > 0.5 * res.cycles
 
