@@ -29,6 +29,7 @@ from smvs_cli.results import to_plain
 from smvs_cli.rsi.config import RsiConfig, load_rsi, validate_rsi
 from smvs_cli.rsi.emulator import Emulator, EmulatorResult, Faults
 from smvs_cli.rsi.server import RsiServer
+from smvs_cli.runtime.summary import RunSummary
 
 DT = 0.004  # s
 REPO = Path(__file__).resolve().parents[1]
@@ -218,11 +219,13 @@ def emulator_late_ms(emu: Emulator | EmulatorRun | dict[str, Any]) -> float:
     return float(np.max(d)) * 1e3 if len(d) else 0.0
 
 
-def skip_if_machine_stalled(s: dict[str, Any]) -> None:
-    """For a summary of ``run_realtime``: a run that ended early because the machine froze
-    skips with the reason. Frozen means the emulator itself sent more than STALL_MS late (the
-    controller timed out, or the run saw it silent), or, for a stale command, that the control
-    thread (a 1 ms step every 0.1 s) overran its own deadline: it was starved for 250 ms."""
+def skip_if_machine_stalled(summary: RunSummary | dict[str, Any]) -> None:
+    """For a summary of ``run_realtime`` (or its JSON, ``--summary-json``, read back): a run
+    that ended early because the machine froze skips with the reason. Frozen means the
+    emulator itself sent more than STALL_MS late (the controller timed out, or the run saw it
+    silent), or, for a stale command, that the control thread (a 1 ms step every 0.1 s)
+    overran its own deadline: it was starved for 250 ms."""
+    s = summary if isinstance(summary, dict) else to_plain(summary)
     delay = emulator_late_ms(s.get("emulator") or {})
     kind = s.get("stop_kind")
     early = ("controller_stopped", "controller_silent", "stale_command")
@@ -232,10 +235,11 @@ def skip_if_machine_stalled(s: dict[str, Any]) -> None:
         pytest.skip(f"machine stall: the control thread overran ({s['stop_reason']})")
 
 
-def skip_if_threads_overran(s: dict[str, Any]) -> None:
+def skip_if_threads_overran(summary: RunSummary | dict[str, Any]) -> None:
     """For per-frame accounting (every frame used once, one frame per period): a vision or
     control step that ended after the next deadline (steps take a few ms to 30 ms of a 100 ms
     period) means the machine starved the threads; skip with the reason."""
+    s = summary if isinstance(summary, dict) else to_plain(summary)
     n = (s.get("overruns_vision") or 0) + (s.get("overruns_control") or 0)
     if n:
         pytest.skip(f"machine stall: {n} vision/control steps overran their period")

@@ -37,7 +37,7 @@ def run_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     bag = tmp_path_factory.mktemp("frames") / "run.mcap"
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=2.0, log=bag, log_images=True)
     skip_if_machine_stalled(s)
-    assert s["stop_kind"] == "completed", s["stop_reason"]
+    assert s.stop_kind == "completed", s.stop_reason
     return bag
 
 

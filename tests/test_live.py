@@ -133,18 +133,18 @@ def test_live_lines_during_a_run_end_with_what_the_summary_says(tmp_path):
     assert any(line.startswith("[running]") for line in lines[1:-1])
     f = view.final
     assert f is not None and f.phase == "stopped" and lines[-1] == plain_line(f)
-    assert f.stop_reason == s["stop_reason"] == "ran the full 3 s"
+    assert f.stop_reason == s.stop_reason == "ran the full 3 s"
     assert f.exit_code == 0 and lines[-1].startswith("[stopped (completed, exit 0)]")
     # the view's last values are the runner's own, computed elsewhere
-    assert f.e_norm == s["e_norm_final"]
-    assert f.frames_lost == s["vision_lost"]
-    assert f.rsi_cycles == s["server"]["cycles"]
+    assert f.e_norm == s.errors.e_norm_final
+    assert f.frames_lost == s.loop.vision_lost
+    assert f.rsi_cycles == s.rsi.server.cycles
     # what the server saw of the controller's clock against what the emulator counted on
     # its own: a cycle the emulator itself sent late (an overrun of its clock) can be on
     # time for it and late for the server, so they may differ by its overruns at most
-    emu = s["emulator"]
-    assert abs(f.rsi_lost - emu["lost"]) <= emu["overruns"]
-    assert abs(f.rsi_longest_run - emu["max_consecutive_lost"]) <= emu["overruns"]
+    emu = s.rsi.emulator
+    assert abs(f.rsi_lost - emu.lost) <= emu.overruns
+    assert abs(f.rsi_longest_run - emu.max_consecutive_lost) <= emu.overruns
 
 
 # ---------------------------------------------------------------------- frames in the bag
@@ -175,12 +175,12 @@ def test_a_run_with_its_frames_replays_from_the_bag(tmp_path):
     src = BagImageSource(rec, cam)
     frames = list(iter(src.read, None))
     src.close()
-    assert len(frames) == s["vision_frames_processed"]
+    assert len(frames) == s.frames.vision_frames_processed
     assert frames[0].image.shape == (cam.height_px, cam.width_px)
     # the replay: the recorded frames, one per Ts, until they end
     r = run_realtime(cfg, "sim", duration_s=10.0, log=rep, camera=f"bag:{rec}")
     skip_if_machine_stalled(r)
-    assert r["stop_reason"] == f"replay ended after {len(frames)} frames of bag:{rec}"
+    assert r.stop_reason == f"replay ended after {len(frames)} frames of bag:{rec}"
 
     def read(path, topic):
         with AnyReader([path]) as reader:

@@ -9,11 +9,11 @@ from rsi_helpers import rsi_threads_alive
 from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
-from smvs_cli.results import to_plain
 from smvs_cli.rsi import bench
 from smvs_cli.rsi.bench import THREAD_MODES, BenchError, BlockRow, EmulatorCounts, bench_threads
 from smvs_cli.rsi.emulator import EmulatorResult, Faults
 from smvs_cli.rsi.stats import Percentiles
+from smvs_cli.runtime.summary import RsiPart, RunSummary, Threads, ThreadSched
 
 runner = CliRunner()
 
@@ -146,17 +146,30 @@ def test_threads_refuses_a_bad_duration_or_block_count():
         bench_threads(duration_s=1.0, blocks=0)
 
 
-@pytest.mark.parametrize(
-    ("summary", "missing"),
-    [
-        ({"task": "positioning"}, "no emulator and server"),
-        ({"emulator": {"cycles": 1}, "server": {"latency_ms": {}}}, "emulator.replies"),
-        ({"emulator": to_plain(_fake_emu(10, 0, 0, 0.1, 0.1)), "server": {}}, "server.latency_ms"),
-    ],
-)
-def test_full_run_without_its_emulator_or_server_summary_fails_clearly(
-    monkeypatch, summary, missing
-):
+def _summary(rsi: RsiPart | None) -> RunSummary:
+    return RunSummary(
+        task="positioning", controller="smc-acc", backend="sim", stop_kind="no_controller",
+        stop_reason="no RSI datagram", exit_code=5, camera="synthetic", server_mode="waiting",
+        rsi=rsi,
+    )  # fmt: skip
+
+
+def _rsi_part_without_emulator() -> RsiPart:
+    from smvs_cli.config import load_robot
+    from smvs_cli.core.robot import RobotModel
+    from smvs_cli.rsi.config import load_rsi
+    from smvs_cli.rsi.server import RsiServer
+
+    server = RsiServer(load_rsi("default"), RobotModel.from_config(load_robot()))
+    rsi = ThreadSched(policy="SCHED_OTHER", priority=0, requested=80, warning=None)
+    return RsiPart(server_stop_reason=None, cycles_per_s=(), threads=Threads(rsi=rsi),
+                   warnings=(), server=server.stats())  # fmt: skip
+
+
+@pytest.mark.parametrize("rsi", [None, "without emulator"])
+def test_full_run_without_its_emulator_result_fails_clearly(monkeypatch, rsi):
+    summary = _summary(None if rsi is None else _rsi_part_without_emulator())
+    missing = "no emulator result"
     import smvs_cli.runtime.runner as runner_mod
 
     monkeypatch.setattr(runner_mod, "run_realtime", lambda *a, **k: summary)

@@ -19,19 +19,19 @@ from smvs_cli.runtime.stops import ExitCode
 def test_positioning_in_real_time_converges_and_logs(tmp_path):
     bag = tmp_path / "run.mcap"
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0, log=bag)
-    assert s["stop_kind"] == "completed" and s["exit_code"] == 0
-    assert s["vision_lost"] == 0 and s["control_steps"] >= 25  # Ts = 0.1 s
+    assert s.stop_kind == "completed" and s.exit_code == 0
+    assert s.loop.vision_lost == 0 and s.loop.control_steps >= 25  # Ts = 0.1 s
     # e decays as exp(-t / Ka), Ka = 10 s: after about 3 s to about 0.74 of its start
-    ratio = s["e_norm_final"] / s["e_norm_initial"]
+    ratio = s.errors.e_norm_final / s.errors.e_norm_initial
     assert 0.6 < ratio < 0.9
-    assert s["e_t_max_m"] == pytest.approx(0.111, abs=0.005)  # m: |s_x(0)| of Sec 11.1 viii
-    emu = s["emulator"]
-    assert emu["stop_reason"].startswith("Stop requested by the sensor")  # our end of run
+    assert s.errors.e_t_max_m == pytest.approx(0.111, abs=0.005)  # m: |s_x(0)| of Sec 11.1 viii
+    emu = s.rsi.emulator
+    assert emu.stop_reason.startswith("Stop requested by the sensor")  # our end of run
     # the joints were at rest before RSI was stopped, and the Stop was ours
-    assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
+    assert s.server_mode == "stopped" and s.rsi.server.stop_sent
     robot = RobotModel.from_config(load_robot())
     v_lim = np.rad2deg(robot.qd_max_rad_s * load_rsi("default").server.vel_scale)
-    assert emu["max_vel_deg_s"] <= v_lim.max() * 1.001  # deg/s: the server's velocity bound
+    assert emu.max_vel_deg_s <= v_lim.max() * 1.001  # deg/s: the server's velocity bound
 
     from rosbags.highlevel import AnyReader
 
@@ -51,15 +51,15 @@ def test_a_lost_target_brings_the_robot_to_a_safe_stop():
     s = run_realtime(cfg, "sim", duration_s=3.0)
     # the tracker's reason: not one of the target's dots in the image
     n_dots = len(load_target(cfg.target).points_m)
-    assert s["stop_reason"] == f"target lost: found 0 dots, expected {n_dots}"
-    assert s["stop_kind"] == "target_lost" and s["exit_code"] == ExitCode.TARGET_LOST
+    assert s.stop_reason == f"target lost: found 0 dots, expected {n_dots}"
+    assert s.stop_kind == "target_lost" and s.exit_code == ExitCode.TARGET_LOST
     # frames: every one processed was lost, at least the tolerated ones and the one that
     # stopped; no command from a frame
-    assert s["vision_lost"] == s["vision_frames_processed"] >= cfg.lost_frames_max + 1
-    assert s["frames_used"] == 0 and "e_norm_initial" not in s
-    assert s["emulator"]["max_vel_deg_s"] == 0.0  # deg/s: never seen, so nothing moved
+    assert s.loop.vision_lost == s.frames.vision_frames_processed >= cfg.lost_frames_max + 1
+    assert s.frames.frames_used == 0 and s.errors is None
+    assert s.rsi.emulator.max_vel_deg_s == 0.0  # deg/s: never seen, so nothing moved
     # the safe stop was ours (the sensor's Stop), not the controller's RSI timeout
-    assert s["emulator"]["stop_reason"].startswith("Stop requested by the sensor")
+    assert s.rsi.emulator.stop_reason.startswith("Stop requested by the sensor")
 
 
 def test_run_bad_config_key_exits_2(tmp_path):
@@ -114,8 +114,8 @@ def test_tolerated_lost_frames_do_not_stop_the_run_and_the_bag_stays_whole(tmp_p
     bag = tmp_path / "run.mcap"
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0, log=bag)
     skip_if_machine_stalled(s)
-    assert s["stop_kind"] == "completed", s["stop_reason"]
-    assert s["vision_lost"] == k and s["commands_held"] >= k
+    assert s.stop_kind == "completed", s.stop_reason
+    assert s.loop.vision_lost == k and s.commands_held >= k
     from rosbags.highlevel import AnyReader
 
     counts: dict[str, int] = {}
@@ -125,4 +125,4 @@ def test_tolerated_lost_frames_do_not_stop_the_run_and_the_bag_stays_whole(tmp_p
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
     # one record set per command from a good frame: none for the k steps on lost frames
     assert counts["/servo/state"] == counts["/camera/pose"] == counts["/joint_states"]
-    assert counts["/servo/state"] <= s["control_steps"] - k
+    assert counts["/servo/state"] <= s.loop.control_steps - k

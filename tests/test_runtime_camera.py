@@ -227,32 +227,32 @@ def test_a_live_camera_runs_through_the_grabber_and_reports_frame_age(tmp_path):
     bag = tmp_path / "live.mcap"
     s = run_realtime(cfg, "sim", duration_s=2.0, log=bag, feed=feed)
     skip_if_machine_stalled(s)
-    assert s["stop_kind"] == "completed", s["stop_reason"]
-    assert s["camera"] == "fake:30fps" and s["camera_kind"] == "device"
-    assert s["vision_lost"] == 0 and s["frames_used"] >= 15  # Ts = 0.1 s, 2 s
+    assert s.stop_kind == "completed", s.stop_reason
+    assert s.camera == "fake:30fps" and s.frames.camera_kind == "device"
+    assert s.loop.vision_lost == 0 and s.frames.frames_used >= 15  # Ts = 0.1 s, 2 s
     # 30 frames/s against 10 vision steps/s: about 2 of every 3 replaced unused
-    assert s["frames_overwritten"] >= s["frames_used"]
-    assert s["e_norm_final"] < 1e-3  # m, rad: the target seen where it is wanted
-    grabber = s["threads"]["grabber"]  # at the vision thread's priority, read inside it
-    assert grabber["requested"] == s["threads"]["vision"]["requested"] == 70
-    if grabber["warning"] is None:
-        assert (grabber["policy"], grabber["priority"]) == ("SCHED_FIFO", 70)
+    assert s.frames.feed.frames_overwritten >= s.frames.frames_used
+    assert s.errors.e_norm_final < 1e-3  # m, rad: the target seen where it is wanted
+    grabber = s.rsi.threads.grabber  # at the vision thread's priority, read inside it
+    assert grabber.requested == s.rsi.threads.vision.requested == 70
+    if grabber.warning is None:
+        assert (grabber.policy, grabber.priority) == ("SCHED_FIFO", 70)
     b = _bag(bag)
     info = [m for _t, m in b["/camera/frame_info"]]
-    assert len(info) == len(b["/servo/state"]) <= s["control_steps"]  # one per command
+    assert len(info) == len(b["/servo/state"]) <= s.loop.control_steps  # one per command
     ages_ms = np.array([m.age_s for m in info]) * 1e3
-    assert s["frame_age_ms"]["max"] == pytest.approx(ages_ms.max(), abs=1e-6)  # ms
-    assert s["frames_late"] == int((ages_ms > TS * 1e3).sum())
+    assert s.frames.frame_age_ms.max == pytest.approx(ages_ms.max(), abs=1e-6)  # ms
+    assert s.frames.frames_late == int((ages_ms > TS * 1e3).sum())
     assert all(m.source == "fake:30fps" and m.late == (m.age_s > TS) for m in info)
     # the newest frame each period: a command's frame is never older than the one before;
     # the same index again is exactly a held command (no new frame: the measurement held)
     pairs = list(itertools.pairwise(info))
     assert all(b.index >= a.index for a, b in pairs)
-    assert sum(b.index == a.index for a, b in pairs) == s["commands_held"]
-    assert len({m.index for m in info}) == s["frames_used"]
+    assert sum(b.index == a.index for a, b in pairs) == s.commands_held
+    assert len({m.index for m in info}) == s.frames.frames_used
     gaps = sum(b.index - a.index - 1 for a, b in pairs if b.index > a.index)
     # frames: a skipped index was replaced in the grabber, or processed and not used
-    assert gaps <= s["frames_overwritten"] + s["frames_dropped"]
+    assert gaps <= s.frames.feed.frames_overwritten + s.frames.frames_dropped
 
 
 @pytest.mark.slow
@@ -261,10 +261,10 @@ def test_a_camera_that_stops_delivering_is_a_lost_target():
     feed = DeviceFeed(_LiveSource(_frame_at_rest(), fps=30.0, frames=30), "fake")
     s = run_realtime(cfg, "sim", duration_s=5.0, feed=feed)
     skip_if_machine_stalled(s)
-    assert s["stop_kind"] == "target_lost" and s["exit_code"] == ExitCode.TARGET_LOST
-    assert "camera fake: the device stopped delivering frames for" in s["stop_reason"]
-    assert s["device_error"] == "the device stopped delivering frames"
-    assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
+    assert s.stop_kind == "target_lost" and s.exit_code == ExitCode.TARGET_LOST
+    assert "camera fake: the device stopped delivering frames for" in s.stop_reason
+    assert s.frames.feed.device_error == "the device stopped delivering frames"
+    assert s.server_mode == "stopped" and s.rsi.server.stop_sent
 
 
 @pytest.mark.slow
@@ -280,18 +280,18 @@ def test_saved_frames_replayed_from_a_folder_give_the_same_measured_error(tmp_pa
     sa = run_realtime(cfg, "sim", duration_s=2.0, log=a, camera="synthetic", save_frames=frames)
     skip_if_machine_stalled(sa)
     skip_if_threads_overran(sa)
-    assert sa["stop_kind"] == "completed", sa["stop_reason"]
+    assert sa.stop_kind == "completed", sa.stop_reason
     with open(frames / "frames.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == sa["frames_saved"] == sa["vision_frames_processed"] >= 15
+    assert len(rows) == sa.frames_saved == sa.frames.vision_frames_processed >= 15
     assert all((frames / r["file"]).is_file() for r in rows)
 
     sb = run_realtime(cfg, "sim", duration_s=10.0, log=b, camera=f"folder:{frames}")
     skip_if_machine_stalled(sb)
     skip_if_threads_overran(sb)
-    assert sb["stop_kind"] == "completed" and sb["exit_code"] == 0
-    assert sb["stop_reason"] == f"replay ended after {len(rows)} frames of folder:{frames}"
-    assert sb["camera_kind"] == "replay" and sb["frames_read"] == len(rows)
+    assert sb.stop_kind == "completed" and sb.exit_code == 0
+    assert sb.stop_reason == f"replay ended after {len(rows)} frames of folder:{frames}"
+    assert sb.frames.camera_kind == "replay" and sb.frames.feed.frames_read == len(rows)
     ea, eb = _e_by_index(_bag(a)), _e_by_index(_bag(b))
     common = sorted(set(ea) & set(eb))
     assert len(common) >= len(ea) - 1 >= 14  # frames used by both runs' control steps
@@ -324,8 +324,8 @@ def test_a_video_file_replays_through_the_runner(tmp_path):
 
     sv = run_realtime(cfg, "sim", duration_s=10.0, log=bag, camera=f"video:{video}")
     skip_if_machine_stalled(sv)
-    assert sv["stop_kind"] == "completed", sv["stop_reason"]
-    assert sv["stop_reason"].startswith("replay ended after") and sv["vision_lost"] == 0
+    assert sv.stop_kind == "completed", sv.stop_reason
+    assert sv.stop_reason.startswith("replay ended after") and sv.loop.vision_lost == 0
     e_run = _e_by_index(_bag(bag))
 
     tracker = TargetTracker(cam, load_target(cfg.target))
@@ -338,7 +338,7 @@ def test_a_video_file_replays_through_the_runner(tmp_path):
             assert res.ok and res.cMo is not None, res.reason
             sv_, _ = pbvs_features(inv_se3(res.cMo), inv_se3(cstar_M_o))
             e_off[f.index] = np.array(filt.update(sv_)[1])
-    assert len(e_off) == sv["frames_read"] and set(e_run) <= set(e_off)
+    assert len(e_off) == sv.frames.feed.frames_read and set(e_run) <= set(e_off)
     diff = max(float(np.abs(e_run[i] - e_off[i]).max()) for i in e_run)
     assert diff <= 1e-12  # m, rad
 
@@ -355,12 +355,12 @@ def test_the_target_page_starts_at_the_control_threads_first_step():
         s = run_realtime(cfg, "sim", duration_s=1.0, target_url=srv.url)
         state = srv.state()
     skip_if_machine_stalled(s)
-    assert s["stop_kind"] == "completed", s["stop_reason"]
-    tp = s["target_page"]
-    assert tp["url"] == srv.url and tp["started_by"] == "client"
-    assert state["t0_unix_ns"] == tp["t0_unix_ns"] and state["started_by"] == "client"
+    assert s.stop_kind == "completed", s.stop_reason
+    tp = s.target_page
+    assert tp.url == srv.url and tp.started.started_by == "client"
+    assert state["t0_unix_ns"] == tp.t0_unix_ns and state["started_by"] == "client"
     # the control thread's first step: after the run's start, within its first second
-    assert s["wall_start_ns"] < tp["t0_unix_ns"] < s["wall_start_ns"] + 30e9  # ns
+    assert s.wall_start_ns < tp.t0_unix_ns < s.wall_start_ns + 30e9  # ns
 
 
 @pytest.mark.slow
@@ -377,12 +377,12 @@ def test_a_replay_is_paced_at_ts(tmp_path):
                      camera=f"folder:{frames}")  # fmt: skip
     skip_if_machine_stalled(s)
     skip_if_threads_overran(s)
-    assert s["stop_reason"] == f"replay ended after 10 frames of folder:{frames}"
-    assert s["frames_read"] == 10 and s["frames_dropped"] == 0
+    assert s.stop_reason == f"replay ended after 10 frames of folder:{frames}"
+    assert s.frames.feed.frames_read == 10 and s.frames.frames_dropped == 0
     # vision steps: the 10 frames, then the one that found the end (and maybe one more
     # before the main loop, every 20 ms, ended the run)
-    assert s["vision_frames_processed"] == 10 and s["vision_frames"] >= 11
-    assert s["frames_used"] == 10  # every frame commanded once
+    assert s.frames.vision_frames_processed == 10 and s.loop.vision_frames >= 11
+    assert s.frames.frames_used == 10  # every frame commanded once
 
 
 def test_saved_frames_read_back_in_order_with_their_indices_and_force_replaces_them(tmp_path):

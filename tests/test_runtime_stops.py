@@ -78,11 +78,11 @@ def test_a_joint_reaching_its_cap_ends_the_run_with_exit_4_naming_the_joint(tmp_
     cfg = dataclasses.replace(load_realtime("positioning"), rsi=str(rsi))
     s = run_realtime(cfg, "sim", duration_s=3.0)
     skip_if_machine_stalled(s)
-    assert s["stop_kind"] == "joint_limit" and s["exit_code"] == ExitCode.JOINT_LIMIT
-    assert re.fullmatch(r"joint limit: A[1-6] at its correction cap of 0\.3 deg", s["stop_reason"])
+    assert s.stop_kind == "joint_limit" and s.exit_code == ExitCode.JOINT_LIMIT
+    assert re.fullmatch(r"joint limit: A[1-6] at its correction cap of 0\.3 deg", s.stop_reason)
     # deg: what the emulated controller applied never went past the cap (wire rounding)
-    assert max(abs(a) for a in s["emulator"]["ak_final_deg"]) <= 0.3 + 1e-6
-    assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
+    assert max(abs(a) for a in s.rsi.emulator.ak_final_deg) <= 0.3 + 1e-6
+    assert s.server_mode == "stopped" and s.rsi.server.stop_sent
 
 
 def test_cycles_per_second_from_samples():
@@ -159,12 +159,12 @@ def test_a_silent_controller_ends_the_run_with_its_own_reason(tmp_path):
     finally:
         done.set()
         ctl.join(5.0)
-    assert s["stop_kind"] == "controller_silent", s["stop_reason"]
-    assert s["exit_code"] == ExitCode.CONTROLLER_SILENT
-    m = re.fullmatch(r"controller silent for (\d+) ms .*", s["stop_reason"])
+    assert s.stop_kind == "controller_silent", s.stop_reason
+    assert s.exit_code == ExitCode.CONTROLLER_SILENT
+    m = re.fullmatch(r"controller silent for (\d+) ms .*", s.stop_reason)
     assert m and int(m.group(1)) >= 200  # ms: controller_silence_s of the config
     # ended within a few silence limits of the controller's last datagram, not at 20 s
-    assert s["duration_run_s"] < 5.0  # s
+    assert s.loop.duration_run_s < 5.0  # s
 
 
 @pytest.mark.slow
@@ -193,9 +193,9 @@ def test_an_emulator_that_stops_rsi_ends_the_run_as_stopped_by_the_controller():
     s = run_realtime(
         load_realtime("positioning"), "sim", duration_s=5.0, emulator_args=("--drop", "1.0")
     )
-    assert s["stop_kind"] == "controller_stopped"
-    assert s["exit_code"] == ExitCode.CONTROLLER_STOPPED
-    assert s["stop_reason"].startswith("RSI stopped by the controller: timeout")
+    assert s.stop_kind == "controller_stopped"
+    assert s.exit_code == ExitCode.CONTROLLER_STOPPED
+    assert s.stop_reason.startswith("RSI stopped by the controller: timeout")
 
 
 @pytest.mark.slow
@@ -210,10 +210,10 @@ def test_a_failing_thread_is_an_internal_error_and_the_robot_is_stopped(monkeypa
     monkeypatch.setattr(steps, "jacobian_map", failing)
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=3.0)
     skip_if_machine_stalled(s)
-    assert s["stop_kind"] == "internal_error" and s["exit_code"] == 1, s["stop_reason"]
-    assert "control thread failed" in s["stop_reason"] and "injected" in s["stop_reason"]
-    assert s["server_mode"] == "stopped" and s["server"]["stop_sent"]
-    assert s["emulator"]["stop_reason"].startswith("Stop requested by the sensor")
+    assert s.stop_kind == "internal_error" and s.exit_code == 1, s.stop_reason
+    assert "control thread failed" in s.stop_reason and "injected" in s.stop_reason
+    assert s.server_mode == "stopped" and s.rsi.server.stop_sent
+    assert s.rsi.emulator.stop_reason.startswith("Stop requested by the sensor")
 
 
 def test_a_refused_priority_is_a_warning_and_normal_scheduling(monkeypatch):
@@ -242,22 +242,22 @@ def test_thread_priorities_are_reported_from_inside_each_thread(monkeypatch, ref
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=1.0)
     # the run's signal handlers were there only during the run
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
-    th = s["threads"]
-    assert set(th) == {"rsi", "vision", "control"}
+    th = s.rsi.threads
+    assert {name for name, _info in th.items()} == {"rsi", "vision", "control"}
     # conventions §7: RSI above vision above control (the RSI one from the rsi config)
     wants = (("rsi", load_rsi("default").server.sched_fifo_priority), ("vision", 70),
              ("control", 60))  # fmt: skip
     assert [w for _n, w in wants] == [80, 70, 60]
     for name, want in wants:
-        info = th[name]
-        assert info["requested"] == want
+        info = getattr(th, name)
+        assert info.requested == want
         if refused:  # never reported as granted
-            assert info["warning"] is not None, info
-        if info["warning"] is None:  # granted: what the thread itself read back
-            assert (info["policy"], info["priority"]) == ("SCHED_FIFO", want)
+            assert info.warning is not None, info
+        if info.warning is None:  # granted: what the thread itself read back
+            assert (info.policy, info.priority) == ("SCHED_FIFO", want)
         else:  # refused: normal scheduling, and the warning says so
-            assert (info["policy"], info["priority"]) == ("SCHED_OTHER", 0), info
-            assert f"SCHED_FIFO {want} refused" in info["warning"]
+            assert (info.policy, info.priority) == ("SCHED_OTHER", 0), info
+            assert f"SCHED_FIFO {want} refused" in info.warning
 
 
 def test_priorities_not_below_the_rsi_thread_are_bad_input(tmp_path):
@@ -374,7 +374,7 @@ def test_a_real_time_bag_is_stamped_with_system_time_and_analyzed_from_0(tmp_pat
     s = run_realtime(load_realtime("positioning"), "sim", duration_s=2.0, log=bag)
     t_after = time.time_ns()
     skip_if_machine_stalled(s)
-    assert s["stop_kind"] == "completed", s["stop_reason"]
+    assert s.stop_kind == "completed", s.stop_reason
     info = bag_info(bag)
     assert info["clock"] == "system" and info["start_utc"]
     # ns since the epoch, within the run (its start-up included)

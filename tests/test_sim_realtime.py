@@ -31,11 +31,11 @@ def test_positioning_decays_as_exp_minus_t_over_ka():
     # (43) at je = 0 with a static target: e_dot = -e / Ka after the IIR's start, so over the
     # run ||e|| falls by exp(-(t_end - t_1) / Ka), Ka = 10 s
     s = simulate_realtime(_cfg("positioning", controller="cont-vel"), duration_s=5.0)
-    assert s["stop_kind"] == "completed" and s["exit_code"] == 0
-    span = s["duration_run_s"] - 0.1  # s: from the second command (the first has no ed)
-    ratio = s["e_norm_final"] / s["e_norm_initial"]
+    assert s.stop_kind == "completed" and s.exit_code == 0
+    span = s.loop.duration_run_s - 0.1  # s: from the second command (the first has no ed)
+    ratio = s.errors.e_norm_final / s.errors.e_norm_initial
     assert ratio == pytest.approx(math.exp(-span / 10.0), rel=0.02)  # 2 %: servo lag and IIR
-    assert s["e_t_max_m"] == pytest.approx(0.111, abs=0.002)  # m: |s_x(0)| of Sec 11.1 viii
+    assert s.errors.e_t_max_m == pytest.approx(0.111, abs=0.002)  # m: |s_x(0)| of Sec 11.1 viii
 
 
 def test_the_model_is_deterministic_and_calls_the_runners_law(monkeypatch):
@@ -49,7 +49,7 @@ def test_the_model_is_deterministic_and_calls_the_runners_law(monkeypatch):
     monkeypatch.setattr(steps, "law_command", counting)
     cfg = _cfg(controller="cont-vel", je=0.3)
     a = simulate_realtime(cfg, duration_s=3.0)
-    assert calls == list(range(len(calls))) and len(calls) == a["control_steps"] == 30
+    assert calls == list(range(len(calls))) and len(calls) == a.loop.control_steps == 30
     b = simulate_realtime(cfg, duration_s=3.0)
     assert a == b
 
@@ -69,7 +69,7 @@ def test_the_server_bounds_the_commanded_motion(monkeypatch):
     robot = RobotModel.from_config(load_robot())
     v_max = robot.qd_max_rad_s * load_rsi("default").server.vel_scale
     qd = np.abs(np.array(seen))
-    assert s["command_max"] > v_max.max()  # rad/s: asked for more than allowed
+    assert s.command_max > v_max.max()  # rad/s: asked for more than allowed
     assert np.all(qd <= v_max + 1e-9)  # rad/s
     assert np.any(qd >= v_max - 1e-9)  # and the bound was reached
 
@@ -87,8 +87,8 @@ def test_lost_frames_are_tolerated_up_to_the_config_and_one_more_stops(law, monk
     monkeypatch.setattr(RsiServer, "set_command", spy)
     cfg = _cfg(controller=law)
     ok = simulate_realtime(cfg, 8.0, ModelCamera(lost=frozenset(range(50, 50 + k))))
-    assert ok["stop_kind"] == "completed" and ok["vision_lost"] == k
-    assert ok["commands_held"] == k
+    assert ok.stop_kind == "completed" and ok.loop.vision_lost == k
+    assert ok.commands_held == k
     held = [u for kind, u in commands[50 : 50 + k]]  # the control steps after those frames
     assert all(kind == "vel" for kind, _ in commands[50 : 50 + k])
     if law == "cont-vel":  # from the last fresh command on
@@ -96,9 +96,9 @@ def test_lost_frames_are_tolerated_up_to_the_config_and_one_more_stops(law, monk
     for before, after in itertools.pairwise(held):
         assert np.all(after <= before)  # rad/s: a held command never grows
     lost = simulate_realtime(cfg, 8.0, ModelCamera(lost=frozenset(range(50, 51 + k))))
-    assert lost["stop_kind"] == "target_lost" and lost["exit_code"] == ExitCode.TARGET_LOST
-    assert lost["stop_reason"] == "target lost: model camera: frame lost"
-    assert lost["duration_run_s"] == pytest.approx(4.9)  # s: the last command from a frame
+    assert lost.stop_kind == "target_lost" and lost.exit_code == ExitCode.TARGET_LOST
+    assert lost.stop_reason == "target lost: model camera: frame lost"
+    assert lost.loop.duration_run_s == pytest.approx(4.9)  # s: the last command from a frame
 
 
 @pytest.mark.slow
@@ -108,8 +108,8 @@ def test_c9_structure_under_je_0_3():
     for law in ("cont-vel", "smc-acc"):
         for je in (0.0, 0.3):
             s = simulate_realtime(_cfg(controller=law, je=je))
-            assert s["stop_kind"] == "completed", (law, je, s["stop_reason"])
-            out[law, je] = (s["e_t_max_m"], s["e_r_max_rad"])
+            assert s.stop_kind == "completed", (law, je, s.stop_reason)
+            out[law, je] = (s.errors.e_t_max_m, s.errors.e_r_max_rad)
     # the SMC half of C9: inside 10 mm and 20 mrad under je = 0.3
     assert out["smc-acc", 0.3][0] < 0.010 and out["smc-acc", 0.3][1] < 0.020  # m, rad
     # the continuous law stays bounded (the old (44) diverged here) and its rotation error
@@ -152,7 +152,7 @@ def test_model_run_takes_the_simulate_options_it_can_honour():
 
     s = model_run("tracking", "cont-vel", 2.0, ErrorsConfig(je=0.3))
     direct = simulate_realtime(_cfg(controller="cont-vel", je=0.3), duration_s=2.0)
-    assert s == direct and s["je"] == 0.3
+    assert s == direct and s.je == 0.3
     with pytest.raises(InputError, match="--controller smc-jerk"):
         model_run("tracking", "smc-jerk")
     with pytest.raises(InputError, match=r"--error ce=0\.1"):

@@ -22,7 +22,7 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +30,9 @@ from ..bag.reader import BagData
 from ..errors import InputError
 from ..experiments import Claim, paper
 from . import figures as fg
+
+if TYPE_CHECKING:
+    from ..runtime.summary import RunSummary
 
 __all__ = [
     "CLAIMS",
@@ -129,7 +132,7 @@ def run_experiments(
     from ..runtime.runner import load_realtime, run_realtime
 
     paths: dict[str, str] = {}
-    summaries: dict[str, dict[str, Any]] = {}
+    summaries: dict[str, RunSummary] = {}
     walls: dict[str, float] = {}
     plan = [(x, k) for x in exps for k in run_keys(x, repeats)]
     for i, (x, key) in enumerate(plan):

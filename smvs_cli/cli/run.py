@@ -19,6 +19,7 @@ MAX_RUN_S = 7 * 86400.0  # s: --duration's upper bound (a week; longer is a typo
 
 if TYPE_CHECKING:
     from ..runtime.runner import RealtimeConfig
+    from ..runtime.summary import RunSummary
 
 
 # the options' choices are the vocabulary's (smvs_cli/core/vocab.py)
@@ -192,23 +193,26 @@ def _run_config(
     return dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
 
 
-def _print_summary(summary: dict[str, Any], backend: Backend) -> None:
+def _print_summary(summary: RunSummary, backend: Backend) -> None:
+    from ..core.plain import to_plain
+
+    plain = to_plain(summary)  # printed as the JSON has them (frame_age_ms: a dict)
     keys = ("control_steps", "vision_lost", "e_norm_initial", "e_norm_final",
             "e_t_final_max_m", "e_r_final_max_rad", "camera", "frame_age_ms",
             "frames_late", "frames_dropped", "stop_kind", "stop_reason")  # fmt: skip
     for k in keys:
-        if k in summary or backend is not Backend.model:  # the model has no frame timing
-            typer.echo(f"{k}: {summary.get(k)}")
+        if k in plain or backend is not Backend.model:  # the model has no frame timing
+            typer.echo(f"{k}: {plain.get(k)}")
 
 
-def _end(summary: dict[str, Any]) -> None:
+def _end(summary: RunSummary) -> None:
     """The warnings and the one line on stderr that every end of a run gets; its exit code."""
-    for w in summary.get("warnings", []):
+    for w in summary.warnings:
         err_console.print(f"warning: {w}", markup=False, highlight=False, soft_wrap=True)
-    code = int(summary["exit_code"])
+    code = summary.exit_code
     # one line on stderr for every end of a run
-    verdict = "run completed" if code == 0 else f"run stopped ({summary['stop_kind']})"
-    line = f"{verdict}: {summary['stop_reason']} (exit {code})"
+    verdict = "run completed" if code == 0 else f"run stopped ({summary.stop_kind})"
+    line = f"{verdict}: {summary.stop_reason} (exit {code})"
     err_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if code:
         raise typer.Exit(code=code)
@@ -238,7 +242,7 @@ def _watchers(live: bool | None, foxglove: bool, address: str | None) -> list[An
 
 def _run_model(
     cfg: RealtimeConfig, duration: float | None, noise: str | None, given: dict[str, Any]
-) -> dict[str, Any]:
+) -> RunSummary:
     """``--backend model``: the offline real-time model (no camera, bag or target page)."""
     from ..sim.realtime import ModelCamera, simulate_realtime
 

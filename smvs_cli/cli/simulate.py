@@ -207,15 +207,20 @@ def _realtime_model(
     others: Mapping[str, object],
 ) -> Mapping[str, object]:
     """``--realtime-model``: the runner's loop on simulated time (smvs_cli.sim.realtime); the
-    options of the fixed-step simulator that it does not take are refused by name."""
+    options of the fixed-step simulator that it does not take are refused by name. The
+    summary as its JSON (the table and ``--summary-json`` print the same keys)."""
     from ..config import ErrorsConfig
+    from ..core.plain import to_plain
     from ..sim.realtime import model_run
 
     for name, value in others.items():
         if value is not None:
             raise InputError(f"--{name}: not with --realtime-model")
     law = controller.value if controller else None
-    return model_run(task.value, law, duration, parse_errors(error, ErrorsConfig()))
+    summary: Mapping[str, object] = to_plain(
+        model_run(task.value, law, duration, parse_errors(error, ErrorsConfig()))
+    )
+    return summary
 
 
 def run_simulation(cfg: TaskConfig, log: Path | None, quiet: bool) -> Mapping[str, object]:

@@ -1,7 +1,12 @@
 """Results and numpy values -> plain Python for JSON, in one place (CLI output, bag records,
 run summaries): a dataclass becomes a dict of its fields in declaration order, an Enum its
 value, a Path its string, numpy arrays lists, numpy scalars numbers, tuples lists and
-non-finite floats None."""
+non-finite floats None.
+
+Two field options (``dataclasses.field(metadata=...)``) keep a flat JSON from a structured
+result: ``OMIT_NONE`` leaves the field out while it is None (a key that only some runs have),
+``FLATTEN`` puts the fields of a nested dataclass (or the items of a dict) at the level of
+its parent (None: nothing)."""
 
 from __future__ import annotations
 
@@ -13,13 +18,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["to_plain"]
+__all__ = ["FLATTEN", "OMIT_NONE", "to_plain"]
+
+OMIT_NONE = {"plain": "omit_none"}  # metadata: the key is left out while the value is None
+FLATTEN = {"plain": "flatten"}  # metadata: the nested fields go at the parent's level
 
 
 def to_plain(x: Any) -> Any:
     """``x`` with every dataclass, Enum, Path and numpy value replaced by plain Python."""
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return {f.name: to_plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+        return _fields(x)
     if isinstance(x, enum.Enum):
         return to_plain(x.value)
     if isinstance(x, dict):
@@ -35,3 +43,17 @@ def to_plain(x: Any) -> Any:
     if isinstance(x, float) and not math.isfinite(x):
         return None
     return x
+
+
+def _fields(x: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(x):
+        v = getattr(x, f.name)
+        how = f.metadata.get("plain")
+        if v is None and how in ("omit_none", "flatten"):
+            continue
+        if how == "flatten":
+            out.update(to_plain(v))
+        else:
+            out[f.name] = to_plain(v)
+    return out

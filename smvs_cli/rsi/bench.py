@@ -377,23 +377,14 @@ def _full_block(
     if rt.rsi != rsi_config:
         rt = dataclasses.replace(rt, rsi=rsi_config)
     summary = run_realtime(rt, "sim", duration_s=block_s)
-    missing = [k for k in ("emulator", "server") if not isinstance(summary.get(k), dict)]
-    if missing:
+    rsi = summary.rsi
+    if rsi is None or rsi.emulator is None:
         raise BenchError(
-            f"the real-time run's summary has no {' and '.join(missing)} part "
-            f"(it has {', '.join(sorted(summary))}): cannot compare the full run"
+            f"the real-time run's summary has no emulator result ({summary.stop_kind}: "
+            f"{summary.stop_reason}): cannot compare the full run"
         )
-    emu, srv = summary["emulator"], summary["server"]
-    gone = [f"emulator.{k}" for k in (*_EMU_KEYS, "send_delay_ms", "rtt_ms") if k not in emu]
-    gone += [] if isinstance(srv.get("latency_ms"), dict) else ["server.latency_ms"]
-    if gone:
-        raise BenchError(f"the real-time run's summary lacks {', '.join(gone)}")
-    try:
-        emu_res = EmulatorResult.from_plain(emu)
-        latency = Percentiles(**srv["latency_ms"])
-    except (KeyError, TypeError) as exc:
-        raise BenchError(f"the real-time run's summary is not what it reads: {exc}") from None
-    return emu_res, latency, str(srv.get("realtime")), srv.get("stop_reason")
+    srv = rsi.server
+    return rsi.emulator, srv.latency_ms, str(srv.realtime), srv.stop_reason
 
 
 def _median(values: list[Any]) -> float | None:

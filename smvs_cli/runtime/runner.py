@@ -70,6 +70,7 @@ from ..core.spatial import (
 from ..core.trajectory import CircleTrajectory, StaticTrajectory, Trajectory
 from ..core.vocab import RunBackend
 from ..errors import InputError
+from ..rsi.emulator import EmulatorResult
 from .sched import set_thread_priority, thread_sched
 from .steps import (
     COMMAND_KINDS,
@@ -85,6 +86,19 @@ from .steps import (
     vision_step,
 )
 from .stops import Stop, StopKind, StopSignals
+from .summary import (
+    EmulatorProcess,
+    ErrorSummary,
+    FrameAge,
+    FrameStats,
+    LoopCounts,
+    RsiPart,
+    RunSummary,
+    TargetPage,
+    Threads,
+    ThreadSched,
+    feed_stats,
+)
 
 __all__ = [
     "CircleConfig",
@@ -240,9 +254,10 @@ def run_realtime(
     feed: Any = None,
     log_images: bool = False,
     watchers: Sequence[Any] = (),
-) -> dict[str, Any]:
-    """Run the task in real time; returns the summary, whose ``stop_kind``, ``stop_reason``
-    and ``exit_code`` say how the run ended (:mod:`smvs_cli.runtime.stops`). ``backend``:
+) -> RunSummary:
+    """Run the task in real time; returns the summary (:class:`~.summary.RunSummary`), whose
+    ``stop_kind``, ``stop_reason`` and ``exit_code`` say how the run ended
+    (:mod:`smvs_cli.runtime.stops`). ``backend``:
     ``sim`` (the project's KR C4 emulator in its own process on 127.0.0.1) or ``rsi`` (wait
     for the controller at the RSI config's bind address). ``emulator_args``: more options of
     ``smvs hil emulate`` (fault injection, e.g. ``("--drop", "0.1")``).
@@ -256,7 +271,8 @@ def run_realtime(
     control loop's first step. ``log_images``: the frames the vision loop used go in the bag
     (``/camera/image``, ``sensor_msgs/msg/CompressedImage``, JPEG; needs ``log``).
     ``watchers``: objects with ``attach(run)`` (called before the RSI server starts) and
-    ``detach(summary)`` (after the shut-down): the live view and the Foxglove stream, which
+    ``detach(summary)`` (after the shut-down, the summary's JSON-ready dict, empty when there
+    is none): the live view and the Foxglove stream, which
     read the hand-over slots from threads of their own (:mod:`.live`).
 
     Bad input raises ValueError (ConfigError) before anything starts. Once the RSI server
@@ -271,7 +287,7 @@ def run_realtime(
     )  # fmt: skip
     run.emulator_args = tuple(emulator_args)
     stop: Stop | None = None
-    summary: dict[str, Any] = {}
+    summary: RunSummary | None = None
     attached: list[Any] = []
     with StopSignals() as signals:  # a second signal during the shut-down changes nothing
         try:
@@ -300,15 +316,16 @@ def run_realtime(
                 summary = _shut_down(run, stop)
                 if stop is not None and stop.kind is StopKind.completed and signals.stop:
                     # a signal during the shut-down is reported, not lost
-                    summary.update(_stop_fields(signals.stop))
+                    summary = dataclasses.replace(summary, **_stop_fields(signals.stop))
                     _write_run_record(run, summary)
                 run.phase = "stopped"
         finally:
             _close_camera(run)
             _close_bag(run)
             for w in reversed(attached):
-                w.detach(to_plain(summary))
-    return to_plain(summary)
+                w.detach(to_plain(summary) if summary is not None else {})
+    assert summary is not None  # _shut_down returned, or its exception is propagating
+    return summary
 
 
 # ---------------------------------------------------------------------- start-up and warm-up
@@ -521,16 +538,18 @@ def _open_bag(run: _Run, log: Path) -> None:
     }  # fmt: skip
     if run.log_images:
         run.run_cfg["log_images"] = {"topic": "/camera/image", "format": "jpeg"}
-    _write_run_record(run, {})  # a killed run's recovered bag still knows its task
+    _write_run_record(run, None)  # a killed run's recovered bag still knows its task
 
 
-def _write_run_record(run: _Run, summary: dict[str, Any]) -> None:
+def _write_run_record(run: _Run, summary: RunSummary | None) -> None:
+    """The bag's ``/smvs/run`` record: the config and the summary (None: ``{}``, the first
+    record, before the run)."""
     if run.writer is None:
         return
     t_ns = run.wall_ns(time.monotonic())
     run.writer.put(run.ch["/smvs/run"], t_ns, run.schema.run_info(
         t_ns, __version__, shlex.join(["smvs", *sys.argv[1:]]), run.run_cfg["label"],
-        json.dumps(to_plain(run.run_cfg)), json.dumps(to_plain(summary)),
+        json.dumps(to_plain(run.run_cfg)), json.dumps(to_plain(summary) if summary else {}),
     ))  # fmt: skip
 
 
@@ -1019,7 +1038,7 @@ def _stop_fields(stop: Stop) -> dict[str, Any]:
     }
 
 
-def _shut_down(run: _Run, stop: Stop | None) -> dict[str, Any]:
+def _shut_down(run: _Run, stop: Stop | None) -> RunSummary:
     """Stop the threads, bring the joints to rest, then stop RSI (<Stop>1</Stop>), end the
     emulator, and build the summary (also written to the bag as the final run record)."""
     if stop is None:  # an exception outside the stages' own handling
@@ -1028,19 +1047,18 @@ def _shut_down(run: _Run, stop: Stop | None) -> dict[str, Any]:
     run.server.close()
     if run.sock is not None:
         run.sock.close()
-    emu_info = _end_emulator(run.emulator) if run.emulator is not None else {}
-    summary = _summary(run, stop, threads_info)
-    summary.update(emu_info)
+    process = _end_emulator(run.emulator) if run.emulator is not None else None
+    emulator = None
     if run.emu_json is not None and run.emu_json.exists():
-        summary["emulator"] = json.loads(run.emu_json.read_text())
-    summary["server"] = run.server.summary()
+        emulator = EmulatorResult.from_plain(json.loads(run.emu_json.read_text()))
+    summary = _summary(run, stop, threads_info, process, emulator)
     if run.tmp is not None:
         run.tmp.cleanup()
     _write_run_record(run, summary)
     return summary
 
 
-def _bring_to_rest(run: _Run, stop: Stop) -> dict[str, Any]:
+def _bring_to_rest(run: _Run, stop: Stop) -> Threads:
     """Stop the threads and bring the joints to rest while the controller still answers;
     returns the threads' scheduling (read while the RSI thread runs)."""
     server = run.server
@@ -1060,41 +1078,54 @@ def _bring_to_rest(run: _Run, stop: Stop) -> dict[str, Any]:
     return threads_info
 
 
-def _summary(run: _Run, stop: Stop, threads_info: dict[str, Any]) -> dict[str, Any]:
+def _summary(
+    run: _Run,
+    stop: Stop,
+    threads: Threads,
+    process: EmulatorProcess | None,
+    emulator: EmulatorResult | None,
+) -> RunSummary:
     server = run.server
-    summary: dict[str, Any] = {
-        "task": run.cfg.task,
-        "controller": run.cfg.controller,
-        "backend": run.backend,
-        **_stop_fields(stop),
-        "wall_start_ns": run.wall_start_ns,
-        "controller_silence_s": run.cfg.controller_silence_s,
-    }
-    summary["camera"] = run.feed.spec
-    if run.threads and run.vision is not None and run.control is not None:
-        summary.update(_finish(run))
-    if run.saver is not None:
-        summary["frames_saved"] = run.saver.saved
-        summary["save_frames"] = str(run.saver.path)
-    if run.target_url is not None:
-        summary["target_page"] = {"url": run.target_url, **run.target_page}
-    summary["server_mode"] = server.latest_state().mode
-    summary["server_stop_reason"] = server.latest_state().stop_reason
     cycle_s = run.rsi_cfg.protocol.cycle_s
-    summary["cycles_per_s"] = cycles_per_second(run.samples, cycle_s)
     inter = server.interarrival  # read only: the server's per-reply inter-arrival times
+    late = None
     if inter.total == len(inter):  # not wrapped: in order from the second reply
-        summary["late_cycles_per_s"] = late_cycles_per_second(inter.values(), cycle_s)
-    summary["threads"] = threads_info
-    summary["warnings"] = [
-        f"{name} thread: {info['warning']}"
-        for name, info in summary["threads"].items()
-        if info.get("warning")
-    ]
-    return summary
+        late = tuple(late_cycles_per_second(inter.values(), cycle_s))
+    rsi = RsiPart(
+        server_stop_reason=server.latest_state().stop_reason,
+        cycles_per_s=tuple(cycles_per_second(run.samples, cycle_s)),
+        late_cycles_per_s=late,
+        threads=threads,
+        warnings=tuple(f"{name} thread: {t.warning}" for name, t in threads.items() if t.warning),
+        process=process,
+        emulator=emulator,
+        server=server.stats(),
+    )
+    control = run.control if run.threads and run.vision is not None else None
+    saver = run.saver
+    return RunSummary(
+        task=run.cfg.task,
+        controller=run.cfg.controller,
+        backend=run.backend,
+        **_stop_fields(stop),
+        wall_start_ns=run.wall_start_ns,
+        controller_silence_s=run.cfg.controller_silence_s,
+        camera=run.feed.spec,
+        loop=_loop_counts(run) if control is not None else None,
+        frames=_frame_stats(run) if control is not None else None,
+        errors=ErrorSummary.of(error_summary(control.e_norm)) if control is not None else None,
+        commands_held=control.held if control is not None else None,
+        frames_saved=saver.saved if saver is not None else None,
+        save_frames=str(saver.path) if saver is not None else None,
+        target_page=(
+            TargetPage.of(run.target_url, run.target_page) if run.target_url is not None else None
+        ),
+        server_mode=server.latest_state().mode,
+        rsi=rsi,
+    )
 
 
-def _end_emulator(emu: subprocess.Popen[bytes]) -> dict[str, Any]:
+def _end_emulator(emu: subprocess.Popen[bytes]) -> EmulatorProcess:
     """Let the emulator end by itself (it has been sent <Stop>1</Stop>); else terminate it."""
     how = "ended by itself"
     try:
@@ -1108,26 +1139,25 @@ def _end_emulator(emu: subprocess.Popen[bytes]) -> dict[str, Any]:
             emu.kill()
             emu.wait()
             how = "killed"
-    return {"emulator_pid": emu.pid, "emulator_exit": emu.returncode, "emulator_end": how}
+    return EmulatorProcess(emulator_pid=emu.pid, emulator_exit=emu.returncode, emulator_end=how)
 
 
-def _threads_info(run: _Run) -> dict[str, Any]:
-    out: dict[str, Any] = {}
+def _threads_info(run: _Run) -> Threads:
     tid = run.server.thread_id
     rsi = thread_sched(tid) if tid else {"policy": "unknown", "priority": None}
     # the server's own words (enable_realtime): "SCHED_FIFO 80" or why it was refused
     realtime = str(run.server.realtime)
     rsi_warn = realtime if "refused" in realtime or "not available" in realtime else None
-    out["rsi"] = {
-        **rsi,
-        "requested": run.rsi_cfg.server.sched_fifo_priority,
-        "warning": rsi_warn,
-    }
-    for t in run.threads:
-        out[t.name] = dict(t.sched)
-    if getattr(run.feed, "sched", None):
-        out["grabber"] = dict(run.feed.sched)
-    return out
+    started = {t.name: ThreadSched.from_plain(t.sched) for t in run.threads if t.sched}
+    grabber = getattr(run.feed, "sched", None)
+    return Threads(
+        rsi=ThreadSched.from_plain(
+            {**rsi, "requested": run.rsi_cfg.server.sched_fifo_priority, "warning": rsi_warn}
+        ),
+        vision=started.get("vision"),
+        control=started.get("control"),
+        grabber=ThreadSched.from_plain(grabber) if grabber else None,
+    )
 
 
 def cycles_per_second(samples: list[tuple[float, int]], cycle_s: float) -> list[float]:
@@ -1171,27 +1201,20 @@ def _pose_msg(schema: Any, t_ns: int, T: Array) -> Any:
     return schema.pose_stamped(t_ns, T[:3, 3], schema.quaternion_from_rotation(T[:3, :3]))
 
 
-def _finish(run: _Run) -> dict[str, Any]:
+def _loop_counts(run: _Run) -> LoopCounts:
     assert run.vision is not None and run.control is not None
-    vision, control = run.vision, run.control
     th_v, th_c = run.threads
-    rows = control.e_norm
-    out: dict[str, Any] = {
-        "duration_run_s": rows[-1][0] if rows else 0.0,
-        "control_steps": th_c.steps,
-        "vision_frames": th_v.steps,
-        "vision_lost": vision.lost,
-        "overruns_vision": th_v.overruns,
-        "overruns_control": th_c.overruns,
-    }
-    out.update(_frame_stats(run))
-    out.update(error_summary(rows))
-    out["commands_held"] = control.held
-    return out
+    rows = run.control.e_norm
+    return LoopCounts(
+        duration_run_s=rows[-1][0] if rows else 0.0,
+        control_steps=th_c.steps,
+        vision_frames=th_v.steps,
+        vision_lost=run.vision.lost,
+    )
 
 
-def _frame_stats(run: _Run) -> dict[str, Any]:
-    """Frame age (capture to the command that used it), late and dropped frames.
+def _frame_stats(run: _Run) -> FrameStats:
+    """Overruns, frame age (capture to the command that used it), late and dropped frames.
 
     ``frames_dropped``: frames the vision loop processed that no command used, plus the
     vision periods without a frame: deadlines the vision thread skipped after an overrun
@@ -1199,19 +1222,22 @@ def _frame_stats(run: _Run) -> dict[str, Any]:
     replay never skips a frame, so its drops are only the unused ones."""
     assert run.vision is not None and run.control is not None
     vision, control, feed = run.vision, run.control, run.feed
+    th_v, th_c = run.threads
     ages = np.asarray(control.ages_s) * 1e3
     age = (
-        {"p50": float(np.percentile(ages, 50)), "p99": float(np.percentile(ages, 99)),
-         "max": float(ages.max())}
-        if ages.size else {"p50": None, "p99": None, "max": None}
+        FrameAge(p50=float(np.percentile(ages, 50)), p99=float(np.percentile(ages, 99)),
+                 max=float(ages.max()))
+        if ages.size else FrameAge(p50=None, p99=None, max=None)
     )  # fmt: skip
-    missed = vision.no_new_frame + (0 if feed.kind == "replay" else run.threads[0].skipped)
-    return {
-        "camera_kind": feed.kind,
-        "frame_age_ms": age,
-        "frames_late": control.late,
-        "frames_dropped": control.unused + missed,
-        "frames_used": control.frames_used,
-        "vision_frames_processed": vision.frames,
-        **feed.stats(),
-    }
+    missed = vision.no_new_frame + (0 if feed.kind == "replay" else th_v.skipped)
+    return FrameStats(
+        overruns_vision=th_v.overruns,
+        overruns_control=th_c.overruns,
+        camera_kind=feed.kind,
+        frame_age_ms=age,
+        frames_late=control.late,
+        frames_dropped=control.unused + missed,
+        frames_used=control.frames_used,
+        vision_frames_processed=vision.frames,
+        feed=feed_stats(feed.stats()),
+    )

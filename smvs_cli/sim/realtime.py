@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 
 from ..config import ErrorsConfig, load_camera, load_robot
-from ..core.plain import to_plain
 from ..core.robot import RobotModel, fk
 from ..core.spatial import compact_to_matrix, inv_se3, twist_transform
 from ..errors import InputError
@@ -53,6 +52,7 @@ from ..runtime.steps import (
     vision_step,
 )
 from ..runtime.stops import Stop, StopKind
+from ..runtime.summary import ErrorSummary, LoopCounts, RunSummary
 
 __all__ = ["ModelCamera", "model_run", "simulate_realtime"]
 
@@ -80,10 +80,10 @@ class ModelCamera:
 
 def simulate_realtime(
     cfg: RealtimeConfig, duration_s: float | None = None, camera: ModelCamera | None = None
-) -> dict[str, Any]:
-    """Simulate the real-time run of ``cfg`` (module docstring); returns a summary with the
-    runner's keys for how it ended and its errors (``stop_kind``, ``exit_code``,
-    ``e_t_max_m``, ``e_r_max_rad``, ...)."""
+) -> RunSummary:
+    """Simulate the real-time run of ``cfg`` (module docstring); returns the runner's
+    summary with the model's parts: how it ended and its errors (``stop_kind``,
+    ``exit_code``, ``errors.e_t_max_m``, ...), ``je`` and ``command_max``."""
     cam = camera or ModelCamera()
     duration = cfg.duration_s if duration_s is None else duration_s
     if not (math.isfinite(duration) and 0 < duration <= 3600):
@@ -94,25 +94,26 @@ def simulate_realtime(
     loop = _Loop(cfg, rsi_cfg, robot, cMe, cam)
     stop = loop.run(duration)
     rows = loop.rows
-    out: dict[str, Any] = {
-        "task": cfg.task,
-        "controller": cfg.controller,
-        "je": cfg.je,
-        "backend": "model",
-        "stop_kind": stop.kind.value,
-        "stop_reason": stop.reason,
-        "exit_code": int(stop.exit_code),
-        "duration_run_s": rows[-1][0] if rows else 0.0,
-        "control_steps": loop.control_steps,
-        "vision_frames": loop.vision_frames,
-        "vision_lost": loop.vision_lost,
-        "commands_held": loop.held,
-        "command_max": loop.u_max,
-        "camera": "model" + (" with pose noise" if cam.noise_t_m or cam.noise_r_rad else ""),
-        "server_mode": loop.server.latest_state().mode,
-    }
-    out.update(error_summary(rows))
-    return to_plain(out)
+    return RunSummary(
+        task=cfg.task,
+        controller=cfg.controller,
+        je=cfg.je,
+        backend="model",
+        stop_kind=stop.kind.value,
+        stop_reason=stop.reason,
+        exit_code=int(stop.exit_code),
+        camera="model" + (" with pose noise" if cam.noise_t_m or cam.noise_r_rad else ""),
+        loop=LoopCounts(
+            duration_run_s=rows[-1][0] if rows else 0.0,
+            control_steps=loop.control_steps,
+            vision_frames=loop.vision_frames,
+            vision_lost=loop.vision_lost,
+        ),
+        errors=ErrorSummary.of(error_summary(rows)),
+        commands_held=loop.held,
+        command_max=loop.u_max,
+        server_mode=loop.server.latest_state().mode,
+    )
 
 
 def model_run(
@@ -121,7 +122,7 @@ def model_run(
     duration_s: float | None = None,
     errors: ErrorsConfig | None = None,
     camera: ModelCamera | None = None,
-) -> dict[str, Any]:
+) -> RunSummary:
     """The real-time task ``task`` (configs/realtime/TASK) in the model, for ``smvs simulate
     TASK --realtime-model``: ``controller`` smc-acc or cont-vel, of the modeling errors only
     je (the real-time runner's one)."""
