@@ -743,7 +743,7 @@ class RsiServer:
         )
 
     def summary(self) -> dict[str, Any]:
-        """:meth:`stats` as plain JSON-ready values (the real-time runner's summary holds it
-        as a dict)."""
+        """:meth:`stats` as plain JSON-ready values, for callers that read it by key (the
+        runner's summary holds the typed :class:`ServerStats`)."""
         out: dict[str, Any] = to_plain(self.stats())
         return out
