@@ -87,7 +87,7 @@ def fake_blocks(monkeypatch):
         lat = np.full(5, 1e-4 * (1 + THREAD_MODES.index(which)))
         return lat, (emu(which), None), "rt", None
 
-    def full_block(realtime, rsi_config, block_s):
+    def full_block(realtime, rsi_config, block_s, live=False):
         lat = Percentiles(5, 0.1, 0.2, 0.3, 0.4, 0.1)  # ms
         return emu("full"), lat, "rt", "end of run"
 
@@ -179,3 +179,22 @@ def test_full_run_without_its_emulator_result_fails_clearly(monkeypatch, rsi):
     monkeypatch.setattr(bench, "_run_block", lambda *a: (np.zeros(1), (fake, None), "rt", None))
     r = runner.invoke(app, ["hil", "bench", "threads", "--duration", "1", "--blocks", "1"])
     assert r.exit_code == 1 and missing in r.output
+
+
+def test_threads_live_puts_the_live_view_on_the_full_run_only(fake_blocks, monkeypatch):
+    seen: list[bool] = []
+    full = bench._full_block
+
+    def spy(realtime, rsi_config, block_s, live=False):
+        seen.append(live)
+        return full(realtime, rsi_config, block_s, live)
+
+    monkeypatch.setattr(bench, "_full_block", spy)
+    r = runner.invoke(
+        app, ["hil", "bench", "threads", "--duration", "2", "--blocks", "2", "--live"]
+    )
+    assert r.exit_code == 0, r.output
+    assert seen == [True, True]  # one full run per block, each with the view
+    res = bench_threads(duration_s=2.0, blocks=2)
+    assert seen[2:] == [False, False]  # and none without --live
+    assert res.blocks == 2

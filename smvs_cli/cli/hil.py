@@ -330,6 +330,14 @@ def bench_cmd(
     realtime: Annotated[
         str, typer.Option(help="threads: real-time config of the full run (configs/realtime).")
     ] = "positioning",
+    live: Annotated[
+        bool,
+        typer.Option(
+            "--live",
+            help="threads: the full run carries smvs run's live view (its terminal panel, "
+            "rendered into memory), to compare against a run of the bench without it.",
+        ),
+    ] = False,
     summary_json: SummaryOpt = None,
     force: ForceOpt = False,
 ) -> None:
@@ -361,6 +369,7 @@ def bench_cmd(
                     blocks,
                     realtime,
                     lambda m: err_console.print(m, highlight=False),
+                    live=live,
                 )
             except BenchError as exc:
                 fail(str(exc), code=1)

@@ -366,17 +366,29 @@ def _row(
 
 
 def _full_block(
-    realtime: str, rsi_config: str, block_s: float
+    realtime: str, rsi_config: str, block_s: float, live: bool = False
 ) -> tuple[EmulatorResult, Percentiles, str, str | None]:
-    """One full real-time run (``sim`` backend) of ``block_s``; reads only its summary's
-    ``emulator`` and ``server`` parts: the emulator's result, the server's receive-to-send
-    latency percentiles, its real-time status and the stop reason it latched."""
+    """One full real-time run (``sim`` backend) of ``block_s``, with the live view if
+    ``live``; reads only its summary's ``emulator`` and ``server`` parts: the emulator's result,
+    the server's receive-to-send latency percentiles, its real-time status and the stop reason
+    it latched."""
     from ..runtime.runner import load_realtime, run_realtime
 
     rt = load_realtime(realtime)
     if rt.rsi != rsi_config:
         rt = dataclasses.replace(rt, rsi=rsi_config)
-    summary = run_realtime(rt, "sim", duration_s=block_s)
+    watchers = []
+    if live:
+        import io
+
+        from rich.console import Console
+
+        from ..runtime.live import LiveView
+
+        # the terminal panel (the costlier of its two forms), drawn into memory
+        screen = Console(file=io.StringIO(), force_terminal=True, width=100)
+        watchers.append(LiveView(console=screen))
+    summary = run_realtime(rt, "sim", duration_s=block_s, watchers=watchers)
     rsi = summary.rsi
     if rsi is None or rsi.emulator is None:
         raise BenchError(
@@ -447,10 +459,13 @@ def bench_threads(
     blocks: int = 3,
     realtime: str = "positioning",
     progress: Callable[[str], None] | None = None,
+    live: bool = False,
 ) -> ThreadsBench:
     """Bare echo, RSI server alone and a full real-time run, ``duration_s`` each, in
     ``blocks`` blocks of ``duration_s / blocks`` whose order rotates (block i starts with mode
-    i mod 3). ``config``: the RSI config of all three; ``realtime``: the real-time config."""
+    i mod 3). ``config``: the RSI config of all three; ``realtime``: the real-time config.
+    ``live``: the full run carries ``smvs run``'s live view (its terminal panel, rendered into
+    memory): its cost to the RSI thread is the difference to a bench without it."""
     from ..config import load_robot
     from .config import load_rsi
 
@@ -476,7 +491,7 @@ def bench_threads(
                 t = time.monotonic()
                 rt: str | None
                 if mode == "full":
-                    emu, reply, rt, stop = _full_block(realtime, config, block_s)
+                    emu, reply, rt, stop = _full_block(realtime, config, block_s, live=live)
                 else:
                     samples, (emu, _rtt), rt, stop = _run_block(ctx, cfg, robot, mode, block_s)
                     reply = percentiles_ms(samples)
