@@ -19,6 +19,7 @@ from .common import fail
 from .reproduce import reproduce_cmd
 from .run import run_cmd
 from .simulate import simulate_cmd
+from .sweep import sweep_cmd
 
 try:  # typer >= 0.22 carries its own copy of click
     from typer._click.exceptions import BadParameter, UsageError
@@ -102,6 +103,7 @@ app.add_typer(target.app, name="target")
 app.command("analyze")(analyze_cmd)
 app.command("reproduce")(reproduce_cmd)
 app.command("run")(run_cmd)
+app.command("sweep")(sweep_cmd)
 
 
 def _version(value: bool) -> None:
