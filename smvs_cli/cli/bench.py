@@ -15,7 +15,7 @@ MAX_REPEATS = 1000
 
 
 def bench_cmd(
-    what: Annotated[str, typer.Argument(help="What to benchmark: sim or bag.")] = "sim",
+    what: Annotated[str, typer.Argument(help="What to benchmark: sim, bag or sweep.")] = "sim",
     duration: Annotated[
         float, typer.Option(help="Simulated seconds per run.", parser=number("--duration"))
     ] = 10.0,
@@ -37,23 +37,21 @@ def bench_cmd(
     ] = False,
 ) -> None:
     """sim: single-scenario steps/s and 18-scenario batch scenario-steps/s,
-    run alternately (side by side), medians over --repeats. bag: the bag writer's enqueue
-    cost per message (median, p99) and its sustained messages/s."""
+    run alternately (side by side), medians over --repeats. sweep: scenario-steps/s of the
+    local engine and of a two-worker Dask LocalCluster on one small sweep (16 scenarios of
+    --duration in 4 chunks), run alternately, and the overhead per chunk. bag: the bag
+    writer's enqueue cost per message (median, p99) and its sustained messages/s."""
     if what == "bag":
         bench_bag_cmd(messages, rate, summary_json, force)
+        return
+    if what == "sweep":
+        bench_sweep_cmd(duration, ts, repeats, summary_json, force)
         return
     with user_errors():
         check_json_output(summary_json, force)  # before any work
         if what != "sim":
-            raise InputError(f"unknown benchmark {show(what)} (available: sim, bag)")
-        check_number("--ts", ts, low=0.0, low_open=True, high=1.0, unit="s")
-        check_number("--duration", duration, low=0.0, low_open=True, high=1e5, unit="s")
-        if duration < ts:
-            raise InputError(
-                f"--duration {duration} s is shorter than one sampling time --ts {ts} s"
-            )
-        if not 1 <= repeats <= MAX_REPEATS:
-            raise InputError(f"--repeats: must be in 1..{MAX_REPEATS}, got {repeats}")
+            raise InputError(f"unknown benchmark {show(what)} (available: sim, bag, sweep)")
+        _check_run(duration, ts, repeats)
         from ..sim.bench import bench_simulator
 
         res = bench_simulator(duration, ts, repeats)
@@ -65,6 +63,44 @@ def bench_cmd(
             f"{repeats}); batch of {res.batch_scenarios}: "
             f"{res.batch_scenario_steps_per_s_median:.0f} scenario-steps/s; "
             f"ratio {res.batch_over_single_ratio:.1f}"
+        )
+
+
+def _check_run(duration: float, ts: float, repeats: int) -> None:
+    check_number("--ts", ts, low=0.0, low_open=True, high=1.0, unit="s")
+    check_number("--duration", duration, low=0.0, low_open=True, high=1e5, unit="s")
+    if duration < ts:
+        raise InputError(f"--duration {duration} s is shorter than one sampling time --ts {ts} s")
+    if not 1 <= repeats <= MAX_REPEATS:
+        raise InputError(f"--repeats: must be in 1..{MAX_REPEATS}, got {repeats}")
+
+
+def bench_sweep_cmd(
+    duration: float, ts: float, repeats: int, summary_json: str | None, force: bool = False
+) -> None:
+    """The sweep engines side by side (smvs_cli/sweep/bench.py)."""
+    with user_errors():
+        check_json_output(summary_json, force)
+        _check_run(duration, ts, repeats)
+        from ..sweep.bench import bench_sweep
+
+        res = bench_sweep(duration, ts, repeats)
+    if summary_json is not None:
+        write_json(res, summary_json)
+    if summary_json != "-":
+        dask = (
+            f"Dask LocalCluster of {res.workers}: {res.dask_scenario_steps_per_s_median:.0f} "
+            f"scenario-steps/s, overhead {res.dask_overhead_per_chunk_s_median * 1e3:.1f} ms "
+            f"worker time per chunk (cluster start {res.cluster_start_s:.1f} s, not counted); "
+            f"ratio {res.dask_over_local_ratio:.2f}"
+            if res.dask_s_median is not None
+            else "no Dask"
+        )
+        typer.echo(
+            f"sweep of {res.scenarios} scenarios in {res.chunks} chunks, "
+            f"{res.scenario_steps} scenario-steps (medians of {repeats}): local "
+            f"{res.local_scenario_steps_per_s_median:.0f} scenario-steps/s, overhead "
+            f"{res.local_overhead_per_chunk_s_median * 1e3:.1f} ms per chunk; {dask}"
         )
 
 
