@@ -67,7 +67,11 @@ class WorkStarted(Exception):  # noqa: N818 - a signal, not an error
 # the function that starts the work of each guarded command (module or class, attribute)
 GUARDED: dict[tuple[str, ...], tuple[tuple[str, str], ...]] = {
     ("simulate",): (("smvs_cli.sim", "simulate"), ("smvs_cli.bag.sim_log", "simulate_to_bag")),
-    ("bench",): (("smvs_cli.sim.bench", "bench_simulator"), ("smvs_cli.bag.bench", "bench_bag")),
+    ("bench",): (
+        ("smvs_cli.sim.bench", "bench_simulator"),
+        ("smvs_cli.bag.bench", "bench_bag"),
+        ("smvs_cli.sweep.bench", "bench_sweep"),
+    ),
     ("run",): (("smvs_cli.runtime.runner", "_start_rsi"),),
     ("reproduce",): (("smvs_cli.analysis.reproduce", "reproduce"),),
     ("hil", "emulate"): (("smvs_cli.rsi.emulator:Emulator", "run"),),
@@ -77,6 +81,7 @@ GUARDED: dict[tuple[str, ...], tuple[tuple[str, str], ...]] = {
     ),
     ("target", "show"): (("smvs_cli.target.server:TargetServer", "start_thread"),),
     ("vision", "bench"): (("smvs_cli.vision.bench", "bench_vision"),),
+    ("sweep",): (("smvs_cli.sweep.engine", "run_sweep"),),
 }
 
 
@@ -574,7 +579,7 @@ BENCH = (
         ("sim",),
         (("--duration", ("0.01",)),),
         (
-            ("what", choice("#0", ("sim", "bag"), label="unknown benchmark")),
+            ("what", choice("#0", ("sim", "bag", "sweep"), label="unknown benchmark")),
             ("duration", num("--duration", 1e-3, 1e5)),
             ("ts", num("--ts", 0.0, 0.01, lo_open=True)),
             ("repeats", num("--repeats", 1, 1000, integer=True)),
@@ -589,6 +594,17 @@ BENCH = (
         (
             ("messages", num("--messages", 1, 10_000_000, integer=True)),
             ("rate", num("--rate", 1.0, 1e7)),
+            ("summary-json", out_file("--summary-json", ".json", stdout=True)),
+        ),
+    ),
+    Variant(
+        "sweep",
+        ("sweep",),
+        (("--duration", ("0.01",)),),
+        (
+            ("duration", num("--duration", 1e-3, 1e5)),
+            ("ts", num("--ts", 0.0, 0.01, lo_open=True)),
+            ("repeats", num("--repeats", 1, 1000, integer=True)),
             ("summary-json", out_file("--summary-json", ".json", stdout=True)),
         ),
     ),
@@ -861,6 +877,27 @@ TARGET_SHOW = Variant(
     ),
 )
 
+SWEEP_SPEC = shipped("sweeps", "errors_sec10_3")
+SWEEP = Variant(
+    "sweep",
+    (str(config_dir() / "sweeps" / "errors_sec10_3.yaml"),),
+    (("--out", ("maps",)),),
+    (
+        ("spec", config_file("#0", SWEEP_SPEC, "sweep.yaml")),
+        ("out", out_dir("--out")),
+        (
+            "scheduler",
+            words(
+                "--scheduler",
+                ("local:2", "tcp://127.0.0.1:8786"),
+                ("local:0", "local:", "local:1000", "x", "", "[/x]", "tcp://h:99999", "tcp://h"),
+            ),
+        ),
+        ("no spec", left_out("#0", "Missing argument")),
+        ("unknown", unknown_option()),
+    ),
+)
+
 SPECS: dict[tuple[str, ...], tuple[Variant, ...]] = {
     ("simulate",): (SIM,),
     ("bench",): BENCH,
@@ -881,6 +918,7 @@ SPECS: dict[tuple[str, ...], tuple[Variant, ...]] = {
     ("bag", "info"): (BAG_INFO,),
     ("bag", "recover"): (BAG_RECOVER,),
     ("target", "show"): (TARGET_SHOW,),
+    ("sweep",): (SWEEP,),
 }
 
 
