@@ -327,3 +327,7 @@ def test_maps_of_a_random_table(tmp_path: Path) -> None:
         "heatmap.png",
     }  # fmt: skip
     assert all(p.stat().st_size > 1000 for p in written)
+    # one axis at a time (design: each): no row has both axes, no heatmap
+    each = [{**r, "qe": None} for r in rows[:16]] + [{**r, "ce": None} for r in rows[16:]]
+    names = {p.name for p in draw_maps(each, ["ce", "qe"], tmp_path / "each")}
+    assert names == {"robustness-ce.png", "robustness-qe.png", "sliding-ce.png", "sliding-qe.png"}

@@ -88,14 +88,15 @@ def bench_sweep_cmd(
     if summary_json is not None:
         write_json(res, summary_json)
     if summary_json != "-":
-        dask = (
-            f"Dask LocalCluster of {res.workers}: {res.dask_scenario_steps_per_s_median:.0f} "
-            f"scenario-steps/s, overhead {res.dask_overhead_per_chunk_s_median * 1e3:.1f} ms "
-            f"worker time per chunk (cluster start {res.cluster_start_s:.1f} s, not counted); "
-            f"ratio {res.dask_over_local_ratio:.2f}"
-            if res.dask_s_median is not None
-            else "no Dask"
-        )
+        dask = "no Dask"
+        if res.dask_overhead_per_chunk_s_median is not None:
+            dask = (
+                f"Dask LocalCluster of {res.workers}: "
+                f"{res.dask_scenario_steps_per_s_median:.0f} scenario-steps/s, overhead "
+                f"{res.dask_overhead_per_chunk_s_median * 1e3:.1f} ms worker time per chunk "
+                f"(cluster start {res.cluster_start_s:.1f} s, not counted); "
+                f"ratio {res.dask_over_local_ratio:.2f}"
+            )
         typer.echo(
             f"sweep of {res.scenarios} scenarios in {res.chunks} chunks, "
             f"{res.scenario_steps} scenario-steps (medians of {repeats}): local "

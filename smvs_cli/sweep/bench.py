@@ -63,7 +63,9 @@ def bench_sweep(duration: float, ts: float, repeats: int, dask: bool = True) -> 
     n_chunks = -(-len(scs) // spec.chunk_size)
     steps = sum(round(s.cfg.duration_s / s.cfg.ts_s) for s in scs)
     run_chunk([scs[0].cfg])  # the kernel compiled (or loaded) before any timing
-    sim_t, loc_t, dask_t = [], [], []
+    sim_t: list[float] = []
+    loc_t: list[float] = []
+    dask_t: list[float] = []
     cluster = client_addr = None
     start_s = None
     if dask:

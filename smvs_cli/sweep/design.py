@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -60,7 +61,7 @@ def points(spec: SweepSpec) -> list[dict[str, float]]:
 def apply_point(cfg: TaskConfig, spec: SweepSpec, point: dict[str, float]) -> TaskConfig:
     """``cfg`` with the point's values (errors, ts_s, ka, u_plus_scale)."""
     errors = {k: v for k, v in point.items() if k in ERROR_KEYS}
-    changes: dict[str, object] = {}
+    changes: dict[str, Any] = {}
     if errors:
         changes["errors"] = dataclasses.replace(cfg.errors, **errors)
     if "ts_s" in point:

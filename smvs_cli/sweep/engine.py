@@ -86,7 +86,9 @@ def run_chunk(configs: Sequence[TaskConfig]) -> list[dict[str, Any]]:
         for (i, _), m in zip(items, res.metrics, strict=True):
             row = {k: v for k, v in m.items() if k not in DROPPED}
             phi, band = row.get("phi_abs_max_sm"), row.get("chattering_band")
-            row["phi_band_ratio"] = phi / band if phi is not None and band else None
+            row["phi_band_ratio"] = None  # a continuous law: no band
+            if isinstance(phi, float) and isinstance(band, float) and band > 0:
+                row["phi_band_ratio"] = phi / band
             out[i] = row
     return [r for r in out if r is not None]
 

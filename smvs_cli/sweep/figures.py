@@ -3,9 +3,11 @@
 - ``robustness-AXIS.png``: max ||e|| against the axis' value, one line per controller and
   map (the paper's styles: continuous laws solid, J^+ dashed, J^T dotted); with other axes
   varied too (a grid or a random design), the worst row at each value.
-- ``heatmap.png`` (two axes): max ||e|| over the plane, one panel per controller and map.
+- ``heatmap.png`` (two axes, a grid or random design): max ||e|| over the plane, one panel
+  per controller and map.
 - ``sliding-AXIS.png``: the phi band ratio ``phi_abs_max_sm / chattering_band`` of the
-  sliding-mode laws against the axis, with the line at 1.5 above which sliding is lost.
+  sliding-mode laws against the axis, with the line at 1.5 above which sliding is lost (C5's
+  factor on the J^+ band; the J^T band is wider, its ratio is above 1.5 without any error).
 """
 
 from __future__ import annotations
@@ -89,8 +91,9 @@ def draw_maps(rows: Sequence[dict[str, Any]], axes: Sequence[str], out: Path) ->
             ax.legend(ncols=2)
             ax.set_title(f"{ylabel} against {axis}")
             written.append(_save(fig, out / f"{stem}-{axis}.png"))
-    if len(axes) == 2:
-        written.append(_heatmap(plt, rows, axes, out / "heatmap.png"))
+    both = [r for r in rows if all(r.get(a) is not None for a in axes)]
+    if len(axes) == 2 and both:  # (design: each has no row with both)
+        written.append(_heatmap(plt, both, axes, out / "heatmap.png"))
     return written
 
 
