@@ -39,7 +39,8 @@ def bench_cmd(
     """sim: single-scenario steps/s and 18-scenario batch scenario-steps/s,
     run alternately (side by side), medians over --repeats. sweep: scenario-steps/s of the
     local engine and of a two-worker Dask LocalCluster on one small sweep (16 scenarios of
-    --duration in 4 chunks), run alternately, and the overhead per chunk. bag: the bag
+    --duration in 4 chunks), run alternately, and the overhead per chunk (the wall time per
+    chunk of the same sweep with one step per scenario). bag: the bag
     writer's enqueue cost per message (median, p99) and its sustained messages/s."""
     if what == "bag":
         bench_bag_cmd(messages, rate, summary_json, force)
@@ -93,7 +94,7 @@ def bench_sweep_cmd(
             dask = (
                 f"Dask LocalCluster of {res.workers}: "
                 f"{res.dask_scenario_steps_per_s_median:.0f} scenario-steps/s, overhead "
-                f"{res.dask_overhead_per_chunk_s_median * 1e3:.1f} ms worker time per chunk "
+                f"{res.dask_overhead_per_chunk_s_median * 1e3:.1f} ms per chunk "
                 f"(cluster start {res.cluster_start_s:.1f} s, not counted); "
                 f"ratio {res.dask_over_local_ratio:.2f}"
             )

@@ -1,6 +1,7 @@
 """``smvs bench sweep``: scenario-steps/s of the local engine and of a two-worker Dask
 LocalCluster on the same small sweep, run alternately (side by side), and the overhead per
-chunk beyond the simulation itself. Medians over the repeats; no timed asserts anywhere."""
+chunk (the same sweep with one step per scenario). Medians over the repeats; no timed asserts
+anywhere."""
 
 from __future__ import annotations
 
@@ -34,8 +35,9 @@ class SweepBench:
     local_scenario_steps_per_s_median: float
     dask_s_median: float | None
     dask_scenario_steps_per_s_median: float | None
-    # (engine wall - the simulation alone) / chunks; for Dask: wall x workers, the worker
-    # time a chunk costs beyond its simulation (serialization, scheduling, the client)
+    # wall per chunk of the same sweep with one step per scenario: what a chunk costs beyond
+    # its steps (the batch's set-up, the summary, the CSV file; for Dask also serialization,
+    # scheduling and the round trip to the workers)
     local_overhead_per_chunk_s_median: float
     dask_overhead_per_chunk_s_median: float | None
     dask_over_local_ratio: float | None
@@ -60,12 +62,16 @@ def bench_sweep(duration: float, ts: float, repeats: int, dask: bool = True) -> 
     cfg = dataclasses.replace(load_task(spec.task), ts_s=ts)
     scs = scenarios(spec, cfg, "bench:")
     fp = fingerprint(spec, cfg)
+    one = dataclasses.replace(spec, duration_s=ts)  # one step per scenario
+    scs1 = scenarios(one, cfg, "bench:")
+    fp1 = fingerprint(one, cfg)
     n_chunks = -(-len(scs) // spec.chunk_size)
     steps = sum(round(s.cfg.duration_s / s.cfg.ts_s) for s in scs)
     run_chunk([scs[0].cfg])  # the kernel compiled (or loaded) before any timing
     sim_t: list[float] = []
     loc_t: list[float] = []
     dask_t: list[float] = []
+    over: dict[str, list[float]] = {"local": [], "dask": []}
     cluster = client_addr = None
     start_s = None
     if dask:
@@ -73,7 +79,7 @@ def bench_sweep(duration: float, ts: float, repeats: int, dask: bool = True) -> 
 
         t0 = time.perf_counter()
         cluster = LocalCluster(
-            n_workers=WORKERS, threads_per_worker=1, processes=True, dashboard_address=None
+            n_workers=WORKERS, threads_per_worker=1, processes=True, dashboard_address=":0"
         )
         start_s = time.perf_counter() - t0
         client_addr = cluster.scheduler_address
@@ -91,6 +97,11 @@ def bench_sweep(duration: float, ts: float, repeats: int, dask: bool = True) -> 
                         Path(d) / f"{name}-{r}", "bench", fp, scs, spec.chunk_size, ["ce"], False
                     )
                     times.append(run_sweep(plan, sched).wall_s)
+                    plan = prepare_out(
+                        Path(d) / f"{name}-{r}-one", "bench", fp1, scs1, spec.chunk_size, ["ce"],
+                        False,
+                    )  # fmt: skip
+                    over[name].append(run_sweep(plan, sched).wall_s / n_chunks)
     finally:
         if cluster is not None:
             cluster.close()
@@ -111,16 +122,8 @@ def bench_sweep(duration: float, ts: float, repeats: int, dask: bool = True) -> 
         dask_scenario_steps_per_s_median=(
             statistics.median(steps / t for t in dask_t) if dask_t else None
         ),
-        local_overhead_per_chunk_s_median=statistics.median(
-            (a - b) / n_chunks for a, b in zip(loc_t, sim_t, strict=True)
-        ),
-        dask_overhead_per_chunk_s_median=(
-            statistics.median(
-                (a * WORKERS - b) / n_chunks for a, b in zip(dask_t, sim_t, strict=True)
-            )
-            if dask_t
-            else None
-        ),
+        local_overhead_per_chunk_s_median=statistics.median(over["local"]),
+        dask_overhead_per_chunk_s_median=statistics.median(over["dask"]) if dask_t else None,
         dask_over_local_ratio=loc / dk if dk else None,
         cluster_start_s=start_s,
     )

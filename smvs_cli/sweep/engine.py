@@ -209,7 +209,7 @@ def _dask(
         ) from None
     if isinstance(scheduler, int):
         cluster: Any = LocalCluster(
-            n_workers=scheduler, threads_per_worker=1, processes=True, dashboard_address=None
+            n_workers=scheduler, threads_per_worker=1, processes=True, dashboard_address=":0"
         )
         client = Client(cluster)
     else:
