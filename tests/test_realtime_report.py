@@ -84,7 +84,7 @@ def test_existing_outputs_are_refused_without_force(report: dict[str, Any]) -> N
     )  # fmt: skip
     assert (
         res.exit_code == 2
-        and "--realtime-duration: must be a finite number in 0..3600 s (> 0)" in res.output
+        and "--realtime-duration: must be a finite number in 0..604800 s (> 0)" in res.output
     )
     assert (out / "claims.md").stat().st_mtime_ns == before
 

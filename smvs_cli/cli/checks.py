@@ -15,6 +15,11 @@ from .common import fail
 __all__ = ["check_number", "integer", "number"]
 
 
+# s: the longest real-time run a command accepts (smvs run --duration, reproduce
+# --realtime-duration): a week; longer is a typo, not an experiment
+MAX_RUN_S = 7 * 86400.0
+
+
 def check_number(
     option: str,
     value: float,

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 import typer
 
 from ..errors import InputError
-from .checks import check_number, number
+from .checks import MAX_RUN_S, check_number, number
 from .common import check_json_output, err_console, user_errors, write_json
 
 
@@ -112,8 +112,8 @@ def _check_realtime_options(
     number of repeats."""
     if duration is not None and not realtime:
         raise InputError("--realtime-duration: only with --realtime")
-    if duration is not None:  # at most an hour a run: longer is a typo
-        check_number("--realtime-duration", duration, low=0.0, low_open=True, high=3600.0,
+    if duration is not None:  # the bound of smvs run --duration: one real-time run
+        check_number("--realtime-duration", duration, low=0.0, low_open=True, high=MAX_RUN_S,
                      unit="s")  # fmt: skip
     if repeats is not None and not realtime:
         raise InputError("--repeats: only with --realtime")

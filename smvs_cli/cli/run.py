@@ -9,13 +9,13 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from ..config.schema import Key
+from ..config.task import RELATIVE_ERROR
 from ..core.vocab import RealtimeLaw, RunBackend
 from ..errors import InputError
-from .checks import check_number, number
+from .checks import MAX_RUN_S, check_number, number
 from .common import err_console, user_errors, write_json
 from .simulate import Task
-
-MAX_RUN_S = 7 * 86400.0  # s: --duration's upper bound (a week; longer is a typo)
 
 if TYPE_CHECKING:
     from ..runtime.runner import RealtimeConfig
@@ -180,10 +180,10 @@ def _run_config(
     each number checked first."""
     from ..runtime.runner import load_realtime
 
-    if duration is not None:  # a week: longer is a typo, not an experiment
+    if duration is not None:  # MAX_RUN_S: a week
         check_number("--duration", duration, low=0.0, low_open=True, high=MAX_RUN_S, unit="s")
-    if je is not None:  # the range of the task's relative errors (--error je=X)
-        check_number("--je", je, low=-1.0, low_open=True, high=10.0)
+    if je is not None:  # the schema's range of a relative error, as for --error je=X
+        RELATIVE_ERROR.apply(je, Key("--je"))
     cfg = load_realtime(config if config is not None else task.value)
     changes: dict[str, object] = {}
     if controller is not None:
