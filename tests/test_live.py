@@ -15,7 +15,7 @@ from smvs_cli.core.spatial import compact_to_matrix
 from smvs_cli.errors import InputError
 from smvs_cli.rsi.stats import Ring
 from smvs_cli.runtime.camera import BagImageSource, parse_camera
-from smvs_cli.runtime.live import LiveSample, LiveView, RsiTally, plain_line, ring_tail, rows
+from smvs_cli.runtime.live import LiveSample, LiveView, RsiTally, plain_line, rows
 from smvs_cli.runtime.runner import load_realtime, run_realtime
 from smvs_cli.vision.render import SyntheticCamera
 from smvs_cli.vision.tracking import TargetTracker
@@ -83,13 +83,13 @@ def test_tally_read_in_pieces_gives_what_it_gives_at_once(cuts):
 
 @settings(max_examples=60, deadline=None)
 @given(st.integers(min_value=4, max_value=20), st.lists(st.integers(0, 30), max_size=10))
-def test_ring_tail_returns_what_was_appended_since(capacity, batches):
+def test_ring_since_returns_what_was_appended_since(capacity, batches):
     ring, seen, n = Ring(capacity), [], 0
     for size in batches:
         for _ in range(size):
             seen.append(float(len(seen)))
             ring.append(seen[-1])
-        vals, n2 = ring_tail(ring, n)
+        vals, n2 = ring.since(n)
         # what was appended since, less what the ring has overwritten already
         expect = seen[max(n, len(seen) - capacity) :]
         assert vals.tolist() == expect and n2 == len(seen)

@@ -48,13 +48,6 @@ PHASES = {
 }
 
 
-def ring_tail(ring: Any, start: int, end: int | None = None) -> tuple[np.ndarray, int]:
-    """The samples a :class:`~smvs_cli.rsi.stats.Ring` got from number ``start`` to ``end``
-    (:meth:`~smvs_cli.rsi.stats.Ring.since`), and that end."""
-    out: tuple[np.ndarray, int] = ring.since(start, end)
-    return out
-
-
 class RsiTally:
     """Lost, late and the longest loss run from the controller's datagrams as the server
     took them (module docstring), updated from the server's rings since the last call:
@@ -134,14 +127,14 @@ class RsiTally:
         advanced the IPOC) its latency, the first datagram's included: the datagrams read are
         those whose reply latency is there too."""
         n_adv, n_lat = server.peer_advance.total, server.latency.total
-        adv, _ = ring_tail(server.peer_advance, self._n_peer, n_adv)
-        gap, _ = ring_tail(server.peer_gap, self._n_peer, n_adv)
+        adv, _ = server.peer_advance.since(self._n_peer, n_adv)
+        gap, _ = server.peer_gap.since(self._n_peer, n_adv)
         if self._n_lat == 0 and n_lat:
             self._n_lat = 1  # the first datagram's reply: no gap, no advance
         answered = np.cumsum(adv > 0)
         m = int(np.searchsorted(answered, n_lat - self._n_lat, side="right"))
         k = int(answered[m - 1]) if m else 0
-        lat, _ = ring_tail(server.latency, self._n_lat, self._n_lat + k)
+        lat, _ = server.latency.since(self._n_lat, self._n_lat + k)
         self.update(gap[:m], adv[:m], lat)
         self._n_peer += m
         self._n_lat += k
