@@ -201,11 +201,10 @@ class BagWriter:
         add = self._mcap.add_message
         types = self._types
         seq = self._seq
-        get = self._queue.get
         next_flush = time.monotonic() + self.flush_interval_s
         try:
             while True:
-                item = _next_item(get, self._queue, next_flush - time.monotonic())
+                item = _next_item(self._queue, next_flush - time.monotonic())
                 if item is _STOP:
                     break
                 if item is not None:
@@ -233,10 +232,10 @@ class BagWriter:
                 self._stream.close()
 
 
-def _next_item(get: Callable[..., Any], q: queue.SimpleQueue[Any], wait_s: float) -> Any:
+def _next_item(q: queue.SimpleQueue[Any], wait_s: float) -> Any:
     """The next queued item, waiting at most ``wait_s``; None when none came."""
     try:
-        return get(timeout=wait_s) if wait_s > 0 else get_nowait(q)
+        return q.get(timeout=wait_s) if wait_s > 0 else q.get_nowait()
     except queue.Empty:
         return None
 
@@ -258,7 +257,3 @@ def _write_message(
     data = serialize(msg, types[cid])
     seq[cid] += 1
     add(cid, int(t_ns), bytes(data), int(t_ns), seq[cid])
-
-
-def get_nowait(q: queue.SimpleQueue[Any]) -> Any:
-    return q.get_nowait()
