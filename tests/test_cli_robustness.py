@@ -965,11 +965,9 @@ def guard(monkeypatch: pytest.MonkeyPatch, command: tuple[str, ...]) -> None:
 
 
 def check_case(
-    command: tuple[str, ...], v: Variant, part: Part, fx: Fixtures, known_bug: str = ""
+    command: tuple[str, ...], v: Variant, part: Part, fx: Fixtures
 ) -> tuple[int | str, str]:
-    """Run one case in a fresh folder; assert the contract. Returns (outcome, stderr).
-    ``known_bug``: the slot's bug (``KNOWN_BUGS``): bad input that is taken (reaches the
-    work, or exit 0) is then tolerated; everything else is still checked."""
+    """Run one case in a fresh folder; assert the contract. Returns (outcome, stderr)."""
     argv = argv_of(command, v, part)
     shown = f"smvs {' '.join(argv)!r:.300} ({part.what})"
     with tempfile.TemporaryDirectory() as d:
@@ -987,16 +985,14 @@ def check_case(
     assert not parts_left, f"{shown}: left {parts_left}"
     if isinstance(res.exception, WorkStarted):
         assert command in GUARDED
-        if not known_bug:
-            assert part.ok and v.base_error is None, f"{shown}: bad input reached the work"
+        assert part.ok and v.base_error is None, f"{shown}: bad input reached the work"
         return "work", err
     assert res.exception is None or isinstance(res.exception, SystemExit), (
         f"{shown}: {res.exception!r}\n{out}{err}"
     )
     lines = err.splitlines()
     if res.exit_code == 0:
-        if not known_bug:
-            assert part.ok and v.base_error is None, f"{shown}: exit 0 for bad input\n{out}{err}"
+        assert part.ok and v.base_error is None, f"{shown}: exit 0 for bad input\n{out}{err}"
         assert command not in GUARDED, f"{shown}: exit 0 without reaching the work"
         return 0, err
     assert res.exit_code == 2, f"{shown}: exit {res.exit_code}\n{out}{err}"
@@ -1022,19 +1018,16 @@ def test_bad_input_is_one_line_and_nothing_is_destroyed(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     guard(monkeypatch, command)
-    bug = KNOWN_BUGS.get((command, variant.name, name))
 
     @PROFILE
     @given(part=slot())
     def run_case(part: Part) -> None:
-        check_case(command, variant, part, fixtures, bug[0] if bug else "")
+        check_case(command, variant, part, fixtures)
 
     run_case()
 
 
-# Bugs the test found whose fix first lay in other areas; fixed, each stays a regression case
-# (and a slot whose bug is open again can be listed in KNOWN_BUGS, a strict xfail below).
-KNOWN_BUGS: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]] = {}
+# Bugs the test found whose fix first lay in other areas; fixed, each stays a regression case.
 FIXED_BUGS: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]] = {
     (("run",), "sim", "je"): (
         "cli/run.py: --je was not checked (nan, inf, -5, 1e300, 1_0 started a run)",
@@ -1063,16 +1056,9 @@ FIXED_BUGS: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]] = {
 }
 
 
-def _bug_params(
-    bugs: dict[tuple[tuple[str, ...], str, str], tuple[str, Part]], xfail: bool
-) -> list[object]:
-    marks = lambda r: [pytest.mark.xfail(strict=True, reason=r)] if xfail else []  # noqa: E731
-    return [pytest.param(k, p, id=f"{' '.join(k[0])}:{k[2]}", marks=marks(r))
-            for k, (r, p) in bugs.items()]  # fmt: skip
-
-
 @pytest.mark.parametrize(
-    ("key", "part"), _bug_params(KNOWN_BUGS, True) + _bug_params(FIXED_BUGS, False)
+    ("key", "part"),
+    [pytest.param(k, p, id=f"{' '.join(k[0])}:{k[2]}") for k, (_why, p) in FIXED_BUGS.items()],
 )
 def test_the_bugs_found_so_far(
     key: tuple[tuple[str, ...], str, str],
