@@ -5,9 +5,17 @@
   varied too (a grid or a random design), the worst row at each value.
 - ``heatmap.png`` (two axes, a grid or random design): max ||e|| over the plane, one panel
   per controller and map.
-- ``sliding-AXIS.png``: the phi band ratio ``phi_abs_max_sm / chattering_band`` of the
-  sliding-mode laws against the axis, with the line at 1.5 above which sliding is lost (C5's
-  factor on the J^+ band; the J^T band is wider, its ratio is above 1.5 without any error).
+- ``sliding-AXIS.png``: the sliding band of the sliding-mode laws against the axis, as
+  :func:`band_growth`: the phi band ratio ``phi_abs_max_sm / chattering_band`` over the same
+  law's and map's error-free ratio (at the axis' 0) where that is above 1, with the line at
+  :data:`LOSS_RATIO` above which sliding is lost.
+
+Why relative to the error-free band: with J^+ the band is Ts u+ (41) (ratio about 1, C5), so
+the loss line is the absolute 1.5 Ts u+; with J^T, J M = J J^T is not the identity and the
+band is several Ts u+ with no error at all (about 5 in the ideal tracking case), so an
+absolute 1.5 would call sliding lost where nothing is wrong. A map's own error-free band is
+the reference that the modeling error widens. An axis without its 0 has no such reference:
+the ratio is then taken as is (reference 1), and the figure's title says so.
 """
 
 from __future__ import annotations
@@ -20,9 +28,9 @@ from typing import Any
 
 from ..analysis.figures import _plt, _save
 
-__all__ = ["LOSS_RATIO", "boundary", "draw_maps"]
+__all__ = ["LOSS_RATIO", "band_growth", "boundary", "draw_maps"]
 
-LOSS_RATIO = 1.5  # phi band ratio above which sliding is lost
+LOSS_RATIO = 1.5  # sliding is lost where the band grows above 1.5 times its reference
 _STYLES = {"pinv": "--", "transpose": ":", "dls": "-.", "adjsat": (0, (5, 1)), "svd": "-"}
 
 
@@ -53,13 +61,27 @@ def _line(ax: Any, key: tuple[str, str], pts: list[tuple[float, float]], i: int)
     )  # fmt: skip
 
 
-def boundary(rows: Sequence[dict[str, Any]], axis: str) -> dict[tuple[str, str], float | None]:
-    """Per sliding-mode (controller, map): the smallest axis value whose worst phi band ratio
-    is above :data:`LOSS_RATIO` (None: sliding kept over the whole axis)."""
-    out: dict[tuple[str, str], float | None] = {}
+def band_growth(
+    rows: Sequence[dict[str, Any]], axis: str
+) -> tuple[dict[tuple[str, str], list[tuple[float, float]]], bool]:
+    """Per sliding-mode (controller, map): (axis value, worst phi band ratio over its
+    reference), ascending; the reference is the worst ratio at axis value 0 when it is above
+    1 (1 otherwise: the J^+ band is Ts u+ itself). Also whether every curve had its 0."""
+    out: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    all_zero = True
     for key, pts in _curves(rows, axis, "phi_band_ratio").items():
-        out[key] = next((x for x, y in pts if y > LOSS_RATIO), None)
-    return out
+        at0 = [y for x, y in pts if x == 0.0]
+        all_zero = all_zero and bool(at0)
+        ref = max(1.0, at0[0]) if at0 else 1.0
+        out[key] = [(x, y / ref) for x, y in pts]
+    return out, all_zero
+
+
+def boundary(rows: Sequence[dict[str, Any]], axis: str) -> dict[tuple[str, str], float | None]:
+    """Per sliding-mode (controller, map): the smallest axis value whose band growth
+    (:func:`band_growth`) is above :data:`LOSS_RATIO` (None: sliding kept over the axis)."""
+    growth, _ = band_growth(rows, axis)
+    return {key: next((x for x, y in pts if y > LOSS_RATIO), None) for key, pts in growth.items()}
 
 
 def _with_axis(rows: Sequence[dict[str, Any]], axis: str) -> list[dict[str, Any]]:
@@ -72,17 +94,18 @@ def draw_maps(rows: Sequence[dict[str, Any]], axes: Sequence[str], out: Path) ->
     written: list[Path] = []
     for axis in axes:
         sub = _with_axis(rows, axis)
-        for metric, stem, ylabel in (
-            ("e_norm_max", "robustness", "max ||e||"),
-            ("phi_band_ratio", "sliding", "phi band ratio"),
+        growth, all_zero = band_growth(sub, axis)
+        ref = "its error-free band" if all_zero else "Ts u+ (no 0 on the axis)"
+        for curves, stem, ylabel in (
+            (_curves(sub, axis, "e_norm_max"), "robustness", "max ||e||"),
+            (growth, "sliding", f"phi band over {ref}"),
         ):
-            curves = _curves(sub, axis, metric)
             if not curves:
                 continue
             fig, ax = plt.subplots(figsize=(6.0, 3.6), layout="constrained")
             for i, (key, pts) in enumerate(sorted(curves.items())):
                 _line(ax, key, pts, i)
-            if metric == "phi_band_ratio":
+            if stem == "sliding":
                 ax.axhline(LOSS_RATIO, color="k", linewidth=0.8, label="sliding lost above")
             else:
                 ax.set_yscale("log")
