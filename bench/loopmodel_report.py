@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from smvs_cli.config import load_camera, load_robot
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.core.features import interaction_matrix
 from smvs_cli.core.loopmodel import (
     ESTIMATES,
@@ -19,7 +20,6 @@ from smvs_cli.core.loopmodel import (
 from smvs_cli.core.robot import RobotModel, fk_chain, flange_jacobian
 from smvs_cli.core.spatial import compact_to_matrix, twist_transform
 from smvs_cli.core.uncertainty import perturb_jacobian
-from smvs_cli.rsi.config import load_rsi
 
 
 def _modes(A: np.ndarray, ts: float) -> tuple[float, float, float]:

@@ -16,9 +16,9 @@ import json
 import numpy as np
 
 from smvs_cli.config import load_robot
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.core.robot import RobotModel
 from smvs_cli.rsi.codec import build_rob, parse_sen
-from smvs_cli.rsi.config import load_rsi
 from smvs_cli.rsi.server import RsiServer
 
 CTRL = ("127.0.0.1", 49500)

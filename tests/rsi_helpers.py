@@ -25,9 +25,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from smvs_cli.config.rsi import RsiConfig, load_rsi, validate_rsi
 from smvs_cli.results import to_plain
 from smvs_cli.rsi.codec import build_rob
-from smvs_cli.rsi.config import RsiConfig, load_rsi, validate_rsi
 from smvs_cli.rsi.emulator import Emulator, EmulatorResult, Faults
 from smvs_cli.rsi.server import RsiServer
 from smvs_cli.runtime.summary import RunSummary

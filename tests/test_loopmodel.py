@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from smvs_cli.config import load_camera
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.core.features import interaction_matrix
 from smvs_cli.core.filters import FeatureFilter, partial_rate
 from smvs_cli.core.loopmodel import (
@@ -20,7 +21,6 @@ from smvs_cli.core.loopmodel import (
 from smvs_cli.core.robot import fk_chain, flange_jacobian
 from smvs_cli.core.spatial import compact_to_matrix, twist_transform
 from smvs_cli.core.uncertainty import perturb_jacobian
-from smvs_cli.rsi.config import load_rsi
 
 TS = 0.1  # s
 

@@ -156,8 +156,8 @@ def _summary(rsi: RsiPart | None) -> RunSummary:
 
 def _rsi_part_without_emulator() -> RsiPart:
     from smvs_cli.config import load_robot
+    from smvs_cli.config.rsi import load_rsi
     from smvs_cli.core.robot import RobotModel
-    from smvs_cli.rsi.config import load_rsi
     from smvs_cli.rsi.server import RsiServer
 
     server = RsiServer(load_rsi("default"), RobotModel.from_config(load_robot()))

@@ -8,9 +8,10 @@ import pytest
 from rsi_helpers import EmulatorProcess, rsi_config, rsi_threads_alive, run_emulate_cli, udp_socket
 from typer.testing import CliRunner
 
+from smvs_cli.cli.checks import parse_host_port
 from smvs_cli.cli.main import app
 from smvs_cli.config import ConfigError
-from smvs_cli.rsi.config import load_rsi, parse_host_port
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.rsi.krc_files import ethernet_xml, krl_program
 from smvs_cli.rsi.server import RsiServer
 

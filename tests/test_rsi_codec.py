@@ -262,8 +262,8 @@ def test_fast_path_and_xml_parser_agree(rng):
 
 
 def test_build_rob_writes_every_element_the_config_admits():
+    from smvs_cli.config.rsi import KNOWN_SEND
     from smvs_cli.rsi.codec import SEND
-    from smvs_cli.rsi.config import KNOWN_SEND
 
     assert set(SEND) == set(KNOWN_SEND)
     values = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]  # mm / deg / controller units

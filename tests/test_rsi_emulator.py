@@ -20,8 +20,8 @@ from rsi_helpers import (
 )
 
 from smvs_cli.config import ConfigError
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.rsi.codec import RsiProtocolError, build_sen, parse_rob
-from smvs_cli.rsi.config import load_rsi
 from smvs_cli.rsi.emulator import Faults, kuka_abc_deg, rist_mm_deg
 from smvs_cli.rsi.server import RsiServer, enable_realtime
 

@@ -11,8 +11,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.rsi.codec import build_rob, build_sen, parse_rob, parse_sen
-from smvs_cli.rsi.config import load_rsi
 from smvs_cli.rsi.fuzz import PEER, TOKENS, fuzz_server, mutated_datagrams
 from smvs_cli.rsi.server import RsiServer
 

@@ -8,7 +8,7 @@ import pytest
 from rsi_helpers import rsi_config
 
 from smvs_cli.config import config_dir
-from smvs_cli.rsi.config import load_rsi
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.rsi.krc_files import receive_wiring, wiring_table, write_krc_files
 
 README = Path(__file__).resolve().parents[1] / "hil" / "README.md"

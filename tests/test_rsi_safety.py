@@ -32,8 +32,8 @@ from rsi_helpers import (
 )
 
 from smvs_cli.config import ConfigError
+from smvs_cli.config.rsi import validate_rsi
 from smvs_cli.rsi.codec import build_rob, parse_sen
-from smvs_cli.rsi.config import validate_rsi
 from smvs_cli.rsi.server import RsiServer
 
 CTRL = ("127.0.0.1", 49500)

@@ -9,8 +9,8 @@ from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
 from smvs_cli.config import load_robot, load_target
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.core.robot import RobotModel
-from smvs_cli.rsi.config import load_rsi
 from smvs_cli.runtime.runner import load_realtime, run_realtime
 from smvs_cli.runtime.stops import ExitCode
 

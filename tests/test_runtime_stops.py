@@ -25,8 +25,8 @@ from typer.testing import CliRunner
 from smvs_cli.cli.common import EXIT_USAGE
 from smvs_cli.cli.main import app
 from smvs_cli.config import config_dir
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.rsi.codec import build_rob
-from smvs_cli.rsi.config import load_rsi
 from smvs_cli.runtime import runner, steps
 from smvs_cli.runtime.runner import (
     cycles_per_second,

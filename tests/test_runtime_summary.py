@@ -4,9 +4,9 @@ run has and only those, flat where the summary is grouped."""
 import json
 
 from smvs_cli.config import load_robot
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.core.plain import to_plain
 from smvs_cli.core.robot import RobotModel
-from smvs_cli.rsi.config import load_rsi
 from smvs_cli.rsi.server import RsiServer
 from smvs_cli.runtime.runner import load_realtime
 from smvs_cli.runtime.summary import (

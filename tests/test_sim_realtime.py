@@ -13,9 +13,9 @@ from typer.testing import CliRunner
 
 from smvs_cli.cli.main import app
 from smvs_cli.config import load_robot
+from smvs_cli.config.rsi import load_rsi
 from smvs_cli.core.robot import RobotModel
 from smvs_cli.errors import InputError
-from smvs_cli.rsi.config import load_rsi
 from smvs_cli.rsi.server import RsiServer
 from smvs_cli.runtime import steps
 from smvs_cli.runtime.runner import load_realtime

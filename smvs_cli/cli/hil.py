@@ -50,8 +50,8 @@ class Bench(str, Enum):
 
 def _load(config: str) -> tuple[Any, Any]:
     from ..config import load_robot
+    from ..config.rsi import load_rsi
     from ..core.robot import RobotModel
-    from ..rsi.config import load_rsi
 
     return load_rsi(config), RobotModel.from_config(load_robot())
 
@@ -111,8 +111,8 @@ def emulate_cmd(
 ) -> None:
     """Emulate a KR C4 talking RSI to SERVER: strict 4 ms clock, Timeout, HOLDON, AXISCORR."""
     with user_errors():
-        from ..rsi.config import parse_host_port
         from ..rsi.emulator import Emulator, Faults
+        from .checks import parse_host_port
 
         check_json_output(summary_json, force)  # outputs first: refused before any work
 
@@ -178,8 +178,9 @@ def check_cmd(
     with user_errors():
         import dataclasses
 
+        from ..config.rsi import validate_rsi
         from ..rsi.check import run_check
-        from ..rsi.config import parse_host_port, validate_rsi
+        from .checks import parse_host_port
 
         check_json_output(summary_json, force)
 
@@ -234,7 +235,7 @@ def krc_files_cmd(
     """Write the KR C4 files (KRL program, RSI ethernet XML, RSI object parameters); files
     that exist (a hand-edited program) are replaced only with --force."""
     with user_errors():
-        from ..rsi.config import load_rsi
+        from ..config.rsi import load_rsi
         from ..rsi.krc_files import write_krc_files
 
         paths = write_krc_files(load_rsi(config), out, config_name=config, force=force)

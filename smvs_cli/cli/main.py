@@ -24,7 +24,7 @@ from .sweep import sweep_cmd
 try:  # typer >= 0.22 carries its own copy of click
     from typer._click.exceptions import BadParameter, UsageError
 except ImportError:  # pragma: no cover - older typer: click itself
-    from click.exceptions import BadParameter, UsageError  # type: ignore[no-redef]
+    from click.exceptions import BadParameter, UsageError  # type: ignore[no-redef,assignment,unused-ignore]
 
 
 def _given(argv: Sequence[str], opts: Sequence[str]) -> str | None:

@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
+from ..config.rsi import RsiConfig
 from ..core.robot import RobotModel
 from ..errors import InputError
-from .config import RsiConfig
 from .emulator import Emulator, EmulatorResult
 from .fuzz import FuzzResult, fuzz_server, mutated_datagrams
 from .server import RsiServer, enable_realtime
@@ -467,7 +467,7 @@ def bench_threads(
     ``live``: the full run carries ``smvs run``'s live view (its terminal panel, rendered into
     memory): its cost to the RSI thread is the difference to a bench without it."""
     from ..config import load_robot
-    from .config import load_rsi
+    from ..config.rsi import load_rsi
 
     if not duration_s > 0 or blocks < 1:
         raise InputError("duration must be > 0 s and blocks >= 1")

@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
+from ..config.rsi import RsiConfig
 from ..core.robot import RobotModel
 from ..errors import InputError
-from .config import RsiConfig
 from .server import RsiServer, ServerStats
 
 __all__ = ["MOTIONS", "CheckResult", "run_check"]

@@ -44,11 +44,11 @@ from typing import Any
 
 import numpy as np
 
+from ..config.rsi import RsiConfig
 from ..core.robot import RobotModel, fk
 from ..core.spatial import matrix_to_compact
 from ..errors import InputError
 from .codec import RsiProtocolError, build_rob, parse_sen
-from .config import RsiConfig
 from .server import enable_realtime
 from .stats import Percentiles, percentiles_ms
 

@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
+from ..config.rsi import RsiConfig
 from ..core.robot import RobotModel
 from .codec import RsiProtocolError, SenFrame, build_rob, parse_rob, parse_sen
-from .config import RsiConfig
 from .server import RsiServer
 
 __all__ = ["PEER", "FuzzResult", "fuzz_server", "mutate", "mutated_datagrams", "valid_rob"]

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config.rsi import RsiConfig
 from ..errors import InputError
 from .codec import AXES
-from .config import RsiConfig
 
 __all__ = [
     "ReceiveChannel",

@@ -69,11 +69,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..config.rsi import RsiConfig
 from ..core.robot import RobotModel
 from ..errors import InputError
 from ..results import to_plain
 from .codec import RsiProtocolError, build_sen, parse_rob
-from .config import RsiConfig
 from .motion import KINDS, CorrectionIntegrator
 from .stats import Percentiles, Ring, percentiles_ms
 

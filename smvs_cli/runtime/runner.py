@@ -352,7 +352,7 @@ def _prepare(
 
     Measured (hil/README.md): imported after the server started, OpenCV alone held the GIL
     for tens of ms with a cold disk cache, and the RSI thread missed its cycles."""
-    from ..rsi.config import load_rsi
+    from ..config.rsi import load_rsi
     from ..rsi.server import RsiServer
     from ..vision.render import SyntheticCamera
     from ..vision.tracking import TargetTracker

@@ -29,11 +29,11 @@ from typing import Any
 import numpy as np
 
 from ..config import ErrorsConfig, load_camera, load_robot
+from ..config.rsi import load_rsi
 from ..core.robot import RobotModel, fk
 from ..core.spatial import compact_to_matrix, inv_se3, twist_transform
 from ..errors import InputError
 from ..rsi.codec import build_rob, parse_sen
-from ..rsi.config import load_rsi
 from ..rsi.server import RsiServer
 from ..runtime.runner import (
     LAWS,
