@@ -7,22 +7,40 @@ import math
 from pathlib import Path
 from typing import Annotated, Any
 
-from ..core.vocab import CeLevel, JacobianMap, LawName, Task, names
+from ..core.control import LAWS
+from ..core.vocab import (
+    CeLevel,
+    Depth,
+    Features,
+    GainKind,
+    JacobianMap,
+    LawName,
+    Mount,
+    Task,
+    names,
+)
 from .files import load_yaml, resolve_config_path
 from .schema import Key, Spec, from_mapping, nonempty, validate
 
 __all__ = [
     "CE_LEVELS",
     "CONTROLLERS",
+    "DEPTHS",
+    "FEATURES",
+    "GAIN_KINDS",
     "INITIAL_STATES",
     "JACOBIANS",
+    "MOUNTS",
     "TASKS",
     "TRAJECTORIES",
     "ErrorsConfig",
+    "EyeToHandConfig",
     "GainsConfig",
+    "IbvsConfig",
     "JacobianParams",
     "Name",
     "Pose",
+    "SwitchingGainConfig",
     "TaskConfig",
     "TrajectoryConfig",
     "check_errors",
@@ -38,6 +56,10 @@ TASKS = names(Task)
 TRAJECTORIES = ("static", "ellipse", "circle")
 CE_LEVELS = names(CeLevel)
 INITIAL_STATES = ("rest", "sliding")
+FEATURES = names(Features)
+DEPTHS = names(Depth)
+MOUNTS = names(Mount)
+GAIN_KINDS = names(GainKind)
 
 # ----------------------------------------------------------------------------- shared specs
 
@@ -128,6 +150,52 @@ class ErrorsConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class IbvsConfig:
+    """IBVS features (docs/beyond.md): the normalized image coordinates of the target's
+    points. ``points``: 4 (8 features, J_s 8x6) or 3 (the first three of the target's points,
+    6 features, square J_s). ``depth``: Z in L_s from the current pose estimate or the
+    desired pose."""
+
+    points: Annotated[int, Spec(choices=(4, 3), doc="points used (2 features each)")] = 4
+    depth: Annotated[str, Spec(choices=DEPTHS, doc="Z of L_s")] = "current"
+
+
+@dataclasses.dataclass(frozen=True)
+class EyeToHandConfig:
+    """A fixed camera observing a target carried by the flange (docs/beyond.md).
+
+    ``camera_pose``: F_M_C of the fixed camera, compact notation; null: on the optical axis of
+    the target's desired pose at t = 0, 0.5 m in front of it and looking back at it,
+    F_M_O*(0) [0 0 0.5 pi 0 0]. ``target_on_flange``: eMo, compact notation; null: where the
+    eye-in-hand camera is mounted, inv(cMe) of the camera config, so that the robot makes the
+    eye-in-hand task's motion."""
+
+    camera_pose: Pose | None = None
+    target_on_flange: Pose | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class SwitchingGainConfig:
+    """The switching gain u+ of the SMC laws (docs/beyond.md): ``fixed`` (the map's u_plus) or
+    ``adaptive``, per component of phi after Plestan, Shtessel, Bregeault and Poznyak, "New
+    methodologies for adaptive sliding mode control", Int. J. Control 83(9), 2010:
+    dK_i/dt = kbar |phi_i| sign(|phi_i| - epsilon) while K_i > mu, else mu.
+
+    Defaults for the tracking task (Ts = 1 ms, u+ = 0.5 with J^+): in sliding |phi_i| stays in
+    a band of about Ts u+ = 5e-4 (41), so ``epsilon`` = 1e-4 asks for a band five times
+    narrower and K shrinks while phi is inside it; ``kbar`` = 1e4 (1/(s unit of phi)) changes
+    K by about 1 per second at |phi| = 1e-4, fast against the 10 s task, slow against Ts (a
+    step changes K by 1e-3 at most there); ``mu`` = 0.01 keeps K positive (the law's floor).
+    ``k0``: K(0), null: the map's u_plus (the fixed gain that satisfies (22))."""
+
+    kind: Annotated[str, Spec(choices=GAIN_KINDS, doc="fixed or adaptive u+")] = "fixed"
+    k0: Annotated[float | None, Spec(gt=0.0, doc="K(0); null: the map's u_plus")] = None
+    kbar: Annotated[float, Spec(gt=0.0, le=1e9, doc="adaptation rate of K")] = 1e4
+    epsilon: Annotated[float, Spec(gt=0.0, le=1e3, doc="target band of |phi_i|")] = 1e-4
+    mu: Annotated[float, Spec(gt=0.0, le=1e3, doc="floor of K")] = 0.01
+
+
+@dataclasses.dataclass(frozen=True)
 class TaskConfig:
     task: Annotated[str, Spec(choices=TASKS)]
     robot: Name
@@ -150,11 +218,38 @@ class TaskConfig:
     # joint velocity (59) for smc-acc/cont-vel/smc-vel, joint acceleration (60) for
     # smc-jerk/cont-acc; "command": on each law's own commanded signal (conventions §6).
     ce_level: Annotated[str, Spec(choices=CE_LEVELS)] = "robot"
+    # Beyond the paper (docs/beyond.md); the defaults are the paper's PBVS eye-in-hand task
+    # with a fixed u+.
+    features: Annotated[str, Spec(choices=FEATURES, doc="visual features s")] = "pbvs"
+    ibvs: IbvsConfig = dataclasses.field(default_factory=IbvsConfig)
+    mount: Annotated[str, Spec(choices=MOUNTS, doc="where the camera is")] = "eye-in-hand"
+    eye_to_hand: EyeToHandConfig = dataclasses.field(default_factory=EyeToHandConfig)
+    switching_gain: SwitchingGainConfig = dataclasses.field(default_factory=SwitchingGainConfig)
 
     def relations(self, key: Key) -> None:
         steps = self.duration_s / self.ts_s
         if steps > 5e7:
             raise (key / "duration_s/ts_s").error(f"more than 5e7 steps ({steps:.3g})")
+        if self.features == Features.ibvs and self.mount == Mount.eye_to_hand:
+            raise (key / "features/mount").error(
+                "ibvs with eye-to-hand is not built (eye-to-hand is PBVS only), "
+                f"got features {self.features!r}, mount {self.mount!r}"
+            )
+        if (
+            self.features == Features.ibvs
+            and self.ibvs.points == 4
+            and self.jacobian == JacobianMap.adjsat
+        ):
+            raise (key / "jacobian/ibvs.points").error(
+                "adjsat (49) with 4 IBVS points (8 features) is M = 0 identically: J J^T is "
+                "8x8 of rank <= 6, so det(J J^T) = 0 and adj(J J^T) = 0 (rank <= n - 2); "
+                "use 3 points or another map, got jacobian 'adjsat', ibvs.points 4"
+            )
+        if self.switching_gain.kind == GainKind.adaptive and not LAWS[self.controller].sliding:
+            raise (key / "switching_gain.kind/controller").error(
+                "an adaptive switching gain needs a sliding-mode law, "
+                f"got controller {self.controller!r}"
+            )
 
 
 def check_errors(errors: ErrorsConfig, where: str) -> ErrorsConfig:

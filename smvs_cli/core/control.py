@@ -26,6 +26,8 @@ __all__ = [
     "RANK_RTOL",
     "Gains",
     "Law",
+    "adaptive_gain_rate",
+    "adaptive_gain_step",
     "adjugate",
     "continuous_command",
     "det_from_svd",
@@ -33,6 +35,7 @@ __all__ = [
     "robot_level",
     "sliding_variable",
     "smc_command",
+    "smc_command_gains",
 ]
 
 
@@ -138,7 +141,8 @@ def jacobian_map(
     adjsat_epsilon: float = 1e12,
     svd_tol: float = 1e-6,
 ) -> Array:
-    """The matrix M that replaces J_s^+ in the laws, shape (..., 6, 6).
+    """The matrix M that replaces J_s^+ in the laws, shape (..., 6, m) for J (..., m, 6)
+    (m = 6: PBVS or 3-point IBVS; m = 8: 4-point IBVS, docs/beyond.md).
 
     ``pinv``: Moore-Penrose; ``transpose``: J^T; ``dls``: (48) J^T (J J^T + lambda^2 I)^-1;
     ``adjsat``: (49) J^T adj(J J^T) sat(det(J J^T)^-1, epsilon); ``svd``: truncated-SVD
@@ -152,7 +156,16 @@ def jacobian_map(
     saturation only bounds 1/det. The law then commands nothing (zero joint velocity,
     acceleration or jerk). The rank is the numerical rank (:data:`RANK_RTOL`), so a
     rank-deficient J gives exactly 0, not a rounding-noise determinant's sign and size.
+
+    A non-square J (m > 6) has J J^T (m x m) of rank <= 6 <= m - 2, so det(J J^T) = 0 and
+    adj(J J^T) = 0: adj-sat is M = 0 identically there and is refused (InputError); the
+    other maps are defined for any m.
     """
+    if kind == "adjsat" and J.shape[-2] != J.shape[-1]:
+        raise InputError(
+            f"Jacobian map 'adjsat': J is {J.shape[-2]}x{J.shape[-1]}; for more features than "
+            "joints J J^T has rank <= n - 2, so adj(J J^T) = 0 and (49) is M = 0 identically"
+        )
     Jt = np.swapaxes(J, -1, -2)
     if kind == "transpose":
         return Jt
@@ -203,3 +216,26 @@ def continuous_command(
     else:
         raise InputError(f"not a continuous law: {law!r}")
     return -(M @ rhs[..., None])[..., 0]
+
+
+def smc_command_gains(M: Array, phi: Array, K: Array, k: Array | float) -> Array:
+    """-k^-1 M (K o sign(phi)): the SMC command with a gain K_i (..., m) per component of phi
+    (the adaptive switching gain, docs/beyond.md); K_i = u+ for all i is :func:`smc_command`."""
+    v = np.asarray(K) * np.sign(phi) / np.asarray(k)[..., None]
+    return -(M @ v[..., None])[..., 0]
+
+
+def adaptive_gain_rate(K: Array, phi: Array, kbar: float, epsilon: float, mu: float) -> Array:
+    """dK_i/dt of Plestan, Shtessel, Bregeault and Poznyak, "New methodologies for adaptive
+    sliding mode control", Int. J. Control 83(9), 2010 (the adaptation law with the floor
+    mu): kbar |phi_i| sign(|phi_i| - epsilon) while K_i > mu, else mu. K, phi: (..., m)."""
+    a = np.abs(phi)
+    return np.where(mu < K, kbar * a * np.sign(a - epsilon), mu)
+
+
+def adaptive_gain_step(
+    K: Array, phi: Array, ts: float, kbar: float, epsilon: float, mu: float
+) -> Array:
+    """K_{k+1} = K_k + Ts dK/dt(K_k, phi_k): one explicit-Euler step of the law over the
+    sampling time (the command of step k uses K_k)."""
+    return K + ts * adaptive_gain_rate(K, phi, kbar, epsilon, mu)

@@ -15,8 +15,12 @@ from enum import StrEnum
 
 __all__ = [
     "CeLevel",
+    "Depth",
+    "Features",
+    "GainKind",
     "JacobianMap",
     "LawName",
+    "Mount",
     "RealtimeLaw",
     "RunBackend",
     "StopKind",
@@ -51,6 +55,38 @@ class Task(StrEnum):
 
     positioning = "positioning"
     tracking = "tracking"
+
+
+class Features(StrEnum):
+    """The visual features s: the pose of the servoed frame (PBVS, (58)) or the normalized
+    image coordinates of the target's points (IBVS, docs/beyond.md)."""
+
+    pbvs = "pbvs"
+    ibvs = "ibvs"
+
+
+class Mount(StrEnum):
+    """Where the camera is: on the flange, observing a fixed target (the paper's C1), or fixed
+    in the cell, observing a target carried by the flange (Fig 1's C2, docs/beyond.md)."""
+
+    eye_in_hand = "eye-in-hand"
+    eye_to_hand = "eye-to-hand"
+
+
+class Depth(StrEnum):
+    """The depth Z of each point in the IBVS interaction matrix: from the current pose
+    estimate, or the constant depth at the desired pose."""
+
+    current = "current"
+    desired = "desired"
+
+
+class GainKind(StrEnum):
+    """The switching gain u+ of the SMC laws: fixed, or adapted online from phi (Plestan et
+    al. 2010, docs/beyond.md)."""
+
+    fixed = "fixed"
+    adaptive = "adaptive"
 
 
 class CeLevel(StrEnum):
