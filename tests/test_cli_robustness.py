@@ -561,6 +561,7 @@ SIM = Variant(
         ("controller", choice("--controller", CONTROLLERS)),
         ("jacobian", choice("--jacobian", JACOBIANS)),
         ("ce-level", choice("--ce-level", ("robot", "command"))),
+        ("mount", choice("--mount", ("eye-in-hand", "eye-to-hand"))),
         # steps = duration / ts <= 5e7 (the config's check: names duration_s/ts_s)
         ("ts", num("--ts", 0.01 / 5e7, 0.01, names=("ts_s",))),
         ("duration", num("--duration", 0.001, 5e4, names=("duration_s",))),

@@ -20,7 +20,7 @@ from ..config import (
     show,
 )
 from ..core.uncertainty import ERROR_KEYS
-from ..core.vocab import CeLevel, JacobianMap, LawName, Task
+from ..core.vocab import CeLevel, JacobianMap, LawName, Mount, Task
 from ..errors import InputError
 from .checks import number
 from .common import err_console, user_errors, with_progress, write_json
@@ -67,16 +67,14 @@ def build_task(
     gain: float | None = None,
     errors: list[str] | None = None,
     ce_level: str | None = None,
+    mount: str | None = None,
 ) -> TaskConfig:
     """The task config with the command-line overrides applied and validated."""
     cfg = load_task(config if config is not None else task)
     if cfg.task != task:
         raise InputError(f"{config}: the config is for task {cfg.task!r}, not {task!r}")
-    changes: dict[str, object] = {}
-    if controller is not None:
-        changes["controller"] = controller
-    if jacobian is not None:
-        changes["jacobian"] = jacobian
+    named = {"controller": controller, "jacobian": jacobian, "ce_level": ce_level, "mount": mount}
+    changes: dict[str, object] = {k: v for k, v in named.items() if v is not None}
     if ts is not None:
         if not (math.isfinite(ts) and ts > 0):
             raise InputError(f"--ts: sampling time must be a finite number > 0 s, got {ts}")
@@ -90,8 +88,6 @@ def build_task(
             raise InputError(f"--gain: switching gain must be a finite number > 0, got {gain}")
         changes["u_plus"] = {**cfg.u_plus, (jacobian or cfg.jacobian): gain}
     changes["errors"] = parse_errors(errors, cfg.errors)
-    if ce_level is not None:
-        changes["ce_level"] = ce_level
     out = replace_task(cfg, **changes)
     if out.duration_s < out.ts_s:
         raise InputError(
@@ -140,6 +136,13 @@ def simulate_cmd(
             "signal)."
         ),
     ] = None,
+    mount: Annotated[
+        Mount | None,
+        typer.Option(
+            help="Where the camera is: eye-in-hand (on the flange, the paper's) or eye-to-hand "
+            "(fixed, observing a target on the flange; docs/beyond.md). Default from the config."
+        ),
+    ] = None,
     summary_json: Annotated[
         str | None, typer.Option(help="Write the summary as JSON to FILE, or - for stdout.")
     ] = None,
@@ -175,7 +178,7 @@ def simulate_cmd(
         if realtime_model:
             others: dict[str, object] = {"config": config, "jacobian": jacobian, "ts": ts}
             others["gain"] = gain
-            others |= {"ce-level": ce_level, "log": log}
+            others |= {"ce-level": ce_level, "mount": mount, "log": log}
             summary = _realtime_model(task, controller, duration, error, others)
         else:
             cfg = build_task(
@@ -188,6 +191,7 @@ def simulate_cmd(
                 gain,
                 error,
                 ce_level.value if ce_level else None,
+                mount.value if mount else None,
             )
             summary = run_simulation(cfg, log, quiet=summary_json == "-")
     if summary_json is not None:
@@ -234,10 +238,13 @@ def run_simulation(cfg: TaskConfig, log: Path | None, quiet: bool) -> Mapping[st
 
     def run() -> Mapping[str, object]:
         if log is None:
-            return simulate([cfg], progress=update, on_compile=notice).metrics[0]
-        from ..bag.sim_log import simulate_to_bag
+            metrics = simulate([cfg], progress=update, on_compile=notice).metrics[0]
+        else:
+            from ..bag.sim_log import simulate_to_bag
 
-        return simulate_to_bag(log, [cfg], 0, progress=update, on_compile=notice).metrics[0]
+            metrics = simulate_to_bag(log, [cfg], 0, progress=update, on_compile=notice).metrics[0]
+        # the configuration's kind of loop beside the simulator's metrics (docs/beyond.md)
+        return {**metrics, "mount": cfg.mount, "features": cfg.features}
 
     if prog is None:
         return run()
