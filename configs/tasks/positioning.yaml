@@ -37,3 +37,25 @@ errors: {}
 # command is integrated to that level first, Sec 3.3); command = on each law's own commanded
 # signal (conventions §6).
 ce_level: robot
+# Beyond the paper (docs/beyond.md); these values are the paper's task.
+# Visual features: pbvs (58), or ibvs (normalized image coordinates of the target's points;
+# points: 4 = 8 features, 3 = the first three, 6 features; depth of L_s: current | desired).
+features: pbvs
+ibvs:
+  points: 4
+  depth: current
+# Camera mount: eye-in-hand (the paper's) or eye-to-hand (a fixed camera, the target on the
+# flange). camera_pose (F_M_C) null: 0.5 m in front of the target's desired pose at t = 0,
+# looking back at it; target_on_flange (eMo) null: where the eye-in-hand camera sits, inv(cMe).
+mount: eye-in-hand
+eye_to_hand:
+  camera_pose: null
+  target_on_flange: null
+# Switching gain u+: fixed (u_plus above) or adaptive (Plestan et al. 2010, per component of
+# phi: dK/dt = kbar |phi_i| sign(|phi_i| - epsilon) while K_i > mu, else mu; k0 null: u_plus).
+switching_gain:
+  kind: fixed
+  k0: null
+  kbar: 10000.0
+  epsilon: 1.0e-4
+  mu: 0.01
