@@ -107,10 +107,13 @@ def jacobian_with(seed, S):
     return np.ascontiguousarray(orthogonal(rng) @ np.diag(S) @ orthogonal(rng).T)
 
 
-def kernel_map(J, name, lam=1e-3, eps=1e12, tol=1e-6):
-    M, U, V = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+def kernel_map(J, name, lam=1e-3, eps=1e12, tol=1e-6, V=None, warm=False):
+    """The kernel's map of J; ``V`` (given: updated in place) holds the SVD's V, the start
+    of the SVD when ``warm``."""
+    M, U = np.empty((6, 6)), np.empty((6, 6))
     S, w = np.empty(6), np.empty(6)
-    kn._jacobian_map(J, MAPS[name], lam, eps, tol, M, U, S, V, w)
+    V = np.empty((6, 6)) if V is None else V
+    kn._jacobian_map(J, MAPS[name], lam, eps, tol, M, U, S, V, w, warm)
     return M
 
 
@@ -227,13 +230,19 @@ def test_flange_jacobian_equals_core_and_finite_differences(q):
 
 
 @SETTINGS
-@given(seed=seed_st, pattern=sv_st, scale=scale_st)
-def test_svd6_is_an_svd(seed, pattern, scale):
+@given(seed=seed_st, pattern=sv_st, scale=scale_st, warm=st.sampled_from([None, 1e-3, 1.0]))
+def test_svd6_is_an_svd(seed, pattern, scale, warm):
+    """Cold, and warm-started from the V of a J perturbed by ``warm`` (relative: a step's
+    change, or a V unrelated to J's): an SVD to rounding either way."""
     _, ratios = pattern
     S_true = scale * np.asarray(ratios)
     J = jacobian_with(seed, S_true)
     U, S, V = np.empty((6, 6)), np.empty(6), np.empty((6, 6))
-    kn._svd6(J, U, S, V)
+    if warm is not None:
+        rng = np.random.default_rng(seed + 1)
+        J0 = np.ascontiguousarray(J + warm * scale * rng.normal(size=(6, 6)))
+        kn._svd6(J0, U, S, V, False)
+    kn._svd6(J, U, S, V, warm is not None)
     smax = S_true.max()
     tol = 64 * EPS * smax  # backward error of a Jacobi SVD, in the units of J
     np.testing.assert_allclose(U @ np.diag(S) @ V.T, J, rtol=0, atol=tol)
@@ -634,7 +643,13 @@ def test_the_stages_make_the_step_loop(ce_level):
         np.stack([np.array([0.0, 0.17, -1.22, 0.0, -0.52, -1.57])] * B)
         + rng.normal(size=(B, 6)) * 0.01
     )
-    state = (q0.copy(), np.zeros((B, 6)), np.zeros((B, 6)), np.zeros((B, 6)))
+    # the SVD's age: a cold start at step 0 of scenario 0, then at step 50 of every scenario
+    age0 = kn.SVD_REFRESH - 50
+    svd_age = np.array([0, *[age0] * (B - 1)], dtype=np.int64)
+    state = (
+        q0.copy(), np.zeros((B, 6)), np.zeros((B, 6)), np.zeros((B, 6)), np.zeros((B, 6, 6)),
+        svd_age.copy(),
+    )  # fmt: skip
     out = tuple(np.zeros((B, steps, 6)) for _ in range(8))
     kn.run_chunk(0, B, steps, steps - 1, ts, h, kin, Tinv, laws, errs, maps, state, out)
     for b in range(B):
@@ -643,7 +658,7 @@ def test_the_stages_make_the_step_loop(ce_level):
         km = (kin[4][b], kin[5][b], kin[2][b], kin[6][b])
         e, ed, edd, phi, sp, sm, qp, sa, sb = (np.empty(6) for _ in range(9))
         dsdt, ffa, jd, v, u, smod = (np.zeros(6) for _ in range(6))
-        J, M = np.empty((6, 6)), np.empty((6, 6))
+        J, M, V = np.empty((6, 6)), np.empty((6, 6)), np.zeros((6, 6))
         for j in range(steps):
             Ti = Tinv[b, j]
             kn._measure(kt, q, qd, qdd, h, *Ti, 0.4, 0.0, e, ed, edd, phi, sp, sm, qp, w4())
@@ -656,7 +671,8 @@ def test_the_stages_make_the_step_loop(ce_level):
                 km, kin[7][b], qm, Ti[0], 0.1, J, smod, np.empty((7, 4, 4)), np.empty((6, 6)),
                 np.zeros((6, 6)), np.empty((3, 3)), np.empty((6, 6)), w4(),
             )  # fmt: skip
-            M = kernel_map(J, sorted(MAPS, key=MAPS.get)[b])
+            warm = (svd_age[b] + j) % kn.SVD_REFRESH != 0
+            M = kernel_map(J, sorted(MAPS, key=MAPS.get)[b], V=V, warm=warm)
             if code[b] == kn.LAW_CACC:
                 kn._model_jdot_qd(km, qm, qd, h, *Ti, smod, jd, sa, sb, np.empty(6), qp, w4())
             kn._law(code[b], 0.5, 0.4, 1.9, 0.4, 0.2, M, e, ed, phi, dsdt, ffa, jd, v, u)

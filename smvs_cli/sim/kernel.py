@@ -33,6 +33,9 @@ from ..core.vocab import JacobianMap, code
 MAP_PINV, MAP_TRANSPOSE, MAP_DLS, MAP_ADJSAT, MAP_SVD = (code(m) for m in JacobianMap)
 # the law's branch in the kernel: every SMC law shares one (its order picks the integrator)
 LAW_SMC, LAW_CVEL, LAW_CACC = 0, 1, 2
+# the SVD of step k starts from step k-1's V, but every SVD_REFRESH-th step of a scenario
+# from V = 1 (a cold start), so that V's rounding drift stays bounded whatever the blocks
+SVD_REFRESH = 1000
 
 
 @njit(cache=True)
@@ -45,6 +48,24 @@ def _mm(A, B, out):
             for k in range(n):
                 s += A[i, k] * B[k, j]
             out[i, j] = s
+
+
+@njit(cache=True)
+def _mm4(A, B, out):
+    """out = A B for homogeneous 4x4 transforms (bottom rows 0 0 0 1), as 3x4 affine maps:
+    the terms the bottom rows make 0 (or 1) are left out, so that the result is the one of
+    :func:`_mm` bit for bit (they add +-0 to a row-0..2 entry, or A[i, 3] times 1)."""
+    for i in range(3):
+        a0 = A[i, 0]
+        a1 = A[i, 1]
+        a2 = A[i, 2]
+        for j in range(3):
+            out[i, j] = a0 * B[0, j] + a1 * B[1, j] + a2 * B[2, j]
+        out[i, 3] = a0 * B[0, 3] + a1 * B[1, 3] + a2 * B[2, 3] + A[i, 3]
+    out[3, 0] = 0.0
+    out[3, 1] = 0.0
+    out[3, 2] = 0.0
+    out[3, 3] = 1.0
 
 
 @njit(cache=True)
@@ -65,7 +86,7 @@ def _flange(C, T0, off, q, out, A, tmp):
     out[:, :] = T0
     for i in range(6):
         _link(C[i], q[i] + off[i], A)
-        _mm(out, A, tmp)
+        _mm4(out, A, tmp)
         out[:, :] = tmp
 
 
@@ -74,7 +95,7 @@ def _frames(C, T0, off, q, frames, A):
     frames[0, :, :] = T0
     for i in range(6):
         _link(C[i], q[i] + off[i], A)
-        _mm(frames[i], A, frames[i + 1])
+        _mm4(frames[i], A, frames[i + 1])
 
 
 @njit(cache=True)
@@ -117,8 +138,8 @@ def _thetau(R, out):
 @njit(cache=True)
 def _features(T_F_E, eMc, Tinv, s, X, tmp):
     """s of the camera pose T_F_E eMc against the desired pose (given as its inverse)."""
-    _mm(T_F_E, eMc, tmp)
-    _mm(Tinv, tmp, X)
+    _mm4(T_F_E, eMc, tmp)
+    _mm4(Tinv, tmp, X)
     s[0] = X[0, 3]
     s[1] = X[1, 3]
     s[2] = X[2, 3]
@@ -204,15 +225,29 @@ def _jacobi_rotate(U, V, p, r):
     return True
 
 
-@njit(cache=True)
-def _svd6(A, U, S, V):
-    """One-sided Jacobi SVD of a 6x6 matrix: A = U diag(S) V^T (S unsorted, V a rotation;
-    a column of U whose S is 0 stays 0)."""
-    n = 6
+@njit(cache=True, inline="always")
+def _svd6_start(A, U, V, warm):
+    """The sweeps' start: U = A V (warm, V kept) or U = A, V = 1 (cold)."""
+    if warm:
+        _mm(A, V, U)
+        return
     U[:, :] = A
-    for i in range(n):
-        for j in range(n):
+    for i in range(6):
+        for j in range(6):
             V[i, j] = 1.0 if i == j else 0.0
+
+
+@njit(cache=True)
+def _svd6(A, U, S, V, warm):
+    """One-sided Jacobi SVD of a 6x6 matrix: A = U diag(S) V^T (S unsorted, V a rotation;
+    a column of U whose S is 0 stays 0).
+
+    ``warm``: V holds a rotation on entry (the previous step's V: J changes little over a
+    step) and the sweeps start from U = A V, V, so that they usually take one or two
+    sweeps instead of six to eight from U = A, V = 1. The convergence criterion is the same
+    (every pair of columns orthogonal to 1e-15 relative), so both give an SVD to rounding."""
+    n = 6
+    _svd6_start(A, U, V, warm)
     for _sweep in range(80):
         rotated = False
         for p in range(n - 1):
@@ -273,14 +308,15 @@ def _map_weights(kind, lam, eps, tol, S, w):
 
 
 @njit(cache=True)
-def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
-    """M of J (core.control.jacobian_map): J^T, or V diag(w) U^T from one Jacobi SVD."""
+def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w, warm):
+    """M of J (core.control.jacobian_map): J^T, or V diag(w) U^T from one Jacobi SVD
+    (``warm``: started from the V held in ``V``, see :func:`_svd6`)."""
     if kind == MAP_TRANSPOSE:
         for i in range(6):
             for j in range(6):
                 M[i, j] = J[j, i]
         return
-    _svd6(J, U, S, V)
+    _svd6(J, U, S, V, warm)
     _map_weights(kind, lam, eps, tol, S, w)
     for i in range(6):
         for j in range(6):
@@ -468,7 +504,7 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):  
     order, level, law, c1, c2, smc_scale, ka, kj1, kj2 = laws
     ce, te, qe, je = errs
     mapk, lam, eps, tol = maps
-    q, qd, qdd, xc = state
+    q, qd, qdd, xc, svd_v, svd_age = state
     kt = (Ct[b], T0t[b], off[b], eMct[b])
     km = (Cm[b], T0m[b], off[b], eMcm[b])
     w4 = (np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)))
@@ -479,7 +515,7 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):  
     tmp6 = np.empty((6, 6))
     M = np.empty((6, 6))
     U = np.empty((6, 6))
-    V = np.empty((6, 6))
+    V = svd_v[b]  # the last step's V (warm start), kept across blocks
     Lt = np.empty((3, 3))
     S = np.empty(6)
     w = np.empty(6)
@@ -511,7 +547,9 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):  
         for i in range(6):
             qm[i] = qb[i] + qe[b] * SIGMA[i]
         _model_jacobian(km, cVem[b], qm, T0i, je[b], J, smod, frames, eJe, Ls, Lt, tmp6, w4)
-        _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w)
+        warm = svd_age[b] % SVD_REFRESH != 0
+        _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w, warm)
+        svd_age[b] += 1
         if lw == LAW_CACC:
             _model_jdot_qd(km, qm, qdb, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sp, qp, w4)
         _law(lw, smc_scale[b], ka[b], kj1[b], kj2[b], te[b], M, e, ed, phi, dsdt, ffa, jd, v, u)
@@ -532,7 +570,9 @@ def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
     laws: (order, robot level, law code, c1, c2, smc_scale, ka, kj1, kj2);
     errs: (ce, te, qe, je);
     maps: (map code, dls lambda, adjsat epsilon, svd tol); state: (q, qd, qdd, xc), (B, 6),
-    updated in place; out: the 8 recorded signals, (B, n, 6) each.
+    then the SVD's warm start: V (B, 6, 6) and the SVDs since the last cold start (B,) int64
+    (0 at t = 0: a cold start), all updated in place; out: the 8 recorded signals, (B, n, 6)
+    each.
     """
     for b in range(b0, b1):
         _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out)

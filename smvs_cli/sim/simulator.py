@@ -349,7 +349,8 @@ def _sliding_start(
 def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
     """[q, qd, qdd, xc] at t = 0, (B, 6) each: q(0) (refined where asked), at rest or on the
     sliding surface (conventions §5), and the robot's commanded velocity or acceleration
-    ``xc`` where a law's command is integrated before the robot.
+    ``xc`` where a law's command is integrated before the robot; then the kernel's SVD
+    warm-start state (:func:`_svd_start`).
 
     e(0) and J come from core; the target's motion at rest (de/dt, d2e/dt2 at q(0)) from the
     kernel's measurement of step 0 (the one implementation of the derivative scheme). That
@@ -363,7 +364,8 @@ def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
     qd = np.zeros((B, 6))
     qdd = np.zeros((B, 6))
     at_rest = {k: np.zeros((B, 1, 6)) for k in REC_KEYS}
-    runner(bt, bt.target_block(0, 1), 1, 0, [q.copy(), qd.copy(), qdd.copy(), qd.copy()], at_rest)
+    probe = [q.copy(), qd.copy(), qdd.copy(), qd.copy(), *_svd_start(B)]
+    runner(bt, bt.target_block(0, 1), 1, 0, probe, at_rest)
     for i, sc in enumerate(scs):
         if sc.cfg.initial_state != "sliding" or sc.law.surface_order == 0:
             continue
@@ -372,7 +374,13 @@ def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
         ed0, edd0 = at_rest["ed"][i, 0], at_rest["edd"][i, 0]
         qd[i], qdd[i] = _sliding_start(sc, q[i], Tstar_inv, e0, ed0, edd0)
     xc = np.where((bt.level == 1)[:, None], qd, qdd)
-    return [q, qd, qdd, commanded_for(xc, bt.ce)]
+    return [q, qd, qdd, commanded_for(xc, bt.ce), *_svd_start(B)]
+
+
+def _svd_start(B: int) -> list[Array]:
+    """The kernel's SVD warm-start state before the first step: V and the SVDs since the
+    last cold start (0: the first SVD is a cold start)."""
+    return [np.zeros((B, 6, 6)), np.zeros(B, dtype=np.int64)]
 
 
 class _Records:
