@@ -651,7 +651,8 @@ def test_the_stages_make_the_step_loop(ce_level):
         svd_age.copy(),
     )  # fmt: skip
     out = tuple(np.zeros((B, steps, 6)) for _ in range(8))
-    kn.run_chunk(0, B, steps, steps - 1, ts, h, kin, Tinv, laws, errs, maps, state, out)
+    targets = (Tinv[:1].copy(), np.zeros(B, dtype=np.int64))  # one target for all
+    kn.run_chunk(0, B, steps, steps - 1, ts, h, kin, targets, laws, errs, maps, state, out)
     for b in range(B):
         q, qd, qdd, xc = q0[b].copy(), np.zeros(6), np.zeros(6), np.zeros(6)
         kt = (kin[0][b], kin[1][b], kin[2][b], kin[3][b])

@@ -504,6 +504,8 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):  
     order, level, law, c1, c2, smc_scale, ka, kj1, kj2 = laws
     ce, te, qe, je = errs
     mapk, lam, eps, tol = maps
+    poses, pose_of = Tinv
+    Tb = poses[pose_of[b]]  # the scenario's target poses (shared by equal targets)
     q, qd, qdd, xc, svd_v, svd_age = state
     kt = (Ct[b], T0t[b], off[b], eMct[b])
     km = (Cm[b], T0m[b], off[b], eMcm[b])
@@ -538,7 +540,7 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):  
     qb, qdb, qddb, xcb = q[b], qd[b], qdd[b], xc[b]
     lw = law[b]
     for j in range(n):
-        T0i, Tpi, Tmi = Tinv[b, j, 0], Tinv[b, j, 1], Tinv[b, j, 2]
+        T0i, Tpi, Tmi = Tb[j, 0], Tb[j, 1], Tb[j, 2]
         _measure(kt, qb, qdb, qddb, h, T0i, Tpi, Tmi, c1[b], c2[b], e, ed, edd, phi, sp, sm, qp, w4)
         if lw != LAW_SMC:
             _target_rate(kt, qb, h, T0i, Tpi, Tmi, e, dsdt, ffa, sp, sm, w4)
@@ -566,7 +568,9 @@ def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
 
     kin: (Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem), link constants, base poses, joint offsets
     and flange-to-camera poses of the true (t) and model (m) robots, and the model's cVe;
-    Tinv: (B, n, 3, 4, 4) inverse desired camera poses at t, t + h, t - h;
+    Tinv: (poses, pose_of): poses (P, n, 3, 4, 4) inverse desired camera poses at t, t + h,
+    t - h, and pose_of (B,) int64, the row of poses of each scenario (scenarios with the same
+    target share one);
     laws: (order, robot level, law code, c1, c2, smc_scale, ka, kj1, kj2);
     errs: (ce, te, qe, je);
     maps: (map code, dls lambda, adjsat epsilon, svd tol); state: (q, qd, qdd, xc), (B, 6),

@@ -195,6 +195,10 @@ class _Batch:
     true_kin: _Kinematics
     model_kin: _Kinematics
     cVe_model: Array
+    # the target's row of target_block per scenario: scenarios with one trajectory and c*M_o
+    # (the inputs of desired_camera_pose) share one
+    pose_of: np.ndarray
+    pose_scs: list[Scenario]  # the scenario that gives each row
 
     @classmethod
     def build(cls, scs: list[Scenario], ts: float) -> _Batch:
@@ -208,6 +212,11 @@ class _Batch:
         err = [sc.cfg.errors for sc in scs]
         jp = [sc.cfg.jacobian_params for sc in scs]
         law = [_law_code(sc.law) for sc in scs]
+        rows: dict[tuple[str, bytes], int] = {}
+        pose_of = np.array(
+            [rows.setdefault(_target_key(sc), len(rows)) for sc in scs], dtype=np.int64
+        )
+        pose_scs = [scs[int(np.flatnonzero(pose_of == r)[0])] for r in range(len(rows))]
         return cls(
             scs=scs,
             ts=ts,
@@ -236,12 +245,21 @@ class _Batch:
                 [sc.model_robot for sc in scs], _stack([inv_se3(sc.cMe_model) for sc in scs])
             ),
             cVe_model=_stack([twist_transform(sc.cMe_model) for sc in scs]),
+            pose_of=pose_of,
+            pose_scs=pose_scs,
         )
 
     def target_block(self, k0: int, k1: int) -> Array:
-        """Inverse desired camera poses at t_k + {0, +h, -h}, k0 <= k < k1: (B, K, 3, 4, 4)."""
+        """Inverse desired camera poses at t_k + {0, +h, -h}, k0 <= k < k1, of each distinct
+        target (row ``pose_of[b]`` is scenario b's): (P, K, 3, 4, 4)."""
         t = np.arange(k0, k1)[:, None] * self.ts + np.array([0.0, self.h, -self.h])
-        return _stack([desired_camera_pose(sc, t)[1] for sc in self.scs])
+        return _stack([desired_camera_pose(sc, t)[1] for sc in self.pose_scs])
+
+
+def _target_key(sc: Scenario) -> tuple[str, bytes]:
+    """What desired_camera_pose depends on: the trajectory (a frozen dataclass of floats, whose
+    repr is exact) and c*M_o."""
+    return repr(sc.trajectory), np.asarray(sc.cstar_M_o, dtype=float).tobytes()
 
 
 MAP_CODES = {m.value: code(m) for m in JacobianMap}  # the kernel's integer codes
@@ -297,7 +315,7 @@ class _NumbaRunner:
         args = (
             n, last, bt.ts, bt.h,
             (tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model),
-            np.ascontiguousarray(Tblk),
+            (np.ascontiguousarray(Tblk), bt.pose_of),
             (bt.order, bt.level, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2),
             (bt.ce, bt.te, bt.qe, bt.je),
             (bt.mapk, bt.lam, bt.eps, bt.tol),
