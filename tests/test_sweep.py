@@ -20,7 +20,13 @@ from smvs_cli.config import config_dir
 from smvs_cli.errors import InputError
 from smvs_cli.experiments import paper
 from smvs_cli.sweep.design import points, scenarios
-from smvs_cli.sweep.engine import parse_scheduler, prepare_out, run_sweep
+from smvs_cli.sweep.engine import (
+    WORKER_THREADS,
+    parse_scheduler,
+    prepare_out,
+    run_chunk,
+    run_sweep,
+)
 from smvs_cli.sweep.figures import LOSS_RATIO, boundary, draw_maps
 from smvs_cli.sweep.spec import fingerprint, load_sweep
 from smvs_cli.sweep.table import read_table, write_rows
@@ -291,6 +297,15 @@ def test_local_and_dask_localcluster_give_identical_tables(tmp_path: Path) -> No
         assert res.chunks_run == 8
         tables.append((tmp_path / name / "table.csv").read_bytes())
     assert tables[0] == tables[1]
+
+
+def test_a_chunk_on_one_thread_equals_the_chunk_over_the_cores(tmp_path: Path) -> None:
+    """The Dask workers' simulator runs on one thread (WORKER_THREADS): the rows must be the
+    ones of the batch split over the cores, to the bit."""
+    spec, cfg = load_sweep(write_spec(tmp_path / "s.yaml", TINY))
+    cfgs = [s.cfg for s in scenarios(spec, cfg)][:5]
+    assert WORKER_THREADS == 1
+    assert run_chunk(cfgs, threads=WORKER_THREADS) == run_chunk(cfgs)
 
 
 # ----------------------------------------------------------------------------- maps

@@ -300,8 +300,9 @@ def kernel_needs_compile() -> bool:
 class _NumbaRunner:
     """Calls the compiled step loop, the batch split over threads (the loop drops the GIL)."""
 
-    def __init__(self, n_scenarios: int) -> None:
-        self.workers = max(1, min(n_scenarios, os.cpu_count() or 1))
+    def __init__(self, n_scenarios: int, threads: int | None = None) -> None:
+        cores = (os.cpu_count() or 1) if threads is None else threads
+        self.workers = max(1, min(n_scenarios, cores))
         bounds = np.linspace(0, n_scenarios, self.workers + 1).round().astype(int)
         self.ranges = [(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
         self.pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
@@ -504,6 +505,7 @@ def simulate(
     max_records: int = 20000,
     sink: RecordSink | None = None,
     on_compile: Callable[[], None] | None = None,
+    threads: int | None = None,
 ) -> SimResult:
     """Run all scenarios as one batch. All must share ``ts_s`` and ``duration_s``.
 
@@ -512,11 +514,15 @@ def simulate(
     ``sink``: gets the run's header, then every block of new records (at most
     ``SINK_BLOCK_S`` of simulated time each) as soon as it is simulated, before ``progress``.
     ``on_compile()`` is called before the kernel is compiled, when it is not in numba's cache.
+    ``threads``: the kernel's threads at most (None: one per core), e.g. 1 in a process that
+    shares the cores with others (a Dask worker).
     """
+    if threads is not None and threads < 1:
+        raise InputError(f"threads must be >= 1 or None, got {threads}")
     scs = _scenarios(configs)
     n_steps = round(scs[0].cfg.duration_s / scs[0].cfg.ts_s)
     bt = _Batch.build(scs, scs[0].cfg.ts_s)
-    runner = _NumbaRunner(len(scs))
+    runner = _NumbaRunner(len(scs), threads)
     try:
         if on_compile is not None and kernel_needs_compile():
             on_compile()

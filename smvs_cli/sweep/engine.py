@@ -49,6 +49,9 @@ METRIC_COLUMNS = (
 )  # fmt: skip
 SCHEDULER = re.compile(r"local:(\d{1,3})|tcp://[^\s:/]+:\d{1,5}")
 MAX_LOCAL_WORKERS = 256
+# the simulator's threads in a Dask worker: one, as workers are one per core (LocalCluster's
+# are single-thread; see docs/sweep.md for a lab's cluster), so that they do not oversubscribe
+WORKER_THREADS = 1
 
 
 def columns_of(axes: Sequence[str]) -> tuple[str, ...]:
@@ -73,16 +76,18 @@ def parse_scheduler(text: str | None) -> str | int | None:
     return text
 
 
-def run_chunk(configs: Sequence[TaskConfig]) -> list[dict[str, Any]]:
+def run_chunk(configs: Sequence[TaskConfig], threads: int | None = None) -> list[dict[str, Any]]:
     """The metrics of each config, in order (what a worker runs): one batch per sampling time
-    (the batch shares ts_s), the run-dependent keys dropped, the phi band ratio added."""
+    (the batch shares ts_s), the run-dependent keys dropped, the phi band ratio added.
+    ``threads``: the simulator's (None: one per core; a Dask worker passes 1, as the cluster
+    runs one single-thread worker per core)."""
     from ..sim import simulate
 
     out: list[dict[str, Any] | None] = [None] * len(configs)
     key: Callable[[tuple[int, TaskConfig]], float] = lambda ic: ic[1].ts_s  # noqa: E731
     for _, group in itertools.groupby(sorted(enumerate(configs), key=key), key=key):
         items = list(group)
-        res = simulate([c for _, c in items])
+        res = simulate([c for _, c in items], threads=threads)
         for (i, _), m in zip(items, res.metrics, strict=True):
             row = {k: v for k, v in m.items() if k not in DROPPED}
             phi, band = row.get("phi_abs_max_sm"), row.get("chattering_band")
@@ -220,7 +225,7 @@ def _dask(
             raise InputError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
     try:
         futs = {
-            client.submit(run_chunk, [s.cfg for s in plan.chunks[i]], pure=False): i
+            client.submit(run_chunk, [s.cfg for s in plan.chunks[i]], WORKER_THREADS, pure=False): i
             for i in pending
         }
         for fut in as_completed(futs):
