@@ -21,7 +21,7 @@ import itertools
 import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Protocol
 
 import numpy as np
@@ -298,18 +298,24 @@ def kernel_needs_compile() -> bool:
 
 
 class _NumbaRunner:
-    """Calls the compiled step loop, the batch split over threads (the loop drops the GIL)."""
+    """Calls the compiled step loop, the batch split over threads (the loop drops the GIL).
+
+    :meth:`submit` starts a block in the pool and returns at once, so that the calling thread
+    can prepare the next block and take the last one meanwhile (:func:`_run`); a single
+    scenario runs in the pool too, for that overlap."""
 
     def __init__(self, n_scenarios: int, threads: int | None = None) -> None:
         cores = (os.cpu_count() or 1) if threads is None else threads
         self.workers = max(1, min(n_scenarios, cores))
         bounds = np.linspace(0, n_scenarios, self.workers + 1).round().astype(int)
         self.ranges = [(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
-        self.pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
+        self.pool = ThreadPoolExecutor(self.workers)
 
-    def __call__(
+    def submit(
         self, bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
-    ) -> None:
+    ) -> list[Future[None]]:
+        """Start ``n`` steps of every scenario (see kernel.run_chunk); :meth:`wait` for them
+        before touching ``state`` or ``buf``."""
         from .kernel import run_chunk
 
         tk, mk = bt.true_kin, bt.model_kin
@@ -323,15 +329,20 @@ class _NumbaRunner:
             tuple(state),
             tuple(buf[k] for k in REC_KEYS),
         )  # fmt: skip
-        if self.pool is None:
-            run_chunk(0, len(bt.scs), *args)
-            return
-        for fut in [self.pool.submit(run_chunk, b0, b1, *args) for b0, b1 in self.ranges]:
+        return [self.pool.submit(run_chunk, b0, b1, *args) for b0, b1 in self.ranges]
+
+    @staticmethod
+    def wait(futs: list[Future[None]]) -> None:
+        for fut in futs:
             fut.result()
 
+    def __call__(
+        self, bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
+    ) -> None:
+        self.wait(self.submit(bt, Tblk, n, last, state, buf))
+
     def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown()
+        self.pool.shutdown()
 
 
 def _scenarios(configs: Sequence[TaskConfig | Scenario]) -> list[Scenario]:
@@ -421,9 +432,12 @@ class _Records:
         if sink is not None:  # (before the clock starts)
             sink.start(RunHeader(list(bt.scs), n_steps, self.stride, n_rec))
 
-    def take(self, k0: int, n: int) -> None:
-        """Metrics and decimated records from buffer rows [0, n) = steps k0 .. k0+n-1."""
-        buf = self.buf
+    def spare(self) -> dict[str, Array]:
+        """A second block buffer like ``buf``: the kernel fills one while the other is taken."""
+        return {k: np.zeros_like(v) for k, v in self.buf.items()}
+
+    def take(self, k0: int, n: int, buf: dict[str, Array]) -> None:
+        """Metrics and decimated records from ``buf``'s rows [0, n) = steps k0 .. k0+n-1."""
         self.extrema.update(buf["e"][:, :n], buf["phi"][:, :n], buf["qd"][:, :n])
         sel = np.arange((-k0) % self.stride, n, self.stride)
         if not sel.size:
@@ -448,19 +462,40 @@ def _run(
     progress: Callable[[int, int], None] | None,
 ) -> float:
     """All steps, a block at a time; returns the simulator's wall time (s), without the
-    sink's."""
+    sink's.
+
+    Pipelined over two buffers: while the kernel's threads run block i into one, this thread
+    takes block i - 1 from the other (metrics, records, sink, progress) and computes block
+    i + 1's target poses. The kernel alone touches the state, one block after the other, so
+    the numbers are those of one block at a time."""
     block = CHUNK
     if records.sink is not None:
         block = max(1, min(CHUNK, round(SINK_BLOCK_S / bt.ts)))
+    starts = list(range(0, n_steps + 1, block))
+    spans = [(k, min(k + block, n_steps + 1)) for k in starts]
+    bufs = (records.buf, records.spare())
     wall0 = time.perf_counter()
-    k = 0
-    while k <= n_steps:
-        k1 = min(k + block, n_steps + 1)
-        runner(bt, bt.target_block(k, k1), k1 - k, n_steps - k, state, records.buf)
-        records.take(k, k1 - k)
-        k = k1
+
+    def take(k: int, k1: int, buf: dict[str, Array]) -> None:
+        records.take(k, k1 - k, buf)
         if progress is not None:
-            progress(min(k, n_steps), n_steps)
+            progress(min(k1, n_steps), n_steps)
+
+    Tnext = bt.target_block(*spans[0])
+    prev: tuple[int, int, dict[str, Array]] | None = None
+    for i, (k, k1) in enumerate(spans):
+        buf = bufs[i % 2]
+        futs = runner.submit(bt, Tnext, k1 - k, n_steps - k, state, buf)
+        try:
+            if prev is not None:
+                take(*prev)
+            if i + 1 < len(spans):
+                Tnext = bt.target_block(*spans[i + 1])
+        finally:
+            runner.wait(futs)
+        prev = (k, k1, buf)
+    assert prev is not None  # n_steps >= 0: one block at least
+    take(*prev)
     return time.perf_counter() - wall0 - records.sink_s
 
 
