@@ -643,23 +643,31 @@ def test_the_stages_make_the_step_loop(ce_level):
         np.stack([np.array([0.0, 0.17, -1.22, 0.0, -0.52, -1.57])] * B)
         + rng.normal(size=(B, 6)) * 0.01
     )
-    # the SVD's age: a cold start at step 0 of scenario 0, then at step 50 of every scenario
-    age0 = kn.SVD_REFRESH - 50
-    svd_age = np.array([0, *[age0] * (B - 1)], dtype=np.int64)
+    # the SVD's warm start: scenario 0 from a cold start at step 0; the others carry the V of
+    # an earlier SVD (a rotation) and their age, so that their cold start comes at step 50
+    V0 = np.zeros((B, 6, 6))
+    for b in range(1, B):
+        kn._svd6(
+            jacobian_with(b, np.linspace(1.0, 0.2, 6)), np.empty((6, 6)), np.empty(6), V0[b], False
+        )
+    svd_age = np.array([0, *[kn.SVD_REFRESH - 50] * (B - 1)], dtype=np.int64)
     state = (
-        q0.copy(), np.zeros((B, 6)), np.zeros((B, 6)), np.zeros((B, 6)), np.zeros((B, 6, 6)),
+        q0.copy(), np.zeros((B, 6)), np.zeros((B, 6)), np.zeros((B, 6)), V0.copy(),
         svd_age.copy(),
     )  # fmt: skip
-    out = tuple(np.zeros((B, steps, 6)) for _ in range(8))
+    j0 = 3  # recorded from row 3 on: rows 0..2 stay as they were
+    out = tuple(np.full((B, j0 + steps, 6), -7.0) for _ in range(8))
     targets = (Tinv[:1].copy(), np.zeros(B, dtype=np.int64))  # one target for all
-    kn.run_chunk(0, B, steps, steps - 1, ts, h, kin, targets, laws, errs, maps, state, out)
+    kn.run_chunk(0, B, steps, steps - 1, ts, h, kin, targets, laws, errs, maps, state, out, j0)
+    for rec in out:
+        np.testing.assert_array_equal(rec[:, :j0], -7.0)
     for b in range(B):
         q, qd, qdd, xc = q0[b].copy(), np.zeros(6), np.zeros(6), np.zeros(6)
         kt = (kin[0][b], kin[1][b], kin[2][b], kin[3][b])
         km = (kin[4][b], kin[5][b], kin[2][b], kin[6][b])
         e, ed, edd, phi, sp, sm, qp, sa, sb = (np.empty(6) for _ in range(9))
         dsdt, ffa, jd, v, u, smod = (np.zeros(6) for _ in range(6))
-        J, M, V = np.empty((6, 6)), np.empty((6, 6)), np.zeros((6, 6))
+        J, M, V = np.empty((6, 6)), np.empty((6, 6)), V0[b].copy()
         for j in range(steps):
             Ti = Tinv[b, j]
             kn._measure(kt, q, qd, qdd, h, *Ti, 0.4, 0.0, e, ed, edd, phi, sp, sm, qp, w4())
@@ -678,5 +686,5 @@ def test_the_stages_make_the_step_loop(ce_level):
                 kn._model_jdot_qd(km, qm, qd, h, *Ti, smod, jd, sa, sb, np.empty(6), qp, w4())
             kn._law(code[b], 0.5, 0.4, 1.9, 0.4, 0.2, M, e, ed, phi, dsdt, ffa, jd, v, u)
             for rec, val in zip(out, (q, qd, qdd, e, ed, edd, phi, u), strict=True):
-                np.testing.assert_array_equal(rec[b, j], val)
+                np.testing.assert_array_equal(rec[b, j0 + j], val)
             kn._plant(order[b], level[b], ts, 0.2, u, q, qd, qdd, xc)

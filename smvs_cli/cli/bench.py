@@ -36,9 +36,10 @@ def bench_cmd(
         bool, typer.Option("--force", help="Replace an existing --summary-json file.")
     ] = False,
 ) -> None:
-    """sim: single-scenario steps/s and 18-scenario batch scenario-steps/s,
-    run alternately (side by side), medians over --repeats. sweep: scenario-steps/s of the
-    local engine and of a two-worker Dask LocalCluster on one small sweep (16 scenarios of
+    """sim: single-scenario steps/s, 18-scenario batch scenario-steps/s and the same 18 run
+    one after another, run alternately (side by side), medians over --repeats. sweep:
+    scenario-steps/s of the local engine and of a two-worker Dask LocalCluster on one small
+    sweep (16 scenarios of
     --duration in 4 chunks), run alternately, and the overhead per chunk (the wall time per
     chunk of the same sweep with one step per scenario). bag: the bag
     writer's enqueue cost per message (median, p99) and its sustained messages/s."""
@@ -62,8 +63,9 @@ def bench_cmd(
         typer.echo(
             f"single scenario: {res.single_steps_per_s_median:.0f} steps/s (median of "
             f"{repeats}); batch of {res.batch_scenarios}: "
-            f"{res.batch_scenario_steps_per_s_median:.0f} scenario-steps/s; "
-            f"ratio {res.batch_over_single_ratio:.1f}"
+            f"{res.batch_scenario_steps_per_s_median:.0f} scenario-steps/s, one after another: "
+            f"{res.sequential_scenario_steps_per_s_median:.0f}; batch over one after another "
+            f"{res.batch_over_sequential_ratio:.2f}, over single {res.batch_over_single_ratio:.2f}"
         )
 
 

@@ -18,8 +18,9 @@ __all__ = ["SimBench", "bench_simulator", "error_case_batch"]
 class SimBench:
     """``smvs bench sim``: the task, sampling time ``ts`` (s), simulated ``duration`` (s) and
     steps per run, the repeats; the single run's steps/s (median and each run), the batch's
-    scenario count, its scenario-steps/s (median and each run), and batch over single (the
-    ratio of the medians)."""
+    scenario count, its scenario-steps/s (median and each run), the same scenarios run one
+    after another (each alone, sum of steps over sum of walls; median and each run), batch
+    over single and batch over one-after-another (the ratios of the medians)."""
 
     task: str
     ts: float
@@ -31,7 +32,10 @@ class SimBench:
     batch_scenarios: int
     batch_scenario_steps_per_s_median: float
     batch_scenario_steps_per_s_runs: tuple[float, ...]
+    sequential_scenario_steps_per_s_median: float
+    sequential_scenario_steps_per_s_runs: tuple[float, ...]
     batch_over_single_ratio: float
+    batch_over_sequential_ratio: float
 
 
 def error_case_batch(base: TaskConfig, order: str = "acc") -> list[TaskConfig]:
@@ -47,8 +51,9 @@ def error_case_batch(base: TaskConfig, order: str = "acc") -> list[TaskConfig]:
 
 
 def bench_simulator(duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int = 3) -> SimBench:
-    """Median over ``repeats`` of: one tracking run (smc-acc, pinv) and the 18-scenario batch,
-    run alternately so that both see the same machine load."""
+    """Median over ``repeats`` of: one tracking run (smc-acc, pinv), the 18-scenario batch and
+    the same 18 scenarios run one at a time, run alternately so that all see the same machine
+    load."""
     if not (math.isfinite(ts_s) and ts_s > 0 and math.isfinite(duration_s)):
         raise InputError(f"ts_s and duration_s must be finite, ts_s > 0; got {ts_s}, {duration_s}")
     if duration_s < ts_s:
@@ -58,14 +63,17 @@ def bench_simulator(duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int =
     base = replace_task(load_task("tracking"), duration_s=duration_s, ts_s=ts_s)
     single_cfg = dataclasses.replace(base, controller="smc-acc", jacobian="pinv")
     batch = error_case_batch(base)
-    single, multi = [], []
+    single, multi, seq = [], [], []
     for _ in range(repeats):
         r = simulate([single_cfg])
         single.append(r.steps / r.wall_s)
         rb = simulate(batch)
         multi.append(rb.steps * len(batch) / rb.wall_s)
+        runs = [simulate([c]) for c in batch]
+        seq.append(sum(x.steps for x in runs) / sum(x.wall_s for x in runs))
     s_med = statistics.median(single)
     m_med = statistics.median(multi)
+    q_med = statistics.median(seq)
     return SimBench(
         task="tracking",
         ts=ts_s,
@@ -77,5 +85,8 @@ def bench_simulator(duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int =
         batch_scenarios=len(batch),
         batch_scenario_steps_per_s_median=m_med,
         batch_scenario_steps_per_s_runs=tuple(multi),
+        sequential_scenario_steps_per_s_median=q_med,
+        sequential_scenario_steps_per_s_runs=tuple(seq),
         batch_over_single_ratio=m_med / s_med,
+        batch_over_sequential_ratio=m_med / q_med,
     )

@@ -497,7 +497,7 @@ def _plant(o, lv, ts, ce, u, q, qd, qdd, xc):
 
 
 @njit(cache=True)
-def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):  # noqa: PLR0915 (numba: the batch arrays unpacked into locals, then the stage calls)
+def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0):  # noqa: PLR0915 (numba: the batch arrays unpacked into locals, then the stage calls)
     """Advance scenario b by ``n`` steps; see :func:`run_chunk`. Each step: measure (true
     robot), model J_s, map M, law u, record, plant."""
     Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem = kin
@@ -555,14 +555,14 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):  
         if lw == LAW_CACC:
             _model_jdot_qd(km, qm, qdb, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sp, qp, w4)
         _law(lw, smc_scale[b], ka[b], kj1[b], kj2[b], te[b], M, e, ed, phi, dsdt, ffa, jd, v, u)
-        _record(out, b, j, qb, qdb, qddb, e, ed, edd, phi, u)
+        _record(out, b, j0 + j, qb, qdb, qddb, e, ed, edd, phi, u)
         if j == last:
             break
         _plant(order[b], level[b], ts, ce[b], u, qb, qdb, qddb, xcb)
 
 
 @njit(cache=True, nogil=True)
-def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
+def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0):
     """Advance scenarios b0 <= b < b1 by ``n`` steps (the last sample, index ``last``, is
     measured but not integrated). Runs without the GIL, so that threads can share a batch.
 
@@ -576,7 +576,7 @@ def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
     maps: (map code, dls lambda, adjsat epsilon, svd tol); state: (q, qd, qdd, xc), (B, 6),
     then the SVD's warm start: V (B, 6, 6) and the SVDs since the last cold start (B,) int64
     (0 at t = 0: a cold start), all updated in place; out: the 8 recorded signals, (B, n, 6)
-    each.
+    each, step j of the block in row j0 + j.
     """
     for b in range(b0, b1):
-        _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out)
+        _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0)

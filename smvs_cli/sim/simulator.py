@@ -312,10 +312,11 @@ class _NumbaRunner:
         self.pool = ThreadPoolExecutor(self.workers)
 
     def submit(
-        self, bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
-    ) -> list[Future[None]]:
-        """Start ``n`` steps of every scenario (see kernel.run_chunk); :meth:`wait` for them
-        before touching ``state`` or ``buf``."""
+        self, bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array],
+        buf: dict[str, Array], j0: int = 0,
+    ) -> list[Future[None]]:  # fmt: skip
+        """Start ``n`` steps of every scenario (see kernel.run_chunk), recorded in ``buf``'s
+        rows j0 .. j0 + n - 1; :meth:`wait` for them before touching ``state`` or ``buf``."""
         from .kernel import run_chunk
 
         tk, mk = bt.true_kin, bt.model_kin
@@ -328,6 +329,7 @@ class _NumbaRunner:
             (bt.mapk, bt.lam, bt.eps, bt.tol),
             tuple(state),
             tuple(buf[k] for k in REC_KEYS),
+            j0,
         )  # fmt: skip
         return [self.pool.submit(run_chunk, b0, b1, *args) for b0, b1 in self.ranges]
 
@@ -423,7 +425,13 @@ class _Records:
         n_rec = (n_steps // self.stride) + 1
         self.t_s = np.arange(n_rec) * self.stride * bt.ts
         self.rec = {k: np.zeros((B, n_rec, 6)) for k in REC_KEYS}
-        self.buf = {k: np.zeros((B, CHUNK, 6)) for k in REC_KEYS}
+        # stride 1: the kernel records into rec itself; else into two block buffers (the
+        # kernel fills one while the other is taken)
+        self.bufs = (
+            None if self.stride == 1 else tuple(
+                {k: np.zeros((B, CHUNK, 6)) for k in REC_KEYS} for _ in range(2)
+            )
+        )  # fmt: skip
         u_plus = np.array([sc.u_plus for sc in bt.scs])
         qd_lim = _stack([sc.true_robot.qd_max_rad_s for sc in bt.scs])
         self.extrema = ErrorExtrema(sliding_band(bt.ts, u_plus), qd_lim)
@@ -432,22 +440,29 @@ class _Records:
         if sink is not None:  # (before the clock starts)
             sink.start(RunHeader(list(bt.scs), n_steps, self.stride, n_rec))
 
-    def spare(self) -> dict[str, Array]:
-        """A second block buffer like ``buf``: the kernel fills one while the other is taken."""
-        return {k: np.zeros_like(v) for k, v in self.buf.items()}
+    def block(self, i: int, k0: int) -> tuple[dict[str, Array], int]:
+        """Where the kernel records block i (steps from k0 on): the arrays and the first row."""
+        if self.bufs is None:
+            return self.rec, k0
+        return self.bufs[i % 2], 0
 
-    def take(self, k0: int, n: int, buf: dict[str, Array]) -> None:
-        """Metrics and decimated records from ``buf``'s rows [0, n) = steps k0 .. k0+n-1."""
-        self.extrema.update(buf["e"][:, :n], buf["phi"][:, :n], buf["qd"][:, :n])
-        sel = np.arange((-k0) % self.stride, n, self.stride)
-        if not sel.size:
+    def take(self, k0: int, n: int, where: tuple[dict[str, Array], int]) -> None:
+        """Metrics and decimated records of steps k0 .. k0+n-1, recorded at ``where``
+        (:meth:`block`)."""
+        buf, j0 = where
+        rows = slice(j0, j0 + n)
+        self.extrema.update(buf["e"][:, rows], buf["phi"][:, rows], buf["qd"][:, rows])
+        first = (-k0) % self.stride  # the block's first recorded row
+        count = len(range(first, n, self.stride))
+        if not count:
             return
-        dst = (k0 + sel) // self.stride
-        for key in REC_KEYS:
-            self.rec[key][:, dst] = buf[key][:, sel]
+        i0 = (k0 + first) // self.stride
+        i1 = i0 + count
+        if buf is not self.rec:
+            for key in REC_KEYS:  # slices, not index arrays: a plain strided copy
+                self.rec[key][:, i0:i1] = buf[key][:, first : n : self.stride]
         if self.sink is not None:
             t0 = time.perf_counter()
-            i0, i1 = int(dst[0]), int(dst[-1]) + 1
             views = {f: self.rec[k][:, i0:i1] for k, f in zip(REC_KEYS, REC_FIELDS, strict=True)}
             self.sink.block(RecordBlock(first=i0, t_s=self.t_s[i0:i1], **views))
             self.sink_s += time.perf_counter() - t0
@@ -464,7 +479,8 @@ def _run(
     """All steps, a block at a time; returns the simulator's wall time (s), without the
     sink's.
 
-    Pipelined over two buffers: while the kernel's threads run block i into one, this thread
+    Pipelined: while the kernel's threads run block i (into rec, or one of two buffers), this
+    thread
     takes block i - 1 from the other (metrics, records, sink, progress) and computes block
     i + 1's target poses. The kernel alone touches the state, one block after the other, so
     the numbers are those of one block at a time."""
@@ -473,19 +489,18 @@ def _run(
         block = max(1, min(CHUNK, round(SINK_BLOCK_S / bt.ts)))
     starts = list(range(0, n_steps + 1, block))
     spans = [(k, min(k + block, n_steps + 1)) for k in starts]
-    bufs = (records.buf, records.spare())
     wall0 = time.perf_counter()
 
-    def take(k: int, k1: int, buf: dict[str, Array]) -> None:
-        records.take(k, k1 - k, buf)
+    def take(k: int, k1: int, where: tuple[dict[str, Array], int]) -> None:
+        records.take(k, k1 - k, where)
         if progress is not None:
             progress(min(k1, n_steps), n_steps)
 
     Tnext = bt.target_block(*spans[0])
-    prev: tuple[int, int, dict[str, Array]] | None = None
+    prev: tuple[int, int, tuple[dict[str, Array], int]] | None = None
     for i, (k, k1) in enumerate(spans):
-        buf = bufs[i % 2]
-        futs = runner.submit(bt, Tnext, k1 - k, n_steps - k, state, buf)
+        where = records.block(i, k)
+        futs = runner.submit(bt, Tnext, k1 - k, n_steps - k, state, *where)
         try:
             if prev is not None:
                 take(*prev)
@@ -493,7 +508,7 @@ def _run(
                 Tnext = bt.target_block(*spans[i + 1])
         finally:
             runner.wait(futs)
-        prev = (k, k1, buf)
+        prev = (k, k1, where)
     assert prev is not None  # n_steps >= 0: one block at least
     take(*prev)
     return time.perf_counter() - wall0 - records.sink_s
