@@ -68,38 +68,51 @@ def _mm4(A, B, out):
     out[3, 3] = 1.0
 
 
-@njit(cache=True)
-def _link(C, theta, A):
-    """A = Rz(theta) C."""
+@njit(cache=True, inline="always")
+def _link(C, i, theta, A):
+    """A = Rz(theta) C[i] (C indexed here rather than sliced: no view made per link)."""
     c = math.cos(theta)
     s = math.sin(theta)
     for j in range(4):
-        A[0, j] = c * C[0, j] - s * C[1, j]
-        A[1, j] = s * C[0, j] + c * C[1, j]
-        A[2, j] = C[2, j]
-        A[3, j] = C[3, j]
+        A[0, j] = c * C[i, 0, j] - s * C[i, 1, j]
+        A[1, j] = s * C[i, 0, j] + c * C[i, 1, j]
+        A[2, j] = C[i, 2, j]
+        A[3, j] = C[i, 3, j]
 
 
 @njit(cache=True)
 def _flange(C, T0, off, q, out, A, tmp):
-    """out = T0 A_1(q_1) ... A_6(q_6)."""
+    """out = T0 A_1(q_1) ... A_6(q_6) (the products alternate between out and tmp)."""
     out[:, :] = T0
-    for i in range(6):
-        _link(C[i], q[i] + off[i], A)
+    for i in range(0, 6, 2):
+        _link(C, i, q[i] + off[i], A)
         _mm4(out, A, tmp)
-        out[:, :] = tmp
+        _link(C, i + 1, q[i + 1] + off[i + 1], A)
+        _mm4(tmp, A, out)
 
 
 @njit(cache=True)
 def _frames(C, T0, off, q, frames, A):
+    """frames[i] = T0 A_1 ... A_i, i = 0..6 (frames indexed, not sliced)."""
     frames[0, :, :] = T0
-    for i in range(6):
-        _link(C[i], q[i] + off[i], A)
-        _mm4(frames[i], A, frames[i + 1])
+    for f in range(6):
+        _link(C, f, q[f] + off[f], A)
+        for i in range(3):
+            a0 = frames[f, i, 0]
+            a1 = frames[f, i, 1]
+            a2 = frames[f, i, 2]
+            for j in range(3):
+                frames[f + 1, i, j] = a0 * A[0, j] + a1 * A[1, j] + a2 * A[2, j]
+            frames[f + 1, i, 3] = a0 * A[0, 3] + a1 * A[1, 3] + a2 * A[2, 3] + frames[f, i, 3]
+        frames[f + 1, 3, 0] = 0.0
+        frames[f + 1, 3, 1] = 0.0
+        frames[f + 1, 3, 2] = 0.0
+        frames[f + 1, 3, 3] = 1.0
 
 
-@njit(cache=True)
-def _thetau(R, out):
+@njit(cache=True, inline="always")
+def _thetau_at(R, out, k):
+    """out[k:k+3] = theta-u of R[:3, :3] (indexed, not sliced: no views)."""
     vx = 0.5 * (R[2, 1] - R[1, 2])
     vy = 0.5 * (R[0, 2] - R[2, 0])
     vz = 0.5 * (R[1, 0] - R[0, 1])
@@ -125,14 +138,20 @@ def _thetau(R, out):
         u2 /= n
         if u0 * vx + u1 * vy + u2 * vz < 0.0:
             u0, u1, u2 = -u0, -u1, -u2
-        out[0] = th * u0
-        out[1] = th * u1
-        out[2] = th * u2
+        out[k] = th * u0
+        out[k + 1] = th * u1
+        out[k + 2] = th * u2
         return
     ratio = 1.0 + th * th / 6.0 if s < 1e-8 else th / s
-    out[0] = vx * ratio
-    out[1] = vy * ratio
-    out[2] = vz * ratio
+    out[k] = vx * ratio
+    out[k + 1] = vy * ratio
+    out[k + 2] = vz * ratio
+
+
+@njit(cache=True)
+def _thetau(R, out):
+    """out (3,) = theta-u of the rotation R (3, 3)."""
+    _thetau_at(R, out, 0)
 
 
 @njit(cache=True)
@@ -143,7 +162,7 @@ def _features(T_F_E, eMc, Tinv, s, X, tmp):
     s[0] = X[0, 3]
     s[1] = X[1, 3]
     s[2] = X[2, 3]
-    _thetau(X[:3, :3], s[3:])
+    _thetau_at(X, s, 3)
 
 
 @njit(cache=True, inline="always")
@@ -152,47 +171,54 @@ def _s_at(C, T0, off, eMc, q, Tinv, s, w4a, w4b, w4c, w4d):
     _features(w4a, eMc, Tinv, s, w4d, w4b)
 
 
-@njit(cache=True)
-def _l_thetau(tu, L):
-    th = math.sqrt(tu[0] ** 2 + tu[1] ** 2 + tu[2] ** 2)
+@njit(cache=True, inline="always")
+def _l_thetau_at(s, k, L):
+    """L = L_thetau of tu = s[k:k+3] (indexed, not sliced; K a tuple, not an array: nothing
+    allocated per call)."""
+    t0 = s[k]
+    t1 = s[k + 1]
+    t2 = s[k + 2]
+    th = math.sqrt(t0**2 + t1**2 + t2**2)
     if th < 1e-6:
         coef = 1.0 / 12.0 + th * th / 720.0
     else:
         sinc = math.sin(th) / th
         sh = math.sin(th / 2) / (th / 2)
         coef = (1.0 - sinc / (sh * sh)) / (th * th)
-    K = np.zeros((3, 3))
-    K[0, 1] = -tu[2]
-    K[0, 2] = tu[1]
-    K[1, 0] = tu[2]
-    K[1, 2] = -tu[0]
-    K[2, 0] = -tu[1]
-    K[2, 1] = tu[0]
+    K = ((0.0, -t2, t1), (t2, 0.0, -t0), (-t1, t0, 0.0))
     for i in range(3):
         for j in range(3):
             kk = 0.0
             for m in range(3):
-                kk += K[i, m] * K[m, j]
-            L[i, j] = (1.0 if i == j else 0.0) + 0.5 * K[i, j] + coef * kk
+                kk += K[i][m] * K[m][j]
+            L[i, j] = (1.0 if i == j else 0.0) + 0.5 * K[i][j] + coef * kk
+
+
+@njit(cache=True)
+def _l_thetau(tu, L):
+    """L (3, 3) = L_thetau of tu (3,)."""
+    _l_thetau_at(tu, 0, L)
 
 
 @njit(cache=True)
 def _flange_jacobian(frames, J):
-    """eJe (6, 6) from DH frames 0..6 (7, 4, 4)."""
-    pe = frames[6, :3, 3]
-    R6 = frames[6, :3, :3]
+    """eJe (6, 6) from DH frames 0..6 (7, 4, 4) (frames indexed, not sliced)."""
     for i in range(6):
-        z = frames[i, :3, 2]
-        p = frames[i, :3, 3]
-        dx = pe[0] - p[0]
-        dy = pe[1] - p[1]
-        dz = pe[2] - p[2]
-        vx = z[1] * dz - z[2] * dy
-        vy = z[2] * dx - z[0] * dz
-        vz = z[0] * dy - z[1] * dx
+        z0 = frames[i, 0, 2]
+        z1 = frames[i, 1, 2]
+        z2 = frames[i, 2, 2]
+        dx = frames[6, 0, 3] - frames[i, 0, 3]
+        dy = frames[6, 1, 3] - frames[i, 1, 3]
+        dz = frames[6, 2, 3] - frames[i, 2, 3]
+        vx = z1 * dz - z2 * dy
+        vy = z2 * dx - z0 * dz
+        vz = z0 * dy - z1 * dx
         for r in range(3):
-            J[r, i] = R6[0, r] * vx + R6[1, r] * vy + R6[2, r] * vz
-            J[3 + r, i] = R6[0, r] * z[0] + R6[1, r] * z[1] + R6[2, r] * z[2]
+            R0 = frames[6, 0, r]
+            R1 = frames[6, 1, r]
+            R2 = frames[6, 2, r]
+            J[r, i] = R0 * vx + R1 * vy + R2 * vz
+            J[3 + r, i] = R0 * z0 + R1 * z1 + R2 * z2
 
 
 @njit(cache=True, inline="always")
@@ -393,7 +419,7 @@ def _model_jacobian(kin, cVe, qm, T0i, je, J, smod, frames, eJe, Ls, Lt, tmp6, w
     for r in range(3):
         for c in range(3):
             Ls[r, c] = w4[3][r, c]
-    _l_thetau(smod[3:], Lt)
+    _l_thetau_at(smod, 3, Lt)
     for r in range(3):
         for c in range(3):
             Ls[3 + r, 3 + c] = Lt[r, c]

@@ -440,6 +440,14 @@ class _Records:
         if sink is not None:  # (before the clock starts)
             sink.start(RunHeader(list(bt.scs), n_steps, self.stride, n_rec))
 
+    def touch(self, k0: int, k1: int) -> None:
+        """Write the records of steps k0 .. k1-1 once (stride 1) so that their memory is mapped
+        before the kernel records there: np.zeros maps a page at its first write, which costs
+        a kernel thread more than it costs this one while the kernel runs the block before."""
+        if self.bufs is None:
+            for key in REC_KEYS:
+                self.rec[key][:, k0:k1] = 0.0
+
     def block(self, i: int, k0: int) -> tuple[dict[str, Array], int]:
         """Where the kernel records block i (steps from k0 on): the arrays and the first row."""
         if self.bufs is None:
@@ -481,8 +489,8 @@ def _run(
 
     Pipelined: while the kernel's threads run block i (into rec, or one of two buffers), this
     thread
-    takes block i - 1 from the other (metrics, records, sink, progress) and computes block
-    i + 1's target poses. The kernel alone touches the state, one block after the other, so
+    takes block i - 1 (metrics, records, sink, progress) and prepares block i + 1 (its target
+    poses, its records' memory). The kernel alone touches the state, one block after the other, so
     the numbers are those of one block at a time."""
     block = CHUNK
     if records.sink is not None:
@@ -497,6 +505,7 @@ def _run(
             progress(min(k1, n_steps), n_steps)
 
     Tnext = bt.target_block(*spans[0])
+    records.touch(*spans[0])
     prev: tuple[int, int, tuple[dict[str, Array], int]] | None = None
     for i, (k, k1) in enumerate(spans):
         where = records.block(i, k)
@@ -506,6 +515,7 @@ def _run(
                 take(*prev)
             if i + 1 < len(spans):
                 Tnext = bt.target_block(*spans[i + 1])
+                records.touch(*spans[i + 1])
         finally:
             runner.wait(futs)
         prev = (k, k1, where)
