@@ -196,6 +196,8 @@ def test_frames_flange_and_features_equal_core(q):
     T, tmp = np.empty((4, 4)), np.empty((4, 4))
     kn._flange(C, T0, OFF, q, T, A, tmp)
     np.testing.assert_allclose(T, chain_flange(C, T0, OFF, q), rtol=0, atol=1e-14)  # m
+    # the loop takes e from the frames when the model is the true robot: the same products
+    np.testing.assert_array_equal(T, frames[6])
     Tstar = compact_to_matrix([0.6, 0.05, 0.5, 3.0, 0.1, 1.5])
     s, X = np.empty(6), np.empty((4, 4))
     kn._features(T, CMC, inv_se3(Tstar), s, X, tmp)
@@ -621,10 +623,15 @@ def test_the_stages_make_the_step_loop(ce_level):
     level = np.array([robot_level(LAWS[n], ce_level) for n in laws_list], dtype=np.int64)
     code = np.array([law_code(n) for n in laws_list], dtype=np.int64)
     ones = np.ones(B)
+    # the last scenario's model is the true robot (camera at the flange) and its qe 0: the
+    # kernel shares the kinematics at q between measurement and model, the stages below do
+    # not, and the two must agree bit for bit
+    eMc_m = np.stack([CMC] * (B - 1) + [np.eye(4)])
+    same = np.array([False] * (B - 1) + [True])
     kin = (
         np.stack([C] * B), np.stack([T0] * B), np.stack([OFF] * B), np.stack([np.eye(4)] * B),
-        np.stack([C] * B), np.stack([T0] * B), np.stack([CMC] * B),
-        np.stack([twist_transform(inv_se3(CMC))] * B),
+        np.stack([C] * B), np.stack([T0] * B), eMc_m,
+        np.stack([twist_transform(inv_se3(M)) for M in eMc_m]), same,
     )  # fmt: skip
     laws = (
         order,
@@ -637,7 +644,8 @@ def test_the_stages_make_the_step_loop(ce_level):
         1.9 * ones,
         0.4 * ones,
     )
-    errs = (0.2 * ones, 0.2 * ones, 0.05 * ones, 0.1 * ones)
+    qe = np.where(same, 0.0, 0.05)
+    errs = (0.2 * ones, 0.2 * ones, qe, 0.1 * ones)
     maps = (np.array([0, 1, 2, 3, 4], dtype=np.int64), 1e-3 * ones, 1e12 * ones, 1e-6 * ones)
     q0 = (
         np.stack([np.array([0.0, 0.17, -1.22, 0.0, -0.52, -1.57])] * B)
@@ -675,7 +683,7 @@ def test_the_stages_make_the_step_loop(ce_level):
                 kn._target_rate(kt, q, h, *Ti, e, dsdt, ffa, sp, sm, w4())
             if code[b] == kn.LAW_CACC:
                 kn._target_accel(kt, q, qd, h, *Ti, ffa, sa, sb, qp, w4())
-            qm = q + 0.05 * SIGMA
+            qm = q + qe[b] * SIGMA
             kn._model_jacobian(
                 km, kin[7][b], qm, Ti[0], 0.1, J, smod, np.empty((7, 4, 4)), np.empty((6, 6)),
                 np.zeros((6, 6)), np.empty((3, 3)), np.empty((6, 6)), w4(),

@@ -10,8 +10,11 @@ One step is a sequence of stages, each an njit function callable on its own (fro
 too) and held to ``core`` by ``tests/test_kernel_parity.py``: :func:`_measure`,
 :func:`_target_rate` / :func:`_target_accel` (continuous laws), :func:`_model_jacobian`,
 :func:`_jacobian_map`, :func:`_model_jdot_qd` (cont-acc), :func:`_law`, :func:`_record`,
-:func:`_plant`. The stages (and ``_s_at``) are inlined into the loop (``inline="always"``):
-as separate calls they made the step about 25 % slower.
+:func:`_plant`. The loop calls :func:`_measure` and :func:`_model_jacobian` as their halves
+(:func:`_s_kin` + :func:`_measure_rates`, :func:`_model_frames` + :func:`_model_jacobian_at`)
+so that a model equal to the true robot shares the kinematics at q. The stages (and
+``_s_at``) are inlined into the loop (``inline="always"``): as separate calls they made the
+step about 25 % slower.
 
 Why numba: one step is ~150 small-matrix operations; as numpy calls each costs microseconds
 of interpreter overhead (about 350 us a step), compiled it costs about 10 us.
@@ -366,8 +369,14 @@ def _measure(kin, q, qd, qdd, h, T0i, Tpi, Tmi, c1, c2, e, ed, edd, phi, sp, sm,
     """Exact e, ed, edd along the state polynomial q + qd tau + qdd tau^2 / 2 (central
     differences at t +- h) and phi = e + c1 ed + c2 edd. ``T0i``, ``Tpi``, ``Tmi``: inverse
     desired camera poses at t, t + h, t - h."""
-    h2 = h * h
     _s_kin(kin, q, T0i, e, w4)
+    _measure_rates(kin, q, qd, qdd, h, Tpi, Tmi, c1, c2, e, ed, edd, phi, sp, sm, qp, w4)
+
+
+@njit(cache=True, inline="always")
+def _measure_rates(kin, q, qd, qdd, h, Tpi, Tmi, c1, c2, e, ed, edd, phi, sp, sm, qp, w4):
+    """:func:`_measure` given e = s(q, t)."""
+    h2 = h * h
     for i in range(6):
         qp[i] = q[i] + qd[i] * h + 0.5 * qdd[i] * h2
     _s_kin(kin, qp, Tpi, sp, w4)
@@ -413,12 +422,25 @@ def _target_accel(kin, q, qd, h, T0i, Tpi, Tmi, ffa, sa, sb, qp, w4):
 def _model_jacobian(kin, cVe, qm, T0i, je, J, smod, frames, eJe, Ls, Lt, tmp6, w4):
     """The controller's J_s = L_s cVe eJe at qm (with (65) when je != 0) and its s, smod.
     ``Ls`` must be zero off its two diagonal 3x3 blocks."""
+    _model_frames(kin, qm, T0i, frames, smod, w4[3], w4)
+    _model_jacobian_at(cVe, je, J, smod, frames, w4[3], eJe, Ls, Lt, tmp6)
+
+
+@njit(cache=True, inline="always")
+def _model_frames(kin, qm, T0i, frames, smod, X, w4):
+    """The model's DH frames at qm, its s (smod) and camera-to-desired pose X (w4[0], w4[1]
+    as work)."""
     _frames(kin[0], kin[1], kin[2], qm, frames, w4[0])
+    _features(frames[6], kin[3], T0i, smod, X, w4[1])
+
+
+@njit(cache=True, inline="always")
+def _model_jacobian_at(cVe, je, J, smod, frames, X, eJe, Ls, Lt, tmp6):
+    """:func:`_model_jacobian` given the model's frames, smod and X (:func:`_model_frames`)."""
     _flange_jacobian(frames, eJe)
-    _features(frames[6], kin[3], T0i, smod, w4[3], w4[1])
     for r in range(3):
         for c in range(3):
-            Ls[r, c] = w4[3][r, c]
+            Ls[r, c] = X[r, c]
     _l_thetau_at(smod, 3, Lt)
     for r in range(3):
         for c in range(3):
@@ -526,7 +548,7 @@ def _plant(o, lv, ts, ce, u, q, qd, qdd, xc):
 def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0):  # noqa: PLR0915 (numba: the batch arrays unpacked into locals, then the stage calls)
     """Advance scenario b by ``n`` steps; see :func:`run_chunk`. Each step: measure (true
     robot), model J_s, map M, law u, record, plant."""
-    Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem = kin
+    Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem, same_kin = kin
     order, level, law, c1, c2, smc_scale, ka, kj1, kj2 = laws
     ce, te, qe, je = errs
     mapk, lam, eps, tol = maps
@@ -537,6 +559,7 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0
     km = (Cm[b], T0m[b], off[b], eMcm[b])
     w4 = (np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)))
     frames = np.empty((7, 4, 4))
+    Xm = np.empty((4, 4))
     eJe = np.empty((6, 6))
     Ls = np.zeros((6, 6))
     J = np.empty((6, 6))
@@ -565,16 +588,29 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0
     smod = np.empty(6)
     qb, qdb, qddb, xcb = q[b], qd[b], qdd[b], xc[b]
     lw = law[b]
+    # the model's chain and camera are the true ones and qm = q: the measurement's s at q is
+    # the model's, one kinematic evaluation less (what makes e and smod bit for bit equal:
+    # _flange and _frames multiply the same factors in the same order)
+    shared = same_kin[b] and qe[b] == 0.0
     for j in range(n):
         T0i, Tpi, Tmi = Tb[j, 0], Tb[j, 1], Tb[j, 2]
-        _measure(kt, qb, qdb, qddb, h, T0i, Tpi, Tmi, c1[b], c2[b], e, ed, edd, phi, sp, sm, qp, w4)
+        for i in range(6):
+            qm[i] = qb[i] + qe[b] * SIGMA[i]
+        if shared:  # the model is the true robot at q: its s is e (bit for bit)
+            _model_frames(km, qm, T0i, frames, smod, Xm, w4)
+            e[:] = smod
+        else:
+            _s_kin(kt, qb, T0i, e, w4)
+        _measure_rates(
+            kt, qb, qdb, qddb, h, Tpi, Tmi, c1[b], c2[b], e, ed, edd, phi, sp, sm, qp, w4
+        )
         if lw != LAW_SMC:
             _target_rate(kt, qb, h, T0i, Tpi, Tmi, e, dsdt, ffa, sp, sm, w4)
         if lw == LAW_CACC:
             _target_accel(kt, qb, qdb, h, T0i, Tpi, Tmi, ffa, sa, sb, qp, w4)
-        for i in range(6):
-            qm[i] = qb[i] + qe[b] * SIGMA[i]
-        _model_jacobian(km, cVem[b], qm, T0i, je[b], J, smod, frames, eJe, Ls, Lt, tmp6, w4)
+        if not shared:
+            _model_frames(km, qm, T0i, frames, smod, Xm, w4)
+        _model_jacobian_at(cVem[b], je[b], J, smod, frames, Xm, eJe, Ls, Lt, tmp6)
         warm = svd_age[b] % SVD_REFRESH != 0
         _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w, warm)
         svd_age[b] += 1
@@ -592,8 +628,9 @@ def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j
     """Advance scenarios b0 <= b < b1 by ``n`` steps (the last sample, index ``last``, is
     measured but not integrated). Runs without the GIL, so that threads can share a batch.
 
-    kin: (Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem), link constants, base poses, joint offsets
-    and flange-to-camera poses of the true (t) and model (m) robots, and the model's cVe;
+    kin: (Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem, same_kin), link constants, base poses,
+    joint offsets and flange-to-camera poses of the true (t) and model (m) robots, the model's
+    cVe, and (B,) bool: the model's C, T0 and eMc equal the true ones;
     Tinv: (poses, pose_of): poses (P, n, 3, 4, 4) inverse desired camera poses at t, t + h,
     t - h, and pose_of (B,) int64, the row of poses of each scenario (scenarios with the same
     target share one);

@@ -195,6 +195,7 @@ class _Batch:
     true_kin: _Kinematics
     model_kin: _Kinematics
     cVe_model: Array
+    same_kin: np.ndarray  # (B,) bool: the model's chain and camera are the true ones
     # the target's row of target_block per scenario: scenarios with one trajectory and c*M_o
     # (the inputs of desired_camera_pose) share one
     pose_of: np.ndarray
@@ -245,6 +246,7 @@ class _Batch:
                 [sc.model_robot for sc in scs], _stack([inv_se3(sc.cMe_model) for sc in scs])
             ),
             cVe_model=_stack([twist_transform(sc.cMe_model) for sc in scs]),
+            same_kin=np.array([_same_kinematics(sc) for sc in scs], dtype=np.bool_),
             pose_of=pose_of,
             pose_scs=pose_scs,
         )
@@ -254,6 +256,17 @@ class _Batch:
         target (row ``pose_of[b]`` is scenario b's): (P, K, 3, 4, 4)."""
         t = np.arange(k0, k1)[:, None] * self.ts + np.array([0.0, self.h, -self.h])
         return _stack([desired_camera_pose(sc, t)[1] for sc in self.pose_scs])
+
+
+def _same_kinematics(sc: Scenario) -> bool:
+    """The model robot's link constants, base pose and joint offsets and the model camera are
+    the true ones, bit for bit (then the kernel evaluates the kinematics at q once)."""
+    t, m = sc.true_robot, sc.model_robot
+    pairs = (
+        (t.link_constants, m.link_constants), (t.T_F_0, m.T_F_0),
+        (t.offset_rad, m.offset_rad), (sc.cMe_true, sc.cMe_model),
+    )  # fmt: skip
+    return all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in pairs)
 
 
 def _target_key(sc: Scenario) -> tuple[str, bytes]:
@@ -322,7 +335,8 @@ class _NumbaRunner:
         tk, mk = bt.true_kin, bt.model_kin
         args = (
             n, last, bt.ts, bt.h,
-            (tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model),
+            (tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model,
+             bt.same_kin),
             (np.ascontiguousarray(Tblk), bt.pose_of),
             (bt.order, bt.level, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2),
             (bt.ce, bt.te, bt.qe, bt.je),
