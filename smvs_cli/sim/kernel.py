@@ -272,9 +272,10 @@ def _svd6(A, U, S, V, warm):
     a column of U whose S is 0 stays 0).
 
     ``warm``: V holds a rotation on entry (the previous step's V: J changes little over a
-    step) and the sweeps start from U = A V, V, so that they usually take one or two
-    sweeps instead of six to eight from U = A, V = 1. The convergence criterion is the same
-    (every pair of columns orthogonal to 1e-15 relative), so both give an SVD to rounding."""
+    step) and the sweeps start from U = A V, V: along a tracking run two rotating sweeps and
+    the checking one, about 0.9 us a step less than from U = A, V = 1 (measured). The
+    convergence criterion is the same (every pair of columns orthogonal to 1e-15 relative),
+    so both give an SVD to rounding."""
     n = 6
     _svd6_start(A, U, V, warm)
     for _sweep in range(80):
