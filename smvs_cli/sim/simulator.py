@@ -49,6 +49,7 @@ __all__ = [
 FD_STEP_S = 5e-4  # central-difference step for the measured derivatives (s)
 CHUNK = 1000  # steps per block of precomputed target poses and metric updates
 SINK_BLOCK_S = 1.0  # with a sink: simulated time per block at most (s), about a bag's loss
+PAGE_DOUBLES = 512  # float64 values in a 4 KiB memory page
 
 
 @dataclasses.dataclass
@@ -455,12 +456,14 @@ class _Records:
             sink.start(RunHeader(list(bt.scs), n_steps, self.stride, n_rec))
 
     def touch(self, k0: int, k1: int) -> None:
-        """Write the records of steps k0 .. k1-1 once (stride 1) so that their memory is mapped
-        before the kernel records there: np.zeros maps a page at its first write, which costs
-        a kernel thread more than it costs this one while the kernel runs the block before."""
+        """Map the memory of the records of steps k0 .. k1-1 (stride 1) before the kernel
+        records there: np.zeros maps a page at its first write, which costs a kernel thread
+        more than it costs this one while the kernel runs the block before. One 0 (the value
+        already there) per page suffices."""
         if self.bufs is None:
             for key in REC_KEYS:
-                self.rec[key][:, k0:k1] = 0.0
+                for rows in self.rec[key][:, k0:k1]:
+                    rows.reshape(-1)[::PAGE_DOUBLES] = 0.0
 
     def block(self, i: int, k0: int) -> tuple[dict[str, Array], int]:
         """Where the kernel records block i (steps from k0 on): the arrays and the first row."""
