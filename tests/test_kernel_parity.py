@@ -107,10 +107,13 @@ def jacobian_with(seed, S):
     return np.ascontiguousarray(orthogonal(rng) @ np.diag(S) @ orthogonal(rng).T)
 
 
-def kernel_map(J, name, lam=1e-3, eps=1e12, tol=1e-6):
-    M, U, V = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+def kernel_map(J, name, lam=1e-3, eps=1e12, tol=1e-6, V=None, warm=False):
+    """The kernel's map of J; ``V`` (given: updated in place) holds the SVD's V, the start
+    of the SVD when ``warm``."""
+    M, U = np.empty((6, 6)), np.empty((6, 6))
     S, w = np.empty(6), np.empty(6)
-    kn._jacobian_map(J, MAPS[name], lam, eps, tol, M, U, S, V, w)
+    V = np.empty((6, 6)) if V is None else V
+    kn._jacobian_map(J, MAPS[name], lam, eps, tol, M, U, S, V, w, warm)
     return M
 
 
@@ -193,6 +196,8 @@ def test_frames_flange_and_features_equal_core(q):
     T, tmp = np.empty((4, 4)), np.empty((4, 4))
     kn._flange(C, T0, OFF, q, T, A, tmp)
     np.testing.assert_allclose(T, chain_flange(C, T0, OFF, q), rtol=0, atol=1e-14)  # m
+    # the loop takes e from the frames when the model is the true robot: the same products
+    np.testing.assert_array_equal(T, frames[6])
     Tstar = compact_to_matrix([0.6, 0.05, 0.5, 3.0, 0.1, 1.5])
     s, X = np.empty(6), np.empty((4, 4))
     kn._features(T, CMC, inv_se3(Tstar), s, X, tmp)
@@ -227,13 +232,19 @@ def test_flange_jacobian_equals_core_and_finite_differences(q):
 
 
 @SETTINGS
-@given(seed=seed_st, pattern=sv_st, scale=scale_st)
-def test_svd6_is_an_svd(seed, pattern, scale):
+@given(seed=seed_st, pattern=sv_st, scale=scale_st, warm=st.sampled_from([None, 1e-3, 1.0]))
+def test_svd6_is_an_svd(seed, pattern, scale, warm):
+    """Cold, and warm-started from the V of a J perturbed by ``warm`` (relative: a step's
+    change, or a V unrelated to J's): an SVD to rounding either way."""
     _, ratios = pattern
     S_true = scale * np.asarray(ratios)
     J = jacobian_with(seed, S_true)
     U, S, V = np.empty((6, 6)), np.empty(6), np.empty((6, 6))
-    kn._svd6(J, U, S, V)
+    if warm is not None:
+        rng = np.random.default_rng(seed + 1)
+        J0 = np.ascontiguousarray(J + warm * scale * rng.normal(size=(6, 6)))
+        kn._svd6(J0, U, S, V, False)
+    kn._svd6(J, U, S, V, warm is not None)
     smax = S_true.max()
     tol = 64 * EPS * smax  # backward error of a Jacobi SVD, in the units of J
     np.testing.assert_allclose(U @ np.diag(S) @ V.T, J, rtol=0, atol=tol)
@@ -612,10 +623,15 @@ def test_the_stages_make_the_step_loop(ce_level):
     level = np.array([robot_level(LAWS[n], ce_level) for n in laws_list], dtype=np.int64)
     code = np.array([law_code(n) for n in laws_list], dtype=np.int64)
     ones = np.ones(B)
+    # the last scenario's model is the true robot (camera at the flange) and its qe 0: the
+    # kernel shares the kinematics at q between measurement and model, the stages below do
+    # not, and the two must agree bit for bit
+    eMc_m = np.stack([CMC] * (B - 1) + [np.eye(4)])
+    same = np.array([False] * (B - 1) + [True])
     kin = (
         np.stack([C] * B), np.stack([T0] * B), np.stack([OFF] * B), np.stack([np.eye(4)] * B),
-        np.stack([C] * B), np.stack([T0] * B), np.stack([CMC] * B),
-        np.stack([twist_transform(inv_se3(CMC))] * B),
+        np.stack([C] * B), np.stack([T0] * B), eMc_m,
+        np.stack([twist_transform(inv_se3(M)) for M in eMc_m]), same,
     )  # fmt: skip
     laws = (
         order,
@@ -628,22 +644,38 @@ def test_the_stages_make_the_step_loop(ce_level):
         1.9 * ones,
         0.4 * ones,
     )
-    errs = (0.2 * ones, 0.2 * ones, 0.05 * ones, 0.1 * ones)
+    qe = np.where(same, 0.0, 0.05)
+    errs = (0.2 * ones, 0.2 * ones, qe, 0.1 * ones)
     maps = (np.array([0, 1, 2, 3, 4], dtype=np.int64), 1e-3 * ones, 1e12 * ones, 1e-6 * ones)
     q0 = (
         np.stack([np.array([0.0, 0.17, -1.22, 0.0, -0.52, -1.57])] * B)
         + rng.normal(size=(B, 6)) * 0.01
     )
-    state = (q0.copy(), np.zeros((B, 6)), np.zeros((B, 6)), np.zeros((B, 6)))
-    out = tuple(np.zeros((B, steps, 6)) for _ in range(8))
-    kn.run_chunk(0, B, steps, steps - 1, ts, h, kin, Tinv, laws, errs, maps, state, out)
+    # the SVD's warm start: scenario 0 from a cold start at step 0; the others carry the V of
+    # an earlier SVD (a rotation) and their age, so that their cold start comes at step 50
+    V0 = np.zeros((B, 6, 6))
+    for b in range(1, B):
+        kn._svd6(
+            jacobian_with(b, np.linspace(1.0, 0.2, 6)), np.empty((6, 6)), np.empty(6), V0[b], False
+        )
+    svd_age = np.array([0, *[kn.SVD_REFRESH - 50] * (B - 1)], dtype=np.int64)
+    state = (
+        q0.copy(), np.zeros((B, 6)), np.zeros((B, 6)), np.zeros((B, 6)), V0.copy(),
+        svd_age.copy(),
+    )  # fmt: skip
+    j0 = 3  # recorded from row 3 on: rows 0..2 stay as they were
+    out = tuple(np.full((B, j0 + steps, 6), -7.0) for _ in range(8))
+    targets = (Tinv[:1].copy(), np.zeros(B, dtype=np.int64))  # one target for all
+    kn.run_chunk(0, B, steps, steps - 1, ts, h, kin, targets, laws, errs, maps, state, out, j0)
+    for rec in out:
+        np.testing.assert_array_equal(rec[:, :j0], -7.0)
     for b in range(B):
         q, qd, qdd, xc = q0[b].copy(), np.zeros(6), np.zeros(6), np.zeros(6)
         kt = (kin[0][b], kin[1][b], kin[2][b], kin[3][b])
         km = (kin[4][b], kin[5][b], kin[2][b], kin[6][b])
         e, ed, edd, phi, sp, sm, qp, sa, sb = (np.empty(6) for _ in range(9))
         dsdt, ffa, jd, v, u, smod = (np.zeros(6) for _ in range(6))
-        J, M = np.empty((6, 6)), np.empty((6, 6))
+        J, M, V = np.empty((6, 6)), np.empty((6, 6)), V0[b].copy()
         for j in range(steps):
             Ti = Tinv[b, j]
             kn._measure(kt, q, qd, qdd, h, *Ti, 0.4, 0.0, e, ed, edd, phi, sp, sm, qp, w4())
@@ -651,15 +683,16 @@ def test_the_stages_make_the_step_loop(ce_level):
                 kn._target_rate(kt, q, h, *Ti, e, dsdt, ffa, sp, sm, w4())
             if code[b] == kn.LAW_CACC:
                 kn._target_accel(kt, q, qd, h, *Ti, ffa, sa, sb, qp, w4())
-            qm = q + 0.05 * SIGMA
+            qm = q + qe[b] * SIGMA
             kn._model_jacobian(
                 km, kin[7][b], qm, Ti[0], 0.1, J, smod, np.empty((7, 4, 4)), np.empty((6, 6)),
                 np.zeros((6, 6)), np.empty((3, 3)), np.empty((6, 6)), w4(),
             )  # fmt: skip
-            M = kernel_map(J, sorted(MAPS, key=MAPS.get)[b])
+            warm = (svd_age[b] + j) % kn.SVD_REFRESH != 0
+            M = kernel_map(J, sorted(MAPS, key=MAPS.get)[b], V=V, warm=warm)
             if code[b] == kn.LAW_CACC:
                 kn._model_jdot_qd(km, qm, qd, h, *Ti, smod, jd, sa, sb, np.empty(6), qp, w4())
             kn._law(code[b], 0.5, 0.4, 1.9, 0.4, 0.2, M, e, ed, phi, dsdt, ffa, jd, v, u)
             for rec, val in zip(out, (q, qd, qdd, e, ed, edd, phi, u), strict=True):
-                np.testing.assert_array_equal(rec[b, j], val)
+                np.testing.assert_array_equal(rec[b, j0 + j], val)
             kn._plant(order[b], level[b], ts, 0.2, u, q, qd, qdd, xc)

@@ -21,7 +21,7 @@ import itertools
 import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Protocol
 
 import numpy as np
@@ -49,6 +49,7 @@ __all__ = [
 FD_STEP_S = 5e-4  # central-difference step for the measured derivatives (s)
 CHUNK = 1000  # steps per block of precomputed target poses and metric updates
 SINK_BLOCK_S = 1.0  # with a sink: simulated time per block at most (s), about a bag's loss
+PAGE_DOUBLES = 512  # float64 values in a 4 KiB memory page
 
 
 @dataclasses.dataclass
@@ -195,6 +196,11 @@ class _Batch:
     true_kin: _Kinematics
     model_kin: _Kinematics
     cVe_model: Array
+    same_kin: np.ndarray  # (B,) bool: the model's chain and camera are the true ones
+    # the target's row of target_block per scenario: scenarios with one trajectory and c*M_o
+    # (the inputs of desired_camera_pose) share one
+    pose_of: np.ndarray
+    pose_scs: list[Scenario]  # the scenario that gives each row
 
     @classmethod
     def build(cls, scs: list[Scenario], ts: float) -> _Batch:
@@ -208,6 +214,11 @@ class _Batch:
         err = [sc.cfg.errors for sc in scs]
         jp = [sc.cfg.jacobian_params for sc in scs]
         law = [_law_code(sc.law) for sc in scs]
+        rows: dict[tuple[str, bytes], int] = {}
+        pose_of = np.array(
+            [rows.setdefault(_target_key(sc), len(rows)) for sc in scs], dtype=np.int64
+        )
+        pose_scs = [scs[int(np.flatnonzero(pose_of == r)[0])] for r in range(len(rows))]
         return cls(
             scs=scs,
             ts=ts,
@@ -236,12 +247,33 @@ class _Batch:
                 [sc.model_robot for sc in scs], _stack([inv_se3(sc.cMe_model) for sc in scs])
             ),
             cVe_model=_stack([twist_transform(sc.cMe_model) for sc in scs]),
+            same_kin=np.array([_same_kinematics(sc) for sc in scs], dtype=np.bool_),
+            pose_of=pose_of,
+            pose_scs=pose_scs,
         )
 
     def target_block(self, k0: int, k1: int) -> Array:
-        """Inverse desired camera poses at t_k + {0, +h, -h}, k0 <= k < k1: (B, K, 3, 4, 4)."""
+        """Inverse desired camera poses at t_k + {0, +h, -h}, k0 <= k < k1, of each distinct
+        target (row ``pose_of[b]`` is scenario b's): (P, K, 3, 4, 4)."""
         t = np.arange(k0, k1)[:, None] * self.ts + np.array([0.0, self.h, -self.h])
-        return _stack([desired_camera_pose(sc, t)[1] for sc in self.scs])
+        return _stack([desired_camera_pose(sc, t)[1] for sc in self.pose_scs])
+
+
+def _same_kinematics(sc: Scenario) -> bool:
+    """The model robot's link constants, base pose and joint offsets and the model camera are
+    the true ones, bit for bit (then the kernel evaluates the kinematics at q once)."""
+    t, m = sc.true_robot, sc.model_robot
+    pairs = (
+        (t.link_constants, m.link_constants), (t.T_F_0, m.T_F_0),
+        (t.offset_rad, m.offset_rad), (sc.cMe_true, sc.cMe_model),
+    )  # fmt: skip
+    return all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in pairs)
+
+
+def _target_key(sc: Scenario) -> tuple[str, bytes]:
+    """What desired_camera_pose depends on: the trajectory (a frozen dataclass of floats, whose
+    repr is exact) and c*M_o."""
+    return repr(sc.trajectory), np.asarray(sc.cstar_M_o, dtype=float).tobytes()
 
 
 MAP_CODES = {m.value: code(m) for m in JacobianMap}  # the kernel's integer codes
@@ -280,39 +312,54 @@ def kernel_needs_compile() -> bool:
 
 
 class _NumbaRunner:
-    """Calls the compiled step loop, the batch split over threads (the loop drops the GIL)."""
+    """Calls the compiled step loop, the batch split over threads (the loop drops the GIL).
 
-    def __init__(self, n_scenarios: int) -> None:
-        self.workers = max(1, min(n_scenarios, os.cpu_count() or 1))
+    :meth:`submit` starts a block in the pool and returns at once, so that the calling thread
+    can prepare the next block and take the last one meanwhile (:func:`_run`); a single
+    scenario runs in the pool too, for that overlap."""
+
+    def __init__(self, n_scenarios: int, threads: int | None = None) -> None:
+        cores = (os.cpu_count() or 1) if threads is None else threads
+        self.workers = max(1, min(n_scenarios, cores))
         bounds = np.linspace(0, n_scenarios, self.workers + 1).round().astype(int)
         self.ranges = [(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
-        self.pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
+        self.pool = ThreadPoolExecutor(self.workers)
 
-    def __call__(
-        self, bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
-    ) -> None:
+    def submit(
+        self, bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array],
+        buf: dict[str, Array], j0: int = 0,
+    ) -> list[Future[None]]:  # fmt: skip
+        """Start ``n`` steps of every scenario (see kernel.run_chunk), recorded in ``buf``'s
+        rows j0 .. j0 + n - 1; :meth:`wait` for them before touching ``state`` or ``buf``."""
         from .kernel import run_chunk
 
         tk, mk = bt.true_kin, bt.model_kin
         args = (
             n, last, bt.ts, bt.h,
-            (tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model),
-            np.ascontiguousarray(Tblk),
+            (tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model,
+             bt.same_kin),
+            (np.ascontiguousarray(Tblk), bt.pose_of),
             (bt.order, bt.level, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2),
             (bt.ce, bt.te, bt.qe, bt.je),
             (bt.mapk, bt.lam, bt.eps, bt.tol),
             tuple(state),
             tuple(buf[k] for k in REC_KEYS),
+            j0,
         )  # fmt: skip
-        if self.pool is None:
-            run_chunk(0, len(bt.scs), *args)
-            return
-        for fut in [self.pool.submit(run_chunk, b0, b1, *args) for b0, b1 in self.ranges]:
+        return [self.pool.submit(run_chunk, b0, b1, *args) for b0, b1 in self.ranges]
+
+    @staticmethod
+    def wait(futs: list[Future[None]]) -> None:
+        for fut in futs:
             fut.result()
 
+    def __call__(
+        self, bt: _Batch, Tblk: Array, n: int, last: int, state: list[Array], buf: dict[str, Array]
+    ) -> None:
+        self.wait(self.submit(bt, Tblk, n, last, state, buf))
+
     def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown()
+        self.pool.shutdown()
 
 
 def _scenarios(configs: Sequence[TaskConfig | Scenario]) -> list[Scenario]:
@@ -349,7 +396,8 @@ def _sliding_start(
 def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
     """[q, qd, qdd, xc] at t = 0, (B, 6) each: q(0) (refined where asked), at rest or on the
     sliding surface (conventions §5), and the robot's commanded velocity or acceleration
-    ``xc`` where a law's command is integrated before the robot.
+    ``xc`` where a law's command is integrated before the robot; then the kernel's SVD
+    warm-start state (:func:`_svd_start`).
 
     e(0) and J come from core; the target's motion at rest (de/dt, d2e/dt2 at q(0)) from the
     kernel's measurement of step 0 (the one implementation of the derivative scheme). That
@@ -363,7 +411,8 @@ def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
     qd = np.zeros((B, 6))
     qdd = np.zeros((B, 6))
     at_rest = {k: np.zeros((B, 1, 6)) for k in REC_KEYS}
-    runner(bt, bt.target_block(0, 1), 1, 0, [q.copy(), qd.copy(), qdd.copy(), qd.copy()], at_rest)
+    probe = [q.copy(), qd.copy(), qdd.copy(), qd.copy(), *_svd_start(B)]
+    runner(bt, bt.target_block(0, 1), 1, 0, probe, at_rest)
     for i, sc in enumerate(scs):
         if sc.cfg.initial_state != "sliding" or sc.law.surface_order == 0:
             continue
@@ -372,7 +421,13 @@ def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
         ed0, edd0 = at_rest["ed"][i, 0], at_rest["edd"][i, 0]
         qd[i], qdd[i] = _sliding_start(sc, q[i], Tstar_inv, e0, ed0, edd0)
     xc = np.where((bt.level == 1)[:, None], qd, qdd)
-    return [q, qd, qdd, commanded_for(xc, bt.ce)]
+    return [q, qd, qdd, commanded_for(xc, bt.ce), *_svd_start(B)]
+
+
+def _svd_start(B: int) -> list[Array]:
+    """The kernel's SVD warm-start state before the first step: V and the SVDs since the
+    last cold start (0: the first SVD is a cold start)."""
+    return [np.zeros((B, 6, 6)), np.zeros(B, dtype=np.int64)]
 
 
 class _Records:
@@ -385,7 +440,13 @@ class _Records:
         n_rec = (n_steps // self.stride) + 1
         self.t_s = np.arange(n_rec) * self.stride * bt.ts
         self.rec = {k: np.zeros((B, n_rec, 6)) for k in REC_KEYS}
-        self.buf = {k: np.zeros((B, CHUNK, 6)) for k in REC_KEYS}
+        # stride 1: the kernel records into rec itself; else into two block buffers (the
+        # kernel fills one while the other is taken)
+        self.bufs = (
+            None if self.stride == 1 else tuple(
+                {k: np.zeros((B, CHUNK, 6)) for k in REC_KEYS} for _ in range(2)
+            )
+        )  # fmt: skip
         u_plus = np.array([sc.u_plus for sc in bt.scs])
         qd_lim = _stack([sc.true_robot.qd_max_rad_s for sc in bt.scs])
         self.extrema = ErrorExtrema(sliding_band(bt.ts, u_plus), qd_lim)
@@ -394,19 +455,39 @@ class _Records:
         if sink is not None:  # (before the clock starts)
             sink.start(RunHeader(list(bt.scs), n_steps, self.stride, n_rec))
 
-    def take(self, k0: int, n: int) -> None:
-        """Metrics and decimated records from buffer rows [0, n) = steps k0 .. k0+n-1."""
-        buf = self.buf
-        self.extrema.update(buf["e"][:, :n], buf["phi"][:, :n], buf["qd"][:, :n])
-        sel = np.arange((-k0) % self.stride, n, self.stride)
-        if not sel.size:
+    def touch(self, k0: int, k1: int) -> None:
+        """Map the memory of the records of steps k0 .. k1-1 (stride 1) before the kernel
+        records there: np.zeros maps a page at its first write, which costs a kernel thread
+        more than it costs this one while the kernel runs the block before. One 0 (the value
+        already there) per page suffices."""
+        if self.bufs is None:
+            for key in REC_KEYS:
+                for rows in self.rec[key][:, k0:k1]:
+                    rows.reshape(-1)[::PAGE_DOUBLES] = 0.0
+
+    def block(self, i: int, k0: int) -> tuple[dict[str, Array], int]:
+        """Where the kernel records block i (steps from k0 on): the arrays and the first row."""
+        if self.bufs is None:
+            return self.rec, k0
+        return self.bufs[i % 2], 0
+
+    def take(self, k0: int, n: int, where: tuple[dict[str, Array], int]) -> None:
+        """Metrics and decimated records of steps k0 .. k0+n-1, recorded at ``where``
+        (:meth:`block`)."""
+        buf, j0 = where
+        rows = slice(j0, j0 + n)
+        self.extrema.update(buf["e"][:, rows], buf["phi"][:, rows], buf["qd"][:, rows])
+        first = (-k0) % self.stride  # the block's first recorded row
+        count = len(range(first, n, self.stride))
+        if not count:
             return
-        dst = (k0 + sel) // self.stride
-        for key in REC_KEYS:
-            self.rec[key][:, dst] = buf[key][:, sel]
+        i0 = (k0 + first) // self.stride
+        i1 = i0 + count
+        if buf is not self.rec:
+            for key in REC_KEYS:  # slices, not index arrays: a plain strided copy
+                self.rec[key][:, i0:i1] = buf[key][:, first : n : self.stride]
         if self.sink is not None:
             t0 = time.perf_counter()
-            i0, i1 = int(dst[0]), int(dst[-1]) + 1
             views = {f: self.rec[k][:, i0:i1] for k, f in zip(REC_KEYS, REC_FIELDS, strict=True)}
             self.sink.block(RecordBlock(first=i0, t_s=self.t_s[i0:i1], **views))
             self.sink_s += time.perf_counter() - t0
@@ -421,19 +502,42 @@ def _run(
     progress: Callable[[int, int], None] | None,
 ) -> float:
     """All steps, a block at a time; returns the simulator's wall time (s), without the
-    sink's."""
+    sink's.
+
+    Pipelined: while the kernel's threads run block i (into rec, or one of two buffers), this
+    thread
+    takes block i - 1 (metrics, records, sink, progress) and prepares block i + 1 (its target
+    poses, its records' memory). The kernel alone touches the state, one block after the other, so
+    the numbers are those of one block at a time."""
     block = CHUNK
     if records.sink is not None:
         block = max(1, min(CHUNK, round(SINK_BLOCK_S / bt.ts)))
+    starts = list(range(0, n_steps + 1, block))
+    spans = [(k, min(k + block, n_steps + 1)) for k in starts]
     wall0 = time.perf_counter()
-    k = 0
-    while k <= n_steps:
-        k1 = min(k + block, n_steps + 1)
-        runner(bt, bt.target_block(k, k1), k1 - k, n_steps - k, state, records.buf)
-        records.take(k, k1 - k)
-        k = k1
+
+    def take(k: int, k1: int, where: tuple[dict[str, Array], int]) -> None:
+        records.take(k, k1 - k, where)
         if progress is not None:
-            progress(min(k, n_steps), n_steps)
+            progress(min(k1, n_steps), n_steps)
+
+    Tnext = bt.target_block(*spans[0])
+    records.touch(*spans[0])
+    prev: tuple[int, int, tuple[dict[str, Array], int]] | None = None
+    for i, (k, k1) in enumerate(spans):
+        where = records.block(i, k)
+        futs = runner.submit(bt, Tnext, k1 - k, n_steps - k, state, *where)
+        try:
+            if prev is not None:
+                take(*prev)
+            if i + 1 < len(spans):
+                Tnext = bt.target_block(*spans[i + 1])
+                records.touch(*spans[i + 1])
+        finally:
+            runner.wait(futs)
+        prev = (k, k1, where)
+    assert prev is not None  # n_steps >= 0: one block at least
+    take(*prev)
     return time.perf_counter() - wall0 - records.sink_s
 
 
@@ -478,6 +582,7 @@ def simulate(
     max_records: int = 20000,
     sink: RecordSink | None = None,
     on_compile: Callable[[], None] | None = None,
+    threads: int | None = None,
 ) -> SimResult:
     """Run all scenarios as one batch. All must share ``ts_s`` and ``duration_s``.
 
@@ -486,11 +591,15 @@ def simulate(
     ``sink``: gets the run's header, then every block of new records (at most
     ``SINK_BLOCK_S`` of simulated time each) as soon as it is simulated, before ``progress``.
     ``on_compile()`` is called before the kernel is compiled, when it is not in numba's cache.
+    ``threads``: the kernel's threads at most (None: one per core), e.g. 1 in a process that
+    shares the cores with others (a Dask worker).
     """
+    if threads is not None and threads < 1:
+        raise InputError(f"threads must be >= 1 or None, got {threads}")
     scs = _scenarios(configs)
     n_steps = round(scs[0].cfg.duration_s / scs[0].cfg.ts_s)
     bt = _Batch.build(scs, scs[0].cfg.ts_s)
-    runner = _NumbaRunner(len(scs))
+    runner = _NumbaRunner(len(scs), threads)
     try:
         if on_compile is not None and kernel_needs_compile():
             on_compile()
