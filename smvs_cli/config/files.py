@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import functools
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -87,7 +89,8 @@ def load_yaml(path: Path) -> dict[str, Any]:
     if "\0" in text:
         raise ConfigError(f"{path}: not a text YAML file (it contains NUL bytes)")
     try:
-        data = yaml.load(text, Loader=_NoAliasLoader)
+        # a deep copy: callers may change what they read; the cache keeps the parsed original
+        data = copy.deepcopy(_parse(text))
     except yaml.YAMLError as exc:
         msg = " ".join(str(exc).replace('in "<unicode string>", ', "").split())
         raise ConfigError(f"{path}: not valid YAML: {cut(msg, 300)}") from None
@@ -97,3 +100,12 @@ def load_yaml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: expected a mapping at the top level")
     check_keys(data, f"{path}:")
     return data
+
+
+@functools.lru_cache(maxsize=64)
+def _parse(text: str) -> Any:
+    """The YAML document ``text``, parsed once per distinct text: a sweep builds thousands of
+    scenarios from the same robot, camera and target files, and parsing them each time was
+    about 12 ms a scenario (a fifth of a 10 s sweep chunk's wall time). Keyed by the text, so
+    an edited file is parsed again; errors are not cached (they propagate)."""
+    return yaml.load(text, Loader=_NoAliasLoader)

@@ -1,7 +1,8 @@
 """Running a sweep: its folder (manifest, chunks, resume), and the engines that run chunks.
 
-The local engine runs one chunk after another through the batched compiled simulator
-(:func:`smvs_cli.sim.simulate`, the batch over the cores). The Dask engine submits every
+The local engine runs the chunks through the batched compiled simulator
+(:func:`smvs_cli.sim.simulate`), one chunk per core at a time on one kernel thread each (a
+single chunk: the batch over the cores). The Dask engine submits every
 pending chunk to a ``dask.distributed`` cluster (``local:N``: a ``LocalCluster`` of N
 single-thread workers started here; ``tcp://HOST:PORT``: a running scheduler) and writes each
 chunk's file in this process as it completes. A chunk's rows do not depend on the engine: the
@@ -12,9 +13,11 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import os
 import re
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -198,8 +201,27 @@ Progress = Callable[[int, int], None]
 
 
 def _local(plan: Plan, pending: list[int], done: Callable[[int, list[dict[str, Any]]], None]):
-    for i in pending:
-        done(i, run_chunk([s.cfg for s in plan.chunks[i]]))
+    """The pending chunks on this machine: one chunk per core at a time, each on one kernel
+    thread, so that one chunk's Python work (building its scenarios, its summaries) runs while
+    another's kernel holds the other core; a single pending chunk gets every core. ``done`` is
+    called in this thread, in completion order (each chunk has its own file)."""
+    cores = os.cpu_count() or 1
+    if len(pending) == 1 or cores == 1:
+        for i in pending:
+            done(i, run_chunk([s.cfg for s in plan.chunks[i]]))
+        return
+    with ThreadPoolExecutor(max_workers=min(cores, len(pending))) as pool:
+        futs = {
+            pool.submit(run_chunk, [s.cfg for s in plan.chunks[i]], WORKER_THREADS): i
+            for i in pending
+        }
+        try:
+            for fut in as_completed(futs):
+                done(futs[fut], fut.result())
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
 
 
 def _dask(
