@@ -267,3 +267,18 @@ def test_spec_messages(spec, value, problem, good):
     else:
         assert str(exc.value) == f"f.yaml: k: {problem}"
     spec.apply(good, Key("f.yaml:", "k"))
+
+
+def test_yaml_files_are_reread_when_changed_and_callers_cannot_change_the_cache(tmp_path):
+    from smvs_cli.config.files import load_yaml
+
+    p = tmp_path / "c.yaml"
+    p.write_text("a: [1, 2]\n")
+    first = load_yaml(p)
+    first["a"].append(3)  # a caller changing what it read
+    assert load_yaml(p) == {"a": [1, 2]}
+    p.write_text("a: [5]\n")  # an edited file is read again, not served from the cache
+    assert load_yaml(p) == {"a": [5]}
+    p.write_text("a: [1, 2\n")  # and a broken one still refused, naming the file
+    with pytest.raises(Exception, match=str(p)):
+        load_yaml(p)
