@@ -54,7 +54,7 @@ eye_to_hand:
 # phi: dK/dt = kbar |phi_i| sign(|phi_i| - epsilon) while K_i > mu, else mu; k0 null: u_plus).
 switching_gain:
   kind: fixed
-  k0: null
-  kbar: 10000.0
+  k0: 0.1
+  kbar: 100.0
   epsilon: 1.0e-4
   mu: 0.01

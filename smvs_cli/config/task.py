@@ -181,16 +181,21 @@ class SwitchingGainConfig:
     methodologies for adaptive sliding mode control", Int. J. Control 83(9), 2010:
     dK_i/dt = kbar |phi_i| sign(|phi_i| - epsilon) while K_i > mu, else mu.
 
-    Defaults for the tracking task (Ts = 1 ms, u+ = 0.5 with J^+): in sliding |phi_i| stays in
-    a band of about Ts u+ = 5e-4 (41), so ``epsilon`` = 1e-4 asks for a band five times
-    narrower and K shrinks while phi is inside it; ``kbar`` = 1e4 (1/(s unit of phi)) changes
-    K by about 1 per second at |phi| = 1e-4, fast against the 10 s task, slow against Ts (a
-    step changes K by 1e-3 at most there); ``mu`` = 0.01 keeps K positive (the law's floor).
+    Defaults for the tracking task (Ts = 1 ms, J^+, fixed u+ = 0.5 whose band is about
+    Ts u+ = 5e-4 (41)), measured (docs/beyond.md): ``epsilon`` = 1e-4 asks for a band five
+    times narrower; ``k0`` = 0.1 starts below the fixed u+ and lets the law raise K where a
+    disturbance needs it; ``kbar`` = 100 (1/(s unit of phi)). In discrete time the band is
+    about Ts K, so K must stay below about epsilon / Ts (0.1 here): above it |phi| > epsilon
+    whatever K does, K grows, the band with it, and the gain runs away. A fast rate makes
+    that happen in the reaching phase: kbar = 1e4 drives K to 1e7 and e to 3.5 within the
+    10 s task, from any k0. With these defaults the ideal tracking band is 1.5e-4 (fixed:
+    5.7e-4) and every case (b)-(f) keeps max ||e|| below 1.6e-4. ``mu`` = 0.01 keeps K
+    positive (the law's floor).
     ``k0``: K(0), null: the map's u_plus (the fixed gain that satisfies (22))."""
 
     kind: Annotated[str, Spec(choices=GAIN_KINDS, doc="fixed or adaptive u+")] = "fixed"
-    k0: Annotated[float | None, Spec(gt=0.0, doc="K(0); null: the map's u_plus")] = None
-    kbar: Annotated[float, Spec(gt=0.0, le=1e9, doc="adaptation rate of K")] = 1e4
+    k0: Annotated[float | None, Spec(gt=0.0, doc="K(0); null: the map's u_plus")] = 0.1
+    kbar: Annotated[float, Spec(gt=0.0, le=1e9, doc="adaptation rate of K")] = 100.0
     epsilon: Annotated[float, Spec(gt=0.0, le=1e3, doc="target band of |phi_i|")] = 1e-4
     mu: Annotated[float, Spec(gt=0.0, le=1e3, doc="floor of K")] = 0.01
 
