@@ -565,7 +565,13 @@ SIM = Variant(
         # steps = duration / ts <= 5e7 (the config's check: names duration_s/ts_s)
         ("ts", num("--ts", 0.01 / 5e7, 0.01, names=("ts_s",))),
         ("duration", num("--duration", 0.001, 5e4, names=("duration_s",))),
-        ("gain", num("--gain", 0.0, lo_open=True)),
+        # u+ (a number > 0) or the kind of gain (the base line's law is smc-acc: both kinds)
+        (
+            "gain",
+            lambda: st.one_of(
+                num("--gain", 0.0, lo_open=True)(), choice("--gain", ("fixed", "adaptive"))()
+            ),
+        ),
         ("error", error_item()),
         ("summary-json", out_file("--summary-json", ".json", stdout=True)),
         ("log", out_file("--log", ".mcap", checked_suffix=True)),

@@ -22,11 +22,13 @@ from smvs_cli.core.control import (
     LAWS,
     RANK_RTOL,
     Gains,
+    adaptive_gain_step,
     continuous_command,
     det_from_svd,
     jacobian_map,
     robot_level,
     smc_command,
+    smc_command_gains,
 )
 from smvs_cli.core.features import feature_jacobian, interaction_matrix, pbvs_features
 from smvs_cli.core.robot import RobotModel, chain_flange, chain_frames, flange_jacobian
@@ -39,6 +41,7 @@ from smvs_cli.core.spatial import (
 )
 from smvs_cli.core.uncertainty import SIGMA, executed, perturb_jacobian, perturb_rate
 from smvs_cli.sim import kernel as kn
+from smvs_cli.sim import kernel_beyond as kb
 
 EPS = float(np.finfo(float).eps)
 MAPS = {
@@ -511,8 +514,11 @@ G = Gains(ka=0.4, kj1=3 * math.sqrt(0.4), kj2=0.4)
     seed=seed_st,
     te=st.sampled_from([0.0, 0.2, -0.4]),
     zeros=st.lists(st.booleans(), min_size=6, max_size=6),
+    adaptive=st.booleans(),
 )
-def test_law_stage_equals_core_for_every_law(law, seed, te, zeros):
+def test_law_stage_equals_core_for_every_law(law, seed, te, zeros, adaptive):
+    """Every law; the SMC laws with the fixed u+ and with a gain per component (adaptive:
+    core.control.smc_command_gains; a continuous law ignores the flag)."""
     rng = np.random.default_rng(seed)
     M = rng.normal(size=(6, 6))
     e, ed, phi, dsdt, ffa, jd = rng.normal(size=(6, 6)) * 0.1
@@ -522,8 +528,18 @@ def test_law_stage_equals_core_for_every_law(law, seed, te, zeros):
     k = {1: 1.0, 2: G.ka, 3: G.kj2}[lw.order]
     code = law_code(law)
     v, u = np.empty(6), np.empty(6)
-    kn._law(code, u_plus / k, G.ka, G.kj1, G.kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u)
-    if lw.sliding:
+    K = rng.uniform(0.01, 3.0, 6)  # a gain per component (its unit: phi's per s^order)
+    kn._law(
+        code, u_plus / k, G.ka, G.kj1, G.kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u, K, k,
+        adaptive,
+    )  # fmt: skip
+    if lw.sliding and adaptive:
+        expected = smc_command_gains(M, phi, K, k)
+        v_ref = np.sign(phi) * K / k
+        # oracle: the command is the sum over components of -M[:, i] sign(phi_i) K_i / k
+        by_column = -sum(M[:, i] * np.sign(phi[i]) * K[i] / k for i in range(6))
+        np.testing.assert_allclose(u, by_column, rtol=0, atol=32 * EPS * np.abs(by_column).max())
+    elif lw.sliding:
         expected = smc_command(M, phi, u_plus, k)
         v_ref = np.sign(phi) * u_plus / k
     elif law == "cont-vel":
@@ -610,7 +626,7 @@ def test_plant_stage_equals_an_rk4_integration_for_every_law_and_ce_level(
 
 
 @pytest.mark.parametrize("ce_level", ["robot", "command"])
-def test_the_stages_make_the_step_loop(ce_level):
+def test_the_stages_make_the_step_loop(ce_level):  # noqa: PLR0915 (one batch set up, then its replay)
     """run_chunk over 200 steps of every law (one map each) equals the stages called from
     Python, bit for bit: the loop adds nothing but the order of the calls."""
     rng = np.random.default_rng(7)
@@ -633,17 +649,13 @@ def test_the_stages_make_the_step_loop(ce_level):
         np.stack([C] * B), np.stack([T0] * B), eMc_m,
         np.stack([twist_transform(inv_se3(M)) for M in eMc_m]), same,
     )  # fmt: skip
-    laws = (
-        order,
-        level,
-        code,
-        0.4 * ones,
-        0.0 * ones,
-        0.5 * ones,
-        0.4 * ones,
-        1.9 * ones,
-        0.4 * ones,
-    )
+    k_smc = np.array([{1: 1.0, 2: 0.4, 3: 0.4}[o] for o in order])
+    # the adaptive gain on every SMC law but the last one (smc-vel: fixed u+, so both kinds
+    # run in one batch); its kbar, epsilon, mu such that K both grows and shrinks in 200 steps
+    adaptive = np.array([LAWS[n].sliding and n != "smc-vel" for n in laws_list])
+    gpar = (2e3 * ones, 3e-4 * ones, 0.01 * ones)
+    laws = (order, level, code, 0.4 * ones, 0.0 * ones, 0.5 / k_smc, 0.4 * ones, 1.9 * ones,
+            0.4 * ones, k_smc, adaptive, *gpar)  # fmt: skip
     qe = np.where(same, 0.0, 0.05)
     errs = (0.2 * ones, 0.2 * ones, qe, 0.1 * ones)
     maps = (np.array([0, 1, 2, 3, 4], dtype=np.int64), 1e-3 * ones, 1e12 * ones, 1e-6 * ones)
@@ -659,12 +671,13 @@ def test_the_stages_make_the_step_loop(ce_level):
             jacobian_with(b, np.linspace(1.0, 0.2, 6)), np.empty((6, 6)), np.empty(6), V0[b], False
         )
     svd_age = np.array([0, *[kn.SVD_REFRESH - 50] * (B - 1)], dtype=np.int64)
+    K0 = np.where([LAWS[n].sliding for n in laws_list], 0.5, 0.0)[:, None] * np.ones((B, 6))
     state = (
-        q0.copy(), np.zeros((B, 6)), np.zeros((B, 6)), np.zeros((B, 6)), V0.copy(),
+        q0.copy(), np.zeros((B, 6)), np.zeros((B, 6)), np.zeros((B, 6)), K0.copy(), V0.copy(),
         svd_age.copy(),
     )  # fmt: skip
     j0 = 3  # recorded from row 3 on: rows 0..2 stay as they were
-    out = tuple(np.full((B, j0 + steps, 6), -7.0) for _ in range(8))
+    out = tuple(np.full((B, j0 + steps, 6), -7.0) for _ in range(9))
     targets = (Tinv[:1].copy(), np.zeros(B, dtype=np.int64))  # one target for all
     kn.run_chunk(0, B, steps, steps - 1, ts, h, kin, targets, laws, errs, maps, state, out, j0)
     for rec in out:
@@ -676,6 +689,7 @@ def test_the_stages_make_the_step_loop(ce_level):
         e, ed, edd, phi, sp, sm, qp, sa, sb = (np.empty(6) for _ in range(9))
         dsdt, ffa, jd, v, u, smod = (np.zeros(6) for _ in range(6))
         J, M, V = np.empty((6, 6)), np.empty((6, 6)), V0[b].copy()
+        K = K0[b].copy()
         for j in range(steps):
             Ti = Tinv[b, j]
             kn._measure(kt, q, qd, qdd, h, *Ti, 0.4, 0.0, e, ed, edd, phi, sp, sm, qp, w4())
@@ -692,7 +706,20 @@ def test_the_stages_make_the_step_loop(ce_level):
             M = kernel_map(J, sorted(MAPS, key=MAPS.get)[b], V=V, warm=warm)
             if code[b] == kn.LAW_CACC:
                 kn._model_jdot_qd(km, qm, qd, h, *Ti, smod, jd, sa, sb, np.empty(6), qp, w4())
-            kn._law(code[b], 0.5, 0.4, 1.9, 0.4, 0.2, M, e, ed, phi, dsdt, ffa, jd, v, u)
-            for rec, val in zip(out, (q, qd, qdd, e, ed, edd, phi, u), strict=True):
+            kn._law(
+                code[b], 0.5 / k_smc[b], 0.4, 1.9, 0.4, 0.2, M, e, ed, phi, dsdt, ffa, jd, v, u,
+                K, k_smc[b], adaptive[b],
+            )  # fmt: skip
+            for rec, val in zip(out, (q, qd, qdd, e, ed, edd, phi, u, K), strict=True):
                 np.testing.assert_array_equal(rec[b, j0 + j], val)
             kn._plant(order[b], level[b], ts, 0.2, u, q, qd, qdd, xc)
+            if adaptive[b]:
+                K_core = adaptive_gain_step(K, phi, ts, *(g[b] for g in gpar))
+                kb._adaptive_gain(K, phi, 6, ts, *(g[b] for g in gpar))
+                # held to core's explicit Euler step (another association of the product)
+                np.testing.assert_allclose(K, K_core, rtol=1e-14, atol=0)  # phi's unit / s^o
+        if adaptive[b]:  # the gain moved both ways over the run (the law was exercised)
+            Kr = out[8][b, j0:]
+            assert (np.diff(Kr, axis=0) > 0).any() and (np.diff(Kr, axis=0) < 0).any()
+        else:
+            np.testing.assert_array_equal(out[8][b, j0:], np.tile(K0[b], (steps, 1)))  # u+, or 0

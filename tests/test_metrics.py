@@ -131,3 +131,44 @@ def test_analysis_of_the_logged_samples_equals_the_simulators_summary() -> None:
     same = [k for k in METRIC_KEYS if k not in ("steps", "wall_s", "steps_per_s")]
     assert {k: m[k] for k in same} == {k: sim[k] for k in same}
     assert sim["reaching_time_s"] == 0.0 and sim["errors"] == "ce=0.2"
+
+
+@pytest.mark.parametrize("cuts", [[], [1], [37, 38, 200], [299]])
+def test_command_ripple_and_sliding_gain_over_blocks_equal_a_plain_loop(rng, cuts) -> None:
+    """RMS of ||u_k - u_{k-1}|| over the pairs from the reaching sample on, and the largest
+    gain from it on, against a loop over the samples; the pose error gives e_t / e_r."""
+    n = 300
+    e = rng.normal(size=(n, 8)) * 1e-3  # 8 IBVS features
+    pose = rng.normal(size=(n, 6)) * 1e-3
+    phi = np.abs(rng.normal(size=(n, 8))) * np.geomspace(1.0, 1e-6, n)[:, None]
+    u = rng.normal(size=(n, 6))
+    gain = np.abs(rng.normal(size=(n, 8)))
+    band = 2e-3 * 0.5
+    acc = ErrorExtrema(np.array([band]))
+    for a, b in itertools.pairwise([0, *cuts, n]):
+        acc.update(e[None, a:b], phi[None, a:b], None, pose[None, a:b], gain[None, a:b],
+                   u[None, a:b])  # fmt: skip
+    reach = next(k for k in range(n) if max(abs(phi[k])) <= band)
+    assert 0 < reach < n - 10 and acc.reach[0] == reach
+    sq = [sum((u[k, i] - u[k - 1, i]) ** 2 for i in range(6)) for k in range(reach + 1, n)]
+    assert acc.command_ripple(0) == pytest.approx(math.sqrt(sum(sq) / len(sq)), rel=1e-12)
+    assert acc.gain_sm_max[0] == max(max(gain[k]) for k in range(reach, n))
+    assert acc.e_t_max[0] == abs(pose[:, :3]).max() and acc.e_r_max[0] == abs(pose[:, 3:]).max()
+    assert acc.e_norm_max[0] == pytest.approx(max(math.sqrt(sum(x * x for x in r)) for r in e))
+
+
+def test_command_ripple_of_a_hand_made_run() -> None:
+    """A command alternating +-1 on one joint from sample 2 (the reaching one) on: each
+    change is 2 (in the command's unit); before reaching the changes do not count."""
+    u = np.zeros((1, 6, 6))
+    u[0, :2, 0] = [100.0, -50.0]  # reaching phase: large changes, not counted
+    u[0, 2:, 0] = [1.0, -1.0, 1.0, -1.0]
+    phi = np.ones((1, 6, 6))
+    phi[0, 2:] = 1e-9
+    acc = ErrorExtrema(np.array([1e-3]))
+    acc.update(np.zeros((1, 6, 6)), phi, None, gain=np.full((1, 6, 6), 0.5), command=u)
+    assert acc.command_ripple(0) == 2.0
+    assert acc.gain_sm_max[0] == 0.5
+    never = ErrorExtrema(np.array([np.nan]))  # a continuous law: no sliding phase
+    never.update(np.zeros((1, 6, 6)), phi, None, command=u)
+    assert never.command_ripple(0) is None

@@ -171,3 +171,37 @@ def test_batch_needs_one_sampling_time():
     cfg = load_task("tracking")
     with pytest.raises(ValueError, match="one sampling time"):
         simulate([cfg, dataclasses.replace(cfg, ts_s=1e-4)])
+
+
+def test_adaptive_gain_follows_plestans_law_from_the_recorded_phi():
+    """Every step recorded: K(0) = k0, then K_{k+1} = core.control.adaptive_gain_step(K_k,
+    phi_k) (explicit Euler, step k's command used K_k); the fixed gain records u+ and the
+    continuous law 0; the summary says the kinds and the sliding phase's largest gain."""
+    from smvs_cli.core.control import adaptive_gain_step
+
+    base = replace_task(load_task("tracking"), duration_s=0.3, controller="smc-acc")
+    sg = dataclasses.replace(base.switching_gain, kind="adaptive", k0=0.3, kbar=50.0)
+    cfgs = [replace_task(base, switching_gain=sg), base, replace_task(base, controller="cont-vel")]
+    res = simulate(cfgs)
+    assert res.stride == 1
+    K, phi = res.gain[0], res.phi[0]
+    np.testing.assert_array_equal(K[0], np.full(6, 0.3))
+    p = (sg.kbar, sg.epsilon, sg.mu)
+    K_core = np.array([adaptive_gain_step(K[k], phi[k], base.ts_s, *p) for k in range(len(K) - 1)])
+    np.testing.assert_allclose(K[1:], K_core, rtol=1e-13, atol=0)  # phi's unit per s^2
+    assert (np.abs(K[-1] - 0.3) > 1e-3).all()  # the gain did move
+    np.testing.assert_array_equal(res.gain[1], np.full_like(K, base.u_plus[base.jacobian]))
+    np.testing.assert_array_equal(res.gain[2], np.zeros_like(K))
+    m_ad, m_fix, m_cont = res.metrics
+    assert (m_ad["gain_kind"], m_fix["gain_kind"], m_cont["gain_kind"]) == (
+        "adaptive", "fixed", None
+    )  # fmt: skip
+    reach = round(num(m_ad, "reaching_time_s") / base.ts_s)
+    assert m_ad["gain_max_sm"] == K[reach:].max()
+    assert m_fix["gain_max_sm"] == base.u_plus[base.jacobian]
+    assert m_cont["gain_max_sm"] is None and m_cont["command_ripple"] is None
+    du = np.diff(res.command[1][reach:], axis=0)  # fixed, reached at 0
+    assert num(m_fix, "command_ripple") == pytest.approx(
+        np.sqrt((du**2).sum(axis=1).mean()), rel=1e-12
+    )
+    assert m_fix["n_features"] == 6 and m_fix["features"] == "pbvs"

@@ -20,10 +20,10 @@ from ..config import (
     show,
 )
 from ..core.uncertainty import ERROR_KEYS
-from ..core.vocab import CeLevel, JacobianMap, LawName, Mount, Task
+from ..core.vocab import CeLevel, Depth, Features, GainKind, JacobianMap, LawName, Mount, Task
 from ..errors import InputError
-from .checks import number
-from .common import err_console, user_errors, with_progress, write_json
+from .checks import integer, number
+from .common import err_console, fail, user_errors, with_progress, write_json
 
 # the command line's choices are the vocabulary's enums (smvs_cli/core/vocab.py)
 Controller = LawName
@@ -57,6 +57,22 @@ def parse_errors(items: list[str] | None, base: ErrorsConfig) -> ErrorsConfig:
     return check_errors(ErrorsConfig(**values), "--error ")
 
 
+def gain_option(value: object) -> float | str:
+    """``--gain``: a switching gain u+ (a decimal number, :func:`~smvs_cli.cli.checks.number`)
+    or the kind of gain, ``fixed`` or ``adaptive`` (``switching_gain.kind``)."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    text = str(value).strip()
+    if text in tuple(GainKind):
+        return text
+    if not NUMBER.fullmatch(text) and not re.fullmatch(r"[+-]?inf|nan", text, re.IGNORECASE):
+        fail(
+            f"--gain: {show(str(value))} is neither a decimal number (u+) nor one of "
+            f"{', '.join(GainKind)}"
+        )
+    return number("--gain")(text)
+
+
 def build_task(
     task: str,
     config: Path | None = None,
@@ -64,17 +80,32 @@ def build_task(
     jacobian: str | None = None,
     ts: float | None = None,
     duration: float | None = None,
-    gain: float | None = None,
+    gain: float | str | None = None,
     errors: list[str] | None = None,
     ce_level: str | None = None,
     mount: str | None = None,
+    features: str | None = None,
+    ibvs_points: int | None = None,
+    depth: str | None = None,
 ) -> TaskConfig:
-    """The task config with the command-line overrides applied and validated."""
+    """The task config with the command-line overrides applied and validated. ``gain``: u+
+    of the Jacobian map (a number) or ``switching_gain.kind`` (``fixed``, ``adaptive``)."""
     cfg = load_task(config if config is not None else task)
     if cfg.task != task:
         raise InputError(f"{config}: the config is for task {cfg.task!r}, not {task!r}")
-    named = {"controller": controller, "jacobian": jacobian, "ce_level": ce_level, "mount": mount}
+    named = {
+        "controller": controller, "jacobian": jacobian, "ce_level": ce_level, "mount": mount,
+        "features": features,
+    }  # fmt: skip
     changes: dict[str, object] = {k: v for k, v in named.items() if v is not None}
+    if ibvs_points is not None or depth is not None:
+        if ibvs_points is not None and ibvs_points not in (3, 4):
+            raise InputError(f"--ibvs-points: 4 or 3 points, got {ibvs_points}")
+        changes["ibvs"] = dataclasses.replace(
+            cfg.ibvs,
+            **({} if ibvs_points is None else {"points": ibvs_points}),
+            **({} if depth is None else {"depth": depth}),
+        )
     if ts is not None:
         if not (math.isfinite(ts) and ts > 0):
             raise InputError(f"--ts: sampling time must be a finite number > 0 s, got {ts}")
@@ -83,7 +114,9 @@ def build_task(
         if not (math.isfinite(duration) and duration > 0):
             raise InputError(f"--duration: must be a finite number > 0 s, got {duration}")
         changes["duration_s"] = duration
-    if gain is not None:
+    if isinstance(gain, str):
+        changes["switching_gain"] = dataclasses.replace(cfg.switching_gain, kind=gain)
+    elif gain is not None:
         if not (math.isfinite(gain) and gain > 0):
             raise InputError(f"--gain: switching gain must be a finite number > 0, got {gain}")
         changes["u_plus"] = {**cfg.u_plus, (jacobian or cfg.jacobian): gain}
@@ -115,9 +148,13 @@ def simulate_cmd(
         typer.Option(help="Simulated time in seconds.", parser=number("--duration")),
     ] = None,
     gain: Annotated[
-        float | None,
+        str | None,
         typer.Option(
-            help="Switching gain u+ (default: per Jacobian map).", parser=number("--gain")
+            help="Switching gain: u+ (a number; default: per Jacobian map), or fixed | adaptive "
+            "(switching_gain.kind: the map's u+, or Plestan et al. 2010's adaptive gain with the "
+            "config's parameters; docs/beyond.md).",
+            parser=gain_option,
+            metavar="NUMBER|fixed|adaptive",
         ),
     ] = None,
     error: Annotated[
@@ -141,6 +178,27 @@ def simulate_cmd(
         typer.Option(
             help="Where the camera is: eye-in-hand (on the flange, the paper's) or eye-to-hand "
             "(fixed, observing a target on the flange; docs/beyond.md). Default from the config."
+        ),
+    ] = None,
+    features: Annotated[
+        Features | None,
+        typer.Option(
+            help="Visual features: pbvs (the pose, (58)) or ibvs (normalized image coordinates "
+            "of the target's points; docs/beyond.md). Default from the config."
+        ),
+    ] = None,
+    ibvs_points: Annotated[
+        int | None,
+        typer.Option(
+            help="IBVS: 4 points (8 features) or 3 (6 features). Default from the config.",
+            parser=integer("--ibvs-points"),
+        ),
+    ] = None,
+    depth: Annotated[
+        Depth | None,
+        typer.Option(
+            help="IBVS: the depth Z of L_s, current (the pose estimate's) or desired (Z*). "
+            "Default from the config."
         ),
     ] = None,
     summary_json: Annotated[
@@ -178,7 +236,8 @@ def simulate_cmd(
         if realtime_model:
             others: dict[str, object] = {"config": config, "jacobian": jacobian, "ts": ts}
             others["gain"] = gain
-            others |= {"ce-level": ce_level, "mount": mount, "log": log}
+            others |= {"ce-level": ce_level, "mount": mount, "log": log, "features": features}
+            others |= {"ibvs-points": ibvs_points, "depth": depth}
             summary = _realtime_model(task, controller, duration, error, others)
         else:
             cfg = build_task(
@@ -192,6 +251,9 @@ def simulate_cmd(
                 error,
                 ce_level.value if ce_level else None,
                 mount.value if mount else None,
+                features.value if features else None,
+                ibvs_points,
+                depth.value if depth else None,
             )
             summary = run_simulation(cfg, log, quiet=summary_json == "-")
     if summary_json is not None:
@@ -243,8 +305,7 @@ def run_simulation(cfg: TaskConfig, log: Path | None, quiet: bool) -> Mapping[st
             from ..bag.sim_log import simulate_to_bag
 
             metrics = simulate_to_bag(log, [cfg], 0, progress=update, on_compile=notice).metrics[0]
-        # the configuration's kind of loop beside the simulator's metrics (docs/beyond.md)
-        return {**metrics, "mount": cfg.mount, "features": cfg.features}
+        return metrics  # with the kind of loop and gain (core.metrics.BEYOND_KEYS)
 
     if prog is None:
         return run()

@@ -15,6 +15,7 @@ import numpy as np
 from .spatial import Array
 
 __all__ = [
+    "BEYOND_KEYS",
     "METRIC_KEYS",
     "ErrorExtrema",
     "diff_norm",
@@ -52,6 +53,12 @@ METRIC_KEYS = (
     "wall_s",
     "steps_per_s",
 )
+
+# The simulator's keys beyond the paper's (docs/beyond.md), after METRIC_KEYS: the loop
+# (features, mount), the switching gain's kind, the number of features (6 PBVS, 8 or 6 IBVS),
+# the RMS step-to-step change of the command over the sliding phase (the command's unit) and
+# the largest switching gain over it.
+BEYOND_KEYS = ("features", "mount", "gain_kind", "n_features", "command_ripple", "gain_max_sm")
 
 
 def norm(x: Array) -> Array:
@@ -116,7 +123,12 @@ class ErrorExtrema:
     ``qd_ratio_max`` (optional). After the updates: ``e_norm_max``, ``e_t_max``, ``e_r_max``,
     ``qd_abs_max``, ``qd_ratio_max`` (B,); ``reach`` (B,) the index of the first sample with
     every |phi_i| inside the band (-1: none yet); ``phi_sm_max`` (B,) the largest |phi_i| from
-    that sample on.
+    that sample on; when the updates give them, ``gain_sm_max`` (B,) the largest switching
+    gain from that sample on and :meth:`command_ripple` (the RMS step-to-step change of the
+    command over the same samples).
+
+    ``e_t_max`` and ``e_r_max`` are over the pose error (``pose`` of :meth:`update`, e itself
+    when it is not given: PBVS), ``e_norm_max`` over the feature error e.
     """
 
     def __init__(self, band: Array, qd_limit: Array | None = None) -> None:
@@ -131,17 +143,41 @@ class ErrorExtrema:
         self.qd_ratio_max = np.zeros(B)
         self.reach = np.full(B, -1)
         self.phi_sm_max = np.zeros(B)
+        self.gain_sm_max = np.zeros(B)
+        self.ripple_ss = np.zeros(B)  # sum of ||u_k - u_{k-1}||^2 over the sliding phase
+        self.ripple_n = np.zeros(B, dtype=np.int64)  # and its number of terms
+        self._u_last: Array | None = None  # the last command of the previous block (B, m)
 
-    def update(self, e: Array, phi: Array, qd: Array | None) -> None:
-        """The next block of samples: e, phi, qd (B, n, 6) (``qd`` None: leave its extrema)."""
+    def update(
+        self,
+        e: Array,
+        phi: Array,
+        qd: Array | None,
+        pose: Array | None = None,
+        gain: Array | None = None,
+        command: Array | None = None,
+    ) -> None:
+        """The next block of samples: e, phi (B, n, nf), qd (B, n, 6) (``qd`` None: leave its
+        extrema); ``pose`` (B, n, 6) the pose error (t, theta-u; None: e); ``gain`` (B, n, nf)
+        the switching gain and ``command`` (B, n, 6) the commanded signal, for
+        ``gain_sm_max`` and :meth:`command_ripple` (None: leave them)."""
         k0 = self.samples
         n = e.shape[1]
         if n == 0:
             return
         en = np.sqrt(np.einsum("bki,bki->bk", e, e))
         np.maximum(self.e_norm_max, en.max(axis=1), out=self.e_norm_max)
-        np.maximum(self.e_t_max, np.abs(e[..., :3]).max(axis=(1, 2)), out=self.e_t_max)
-        np.maximum(self.e_r_max, np.abs(e[..., 3:]).max(axis=(1, 2)), out=self.e_r_max)
+        p = e if pose is None else pose
+        np.maximum(self.e_t_max, np.abs(p[..., :3]).max(axis=(1, 2)), out=self.e_t_max)
+        np.maximum(self.e_r_max, np.abs(p[..., 3:]).max(axis=(1, 2)), out=self.e_r_max)
+        du2 = None
+        if command is not None:
+            # ||u_k - u_{k-1}||^2 of the block's samples (NaN for the run's first sample)
+            prev = np.full_like(command[:, :1], np.nan) if self._u_last is None else self._u_last
+            du = np.diff(np.concatenate([prev, command], axis=1), axis=1)
+            du2 = np.einsum("bki,bki->bk", du, du)
+            self._u_last = command[:, -1:].copy()
+        ga = None if gain is None else np.asarray(gain).max(axis=2)  # (B, n)
         if qd is not None:
             qdb = np.abs(qd)
             np.maximum(self.qd_abs_max, qdb.max(axis=(1, 2)), out=self.qd_abs_max)
@@ -152,12 +188,27 @@ class ErrorExtrema:
         for b in range(len(self.band)):
             if self.reach[b] < 0:
                 hit = first_inside(pa[b], self.band[b])
-                if hit is not None:
-                    self.reach[b] = k0 + hit
-                    self.phi_sm_max[b] = max(self.phi_sm_max[b], pa[b, hit:].max())
+                if hit is None:
+                    continue
+                self.reach[b] = k0 + hit
+                first, dfirst = hit, hit + 1  # a change counts from the sample after reach
             else:
-                self.phi_sm_max[b] = max(self.phi_sm_max[b], pa[b].max())
+                first = dfirst = 0
+            self.phi_sm_max[b] = max(self.phi_sm_max[b], pa[b, first:].max())
+            if ga is not None:
+                self.gain_sm_max[b] = max(self.gain_sm_max[b], ga[b, first:].max())
+            if du2 is not None and dfirst < n:
+                self.ripple_ss[b] += du2[b, dfirst:].sum()
+                self.ripple_n[b] += n - dfirst
         self.samples = k0 + n
+
+    def command_ripple(self, b: int) -> float | None:
+        """The RMS of ||u_k - u_{k-1}|| over the sliding phase of run ``b`` (the pairs of
+        samples from the reaching sample on), in the command's unit; None before two such
+        samples (or without ``command`` updates)."""
+        if self.ripple_n[b] == 0:
+            return None
+        return float(np.sqrt(self.ripple_ss[b] / self.ripple_n[b]))
 
 
 def error_summary(

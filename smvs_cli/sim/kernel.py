@@ -30,6 +30,7 @@ from numba import njit
 from ..core.control import RANK_RTOL
 from ..core.uncertainty import JE_PATTERN, SIGMA
 from ..core.vocab import JacobianMap, code
+from .kernel_beyond import _adaptive_gain
 
 # integer codes (compile-time constants here), from the one vocabulary; simulator.py builds
 # the batch's code arrays from the same names
@@ -473,10 +474,15 @@ def _model_jdot_qd(kin, qm, qd, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sc, qp, w4):
 
 
 @njit(cache=True, inline="always")
-def _law(lw, smc_scale, ka, kj1, kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u):
-    """u = -M v, v of the law (conventions §4): sign(phi) u+ / k (SMC), e / Ka + (61)
-    de/dt (cont-vel), e / Kj2 + Kj1 / Kj2 ed + jd + (61) d(ed)/dt (cont-acc)."""
-    if lw == LAW_SMC:
+def _law(lw, smc_scale, ka, kj1, kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u, K, k_smc, adaptive):
+    """u = -M v, v of the law (conventions §4): sign(phi) u+ / k (SMC; ``adaptive``:
+    sign(phi_i) K_i / k, the gain per component, core.control.smc_command_gains), e / Ka +
+    (61) de/dt (cont-vel), e / Kj2 + Kj1 / Kj2 ed + jd + (61) d(ed)/dt (cont-acc)."""
+    if lw == LAW_SMC and adaptive:
+        for i in range(6):
+            sg = 1.0 if phi[i] > 0 else (-1.0 if phi[i] < 0 else 0.0)
+            v[i] = sg * K[i] / k_smc
+    elif lw == LAW_SMC:
         for i in range(6):
             sg = 1.0 if phi[i] > 0 else (-1.0 if phi[i] < 0 else 0.0)
             v[i] = sg * smc_scale
@@ -494,9 +500,10 @@ def _law(lw, smc_scale, ka, kj1, kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u):
 
 
 @njit(cache=True, inline="always")
-def _record(out, b, j, q, qd, qdd, e, ed, edd, phi, u):
-    out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u = out
+def _record(out, b, j, q, qd, qdd, e, ed, edd, phi, u, K):
+    out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u, out_k = out
     for i in range(6):
+        out_k[b, j, i] = K[i]
         out_q[b, j, i] = q[i]
         out_qd[b, j, i] = qd[i]
         out_qdd[b, j, i] = qdd[i]
@@ -550,12 +557,12 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0
     """Advance scenario b by ``n`` steps; see :func:`run_chunk`. Each step: measure (true
     robot), model J_s, map M, law u, record, plant."""
     Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem, same_kin = kin
-    order, level, law, c1, c2, smc_scale, ka, kj1, kj2 = laws
+    order, level, law, c1, c2, smc_scale, ka, kj1, kj2, k_smc, adaptive, kbar, g_eps, g_mu = laws
     ce, te, qe, je = errs
     mapk, lam, eps, tol = maps
     poses, pose_of = Tinv
     Tb = poses[pose_of[b]]  # the scenario's target poses (shared by equal targets)
-    q, qd, qdd, xc, svd_v, svd_age = state
+    q, qd, qdd, xc, gain, svd_v, svd_age = state
     kt = (Ct[b], T0t[b], off[b], eMct[b])
     km = (Cm[b], T0m[b], off[b], eMcm[b])
     w4 = (np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)))
@@ -587,8 +594,9 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0
     jd = np.empty(6)
     qm = np.empty(6)
     smod = np.empty(6)
-    qb, qdb, qddb, xcb = q[b], qd[b], qdd[b], xc[b]
+    qb, qdb, qddb, xcb, Kb = q[b], qd[b], qdd[b], xc[b], gain[b]
     lw = law[b]
+    adapt = adaptive[b] and lw == LAW_SMC
     # the model's chain and camera are the true ones and qm = q: the measurement's s at q is
     # the model's, one kinematic evaluation less (what makes e and smod bit for bit equal:
     # _flange and _frames multiply the same factors in the same order)
@@ -617,11 +625,16 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0
         svd_age[b] += 1
         if lw == LAW_CACC:
             _model_jdot_qd(km, qm, qdb, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sp, qp, w4)
-        _law(lw, smc_scale[b], ka[b], kj1[b], kj2[b], te[b], M, e, ed, phi, dsdt, ffa, jd, v, u)
-        _record(out, b, j0 + j, qb, qdb, qddb, e, ed, edd, phi, u)
+        _law(
+            lw, smc_scale[b], ka[b], kj1[b], kj2[b], te[b], M, e, ed, phi, dsdt, ffa, jd, v, u,
+            Kb, k_smc[b], adapt,
+        )  # fmt: skip
+        _record(out, b, j0 + j, qb, qdb, qddb, e, ed, edd, phi, u, Kb)
         if j == last:
             break
         _plant(order[b], level[b], ts, ce[b], u, qb, qdb, qddb, xcb)
+        if adapt:  # K_{k+1} from phi_k (explicit Euler; step k's command used K_k)
+            _adaptive_gain(Kb, phi, 6, ts, kbar[b], g_eps[b], g_mu[b])
 
 
 @njit(cache=True, nogil=True)
@@ -635,12 +648,16 @@ def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j
     Tinv: (poses, pose_of): poses (P, n, 3, 4, 4) inverse desired camera poses at t, t + h,
     t - h, and pose_of (B,) int64, the row of poses of each scenario (scenarios with the same
     target share one);
-    laws: (order, robot level, law code, c1, c2, smc_scale, ka, kj1, kj2);
+    laws: (order, robot level, law code, c1, c2, smc_scale, ka, kj1, kj2, k (1, Ka or Kj2:
+    the SMC's divisor), adaptive (B,) bool, and the adaptive gain's kbar, epsilon, mu);
     errs: (ce, te, qe, je);
-    maps: (map code, dls lambda, adjsat epsilon, svd tol); state: (q, qd, qdd, xc), (B, 6),
-    then the SVD's warm start: V (B, 6, 6) and the SVDs since the last cold start (B,) int64
-    (0 at t = 0: a cold start), all updated in place; out: the 8 recorded signals, (B, n, 6)
-    each, step j of the block in row j0 + j.
+    maps: (map code, dls lambda, adjsat epsilon, svd tol);
+    state: (q, qd, qdd, xc) (B, 6), the switching gain K (B, nf) (fixed: u+; adaptive: K_k,
+    advanced by :func:`~smvs_cli.sim.kernel_beyond._adaptive_gain` after each step's
+    command; a continuous law: 0), then the SVD's warm start: V (B, 6, 6) and the SVDs since
+    the last cold start (B,) int64 (0 at t = 0: a cold start), all updated in place;
+    out: the 9 recorded signals (q, qd, qdd, e, ed, edd, phi, u, the gain K the step used),
+    (B, n, 6) each, step j of the block in row j0 + j.
     """
     for b in range(b0, b1):
         _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0)

@@ -33,7 +33,7 @@ from ..core.metrics import ErrorExtrema, error_summary, errors_label, path_devia
 from ..core.robot import fk_chain, flange_jacobian
 from ..core.spatial import Array, inv_se3, thetau_from_rotation, twist_transform
 from ..core.uncertainty import commanded_for
-from ..core.vocab import JacobianMap, LawName, code
+from ..core.vocab import GainKind, JacobianMap, LawName, code
 from ..errors import InputError
 from .scenario import Scenario, build_scenario, camera_poses, desired_camera_pose
 
@@ -61,6 +61,9 @@ class SimResult:
     t_s : ndarray, shape (N,)
     q_rad, qd_rad_s, qdd_rad_s2, e, ed, edd, phi, command : ndarray, shape (B, N, 6)
         ``command`` is the commanded signal of each law (velocity, acceleration or jerk).
+    gain : ndarray, shape (B, N, 6)
+        The switching gain of each component of phi used by the step's command: u+
+        everywhere (fixed), K_i(t) (``switching_gain.kind: adaptive``), 0 (continuous laws).
     metrics : list of dict, one per scenario
     """
 
@@ -74,6 +77,7 @@ class SimResult:
     edd: Array
     phi: Array
     command: Array
+    gain: Array
     metrics: list[dict[str, float | int | str | None]]
     wall_s: float
     steps: int
@@ -105,8 +109,9 @@ class RecordBlock:
     Attributes
     ----------
     t_s : ndarray, shape (n,)
-    q_rad, qd_rad_s, qdd_rad_s2, e, ed, edd, phi, command : ndarray, shape (B, n, 6)
-        Views of the run's records: valid during the sink's call; copy to keep them.
+    q_rad, qd_rad_s, qdd_rad_s2, e, ed, edd, phi, command, gain : ndarray, shape (B, n, 6)
+        Views of the run's records (:class:`SimResult`'s): valid during the sink's call; copy
+        to keep them.
     """
 
     first: int
@@ -119,6 +124,7 @@ class RecordBlock:
     edd: Array
     phi: Array
     command: Array
+    gain: Array
 
 
 class RecordSink(Protocol):
@@ -185,6 +191,12 @@ class _Batch:
     ka: Array
     kj1: Array
     kj2: Array
+    k_smc: Array  # the SMC law's divisor k: 1, Ka or Kj2
+    adaptive: np.ndarray  # (B,) bool: switching_gain.kind adaptive
+    kbar: Array
+    g_eps: Array
+    g_mu: Array
+    k0: Array  # K(0) of every component: u+ (fixed, or adaptive with k0 null), 0 (continuous)
     ce: Array
     te: Array
     qe: Array
@@ -214,6 +226,14 @@ class _Batch:
         err = [sc.cfg.errors for sc in scs]
         jp = [sc.cfg.jacobian_params for sc in scs]
         law = [_law_code(sc.law) for sc in scs]
+        sg = [sc.cfg.switching_gain for sc in scs]
+        adaptive = np.array([g.kind == GainKind.adaptive for g in sg], dtype=np.bool_)
+        k0 = f(
+            [
+                (g.k0 if (a and g.k0 is not None) else sc.u_plus) if sc.law.sliding else 0.0
+                for g, a, sc in zip(sg, adaptive, scs, strict=True)
+            ]
+        )
         rows: dict[tuple[str, bytes], int] = {}
         pose_of = np.array(
             [rows.setdefault(_target_key(sc), len(rows)) for sc in scs], dtype=np.int64
@@ -232,6 +252,12 @@ class _Batch:
             ka=ka,
             kj1=kj1,
             kj2=kj2,
+            k_smc=k_smc,
+            adaptive=adaptive,
+            kbar=f([g.kbar for g in sg]),
+            g_eps=f([g.epsilon for g in sg]),
+            g_mu=f([g.mu for g in sg]),
+            k0=k0,
             ce=f([x.ce for x in err]),
             te=f([x.te for x in err]),
             qe=f([x.qe for x in err]),
@@ -288,8 +314,8 @@ def _law_code(law: Law) -> int:
     return kernel.LAW_CVEL if law.name == LawName.cont_vel else kernel.LAW_CACC
 
 
-REC_KEYS = ("q", "qd", "qdd", "e", "ed", "edd", "phi", "u")
-REC_FIELDS = ("q_rad", "qd_rad_s", "qdd_rad_s2", "e", "ed", "edd", "phi", "command")
+REC_KEYS = ("q", "qd", "qdd", "e", "ed", "edd", "phi", "u", "gain")
+REC_FIELDS = ("q_rad", "qd_rad_s", "qdd_rad_s2", "e", "ed", "edd", "phi", "command", "gain")
 
 
 def kernel_needs_compile() -> bool:
@@ -339,7 +365,8 @@ class _NumbaRunner:
             (tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model,
              bt.same_kin),
             (np.ascontiguousarray(Tblk), bt.pose_of),
-            (bt.order, bt.level, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2),
+            (bt.order, bt.level, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2,
+             bt.k_smc, bt.adaptive, bt.kbar, bt.g_eps, bt.g_mu),
             (bt.ce, bt.te, bt.qe, bt.je),
             (bt.mapk, bt.lam, bt.eps, bt.tol),
             tuple(state),
@@ -394,7 +421,7 @@ def _sliding_start(
 
 
 def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
-    """[q, qd, qdd, xc] at t = 0, (B, 6) each: q(0) (refined where asked), at rest or on the
+    """[q, qd, qdd, xc, K] at t = 0, (B, 6) each: q(0) (refined where asked), at rest or on the
     sliding surface (conventions §5), and the robot's commanded velocity or acceleration
     ``xc`` where a law's command is integrated before the robot; then the kernel's SVD
     warm-start state (:func:`_svd_start`).
@@ -411,7 +438,7 @@ def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
     qd = np.zeros((B, 6))
     qdd = np.zeros((B, 6))
     at_rest = {k: np.zeros((B, 1, 6)) for k in REC_KEYS}
-    probe = [q.copy(), qd.copy(), qdd.copy(), qd.copy(), *_svd_start(B)]
+    probe = [q.copy(), qd.copy(), qdd.copy(), qd.copy(), _gain_start(bt), *_svd_start(B)]
     runner(bt, bt.target_block(0, 1), 1, 0, probe, at_rest)
     for i, sc in enumerate(scs):
         if sc.cfg.initial_state != "sliding" or sc.law.surface_order == 0:
@@ -421,7 +448,12 @@ def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
         ed0, edd0 = at_rest["ed"][i, 0], at_rest["edd"][i, 0]
         qd[i], qdd[i] = _sliding_start(sc, q[i], Tstar_inv, e0, ed0, edd0)
     xc = np.where((bt.level == 1)[:, None], qd, qdd)
-    return [q, qd, qdd, commanded_for(xc, bt.ce), *_svd_start(B)]
+    return [q, qd, qdd, commanded_for(xc, bt.ce), _gain_start(bt), *_svd_start(B)]
+
+
+def _gain_start(bt: _Batch) -> Array:
+    """K(0) (B, nf): ``k0`` (or the map's u+) in every component."""
+    return np.repeat(bt.k0[:, None], 6, axis=1)
 
 
 def _svd_start(B: int) -> list[Array]:
@@ -476,7 +508,10 @@ class _Records:
         (:meth:`block`)."""
         buf, j0 = where
         rows = slice(j0, j0 + n)
-        self.extrema.update(buf["e"][:, rows], buf["phi"][:, rows], buf["qd"][:, rows])
+        self.extrema.update(
+            buf["e"][:, rows], buf["phi"][:, rows], buf["qd"][:, rows],
+            gain=buf["gain"][:, rows], command=buf["u"][:, rows],
+        )  # fmt: skip
         first = (-k0) % self.stride  # the block's first recorded row
         count = len(range(first, n, self.stride))
         if not count:
@@ -545,7 +580,10 @@ def _summary(
     result: SimResult, b: int, extrema: ErrorExtrema, wall: float
 ) -> dict[str, float | int | str | None]:
     """The summary metrics of scenario b (the keys of core.metrics.METRIC_KEYS, plus the
-    joint-speed limit ratio and the backend)."""
+    joint-speed limit ratio and the backend, then core.metrics.BEYOND_KEYS: the kind of loop
+    and gain, the number of features, the command's ripple and the largest switching gain
+    over the sliding phase). Eye-to-hand, ``path_deviation_max_m`` is the servoed frame's
+    (the target on the flange)."""
     sc = result.scenarios[b]
     ts, n_steps = sc.cfg.ts_s, result.steps
     sliding = sc.law.sliding
@@ -573,6 +611,12 @@ def _summary(
         "wall_s": wall,
         "steps_per_s": n_steps / wall if wall > 0 else None,
         "backend": "numba",
+        "features": sc.cfg.features,
+        "mount": sc.cfg.mount,
+        "gain_kind": sc.cfg.switching_gain.kind if sliding else None,
+        "n_features": int(result.e.shape[2]),
+        "command_ripple": extrema.command_ripple(b) if sliding else None,
+        "gain_max_sm": float(extrema.gain_sm_max[b]) if (sliding and reach >= 0) else None,
     }
 
 
@@ -620,6 +664,7 @@ def simulate(
         edd=rec["edd"],
         phi=rec["phi"],
         command=rec["u"],
+        gain=rec["gain"],
         metrics=[],
         wall_s=wall,
         steps=n_steps,
