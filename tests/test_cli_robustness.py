@@ -562,6 +562,9 @@ SIM = Variant(
         ("jacobian", choice("--jacobian", JACOBIANS)),
         ("ce-level", choice("--ce-level", ("robot", "command"))),
         ("mount", choice("--mount", ("eye-in-hand", "eye-to-hand"))),
+        ("features", choice("--features", ("pbvs", "ibvs"))),
+        ("ibvs-points", choice("--ibvs-points", ("4", "3"), also_bad=("2", "8", "0", "-4"))),
+        ("depth", choice("--depth", ("current", "desired"))),
         # steps = duration / ts <= 5e7 (the config's check: names duration_s/ts_s)
         ("ts", num("--ts", 0.01 / 5e7, 0.01, names=("ts_s",))),
         ("duration", num("--duration", 0.001, 5e4, names=("duration_s",))),

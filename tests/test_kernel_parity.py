@@ -59,7 +59,16 @@ ROBOT = RobotModel.from_config(load_robot())
 C = np.ascontiguousarray(ROBOT.link_constants)
 T0 = np.ascontiguousarray(ROBOT.T_F_0)
 OFF = np.ascontiguousarray(ROBOT.offset_rad)
-KIN_T = (C, T0, OFF, np.eye(4))  # true robot, camera at the flange (conventions §5)
+NO_POINTS = np.zeros((0, 3))  # PBVS: no IBVS points
+
+
+def kin_of(robot_C, eMc, feat=None, points=NO_POINTS):
+    """The kernel's kin tuple of one robot and its features (PBVS unless ``feat``)."""
+    f = kn.FEAT_PBVS if feat is None else feat
+    return (robot_C, T0, OFF, eMc, f, points, np.empty((len(points), 3)))
+
+
+KIN_T = kin_of(C, np.eye(4))  # true robot, camera at the flange (conventions §5)
 CMC = compact_to_matrix([0.004, -0.003, 0.002, 0.02, -0.015, 0.01])  # a camera offset (mde, mre)
 
 
@@ -452,12 +461,12 @@ def test_model_jacobian_stage_equals_core_and_finite_differences_of_s(q, seed, j
     Ti, _ = target_poses(seed)
     C_m = np.ascontiguousarray(C * 1.0)
     C_m[:, 2, 3] *= 1.05  # a DH error (63) on d
-    kin_m = (C_m, T0, OFF, CMC)
+    kin_m = kin_of(C_m, CMC)
     cVe = np.ascontiguousarray(twist_transform(inv_se3(CMC)))
     J, smod = np.empty((6, 6)), np.empty(6)
     Ls = np.zeros((6, 6))
     kn._model_jacobian(
-        kin_m, cVe, q, Ti[0], je, J, smod, np.empty((7, 4, 4)), np.empty((6, 6)), Ls,
+        kin_m, False, cVe, q, Ti[0], je, J, smod, np.empty((7, 4, 4)), np.empty((6, 6)), Ls,
         np.empty((3, 3)), np.empty((6, 6)), w4(),
     )  # fmt: skip
     J_ref = core_js(q, Ti[0], C_m, CMC)
@@ -648,6 +657,8 @@ def test_the_stages_make_the_step_loop(ce_level):  # noqa: PLR0915 (one batch se
         np.stack([C] * B), np.stack([T0] * B), np.stack([OFF] * B), np.stack([np.eye(4)] * B),
         np.stack([C] * B), np.stack([T0] * B), eMc_m,
         np.stack([twist_transform(inv_se3(M)) for M in eMc_m]), same,
+        np.full(B, kn.FEAT_PBVS), np.zeros((B, 4, 3)), np.zeros(B, dtype=np.int64),
+        np.zeros(B, dtype=np.bool_),
     )  # fmt: skip
     k_smc = np.array([{1: 1.0, 2: 0.4, 3: 0.4}[o] for o in order])
     # the adaptive gain on every SMC law but the last one (smc-vel: fixed u+, so both kinds
@@ -677,15 +688,15 @@ def test_the_stages_make_the_step_loop(ce_level):  # noqa: PLR0915 (one batch se
         svd_age.copy(),
     )  # fmt: skip
     j0 = 3  # recorded from row 3 on: rows 0..2 stay as they were
-    out = tuple(np.full((B, j0 + steps, 6), -7.0) for _ in range(9))
+    out = tuple(np.full((B, j0 + steps, 6), -7.0) for _ in range(10))
     targets = (Tinv[:1].copy(), np.zeros(B, dtype=np.int64))  # one target for all
     kn.run_chunk(0, B, steps, steps - 1, ts, h, kin, targets, laws, errs, maps, state, out, j0)
     for rec in out:
         np.testing.assert_array_equal(rec[:, :j0], -7.0)
     for b in range(B):
         q, qd, qdd, xc = q0[b].copy(), np.zeros(6), np.zeros(6), np.zeros(6)
-        kt = (kin[0][b], kin[1][b], kin[2][b], kin[3][b])
-        km = (kin[4][b], kin[5][b], kin[2][b], kin[6][b])
+        kt = kin_of(kin[0][b], kin[3][b])
+        km = kin_of(kin[4][b], kin[6][b])
         e, ed, edd, phi, sp, sm, qp, sa, sb = (np.empty(6) for _ in range(9))
         dsdt, ffa, jd, v, u, smod = (np.zeros(6) for _ in range(6))
         J, M, V = np.empty((6, 6)), np.empty((6, 6)), V0[b].copy()
@@ -699,8 +710,8 @@ def test_the_stages_make_the_step_loop(ce_level):  # noqa: PLR0915 (one batch se
                 kn._target_accel(kt, q, qd, h, *Ti, ffa, sa, sb, qp, w4())
             qm = q + qe[b] * SIGMA
             kn._model_jacobian(
-                km, kin[7][b], qm, Ti[0], 0.1, J, smod, np.empty((7, 4, 4)), np.empty((6, 6)),
-                np.zeros((6, 6)), np.empty((3, 3)), np.empty((6, 6)), w4(),
+                km, False, kin[7][b], qm, Ti[0], 0.1, J, smod, np.empty((7, 4, 4)),
+                np.empty((6, 6)), np.zeros((6, 6)), np.empty((3, 3)), np.empty((6, 6)), w4(),
             )  # fmt: skip
             warm = (svd_age[b] + j) % kn.SVD_REFRESH != 0
             M = kernel_map(J, sorted(MAPS, key=MAPS.get)[b], V=V, warm=warm)
@@ -710,7 +721,7 @@ def test_the_stages_make_the_step_loop(ce_level):  # noqa: PLR0915 (one batch se
                 code[b], 0.5 / k_smc[b], 0.4, 1.9, 0.4, 0.2, M, e, ed, phi, dsdt, ffa, jd, v, u,
                 K, k_smc[b], adaptive[b],
             )  # fmt: skip
-            for rec, val in zip(out, (q, qd, qdd, e, ed, edd, phi, u, K), strict=True):
+            for rec, val in zip(out, (q, qd, qdd, e, ed, edd, phi, u, K, e), strict=True):
                 np.testing.assert_array_equal(rec[b, j0 + j], val)
             kn._plant(order[b], level[b], ts, 0.2, u, q, qd, qdd, xc)
             if adaptive[b]:

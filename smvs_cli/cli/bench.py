@@ -37,7 +37,8 @@ def bench_cmd(
     ] = False,
 ) -> None:
     """sim: single-scenario steps/s, 18-scenario batch scenario-steps/s and the same 18 run
-    one after another, run alternately (side by side), medians over --repeats. sweep:
+    one after another, and a single run of each variant (PBVS fixed and adaptive gain, IBVS
+    with 4 and 3 points), run alternately (side by side), medians over --repeats. sweep:
     scenario-steps/s of the local engine and of a two-worker Dask LocalCluster on one small
     sweep (16 scenarios of
     --duration in 4 chunks), run alternately, and the overhead per chunk (the wall time per
@@ -66,6 +67,16 @@ def bench_cmd(
             f"{res.batch_scenario_steps_per_s_median:.0f} scenario-steps/s, one after another: "
             f"{res.sequential_scenario_steps_per_s_median:.0f}; batch over one after another "
             f"{res.batch_over_sequential_ratio:.2f}, over single {res.batch_over_single_ratio:.2f}"
+        )
+        rows = zip(
+            res.variants,
+            res.variant_steps_per_s_median,
+            res.variant_over_pbvs_fixed_ratio,
+            strict=True,
+        )
+        typer.echo(
+            "variants (single tracking run, smc-acc J^+): "
+            + ", ".join(f"{v} {m:.0f} steps/s ({r:.2f})" for v, m, r in rows)
         )
 
 

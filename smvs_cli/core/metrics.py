@@ -218,13 +218,17 @@ def error_summary(
     e_last: Array,
     chattering_band: float | None,
     reaching_time_s: float | None,
+    pose_last: Array | None = None,
 ) -> dict[str, float | None]:
     """The error and sliding keys of a summary (``e_norm_initial`` .. ``qd_abs_max``) for run
-    ``b`` of ``acc``. ``e_first``, ``e_last`` (6,): the first and last error;
+    ``b`` of ``acc``. ``e_first``, ``e_last`` (nf,): the first and last feature error;
+    ``pose_last`` (6,): the last pose error (t, theta-u), for ``e_t_final_max_m`` and
+    ``e_r_final_max_rad`` (None: e_last, PBVS);
     ``chattering_band`` None for a continuous law; ``reaching_time_s``: the time of sample
     ``acc.reach[b]`` from the start (None: not reached, or not a sliding-mode law)."""
     e_first = np.asarray(e_first, dtype=float)
     e_last = np.asarray(e_last, dtype=float)
+    p_last = e_last if pose_last is None else np.asarray(pose_last, dtype=float)
     reached = chattering_band is not None and reaching_time_s is not None
     return {
         "e_norm_initial": float(np.linalg.norm(e_first)),
@@ -232,8 +236,8 @@ def error_summary(
         "e_norm_final": float(np.linalg.norm(e_last)),
         "e_t_max_m": float(acc.e_t_max[b]),
         "e_r_max_rad": float(acc.e_r_max[b]),
-        "e_t_final_max_m": float(np.abs(e_last[:3]).max()),
-        "e_r_final_max_rad": float(np.abs(e_last[3:]).max()),
+        "e_t_final_max_m": float(np.abs(p_last[:3]).max()),
+        "e_r_final_max_rad": float(np.abs(p_last[3:]).max()),
         "chattering_band": chattering_band,
         "reaching_time_s": reaching_time_s if reached else None,
         "phi_abs_max_sm": float(acc.phi_sm_max[b]) if reached else None,

@@ -16,7 +16,9 @@ __all__ = [
     "DH_PATTERN_D",
     "ERROR_KEYS",
     "JE_PATTERN",
+    "JE_PATTERN_FEATURES",
     "SIGMA",
+    "SIGMA_FEATURES",
     "commanded_for",
     "executed",
     "perturb_cMe",
@@ -43,6 +45,15 @@ JE_PATTERN = np.array(
     dtype=float,
 )
 
+# The patterns over the features, for IBVS's 8 (docs/beyond.md): (61) acts on each feature's
+# rate and (65) on each row of J_s, and the paper gives their signs for PBVS's 6. Feature i
+# takes the sign of feature i mod 6, the rule that continues the paper's patterns with period
+# 6 (the first 6 rows are the paper's, bit for bit; the 4th point's x, y take the 1st point's
+# signs). Joint-space errors (ce, qe: 6 joints) keep SIGMA.
+MAX_FEATURES = 8
+SIGMA_FEATURES = SIGMA[np.arange(MAX_FEATURES) % 6]
+JE_PATTERN_FEATURES = JE_PATTERN[np.arange(MAX_FEATURES) % 6]
+
 
 def executed(commanded: Array, ce: Array | float) -> Array:
     """(59)/(60): what the low-level controller executes, commanded + ce sigma o |commanded|."""
@@ -56,8 +67,11 @@ def commanded_for(executed_value: Array, ce: Array | float) -> Array:
 
 
 def perturb_rate(rate: Array, te: Array | float) -> Array:
-    """(61): the target-motion estimate ds/dt + te sigma o |ds/dt|."""
-    return rate + np.asarray(te)[..., None] * SIGMA * np.abs(rate)
+    """(61): the target-motion estimate ds/dt + te sigma o |ds/dt| (rate (..., nf), nf <= 8:
+    the first nf signs of :data:`SIGMA_FEATURES`)."""
+    rate = np.asarray(rate)
+    sig = SIGMA_FEATURES[: rate.shape[-1]]
+    return rate + np.asarray(te)[..., None] * sig * np.abs(rate)
 
 
 def perturb_cMe(cMe: Array, mde: float, mre: float) -> Array:
@@ -79,5 +93,8 @@ def perturb_q(q: Array, qe: Array | float) -> Array:
 
 
 def perturb_jacobian(J: Array, je: Array | float) -> Array:
-    """(65): J_s + je P o |J_s|."""
-    return J + np.asarray(je)[..., None, None] * JE_PATTERN * np.abs(J)
+    """(65): J_s + je P o |J_s| (J (..., nf, 6), nf <= 8: the first nf rows of
+    :data:`JE_PATTERN_FEATURES`)."""
+    J = np.asarray(J)
+    P = JE_PATTERN_FEATURES[: J.shape[-2]]
+    return J + np.asarray(je)[..., None, None] * P * np.abs(J)

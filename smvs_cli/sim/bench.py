@@ -20,7 +20,10 @@ class SimBench:
     steps per run, the repeats; the single run's steps/s (median and each run), the batch's
     scenario count, its scenario-steps/s (median and each run), the same scenarios run one
     after another (each alone, sum of steps over sum of walls; median and each run), batch
-    over single and batch over one-after-another (the ratios of the medians)."""
+    over single and batch over one-after-another (the ratios of the medians); then the
+    single run of each variant of the loop (:data:`VARIANTS`: PBVS with the fixed and the
+    adaptive gain, IBVS with 4 and 3 points), run alternately with the others, its steps/s
+    (median and each run) and its median over PBVS fixed's."""
 
     task: str
     ts: float
@@ -36,6 +39,27 @@ class SimBench:
     sequential_scenario_steps_per_s_runs: tuple[float, ...]
     batch_over_single_ratio: float
     batch_over_sequential_ratio: float
+    variants: tuple[str, ...] = ()
+    variant_steps_per_s_median: tuple[float, ...] = ()
+    variant_steps_per_s_runs: tuple[tuple[float, ...], ...] = ()
+    variant_over_pbvs_fixed_ratio: tuple[float, ...] = ()
+
+
+VARIANTS = ("pbvs-fixed", "pbvs-adaptive", "ibvs-4", "ibvs-3")
+
+
+def variant_config(base: TaskConfig, name: str) -> TaskConfig:
+    """The tracking run (smc-acc, J^+) of variant ``name`` (:data:`VARIANTS`). The adaptive
+    gain with kbar = 50: the shipped 1e4 makes K grow without bound on this task (docs/beyond.md,
+    section 5); the speed does not depend on it."""
+    cfg = dataclasses.replace(base, controller="smc-acc", jacobian="pinv")
+    if name == "pbvs-adaptive":
+        sg = dataclasses.replace(cfg.switching_gain, kind="adaptive", kbar=50.0)
+        return replace_task(cfg, switching_gain=sg)
+    if name.startswith("ibvs-"):
+        ibvs = dataclasses.replace(cfg.ibvs, points=int(name[5:]))
+        return replace_task(cfg, features="ibvs", ibvs=ibvs)
+    return cfg
 
 
 def error_case_batch(base: TaskConfig, order: str = "acc") -> list[TaskConfig]:
@@ -63,7 +87,9 @@ def bench_simulator(duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int =
     base = replace_task(load_task("tracking"), duration_s=duration_s, ts_s=ts_s)
     single_cfg = dataclasses.replace(base, controller="smc-acc", jacobian="pinv")
     batch = error_case_batch(base)
+    variant_cfgs = [variant_config(base, v) for v in VARIANTS]
     single, multi, seq = [], [], []
+    var: list[list[float]] = [[] for _ in VARIANTS]
     for _ in range(repeats):
         r = simulate([single_cfg])
         single.append(r.steps / r.wall_s)
@@ -71,6 +97,10 @@ def bench_simulator(duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int =
         multi.append(rb.steps * len(batch) / rb.wall_s)
         runs = [simulate([c]) for c in batch]
         seq.append(sum(x.steps for x in runs) / sum(x.wall_s for x in runs))
+        for vals, cfg in zip(var, variant_cfgs, strict=True):
+            rv = simulate([cfg])
+            vals.append(rv.steps / rv.wall_s)
+    v_med = [statistics.median(v) for v in var]
     s_med = statistics.median(single)
     m_med = statistics.median(multi)
     q_med = statistics.median(seq)
@@ -89,4 +119,8 @@ def bench_simulator(duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int =
         sequential_scenario_steps_per_s_runs=tuple(seq),
         batch_over_single_ratio=m_med / s_med,
         batch_over_sequential_ratio=m_med / q_med,
+        variants=VARIANTS,
+        variant_steps_per_s_median=tuple(v_med),
+        variant_steps_per_s_runs=tuple(tuple(v) for v in var),
+        variant_over_pbvs_fixed_ratio=tuple(v / v_med[0] for v in v_med),
     )

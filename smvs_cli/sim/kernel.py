@@ -28,15 +28,17 @@ import numpy as np
 from numba import njit
 
 from ..core.control import RANK_RTOL
-from ..core.uncertainty import JE_PATTERN, SIGMA
-from ..core.vocab import JacobianMap, code
-from .kernel_beyond import _adaptive_gain
+from ..core.uncertainty import JE_PATTERN_FEATURES, SIGMA, SIGMA_FEATURES
+from ..core.vocab import Features, JacobianMap, code
+from .kernel_beyond import _adaptive_gain, _ibvs_error, _ibvs_interaction
 
 # integer codes (compile-time constants here), from the one vocabulary; simulator.py builds
 # the batch's code arrays from the same names
 MAP_PINV, MAP_TRANSPOSE, MAP_DLS, MAP_ADJSAT, MAP_SVD = (code(m) for m in JacobianMap)
 # the law's branch in the kernel: every SMC law shares one (its order picks the integrator)
 LAW_SMC, LAW_CVEL, LAW_CACC = 0, 1, 2
+# the feature stage's branch: PBVS (_features) or IBVS (kernel_beyond._ibvs_error)
+FEAT_PBVS, FEAT_IBVS = (code(f) for f in Features)
 # the SVD of step k starts from step k-1's V, but every SVD_REFRESH-th step of a scenario
 # from V = 1 (a cold start), so that V's rounding drift stays bounded whatever the blocks
 SVD_REFRESH = 1000
@@ -170,9 +172,32 @@ def _features(T_F_E, eMc, Tinv, s, X, tmp):
 
 
 @njit(cache=True, inline="always")
-def _s_at(C, T0, off, eMc, q, Tinv, s, w4a, w4b, w4c, w4d):
-    _flange(C, T0, off, q, w4a, w4b, w4c)
-    _features(w4a, eMc, Tinv, s, w4d, w4b)
+def _feature_error(fk, T_F_E, eMc, Tinv, Pst, Pc, s, X, tmp):
+    """The feature error s of the camera pose T_F_E eMc (X: its pose in the desired frame):
+    PBVS (:func:`_features`), or IBVS (``fk`` FEAT_IBVS: the image error of the points
+    ``Pst`` (n, 3) given in C*, :func:`~smvs_cli.sim.kernel_beyond._ibvs_error`; ``Pc``
+    receives the points in C)."""
+    if fk == FEAT_PBVS:
+        _features(T_F_E, eMc, Tinv, s, X, tmp)
+        return
+    _mm4(T_F_E, eMc, tmp)
+    _mm4(Tinv, tmp, X)
+    _ibvs_error(X, Pst, Pst.shape[0], s, Pc)
+
+
+@njit(cache=True, inline="always")
+def _s_at(kin, q, Tinv, s, w4a, w4b, w4c, w4d):
+    _flange(kin[0], kin[1], kin[2], q, w4a, w4b, w4c)
+    _feature_error(kin[4], w4a, kin[3], Tinv, kin[5], kin[6], s, w4d, w4b)
+
+
+@njit(cache=True, inline="always")
+def _pose_error(X, pose):
+    """pose (6,) = (t, theta-u) of X = c*M_c: PBVS's s, recorded for every kind of features."""
+    pose[0] = X[0, 3]
+    pose[1] = X[1, 3]
+    pose[2] = X[2, 3]
+    _thetau_at(X, pose, 3)
 
 
 @njit(cache=True, inline="always")
@@ -299,6 +324,86 @@ def _svd6(A, U, S, V, warm):
 
 
 @njit(cache=True, inline="always")
+def _jacobi_rotate_m(U, V, p, r, m):
+    """One Jacobi rotation orthogonalizing columns p and r of U (m, 6) (and applied to V,
+    6x6); False when they are orthogonal already (to 1e-15 relative)."""
+    alpha = 0.0
+    beta = 0.0
+    gamma = 0.0
+    for i in range(m):
+        alpha += U[i, p] * U[i, p]
+        beta += U[i, r] * U[i, r]
+        gamma += U[i, p] * U[i, r]
+    if gamma == 0.0 or abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
+        return False
+    zeta = (beta - alpha) / (2.0 * gamma)
+    t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+    c = 1.0 / math.sqrt(1.0 + t * t)
+    s = c * t
+    for i in range(m):
+        up = U[i, p]
+        ur = U[i, r]
+        U[i, p] = c * up - s * ur
+        U[i, r] = s * up + c * ur
+    for i in range(6):
+        vp = V[i, p]
+        vr = V[i, r]
+        V[i, p] = c * vp - s * vr
+        V[i, r] = s * vp + c * vr
+    return True
+
+
+@njit(cache=True, inline="always")
+def _svd_m_start(A, U, V, warm):
+    """The sweeps' start: U = A V (warm, V kept) or U = A, V = 1 (cold); A and U (m, 6)."""
+    if warm:
+        for i in range(A.shape[0]):
+            for j in range(6):
+                acc = 0.0
+                for k in range(6):
+                    acc += A[i, k] * V[k, j]
+                U[i, j] = acc
+        return
+    U[:, :] = A
+    for i in range(6):
+        for j in range(6):
+            V[i, j] = 1.0 if i == j else 0.0
+
+
+@njit(cache=True)
+def _svd_m(A, U, S, V, warm):
+    """:func:`_svd6` of an m x 6 matrix (m > 6: 4-point IBVS's 8 x 6 J_s), the thin SVD:
+    U (m, 6), S (6,), V (6, 6). A copy of :func:`_svd6` with the rows a variable (the 6-row
+    one keeps its constant loops: PBVS's tracking step was 0.3 us slower through this one,
+    4.2 against 3.9 us, measured)."""
+    _svd_sweeps(A, U, S, V, warm, A.shape[0])
+
+
+@njit(cache=True, inline="always")
+def _svd_sweeps(A, U, S, V, warm, m):
+    """:func:`_svd6` with m = the rows of A."""
+    n = 6
+    _svd_m_start(A, U, V, warm)
+    for _sweep in range(80):
+        rotated = False
+        for p in range(n - 1):
+            for r in range(p + 1, n):
+                if _jacobi_rotate_m(U, V, p, r, m):
+                    rotated = True
+        if not rotated:
+            break
+    for j in range(n):
+        nrm = 0.0
+        for i in range(m):
+            nrm += U[i, j] * U[i, j]
+        nrm = math.sqrt(nrm)
+        S[j] = nrm
+        if nrm > 0.0:
+            for i in range(m):
+                U[i, j] /= nrm
+
+
+@njit(cache=True, inline="always")
 def _adjsat_weights(S, smax, eps, w):
     """(49) on the singular values: w_i = S_i prod_{j!=i} S_j^2 sat(1 / prod S_j^2, eps).
 
@@ -322,8 +427,10 @@ def _adjsat_weights(S, smax, eps, w):
 
 
 @njit(cache=True, inline="always")
-def _map_weights(kind, lam, eps, tol, S, w):
-    """The map as weights on the singular values: M = V diag(w) U^T (not ``transpose``)."""
+def _map_weights(kind, lam, eps, tol, S, w, square):
+    """The map as weights on the singular values: M = V diag(w) U^T (not ``transpose``).
+    adj-sat of a J with more rows than columns (``square`` False) is 0 identically
+    (core.control.jacobian_map; the config refuses it)."""
     smax = 0.0
     for i in range(6):
         smax = max(smax, S[i])
@@ -334,23 +441,30 @@ def _map_weights(kind, lam, eps, tol, S, w):
     elif kind == MAP_DLS:
         for i in range(6):
             w[i] = S[i] / (S[i] * S[i] + lam * lam)
-    else:
+    elif square:
         _adjsat_weights(S, smax, eps, w)
+    else:
+        for i in range(6):
+            w[i] = 0.0
 
 
 @njit(cache=True)
 def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w, warm):
-    """M of J (core.control.jacobian_map): J^T, or V diag(w) U^T from one Jacobi SVD
-    (``warm``: started from the V held in ``V``, see :func:`_svd6`)."""
+    """M (6, m) of J (m, 6) (core.control.jacobian_map): J^T, or V diag(w) U^T from one
+    Jacobi SVD (``warm``: started from the V held in ``V``, see :func:`_svd6`; U (m, 6))."""
+    m = J.shape[0]
     if kind == MAP_TRANSPOSE:
         for i in range(6):
-            for j in range(6):
+            for j in range(m):
                 M[i, j] = J[j, i]
         return
-    _svd6(J, U, S, V, warm)
-    _map_weights(kind, lam, eps, tol, S, w)
+    if m == 6:
+        _svd6(J, U, S, V, warm)
+    else:
+        _svd_m(J, U, S, V, warm)
+    _map_weights(kind, lam, eps, tol, S, w, m == 6)
     for i in range(6):
-        for j in range(6):
+        for j in range(m):
             acc = 0.0
             for k in range(6):
                 acc += V[i, k] * w[k] * U[j, k]
@@ -358,12 +472,14 @@ def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w, warm):
 
 
 # ------------------------------------------------------------------ the stages of one step
-# kin: (C, T0, off, eMc) of one robot; w4: four 4x4 work matrices.
+# kin: (C, T0, off, eMc, feature kind, P* (n, 3), P_c (n, 3) work) of one robot and its
+# features (:func:`_feature_error`); w4: four 4x4 work matrices. The features' loops run over
+# nf = the length of e (6 PBVS, 2n IBVS), the joints' over 6.
 
 
 @njit(cache=True, inline="always")
 def _s_kin(kin, q, Tinv, s, w4):
-    _s_at(kin[0], kin[1], kin[2], kin[3], q, Tinv, s, w4[0], w4[1], w4[2], w4[3])
+    _s_at(kin, q, Tinv, s, w4[0], w4[1], w4[2], w4[3])
 
 
 @njit(cache=True, inline="always")
@@ -385,7 +501,7 @@ def _measure_rates(kin, q, qd, qdd, h, Tpi, Tmi, c1, c2, e, ed, edd, phi, sp, sm
     for i in range(6):
         qp[i] = q[i] - qd[i] * h + 0.5 * qdd[i] * h2
     _s_kin(kin, qp, Tmi, sm, w4)
-    for i in range(6):
+    for i in range(e.shape[0]):
         ed[i] = (sp[i] - sm[i]) / (2.0 * h)
         edd[i] = (sp[i] - 2.0 * e[i] + sm[i]) / h2
         phi[i] = e[i] + c1 * ed[i] + c2 * edd[i]
@@ -396,7 +512,7 @@ def _target_rate(kin, q, h, T0i, Tpi, Tmi, e, dsdt, ffa, sp, sm, w4):
     """The target's motion at frozen q: dsdt = ds/dt and ffa = h^2 d2s/dt2 (C+- = s(q, t +- h))."""
     _s_kin(kin, q, Tpi, sp, w4)
     _s_kin(kin, q, Tmi, sm, w4)
-    for i in range(6):
+    for i in range(e.shape[0]):
         dsdt[i] = (sp[i] - sm[i]) / (2.0 * h)
         ffa[i] = sp[i] - 2.0 * e[i] + sm[i]
 
@@ -410,36 +526,51 @@ def _target_accel(kin, q, qd, h, T0i, Tpi, Tmi, ffa, sa, sb, qp, w4):
         qp[i] = q[i] + qd[i] * h
     _s_kin(kin, qp, Tpi, sa, w4)
     _s_kin(kin, qp, T0i, sb, w4)
-    for i in range(6):
+    nf = ffa.shape[0]
+    for i in range(nf):
         ffa[i] += sa[i] - sb[i]
     for i in range(6):
         qp[i] = q[i] - qd[i] * h
     _s_kin(kin, qp, Tmi, sa, w4)
     _s_kin(kin, qp, T0i, sb, w4)
-    for i in range(6):
+    for i in range(nf):
         ffa[i] = 0.5 * (ffa[i] + sa[i] - sb[i]) / h2
 
 
 @njit(cache=True, inline="always")
-def _model_jacobian(kin, cVe, qm, T0i, je, J, smod, frames, eJe, Ls, Lt, tmp6, w4):
-    """The controller's J_s = L_s cVe eJe at qm (with (65) when je != 0) and its s, smod.
-    ``Ls`` must be zero off its two diagonal 3x3 blocks."""
+def _model_jacobian(kin, desired, cVe, qm, T0i, je, J, smod, frames, eJe, Ls, Lt, tmp6, w4):
+    """The controller's J_s = L_s cVe eJe (nf, 6) at qm (with (65) when je != 0) and its s,
+    smod. PBVS: ``Ls`` (6, 6) must be zero off its two diagonal 3x3 blocks; IBVS: Ls (nf, 6)
+    is the points' L (``desired``: at the desired depths)."""
     _model_frames(kin, qm, T0i, frames, smod, w4[3], w4)
-    _model_jacobian_at(cVe, je, J, smod, frames, w4[3], eJe, Ls, Lt, tmp6)
+    _model_jacobian_at(kin, desired, cVe, je, J, smod, frames, w4[3], eJe, Ls, Lt, tmp6)
 
 
 @njit(cache=True, inline="always")
 def _model_frames(kin, qm, T0i, frames, smod, X, w4):
     """The model's DH frames at qm, its s (smod) and camera-to-desired pose X (w4[0], w4[1]
-    as work)."""
+    as work; IBVS: the points in C in kin[6])."""
     _frames(kin[0], kin[1], kin[2], qm, frames, w4[0])
-    _features(frames[6], kin[3], T0i, smod, X, w4[1])
+    _feature_error(kin[4], frames[6], kin[3], T0i, kin[5], kin[6], smod, X, w4[1])
 
 
 @njit(cache=True, inline="always")
-def _model_jacobian_at(cVe, je, J, smod, frames, X, eJe, Ls, Lt, tmp6):
+def _model_jacobian_at(kin, desired, cVe, je, J, smod, frames, X, eJe, Ls, Lt, tmp6):
     """:func:`_model_jacobian` given the model's frames, smod and X (:func:`_model_frames`)."""
     _flange_jacobian(frames, eJe)
+    if kin[4] == FEAT_IBVS:
+        _mm(cVe, eJe, tmp6)
+        Pst = kin[5]
+        _ibvs_interaction(kin[6], Pst, Pst.shape[0], desired, Ls)
+        nf = J.shape[0]
+        for r in range(nf):
+            for c in range(6):
+                acc = 0.0
+                for k in range(6):
+                    acc += Ls[r, k] * tmp6[k, c]
+                J[r, c] = acc
+        _perturb_jacobian(J, je)
+        return
     for r in range(3):
         for c in range(3):
             Ls[r, c] = X[r, c]
@@ -449,17 +580,24 @@ def _model_jacobian_at(cVe, je, J, smod, frames, X, eJe, Ls, Lt, tmp6):
             Ls[3 + r, 3 + c] = Lt[r, c]
     _mm(cVe, eJe, tmp6)
     _mm(Ls, tmp6, J)
+    _perturb_jacobian(J, je)
+
+
+@njit(cache=True, inline="always")
+def _perturb_jacobian(J, je):
+    """(65) on J (nf, 6), row i with the pattern's row i (core.uncertainty.JE_PATTERN_FEATURES)."""
     if je != 0.0:
-        for r in range(6):
+        for r in range(J.shape[0]):
             for c in range(6):
-                J[r, c] += je * JE_PATTERN[r, c] * abs(J[r, c])
+                J[r, c] += je * JE_PATTERN_FEATURES[r, c] * abs(J[r, c])
 
 
 @njit(cache=True, inline="always")
 def _model_jdot_qd(kin, qm, qd, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sc, qp, w4):
     """J-dot qd of the model at (qm, t): 0.5 (A'' + B'' - C'')."""
     h2 = h * h
-    for i in range(6):
+    nf = jd.shape[0]
+    for i in range(nf):
         jd[i] = 0.0
     for sgn in (1.0, -1.0):
         for i in range(6):
@@ -467,9 +605,9 @@ def _model_jdot_qd(kin, qm, qd, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sc, qp, w4):
         _s_kin(kin, qp, Tpi if sgn > 0 else Tmi, sa, w4)
         _s_kin(kin, qp, T0i, sb, w4)
         _s_kin(kin, qm, Tpi if sgn > 0 else Tmi, sc, w4)
-        for i in range(6):
+        for i in range(nf):
             jd[i] += sa[i] + sb[i] - sc[i]
-    for i in range(6):
+    for i in range(nf):
         jd[i] = 0.5 * (jd[i] - 2.0 * smod[i]) / h2
 
 
@@ -477,41 +615,46 @@ def _model_jdot_qd(kin, qm, qd, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sc, qp, w4):
 def _law(lw, smc_scale, ka, kj1, kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u, K, k_smc, adaptive):
     """u = -M v, v of the law (conventions §4): sign(phi) u+ / k (SMC; ``adaptive``:
     sign(phi_i) K_i / k, the gain per component, core.control.smc_command_gains), e / Ka +
-    (61) de/dt (cont-vel), e / Kj2 + Kj1 / Kj2 ed + jd + (61) d(ed)/dt (cont-acc)."""
+    (61) de/dt (cont-vel), e / Kj2 + Kj1 / Kj2 ed + jd + (61) d(ed)/dt (cont-acc). v, e, ...
+    (nf,), M (6, nf), u (6,)."""
+    nf = v.shape[0]
     if lw == LAW_SMC and adaptive:
-        for i in range(6):
+        for i in range(nf):
             sg = 1.0 if phi[i] > 0 else (-1.0 if phi[i] < 0 else 0.0)
             v[i] = sg * K[i] / k_smc
     elif lw == LAW_SMC:
-        for i in range(6):
+        for i in range(nf):
             sg = 1.0 if phi[i] > 0 else (-1.0 if phi[i] < 0 else 0.0)
             v[i] = sg * smc_scale
     elif lw == LAW_CVEL:
-        for i in range(6):
-            v[i] = e[i] / ka + dsdt[i] + te * SIGMA[i] * abs(dsdt[i])
+        for i in range(nf):
+            v[i] = e[i] / ka + dsdt[i] + te * SIGMA_FEATURES[i] * abs(dsdt[i])
     else:
-        for i in range(6):
-            v[i] = e[i] / kj2 + (kj1 / kj2) * ed[i] + jd[i] + ffa[i] + te * SIGMA[i] * abs(ffa[i])
+        for i in range(nf):
+            g = te * SIGMA_FEATURES[i]
+            v[i] = e[i] / kj2 + (kj1 / kj2) * ed[i] + jd[i] + ffa[i] + g * abs(ffa[i])
     for i in range(6):
         acc = 0.0
-        for k in range(6):
+        for k in range(nf):
             acc += M[i, k] * v[k]
         u[i] = -acc
 
 
 @njit(cache=True, inline="always")
-def _record(out, b, j, q, qd, qdd, e, ed, edd, phi, u, K):
-    out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u, out_k = out
+def _record(out, b, j, q, qd, qdd, e, ed, edd, phi, u, K, pose):
+    out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u, out_k, out_pose = out
     for i in range(6):
-        out_k[b, j, i] = K[i]
         out_q[b, j, i] = q[i]
         out_qd[b, j, i] = qd[i]
         out_qdd[b, j, i] = qdd[i]
+        out_u[b, j, i] = u[i]
+        out_pose[b, j, i] = pose[i]
+    for i in range(e.shape[0]):
         out_e[b, j, i] = e[i]
         out_ed[b, j, i] = ed[i]
         out_edd[b, j, i] = edd[i]
         out_phi[b, j, i] = phi[i]
-        out_u[b, j, i] = u[i]
+        out_k[b, j, i] = K[i]
 
 
 @njit(cache=True, inline="always")
@@ -555,45 +698,49 @@ def _plant(o, lv, ts, ce, u, q, qd, qdd, xc):
 @njit(cache=True)
 def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0):  # noqa: PLR0915 (numba: the batch arrays unpacked into locals, then the stage calls)
     """Advance scenario b by ``n`` steps; see :func:`run_chunk`. Each step: measure (true
-    robot), model J_s, map M, law u, record, plant."""
-    Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem, same_kin = kin
+    robot), model J_s, map M, law u, record, plant (and the adaptive gain)."""
+    Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem, same_kin, feat, pstar, npt, desired = kin
     order, level, law, c1, c2, smc_scale, ka, kj1, kj2, k_smc, adaptive, kbar, g_eps, g_mu = laws
     ce, te, qe, je = errs
     mapk, lam, eps, tol = maps
     poses, pose_of = Tinv
     Tb = poses[pose_of[b]]  # the scenario's target poses (shared by equal targets)
     q, qd, qdd, xc, gain, svd_v, svd_age = state
-    kt = (Ct[b], T0t[b], off[b], eMct[b])
-    km = (Cm[b], T0m[b], off[b], eMcm[b])
+    nf = out[3].shape[2]  # the batch's number of features
+    fk = feat[b]
+    Pst = pstar[b, : npt[b]]  # IBVS: the points in C* (the same for the model: no error)
+    kt = (Ct[b], T0t[b], off[b], eMct[b], fk, Pst, np.empty((npt[b], 3)))
+    km = (Cm[b], T0m[b], off[b], eMcm[b], fk, Pst, np.empty((npt[b], 3)))
     w4 = (np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)))
     frames = np.empty((7, 4, 4))
     Xm = np.empty((4, 4))
     eJe = np.empty((6, 6))
-    Ls = np.zeros((6, 6))
-    J = np.empty((6, 6))
+    Ls = np.zeros((nf, 6))
+    J = np.empty((nf, 6))
     tmp6 = np.empty((6, 6))
-    M = np.empty((6, 6))
-    U = np.empty((6, 6))
+    M = np.empty((6, nf))
+    U = np.empty((nf, 6))
     V = svd_v[b]  # the last step's V (warm start), kept across blocks
     Lt = np.empty((3, 3))
     S = np.empty(6)
     w = np.empty(6)
     qp = np.empty(6)
-    sp = np.empty(6)
-    sm = np.empty(6)
-    sa = np.empty(6)
-    sb = np.empty(6)
-    e = np.empty(6)
-    ed = np.empty(6)
-    edd = np.empty(6)
-    phi = np.empty(6)
-    v = np.empty(6)
+    sp = np.empty(nf)
+    sm = np.empty(nf)
+    sa = np.empty(nf)
+    sb = np.empty(nf)
+    e = np.empty(nf)
+    ed = np.empty(nf)
+    edd = np.empty(nf)
+    phi = np.empty(nf)
+    v = np.empty(nf)
     u = np.empty(6)
-    dsdt = np.empty(6)
-    ffa = np.empty(6)
-    jd = np.empty(6)
+    dsdt = np.empty(nf)
+    ffa = np.empty(nf)
+    jd = np.empty(nf)
     qm = np.empty(6)
-    smod = np.empty(6)
+    smod = np.empty(nf)
+    pose = np.empty(6) if fk == FEAT_IBVS else e  # PBVS: the pose error is e
     qb, qdb, qddb, xcb, Kb = q[b], qd[b], qdd[b], xc[b], gain[b]
     lw = law[b]
     adapt = adaptive[b] and lw == LAW_SMC
@@ -608,8 +755,12 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0
         if shared:  # the model is the true robot at q: its s is e (bit for bit)
             _model_frames(km, qm, T0i, frames, smod, Xm, w4)
             e[:] = smod
+            if fk == FEAT_IBVS:
+                _pose_error(Xm, pose)
         else:
             _s_kin(kt, qb, T0i, e, w4)
+            if fk == FEAT_IBVS:
+                _pose_error(w4[3], pose)  # X of the true camera at q
         _measure_rates(
             kt, qb, qdb, qddb, h, Tpi, Tmi, c1[b], c2[b], e, ed, edd, phi, sp, sm, qp, w4
         )
@@ -619,7 +770,7 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0
             _target_accel(kt, qb, qdb, h, T0i, Tpi, Tmi, ffa, sa, sb, qp, w4)
         if not shared:
             _model_frames(km, qm, T0i, frames, smod, Xm, w4)
-        _model_jacobian_at(cVem[b], je[b], J, smod, frames, Xm, eJe, Ls, Lt, tmp6)
+        _model_jacobian_at(km, desired[b], cVem[b], je[b], J, smod, frames, Xm, eJe, Ls, Lt, tmp6)
         warm = svd_age[b] % SVD_REFRESH != 0
         _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w, warm)
         svd_age[b] += 1
@@ -629,12 +780,12 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0
             lw, smc_scale[b], ka[b], kj1[b], kj2[b], te[b], M, e, ed, phi, dsdt, ffa, jd, v, u,
             Kb, k_smc[b], adapt,
         )  # fmt: skip
-        _record(out, b, j0 + j, qb, qdb, qddb, e, ed, edd, phi, u, Kb)
+        _record(out, b, j0 + j, qb, qdb, qddb, e, ed, edd, phi, u, Kb, pose)
         if j == last:
             break
         _plant(order[b], level[b], ts, ce[b], u, qb, qdb, qddb, xcb)
         if adapt:  # K_{k+1} from phi_k (explicit Euler; step k's command used K_k)
-            _adaptive_gain(Kb, phi, 6, ts, kbar[b], g_eps[b], g_mu[b])
+            _adaptive_gain(Kb, phi, nf, ts, kbar[b], g_eps[b], g_mu[b])
 
 
 @njit(cache=True, nogil=True)
@@ -642,9 +793,11 @@ def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j
     """Advance scenarios b0 <= b < b1 by ``n`` steps (the last sample, index ``last``, is
     measured but not integrated). Runs without the GIL, so that threads can share a batch.
 
-    kin: (Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem, same_kin), link constants, base poses,
-    joint offsets and flange-to-camera poses of the true (t) and model (m) robots, the model's
-    cVe, and (B,) bool: the model's C, T0 and eMc equal the true ones;
+    kin: (Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem, same_kin, feat, pstar, npt, desired), link
+    constants, base poses, joint offsets and flange-to-camera poses of the true (t) and model
+    (m) robots, the model's cVe, (B,) bool: the model's C, T0 and eMc equal the true ones; the
+    features: (B,) int64 FEAT_PBVS or FEAT_IBVS, IBVS's points in C* (B, 4, 3) (the first
+    npt[b] of them, (B,) int64) and (B,) bool: L_s at the desired depths;
     Tinv: (poses, pose_of): poses (P, n, 3, 4, 4) inverse desired camera poses at t, t + h,
     t - h, and pose_of (B,) int64, the row of poses of each scenario (scenarios with the same
     target share one);
@@ -652,12 +805,14 @@ def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j
     the SMC's divisor), adaptive (B,) bool, and the adaptive gain's kbar, epsilon, mu);
     errs: (ce, te, qe, je);
     maps: (map code, dls lambda, adjsat epsilon, svd tol);
-    state: (q, qd, qdd, xc) (B, 6), the switching gain K (B, nf) (fixed: u+; adaptive: K_k,
+    state: (q, qd, qdd, xc) (B, 6), the switching gain K (B, nf) (nf: the features of the
+    batch, 6 or 8) (fixed: u+; adaptive: K_k,
     advanced by :func:`~smvs_cli.sim.kernel_beyond._adaptive_gain` after each step's
     command; a continuous law: 0), then the SVD's warm start: V (B, 6, 6) and the SVDs since
     the last cold start (B,) int64 (0 at t = 0: a cold start), all updated in place;
-    out: the 9 recorded signals (q, qd, qdd, e, ed, edd, phi, u, the gain K the step used),
-    (B, n, 6) each, step j of the block in row j0 + j.
+    out: the 10 recorded signals, q, qd, qdd (B, n, 6), e, ed, edd, phi (B, n, nf), u (B, n,
+    6), the gain K the step used (B, n, nf) and the pose error (t, theta-u) of X = c*M_c (B,
+    n, 6; PBVS: e), step j of the block in row j0 + j.
     """
     for b in range(b0, b1):
         _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0)

@@ -52,7 +52,7 @@ EYE_TO_HAND_VIEW = (0.0, 0.0, 0.5, float(np.pi), 0.0, 0.0)
 
 # What the compiled simulator runs: ``features: ibvs`` and ``switching_gain.kind: adaptive``
 # are in core (the kernel's reference) but not yet in the kernel; False refuses them here.
-KERNEL_BUILT = {Features.ibvs: False, GainKind.adaptive: True}
+KERNEL_BUILT = {Features.ibvs: True, GainKind.adaptive: True}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -28,12 +28,12 @@ import numpy as np
 
 from ..config import TaskConfig
 from ..core.control import COMMAND_KIND, Law, robot_level
-from ..core.features import interaction_matrix, pbvs_features
+from ..core.features import ibvs_error_and_jacobian, interaction_matrix, pbvs_features
 from ..core.metrics import ErrorExtrema, error_summary, errors_label, path_deviation, sliding_band
 from ..core.robot import fk_chain, flange_jacobian
 from ..core.spatial import Array, inv_se3, thetau_from_rotation, twist_transform
 from ..core.uncertainty import commanded_for
-from ..core.vocab import GainKind, JacobianMap, LawName, code
+from ..core.vocab import Depth, Features, GainKind, JacobianMap, LawName, code
 from ..errors import InputError
 from .scenario import Scenario, build_scenario, camera_poses, desired_camera_pose
 
@@ -59,11 +59,16 @@ class SimResult:
     Attributes
     ----------
     t_s : ndarray, shape (N,)
-    q_rad, qd_rad_s, qdd_rad_s2, e, ed, edd, phi, command : ndarray, shape (B, N, 6)
+    q_rad, qd_rad_s, qdd_rad_s2, command : ndarray, shape (B, N, 6)
         ``command`` is the commanded signal of each law (velocity, acceleration or jerk).
-    gain : ndarray, shape (B, N, 6)
+    e, ed, edd, phi : ndarray, shape (B, N, nf)
+        The feature error the law regulates and its sliding variable: nf = 6 for PBVS (m,
+        rad) and 3-point IBVS, 8 for 4-point IBVS (normalized image coordinates).
+    gain : ndarray, shape (B, N, nf)
         The switching gain of each component of phi used by the step's command: u+
         everywhere (fixed), K_i(t) (``switching_gain.kind: adaptive``), 0 (continuous laws).
+    pose_e : ndarray, shape (B, N, 6)
+        The pose error (c*t_c, theta-u) of the servoed frame (PBVS: equal to e).
     metrics : list of dict, one per scenario
     """
 
@@ -78,13 +83,15 @@ class SimResult:
     phi: Array
     command: Array
     gain: Array
+    pose_e: Array
     metrics: list[dict[str, float | int | str | None]]
     wall_s: float
     steps: int
     stride: int
 
     def camera_poses(self, i: int) -> Array:
-        """True F_M_C of scenario i at the recorded samples, shape (N, 4, 4)."""
+        """True F_M_C of scenario i at the recorded samples, shape (N, 4, 4) (eye-to-hand:
+        the servoed frame's, F_M_O of the target on the flange)."""
         return camera_poses(self.scenarios[i], self.q_rad[i])
 
     def target_poses(self, i: int) -> Array:
@@ -109,9 +116,9 @@ class RecordBlock:
     Attributes
     ----------
     t_s : ndarray, shape (n,)
-    q_rad, qd_rad_s, qdd_rad_s2, e, ed, edd, phi, command, gain : ndarray, shape (B, n, 6)
-        Views of the run's records (:class:`SimResult`'s): valid during the sink's call; copy
-        to keep them.
+    q_rad, qd_rad_s, qdd_rad_s2, e, ed, edd, phi, command, gain, pose_e : ndarray
+        Views of the run's records, shape (B, n, 6) or (B, n, nf) as :class:`SimResult`'s:
+        valid during the sink's call; copy to keep them.
     """
 
     first: int
@@ -125,6 +132,7 @@ class RecordBlock:
     phi: Array
     command: Array
     gain: Array
+    pose_e: Array
 
 
 class RecordSink(Protocol):
@@ -158,20 +166,33 @@ class _Kinematics:
         )
 
 
+def _error_and_jacobian(sc: Scenario, q: Array, Tstar_inv: Array) -> tuple[Array, Array]:
+    """The true e (nf,) and J_s (nf, 6) at q against the desired pose (its inverse), from
+    core: PBVS (58) or IBVS (``features.ibvs_error_and_jacobian``, the config's depth)."""
+    frames = fk_chain(sc.true_robot, q)
+    X = Tstar_inv @ frames[6] @ inv_se3(sc.cMe_true)
+    cVe, eJe = twist_transform(sc.cMe_true), flange_jacobian(frames)
+    if sc.cfg.features == Features.ibvs:
+        assert sc.points_desired is not None
+        return ibvs_error_and_jacobian(X, sc.points_desired, sc.cfg.ibvs.depth, cVe, eJe)
+    s = np.concatenate([X[:3, 3], thetau_from_rotation(X[:3, :3])])
+    return s, interaction_matrix(s, X) @ cVe @ eJe
+
+
 def _refine_q0(sc: Scenario, q0: Array, iters: int = 20) -> Array:
-    """Newton steps on the pose error so that e(0) = 0 (conventions §5)."""
+    """Newton steps on the feature error so that e(0) = 0 (conventions §5); least squares
+    for IBVS's 8 x 6 J_s (Gauss-Newton: e(0) = 0 is reachable, the task starts at the desired
+    pose)."""
     _, Tstar_inv = desired_camera_pose(sc, np.array(0.0))
-    eMc = inv_se3(sc.cMe_true)
-    cVe = twist_transform(sc.cMe_true)
     q = q0.copy()
     for _ in range(iters):
-        frames = fk_chain(sc.true_robot, q)
-        X = Tstar_inv @ frames[6] @ eMc
-        s = np.concatenate([X[:3, 3], thetau_from_rotation(X[:3, :3])])
+        s, J = _error_and_jacobian(sc, q, Tstar_inv)
         if np.linalg.norm(s) < 1e-12:
             break
-        J = interaction_matrix(s, X) @ cVe @ flange_jacobian(frames)
-        q = q - np.linalg.solve(J, s)
+        if J.shape[0] == J.shape[1]:
+            q = q - np.linalg.solve(J, s)
+        else:
+            q = q - np.linalg.lstsq(J, s, rcond=None)[0]
     return q
 
 
@@ -205,6 +226,11 @@ class _Batch:
     lam: Array
     eps: Array
     tol: Array
+    nf: int  # the batch's number of features (one for all: the records are (B, N, nf))
+    feat: np.ndarray  # (B,) the kernel's FEAT_PBVS / FEAT_IBVS
+    pstar: Array  # (B, 4, 3) IBVS's points in C* (the first npt of them), 0 for PBVS
+    npt: np.ndarray  # (B,) int64
+    desired: np.ndarray  # (B,) bool: IBVS's L_s at the desired depths
     true_kin: _Kinematics
     model_kin: _Kinematics
     cVe_model: Array
@@ -239,6 +265,14 @@ class _Batch:
             [rows.setdefault(_target_key(sc), len(rows)) for sc in scs], dtype=np.int64
         )
         pose_scs = [scs[int(np.flatnonzero(pose_of == r)[0])] for r in range(len(rows))]
+        nfs = [_n_features(sc) for sc in scs]
+        pstar = np.zeros((len(scs), 4, 3))
+        npt = np.zeros(len(scs), dtype=np.int64)
+        for i, sc in enumerate(scs):
+            if sc.cfg.features == Features.ibvs:
+                assert sc.points_desired is not None
+                npt[i] = len(sc.points_desired)
+                pstar[i, : npt[i]] = sc.points_desired
         return cls(
             scs=scs,
             ts=ts,
@@ -266,6 +300,11 @@ class _Batch:
             lam=f([p.dls_lambda for p in jp]),
             eps=f([p.adjsat_epsilon for p in jp]),
             tol=f([p.svd_tol for p in jp]),
+            nf=nfs[0],
+            feat=np.array([MAP_FEATURES[sc.cfg.features] for sc in scs], dtype=np.int64),
+            pstar=pstar,
+            npt=npt,
+            desired=np.array([sc.cfg.ibvs.depth == Depth.desired for sc in scs], dtype=np.bool_),
             true_kin=_Kinematics.of(
                 [sc.true_robot for sc in scs], _stack([inv_se3(sc.cMe_true) for sc in scs])
             ),
@@ -303,6 +342,12 @@ def _target_key(sc: Scenario) -> tuple[str, bytes]:
 
 
 MAP_CODES = {m.value: code(m) for m in JacobianMap}  # the kernel's integer codes
+MAP_FEATURES = {f.value: code(f) for f in Features}  # (kernel.FEAT_PBVS, FEAT_IBVS)
+
+
+def _n_features(sc: Scenario) -> int:
+    """nf: 6 (PBVS), 2 points (IBVS)."""
+    return 2 * sc.cfg.ibvs.points if sc.cfg.features == Features.ibvs else 6
 
 
 def _law_code(law: Law) -> int:
@@ -314,8 +359,15 @@ def _law_code(law: Law) -> int:
     return kernel.LAW_CVEL if law.name == LawName.cont_vel else kernel.LAW_CACC
 
 
-REC_KEYS = ("q", "qd", "qdd", "e", "ed", "edd", "phi", "u", "gain")
-REC_FIELDS = ("q_rad", "qd_rad_s", "qdd_rad_s2", "e", "ed", "edd", "phi", "command", "gain")
+REC_KEYS = ("q", "qd", "qdd", "e", "ed", "edd", "phi", "u", "gain", "pose")
+REC_FIELDS = (
+    "q_rad", "qd_rad_s", "qdd_rad_s2", "e", "ed", "edd", "phi", "command", "gain", "pose_e",
+)  # fmt: skip
+FEATURE_KEYS = frozenset(("e", "ed", "edd", "phi", "gain"))  # (B, N, nf); the others (B, N, 6)
+
+
+def _rec_arrays(B: int, n: int, nf: int) -> dict[str, Array]:
+    return {k: np.zeros((B, n, nf if k in FEATURE_KEYS else 6)) for k in REC_KEYS}
 
 
 def kernel_needs_compile() -> bool:
@@ -363,7 +415,7 @@ class _NumbaRunner:
         args = (
             n, last, bt.ts, bt.h,
             (tk.C, tk.T_F_0, tk.offset, tk.eMc, mk.C, mk.T_F_0, mk.eMc, bt.cVe_model,
-             bt.same_kin),
+             bt.same_kin, bt.feat, bt.pstar, bt.npt, bt.desired),
             (np.ascontiguousarray(Tblk), bt.pose_of),
             (bt.order, bt.level, bt.law, bt.c1, bt.c2, bt.smc_scale, bt.ka, bt.kj1, bt.kj2,
              bt.k_smc, bt.adaptive, bt.kbar, bt.g_eps, bt.g_mu),
@@ -390,13 +442,23 @@ class _NumbaRunner:
 
 
 def _scenarios(configs: Sequence[TaskConfig | Scenario]) -> list[Scenario]:
-    """The batch's scenarios; all must share one sampling time and duration."""
+    """The batch's scenarios; all must share one sampling time and duration, and one number
+    of features (6: PBVS or 3-point IBVS; 8: 4-point IBVS). One nf rather than padding: the
+    records stay (B, N, nf) with every column a feature of every scenario (no padding a reader
+    could take for a feature), and the kernel's loops run over the batch's nf."""
     scs = [c if isinstance(c, Scenario) else build_scenario(c) for c in configs]
     if not scs:
         raise InputError("no scenario to simulate")
     for sc in scs[1:]:
         if sc.cfg.ts_s != scs[0].cfg.ts_s or sc.cfg.duration_s != scs[0].cfg.duration_s:
             raise InputError("a batch needs one sampling time and duration for all scenarios")
+    nfs = sorted({_n_features(sc) for sc in scs})
+    if len(nfs) > 1:
+        raise InputError(
+            f"features: a batch needs one number of features for all scenarios, got {nfs} "
+            "(features: ibvs with ibvs.points: 4 has 8; pbvs and 3 points have 6): simulate "
+            "them as separate batches"
+        )
     return scs
 
 
@@ -406,10 +468,13 @@ def _sliding_start(
     """(qd, qdd) at q that put scenario ``sc`` on its sliding surface at t = 0 (conventions
     §5), with the true Jacobian; ``ed0``, ``edd0``: the error's rates at rest (the target's
     motion, zero for a static target)."""
-    frames = fk_chain(sc.true_robot, q)
-    X = Ti0 @ frames[6] @ inv_se3(sc.cMe_true)
-    J = interaction_matrix(e0, X) @ twist_transform(sc.cMe_true) @ flange_jacobian(frames)
-    Jp = np.linalg.pinv(J)
+    if sc.cfg.features == Features.ibvs:
+        _, J = _error_and_jacobian(sc, q, Ti0)
+    else:  # PBVS: L_s at the given e0 (as it always was: the same numbers to the last bit)
+        frames = fk_chain(sc.true_robot, q)
+        X = Ti0 @ frames[6] @ inv_se3(sc.cMe_true)
+        J = interaction_matrix(e0, X) @ twist_transform(sc.cMe_true) @ flange_jacobian(frames)
+    Jp = np.linalg.pinv(J)  # IBVS 8 x 6: the least-squares joint rates
     qd, qdd = np.zeros(6), np.zeros(6)
     if sc.law.surface_order == 1:
         # ed(0) = -e(0)/Ka, with ed = J qd + de/dt
@@ -437,14 +502,17 @@ def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
             q[i] = _refine_q0(sc, q[i])
     qd = np.zeros((B, 6))
     qdd = np.zeros((B, 6))
-    at_rest = {k: np.zeros((B, 1, 6)) for k in REC_KEYS}
+    at_rest = _rec_arrays(B, 1, bt.nf)
     probe = [q.copy(), qd.copy(), qdd.copy(), qd.copy(), _gain_start(bt), *_svd_start(B)]
     runner(bt, bt.target_block(0, 1), 1, 0, probe, at_rest)
     for i, sc in enumerate(scs):
         if sc.cfg.initial_state != "sliding" or sc.law.surface_order == 0:
             continue
         F_M_Cstar, Tstar_inv = desired_camera_pose(sc, np.array(0.0))
-        e0 = pbvs_features(camera_poses(sc, q[i]), F_M_Cstar)[0]
+        if sc.cfg.features == Features.ibvs:
+            e0 = _error_and_jacobian(sc, q[i], Tstar_inv)[0]
+        else:
+            e0 = pbvs_features(camera_poses(sc, q[i]), F_M_Cstar)[0]
         ed0, edd0 = at_rest["ed"][i, 0], at_rest["edd"][i, 0]
         qd[i], qdd[i] = _sliding_start(sc, q[i], Tstar_inv, e0, ed0, edd0)
     xc = np.where((bt.level == 1)[:, None], qd, qdd)
@@ -453,7 +521,7 @@ def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
 
 def _gain_start(bt: _Batch) -> Array:
     """K(0) (B, nf): ``k0`` (or the map's u+) in every component."""
-    return np.repeat(bt.k0[:, None], 6, axis=1)
+    return np.repeat(bt.k0[:, None], bt.nf, axis=1)
 
 
 def _svd_start(B: int) -> list[Array]:
@@ -471,13 +539,11 @@ class _Records:
         self.stride = max(1, -(-(n_steps + 1) // max_records))
         n_rec = (n_steps // self.stride) + 1
         self.t_s = np.arange(n_rec) * self.stride * bt.ts
-        self.rec = {k: np.zeros((B, n_rec, 6)) for k in REC_KEYS}
+        self.rec = _rec_arrays(B, n_rec, bt.nf)
         # stride 1: the kernel records into rec itself; else into two block buffers (the
         # kernel fills one while the other is taken)
         self.bufs = (
-            None if self.stride == 1 else tuple(
-                {k: np.zeros((B, CHUNK, 6)) for k in REC_KEYS} for _ in range(2)
-            )
+            None if self.stride == 1 else tuple(_rec_arrays(B, CHUNK, bt.nf) for _ in range(2))
         )  # fmt: skip
         u_plus = np.array([sc.u_plus for sc in bt.scs])
         qd_lim = _stack([sc.true_robot.qd_max_rad_s for sc in bt.scs])
@@ -509,7 +575,7 @@ class _Records:
         buf, j0 = where
         rows = slice(j0, j0 + n)
         self.extrema.update(
-            buf["e"][:, rows], buf["phi"][:, rows], buf["qd"][:, rows],
+            buf["e"][:, rows], buf["phi"][:, rows], buf["qd"][:, rows], buf["pose"][:, rows],
             gain=buf["gain"][:, rows], command=buf["u"][:, rows],
         )  # fmt: skip
         first = (-k0) % self.stride  # the block's first recorded row
@@ -605,6 +671,7 @@ def _summary(
             result.e[b, -1],
             ts * sc.u_plus if sliding else None,
             float(reach * ts) if reach >= 0 else None,
+            result.pose_e[b, -1],
         ),
         "qd_limit_ratio_max": float(extrema.qd_ratio_max[b]),
         "path_deviation_max_m": path_deviation(result.camera_poses(b)[:, :3, 3]),
@@ -665,6 +732,7 @@ def simulate(
         phi=rec["phi"],
         command=rec["u"],
         gain=rec["gain"],
+        pose_e=rec["pose"],
         metrics=[],
         wall_s=wall,
         steps=n_steps,
