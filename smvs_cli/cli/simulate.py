@@ -103,8 +103,8 @@ def build_task(
             raise InputError(f"--ibvs-points: 4 or 3 points, got {ibvs_points}")
         changes["ibvs"] = dataclasses.replace(
             cfg.ibvs,
-            **({} if ibvs_points is None else {"points": ibvs_points}),
-            **({} if depth is None else {"depth": depth}),
+            points=cfg.ibvs.points if ibvs_points is None else ibvs_points,
+            depth=cfg.ibvs.depth if depth is None else depth,
         )
     if ts is not None:
         if not (math.isfinite(ts) and ts > 0):
