@@ -98,15 +98,6 @@ def test_combinations_not_built_are_refused(changes: dict[str, object], words: s
         replace_task(base, **changes)
 
 
-def test_ibvs_and_adaptive_refused_until_the_kernel_runs_them() -> None:
-    base = load_task("tracking")
-    with pytest.raises(InputError, match="not in the compiled simulator"):
-        build_scenario(replace_task(base, features="ibvs"))
-    adaptive = dataclasses.replace(base.switching_gain, kind="adaptive")
-    with pytest.raises(InputError, match="not in the compiled simulator"):
-        build_scenario(replace_task(base, switching_gain=adaptive))
-
-
 def test_cli_mount_eye_to_hand_summary() -> None:
     argv = ["simulate", "tracking", "--mount", "eye-to-hand", "--duration", "0.05"]
     res = CliRunner().invoke(app, [*argv, "--summary-json", "-"])

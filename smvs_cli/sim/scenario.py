@@ -34,11 +34,10 @@ from ..core.trajectory import (
     Trajectory,
 )
 from ..core.uncertainty import perturb_cMe, perturb_dh
-from ..core.vocab import Features, GainKind, Mount
+from ..core.vocab import Features, Mount
 
 __all__ = [
     "EYE_TO_HAND_VIEW",
-    "KERNEL_BUILT",
     "Scenario",
     "build_scenario",
     "camera_poses",
@@ -49,10 +48,6 @@ __all__ = [
 # The default fixed camera of eye-to-hand, relative to the target's desired pose at t = 0:
 # 0.5 m along its z axis, turned about x by pi so that its optical axis looks back at it.
 EYE_TO_HAND_VIEW = (0.0, 0.0, 0.5, float(np.pi), 0.0, 0.0)
-
-# What the compiled simulator runs: ``features: ibvs`` and ``switching_gain.kind: adaptive``
-# are in core (the kernel's reference) but not yet in the kernel; False refuses them here.
-KERNEL_BUILT = {Features.ibvs: True, GainKind.adaptive: True}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -114,20 +109,6 @@ def make_trajectory(cfg: TaskConfig) -> Trajectory:
     raise ConfigError(f"trajectory.kind: unknown {tr.kind!r}")  # validated earlier
 
 
-def _refuse_unbuilt(cfg: TaskConfig) -> None:
-    """The configs the schema accepts but the compiled simulator does not run yet."""
-    if cfg.features == Features.ibvs and not KERNEL_BUILT[Features.ibvs]:
-        raise ConfigError(
-            "features: 'ibvs' is not in the compiled simulator yet (core has its maths, "
-            "smvs_cli.core.features); use 'pbvs'"
-        )
-    if cfg.switching_gain.kind == GainKind.adaptive and not KERNEL_BUILT[GainKind.adaptive]:
-        raise ConfigError(
-            "switching_gain.kind: 'adaptive' is not in the compiled simulator yet (core has "
-            "its maths, smvs_cli.core.control.adaptive_gain_step); use 'fixed'"
-        )
-
-
 def _eye_to_hand(
     cfg: TaskConfig, cMe: Array, trajectory: Trajectory, model: RobotModel
 ) -> tuple[Array, Array, Array, Array, RobotModel]:
@@ -159,7 +140,6 @@ def _pose(p: object) -> Array:
 
 
 def build_scenario(cfg: TaskConfig) -> Scenario:
-    _refuse_unbuilt(cfg)
     robot = RobotModel.from_config(load_robot(cfg.robot))
     camera = load_camera(cfg.camera)
     target = load_target(cfg.target)
