@@ -1,11 +1,12 @@
 """The paper's experiments and claims as data: ``data/reference/paper_claims.yaml``.
 
-One source for the modeling-error cases of Sec 10.3 (Fig 10-12, conventions §6) and for the
-claims C1-C9 (conventions §9): their text, where the paper has them, the figures whose runs
-measure them, the thresholds they are judged by and the criterion as text. ``smvs reproduce``,
-``smvs analyze``, the simulator benchmark and the tests read it through :func:`paper`; the
-claim texts and the thresholds table of ``docs/reproduce.md`` are rendered from the
-thresholds (:func:`thresholds_table`; ``python -m smvs_cli.experiments`` prints it).
+One source for the modeling-error cases of Sec 10.3 (Fig 10-12, conventions §6), for the
+claims C1-C9 (conventions §9) and for B1-B3 (beyond the paper, docs/beyond.md): their text,
+where the paper has them, the figures whose runs measure them, the thresholds they are judged
+by and the criterion as text. ``smvs reproduce``, ``smvs analyze``, the simulator benchmark
+and the tests read it through :func:`paper`; the claim texts and the thresholds table of
+``docs/reproduce.md`` are rendered from the thresholds (:func:`thresholds_table`; ``python -m
+smvs_cli.experiments`` prints it).
 
 The file is validated on load: an unknown or missing key, a value of the wrong type, a
 placeholder naming no threshold is an :class:`~smvs_cli.errors.InputError` naming the file and
@@ -53,9 +54,15 @@ THRESHOLD_KEYS: dict[str, tuple[str, ...]] = {
         "cont_e_r_max_rad",
         "cont_growth_min",
     ),
+    # beyond the paper (docs/beyond.md), measured by smvs reproduce --beyond
+    "B1": ("smc_growth_max", "cont_growth_min"),
+    "B2": ("smc_growth_max", "cont_growth_min"),
+    "B3": ("band_ratio_min", "fixed_u_plus", "e_norm_max"),
 }
 # units of the modeling errors in the case labels (conventions §6); the others are relative
 ERROR_UNITS = {"mde": "m", "mre": "rad", "qe": "rad"}
+# a figure id: the paper's figNN; beyond the paper figNN-name (fig10-ibvs) or name-name
+FIGURE_ID = r"fig\d\d|fig\d\d-[a-z]+|[a-z]+-[a-z]+"
 _CLAIM_KEYS = {"claim", "where", "figures", "thresholds", "threshold", "paper_values"}
 _TOP_KEYS = ("error_cases", "all_errors", "claims")
 
@@ -187,8 +194,11 @@ def _claim(cid: str, value: Any, where: str) -> Claim:
     if not isinstance(figs, list) or not figs:
         raise ConfigError(f"{where}.figures: expected a list of figure ids, got {show(figs)}")
     for i, f in enumerate(figs):
-        if not (isinstance(f, str) and re.fullmatch(r"fig\d\d", f)):
-            raise ConfigError(f"{where}.figures[{i}]: expected a figure id figNN, got {show(f)}")
+        if not (isinstance(f, str) and re.fullmatch(FIGURE_ID, f)):
+            raise ConfigError(
+                f"{where}.figures[{i}]: expected a figure id (figNN, or figNN-name / name-name "
+                f"beyond the paper), got {show(f)}"
+            )
     pv = data.get("paper_values")
 
     def fill(key: str) -> str:

@@ -14,10 +14,15 @@ from typer.testing import CliRunner
 
 from smvs_cli.analysis import realtime as rt
 from smvs_cli.analysis.reproduce import (
+    BEYOND_CLAIMS,
+    BEYOND_FIGURES,
     CLAIMS,
     FIGURES,
     Experiment,
+    claims_markdown,
+    evaluate_beyond,
     evaluate_claims,
+    planned_outputs,
     select_figures,
 )
 from smvs_cli.bag.reader import BagData
@@ -44,6 +49,44 @@ def test_every_claim_names_figures_that_exist() -> None:
     assert list(rt.CLAIMS) == ["C8", "C9"]
     for c in rt.CLAIMS.values():
         assert set(c.figures) <= set(rt.FIGURES)
+    assert list(BEYOND_CLAIMS) == ["B1", "B2", "B3"]
+    for c in BEYOND_CLAIMS.values():
+        assert set(c.figures) <= set(BEYOND_FIGURES)
+
+
+BEYOND_IDS = ["fig10-ibvs", "fig12-ibvs", "fig10-eth", "fig12-eth", "gain-ideal", "gain-cases"]
+
+
+def test_beyond_adds_its_figures_and_only_reaches_each_of_them() -> None:
+    paper_ids = [f"fig{i:02d}" for i in range(2, 13)]
+    assert select_figures(None, beyond=True) == [*paper_ids, *BEYOND_IDS]
+    assert select_figures(None) == paper_ids  # without --beyond: as before
+    for fid in BEYOND_IDS:  # by name, with or without --beyond
+        assert select_figures(fid) == [fid] == select_figures(fid, beyond=True)
+    assert select_figures("7,gain-ideal, FIG10-IBVS") == ["fig07", "gain-ideal", "fig10-ibvs"]
+    with pytest.raises(ValueError, match=r"unknown figure id 'fig10-vs'.*fig10-ibvs"):
+        select_figures("fig10-vs")
+
+
+def test_a_beyond_figure_plans_its_runs_and_the_pbvs_runs_it_is_set_beside(
+    tmp_path: Path,
+) -> None:
+    bags = {p.name for p in planned_outputs(tmp_path, ["fig10-ibvs"]) if p.parent.name == "bags"}
+    cases = "abcdef"
+    runs = ("smc-acc-pinv", "smc-acc-transpose", "cont-vel-pinv")
+    ibvs = {f"trk-{r}-{c}-ts1ms-ibvs.mcap" for r in runs for c in cases}
+    assert bags == ibvs | {f"trk-{r}-{c}-ts1ms.mcap" for r in runs for c in cases}
+    gain = {p.name for p in planned_outputs(tmp_path, ["gain-ideal"]) if p.suffix == ".mcap"}
+    assert gain == {
+        "trk-smc-acc-pinv-a-ts1ms.mcap",
+        "trk-smc-acc-pinv-a-ts1ms-adaptive.mcap",
+        "trk-smc-jerk-pinv-a-ts1ms.mcap",
+        "trk-smc-jerk-pinv-a-ts1ms-adaptive.mcap",
+    }
+    # the paper's runs keep their names; only the new settings add a tag
+    assert Experiment("tracking", "smc-acc", mount="eye-to-hand").key == (
+        "trk-smc-acc-pinv-a-ts1ms-eth"
+    )
 
 
 @pytest.mark.slow
@@ -77,11 +120,11 @@ def test_reproduce_tracking_subset(tmp_path: Path) -> None:
     assert (out / "claims.md").read_text() == md
 
 
-def _fake_bag(summary: dict[str, float]) -> BagData:
+def _fake_bag(summary: dict[str, Any], config: dict[str, Any] | None = None) -> BagData:
     z = np.zeros((3, 6))
     return BagData(
         path=Path("fake.mcap"),
-        run={"config": {}, "summary": summary},
+        run={"config": config or {}, "summary": summary},
         t_s=np.arange(3.0),
         q_rad=z,
         qd_rad_s=z,
@@ -208,6 +251,14 @@ def _drop(*keys: str) -> Callable[[dict[str, Any]], None]:
             "claims.C2.figures[0]: expected a figure id",
         ),
         (_drop("claims", "C9"), "claims.C9: missing required key"),
+        (
+            _drop("claims", "B3", "thresholds", "fixed_u_plus"),
+            "claims.B3.thresholds.fixed_u_plus: missing",
+        ),
+        (
+            _set("claims", "B1", "figures", value=["fig10_ibvs"]),
+            "claims.B1.figures[0]: expected a figure id",
+        ),
         (_set("claims", "C10", value={}), "claims.C10: unknown claim"),
         (
             _set("error_cases", "a", value={"ce": 0.1}),
@@ -229,3 +280,155 @@ def test_a_broken_claims_file_is_refused_naming_file_and_key(
     with pytest.raises(InputError, match=re.escape(message)) as exc:
         load_paper(p)
     assert str(exc.value).startswith(str(p))
+
+
+# ---------------------------------------------------------------- B1-B3 on synthetic inputs
+
+
+def _growth_bags(
+    beyond: dict[str, str], smc: dict[str, float], cont: dict[str, float]
+) -> dict[str, BagData]:
+    """Fig 10's runs (smc-acc J^+ and J^T, cont-vel, cases a-f) with max ||e|| = the ideal
+    1e-4 times the growth given per case (1 where not given)."""
+    out = {}
+    for c in "abcdef":
+        for ctl, jac, growth in (
+            ("smc-acc", "pinv", smc),
+            ("smc-acc", "transpose", smc),
+            ("cont-vel", "pinv", cont),
+        ):
+            x = Experiment("tracking", ctl, jac, c, **beyond)
+            out[x.key] = _fake_bag({"e_norm_max": 1e-4 * growth.get(c, 1.0)})
+    return out
+
+
+ALL_20X = dict.fromkeys("bcdef", 20.0)
+
+
+@pytest.mark.parametrize(
+    ("cid", "fid", "beyond"),
+    [("B1", "fig10-ibvs", {"features": "ibvs"}), ("B2", "fig10-eth", {"mount": "eye-to-hand"})],
+)
+@pytest.mark.parametrize(
+    ("smc", "cont", "ok", "names"),
+    [
+        ({"b": 2.0, "f": 0.5}, ALL_20X, True, ""),  # 2x its own ideal is within
+        ({"d": 2.01}, ALL_20X, False, "(d) smc-acc J^+ grows 2.01x (> 2x)"),
+        ({}, {**ALL_20X, "c": 9.99}, False, "(c) cont-vel grows 9.99x (< 10x)"),
+    ],
+)
+def test_claims_b1_b2_follow_each_laws_growth_over_its_own_ideal_case(
+    cid: str,
+    fid: str,
+    beyond: dict[str, str],
+    smc: dict[str, float],
+    cont: dict[str, float],
+    ok: bool,
+    names: str,
+) -> None:
+    """Judged on the run beyond the paper; the PBVS runs under the same criterion are its
+    reference (here: PBVS whose continuous law grows only 5x, which fails it)."""
+    bags = _growth_bags(beyond, smc, cont) | _growth_bags({}, {}, dict.fromkeys("bcdef", 5.0))
+    (claim,) = evaluate_beyond(bags, [fid])
+    assert claim["id"] == cid and claim["pass"] is ok
+    assert claim["measured"]["(b) smc-acc pinv growth"] == pytest.approx(smc.get("b", 1.0))
+    assert names in claim["verdict"]
+    assert claim["reference"]["pass"] is False
+    assert claim["reference"]["measured"]["(c) cont-vel pinv growth"] == pytest.approx(5.0)
+    assert "(b) cont-vel grows 5x (< 10x)" in claim["verdict"]  # the reference's reason
+    assert claim["threshold"] == BEYOND_CLAIMS[cid].threshold
+
+
+FIXED = {"u_plus": 0.5, "law": {"sliding": True}}
+ADAPTIVE = {**FIXED, "task": {"switching_gain": {"kind": "adaptive"}}}
+
+
+def _gain_bags(
+    band_fixed: float, band_adaptive: float | None, e_adaptive: dict[str, float]
+) -> dict[str, BagData]:
+    """The runs of gain-ideal and gain-cases: both SMC orders with J^+, fixed and adaptive,
+    cases a-f; the fixed runs 0.2 mm, the adaptive ones as given (0.1 mm elsewhere)."""
+    out = {}
+    for ctl in ("smc-acc", "smc-jerk"):
+        for c in "abcdef":
+            fixed = Experiment("tracking", ctl, case=c)
+            adaptive = Experiment("tracking", ctl, case=c, gain="adaptive")
+            out[fixed.key] = _fake_bag({"e_norm_max": 2e-4, "phi_abs_max_sm": band_fixed}, FIXED)
+            out[adaptive.key] = _fake_bag(
+                {
+                    "e_norm_max": e_adaptive.get(c, 1e-4),
+                    "phi_abs_max_sm": band_adaptive,
+                    "gain_max_sm": 0.2,
+                },
+                ADAPTIVE,
+            )
+    return out
+
+
+@pytest.mark.parametrize(
+    ("band_adaptive", "e_adaptive", "ok", "names"),
+    [
+        (2.5e-4, {}, True, ""),  # 5e-4 / 2.5e-4: exactly 2x smaller
+        (2.6e-4, {}, False, "the band is 1.92x smaller (< 2x)"),
+        (1e-4, {"e": 1e-3}, False, "smc-acc (e): adaptive max ||e|| 0.001 (>= 0.001)"),
+        (1e-4, {"a": 5e-3}, True, ""),  # the ideal case's ||e|| is reported, not judged
+        (
+            None,
+            {},
+            False,
+            "smc-acc: a run never reached the sliding band",
+        ),  # never reached the sliding band
+    ],
+)
+def test_claim_b3_follows_the_band_ratio_and_the_error_under_each_case(
+    band_adaptive: float | None, e_adaptive: dict[str, float], ok: bool, names: str
+) -> None:
+    bags = _gain_bags(5e-4, band_adaptive, e_adaptive)
+    (b3,) = evaluate_beyond(bags, ["gain-ideal", "gain-cases"])
+    assert b3["id"] == "B3" and b3["pass"] is ok
+    assert names in b3["verdict"]
+    assert b3["measured"]["smc-jerk (a) adaptive gain_max_sm"] == 0.2
+    ref = b3["reference"]
+    assert ref["pass"] is True  # the fixed runs' 0.2 mm < 1 mm in every case
+    assert ref["measured"]["smc-acc (a) fixed u+ = 0.5 phi_abs_max_sm"] == 5e-4
+
+
+def test_claim_b3_needs_the_fixed_gain_of_the_claims_file() -> None:
+    bags = _gain_bags(5e-4, 1e-4, {})
+    key = Experiment("tracking", "smc-acc").key
+    bags[key] = _fake_bag({"e_norm_max": 2e-4, "phi_abs_max_sm": 5e-4}, {**FIXED, "u_plus": 1.0})
+    (b3,) = evaluate_beyond(bags, ["gain-ideal", "gain-cases"])
+    assert b3["pass"] is False
+    assert "smc-acc: the fixed run's u+ is 1, not 0.5" in b3["verdict"]
+
+
+def test_beyond_claims_need_all_their_figures_and_none_without_them() -> None:
+    assert evaluate_beyond(_gain_bags(5e-4, 1e-4, {}), ["gain-ideal"]) == []
+    assert evaluate_beyond({}, ["fig10", "fig12-ibvs"]) == []
+
+
+def test_claims_md_sets_each_beyond_claim_beside_its_reference() -> None:
+    bags = _growth_bags({"features": "ibvs"}, {}, ALL_20X) | _growth_bags({}, {}, ALL_20X)
+    (b1,) = evaluate_beyond(bags, ["fig10-ibvs"])
+    c4 = evaluate_claims(_c4_bags(), ["fig07", "fig08"])[0]
+    md = claims_markdown([c4, b1], wall_s=1.0)
+    head, beyond = md.split("## Beyond the paper")
+    assert "| C4 |" in head and "| B1 |" not in head
+    assert (
+        "| id | claim | paper | measured | PBVS / fixed-gain result | threshold | pass |" in beyond
+    )
+    row = next(line for line in beyond.splitlines() if line.startswith("| B1 |"))
+    assert "PBVS eye-in-hand, fixed u+ (Fig 10):" in row and row.endswith("| yes |")
+    assert "- B1: IBVS" in md and "Every claim passes." in md
+    assert "Beyond the paper" not in claims_markdown([c4], wall_s=1.0)  # as before
+
+
+def _c4_bags() -> dict[str, BagData]:
+    phi = {"phi_abs_max_sm": 1e-4}
+    bags = {
+        Experiment("tracking", c).key: _fake_bag({"e_norm_max": 1e-4, **phi})
+        for c in ("smc-acc", "smc-jerk")
+    }
+    for c in ("smc-acc", "smc-jerk"):
+        bags[Experiment("tracking", c, "transpose").key] = _fake_bag(phi)
+    return bags

@@ -631,9 +631,32 @@ REPRODUCE = (
         (("--out", ("rep",)), ("--only", ("fig02",))),
         (
             ("out", out_dir("--out")),
-            ("only", words("--only", ("fig02", "fig02,fig03"), ("fig99", "", "[/x]", "fig14"))),
+            (
+                "only",
+                words(
+                    "--only",
+                    ("fig02", "fig02,fig03", "fig10-eth"),  # a beyond figure without --beyond
+                    ("fig99", "", "[/x]", "fig14", "fig10-vs"),
+                ),
+            ),
             ("summary-json", out_file("--summary-json", ".json", stdout=True)),
             ("realtime-duration", num("--realtime-duration", math.inf)),  # only with --realtime
+        ),
+    ),
+    Variant(
+        "beyond",
+        (),
+        (("--out", ("rep",)), ("--only", ("gain-ideal",)), ("--beyond", ())),
+        (
+            (
+                "only",
+                words(
+                    "--only",
+                    ("fig10-ibvs", "gain-ideal,fig07", "gain-cases"),
+                    ("gain", "fig10-ibvs,fig99", "fig14"),
+                ),
+            ),
+            ("out", out_dir("--out")),
         ),
     ),
     Variant(

@@ -122,3 +122,42 @@ claims:
       je = {je:g}: SMC always below {smc_e_t_max_m:mm} and {smc_e_r_max_rad:mrad}; continuous
       up to {cont_e_t_max_m:mm} and {cont_e_r_max_rad:mrad} (about twice its error without je
       in translation, far more in rotation)
+  # Beyond the paper (docs/beyond.md), measured by `smvs reproduce --beyond`: what the paper
+  # states without showing it (IBVS, Sec 6.1; eye-to-hand, Sec 8) or leaves to further work
+  # (an adaptive u+, Sec 7.3). The thresholds are the goals, set before the first measurement;
+  # each claim is reported beside the paper's PBVS / fixed-gain result under the same
+  # criterion.
+  B1:
+    claim: >-
+      IBVS (4 points, 8 features): the SMC with J^+ keeps its error under each modeling error
+      while the continuous law's grows by an order of magnitude
+    where: "Sec 6.1 (stated, not shown)"
+    figures: [fig10-ibvs]
+    thresholds: {smc_growth_max: 2.0, cont_growth_min: 10.0}
+    threshold: >-
+      tracking, IBVS, every case (b)-(f): smc-acc J^+ max ||e|| <= {smc_growth_max:x} its own
+      ideal (a) max ||e||, and cont-vel max ||e|| >= {cont_growth_min:x} its own ideal one
+      (J^T reported only)
+  B2:
+    claim: >-
+      eye-to-hand: the SMC with J^+ keeps its error under each modeling error while the
+      continuous law's grows by an order of magnitude
+    where: "Sec 8 (stated, not shown)"
+    figures: [fig10-eth]
+    thresholds: {smc_growth_max: 2.0, cont_growth_min: 10.0}
+    threshold: >-
+      tracking, eye-to-hand PBVS, every case (b)-(f): smc-acc J^+ max ||e|| <=
+      {smc_growth_max:x} its own ideal (a) max ||e||, and cont-vel max ||e|| >=
+      {cont_growth_min:x} its own ideal one (J^T reported only)
+  B3:
+    claim: >-
+      an adaptive switching gain (Plestan et al. 2010) narrows the chattering band at the
+      robustness of the fixed u+
+    where: "Sec 7.3 (left to further work)"
+    figures: [gain-ideal, gain-cases]
+    thresholds: {band_ratio_min: 2.0, fixed_u_plus: 0.5, e_norm_max: 1.0e-3}
+    threshold: >-
+      tracking, J^+, smc-acc and smc-jerk: in the ideal case the sliding band (max |phi_i| in
+      sliding) of the fixed u+ = {fixed_u_plus:g} is >= {band_ratio_min:x} the adaptive
+      gain's, and with the adaptive gain max ||e|| < {e_norm_max:mm} ({e_norm_max:g}) in every
+      case (b)-(f)

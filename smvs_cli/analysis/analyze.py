@@ -33,7 +33,8 @@ RUN_PANELS = ("e_t", "e_r", "cmd_int", "command", "phi", "e_norm")
 
 def bag_metrics(b: BagData) -> dict[str, Any]:
     cam = b.camera_p_m if len(b.camera_p_m) else None
-    m = run_metrics(b.t_s, b.e, b.phi, b.qd_rad_s, cam, b.config, b.summary)
+    beyond = {"pose_e": b.pose_e, "gain": b.gain} if b.beyond else {}
+    m = run_metrics(b.t_s, b.e, b.phi, b.qd_rad_s, cam, b.config, b.summary, **beyond)
     return {"bag": str(b.path), "label": b.label, **m}
 
 

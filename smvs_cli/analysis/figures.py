@@ -20,6 +20,8 @@ __all__ = [
     "Curve",
     "Panel",
     "columns_figure",
+    "error_unit",
+    "feature_names",
     "frames_figure",
     "frames_note",
     "panel_figure",
@@ -76,6 +78,7 @@ def run_label(b: Any, errors: bool = True, ts: bool = False) -> str:
     parts = [b.controller]
     if b.sliding or b.jacobian != "pinv":
         parts.append(JAC_TEX.get(b.jacobian, b.jacobian))
+    parts += beyond_tags(b)
     if realtime_je(b):
         parts.append(f"je = {realtime_je(b):g}")
     if errors and b.errors:
@@ -83,6 +86,19 @@ def run_label(b: Any, errors: bool = True, ts: bool = False) -> str:
     if ts:
         parts.append(f"Ts = {b.ts_s * 1e3:g} ms")
     return " ".join(parts)
+
+
+def beyond_tags(b: Any) -> list[str]:
+    """'IBVS 8', 'eye-to-hand', 'adaptive u+' for a run beyond the paper (none for the
+    paper's)."""
+    tags = []
+    if b.features == "ibvs":
+        tags.append(f"IBVS {b.n_features}")
+    if b.mount == "eye-to-hand":
+        tags.append("eye-to-hand")
+    if b.gain_kind == "adaptive":
+        tags.append("adaptive u+")
+    return tags
 
 
 def style_of(b: Any) -> dict[str, Any]:
@@ -246,19 +262,20 @@ def _component_panel(b: Any, kind: str) -> Panel:
 def _component_panel_plain(b: Any, kind: str) -> Panel:
     t = b.t_s
     tag = run_label(b, errors=False)
-    if kind == "e_t":
-        curves = [Curve(t, b.e[:, i], E_T[i]) for i in range(3)]
+    if kind == "e_t":  # the pose error of the servoed frame (PBVS: e)
+        curves = [Curve(t, b.pose_e[:, i], E_T[i]) for i in range(3)]
         return Panel(f"translation error $e_T$: {tag}", "$e_T$ (m)", curves)
     if kind == "e_r":
-        curves = [Curve(t, b.e[:, 3 + i], E_R[i]) for i in range(3)]
+        curves = [Curve(t, b.pose_e[:, 3 + i], E_R[i]) for i in range(3)]
         return Panel(f"rotation error $e_R$ (θu): {tag}", "$e_R$ (rad)", curves)
     if kind == "e":
-        curves = [Curve(t, b.e[:, i], (E_T + E_R)[i]) for i in range(6)]
-        return Panel(f"error e: {tag}", "e (m, rad)", curves)
+        names = feature_names(b)
+        curves = [Curve(t, b.e[:, i], names[i]) for i in range(len(names))]
+        return Panel(f"error e: {tag}", f"e ({error_unit(b)})", curves)
     if kind == "e_norm":
         return Panel(
             f"norm of the error: {tag}",
-            r"$\|e\|$ (m, rad)",
+            rf"$\|e\|$ ({error_unit(b)})",
             [Curve(t, norm(b.e), tag, style_of(b))],
             logy=True,
         )
@@ -270,8 +287,14 @@ def _component_panel_plain(b: Any, kind: str) -> Panel:
         surf = int(b.config.get("law", {}).get("surface_order", 1))
         name = PHI_NAME.get(surf, r"$\phi$")
         sub = PHI_SUB.get(surf, "")
-        curves = [Curve(t, b.phi[:, i], rf"$\phi_{{{sub}{i + 1}}}$") for i in range(6)]
-        if b.sliding and np.isfinite(b.ts_s):
+        nf = b.phi.shape[1]
+        curves = [Curve(t, b.phi[:, i], rf"$\phi_{{{sub}{i + 1}}}$") for i in range(nf)]
+        if b.sliding and np.isfinite(b.ts_s) and b.gain_kind == "adaptive":
+            band = b.ts_s * b.gain.max(axis=1)  # the band (41) of the largest gain K_i(t)
+            for sgn in (1, -1):
+                style = {"color": "k", "linestyle": "--", "linewidth": 0.8}
+                curves.append(Curve(t, sgn * band, "±Ts max K_i" if sgn > 0 else "", style))
+        elif b.sliding and np.isfinite(b.ts_s):
             band = b.ts_s * b.u_plus
             for sgn in (1, -1):
                 curves.append(
@@ -282,7 +305,7 @@ def _component_panel_plain(b: Any, kind: str) -> Panel:
                         {"color": "k", "linestyle": "--", "linewidth": 0.8},
                     )
                 )
-        return Panel(f"constraint function {name}: {tag}", f"{name} (m, rad)", curves)
+        return Panel(f"constraint function {name}: {tag}", f"{name} ({error_unit(b)})", curves)
     if kind == "command":
         name, unit = {
             1: ("$\\dot q_c$", "rad/s"),
@@ -292,6 +315,18 @@ def _component_panel_plain(b: Any, kind: str) -> Panel:
         curves = [Curve(t, b.command[:, i], JOINTS[i]) for i in range(6)]
         return Panel(f"commanded signal {name}: {tag}", f"{name} ({unit})", curves)
     raise InputError(f"unknown panel kind {kind!r}")
+
+
+def feature_names(b: Any) -> list[str]:
+    """The components' names: e_T, e_R (PBVS), x_k, y_k of each point (IBVS)."""
+    if b.features == "ibvs":
+        return [rf"${c}_{k + 1}$" for k in range(b.n_features // 2) for c in ("x", "y")]
+    return E_T + E_R
+
+
+def error_unit(b: Any) -> str:
+    """The unit of the feature error: m, rad (PBVS) or normalized image units (IBVS)."""
+    return "normalized image units" if b.features == "ibvs" else "m, rad"
 
 
 def _qty_word(order: int) -> str:

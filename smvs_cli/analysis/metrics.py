@@ -45,12 +45,21 @@ def run_metrics(
     camera_p_m: Array | None,
     config: Mapping[str, Any],
     recorded_summary: Mapping[str, Any] | None = None,
+    pose_e: Array | None = None,
+    gain: Array | None = None,
 ) -> dict[str, Any]:
     """The summary metrics of one run from its logged samples.
 
     ``config`` is the bag's recorded configuration (keys ``task``, ``law``, ``u_plus``);
     ``recorded_summary`` the simulator's summary, from which only the run's cost (steps,
     wall time) is taken.
+
+    A run beyond the paper (``pose_e`` given: IBVS, eye-to-hand or an adaptive gain): ``e``,
+    ``phi`` (N, nf) are the law's feature error and sliding variable, so ``e_norm_*`` are over
+    the features (normalized image units for IBVS) and ``e_t_*``, ``e_r_*`` over the pose
+    error ``pose_e`` (N, 6), as the simulator's summary has them; the keys ``features``,
+    ``mount``, ``gain_kind``, ``n_features`` and ``gain_max_sm`` (the largest switching gain
+    over the sliding phase, from ``gain`` (N, nf)) follow.
     """
     task = config.get("task", {})
     law = config.get("law", {})
@@ -63,7 +72,7 @@ def run_metrics(
     acc.update(e[None], np.asarray(phi, dtype=float)[None], np.asarray(qd, dtype=float)[None])
     reach = int(acc.reach[0])
     rec = recorded_summary or {}
-    return {
+    out = {
         "task": task.get("task"),
         "controller": law.get("name"),
         "jacobian": task.get("jacobian"),
@@ -89,3 +98,22 @@ def run_metrics(
         "sample_interval_s": float(np.median(np.diff(t_s))) if len(t_s) > 1 else None,
         "samples": len(t_s),
     }
+    if pose_e is None:
+        return out
+    pe = np.asarray(pose_e, dtype=float)
+    out.update(
+        e_t_max_m=float(np.abs(pe[:, :3]).max()),
+        e_r_max_rad=float(np.abs(pe[:, 3:]).max()),
+        e_t_final_max_m=float(np.abs(pe[-1, :3]).max()),
+        e_r_final_max_rad=float(np.abs(pe[-1, 3:]).max()),
+    )
+    g = np.zeros_like(e) if gain is None else np.asarray(gain, dtype=float)
+    sg = task.get("switching_gain") or {}
+    out.update(
+        features=task.get("features", "pbvs"),
+        mount=task.get("mount", "eye-in-hand"),
+        gain_kind=sg.get("kind", "fixed"),
+        n_features=int(e.shape[1]),
+        gain_max_sm=float(g[reach:].max()) if sliding and reach >= 0 else None,
+    )
+    return out

@@ -1,7 +1,10 @@
 """``smvs reproduce``: every simulated experiment of the paper (Fig 2-12), logged to bags, the
 figures and the claims C1-C7 of conventions §9, all computed back from the bags; with
 ``realtime=True`` (``--realtime``) also the real-time experiments of Sec 11 against the KR C4
-emulator, Fig 14-18 and the claims C8, C9 (:mod:`smvs_cli.analysis.realtime`).
+emulator, Fig 14-18 and the claims C8, C9 (:mod:`smvs_cli.analysis.realtime`); with
+``beyond=True`` (``--beyond``) also the models beyond the paper (docs/beyond.md): the IBVS and
+eye-to-hand versions of Fig 10 and Fig 12, adaptive against fixed u+, and the claims B1-B3,
+each beside the PBVS / fixed-gain result under the same criterion.
 
 Scenarios that share a sampling time and duration run as one batch (one ``simulate()`` call);
 the batches run in up to two worker processes, each logging its runs to ``DIR/bags/``. The
@@ -28,7 +31,17 @@ from . import figures as fg
 from . import realtime as rt
 from .metrics import diff_norm, norm, path_deviation, reaching_index
 
-__all__ = ["CLAIM_IDS", "FIGURES", "Experiment", "planned_outputs", "reproduce", "select_figures"]
+__all__ = [
+    "BEYOND_CLAIMS",
+    "BEYOND_FIGURES",
+    "CLAIM_IDS",
+    "FIGURES",
+    "Experiment",
+    "evaluate_beyond",
+    "planned_outputs",
+    "reproduce",
+    "select_figures",
+]
 
 SAMPLE_INTERVAL_S = 0.02  # logged sample interval (metrics of the simulator use every step)
 CASES = tuple(paper().error_cases)  # a-f, Fig 10/11 (data/reference/paper_claims.yaml)
@@ -36,39 +49,85 @@ CASES = tuple(paper().error_cases)  # a-f, Fig 10/11 (data/reference/paper_claim
 
 @dataclasses.dataclass(frozen=True)
 class Experiment:
-    """One simulated run: task, law, Jacobian map, error case, sampling time."""
+    """One simulated run: task, law, Jacobian map, error case, sampling time; and beyond the
+    paper (docs/beyond.md) its features, the camera's mount and the switching gain."""
 
     task: str  # positioning | tracking
     controller: str
     jacobian: str = "pinv"
     case: str = "a"  # a-f (Fig 10/11) or "all" (Fig 12)
     ts_s: float = 1e-3
+    features: str = "pbvs"  # pbvs | ibvs (4 points, the task's depth option)
+    mount: str = "eye-in-hand"  # | eye-to-hand
+    gain: str = "fixed"  # switching gain: fixed (the task's u+) | adaptive (its defaults)
 
     @property
     def key(self) -> str:
+        """``trk-smc-acc-pinv-b-ts1ms``; a run beyond the paper ends in ``-ibvs``, ``-eth``
+        or ``-adaptive`` (the paper's keep their names)."""
         t = "pos" if self.task == "positioning" else "trk"
         ts = f"ts{self.ts_s * 1e3:g}ms".replace(".", "p")
-        return f"{t}-{self.controller}-{self.jacobian}-{self.case}-{ts}"
+        tags = [
+            tag
+            for tag, on in (
+                ("ibvs", self.features != "pbvs"),
+                ("eth", self.mount != "eye-in-hand"),
+                ("adaptive", self.gain != "fixed"),
+            )
+            if on
+        ]
+        return "-".join([f"{t}-{self.controller}-{self.jacobian}-{self.case}-{ts}", *tags])
+
+    @property
+    def beyond(self) -> dict[str, str]:
+        """The settings beyond the paper that differ from its defaults."""
+        out = {}
+        if self.features != "pbvs":
+            out["features"] = self.features
+        if self.mount != "eye-in-hand":
+            out["mount"] = self.mount
+        if self.gain != "fixed":
+            out["gain"] = self.gain
+        return out
 
     @property
     def group(self) -> tuple[str, float]:
         return (self.task, self.ts_s)
 
 
-def _X(task: str, ctl: str, jac: str = "pinv", case: str = "a", ts: float = 1e-3) -> Experiment:
-    return Experiment(task, ctl, jac, case, ts)
+def _X(
+    task: str, ctl: str, jac: str = "pinv", case: str = "a", ts: float = 1e-3, **beyond: str
+) -> Experiment:
+    return Experiment(task, ctl, jac, case, ts, **beyond)
 
 
-def _smc_pair(task: str, ctl: str, case: str = "a", ts: float = 1e-3) -> list[Experiment]:
-    return [_X(task, ctl, "pinv", case, ts), _X(task, ctl, "transpose", case, ts)]
+def _smc_pair(
+    task: str, ctl: str, case: str = "a", ts: float = 1e-3, **beyond: str
+) -> list[Experiment]:
+    return [
+        _X(task, ctl, "pinv", case, ts, **beyond),
+        _X(task, ctl, "transpose", case, ts, **beyond),
+    ]
 
 
-def _cases(order: str) -> list[Experiment]:
+def _cases(order: str, **beyond: str) -> list[Experiment]:
+    """Fig 10 (acc) / 11 (jerk): per case a-f, the SMC with J^+ and J^T and the continuous
+    law (``beyond``: IBVS or eye-to-hand)."""
     smc, cont = ("smc-acc", "cont-vel") if order == "acc" else ("smc-jerk", "cont-acc")
     out = []
     for c in CASES:
-        out += [*_smc_pair("tracking", smc, c), _X("tracking", cont, case=c)]
+        out += [*_smc_pair("tracking", smc, c, **beyond), _X("tracking", cont, case=c, **beyond)]
     return out
+
+
+def _all_errors(**beyond: str) -> list[Experiment]:
+    """Fig 12: all errors combined, smc-jerk (J^+, J^T) and cont-acc at Ts = 1 and 0.1 ms."""
+    return [
+        *_smc_pair("tracking", "smc-jerk", "all", **beyond),
+        _X("tracking", "cont-acc", case="all", **beyond),
+        *_smc_pair("tracking", "smc-jerk", "all", 1e-4, **beyond),
+        _X("tracking", "cont-acc", case="all", ts=1e-4, **beyond),
+    ]
 
 
 FIGURES: dict[str, tuple[str, list[Experiment]]] = {
@@ -127,28 +186,81 @@ FIGURES: dict[str, tuple[str, list[Experiment]]] = {
     "fig12": (
         "Tracking, all errors combined: ||e|| of smc-jerk (J+, J^T) and cont-acc at "
         "Ts = 1 ms and 0.1 ms, log scale",
-        [
-            *_smc_pair("tracking", "smc-jerk", "all"),
-            _X("tracking", "cont-acc", case="all"),
-            *_smc_pair("tracking", "smc-jerk", "all", 1e-4),
-            _X("tracking", "cont-acc", case="all", ts=1e-4),
-        ],
+        _all_errors(),
     ),
 }
+
+IBVS = {"features": "ibvs"}
+ETH = {"mount": "eye-to-hand"}
+SMC_ORDERS = ("smc-acc", "smc-jerk")
+
+
+def _gain_runs(case: str) -> list[Experiment]:
+    """Per SMC order with J^+: the fixed u+ (the paper's run) and the adaptive gain."""
+    return [
+        _X("tracking", c, case=case, **g) for c in SMC_ORDERS for g in ({}, {"gain": "adaptive"})
+    ]
+
+
+# The figures beyond the paper (docs/beyond.md), made with --beyond or named in --only
+BEYOND_FIGURES: dict[str, tuple[str, list[Experiment]]] = {
+    "fig10-ibvs": (
+        "IBVS (4 points, 8 features), tracking, modeling error cases (a)-(f): ||e|| of smc-acc "
+        "(J+, J^T) and cont-vel, log",
+        _cases("acc", **IBVS),
+    ),
+    "fig12-ibvs": (
+        "IBVS (4 points, 8 features), tracking, all errors combined: ||e|| of smc-jerk (J+, "
+        "J^T) and cont-acc at Ts = 1 ms and 0.1 ms, log scale",
+        _all_errors(**IBVS),
+    ),
+    "fig10-eth": (
+        "Eye-to-hand PBVS, tracking, modeling error cases (a)-(f): ||e|| of smc-acc (J+, J^T) "
+        "and cont-vel, log",
+        _cases("acc", **ETH),
+    ),
+    "fig12-eth": (
+        "Eye-to-hand PBVS, tracking, all errors combined: ||e|| of smc-jerk (J+, J^T) and "
+        "cont-acc at Ts = 1 ms and 0.1 ms, log scale",
+        _all_errors(**ETH),
+    ),
+    "gain-ideal": (
+        "Adaptive vs fixed u+, ideal tracking, smc-acc and smc-jerk with J+: max_i |phi_i| "
+        "(the sliding band), the gains K_i(t), ||e||",
+        _gain_runs("a"),
+    ),
+    "gain-cases": (
+        "Adaptive vs fixed u+, tracking, modeling error cases (a)-(f): ||e|| of smc-acc and "
+        "smc-jerk with J+, log",
+        [x for c in CASES for x in _gain_runs(c)],
+    ),
+}
+# the paper's runs a beyond figure's claim is set beside (PBVS eye-in-hand, Fig 10)
+REFERENCE_RUNS: dict[str, list[Experiment]] = {
+    "fig10-ibvs": _cases("acc"),
+    "fig10-eth": _cases("acc"),
+}
+SIM_FIGURES = {**FIGURES, **BEYOND_FIGURES}
 
 # C1-C7, the simulated claims, as data/reference/paper_claims.yaml states them
 CLAIMS: dict[str, Claim] = {
     cid: paper().claims[cid] for cid in ("C1", "C2", "C3", "C4", "C5", "C6", "C7")
 }
 CLAIM_IDS = tuple(CLAIMS)
+# B1-B3, beyond the paper (smvs reproduce --beyond)
+BEYOND_CLAIMS: dict[str, Claim] = {cid: paper().claims[cid] for cid in ("B1", "B2", "B3")}
 
 
-def select_figures(only: str | Sequence[str] | None, realtime: bool = False) -> list[str]:
-    """Figure ids from ``--only`` (comma-separated, ``fig05`` or ``5``); all when None (with
-    ``realtime``, Fig 14-18 too). A real-time figure needs ``realtime``."""
-    known = [*FIGURES, *rt.FIGURES]
+def select_figures(
+    only: str | Sequence[str] | None, realtime: bool = False, beyond: bool = False
+) -> list[str]:
+    """Figure ids from ``--only`` (comma-separated, ``fig05`` or ``5``, ``fig10-ibvs``); all
+    when None (with ``realtime``, Fig 14-18 too; with ``beyond``, the figures beyond the
+    paper). A real-time figure needs ``realtime``; a figure beyond the paper may be named
+    without ``beyond``."""
+    known = [*FIGURES, *rt.FIGURES, *BEYOND_FIGURES]
     if only is None:
-        return [*FIGURES, *(rt.FIGURES if realtime else ())]
+        return [*FIGURES, *(rt.FIGURES if realtime else ()), *(BEYOND_FIGURES if beyond else ())]
     items = only.split(",") if isinstance(only, str) else list(only)
     out: list[str] = []
     for raw in items:
@@ -181,7 +293,7 @@ def _experiments(
         if fid in rt.FIGURES:
             rt_exps += [x for x in rt.FIGURES[fid][1] if x not in rt_exps]
         else:
-            for x in FIGURES[fid][1]:
+            for x in [*SIM_FIGURES[fid][1], *REFERENCE_RUNS.get(fid, ())]:
                 exps.setdefault(x.key, x)
     return exps, [x for x in rt.EXPERIMENTS if x in rt_exps]  # in the order of EXPERIMENTS
 
@@ -219,12 +331,21 @@ def _config(x: Experiment) -> Any:
     from ..config import ErrorsConfig, load_task, replace_task
 
     errs = paper().all_errors if x.case == "all" else paper().error_cases[x.case]
+    base = load_task(x.task)
+    beyond: dict[str, Any] = {}
+    if x.features != "pbvs":
+        beyond["features"] = x.features
+    if x.mount != "eye-in-hand":
+        beyond["mount"] = x.mount
+    if x.gain != "fixed":  # the task's adaptive-gain parameters, K(0) = its u+
+        beyond["switching_gain"] = dataclasses.replace(base.switching_gain, kind=x.gain)
     return replace_task(
-        load_task(x.task),
+        base,
         controller=x.controller,
         jacobian=x.jacobian,
         ts_s=x.ts_s,
         errors=ErrorsConfig(**errs),
+        **beyond,
     )
 
 
@@ -260,14 +381,15 @@ def _run_batch(
 
 
 def _batches(exps: Sequence[Experiment], split: bool = False) -> list[list[Experiment]]:
-    """Group by (task, Ts), longest first; with ``split``, the 1 ms tracking set is cut by law
-    order so that two worker processes share the load."""
-    groups: dict[tuple[str, float, str], list[Experiment]] = {}
+    """Group by (task, Ts, features, gain), longest first (the features fix the width nf of
+    a batch's arrays); with ``split``, the 1 ms tracking set is cut by law order so that two
+    worker processes share the load."""
+    groups: dict[tuple[str, float, str, str, str], list[Experiment]] = {}
     for x in exps:
         sub = ""
         if split and x.task == "tracking" and x.ts_s == 1e-3 and len(exps) > 12:
             sub = "jerk" if x.controller in ("smc-jerk", "cont-acc") else "acc"
-        groups.setdefault((x.task, x.ts_s, sub), []).append(x)
+        groups.setdefault((x.task, x.ts_s, sub, x.features, x.gain), []).append(x)
 
     def cost(g: list[Experiment]) -> float:
         steps = _config(g[0]).duration_s / g[0].ts_s
@@ -360,6 +482,7 @@ def reproduce(
     realtime_duration_s: float | None = None,
     force: bool = False,
     realtime_repeats: int = rt.REPEATS,
+    beyond: bool = False,
 ) -> dict[str, Any]:
     """Run the experiments of the selected figures, log them, write figures and claims.
 
@@ -369,14 +492,16 @@ def reproduce(
     :data:`~smvs_cli.analysis.realtime.DURATIONS_S` or ``realtime_duration_s`` and repeated
     ``realtime_repeats`` times (the claims then give the median and the min-max spread of
     each number, and pass when every repeat passes; the figures show the first repeat).
-    Existing outputs are refused (ValueError, before any run) unless ``force``.
+    Existing outputs are refused (ValueError, before any run) unless ``force``. ``beyond``
+    (``--beyond``): also the figures beyond the paper (:data:`BEYOND_FIGURES`) and the claims
+    B1-B3, each with the PBVS / fixed-gain result beside it.
 
     ``workers``: processes for the batches. The default, 1, is the fastest with the compiled
     simulator, which already spreads a batch's scenarios over the cores (measured on 2 cores:
     35 s for everything, against 54-66 s with 2 processes that oversubscribe them).
     """
     t_start = time.perf_counter()
-    fig_ids = select_figures(only, realtime=realtime)
+    fig_ids = select_figures(only, realtime=realtime, beyond=beyond)
     _check_args(realtime_duration_s, realtime_repeats)
     out = Path(out_dir)
     check_outputs(planned_outputs(out, fig_ids, realtime_repeats), force)
@@ -411,7 +536,11 @@ def reproduce(
     rt_bags = {k: read[k] for k in rt_run["paths"]}
     rt_runs = rt.group_repeats(rt_exps, rt_bags, realtime_repeats)
     figs = _make_figures(fig_ids, bags, {k: v[0] for k, v in rt_runs.items()}, out, progress)
-    claims = evaluate_claims(bags, fig_ids) + rt.evaluate_repeated(rt_runs, fig_ids)
+    claims = [
+        *evaluate_claims(bags, fig_ids),
+        *rt.evaluate_repeated(rt_runs, fig_ids),
+        *evaluate_beyond(bags, fig_ids),
+    ]
     wall = time.perf_counter() - t_start
     report = {
         "figures": figs,
@@ -441,6 +570,8 @@ def _get(bags: dict[str, BagData], x: Experiment) -> BagData:
 
 
 def make_figure(fid: str, bags: dict[str, BagData], path: Path) -> Path:
+    if fid in BEYOND_FIGURES:
+        return beyond_figure(fid, bags, path)
     desc, exps = FIGURES[fid]
     B = [_get(bags, x) for x in exps]
     title = f"{fid.replace('fig', 'Fig ')}: {desc}"
@@ -516,11 +647,110 @@ def _diff_panel(
     return fg.Panel(title, ylabel, curves, logy=True)
 
 
+def _error_ylabel(b: BagData) -> str:
+    return rf"$\|e\|$ ({fg.error_unit(b)})"
+
+
+def beyond_figure(fid: str, bags: dict[str, BagData], path: Path) -> Path:
+    """A figure beyond the paper: Fig 10 / 12 of IBVS or eye-to-hand, adaptive vs fixed u+."""
+    desc, exps = BEYOND_FIGURES[fid]
+    B = [_get(bags, x) for x in exps]
+    title = f"{fid}: {desc}"
+    if fid.startswith("fig10-"):
+        panels = [
+            fg.Panel(
+                paper().case_label(c),
+                _error_ylabel(B[3 * i]),
+                [
+                    fg.error_norm_curve(b, errors=False)
+                    for b in (B[3 * i + 2], *B[3 * i : 3 * i + 2])
+                ],
+                logy=True,
+            )
+            for i, c in enumerate(CASES)
+        ]
+        return fg.panel_figure(panels, path, ncols=3, title=title)
+    if fid.startswith("fig12-"):
+        panels = [
+            fg.Panel(
+                f"all errors combined, Ts = {ts}",
+                _error_ylabel(trio[0]),
+                [fg.error_norm_curve(b, errors=False) for b in (trio[2], trio[0], trio[1])],
+                logy=True,
+            )
+            for trio, ts in ((B[0:3], "1 ms"), (B[3:6], "0.1 ms"))
+        ]
+        return fg.panel_figure(panels, path, ncols=2, title=title)
+    if fid == "gain-ideal":
+        panels = []
+        for fixed, adaptive in (B[0:2], B[2:4]):
+            panels += _gain_panels(fixed, adaptive)
+        return fg.panel_figure(panels, path, ncols=3, title=title)
+    if fid == "gain-cases":
+        panels = []
+        for i, c in enumerate(CASES):
+            runs = B[4 * i : 4 * i + 4]
+            panels.append(
+                fg.Panel(
+                    paper().case_label(c),
+                    r"$\|e\|$ (m, rad)",
+                    [fg.Curve(b.t_s, norm(b.e), _gain_label(b), _gain_style(b)) for b in runs],
+                    logy=True,
+                )
+            )
+        return fg.panel_figure(panels, path, ncols=3, title=title)
+    raise InputError(f"unknown figure id {fid!r}")  # pragma: no cover - validated before
+
+
+def _gain_label(b: BagData) -> str:
+    if b.gain_kind == "adaptive":
+        return f"{b.controller} adaptive u+"
+    return f"{b.controller} fixed u+ = {b.u_plus:g}"
+
+
+def _gain_style(b: BagData) -> dict[str, Any]:
+    """Fixed gain dashed, adaptive solid; acc magenta, jerk green."""
+    color = "m" if b.order <= 2 else "tab:green"
+    return {"color": color, "linestyle": "-" if b.gain_kind == "adaptive" else "--"}
+
+
+def _gain_panels(fixed: BagData, adaptive: BagData) -> list[fg.Panel]:
+    """max_i |phi_i| of both gains (log, with Ts u+ of the fixed one); the adaptive gains
+    K_i(t) beside the fixed u+; ||e|| of both (log)."""
+    band = fixed.ts_s * fixed.u_plus
+    ref = {"color": "k", "linestyle": ":", "linewidth": 0.8}
+    phi = fg.Panel(
+        f"{fixed.controller} J^+: sliding variable",
+        r"$\max_i |\phi_i|$",
+        [
+            *(fg.Curve(b.t_s, np.abs(b.phi).max(axis=1), _gain_label(b), _gain_style(b))
+              for b in (fixed, adaptive)),
+            fg.Curve(fixed.t_s[[0, -1]], [band, band], f"Ts u+ = {band:.2g}", ref),
+        ],
+        logy=True,
+    )  # fmt: skip
+    t = adaptive.t_s
+    gains = [
+        fg.Curve(t, adaptive.gain[:, i], f"$K_{i + 1}$") for i in range(adaptive.gain.shape[1])
+    ]
+    gains.append(fg.Curve(t[[0, -1]], [fixed.u_plus] * 2, f"fixed u+ = {fixed.u_plus:g}", ref))
+    gain = fg.Panel(f"{adaptive.controller} J^+: adaptive gains", "$K_i$", gains, logy=True)
+    e = fg.Panel(
+        f"{fixed.controller} J^+: error",
+        r"$\|e\|$ (m, rad)",
+        [fg.Curve(b.t_s, norm(b.e), _gain_label(b), _gain_style(b)) for b in (fixed, adaptive)],
+        logy=True,
+    )
+    return [phi, gain, e]
+
+
 # ----------------------------------------------------------------------------- claims
 
 
-def _exp(task: str, ctl: str, jac: str = "pinv", case: str = "a", ts: float = 1e-3) -> str:
-    return Experiment(task, ctl, jac, case, ts).key
+def _exp(
+    task: str, ctl: str, jac: str = "pinv", case: str = "a", ts: float = 1e-3, **beyond: str
+) -> str:
+    return Experiment(task, ctl, jac, case, ts, **beyond).key
 
 
 def _summary(b: BagData, key: str) -> float:
@@ -669,6 +899,138 @@ def evaluate_claims(bags: dict[str, BagData], fig_ids: Sequence[str]) -> list[di
     return [_EVALUATE[cid](B) for cid, claim in CLAIMS.items() if set(claim.figures) <= have]
 
 
+# ------------------------------------------------------------------ claims beyond the paper
+
+
+def _recorded(b: BagData, key: str) -> float:
+    """A number of the recorded summary, NaN where it is None (no sliding phase reached):
+    a claim beyond the paper then fails and says so, rather than stopping the report."""
+    if key not in b.summary:
+        raise InputError(f"{b.path}: the recorded summary has no {key!r}")
+    v = b.summary[key]
+    return float("nan") if v is None else float(v)
+
+
+def _growth(B: Bags, beyond: dict[str, str], cid: str) -> tuple[dict[str, Any], bool, list[str]]:
+    """Fig 10's pair (smc-acc, cont-vel) under the cases (b)-(f): each law's max ||e|| over
+    its own ideal max ||e||; J^T reported only. (measured, pass, what failed)."""
+    th = BEYOND_CLAIMS[cid].thresholds
+    m: dict[str, Any] = {}
+    fails: list[str] = []
+    runs = (("smc-acc", "pinv"), ("smc-acc", "transpose"), ("cont-vel", "pinv"))
+    ideal = {r: _recorded(B("tracking", *r, "a", **beyond), "e_norm_max") for r in runs}
+    for (ctl, jac), v in ideal.items():
+        m[f"(a) {ctl} {jac} e_norm_max"] = v
+    for c in CASES[1:]:
+        for ctl, jac in runs:
+            g = _recorded(B("tracking", ctl, jac, c, **beyond), "e_norm_max") / ideal[ctl, jac]
+            m[f"({c}) {ctl} {jac} growth"] = g
+            if jac != "pinv":
+                continue
+            if ctl == "smc-acc" and not g <= th["smc_growth_max"]:
+                fails.append(f"({c}) smc-acc J^+ grows {g:.3g}x (> {th['smc_growth_max']:g}x)")
+            if ctl == "cont-vel" and not g >= th["cont_growth_min"]:
+                fails.append(f"({c}) cont-vel grows {g:.3g}x (< {th['cont_growth_min']:g}x)")
+    return m, not fails, fails
+
+
+def _growth_claim(cid: str, B: Bags, beyond: dict[str, str], what: str) -> dict[str, Any]:
+    m, ok, fails = _growth(B, beyond, cid)
+    ref_m, ref_ok, ref_fails = _growth(B, {}, cid)
+    reference = {"run": "PBVS eye-in-hand, fixed u+ (Fig 10)", "measured": ref_m, "pass": ref_ok}
+    ref_text = "meets it" if ref_ok else f"does not ({'; '.join(ref_fails)})"
+    verdict = (
+        f"{what}: holds in every case (b)-(f)" if ok else f"{what}: fails: {'; '.join(fails)}"
+    ) + f"; the paper's PBVS under the same criterion {ref_text}"
+    return rt.claim_record(BEYOND_CLAIMS[cid], m, ok, reference=reference, verdict=verdict)
+
+
+def _b1(B: Bags) -> dict[str, Any]:
+    return _growth_claim("B1", B, IBVS, "IBVS (8 features, max ||e|| in normalized image units)")
+
+
+def _b2(B: Bags) -> dict[str, Any]:
+    return _growth_claim("B2", B, ETH, "eye-to-hand")
+
+
+def _b3(B: Bags) -> dict[str, Any]:
+    th = BEYOND_CLAIMS["B3"].thresholds
+    adaptive = {"gain": "adaptive"}
+    m: dict[str, Any] = {}
+    ref: dict[str, Any] = {}
+    fails: list[str] = []
+    ref_fails: list[str] = []
+    for ctl in SMC_ORDERS:
+        fixed, adapt = B("tracking", ctl), B("tracking", ctl, **adaptive)
+        if fixed.u_plus != th["fixed_u_plus"]:
+            fails.append(
+                f"{ctl}: the fixed run's u+ is {fixed.u_plus:g}, not {th['fixed_u_plus']:g}"
+            )
+        band_f = _recorded(fixed, "phi_abs_max_sm")
+        band_a = _recorded(adapt, "phi_abs_max_sm")
+        ratio = band_f / band_a
+        m[f"{ctl} (a) adaptive phi_abs_max_sm"] = band_a
+        m[f"{ctl} (a) fixed/adaptive band ratio"] = ratio
+        ref[f"{ctl} (a) fixed u+ = {fixed.u_plus:g} phi_abs_max_sm"] = band_f
+        for key, label in (("command_ripple", "command_ripple"), ("gain_max_sm", "gain_max_sm")):
+            if key in adapt.summary:  # reported only
+                m[f"{ctl} (a) adaptive {label}"] = _recorded(adapt, key)
+            if key in fixed.summary:
+                ref[f"{ctl} (a) fixed {label}"] = _recorded(fixed, key)
+        if np.isnan(ratio):
+            fails.append(f"{ctl}: a run never reached the sliding band (no phi_abs_max_sm)")
+        elif not ratio >= th["band_ratio_min"]:
+            fails.append(
+                f"{ctl}: the band is {ratio:.3g}x smaller (< {th['band_ratio_min']:g}x): "
+                f"{band_a:.3g} adaptive, {band_f:.3g} fixed"
+            )
+        for c in CASES:
+            ea = _recorded(B("tracking", ctl, case=c, **adaptive), "e_norm_max")
+            ef = _recorded(B("tracking", ctl, case=c), "e_norm_max")
+            m[f"{ctl} ({c}) adaptive e_norm_max"] = ea
+            ref[f"{ctl} ({c}) fixed e_norm_max"] = ef
+            if c == CASES[0]:
+                continue  # (a) reported; the robustness is judged under (b)-(f)
+            lim = th["e_norm_max"]
+            if not ea < lim:
+                fails.append(f"{ctl} ({c}): adaptive max ||e|| {ea:.3g} (>= {lim:g})")
+            if not ef < lim:
+                ref_fails.append(f"{ctl} ({c}): fixed max ||e|| {ef:.3g} (>= {lim:g})")
+    ok = not fails
+    ref_text = (
+        f"keeps max ||e|| < {th['e_norm_max'] * 1e3:g} mm in every case (b)-(f)"
+        if not ref_fails
+        else f"does not keep it ({'; '.join(ref_fails)})"
+    )
+    verdict = (
+        "adaptive gain: holds for both orders"
+        if ok
+        else f"adaptive gain: fails: {'; '.join(fails)}"
+    ) + f"; the fixed u+ {ref_text}"
+    reference = {"run": "fixed u+ (the task's, J^+)", "measured": ref, "pass": not ref_fails}
+    return rt.claim_record(BEYOND_CLAIMS["B3"], m, ok, reference=reference, verdict=verdict)
+
+
+_EVALUATE_BEYOND: dict[str, Callable[[Bags], dict[str, Any]]] = {"B1": _b1, "B2": _b2, "B3": _b3}
+
+
+def evaluate_beyond(bags: dict[str, BagData], fig_ids: Sequence[str]) -> list[dict[str, Any]]:
+    """Claims B1-B3 whose figures were all made, from the bags, judged by the thresholds of
+    ``data/reference/paper_claims.yaml``; each carries ``reference``: the PBVS / fixed-gain
+    result under the same criterion (its numbers and whether it meets it), and ``verdict``:
+    what holds, or which condition fails with its numbers."""
+    have = set(fig_ids)
+
+    def B(*a: Any, **beyond: str) -> BagData:
+        return bags[_exp(*a, **beyond)]
+
+    return [
+        _EVALUATE_BEYOND[cid](B)
+        for cid, claim in BEYOND_CLAIMS.items()
+        if set(claim.figures) <= have
+    ]
+
+
 def _interval(b: BagData) -> float:
     return float(np.median(np.diff(b.t_s))) if len(b.t_s) > 1 else float("nan")
 
@@ -703,13 +1065,16 @@ def claims_markdown(
     """The claims table; a claim with the paper's own numbers (``paper_values``, C8, C9)
     shows them in the paper column, and its ``verdict`` under the table. ``pass`` None:
     not measured (a run ended in a safe stop other than target loss)."""
-    lines = [
-        "# Claims of the paper, measured from the bags of `smvs reproduce`",
-        "",
-        "| id | claim | paper | measured | threshold | pass |",
-        "|---|---|---|---|---|---|",
-    ]
-    for c in claims:
+    beyond = [c for c in claims if "reference" in c]
+    of_paper = [c for c in claims if "reference" not in c]
+    lines = ["# Claims of the paper, measured from the bags of `smvs reproduce`"]
+    if of_paper or not beyond:
+        lines += [
+            "",
+            "| id | claim | paper | measured | threshold | pass |",
+            "|---|---|---|---|---|---|",
+        ]
+    for c in of_paper:
         paper = c["paper"] + (f": {c['paper_values']}" if c.get("paper_values") else "")
         cells = [c["claim"], paper, _fmt(c["measured"]) or "-", c["threshold"]]
         claim, paper, measured, threshold = (_cell(x) for x in cells)
@@ -717,6 +1082,28 @@ def claims_markdown(
             f"| {c['id']} | {claim} | {paper} | {measured} | {threshold} | "
             f"{_pass_text(c['pass'])} |"
         )
+    if beyond:
+        lines += [
+            "",
+            "## Beyond the paper (`smvs reproduce --beyond`, docs/beyond.md)",
+            "",
+            "Each claim beside the paper's PBVS / fixed-gain result under the same criterion "
+            "(judged only on the run beyond the paper; the reference says whether it meets it).",
+            "",
+            "| id | claim | paper | measured | PBVS / fixed-gain result | threshold | pass |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for c in beyond:
+            ref = c["reference"]
+            ref_text = (
+                f"{ref['run']}: {_fmt(ref['measured'])}<br>meets it: {_pass_text(ref['pass'])}"
+            )
+            cells = [c["claim"], c["paper"], _fmt(c["measured"]) or "-", ref_text, c["threshold"]]
+            claim, paper, measured, reference, threshold = (_cell(x) for x in cells)
+            lines.append(
+                f"| {c['id']} | {claim} | {paper} | {measured} | {reference} | {threshold} | "
+                f"{_pass_text(c['pass'])} |"
+            )
     repeated = [c for c in claims if c.get("repeats")]
     if repeated:
         n = ", ".join(sorted({str(len(c["repeats"])) for c in repeated}))

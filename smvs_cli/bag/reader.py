@@ -22,11 +22,14 @@ import numpy as np
 from ..config import cut, show
 from ..core.spatial import Array
 from ..errors import InputError
-from .schema import TOPICS, rotation_from_quaternion
+from .schema import FEATURE_TOPIC, FEATURE_TOPICS, SERVO_TOPIC, TOPICS, rotation_from_quaternion
 
 __all__ = ["BagData", "bag_info", "image_count", "iter_images", "read_bag", "recover_bag"]
 
 REQUIRED_TOPICS = ("/smvs/run", "/joint_states", "/servo/state")
+# a run beyond the paper (IBVS, adaptive gain) has /servo/features in place of /servo/state
+SERVO_TOPICS = (SERVO_TOPIC, FEATURE_TOPIC)
+READ_TOPICS = {**TOPICS, **FEATURE_TOPICS}
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
@@ -37,7 +40,12 @@ class BagData:
     Attributes
     ----------
     t_s : ndarray, shape (N,), from 0 s at the first logged sample (``t0_ns``)
-    q_rad, qd_rad_s, qdd_rad_s2, s, e, ed, edd, phi, command, command_integral : (N, 6)
+    q_rad, qd_rad_s, qdd_rad_s2, command, command_integral : (N, 6)
+    s, e, ed, edd, phi : (N, nf), the features and the error the law regulates (PBVS: nf = 6,
+        [c*t_c, theta-u]; IBVS: nf = 8 or 6 normalized image coordinates)
+    pose_e : (N, 6) the pose error [c*t_c (m), theta-u (rad)] of the servoed frame (PBVS: e)
+    gain : (N, nf) the switching gain per component of phi (a fixed u+ everywhere; 0 for a
+        continuous law). None when constructed: from e and the recorded u+.
     camera_p_m, target_p_m : (N, 3) positions in F; camera_R, target_R : (N, 3, 3)
     points_u_px, points_v_px : (N, P) marker image coordinates (empty if not logged)
     run : the /smvs/run record (version, command line, label, config, summary)
@@ -64,6 +72,15 @@ class BagData:
     points_v_px: Array
     t0_ns: int = 0  # stamp of t_s = 0: simulated time (0), or ns since the epoch (real time)
     cut: str | None = None  # what was left out to keep the topics' common prefix (killed run)
+    pose_e: Array = None  # type: ignore[assignment]  # (N, 6); None: e (a PBVS run)
+    gain: Array = None  # type: ignore[assignment]  # (N, nf); None: the recorded fixed u+
+
+    def __post_init__(self) -> None:
+        if self.pose_e is None:
+            self.pose_e = self.e
+        if self.gain is None:
+            u_plus = self.u_plus if self.sliding else 0.0
+            self.gain = np.full(np.shape(self.e), u_plus)
 
     @property
     def clock(self) -> str:
@@ -105,6 +122,30 @@ class BagData:
     @property
     def u_plus(self) -> float:
         return float(self.config.get("u_plus", 0.0))
+
+    @property
+    def features(self) -> str:
+        """``pbvs`` or ``ibvs`` (a bag from before IBVS: ``pbvs``)."""
+        return str(self.config.get("task", {}).get("features", "pbvs"))
+
+    @property
+    def mount(self) -> str:
+        return str(self.config.get("task", {}).get("mount", "eye-in-hand"))
+
+    @property
+    def gain_kind(self) -> str:
+        """``fixed`` or ``adaptive`` switching gain."""
+        sg = self.config.get("task", {}).get("switching_gain") or {}
+        return str(sg.get("kind", "fixed"))
+
+    @property
+    def n_features(self) -> int:
+        return int(np.shape(self.e)[1]) if np.ndim(self.e) == 2 else 6
+
+    @property
+    def beyond(self) -> bool:
+        """A run beyond the paper's PBVS eye-in-hand with a fixed u+."""
+        return (self.features, self.mount, self.gain_kind) != ("pbvs", "eye-in-hand", "fixed")
 
     @property
     def errors(self) -> dict[str, float]:
@@ -334,6 +375,7 @@ def _run_record(reader: Any, path: Path) -> dict[str, Any]:
 
 POSE_TOPICS = ("/camera/pose", "/target/pose", "/camera/points")
 SERVO_FIELDS = ("s", "e", "ed", "edd", "phi", "command", "command_integral", "qdd")
+FEATURE_FIELDS = (*SERVO_FIELDS, "gain", "pose_e")
 
 
 @dataclasses.dataclass
@@ -346,6 +388,7 @@ class _Samples:
     sv: dict[str, list[Array]] = dataclasses.field(
         default_factory=lambda: {k: [] for k in SERVO_FIELDS}
     )
+    servo_topic: str = SERVO_TOPIC  # or FEATURE_TOPIC (a run beyond the paper)
     pose_vals: dict[str, list[tuple[float, ...]]] = dataclasses.field(
         default_factory=lambda: {"/camera/pose": [], "/target/pose": []}
     )
@@ -356,7 +399,7 @@ class _Samples:
         if topic == "/joint_states":
             self.js_t.append(t_ns)
             self.js.append((m.position, m.velocity))
-        elif topic == "/servo/state":
+        elif topic == self.servo_topic:
             self.sv_t.append(t_ns)
             for k, lst in self.sv.items():
                 lst.append(getattr(m, k))
@@ -372,8 +415,8 @@ class _Samples:
         out or None). A killed run's recovered bag may end with one topic a sample ahead of
         another (the writer flushed between them)."""
         if not self.sv_t:
-            raise InputError(f"{path}: no /servo/state messages")
-        counts = {"/servo/state": len(self.sv_t), "/joint_states": len(self.js_t)}
+            raise InputError(f"{path}: no {self.servo_topic} messages")
+        counts = {self.servo_topic: len(self.sv_t), "/joint_states": len(self.js_t)}
         counts.update({t: len(v) for t, v in self.pose_vals.items() if v})
         if self.pu:
             counts["/camera/points"] = len(self.pu)
@@ -393,10 +436,12 @@ class _Samples:
         return n, note
 
 
-def _pose_arrays(vals_list: list[tuple[float, ...]], n: int, topic: str, path: Path) -> Any:
+def _pose_arrays(
+    vals_list: list[tuple[float, ...]], n: int, topic: str, path: Path, servo: str
+) -> Any:
     vals = np.array(vals_list, dtype=np.float64).reshape(-1, 7)
     if len(vals) not in (0, n):
-        raise InputError(f"{path}: {len(vals)} {topic} messages but {n} /servo/state")
+        raise InputError(f"{path}: {len(vals)} {topic} messages but {n} {servo}")
     if not len(vals):
         return np.zeros((0, 3)), np.zeros((0, 3, 3))
     return vals[:, :3], rotation_from_quaternion(vals[:, 3:])
@@ -407,15 +452,28 @@ def _read_samples(path: Path, poses: bool) -> tuple[dict[str, Any], _Samples]:
     with _FastReader(path) as r:
         topics = {c.topic for c in r.connections}
         missing = [t for t in REQUIRED_TOPICS if t not in topics]
+        if missing == [SERVO_TOPIC] and FEATURE_TOPIC in topics:
+            missing = []  # a run beyond the paper: /servo/features in its place
         if missing:
+            alt = f" (or {FEATURE_TOPIC})" if missing[0] == SERVO_TOPIC else ""
             raise InputError(
-                f"{path}: not an smvs run log: missing topic {missing[0]} "
+                f"{path}: not an smvs run log: missing topic {missing[0]}{alt} "
                 f"(has: {', '.join(sorted(topics)) or 'none'})"
             )
         run = _run_record(r, path)
         samples = _Samples()
+        if SERVO_TOPIC not in topics:
+            samples.servo_topic = FEATURE_TOPIC
+            samples.sv = {k: [] for k in FEATURE_FIELDS}
         skip = {"/smvs/run", *(() if poses else POSE_TOPICS)}
-        wanted = [c for c in r.connections if c.topic in TOPICS and c.topic not in skip]
+        skip.add(FEATURE_TOPIC if samples.servo_topic == SERVO_TOPIC else SERVO_TOPIC)
+        wanted = [c for c in r.connections if c.topic in READ_TOPICS and c.topic not in skip]
+        wrong = [c for c in wanted if c.msgtype != READ_TOPICS[c.topic]]
+        if wrong:
+            raise InputError(
+                f"{path}: {wrong[0].topic} is of type {wrong[0].msgtype}, expected "
+                f"{READ_TOPICS[wrong[0].topic]}"
+            )
         add = samples.add
         for conn, t_ns, raw in r.messages(connections=wanted):
             add(conn.topic, t_ns, r.deserialize(raw, conn.msgtype))
@@ -431,9 +489,13 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
     n, note = sm.common_prefix(path)
     q = np.array([a for a, _ in sm.js], dtype=float).reshape(n, 6)
     qd = np.array([b for _, b in sm.js], dtype=float).reshape(n, 6)
-    arr = {k: np.array(v, dtype=float).reshape(n, 6) for k, v in sm.sv.items()}
-    cam_p, cam_R = _pose_arrays(sm.pose_vals["/camera/pose"], n, "/camera/pose", path)
-    tgt_p, tgt_R = _pose_arrays(sm.pose_vals["/target/pose"], n, "/target/pose", path)
+    servo = sm.servo_topic
+    arr = {k: _vectors(v, n, k, servo, path) for k, v in sm.sv.items()}
+    nf = {k: a.shape[1] for k, a in arr.items() if k not in FIXED_WIDTH}
+    if len(set(nf.values())) > 1:
+        raise InputError(f"{path}: {servo}: feature vectors of different widths {nf}")
+    cam_p, cam_R = _pose_arrays(sm.pose_vals["/camera/pose"], n, "/camera/pose", path, servo)
+    tgt_p, tgt_R = _pose_arrays(sm.pose_vals["/target/pose"], n, "/target/pose", path, servo)
     u = np.array(sm.pu, dtype=float) if sm.pu else np.zeros((0, 0))
     v = np.array(sm.pv, dtype=float) if sm.pv else np.zeros((0, 0))
     # time axes from 0 s: a simulated run's first stamp is 0, a real-time run's is the system
@@ -461,7 +523,25 @@ def read_bag(path: str | Path, poses: bool = True) -> BagData:
         points_u_px=u,
         points_v_px=v,
         cut=note,
+        pose_e=arr.get("pose_e"),  # type: ignore[arg-type]  # None: e (a /servo/state bag)
+        gain=arr.get("gain"),  # type: ignore[arg-type]
     )
+
+
+# the width of each vector of the servo messages: 6, or nf (the same for every feature field)
+FIXED_WIDTH = {"command", "command_integral", "qdd", "pose_e"}
+
+
+def _vectors(rows: list[Array], n: int, field: str, topic: str, path: Path) -> Array:
+    """(n, width) from the messages' vectors; rows of unequal width (a damaged or foreign
+    /servo/features) are an InputError naming the field."""
+    widths = {len(r) for r in rows}
+    if len(widths) > 1:
+        raise InputError(f"{path}: {topic} {field}: vectors of different lengths {sorted(widths)}")
+    width = widths.pop() if widths else 6
+    if field in FIXED_WIDTH and width != 6:
+        raise InputError(f"{path}: {topic} {field}: {width} values, expected 6")
+    return np.array(rows, dtype=float).reshape(n, width)
 
 
 IMAGE_TOPIC = "/camera/image"  # smvs run --log-images

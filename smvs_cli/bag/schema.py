@@ -17,11 +17,14 @@ from ..core.spatial import Array
 from ..errors import InputError
 
 __all__ = [
+    "FEATURE_TOPIC",
+    "FEATURE_TOPICS",
     "FRAME_F",
     "IMAGE_TOPICS",
     "JOINT_NAMES",
     "PROJECT_TYPES",
     "REALTIME_TOPICS",
+    "SERVO_TOPIC",
     "TOPICS",
     "compressed_image",
     "example_message",
@@ -33,13 +36,26 @@ __all__ = [
 
 JOINT_NAMES = ("a1", "a2", "a3", "a4", "a5", "a6")
 FRAME_F = "F"  # robot base frame of the paper (conventions §2)
-PROJECT_TYPES = ("ServoState", "ImagePoints", "RunInfo", "FrameInfo")
+PROJECT_TYPES = ("ServoState", "ImagePoints", "RunInfo", "FrameInfo", "FeatureState")
 
 # topic -> message type
 TOPICS: dict[str, str] = {
     "/smvs/run": "smvs_msgs/msg/RunInfo",
     "/joint_states": "sensor_msgs/msg/JointState",
     "/servo/state": "smvs_msgs/msg/ServoState",
+    "/camera/pose": "geometry_msgs/msg/PoseStamped",
+    "/target/pose": "geometry_msgs/msg/PoseStamped",
+    "/camera/points": "smvs_msgs/msg/ImagePoints",
+}
+
+# a simulated run beyond the paper's PBVS with a fixed u+ (IBVS features, nf != 6, or an
+# adaptive switching gain, docs/beyond.md): /servo/features in place of /servo/state, the other
+# topics as TOPICS; a PBVS fixed-gain run (either mount) keeps TOPICS exactly
+SERVO_TOPIC, FEATURE_TOPIC = "/servo/state", "/servo/features"
+FEATURE_TOPICS: dict[str, str] = {
+    "/smvs/run": "smvs_msgs/msg/RunInfo",
+    "/joint_states": "sensor_msgs/msg/JointState",
+    FEATURE_TOPIC: "smvs_msgs/msg/FeatureState",
     "/camera/pose": "geometry_msgs/msg/PoseStamped",
     "/target/pose": "geometry_msgs/msg/PoseStamped",
     "/camera/points": "smvs_msgs/msg/ImagePoints",
@@ -194,6 +210,17 @@ def servo_state(t_ns: int, **fields: Any) -> Any:
     return T(header=header(t_ns), **vec, **rest)
 
 
+def feature_state(t_ns: int, **fields: Any) -> Any:
+    """``smvs_msgs/msg/FeatureState``; vectors as float64 arrays (nf wide, or 6 for the pose
+    error and the joint quantities)."""
+    T = typestore().types["smvs_msgs/msg/FeatureState"]
+    vec = {
+        k: np.ascontiguousarray(v, dtype=np.float64) for k, v in fields.items() if not _scalar(v)
+    }
+    rest = {k: v for k, v in fields.items() if _scalar(v)}
+    return T(header=header(t_ns), **vec, **rest)
+
+
 def _scalar(v: Any) -> bool:
     return isinstance(v, str | float | int)
 
@@ -289,5 +316,27 @@ def example_message(msgtype: str) -> Any:
             command_integral=z,
             qdd=z,
             u_plus=0.0,
+        )
+    if msgtype == "smvs_msgs/msg/FeatureState":
+        z8 = np.zeros(8)
+        return feature_state(
+            0,
+            controller="",
+            jacobian="",
+            command_kind="",
+            features="",
+            mount="",
+            gain_kind="",
+            s=z8,
+            s_ref=z8,
+            e=z8,
+            ed=z8,
+            edd=z8,
+            phi=z8,
+            gain=z8,
+            pose_e=z,
+            command=z,
+            command_integral=z,
+            qdd=z,
         )
     raise InputError(f"no example message for type {msgtype!r}")

@@ -5,6 +5,16 @@ Timestamps are simulated time (the run record says ``clock: sim`` and the wall-c
 ``wall_start_ns``, for aligning with other recordings). s = e because s_ref = 0 in the
 simulations (conventions §3); the markers' image coordinates are projected from the true
 camera and target poses.
+
+A run of the paper's PBVS with a fixed u+ (either mount) is logged on :data:`schema.TOPICS`,
+its servo state as ``smvs_msgs/msg/ServoState`` on ``/servo/state``. A run beyond it (IBVS
+features, nf = 8 or 6 image coordinates, or an adaptive switching gain, docs/beyond.md) is
+logged on :data:`schema.FEATURE_TOPICS`: ``smvs_msgs/msg/FeatureState`` on
+``/servo/features`` in its place, with the nf-wide s, s_ref, e, ed, edd, phi, the switching gain
+per component and the pose error of the servoed frame (IBVS: s_ref = s*, the desired points'
+normalized image coordinates, s = e + s*). Eye-to-hand: ``/camera/pose`` is the fixed camera,
+``/target/pose`` the target carried by the flange (the servoed frame) and the image points are
+seen from the fixed camera.
 """
 
 from __future__ import annotations
@@ -14,7 +24,7 @@ import json
 import shlex
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,13 +34,21 @@ from .. import __version__
 from ..core.control import COMMAND_KIND
 from ..core.plain import to_plain
 from ..core.spatial import Array, inv_se3
+from ..core.vocab import Features, GainKind, Mount
 from ..errors import InputError
 from ..outputs import atomic_path
 from ..sim.scenario import camera_poses
 from . import schema
 from .writer import BagWriter
 
-__all__ = ["SimBagLog", "project_points", "scenario_config", "simulate_to_bag", "write_sim_bag"]
+__all__ = [
+    "SimBagLog",
+    "beyond_paper",
+    "project_points",
+    "scenario_config",
+    "simulate_to_bag",
+    "write_sim_bag",
+]
 
 BACKLOG_LIMIT = 20000  # offline producer: bound the queue (memory), the writer drains it
 
@@ -45,6 +63,23 @@ def project_points(
     X = np.einsum("nij,pj->npi", C_M_O[:, :3, :3], P) + C_M_O[:, None, :3, 3]
     z = X[..., 2]
     return u0 + fx * X[..., 0] / z, v0 + fy * X[..., 1] / z
+
+
+def beyond_paper(sc: Any) -> bool:
+    """Is scenario ``sc`` logged on /servo/features (IBVS or an adaptive gain)?"""
+    return bool(sc.cfg.features != Features.pbvs or sc.cfg.switching_gain.kind != GainKind.fixed)
+
+
+def _beyond_config(sc: Any) -> dict[str, Any]:
+    """The resolved models of a run beyond the paper: the IBVS points in C*, the fixed
+    camera of eye-to-hand (true and model poses)."""
+    out: dict[str, Any] = {}
+    if sc.cfg.features != Features.pbvs:
+        out["points_desired_m"] = np.asarray(sc.points_desired).tolist()
+    if sc.cfg.mount != Mount.eye_in_hand:
+        out["F_M_C_true"] = np.asarray(sc.F_M_C_true).tolist()
+        out["F_M_C_model"] = np.asarray(sc.F_M_C_model).tolist()
+    return out
 
 
 def scenario_config(result: Any, index: int) -> dict[str, Any]:
@@ -63,6 +98,7 @@ def scenario_config(result: Any, index: int) -> dict[str, Any]:
         "record_stride": result.stride,
         "record_interval_s": result.stride * sc.cfg.ts_s,
         "steps": result.steps,
+        **_beyond_config(sc),
     }
 
 
@@ -80,9 +116,12 @@ class _ScenarioTopics:
     def __init__(self, w: BagWriter, sc: Any) -> None:
         self.w = w
         self.sc = sc
-        self.ch = {topic: w.add_topic(topic, msgtype) for topic, msgtype in schema.TOPICS.items()}
+        self.beyond = beyond_paper(sc)
+        topics = schema.FEATURE_TOPICS if self.beyond else schema.TOPICS
+        self.ch = {topic: w.add_topic(topic, msgtype) for topic, msgtype in topics.items()}
         self.kind = COMMAND_KIND[sc.law.order]
         self.u_plus = float(sc.u_plus) if sc.law.sliding else 0.0
+        self.s_ref = _feature_reference(sc)
 
     def run_record(self, t_ns: int, command_line: str, config: Any, summary: Any) -> None:
         msg = schema.run_info(
@@ -90,32 +129,54 @@ class _ScenarioTopics:
         )
         self.w.put(self.ch["/smvs/run"], t_ns, msg)
 
+    def _poses(self, t_s: Array, q: Array) -> tuple[Array, Array]:
+        """F_M_C and F_M_O (N, 4, 4) of the camera and the target at the samples."""
+        sc = self.sc
+        if sc.cfg.mount == Mount.eye_to_hand:  # the fixed camera; the target on the flange
+            F_M_O = camera_poses(sc, q)
+            return np.broadcast_to(np.asarray(sc.F_M_C_true), F_M_O.shape), F_M_O
+        return camera_poses(sc, q), sc.trajectory.pose(np.asarray(t_s))
+
     def samples(self, t_s: Array, rec: Any, index: int) -> None:
         """The five messages of every sample of ``rec`` (a SimResult or a RecordBlock, whose
         scenario ``index`` is this one) at the instants ``t_s``."""
         sc, w, ch = self.sc, self.w, self.ch
         t_ns = np.round(np.asarray(t_s) * 1e9).astype(np.int64)
         q, qd, qdd = rec.q_rad[index], rec.qd_rad_s[index], rec.qdd_rad_s2[index]
-        e, ed, edd = rec.e[index], rec.ed[index], rec.edd[index]
-        phi, cmd = rec.phi[index], rec.command[index]
         integral = {1: q, 2: qd, 3: qdd}[sc.law.order]
-        F_M_C = camera_poses(sc, q)
-        F_M_O = sc.trajectory.pose(np.asarray(t_s))
+        F_M_C, F_M_O = self._poses(t_s, q)
         cam_q = schema.quaternion_from_rotation(F_M_C[:, :3, :3])
         tgt_q = schema.quaternion_from_rotation(F_M_O[:, :3, :3])
         cam = sc.camera
         u, v = project_points(
             F_M_C, F_M_O, sc.target.points_m, cam.fx_px, cam.fy_px, cam.u0_px, cam.v0_px
         )
-        zero6 = np.zeros(6)
+        servo = self._beyond_states if self.beyond else self._servo_states
+        states = servo(t_ns, rec, index, integral, qdd)
         for k in range(len(t_ns)):
             t = int(t_ns[k])
             w.put(ch["/joint_states"], t, schema.joint_state(t, q[k], qd[k]))
-            w.put(
-                ch["/servo/state"],
-                t,
+            topic, msg = next(states)
+            w.put(ch[topic], t, msg)
+            w.put(ch["/camera/pose"], t, schema.pose_stamped(t, F_M_C[k, :3, 3], cam_q[k]))
+            w.put(ch["/target/pose"], t, schema.pose_stamped(t, F_M_O[k, :3, 3], tgt_q[k]))
+            w.put(ch["/camera/points"], t, schema.image_points(t, u[k], v[k]))
+            if k % 1000 == 999:
+                w.wait_backlog(BACKLOG_LIMIT)
+
+    def _servo_states(
+        self, t_ns: Array, rec: Any, index: int, integral: Array, qdd: Array
+    ) -> Iterator[tuple[str, Any]]:
+        """``/servo/state`` of a PBVS fixed-gain run (the paper's), one per sample."""
+        sc = self.sc
+        e, ed, edd = rec.e[index], rec.ed[index], rec.edd[index]
+        phi, cmd = rec.phi[index], rec.command[index]
+        zero6 = np.zeros(6)
+        for k in range(len(t_ns)):
+            yield (
+                schema.SERVO_TOPIC,
                 schema.servo_state(
-                    t,
+                    int(t_ns[k]),
                     controller=sc.law.name,
                     jacobian=sc.cfg.jacobian,
                     command_kind=self.kind,
@@ -131,11 +192,49 @@ class _ScenarioTopics:
                     u_plus=self.u_plus,
                 ),
             )
-            w.put(ch["/camera/pose"], t, schema.pose_stamped(t, F_M_C[k, :3, 3], cam_q[k]))
-            w.put(ch["/target/pose"], t, schema.pose_stamped(t, F_M_O[k, :3, 3], tgt_q[k]))
-            w.put(ch["/camera/points"], t, schema.image_points(t, u[k], v[k]))
-            if k % 1000 == 999:
-                w.wait_backlog(BACKLOG_LIMIT)
+
+    def _beyond_states(
+        self, t_ns: Array, rec: Any, index: int, integral: Array, qdd: Array
+    ) -> Iterator[tuple[str, Any]]:
+        """``/servo/features`` of a run beyond the paper (IBVS or an adaptive gain)."""
+        sc, cfg = self.sc, self.sc.cfg
+        e, ed, edd = rec.e[index], rec.ed[index], rec.edd[index]
+        phi, cmd = rec.phi[index], rec.command[index]
+        gain, pose_e = rec.gain[index], rec.pose_e[index]
+        s_ref = self.s_ref
+        for k in range(len(t_ns)):
+            yield (
+                schema.FEATURE_TOPIC,
+                schema.feature_state(
+                    int(t_ns[k]),
+                    controller=sc.law.name,
+                    jacobian=cfg.jacobian,
+                    command_kind=self.kind,
+                    features=str(cfg.features),
+                    mount=str(cfg.mount),
+                    gain_kind=str(cfg.switching_gain.kind),
+                    s=e[k] + s_ref,
+                    s_ref=s_ref,
+                    e=e[k],
+                    ed=ed[k],
+                    edd=edd[k],
+                    phi=phi[k],
+                    gain=gain[k],
+                    pose_e=pose_e[k],
+                    command=cmd[k],
+                    command_integral=integral[k],
+                    qdd=qdd[k],
+                ),
+            )
+
+
+def _feature_reference(sc: Any) -> Array:
+    """s* of the run's features: 0 for PBVS (conventions §3), the normalized image
+    coordinates (x*_1, y*_1, ...) of the points P* in C* for IBVS."""
+    if sc.cfg.features != Features.ibvs:
+        return np.zeros(6)
+    P = np.asarray(sc.points_desired, dtype=float)
+    return np.stack([P[:, 0] / P[:, 2], P[:, 1] / P[:, 2]], axis=1).ravel()
 
 
 def write_sim_bag(

@@ -47,13 +47,24 @@ def reproduce_cmd(
             "min-max spread of each number and pass when every repeat passes.",
         ),
     ] = None,
+    beyond: Annotated[
+        bool,
+        typer.Option(
+            "--beyond",
+            help="Also the models beyond the paper (docs/beyond.md): IBVS and eye-to-hand "
+            "versions of Fig 10 and 12, adaptive vs fixed u+ (figures fig10-ibvs, fig12-ibvs, "
+            "fig10-eth, fig12-eth, gain-ideal, gain-cases; each also with --only), claims "
+            "B1-B3 beside the PBVS / fixed-gain result.",
+        ),
+    ] = False,
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
 ) -> None:
     """Run every simulated experiment of the paper (Fig 2-12), log each run to OUT/bags/,
     write the figures OUT/fig02.png ... OUT/fig12.png and the claims C1-C7 (OUT/claims.json,
     OUT/claims.md), all computed from the bags. With --realtime also the real-time
-    experiments of Sec 11 (Fig 14-18, C8, C9), each run --repeats times. Existing outputs are
-    refused unless --force."""
+    experiments of Sec 11 (Fig 14-18, C8, C9), each run --repeats times. With --beyond also
+    the figures and claims B1-B3 beyond the paper. Existing outputs are refused unless
+    --force."""
     with user_errors():
         # inside: a broken data/reference/paper_claims.yaml is reported as one line
         from ..analysis import realtime as rt
@@ -62,7 +73,7 @@ def reproduce_cmd(
         n_repeats = _check_realtime_options(realtime, realtime_duration, repeats, rt.REPEATS)
         if out.exists() and not out.is_dir():
             raise InputError(f"--out {out}: is a file, expected a folder (made if missing)")
-        fig_ids = select_figures(only, realtime=realtime)  # bad ids fail before any work
+        fig_ids = select_figures(only, realtime=realtime, beyond=beyond)  # before any work
         check_outputs(planned_outputs(out, fig_ids, n_repeats), force)
         check_json_output(summary_json, force)
         # the folder made now: one that cannot be (a read-only place, /proc) fails before work
@@ -78,6 +89,7 @@ def reproduce_cmd(
             "realtime_duration_s": realtime_duration,
             "realtime_repeats": n_repeats,
             "force": force,
+            "beyond": beyond,
         }
         if prog is not None:
             tasks: dict[str, Any] = {}
