@@ -18,6 +18,7 @@ from smvs_cli.analysis.reproduce import (
     BEYOND_FIGURES,
     CLAIMS,
     FIGURES,
+    Beyond,
     Experiment,
     claims_markdown,
     evaluate_beyond,
@@ -286,7 +287,7 @@ def test_a_broken_claims_file_is_refused_naming_file_and_key(
 
 
 def _growth_bags(
-    beyond: dict[str, str], smc: dict[str, float], cont: dict[str, float]
+    beyond: Beyond, smc: dict[str, float], cont: dict[str, float]
 ) -> dict[str, BagData]:
     """Fig 10's runs (smc-acc J^+ and J^T, cont-vel, cases a-f) with max ||e|| = the ideal
     1e-4 times the growth given per case (1 where not given)."""
@@ -297,7 +298,7 @@ def _growth_bags(
             ("smc-acc", "transpose", smc),
             ("cont-vel", "pinv", cont),
         ):
-            x = Experiment("tracking", ctl, jac, c, **beyond)
+            x = Experiment("tracking", ctl, jac, c, 1e-3, **beyond)
             out[x.key] = _fake_bag({"e_norm_max": 1e-4 * growth.get(c, 1.0)})
     return out
 
@@ -320,7 +321,7 @@ ALL_20X = dict.fromkeys("bcdef", 20.0)
 def test_claims_b1_b2_follow_each_laws_growth_over_its_own_ideal_case(
     cid: str,
     fid: str,
-    beyond: dict[str, str],
+    beyond: Beyond,
     smc: dict[str, float],
     cont: dict[str, float],
     ok: bool,

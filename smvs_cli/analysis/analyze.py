@@ -98,9 +98,10 @@ def comparison_panels(bags: Sequence[BagData]) -> list[fg.Panel]:
     def style(b: BagData) -> dict[str, Any]:
         return {"linestyle": fg.style_of(b)["linestyle"]}
 
+    e_units = {fg.error_unit(b) for b in bags}  # IBVS runs: normalized image units
     e_panel = fg.Panel(
         "norm of the tracking error",
-        r"$\|e\|$ (m, rad)",
+        rf"$\|e\|$ ({' or '.join(sorted(e_units))})",
         [fg.Curve(b.t_s, norm(b.e), label(b), style(b)) for b in bags],
         logy=True,
     )

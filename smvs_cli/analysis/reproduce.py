@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 import numpy as np
 
@@ -79,30 +79,31 @@ class Experiment:
         return "-".join([f"{t}-{self.controller}-{self.jacobian}-{self.case}-{ts}", *tags])
 
     @property
-    def beyond(self) -> dict[str, str]:
-        """The settings beyond the paper that differ from its defaults."""
-        out = {}
-        if self.features != "pbvs":
-            out["features"] = self.features
-        if self.mount != "eye-in-hand":
-            out["mount"] = self.mount
-        if self.gain != "fixed":
-            out["gain"] = self.gain
-        return out
-
-    @property
     def group(self) -> tuple[str, float]:
         return (self.task, self.ts_s)
 
 
+class Beyond(TypedDict, total=False):
+    """The settings of an :class:`Experiment` beyond the paper, as keywords."""
+
+    features: str
+    mount: str
+    gain: str
+
+
 def _X(
-    task: str, ctl: str, jac: str = "pinv", case: str = "a", ts: float = 1e-3, **beyond: str
+    task: str,
+    ctl: str,
+    jac: str = "pinv",
+    case: str = "a",
+    ts: float = 1e-3,
+    **beyond: Unpack[Beyond],
 ) -> Experiment:
     return Experiment(task, ctl, jac, case, ts, **beyond)
 
 
 def _smc_pair(
-    task: str, ctl: str, case: str = "a", ts: float = 1e-3, **beyond: str
+    task: str, ctl: str, case: str = "a", ts: float = 1e-3, **beyond: Unpack[Beyond]
 ) -> list[Experiment]:
     return [
         _X(task, ctl, "pinv", case, ts, **beyond),
@@ -110,7 +111,7 @@ def _smc_pair(
     ]
 
 
-def _cases(order: str, **beyond: str) -> list[Experiment]:
+def _cases(order: str, **beyond: Unpack[Beyond]) -> list[Experiment]:
     """Fig 10 (acc) / 11 (jerk): per case a-f, the SMC with J^+ and J^T and the continuous
     law (``beyond``: IBVS or eye-to-hand)."""
     smc, cont = ("smc-acc", "cont-vel") if order == "acc" else ("smc-jerk", "cont-acc")
@@ -120,7 +121,7 @@ def _cases(order: str, **beyond: str) -> list[Experiment]:
     return out
 
 
-def _all_errors(**beyond: str) -> list[Experiment]:
+def _all_errors(**beyond: Unpack[Beyond]) -> list[Experiment]:
     """Fig 12: all errors combined, smc-jerk (J^+, J^T) and cont-acc at Ts = 1 and 0.1 ms."""
     return [
         *_smc_pair("tracking", "smc-jerk", "all", **beyond),
@@ -190,16 +191,15 @@ FIGURES: dict[str, tuple[str, list[Experiment]]] = {
     ),
 }
 
-IBVS = {"features": "ibvs"}
-ETH = {"mount": "eye-to-hand"}
+IBVS: Beyond = {"features": "ibvs"}
+ETH: Beyond = {"mount": "eye-to-hand"}
 SMC_ORDERS = ("smc-acc", "smc-jerk")
 
 
 def _gain_runs(case: str) -> list[Experiment]:
     """Per SMC order with J^+: the fixed u+ (the paper's run) and the adaptive gain."""
-    return [
-        _X("tracking", c, case=case, **g) for c in SMC_ORDERS for g in ({}, {"gain": "adaptive"})
-    ]
+    gains: tuple[Beyond, ...] = ({}, {"gain": "adaptive"})
+    return [_X("tracking", c, case=case, **g) for c in SMC_ORDERS for g in gains]
 
 
 # The figures beyond the paper (docs/beyond.md), made with --beyond or named in --only
@@ -748,7 +748,12 @@ def _gain_panels(fixed: BagData, adaptive: BagData) -> list[fg.Panel]:
 
 
 def _exp(
-    task: str, ctl: str, jac: str = "pinv", case: str = "a", ts: float = 1e-3, **beyond: str
+    task: str,
+    ctl: str,
+    jac: str = "pinv",
+    case: str = "a",
+    ts: float = 1e-3,
+    **beyond: Unpack[Beyond],
 ) -> str:
     return Experiment(task, ctl, jac, case, ts, **beyond).key
 
@@ -911,7 +916,7 @@ def _recorded(b: BagData, key: str) -> float:
     return float("nan") if v is None else float(v)
 
 
-def _growth(B: Bags, beyond: dict[str, str], cid: str) -> tuple[dict[str, Any], bool, list[str]]:
+def _growth(B: Bags, beyond: Beyond, cid: str) -> tuple[dict[str, Any], bool, list[str]]:
     """Fig 10's pair (smc-acc, cont-vel) under the cases (b)-(f): each law's max ||e|| over
     its own ideal max ||e||; J^T reported only. (measured, pass, what failed)."""
     th = BEYOND_CLAIMS[cid].thresholds
@@ -934,7 +939,7 @@ def _growth(B: Bags, beyond: dict[str, str], cid: str) -> tuple[dict[str, Any], 
     return m, not fails, fails
 
 
-def _growth_claim(cid: str, B: Bags, beyond: dict[str, str], what: str) -> dict[str, Any]:
+def _growth_claim(cid: str, B: Bags, beyond: Beyond, what: str) -> dict[str, Any]:
     m, ok, fails = _growth(B, beyond, cid)
     ref_m, ref_ok, ref_fails = _growth(B, {}, cid)
     reference = {"run": "PBVS eye-in-hand, fixed u+ (Fig 10)", "measured": ref_m, "pass": ref_ok}
@@ -955,7 +960,7 @@ def _b2(B: Bags) -> dict[str, Any]:
 
 def _b3(B: Bags) -> dict[str, Any]:
     th = BEYOND_CLAIMS["B3"].thresholds
-    adaptive = {"gain": "adaptive"}
+    adaptive: Beyond = {"gain": "adaptive"}
     m: dict[str, Any] = {}
     ref: dict[str, Any] = {}
     fails: list[str] = []
@@ -1021,7 +1026,7 @@ def evaluate_beyond(bags: dict[str, BagData], fig_ids: Sequence[str]) -> list[di
     what holds, or which condition fails with its numbers."""
     have = set(fig_ids)
 
-    def B(*a: Any, **beyond: str) -> BagData:
+    def B(*a: Any, **beyond: Unpack[Beyond]) -> BagData:
         return bags[_exp(*a, **beyond)]
 
     return [
@@ -1064,7 +1069,9 @@ def claims_markdown(
 ) -> str:
     """The claims table; a claim with the paper's own numbers (``paper_values``, C8, C9)
     shows them in the paper column, and its ``verdict`` under the table. ``pass`` None:
-    not measured (a run ended in a safe stop other than target loss)."""
+    not measured (a run ended in a safe stop other than target loss). The claims beyond the
+    paper (B1-B3, with a ``reference``) follow in a table of their own, each beside the
+    PBVS / fixed-gain result under the same criterion."""
     beyond = [c for c in claims if "reference" in c]
     of_paper = [c for c in claims if "reference" not in c]
     lines = ["# Claims of the paper, measured from the bags of `smvs reproduce`"]

@@ -118,7 +118,7 @@ def test_an_ibvs_bag_decodes_with_standard_readers_from_its_own_definitions(
         store = get_typestore(Stores.EMPTY)
         for s in summary.schemas.values():
             store.register(get_types_from_msg(s.data.decode(), s.name))
-        msgs = [
+        msgs: list[Any] = [
             store.deserialize_cdr(m.data, sch.name)
             for sch, ch, m in reader.iter_messages(topics=["/servo/features"])
             if sch is not None
