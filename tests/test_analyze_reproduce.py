@@ -121,6 +121,40 @@ def test_reproduce_tracking_subset(tmp_path: Path) -> None:
     assert (out / "claims.md").read_text() == md
 
 
+@pytest.mark.slow
+def test_reproduce_the_eye_to_hand_fig10_and_b2_beside_pbvs(tmp_path: Path) -> None:
+    """--only fig10-eth (36 tracking runs, one batch): the eye-to-hand runs and the PBVS ones
+    B2 is set beside, the figure, B2 with its reference, nothing of the paper's claims."""
+    out = tmp_path / "rep"
+    res = runner.invoke(
+        app, ["reproduce", "--out", str(out), "--only", "fig10-eth", "--summary-json", "-"]
+    )
+    assert res.exit_code in (0, 1), res.output  # 1: B2 fails (then its verdict says why)
+    rep = json.loads(res.stdout)
+    assert sorted(p.name for p in out.glob("*.png")) == ["fig10-eth.png"]
+    bags = sorted(p.name for p in (out / "bags").glob("*.mcap"))
+    assert len(bags) == 36 and sum(b.endswith("-eth.mcap") for b in bags) == 18
+    (b2,) = json.loads((out / "claims.json").read_text())
+    assert b2 == rep["claims"][0] and b2["id"] == "B2"
+    assert set(b2) == {
+        "id",
+        "claim",
+        "paper",
+        "measured",
+        "threshold",
+        "pass",
+        "reference",
+        "verdict",
+    }
+    assert (res.exit_code == 0) is b2["pass"]
+    # the ideal eye-to-hand run is the eye-in-hand one (docs/beyond.md): same ideal ||e||
+    assert b2["measured"]["(a) smc-acc pinv e_norm_max"] == pytest.approx(
+        b2["reference"]["measured"]["(a) smc-acc pinv e_norm_max"], rel=1e-9
+    )
+    md = (out / "claims.md").read_text()
+    assert "| B2 |" in md and "PBVS eye-in-hand, fixed u+ (Fig 10)" in md
+
+
 def _fake_bag(summary: dict[str, Any], config: dict[str, Any] | None = None) -> BagData:
     z = np.zeros((3, 6))
     return BagData(
