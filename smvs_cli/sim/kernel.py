@@ -10,8 +10,11 @@ One step is a sequence of stages, each an njit function callable on its own (fro
 too) and held to ``core`` by ``tests/test_kernel_parity.py``: :func:`_measure`,
 :func:`_target_rate` / :func:`_target_accel` (continuous laws), :func:`_model_jacobian`,
 :func:`_jacobian_map`, :func:`_model_jdot_qd` (cont-acc), :func:`_law`, :func:`_record`,
-:func:`_plant`. The stages (and ``_s_at``) are inlined into the loop (``inline="always"``):
-as separate calls they made the step about 25 % slower.
+:func:`_plant`. The loop calls :func:`_measure` and :func:`_model_jacobian` as their halves
+(:func:`_s_kin` + :func:`_measure_rates`, :func:`_model_frames` + :func:`_model_jacobian_at`)
+so that a model equal to the true robot shares the kinematics at q. The stages (and
+``_s_at``) are inlined into the loop (``inline="always"``): as separate calls they made the
+step about 25 % slower.
 
 Why numba: one step is ~150 small-matrix operations; as numpy calls each costs microseconds
 of interpreter overhead (about 350 us a step), compiled it costs about 10 us.
@@ -27,12 +30,16 @@ from numba import njit
 from ..core.control import RANK_RTOL
 from ..core.uncertainty import JE_PATTERN, SIGMA
 from ..core.vocab import JacobianMap, code
+from .kernel_beyond import _adaptive_gain
 
 # integer codes (compile-time constants here), from the one vocabulary; simulator.py builds
 # the batch's code arrays from the same names
 MAP_PINV, MAP_TRANSPOSE, MAP_DLS, MAP_ADJSAT, MAP_SVD = (code(m) for m in JacobianMap)
 # the law's branch in the kernel: every SMC law shares one (its order picks the integrator)
 LAW_SMC, LAW_CVEL, LAW_CACC = 0, 1, 2
+# the SVD of step k starts from step k-1's V, but every SVD_REFRESH-th step of a scenario
+# from V = 1 (a cold start), so that V's rounding drift stays bounded whatever the blocks
+SVD_REFRESH = 1000
 
 
 @njit(cache=True)
@@ -48,37 +55,68 @@ def _mm(A, B, out):
 
 
 @njit(cache=True)
-def _link(C, theta, A):
-    """A = Rz(theta) C."""
+def _mm4(A, B, out):
+    """out = A B for homogeneous 4x4 transforms (bottom rows 0 0 0 1), as 3x4 affine maps:
+    the terms the bottom rows make 0 (or 1) are left out, so that the result is the one of
+    :func:`_mm` bit for bit (they add +-0 to a row-0..2 entry, or A[i, 3] times 1)."""
+    for i in range(3):
+        a0 = A[i, 0]
+        a1 = A[i, 1]
+        a2 = A[i, 2]
+        for j in range(3):
+            out[i, j] = a0 * B[0, j] + a1 * B[1, j] + a2 * B[2, j]
+        out[i, 3] = a0 * B[0, 3] + a1 * B[1, 3] + a2 * B[2, 3] + A[i, 3]
+    out[3, 0] = 0.0
+    out[3, 1] = 0.0
+    out[3, 2] = 0.0
+    out[3, 3] = 1.0
+
+
+@njit(cache=True, inline="always")
+def _link(C, i, theta, A):
+    """A = Rz(theta) C[i] (C indexed here rather than sliced: no view made per link)."""
     c = math.cos(theta)
     s = math.sin(theta)
     for j in range(4):
-        A[0, j] = c * C[0, j] - s * C[1, j]
-        A[1, j] = s * C[0, j] + c * C[1, j]
-        A[2, j] = C[2, j]
-        A[3, j] = C[3, j]
+        A[0, j] = c * C[i, 0, j] - s * C[i, 1, j]
+        A[1, j] = s * C[i, 0, j] + c * C[i, 1, j]
+        A[2, j] = C[i, 2, j]
+        A[3, j] = C[i, 3, j]
 
 
 @njit(cache=True)
 def _flange(C, T0, off, q, out, A, tmp):
-    """out = T0 A_1(q_1) ... A_6(q_6)."""
+    """out = T0 A_1(q_1) ... A_6(q_6) (the products alternate between out and tmp)."""
     out[:, :] = T0
-    for i in range(6):
-        _link(C[i], q[i] + off[i], A)
-        _mm(out, A, tmp)
-        out[:, :] = tmp
+    for i in range(0, 6, 2):
+        _link(C, i, q[i] + off[i], A)
+        _mm4(out, A, tmp)
+        _link(C, i + 1, q[i + 1] + off[i + 1], A)
+        _mm4(tmp, A, out)
 
 
 @njit(cache=True)
 def _frames(C, T0, off, q, frames, A):
+    """frames[i] = T0 A_1 ... A_i, i = 0..6 (frames indexed, not sliced)."""
     frames[0, :, :] = T0
-    for i in range(6):
-        _link(C[i], q[i] + off[i], A)
-        _mm(frames[i], A, frames[i + 1])
+    for f in range(6):
+        _link(C, f, q[f] + off[f], A)
+        for i in range(3):
+            a0 = frames[f, i, 0]
+            a1 = frames[f, i, 1]
+            a2 = frames[f, i, 2]
+            for j in range(3):
+                frames[f + 1, i, j] = a0 * A[0, j] + a1 * A[1, j] + a2 * A[2, j]
+            frames[f + 1, i, 3] = a0 * A[0, 3] + a1 * A[1, 3] + a2 * A[2, 3] + frames[f, i, 3]
+        frames[f + 1, 3, 0] = 0.0
+        frames[f + 1, 3, 1] = 0.0
+        frames[f + 1, 3, 2] = 0.0
+        frames[f + 1, 3, 3] = 1.0
 
 
-@njit(cache=True)
-def _thetau(R, out):
+@njit(cache=True, inline="always")
+def _thetau_at(R, out, k):
+    """out[k:k+3] = theta-u of R[:3, :3] (indexed, not sliced: no views)."""
     vx = 0.5 * (R[2, 1] - R[1, 2])
     vy = 0.5 * (R[0, 2] - R[2, 0])
     vz = 0.5 * (R[1, 0] - R[0, 1])
@@ -104,25 +142,31 @@ def _thetau(R, out):
         u2 /= n
         if u0 * vx + u1 * vy + u2 * vz < 0.0:
             u0, u1, u2 = -u0, -u1, -u2
-        out[0] = th * u0
-        out[1] = th * u1
-        out[2] = th * u2
+        out[k] = th * u0
+        out[k + 1] = th * u1
+        out[k + 2] = th * u2
         return
     ratio = 1.0 + th * th / 6.0 if s < 1e-8 else th / s
-    out[0] = vx * ratio
-    out[1] = vy * ratio
-    out[2] = vz * ratio
+    out[k] = vx * ratio
+    out[k + 1] = vy * ratio
+    out[k + 2] = vz * ratio
+
+
+@njit(cache=True)
+def _thetau(R, out):
+    """out (3,) = theta-u of the rotation R (3, 3)."""
+    _thetau_at(R, out, 0)
 
 
 @njit(cache=True)
 def _features(T_F_E, eMc, Tinv, s, X, tmp):
     """s of the camera pose T_F_E eMc against the desired pose (given as its inverse)."""
-    _mm(T_F_E, eMc, tmp)
-    _mm(Tinv, tmp, X)
+    _mm4(T_F_E, eMc, tmp)
+    _mm4(Tinv, tmp, X)
     s[0] = X[0, 3]
     s[1] = X[1, 3]
     s[2] = X[2, 3]
-    _thetau(X[:3, :3], s[3:])
+    _thetau_at(X, s, 3)
 
 
 @njit(cache=True, inline="always")
@@ -131,47 +175,54 @@ def _s_at(C, T0, off, eMc, q, Tinv, s, w4a, w4b, w4c, w4d):
     _features(w4a, eMc, Tinv, s, w4d, w4b)
 
 
-@njit(cache=True)
-def _l_thetau(tu, L):
-    th = math.sqrt(tu[0] ** 2 + tu[1] ** 2 + tu[2] ** 2)
+@njit(cache=True, inline="always")
+def _l_thetau_at(s, k, L):
+    """L = L_thetau of tu = s[k:k+3] (indexed, not sliced; K a tuple, not an array: nothing
+    allocated per call)."""
+    t0 = s[k]
+    t1 = s[k + 1]
+    t2 = s[k + 2]
+    th = math.sqrt(t0**2 + t1**2 + t2**2)
     if th < 1e-6:
         coef = 1.0 / 12.0 + th * th / 720.0
     else:
         sinc = math.sin(th) / th
         sh = math.sin(th / 2) / (th / 2)
         coef = (1.0 - sinc / (sh * sh)) / (th * th)
-    K = np.zeros((3, 3))
-    K[0, 1] = -tu[2]
-    K[0, 2] = tu[1]
-    K[1, 0] = tu[2]
-    K[1, 2] = -tu[0]
-    K[2, 0] = -tu[1]
-    K[2, 1] = tu[0]
+    K = ((0.0, -t2, t1), (t2, 0.0, -t0), (-t1, t0, 0.0))
     for i in range(3):
         for j in range(3):
             kk = 0.0
             for m in range(3):
-                kk += K[i, m] * K[m, j]
-            L[i, j] = (1.0 if i == j else 0.0) + 0.5 * K[i, j] + coef * kk
+                kk += K[i][m] * K[m][j]
+            L[i, j] = (1.0 if i == j else 0.0) + 0.5 * K[i][j] + coef * kk
+
+
+@njit(cache=True)
+def _l_thetau(tu, L):
+    """L (3, 3) = L_thetau of tu (3,)."""
+    _l_thetau_at(tu, 0, L)
 
 
 @njit(cache=True)
 def _flange_jacobian(frames, J):
-    """eJe (6, 6) from DH frames 0..6 (7, 4, 4)."""
-    pe = frames[6, :3, 3]
-    R6 = frames[6, :3, :3]
+    """eJe (6, 6) from DH frames 0..6 (7, 4, 4) (frames indexed, not sliced)."""
     for i in range(6):
-        z = frames[i, :3, 2]
-        p = frames[i, :3, 3]
-        dx = pe[0] - p[0]
-        dy = pe[1] - p[1]
-        dz = pe[2] - p[2]
-        vx = z[1] * dz - z[2] * dy
-        vy = z[2] * dx - z[0] * dz
-        vz = z[0] * dy - z[1] * dx
+        z0 = frames[i, 0, 2]
+        z1 = frames[i, 1, 2]
+        z2 = frames[i, 2, 2]
+        dx = frames[6, 0, 3] - frames[i, 0, 3]
+        dy = frames[6, 1, 3] - frames[i, 1, 3]
+        dz = frames[6, 2, 3] - frames[i, 2, 3]
+        vx = z1 * dz - z2 * dy
+        vy = z2 * dx - z0 * dz
+        vz = z0 * dy - z1 * dx
         for r in range(3):
-            J[r, i] = R6[0, r] * vx + R6[1, r] * vy + R6[2, r] * vz
-            J[3 + r, i] = R6[0, r] * z[0] + R6[1, r] * z[1] + R6[2, r] * z[2]
+            R0 = frames[6, 0, r]
+            R1 = frames[6, 1, r]
+            R2 = frames[6, 2, r]
+            J[r, i] = R0 * vx + R1 * vy + R2 * vz
+            J[3 + r, i] = R0 * z0 + R1 * z1 + R2 * z2
 
 
 @njit(cache=True, inline="always")
@@ -204,15 +255,30 @@ def _jacobi_rotate(U, V, p, r):
     return True
 
 
-@njit(cache=True)
-def _svd6(A, U, S, V):
-    """One-sided Jacobi SVD of a 6x6 matrix: A = U diag(S) V^T (S unsorted, V a rotation;
-    a column of U whose S is 0 stays 0)."""
-    n = 6
+@njit(cache=True, inline="always")
+def _svd6_start(A, U, V, warm):
+    """The sweeps' start: U = A V (warm, V kept) or U = A, V = 1 (cold)."""
+    if warm:
+        _mm(A, V, U)
+        return
     U[:, :] = A
-    for i in range(n):
-        for j in range(n):
+    for i in range(6):
+        for j in range(6):
             V[i, j] = 1.0 if i == j else 0.0
+
+
+@njit(cache=True)
+def _svd6(A, U, S, V, warm):
+    """One-sided Jacobi SVD of a 6x6 matrix: A = U diag(S) V^T (S unsorted, V a rotation;
+    a column of U whose S is 0 stays 0).
+
+    ``warm``: V holds a rotation on entry (the previous step's V: J changes little over a
+    step) and the sweeps start from U = A V, V: along a tracking run two rotating sweeps and
+    the checking one, about 0.9 us a step less than from U = A, V = 1 (measured). The
+    convergence criterion is the same (every pair of columns orthogonal to 1e-15 relative),
+    so both give an SVD to rounding."""
+    n = 6
+    _svd6_start(A, U, V, warm)
     for _sweep in range(80):
         rotated = False
         for p in range(n - 1):
@@ -273,14 +339,15 @@ def _map_weights(kind, lam, eps, tol, S, w):
 
 
 @njit(cache=True)
-def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w):
-    """M of J (core.control.jacobian_map): J^T, or V diag(w) U^T from one Jacobi SVD."""
+def _jacobian_map(J, kind, lam, eps, tol, M, U, S, V, w, warm):
+    """M of J (core.control.jacobian_map): J^T, or V diag(w) U^T from one Jacobi SVD
+    (``warm``: started from the V held in ``V``, see :func:`_svd6`)."""
     if kind == MAP_TRANSPOSE:
         for i in range(6):
             for j in range(6):
                 M[i, j] = J[j, i]
         return
-    _svd6(J, U, S, V)
+    _svd6(J, U, S, V, warm)
     _map_weights(kind, lam, eps, tol, S, w)
     for i in range(6):
         for j in range(6):
@@ -304,8 +371,14 @@ def _measure(kin, q, qd, qdd, h, T0i, Tpi, Tmi, c1, c2, e, ed, edd, phi, sp, sm,
     """Exact e, ed, edd along the state polynomial q + qd tau + qdd tau^2 / 2 (central
     differences at t +- h) and phi = e + c1 ed + c2 edd. ``T0i``, ``Tpi``, ``Tmi``: inverse
     desired camera poses at t, t + h, t - h."""
-    h2 = h * h
     _s_kin(kin, q, T0i, e, w4)
+    _measure_rates(kin, q, qd, qdd, h, Tpi, Tmi, c1, c2, e, ed, edd, phi, sp, sm, qp, w4)
+
+
+@njit(cache=True, inline="always")
+def _measure_rates(kin, q, qd, qdd, h, Tpi, Tmi, c1, c2, e, ed, edd, phi, sp, sm, qp, w4):
+    """:func:`_measure` given e = s(q, t)."""
+    h2 = h * h
     for i in range(6):
         qp[i] = q[i] + qd[i] * h + 0.5 * qdd[i] * h2
     _s_kin(kin, qp, Tpi, sp, w4)
@@ -351,13 +424,26 @@ def _target_accel(kin, q, qd, h, T0i, Tpi, Tmi, ffa, sa, sb, qp, w4):
 def _model_jacobian(kin, cVe, qm, T0i, je, J, smod, frames, eJe, Ls, Lt, tmp6, w4):
     """The controller's J_s = L_s cVe eJe at qm (with (65) when je != 0) and its s, smod.
     ``Ls`` must be zero off its two diagonal 3x3 blocks."""
+    _model_frames(kin, qm, T0i, frames, smod, w4[3], w4)
+    _model_jacobian_at(cVe, je, J, smod, frames, w4[3], eJe, Ls, Lt, tmp6)
+
+
+@njit(cache=True, inline="always")
+def _model_frames(kin, qm, T0i, frames, smod, X, w4):
+    """The model's DH frames at qm, its s (smod) and camera-to-desired pose X (w4[0], w4[1]
+    as work)."""
     _frames(kin[0], kin[1], kin[2], qm, frames, w4[0])
+    _features(frames[6], kin[3], T0i, smod, X, w4[1])
+
+
+@njit(cache=True, inline="always")
+def _model_jacobian_at(cVe, je, J, smod, frames, X, eJe, Ls, Lt, tmp6):
+    """:func:`_model_jacobian` given the model's frames, smod and X (:func:`_model_frames`)."""
     _flange_jacobian(frames, eJe)
-    _features(frames[6], kin[3], T0i, smod, w4[3], w4[1])
     for r in range(3):
         for c in range(3):
-            Ls[r, c] = w4[3][r, c]
-    _l_thetau(smod[3:], Lt)
+            Ls[r, c] = X[r, c]
+    _l_thetau_at(smod, 3, Lt)
     for r in range(3):
         for c in range(3):
             Ls[3 + r, 3 + c] = Lt[r, c]
@@ -388,10 +474,15 @@ def _model_jdot_qd(kin, qm, qd, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sc, qp, w4):
 
 
 @njit(cache=True, inline="always")
-def _law(lw, smc_scale, ka, kj1, kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u):
-    """u = -M v, v of the law (conventions §4): sign(phi) u+ / k (SMC), e / Ka + (61)
-    de/dt (cont-vel), e / Kj2 + Kj1 / Kj2 ed + jd + (61) d(ed)/dt (cont-acc)."""
-    if lw == LAW_SMC:
+def _law(lw, smc_scale, ka, kj1, kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u, K, k_smc, adaptive):
+    """u = -M v, v of the law (conventions §4): sign(phi) u+ / k (SMC; ``adaptive``:
+    sign(phi_i) K_i / k, the gain per component, core.control.smc_command_gains), e / Ka +
+    (61) de/dt (cont-vel), e / Kj2 + Kj1 / Kj2 ed + jd + (61) d(ed)/dt (cont-acc)."""
+    if lw == LAW_SMC and adaptive:
+        for i in range(6):
+            sg = 1.0 if phi[i] > 0 else (-1.0 if phi[i] < 0 else 0.0)
+            v[i] = sg * K[i] / k_smc
+    elif lw == LAW_SMC:
         for i in range(6):
             sg = 1.0 if phi[i] > 0 else (-1.0 if phi[i] < 0 else 0.0)
             v[i] = sg * smc_scale
@@ -409,9 +500,10 @@ def _law(lw, smc_scale, ka, kj1, kj2, te, M, e, ed, phi, dsdt, ffa, jd, v, u):
 
 
 @njit(cache=True, inline="always")
-def _record(out, b, j, q, qd, qdd, e, ed, edd, phi, u):
-    out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u = out
+def _record(out, b, j, q, qd, qdd, e, ed, edd, phi, u, K):
+    out_q, out_qd, out_qdd, out_e, out_ed, out_edd, out_phi, out_u, out_k = out
     for i in range(6):
+        out_k[b, j, i] = K[i]
         out_q[b, j, i] = q[i]
         out_qd[b, j, i] = qd[i]
         out_qdd[b, j, i] = qdd[i]
@@ -461,25 +553,28 @@ def _plant(o, lv, ts, ce, u, q, qd, qdd, xc):
 
 
 @njit(cache=True)
-def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):  # noqa: PLR0915 (numba: the batch arrays unpacked into locals, then the stage calls)
+def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0):  # noqa: PLR0915 (numba: the batch arrays unpacked into locals, then the stage calls)
     """Advance scenario b by ``n`` steps; see :func:`run_chunk`. Each step: measure (true
     robot), model J_s, map M, law u, record, plant."""
-    Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem = kin
-    order, level, law, c1, c2, smc_scale, ka, kj1, kj2 = laws
+    Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem, same_kin = kin
+    order, level, law, c1, c2, smc_scale, ka, kj1, kj2, k_smc, adaptive, kbar, g_eps, g_mu = laws
     ce, te, qe, je = errs
     mapk, lam, eps, tol = maps
-    q, qd, qdd, xc = state
+    poses, pose_of = Tinv
+    Tb = poses[pose_of[b]]  # the scenario's target poses (shared by equal targets)
+    q, qd, qdd, xc, gain, svd_v, svd_age = state
     kt = (Ct[b], T0t[b], off[b], eMct[b])
     km = (Cm[b], T0m[b], off[b], eMcm[b])
     w4 = (np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)))
     frames = np.empty((7, 4, 4))
+    Xm = np.empty((4, 4))
     eJe = np.empty((6, 6))
     Ls = np.zeros((6, 6))
     J = np.empty((6, 6))
     tmp6 = np.empty((6, 6))
     M = np.empty((6, 6))
     U = np.empty((6, 6))
-    V = np.empty((6, 6))
+    V = svd_v[b]  # the last step's V (warm start), kept across blocks
     Lt = np.empty((3, 3))
     S = np.empty(6)
     w = np.empty(6)
@@ -499,40 +594,70 @@ def _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):  
     jd = np.empty(6)
     qm = np.empty(6)
     smod = np.empty(6)
-    qb, qdb, qddb, xcb = q[b], qd[b], qdd[b], xc[b]
+    qb, qdb, qddb, xcb, Kb = q[b], qd[b], qdd[b], xc[b], gain[b]
     lw = law[b]
+    adapt = adaptive[b] and lw == LAW_SMC
+    # the model's chain and camera are the true ones and qm = q: the measurement's s at q is
+    # the model's, one kinematic evaluation less (what makes e and smod bit for bit equal:
+    # _flange and _frames multiply the same factors in the same order)
+    shared = same_kin[b] and qe[b] == 0.0
     for j in range(n):
-        T0i, Tpi, Tmi = Tinv[b, j, 0], Tinv[b, j, 1], Tinv[b, j, 2]
-        _measure(kt, qb, qdb, qddb, h, T0i, Tpi, Tmi, c1[b], c2[b], e, ed, edd, phi, sp, sm, qp, w4)
+        T0i, Tpi, Tmi = Tb[j, 0], Tb[j, 1], Tb[j, 2]
+        for i in range(6):
+            qm[i] = qb[i] + qe[b] * SIGMA[i]
+        if shared:  # the model is the true robot at q: its s is e (bit for bit)
+            _model_frames(km, qm, T0i, frames, smod, Xm, w4)
+            e[:] = smod
+        else:
+            _s_kin(kt, qb, T0i, e, w4)
+        _measure_rates(
+            kt, qb, qdb, qddb, h, Tpi, Tmi, c1[b], c2[b], e, ed, edd, phi, sp, sm, qp, w4
+        )
         if lw != LAW_SMC:
             _target_rate(kt, qb, h, T0i, Tpi, Tmi, e, dsdt, ffa, sp, sm, w4)
         if lw == LAW_CACC:
             _target_accel(kt, qb, qdb, h, T0i, Tpi, Tmi, ffa, sa, sb, qp, w4)
-        for i in range(6):
-            qm[i] = qb[i] + qe[b] * SIGMA[i]
-        _model_jacobian(km, cVem[b], qm, T0i, je[b], J, smod, frames, eJe, Ls, Lt, tmp6, w4)
-        _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w)
+        if not shared:
+            _model_frames(km, qm, T0i, frames, smod, Xm, w4)
+        _model_jacobian_at(cVem[b], je[b], J, smod, frames, Xm, eJe, Ls, Lt, tmp6)
+        warm = svd_age[b] % SVD_REFRESH != 0
+        _jacobian_map(J, mapk[b], lam[b], eps[b], tol[b], M, U, S, V, w, warm)
+        svd_age[b] += 1
         if lw == LAW_CACC:
             _model_jdot_qd(km, qm, qdb, h, T0i, Tpi, Tmi, smod, jd, sa, sb, sp, qp, w4)
-        _law(lw, smc_scale[b], ka[b], kj1[b], kj2[b], te[b], M, e, ed, phi, dsdt, ffa, jd, v, u)
-        _record(out, b, j, qb, qdb, qddb, e, ed, edd, phi, u)
+        _law(
+            lw, smc_scale[b], ka[b], kj1[b], kj2[b], te[b], M, e, ed, phi, dsdt, ffa, jd, v, u,
+            Kb, k_smc[b], adapt,
+        )  # fmt: skip
+        _record(out, b, j0 + j, qb, qdb, qddb, e, ed, edd, phi, u, Kb)
         if j == last:
             break
         _plant(order[b], level[b], ts, ce[b], u, qb, qdb, qddb, xcb)
+        if adapt:  # K_{k+1} from phi_k (explicit Euler; step k's command used K_k)
+            _adaptive_gain(Kb, phi, 6, ts, kbar[b], g_eps[b], g_mu[b])
 
 
 @njit(cache=True, nogil=True)
-def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out):
+def run_chunk(b0, b1, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0):
     """Advance scenarios b0 <= b < b1 by ``n`` steps (the last sample, index ``last``, is
     measured but not integrated). Runs without the GIL, so that threads can share a batch.
 
-    kin: (Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem), link constants, base poses, joint offsets
-    and flange-to-camera poses of the true (t) and model (m) robots, and the model's cVe;
-    Tinv: (B, n, 3, 4, 4) inverse desired camera poses at t, t + h, t - h;
-    laws: (order, robot level, law code, c1, c2, smc_scale, ka, kj1, kj2);
+    kin: (Ct, T0t, off, eMct, Cm, T0m, eMcm, cVem, same_kin), link constants, base poses,
+    joint offsets and flange-to-camera poses of the true (t) and model (m) robots, the model's
+    cVe, and (B,) bool: the model's C, T0 and eMc equal the true ones;
+    Tinv: (poses, pose_of): poses (P, n, 3, 4, 4) inverse desired camera poses at t, t + h,
+    t - h, and pose_of (B,) int64, the row of poses of each scenario (scenarios with the same
+    target share one);
+    laws: (order, robot level, law code, c1, c2, smc_scale, ka, kj1, kj2, k (1, Ka or Kj2:
+    the SMC's divisor), adaptive (B,) bool, and the adaptive gain's kbar, epsilon, mu);
     errs: (ce, te, qe, je);
-    maps: (map code, dls lambda, adjsat epsilon, svd tol); state: (q, qd, qdd, xc), (B, 6),
-    updated in place; out: the 8 recorded signals, (B, n, 6) each.
+    maps: (map code, dls lambda, adjsat epsilon, svd tol);
+    state: (q, qd, qdd, xc) (B, 6), the switching gain K (B, nf) (fixed: u+; adaptive: K_k,
+    advanced by :func:`~smvs_cli.sim.kernel_beyond._adaptive_gain` after each step's
+    command; a continuous law: 0), then the SVD's warm start: V (B, 6, 6) and the SVDs since
+    the last cold start (B,) int64 (0 at t = 0: a cold start), all updated in place;
+    out: the 9 recorded signals (q, qd, qdd, e, ed, edd, phi, u, the gain K the step used),
+    (B, n, 6) each, step j of the block in row j0 + j.
     """
     for b in range(b0, b1):
-        _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out)
+        _run_scenario(b, n, last, ts, h, kin, Tinv, laws, errs, maps, state, out, j0)
