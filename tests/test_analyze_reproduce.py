@@ -404,8 +404,13 @@ def _gain_bags(
     ("band_adaptive", "e_adaptive", "ok", "names"),
     [
         (2.5e-4, {}, True, ""),  # 5e-4 / 2.5e-4: exactly 2x smaller
-        (2.6e-4, {}, False, "the band is 1.92x smaller (< 2x)"),
-        (1e-4, {"e": 1e-3}, False, "smc-acc (e): adaptive max ||e|| 0.001 (>= 0.001)"),
+        (2.6e-4, {}, False, "sliding band 0.00026 adaptive against 0.0005 fixed, ratio 1.92 (< 2)"),
+        (
+            1e-4,
+            {"e": 1e-3, "b": 2e-3},
+            False,
+            "adaptive: max ||e|| >= 0.001 in (b), (e) (up to 0.002)",
+        ),
         (1e-4, {"a": 5e-3}, True, ""),  # the ideal case's ||e|| is reported, not judged
         (
             None,

@@ -720,7 +720,7 @@ def _gain_panels(fixed: BagData, adaptive: BagData) -> list[fg.Panel]:
     band = fixed.ts_s * fixed.u_plus
     ref = {"color": "k", "linestyle": ":", "linewidth": 0.8}
     phi = fg.Panel(
-        f"{fixed.controller} J^+: sliding variable",
+        f"{fixed.controller} {fg.JAC_TEX['pinv']}: sliding variable",
         r"$\max_i |\phi_i|$",
         [
             *(fg.Curve(b.t_s, np.abs(b.phi).max(axis=1), _gain_label(b), _gain_style(b))
@@ -734,9 +734,11 @@ def _gain_panels(fixed: BagData, adaptive: BagData) -> list[fg.Panel]:
         fg.Curve(t, adaptive.gain[:, i], f"$K_{i + 1}$") for i in range(adaptive.gain.shape[1])
     ]
     gains.append(fg.Curve(t[[0, -1]], [fixed.u_plus] * 2, f"fixed u+ = {fixed.u_plus:g}", ref))
-    gain = fg.Panel(f"{adaptive.controller} J^+: adaptive gains", "$K_i$", gains, logy=True)
+    gain = fg.Panel(
+        f"{adaptive.controller} {fg.JAC_TEX['pinv']}: adaptive gains", "$K_i$", gains, logy=True
+    )
     e = fg.Panel(
-        f"{fixed.controller} J^+: error",
+        f"{fixed.controller} {fg.JAC_TEX['pinv']}: error",
         r"$\|e\|$ (m, rad)",
         [fg.Curve(b.t_s, norm(b.e), _gain_label(b), _gain_style(b)) for b in (fixed, adaptive)],
         logy=True,
@@ -958,49 +960,62 @@ def _b2(B: Bags) -> dict[str, Any]:
     return _growth_claim("B2", B, ETH, "eye-to-hand")
 
 
+def _b3_band(B: Bags, ctl: str, m: dict[str, Any], ref: dict[str, Any]) -> list[str]:
+    """B3 in the ideal case for one SMC order: the sliding bands of the fixed u+ and of the
+    adaptive gain, their ratio (judged), the command ripple and the largest gain (reported);
+    what fails."""
+    th = BEYOND_CLAIMS["B3"].thresholds
+    fixed, adapt = B("tracking", ctl), B("tracking", ctl, gain="adaptive")
+    fails = []
+    if fixed.u_plus != th["fixed_u_plus"]:
+        fails.append(f"{ctl}: the fixed run's u+ is {fixed.u_plus:g}, not {th['fixed_u_plus']:g}")
+    band_f = _recorded(fixed, "phi_abs_max_sm")
+    band_a = _recorded(adapt, "phi_abs_max_sm")
+    ratio = band_f / band_a
+    m[f"{ctl} (a) adaptive phi_abs_max_sm"] = band_a
+    m[f"{ctl} (a) fixed/adaptive band ratio"] = ratio
+    ref[f"{ctl} (a) fixed u+ = {fixed.u_plus:g} phi_abs_max_sm"] = band_f
+    for key in ("command_ripple", "gain_max_sm"):  # reported only
+        if key in adapt.summary:
+            m[f"{ctl} (a) adaptive {key}"] = _recorded(adapt, key)
+        if key in fixed.summary:
+            ref[f"{ctl} (a) fixed {key}"] = _recorded(fixed, key)
+    if np.isnan(ratio):
+        fails.append(f"{ctl}: a run never reached the sliding band (no phi_abs_max_sm)")
+    elif not ratio >= th["band_ratio_min"]:
+        fails.append(
+            f"{ctl}: sliding band {band_a:.3g} adaptive against {band_f:.3g} fixed, ratio "
+            f"{ratio:.3g} (< {th['band_ratio_min']:g})"
+        )
+    return fails
+
+
+def _b3_cases(B: Bags, ctl: str, gain: str, m: dict[str, Any]) -> list[str]:
+    """max ||e|| of one SMC order with the ``gain`` (fixed | adaptive) in every case, judged
+    under (b)-(f) (the ideal case reported); what fails."""
+    lim = BEYOND_CLAIMS["B3"].thresholds["e_norm_max"]
+    over: dict[str, float] = {}
+    for c in CASES:
+        e = _recorded(B("tracking", ctl, case=c, gain=gain), "e_norm_max")
+        m[f"{ctl} ({c}) {gain} e_norm_max"] = e
+        if c != CASES[0] and not e < lim:
+            over[c] = e
+    if not over:
+        return []
+    where = ", ".join(f"({c})" for c in over)
+    return [f"{ctl} {gain}: max ||e|| >= {lim:g} in {where} (up to {max(over.values()):.3g})"]
+
+
 def _b3(B: Bags) -> dict[str, Any]:
     th = BEYOND_CLAIMS["B3"].thresholds
-    adaptive: Beyond = {"gain": "adaptive"}
     m: dict[str, Any] = {}
     ref: dict[str, Any] = {}
     fails: list[str] = []
     ref_fails: list[str] = []
     for ctl in SMC_ORDERS:
-        fixed, adapt = B("tracking", ctl), B("tracking", ctl, **adaptive)
-        if fixed.u_plus != th["fixed_u_plus"]:
-            fails.append(
-                f"{ctl}: the fixed run's u+ is {fixed.u_plus:g}, not {th['fixed_u_plus']:g}"
-            )
-        band_f = _recorded(fixed, "phi_abs_max_sm")
-        band_a = _recorded(adapt, "phi_abs_max_sm")
-        ratio = band_f / band_a
-        m[f"{ctl} (a) adaptive phi_abs_max_sm"] = band_a
-        m[f"{ctl} (a) fixed/adaptive band ratio"] = ratio
-        ref[f"{ctl} (a) fixed u+ = {fixed.u_plus:g} phi_abs_max_sm"] = band_f
-        for key, label in (("command_ripple", "command_ripple"), ("gain_max_sm", "gain_max_sm")):
-            if key in adapt.summary:  # reported only
-                m[f"{ctl} (a) adaptive {label}"] = _recorded(adapt, key)
-            if key in fixed.summary:
-                ref[f"{ctl} (a) fixed {label}"] = _recorded(fixed, key)
-        if np.isnan(ratio):
-            fails.append(f"{ctl}: a run never reached the sliding band (no phi_abs_max_sm)")
-        elif not ratio >= th["band_ratio_min"]:
-            fails.append(
-                f"{ctl}: the band is {ratio:.3g}x smaller (< {th['band_ratio_min']:g}x): "
-                f"{band_a:.3g} adaptive, {band_f:.3g} fixed"
-            )
-        for c in CASES:
-            ea = _recorded(B("tracking", ctl, case=c, **adaptive), "e_norm_max")
-            ef = _recorded(B("tracking", ctl, case=c), "e_norm_max")
-            m[f"{ctl} ({c}) adaptive e_norm_max"] = ea
-            ref[f"{ctl} ({c}) fixed e_norm_max"] = ef
-            if c == CASES[0]:
-                continue  # (a) reported; the robustness is judged under (b)-(f)
-            lim = th["e_norm_max"]
-            if not ea < lim:
-                fails.append(f"{ctl} ({c}): adaptive max ||e|| {ea:.3g} (>= {lim:g})")
-            if not ef < lim:
-                ref_fails.append(f"{ctl} ({c}): fixed max ||e|| {ef:.3g} (>= {lim:g})")
+        fails += _b3_band(B, ctl, m, ref)
+        fails += _b3_cases(B, ctl, "adaptive", m)
+        ref_fails += _b3_cases(B, ctl, "fixed", ref)
     ok = not fails
     ref_text = (
         f"keeps max ||e|| < {th['e_norm_max'] * 1e3:g} mm in every case (b)-(f)"

@@ -200,7 +200,9 @@ class _ScenarioTopics:
         sc, cfg = self.sc, self.sc.cfg
         e, ed, edd = rec.e[index], rec.ed[index], rec.edd[index]
         phi, cmd = rec.phi[index], rec.command[index]
-        gain, pose_e = rec.gain[index], rec.pose_e[index]
+        gain = rec.gain[index]
+        # the pose error of the servoed frame: PBVS regulates it, e itself (SimResult.pose_e)
+        pose_e = e if cfg.features == Features.pbvs else rec.pose_e[index]
         s_ref = self.s_ref
         for k in range(len(t_ns)):
             yield (

@@ -60,8 +60,8 @@ def test_a_pbvs_fixed_gain_bag_keeps_the_topics_and_definitions(short_bag: Path)
 def _beyond_result(run: SimResult, rng: np.random.Generator, nf: int, **cfg: Any) -> Any:
     """``run`` (0.3 s, two scenarios) as a run beyond the paper: its first scenario's config
     (smc-jerk, the one logged) with ``cfg``, and random nf-wide e, ed, edd, phi, gain and a
-    random 6-wide pose error, so that the round trip is checked on values no simulation
-    fixes."""
+    random 6-wide pose error (IBVS; PBVS: e), so that the round trip is checked on values
+    no simulation fixes."""
     sc0 = run.scenarios[0]
     scs = [dataclasses.replace(sc0, cfg=replace_task(sc0.cfg, **cfg)), *run.scenarios[1:]]
     B, N = run.q_rad.shape[:2]
@@ -73,7 +73,7 @@ def _beyond_result(run: SimResult, rng: np.random.Generator, nf: int, **cfg: Any
             **wide,
             "scenarios": scs,
             "gain": rng.uniform(0.01, 2.0, size=(B, N, nf)),
-            "pose_e": rng.normal(size=(B, N, 6)),
+            "pose_e": rng.normal(size=(B, N, 6)) if cfg.get("features") == "ibvs" else wide["e"],
         }
     )
 
