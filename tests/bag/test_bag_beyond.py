@@ -211,3 +211,28 @@ def test_a_feature_state_with_vectors_of_unequal_width_is_refused(
     write_sim_bag(path, res, 0)
     with pytest.raises(ValueError, match=r"bad\.mcap: /servo/features: feature vectors of"):
         read_bag(path)
+
+
+def test_simulate_log_streams_an_adaptive_run_to_servo_features(tmp_path: Path) -> None:
+    """The bag written while the run goes (SimBagLog, ``smvs simulate --log``) holds the
+    simulator's gains K_i(t) and its e, every step of a 0.05 s run."""
+    from smvs_cli.bag.sim_log import simulate_to_bag
+
+    cfg = replace_task(
+        load_task("tracking"),
+        duration_s=0.05,
+        switching_gain=SwitchingGainConfig(kind="adaptive"),
+    )
+    path = tmp_path / "adaptive.mcap"
+    res = simulate_to_bag(path, [cfg], flush_every_s=0.01)
+    b = read_bag(path)
+    assert _schemas(path)[0] == schema.FEATURE_TOPICS
+    np.testing.assert_array_equal(b.gain, res.gain[0])
+    np.testing.assert_array_equal(b.e, res.e[0])
+    assert b.gain_kind == "adaptive" and b.summary["gain_kind"] == "adaptive"
+    assert len(np.unique(b.gain)) > 1  # the gain moved (K(0) = u+ = 0.5 at the first step)
+    cli = tmp_path / "cli.mcap"
+    args = ["simulate", "tracking", "--duration", "0.05", "--gain", "adaptive"]
+    res_cli = runner.invoke(app, [*args, "--log", str(cli)])
+    assert res_cli.exit_code == 0, res_cli.output
+    np.testing.assert_array_equal(read_bag(cli).gain, b.gain)  # deterministic
