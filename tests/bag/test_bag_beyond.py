@@ -236,3 +236,26 @@ def test_simulate_log_streams_an_adaptive_run_to_servo_features(tmp_path: Path) 
     res_cli = runner.invoke(app, [*args, "--log", str(cli)])
     assert res_cli.exit_code == 0, res_cli.output
     np.testing.assert_array_equal(read_bag(cli).gain, b.gain)  # deterministic
+
+
+def test_simulate_log_of_an_ibvs_run_reads_back_its_8_features(tmp_path: Path) -> None:
+    """``smvs simulate --features ibvs --log``: the simulator's e (8 wide) and pose error
+    read back exactly; bag info and analyze take the bag."""
+    from smvs_cli.bag.sim_log import simulate_to_bag
+
+    cfg = replace_task(load_task("tracking"), duration_s=0.05, features="ibvs")
+    path = tmp_path / "ibvs.mcap"
+    res = simulate_to_bag(path, [cfg], flush_every_s=0.01)
+    b = read_bag(path)
+    assert b.e.shape == (51, 8) and b.pose_e.shape == (51, 6)
+    np.testing.assert_array_equal(b.e, res.e[0])
+    np.testing.assert_array_equal(b.phi, res.phi[0])
+    np.testing.assert_array_equal(b.pose_e, res.pose_e[0])
+    np.testing.assert_array_equal(b.gain, res.gain[0])
+    cli = tmp_path / "cli.mcap"
+    args = ["simulate", "tracking", "--duration", "0.05", "--features", "ibvs", "--log", str(cli)]
+    assert runner.invoke(app, args).exit_code == 0
+    info = json.loads(runner.invoke(app, ["bag", "info", str(cli), "--json"]).stdout)
+    assert {t["topic"] for t in info["topics"]} == set(schema.FEATURE_TOPICS)
+    assert info["run"]["summary"]["n_features"] == 8
+    np.testing.assert_array_equal(read_bag(cli).e, b.e)
