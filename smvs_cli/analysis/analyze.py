@@ -33,7 +33,8 @@ RUN_PANELS = ("e_t", "e_r", "cmd_int", "command", "phi", "e_norm")
 
 def bag_metrics(b: BagData) -> dict[str, Any]:
     cam = b.camera_p_m if len(b.camera_p_m) else None
-    m = run_metrics(b.t_s, b.e, b.phi, b.qd_rad_s, cam, b.config, b.summary)
+    beyond = {"pose_e": b.pose_e, "gain": b.gain} if b.beyond else {}
+    m = run_metrics(b.t_s, b.e, b.phi, b.qd_rad_s, cam, b.config, b.summary, **beyond)
     return {"bag": str(b.path), "label": b.label, **m}
 
 
@@ -97,9 +98,10 @@ def comparison_panels(bags: Sequence[BagData]) -> list[fg.Panel]:
     def style(b: BagData) -> dict[str, Any]:
         return {"linestyle": fg.style_of(b)["linestyle"]}
 
+    e_units = {fg.error_unit(b) for b in bags}  # IBVS runs: normalized image units
     e_panel = fg.Panel(
         "norm of the tracking error",
-        r"$\|e\|$ (m, rad)",
+        rf"$\|e\|$ ({' or '.join(sorted(e_units))})",
         [fg.Curve(b.t_s, norm(b.e), label(b), style(b)) for b in bags],
         logy=True,
     )
