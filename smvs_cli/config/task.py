@@ -7,7 +7,6 @@ import math
 from pathlib import Path
 from typing import Annotated, Any
 
-from ..core.control import LAWS
 from ..core.vocab import (
     CeLevel,
     Depth,
@@ -250,6 +249,10 @@ class TaskConfig:
                 "8x8 of rank <= 6, so det(J J^T) = 0 and adj(J J^T) = 0 (rank <= n - 2); "
                 "use 3 points or another map, got jacobian 'adjsat', ibvs.points 4"
             )
+        # imported here: core.control needs numpy, and the config schemas are read by the
+        # target page's server, which starts without it (tests/test_target.py)
+        from ..core.control import LAWS
+
         if self.switching_gain.kind == GainKind.adaptive and not LAWS[self.controller].sliding:
             raise (key / "switching_gain.kind/controller").error(
                 "an adaptive switching gain needs a sliding-mode law, "
