@@ -3,6 +3,7 @@ before any output is opened, and a failed command leaves nothing under the final
 ``.part``)."""
 
 import json
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -170,3 +171,30 @@ def test_calibrate_and_handeye_refuse_existing_outputs_without_force(tmp_path, o
     one_line_error(run("vision", "calibrate", png, *flat, "--no-progress"), "keep.", "--force")
     one_line_error(run("vision", "handeye", pairs, *flat), "keep.", "--force")
     assert snapshot(tmp_path) == before
+
+
+def test_a_failed_figure_save_leaves_nothing_under_its_name(tmp_path):
+    """A figure whose save fails midway (disk full, killed) leaves neither a truncated PNG
+    under the final name nor a .part beside it, and the figure is closed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from smvs_cli.analysis.figures import _save
+
+    fig = plt.figure()
+    target = tmp_path / "fig10.png"
+
+    def broken_savefig(fname, **kw):
+        Path(fname).write_bytes(b"\x89PNG half")
+        raise OSError("No space left on device")
+
+    fig.savefig = broken_savefig
+    with pytest.raises(OSError, match="No space"):
+        _save(fig, target)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    assert not plt.fignum_exists(fig.number)
+    fig2 = plt.figure()
+    assert _save(fig2, target) == target and target.read_bytes()[:4] == b"\x89PNG"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig10.png"]

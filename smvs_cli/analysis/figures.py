@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..outputs import atomic_path
 from .metrics import norm
 
 __all__ = [
@@ -176,12 +177,17 @@ def _save_with_stop_note(fig: Any, b: Any, title: str, path: str | Path) -> Path
 
 
 def _save(fig: Any, path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    """Save as ``NAME.part`` and rename when complete (``outputs.atomic_path``), so a failed
+    or killed save leaves nothing half-written under the figure's name; closes the figure."""
     import matplotlib.pyplot as plt
 
-    plt.close(fig)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=DPI, format=path.suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
     return path
 
 
