@@ -262,7 +262,7 @@ def simulate_cmd(
         print_summary(summary)
 
 
-COMPILE_NOTICE = "compiling the simulator (once, about 15 s)"
+COMPILE_NOTICE = "compiling the simulator (once, about 25 s)"
 
 
 def _realtime_model(

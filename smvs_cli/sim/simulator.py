@@ -373,7 +373,7 @@ def _rec_arrays(B: int, n: int, nf: int) -> dict[str, Array]:
 def kernel_needs_compile() -> bool:
     """True when the compiled step loop is neither loaded in this process nor in numba's
     cache (its index under ``__pycache__``, or ``NUMBA_CACHE_DIR``, is missing, stale or of
-    another numba or CPU): the first call will then compile it (about 15 s)."""
+    another numba or CPU): the first call will then compile it (about 25 s)."""
     from .kernel import run_chunk
 
     if getattr(run_chunk, "signatures", None):
