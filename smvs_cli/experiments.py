@@ -19,6 +19,7 @@ import dataclasses
 import math
 import re
 import string
+from collections.abc import Mapping, Sequence
 from functools import cache
 from pathlib import Path
 from typing import Any, ClassVar
@@ -63,7 +64,8 @@ THRESHOLD_KEYS: dict[str, tuple[str, ...]] = {
 ERROR_UNITS = {"mde": "m", "mre": "rad", "qe": "rad"}
 # a figure id: the paper's figNN; beyond the paper figNN-name (fig10-ibvs) or name-name
 FIGURE_ID = r"fig\d\d|fig\d\d-[a-z]+|[a-z]+-[a-z]+"
-_CLAIM_KEYS = {"claim", "where", "figures", "thresholds", "threshold", "paper_values"}
+_CLAIM_KEYS = ("claim", "where", "figures", "thresholds", "threshold", "paper_values")
+_CLAIM_REQUIRED = ("claim", "where", "figures", "thresholds", "threshold")
 _TOP_KEYS = ("error_cases", "all_errors", "claims")
 
 
@@ -171,24 +173,27 @@ def _number(value: Any, where: str) -> float:
     return float(value)
 
 
+def _exact_keys(
+    data: Mapping[str, Any], allowed: Sequence[str], required: Sequence[str], prefix: str,
+    unknown: str,
+) -> None:  # fmt: skip
+    """Refuse the first key of ``data`` (in the file's order) not in ``allowed``, with
+    ``unknown`` naming the allowed ones in their declared order, then the first of
+    ``required`` that is missing; the key is named after ``prefix``."""
+    for key in data:
+        if key not in allowed:
+            raise ConfigError(f"{prefix}{key}: {unknown.format(', '.join(allowed))}")
+    for key in required:
+        if key not in data:
+            raise ConfigError(f"{prefix}{key}: missing required key")
+
+
 def _claim(cid: str, value: Any, where: str) -> Claim:
     data = _mapping(value, where)
-    unknown = sorted(set(data) - _CLAIM_KEYS)
-    if unknown:
-        raise ConfigError(f"{where}.{unknown[0]}: unknown key (one of {', '.join(_CLAIM_KEYS)})")
-    for key in ("claim", "where", "figures", "thresholds", "threshold"):
-        if key not in data:
-            raise ConfigError(f"{where}.{key}: missing required key")
+    _exact_keys(data, _CLAIM_KEYS, _CLAIM_REQUIRED, f"{where}.", "unknown key (one of {})")
     th_raw = _mapping(data["thresholds"], f"{where}.thresholds")
     want = THRESHOLD_KEYS[cid]
-    for key in th_raw:
-        if key not in want:
-            raise ConfigError(
-                f"{where}.thresholds.{key}: unknown threshold (expected {', '.join(want)})"
-            )
-    for key in want:
-        if key not in th_raw:
-            raise ConfigError(f"{where}.thresholds.{key}: missing required key")
+    _exact_keys(th_raw, want, want, f"{where}.thresholds.", "unknown threshold (expected {})")
     th = {k: _number(th_raw[k], f"{where}.thresholds.{k}") for k in want}
     figs = data["figures"]
     if not isinstance(figs, list) or not figs:
@@ -220,21 +225,10 @@ def load_paper(path: str | Path) -> Paper:
     p = Path(path)
     data = load_yaml(p)
     where = f"{p}:"
-    for key in data:
-        if key not in _TOP_KEYS:
-            raise ConfigError(f"{where} {key}: unknown key (one of {', '.join(_TOP_KEYS)})")
-    for key in _TOP_KEYS:
-        if key not in data:
-            raise ConfigError(f"{where} {key}: missing required key")
+    _exact_keys(data, _TOP_KEYS, _TOP_KEYS, f"{where} ", "unknown key (one of {})")
     claims_raw = _mapping(data["claims"], f"{where} claims")
-    for cid in claims_raw:
-        if cid not in THRESHOLD_KEYS:
-            raise ConfigError(
-                f"{where} claims.{cid}: unknown claim (one of {', '.join(THRESHOLD_KEYS)})"
-            )
-    for cid in THRESHOLD_KEYS:
-        if cid not in claims_raw:
-            raise ConfigError(f"{where} claims.{cid}: missing required key")
+    ids = tuple(THRESHOLD_KEYS)
+    _exact_keys(claims_raw, ids, ids, f"{where} claims.", "unknown claim (one of {})")
     return Paper(
         path=p,
         error_cases=_cases(data["error_cases"], f"{where} error_cases"),
