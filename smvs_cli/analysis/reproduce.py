@@ -749,17 +749,6 @@ def _gain_panels(fixed: BagData, adaptive: BagData) -> list[fg.Panel]:
 # ----------------------------------------------------------------------------- claims
 
 
-def _exp(
-    task: str,
-    ctl: str,
-    jac: str = "pinv",
-    case: str = "a",
-    ts: float = 1e-3,
-    **beyond: Unpack[Beyond],
-) -> str:
-    return Experiment(task, ctl, jac, case, ts, **beyond).key
-
-
 def _summary(b: BagData, key: str) -> float:
     """A per-step metric from the simulator's summary recorded in the bag."""
     v = b.summary.get(key)
@@ -901,7 +890,7 @@ def evaluate_claims(bags: dict[str, BagData], fig_ids: Sequence[str]) -> list[di
     have = set(fig_ids)
 
     def B(*a: Any) -> BagData:
-        return bags[_exp(*a)]
+        return bags[_X(*a).key]
 
     return [_EVALUATE[cid](B) for cid, claim in CLAIMS.items() if set(claim.figures) <= have]
 
@@ -1042,7 +1031,7 @@ def evaluate_beyond(bags: dict[str, BagData], fig_ids: Sequence[str]) -> list[di
     have = set(fig_ids)
 
     def B(*a: Any, **beyond: Unpack[Beyond]) -> BagData:
-        return bags[_exp(*a, **beyond)]
+        return bags[_X(*a, **beyond).key]
 
     return [
         _EVALUATE_BEYOND[cid](B)
