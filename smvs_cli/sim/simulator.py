@@ -462,18 +462,27 @@ def _scenarios(configs: Sequence[TaskConfig | Scenario]) -> list[Scenario]:
     return scs
 
 
-def _sliding_start(
-    sc: Scenario, q: Array, Ti0: Array, e0: Array, ed0: Array, edd0: Array
-) -> tuple[Array, Array]:
-    """(qd, qdd) at q that put scenario ``sc`` on its sliding surface at t = 0 (conventions
-    §5), with the true Jacobian; ``ed0``, ``edd0``: the error's rates at rest (the target's
-    motion, zero for a static target)."""
+def _start_error_and_jacobian(sc: Scenario, q: Array) -> tuple[Array, Array]:
+    """e(0) and the true J_s at q (t = 0), for :func:`_sliding_start`: IBVS from
+    :func:`_error_and_jacobian`; PBVS e(0) from the camera pose and L_s at it (as it always
+    was: the same numbers to the last bit)."""
+    F_M_Cstar, Ti0 = desired_camera_pose(sc, np.array(0.0))
     if sc.cfg.features == Features.ibvs:
-        _, J = _error_and_jacobian(sc, q, Ti0)
-    else:  # PBVS: L_s at the given e0 (as it always was: the same numbers to the last bit)
-        frames = fk_chain(sc.true_robot, q)
-        X = Ti0 @ frames[6] @ inv_se3(sc.cMe_true)
-        J = interaction_matrix(e0, X) @ twist_transform(sc.cMe_true) @ flange_jacobian(frames)
+        return _error_and_jacobian(sc, q, Ti0)
+    e0 = pbvs_features(camera_poses(sc, q), F_M_Cstar)[0]
+    frames = fk_chain(sc.true_robot, q)
+    X = Ti0 @ frames[6] @ inv_se3(sc.cMe_true)
+    J = interaction_matrix(e0, X) @ twist_transform(sc.cMe_true) @ flange_jacobian(frames)
+    return e0, J
+
+
+def _sliding_start(
+    sc: Scenario, J: Array, e0: Array, ed0: Array, edd0: Array
+) -> tuple[Array, Array]:
+    """(qd, qdd) that put scenario ``sc`` on its sliding surface at t = 0 (conventions §5),
+    with the true Jacobian J and error e0 at q(0) (:func:`_start_error_and_jacobian`);
+    ``ed0``, ``edd0``: the error's rates at rest (the target's motion, zero for a static
+    target)."""
     Jp = np.linalg.pinv(J)  # IBVS 8 x 6: the least-squares joint rates
     qd, qdd = np.zeros(6), np.zeros(6)
     if sc.law.surface_order == 1:
@@ -508,13 +517,8 @@ def _initial_state(bt: _Batch, runner: _NumbaRunner) -> list[Array]:
     for i, sc in enumerate(scs):
         if sc.cfg.initial_state != "sliding" or sc.law.surface_order == 0:
             continue
-        F_M_Cstar, Tstar_inv = desired_camera_pose(sc, np.array(0.0))
-        if sc.cfg.features == Features.ibvs:
-            e0 = _error_and_jacobian(sc, q[i], Tstar_inv)[0]
-        else:
-            e0 = pbvs_features(camera_poses(sc, q[i]), F_M_Cstar)[0]
-        ed0, edd0 = at_rest["ed"][i, 0], at_rest["edd"][i, 0]
-        qd[i], qdd[i] = _sliding_start(sc, q[i], Tstar_inv, e0, ed0, edd0)
+        e0, J = _start_error_and_jacobian(sc, q[i])
+        qd[i], qdd[i] = _sliding_start(sc, J, e0, at_rest["ed"][i, 0], at_rest["edd"][i, 0])
     xc = np.where((bt.level == 1)[:, None], qd, qdd)
     return [q, qd, qdd, commanded_for(xc, bt.ce), _gain_start(bt), *_svd_start(B)]
 
