@@ -49,12 +49,11 @@ VARIANTS = ("pbvs-fixed", "pbvs-adaptive", "ibvs-4", "ibvs-3")
 
 
 def variant_config(base: TaskConfig, name: str) -> TaskConfig:
-    """The tracking run (smc-acc, J^+) of variant ``name`` (:data:`VARIANTS`). The adaptive
-    gain with kbar = 50: the shipped 1e4 makes K grow without bound on this task (docs/beyond.md,
-    section 5); the speed does not depend on it."""
+    """The tracking run (smc-acc, J^+) of variant ``name`` (:data:`VARIANTS`); the adaptive
+    gain with the task's parameters (the shipped ones: docs/beyond.md, section 3)."""
     cfg = dataclasses.replace(base, controller="smc-acc", jacobian="pinv")
     if name == "pbvs-adaptive":
-        sg = dataclasses.replace(cfg.switching_gain, kind="adaptive", kbar=50.0)
+        sg = dataclasses.replace(cfg.switching_gain, kind="adaptive")
         return replace_task(cfg, switching_gain=sg)
     if name.startswith("ibvs-"):
         ibvs = dataclasses.replace(cfg.ibvs, points=int(name[5:]))
@@ -85,11 +84,11 @@ def bench_simulator(duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int =
     if repeats < 1:
         raise InputError(f"repeats must be >= 1, got {repeats}")
     base = replace_task(load_task("tracking"), duration_s=duration_s, ts_s=ts_s)
-    single_cfg = dataclasses.replace(base, controller="smc-acc", jacobian="pinv")
+    single_cfg = variant_config(base, VARIANTS[0])  # PBVS, fixed gain: the single run
     batch = error_case_batch(base)
-    variant_cfgs = [variant_config(base, v) for v in VARIANTS]
+    variant_cfgs = [variant_config(base, v) for v in VARIANTS[1:]]
     single, multi, seq = [], [], []
-    var: list[list[float]] = [[] for _ in VARIANTS]
+    others: list[list[float]] = [[] for _ in variant_cfgs]
     for _ in range(repeats):
         r = simulate([single_cfg])
         single.append(r.steps / r.wall_s)
@@ -97,9 +96,10 @@ def bench_simulator(duration_s: float = 10.0, ts_s: float = 1e-3, repeats: int =
         multi.append(rb.steps * len(batch) / rb.wall_s)
         runs = [simulate([c]) for c in batch]
         seq.append(sum(x.steps for x in runs) / sum(x.wall_s for x in runs))
-        for vals, cfg in zip(var, variant_cfgs, strict=True):
+        for vals, cfg in zip(others, variant_cfgs, strict=True):
             rv = simulate([cfg])
             vals.append(rv.steps / rv.wall_s)
+    var = [single, *others]  # the first variant is the single run, not measured twice
     v_med = [statistics.median(v) for v in var]
     s_med = statistics.median(single)
     m_med = statistics.median(multi)
